@@ -1,0 +1,625 @@
+"""The shared base of every fixture-bench task.
+
+It owns everything the three tasks have in common, written once: the fixture modes and their validation,
+the placement API (construction kwargs, ``reset(options=...)``, smooth motion, schedules), the potential
+field, the uncertainty model (noisy estimates of the task's reference point, motor noise), the paper's sparse
+reward and ``terminate_when_far``, input checks on actions, the outer loop's context camera, and the
+task's part of the state dict. A task subclass builds its scene and says where its reference point is,
+which fixture poses are optimal, suboptimal and blocking, and what success means.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, Optional
+
+import numpy as np
+from gymnasium.utils import seeding as gym_seeding
+import sapien
+import torch
+from mani_skill.envs.sapien_env import BaseEnv
+from mani_skill.envs.utils.randomization.batched_rng import BatchedRNG
+from mani_skill.sensors.camera import Camera, CameraConfig
+from mani_skill.utils import common
+from mani_skill.utils.structs.pose import Pose
+
+from fixture_bench import agents  # noqa: F401  (registers the robot)
+from fixture_bench.fixtures import (
+    PARKED_POSITION,
+    FixtureSchedule,
+    FixtureSpec,
+    as_pose_batch,
+    build_fixture,
+    check_frame,
+    quat_to_yaw,
+    rotate_z,
+)
+from fixture_bench.potential_field import PotentialFieldConfig, field_displacement
+
+FIXTURE_MODES = ("none", "optimal", "suboptimal", "blocking", "custom")
+FAR_DISTANCE_M = 0.04
+"""The paper's sparse reward is -1 while the object is more than 4 cm from its target."""
+SUCCESS_REWARD = 5.0
+FAR_REWARD = -1.0
+
+
+@dataclass(frozen=True)
+class UncertaintyConfig:
+    """What the policy cannot know exactly: the noise a fixture funnels (paper: "noisy sensors and
+    inaccurate motor control")."""
+
+    sigma_along_m: float = 0.01
+    """Std of the per-episode error of the reference estimate along the camera's viewing direction, which
+    is the approach direction (depth is the noisy axis of a camera), metres."""
+    sigma_across_m: float = 0.001
+    """Std of the estimate's error across the viewing direction (horizontal), metres."""
+    sigma_vertical_m: float = 0.001
+    """Std of the estimate's error in height, metres."""
+    motor_noise: float = 0.0
+    """Std of Gaussian noise added to each translation action component, in action units (1 = 10 cm)."""
+
+    def __post_init__(self):
+        for k in ("sigma_along_m", "sigma_across_m", "sigma_vertical_m", "motor_noise"):
+            v = getattr(self, k)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"UncertaintyConfig.{k} must be a finite number >= 0, got {v!r}")
+
+    @classmethod
+    def oracle(cls) -> "UncertaintyConfig":
+        """No noise at all: the upper bound."""
+        return cls(0.0, 0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class ContextCameraConfig:
+    """The outer loop's top-down depth camera (paper: 60x80 depth from a wrist camera looking down)."""
+
+    width: int = 80
+    height: int = 60
+    center_xy_m: tuple[float, float] = (0.0, 0.0)
+    """World point the camera looks straight down at (the nominal reference position)."""
+    height_m: float = 0.6
+    """Camera height above the table, metres."""
+    coverage_x_m: float = 0.2
+    """Extent of the view along world x at table height (80 px), metres."""
+
+
+def _as_config(value, cls, name):
+    if value is None:
+        return cls()
+    if isinstance(value, cls):
+        return value
+    if isinstance(value, dict):
+        try:
+            return cls(**value)
+        except TypeError as e:
+            raise ValueError(f"bad {name}: {e}") from e
+    raise ValueError(f"{name} must be a {cls.__name__} or a dict, got {type(value).__name__}")
+
+
+class FixtureTaskEnv(BaseEnv):
+    """Base class of the fixture tasks (see the module docstring). Not registered itself."""
+
+    SUPPORTED_REWARD_MODES = ("sparse", "dense", "normalized_dense", "none")
+    SUPPORTED_ROBOTS = ["panda_fixture_bench"]
+
+    fixture_spec: ClassVar[FixtureSpec]
+    reference_name: ClassVar[str]
+    """Name of the task's reference point in observations and info (``hole``, ``bolt``, ``slot``)."""
+    approach_dir_xy: ClassVar[tuple[float, float]] = (1.0, 0.0)
+    """Unit vector of the approach (= camera viewing) direction in the world's horizontal plane."""
+    context_camera: ClassVar[ContextCameraConfig] = ContextCameraConfig()
+    default_control_mode: ClassVar[str] = "pd_ee_delta_pos_held"
+
+    def __init__(
+        self,
+        *args,
+        fixture: str = "optimal",
+        fixture_pose=None,
+        fixture_frame: str = "task",
+        physical_fixture: bool = True,
+        potential_field: bool = False,
+        field_config: Optional[PotentialFieldConfig | dict] = None,
+        fixture_schedule: Optional[FixtureSchedule] = None,
+        layout_seed: Optional[int | list[int]] = None,
+        uncertainty: Optional[UncertaintyConfig | dict] = None,
+        terminate_when_far: bool = False,
+        robot_uids="panda_fixture_bench",
+        **kwargs,
+    ):
+        if fixture not in FIXTURE_MODES:
+            raise ValueError(f"unknown fixture mode {fixture!r}; allowed: {', '.join(FIXTURE_MODES)}")
+        check_frame(fixture_frame)
+        if fixture == "custom" and fixture_pose is None:
+            raise ValueError("fixture='custom' needs fixture_pose=(...) in the fixture frame")
+        if fixture != "custom" and fixture_pose is not None:
+            raise ValueError(f"fixture_pose is only used with fixture='custom', got fixture={fixture!r}")
+        if fixture == "none" and potential_field:
+            raise ValueError("potential_field=True needs a fixture pose; fixture='none' has none")
+        self.fixture_mode = fixture
+        self.fixture_frame = fixture_frame
+        self._custom_pose_arg = fixture_pose
+        self.physical_fixture = bool(physical_fixture)
+        self.potential_field = bool(potential_field)
+        self.field_config = _as_config(field_config, PotentialFieldConfig, "field_config")
+        self.fixture_schedule = fixture_schedule
+        self.uncertainty = _as_config(uncertainty, UncertaintyConfig, "uncertainty")
+        self.terminate_when_far = bool(terminate_when_far)
+        self._layout_seed = layout_seed
+        self._motor_gen: Optional[torch.Generator] = None
+        self._field_gain_scale: Optional[torch.Tensor] = None
+        if kwargs.get("control_mode") is None:
+            kwargs["control_mode"] = self.default_control_mode
+        super().__init__(*args, robot_uids=robot_uids, **kwargs)
+
+    # ------------------------------------------------------------------------------------------ #
+    # Hooks a task implements
+    # ------------------------------------------------------------------------------------------ #
+    def _load_task_scene(self, options: dict) -> None:
+        raise NotImplementedError
+
+    def _initialize_layout(self, env_idx: torch.Tensor, layout_rng: BatchedRNG, options: dict) -> None:
+        """Place the task objects (the randomized layout) with draws from ``layout_rng`` only."""
+        raise NotImplementedError
+
+    def _initialize_robot(self, env_idx: torch.Tensor, options: dict) -> None:
+        """Place the robot and the held object (per-episode randomness from ``self._batched_episode_rng``)."""
+        raise NotImplementedError
+
+    def reference_pos_true(self) -> torch.Tensor:
+        """World position of the task's reference point (the task-frame origin), ``(n, 3)``."""
+        raise NotImplementedError
+
+    def nominal_reference_pos(self) -> torch.Tensor:
+        """World position of the reference point before randomization (the table-frame origin), ``(3,)``."""
+        raise NotImplementedError
+
+    def _reference_fixture_poses_task(self) -> dict[str, torch.Tensor]:
+        """Task-frame poses ``(n, d)`` for the modes ``optimal``, ``suboptimal`` and ``blocking``."""
+        raise NotImplementedError
+
+    def _fixture_feasible_world(self, pos: torch.Tensor, quat: torch.Tensor) -> torch.Tensor:
+        """Whether a fixture at these world poses (centre, quaternion) is clear of the task's bodies at reset."""
+        raise NotImplementedError
+
+    def held_object_points(self) -> torch.Tensor:
+        """Sample points on the held object (world, ``(n, p, 3)``) that the potential field acts on."""
+        raise NotImplementedError
+
+    def _evaluate_task(self) -> dict:
+        """Batched ``success`` plus continuous diagnostics, and ``reference_distance`` (metres) for the
+        sparse reward's far region."""
+        raise NotImplementedError
+
+    def _sparse_shaping(self, info: dict) -> torch.Tensor:
+        """The paper's 'otherwise' term of the sparse reward (0 for peg insertion)."""
+        return torch.zeros(self.num_envs, device=self.device)
+
+    def _apply_command_displacement(self, action: torch.Tensor, displacement_m: torch.Tensor) -> torch.Tensor:
+        """Add a world-frame displacement (metres) to the end-effector translation part of the action."""
+        out = action.clone()
+        out[:, :3] = out[:, :3] + displacement_m / 0.1
+        return out
+
+    # ------------------------------------------------------------------------------------------ #
+    # Scene loading
+    # ------------------------------------------------------------------------------------------ #
+    def _load_scene(self, options: dict):
+        self._load_task_scene(options)
+        self.fixture = build_fixture(self.scene, self.fixture_spec, name="fixture")
+        n, dev = self.num_envs, self.device
+        d = self.fixture_spec.parameterization.names.__len__()
+        # Fixture state, task frame. "current" is where the physical fixture is now; "base" where it was
+        # placed at reset (the schedule moves it away from there); "field" where the potential field is.
+        self._fx_present = torch.zeros(n, dtype=torch.bool, device=dev)
+        self._fx_base = torch.zeros(n, d, device=dev)
+        self._fx_current = torch.zeros(n, d, device=dev)
+        self._fx_target = torch.zeros(n, d, device=dev)
+        self._fx_speed = torch.zeros(n, device=dev)
+        self._fx_retreat_dir = torch.zeros(n, 3, device=dev)
+        self._field_on = torch.zeros(n, dtype=torch.bool, device=dev)
+        self._field_pose = torch.zeros(n, d, device=dev)
+        self._field_magnitude = torch.zeros(n, device=dev)
+        self._ref_estimate = torch.zeros(n, 3, device=dev)
+        self._ref_origin = torch.zeros(n, 3, device=dev)
+        self._schedule_steps = torch.zeros(n, dtype=torch.int64, device=dev)
+        self._fixture_moving = False
+        self._setup_context_camera()
+
+    def _setup_context_camera(self):
+        cc = self.context_camera
+        cx, cy = cc.center_xy_m
+        # Looking straight down; a narrow field of view from high up is nearly orthographic.
+        pose = sapien.Pose(p=[cx, cy, cc.height_m], q=[0.7071068, 0, 0.7071068, 0])
+        fov_x = 2 * math.atan(0.5 * cc.coverage_x_m / cc.height_m)
+        fov_y = 2 * math.atan(math.tan(fov_x / 2) * cc.height / cc.width)
+        cfg = CameraConfig("fixture_context", pose, cc.width, cc.height, fov_y, 0.05, 2.0, shader_pack="minimal")
+        self._context_cam = Camera(cfg, self.scene)
+
+    # ------------------------------------------------------------------------------------------ #
+    # Episode initialization
+    # ------------------------------------------------------------------------------------------ #
+    def _layout_rng(self, env_idx: torch.Tensor, options: dict) -> BatchedRNG:
+        seed = options.get("layout_seed", self._layout_seed)
+        if seed is None:
+            return self._batched_episode_rng[common.to_numpy(env_idx)]
+        seeds = np.atleast_1d(np.asarray(seed, dtype=np.int64))
+        if seeds.size == 1:
+            seeds = seeds[0] + np.arange(self.num_envs)
+        if seeds.size != self.num_envs:
+            raise ValueError(f"layout_seed must be one int or {self.num_envs} ints, got {seed!r}")
+        return BatchedRNG.from_seeds(seeds[common.to_numpy(env_idx)].tolist())
+
+    def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
+        unknown = set(options) - {"reconfigure", "env_idx", "fixture_pose", "fixture", "layout_seed", "reset_to_env_states"}
+        if unknown:
+            raise ValueError(
+                f"unknown reset option(s) {sorted(unknown)}; allowed: fixture, fixture_pose, layout_seed, reconfigure, env_idx"
+            )
+        with torch.device(self.device):
+            self._initialize_layout(env_idx, self._layout_rng(env_idx, options), options)
+            self._initialize_robot(env_idx, options)
+            self._ref_origin[env_idx] = self.reference_pos_true()[env_idx]
+            self._sample_estimates(env_idx)
+            self._place_fixture_at_reset(env_idx, options)
+            if self._motor_gen is None:
+                self._motor_gen = torch.Generator(device=self.device)
+            self._motor_gen.manual_seed(int(self._episode_seed[0]) if self._episode_seed is not None else 0)
+
+    def _sample_estimates(self, env_idx: torch.Tensor):
+        u = self.uncertainty
+        rng = self._batched_episode_rng[common.to_numpy(env_idx)]
+        z = torch.as_tensor(rng.normal(0.0, 1.0, size=(3,)), dtype=torch.float32, device=self.device)
+        ax, ay = self.approach_dir_xy
+        along = torch.tensor([ax, ay, 0.0], device=self.device)
+        across = torch.tensor([-ay, ax, 0.0], device=self.device)
+        up = torch.tensor([0.0, 0.0, 1.0], device=self.device)
+        err = z[:, :1] * u.sigma_along_m * along + z[:, 1:2] * u.sigma_across_m * across + z[:, 2:3] * u.sigma_vertical_m * up
+        self._ref_estimate[env_idx] = self._ref_origin[env_idx] + err
+
+    def _resolve_mode_poses(self, mode: str, custom, env_idx: torch.Tensor) -> torch.Tensor:
+        b = len(env_idx)
+        space_task = self.fixture_spec.pose_space("task")
+        if mode == "custom":
+            space = self.fixture_spec.pose_space(self.fixture_frame)
+            poses = as_pose_batch(custom, b, space, self.device)
+            return self.fixture_spec.convert_frame(poses, self._frame_offset()[env_idx], self.fixture_frame, "task")
+        if mode == "none":
+            return torch.zeros(b, space_task.dim, device=self.device)
+        return self._reference_fixture_poses_task()[mode][env_idx]
+
+    def _frame_offset(self) -> torch.Tensor:
+        """Task origin minus table origin, per env (world metres)."""
+        return self._ref_origin - self.nominal_reference_pos()[None].to(self.device)
+
+    def _place_fixture_at_reset(self, env_idx: torch.Tensor, options: dict):
+        mode = options.get("fixture", None)
+        custom = options.get("fixture_pose", None)
+        if mode is None:
+            mode = "custom" if custom is not None else self.fixture_mode
+            if mode == "custom" and custom is None:
+                custom = self._custom_pose_arg
+        if mode not in FIXTURE_MODES:
+            raise ValueError(f"unknown fixture mode {mode!r}; allowed: {', '.join(FIXTURE_MODES)}")
+        if mode == "custom" and custom is None:
+            raise ValueError("reset option fixture='custom' needs fixture_pose")
+        if mode != "custom" and custom is not None:
+            raise ValueError(f"reset option fixture_pose is only used with fixture='custom', got fixture={mode!r}")
+        poses = self._resolve_mode_poses(mode, custom, env_idx)
+        present = mode != "none"
+        if present and mode in ("custom",):
+            feasible = self._feasible_task(poses, env_idx)
+            if not bool(feasible.all()):
+                bad = int(torch.nonzero(~feasible)[0])
+                raise ValueError(
+                    f"fixture_pose {poses[bad].tolist()} (task frame, env {int(env_idx[bad])}) is infeasible: the fixture "
+                    "would overlap the task's bodies at reset (check with env.unwrapped.fixture_pose_feasible(poses))"
+                )
+        self._fx_present[env_idx] = present and self.physical_fixture
+        self._fx_base[env_idx] = poses
+        self._fx_current[env_idx] = poses
+        self._fx_target[env_idx] = poses
+        self._field_on[env_idx] = present and self.potential_field
+        self._field_pose[env_idx] = poses
+        self._field_magnitude[env_idx] = 0.0
+        self._schedule_steps[env_idx] = self._schedule_steps[env_idx]  # the schedule spans episodes
+        # Retreat direction: horizontally away from the task origin through the fixture's centre.
+        pos, _ = self.fixture_spec.to_world(poses, torch.zeros(len(env_idx), 3, device=self.device))
+        d = pos.clone()
+        d[:, 2] = 0
+        norm = torch.linalg.norm(d, dim=-1, keepdim=True)
+        fallback = torch.tensor([*self.approach_dir_xy, 0.0], device=self.device).expand_as(d)
+        self._fx_retreat_dir[env_idx] = torch.where(norm > 1e-6, d / norm.clamp(min=1e-9), fallback)
+        if self.fixture_schedule is not None:
+            disp = self.fixture_schedule.displacement_m(self._schedule_steps[env_idx])
+            self._fx_current[env_idx] = self._displaced(poses, self._fx_retreat_dir[env_idx], disp)
+            self._fx_target[env_idx] = self._fx_current[env_idx]
+        self._write_fixture_pose(env_idx, teleport=True)
+
+    def _displaced(self, base: torch.Tensor, direction: torch.Tensor, dist: torch.Tensor) -> torch.Tensor:
+        out = base.clone()
+        for k, i in enumerate(self.fixture_spec.parameterization.translation_dims):
+            out[:, i] = out[:, i] + direction[:, k] * dist
+        return out
+
+    def _fixture_world_pose(self, poses_task: torch.Tensor, env_idx) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.fixture_spec.to_world(poses_task, self._ref_origin[env_idx])
+
+    def _write_fixture_pose(self, env_idx: torch.Tensor, teleport: bool):
+        pos, quat = self._fixture_world_pose(self._fx_current[env_idx], env_idx)
+        parked = torch.tensor(PARKED_POSITION, device=self.device)
+        pos = torch.where(self._fx_present[env_idx, None], pos, parked)
+        raw = torch.cat([pos, quat], dim=-1)
+        if teleport or self.gpu_sim_enabled:
+            # On the GPU backend a kinematic actor only moves through its pose.
+            if len(env_idx) == self.num_envs:
+                self.fixture.set_pose(Pose.create(raw))
+            else:
+                self.fixture.set_pose(Pose.create(raw))  # ManiSkill applies it to the reset mask's envs
+            if self.gpu_sim_enabled and not teleport:
+                self.scene.px.gpu_apply_rigid_dynamic_data()
+        else:
+            body = self.fixture._bodies[0]
+            p = common.to_numpy(raw[0])
+            body.set_kinematic_target(sapien.Pose(p=p[:3], q=p[3:]))
+
+    # ------------------------------------------------------------------------------------------ #
+    # The placement API
+    # ------------------------------------------------------------------------------------------ #
+    @property
+    def fixture_pose_space(self):
+        """The gymnasium ``Box`` of fixture poses in this env's fixture frame."""
+        return self.fixture_spec.pose_space(self.fixture_frame).box()
+
+    @property
+    def fixture_pose_names(self) -> tuple[str, ...]:
+        return self.fixture_spec.parameterization.names
+
+    def _in_frame(self, poses_task: torch.Tensor) -> torch.Tensor:
+        return self.fixture_spec.convert_frame(poses_task, self._frame_offset(), "task", self.fixture_frame)
+
+    @property
+    def optimal_fixture_pose(self) -> torch.Tensor:
+        """``(num_envs, d)`` in this env's fixture frame."""
+        return self._in_frame(self._reference_fixture_poses_task()["optimal"])
+
+    @property
+    def suboptimal_fixture_pose(self) -> torch.Tensor:
+        return self._in_frame(self._reference_fixture_poses_task()["suboptimal"])
+
+    @property
+    def blocking_fixture_pose(self) -> torch.Tensor:
+        return self._in_frame(self._reference_fixture_poses_task()["blocking"])
+
+    @property
+    def fixture_pose(self) -> torch.Tensor:
+        """Where the physical fixture is now, ``(num_envs, d)`` in this env's fixture frame (meaningless
+        where ``fixture_present`` is False)."""
+        return self._in_frame(self._fx_current)
+
+    @property
+    def fixture_present(self) -> torch.Tensor:
+        return self._fx_present.clone()
+
+    def _feasible_task(self, poses_task: torch.Tensor, env_idx: torch.Tensor) -> torch.Tensor:
+        pos, quat = self._fixture_world_pose(poses_task, env_idx)
+        ok = self._fixture_feasible_world(pos, quat)
+        return ok[env_idx] if ok.shape[0] != len(env_idx) else ok
+
+    def fixture_pose_feasible(self, poses) -> torch.Tensor:
+        """One bool per env: whether the fixture at ``poses`` (this env's frame; one pose or ``(num_envs, d)``)
+        would be clear of the task's bodies in the current layout. Poses outside the pose space raise
+        ``ValueError``; infeasible ones just return False, so the outer loop can score them without a run."""
+        space = self.fixture_spec.pose_space(self.fixture_frame)
+        p = as_pose_batch(poses, self.num_envs, space, self.device)
+        p_task = self.fixture_spec.convert_frame(p, self._frame_offset(), self.fixture_frame, "task")
+        return self._feasible_task(p_task, torch.arange(self.num_envs, device=self.device))
+
+    def move_fixture(self, poses, speed_m_per_s: float):
+        """Move the physical fixture smoothly to ``poses`` (this env's frame) at ``speed_m_per_s``, during the
+        episode; the motion happens substep by substep, so the fixture pushes what it meets."""
+        if not (isinstance(speed_m_per_s, (int, float)) and math.isfinite(speed_m_per_s) and speed_m_per_s > 0):
+            raise ValueError(f"speed_m_per_s must be a positive finite number, got {speed_m_per_s!r}")
+        space = self.fixture_spec.pose_space(self.fixture_frame)
+        p = as_pose_batch(poses, self.num_envs, space, self.device)
+        self._fx_target[:] = self.fixture_spec.convert_frame(p, self._frame_offset(), self.fixture_frame, "task")
+        self._fx_speed[:] = float(speed_m_per_s)
+        self._fixture_moving = True
+
+    def set_field_gain_scale(self, scale) -> None:
+        """Scale the potential field's gain per env (1 = full, 0 = off): the removal curriculum's fade."""
+        s = torch.as_tensor(scale, dtype=torch.float32, device=self.device).expand(self.num_envs).clone()
+        if not bool(torch.isfinite(s).all()) or bool((s < 0).any()):
+            raise ValueError(f"field gain scale must be finite and >= 0, got {scale!r}")
+        self._field_gain_scale = s
+
+    @property
+    def field_pose(self) -> torch.Tensor:
+        return self._in_frame(self._field_pose)
+
+    @property
+    def field_active(self) -> torch.Tensor:
+        return self._field_on.clone()
+
+    @property
+    def field_magnitude_m(self) -> torch.Tensor:
+        """The field's displacement of the last control step, metres."""
+        return self._field_magnitude.clone()
+
+    # ------------------------------------------------------------------------------------------ #
+    # Stepping
+    # ------------------------------------------------------------------------------------------ #
+    def reset(self, seed=None, options=None):
+        if seed is not None or self._np_random is None:
+            # gymnasium's contract (check_env): a seeded reset seeds env.np_random. ManiSkill never sets it;
+            # the task's own randomness comes from the batched episode RNG, which the seed also fixes.
+            first = seed if seed is None or np.isscalar(seed) else int(np.atleast_1d(seed)[0])
+            self._np_random, _ = gym_seeding.np_random(first)
+        return super().reset(seed=seed, options=options)
+
+    def step(self, action):
+        if action is not None and not isinstance(action, dict):
+            a = common.to_tensor(action, device=self.device)
+            if not bool(torch.isfinite(a).all()):
+                raise ValueError(f"action contains NaN or inf: {common.to_numpy(a).tolist()}")
+            a = a.float()
+            if a.dim() == 1:
+                a = a[None]
+            expected = self.single_action_space.shape
+            if tuple(a.shape[1:]) != tuple(expected):
+                raise ValueError(f"action must have shape {tuple(expected)} or (num_envs, {expected[0]}), got {tuple(a.shape)}")
+            low = torch.as_tensor(self.single_action_space.low, device=self.device)
+            high = torch.as_tensor(self.single_action_space.high, device=self.device)
+            a = torch.clamp(a, low, high)
+            a = self._perturb_action(a, low, high)
+            action = a
+        return super().step(action)
+
+    def _perturb_action(self, a: torch.Tensor, low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
+        if self.uncertainty.motor_noise > 0:
+            noise = torch.zeros_like(a)
+            noise[:, :3] = torch.randn(a.shape[0], 3, generator=self._motor_gen, device=self.device) * self.uncertainty.motor_noise
+            a = a + noise
+        if bool(self._field_on.any()):
+            pos, quat = self._fixture_world_pose(self._field_pose, slice(None))
+            disp, mag = field_displacement(
+                self.fixture_spec, self.field_config, self.held_object_points(), pos, quat, self._field_on, self._field_gain_scale
+            )
+            self._field_magnitude = mag
+            a = self._apply_command_displacement(a, disp)
+        return torch.clamp(a, low, high)
+
+    def _before_control_step(self):
+        if self.fixture_schedule is not None:
+            self._schedule_steps += 1
+            disp = self.fixture_schedule.displacement_m(self._schedule_steps)
+            target = self._displaced(self._fx_base, self._fx_retreat_dir, disp)
+            if not torch.equal(target, self._fx_target):
+                self._fx_target = target
+                self._fx_speed[:] = getattr(self.fixture_schedule, "speed_m_per_s")
+                self._fixture_moving = True
+
+    def _before_simulation_step(self):
+        if not self._fixture_moving:
+            return
+        dt = 1.0 / self.sim_freq
+        delta = self._fx_target - self._fx_current
+        tdims = list(self.fixture_spec.parameterization.translation_dims)
+        dist = torch.linalg.norm(delta[:, tdims], dim=-1)
+        step = (self._fx_speed * dt / dist.clamp(min=1e-9)).clamp(max=1.0)
+        self._fx_current = self._fx_current + delta * step[:, None]
+        self._write_fixture_pose(torch.arange(self.num_envs, device=self.device), teleport=False)
+        if bool((dist <= self._fx_speed * dt).all()):
+            self._fx_current = self._fx_target.clone()
+            self._fixture_moving = False
+
+    @property
+    def schedule_steps(self) -> torch.Tensor:
+        """Control steps counted by the fixture schedule (they span episodes)."""
+        return self._schedule_steps.clone()
+
+    def set_schedule_steps(self, steps) -> None:
+        """Restore the schedule's step counter (a resumed training run)."""
+        self._schedule_steps[:] = torch.as_tensor(steps, dtype=torch.int64, device=self.device)
+
+    # ------------------------------------------------------------------------------------------ #
+    # Evaluation, reward, observations
+    # ------------------------------------------------------------------------------------------ #
+    def evaluate(self):
+        info = self._evaluate_task()
+        far = info["reference_distance"] > FAR_DISTANCE_M
+        info["far"] = far
+        info["fail"] = far & torch.tensor(self.terminate_when_far, device=self.device)
+        info["fixture_present"] = self._fx_present.clone()
+        info["field_active"] = self._field_on.clone()
+        info["field_magnitude"] = self._field_magnitude.clone()
+        info[f"{self.reference_name}_pos_true"] = self._ref_origin.clone()
+        info["fixture_mode"] = self.fixture_mode
+        return info
+
+    def compute_sparse_reward(self, obs: Any, action: torch.Tensor, info: dict):
+        r = torch.where(info["far"], torch.full_like(info["reference_distance"], FAR_REWARD), self._sparse_shaping(info))
+        return torch.where(info["success"], torch.full_like(r, SUCCESS_REWARD), r)
+
+    def _get_obs_extra(self, info: dict):
+        obs = dict(
+            tcp_pose=self.agent.tcp.pose.raw_pose,
+            **{f"{self.reference_name}_pos_estimate": self._ref_estimate.clone()},
+            fixture_pose=torch.where(self._fx_present[:, None], self._fx_current, torch.zeros_like(self._fx_current)),
+            fixture_present=self._fx_present.float()[:, None],
+        )
+        obs.update(self._task_obs_extra(info))
+        if self.obs_mode == "state_dict":
+            # Privileged truth, named as such; never part of the flat "state" vector.
+            obs[f"{self.reference_name}_pos_true"] = self._ref_origin.clone()
+            obs.update(self._task_privileged_extra(info))
+        return obs
+
+    def _task_obs_extra(self, info: dict) -> dict:
+        return {}
+
+    def _task_privileged_extra(self, info: dict) -> dict:
+        return {}
+
+    # ------------------------------------------------------------------------------------------ #
+    # State round trip
+    # ------------------------------------------------------------------------------------------ #
+    _TASK_STATE = ("_fx_present", "_fx_base", "_fx_current", "_fx_target", "_fx_speed", "_fx_retreat_dir", "_field_on",
+                   "_field_pose", "_ref_estimate", "_ref_origin", "_schedule_steps")
+
+    def get_state_dict(self):
+        state = super().get_state_dict()
+        state["fixture_bench"] = {k.lstrip("_"): getattr(self, k).clone() for k in self._TASK_STATE}
+        return state
+
+    def set_state_dict(self, state: dict, env_idx: torch.Tensor = None):
+        task = state.get("fixture_bench")
+        sim_state = {k: v for k, v in state.items() if k != "fixture_bench"}
+        super().set_state_dict(sim_state, env_idx)
+        if task is not None:
+            idx = slice(None) if env_idx is None else env_idx
+            for k in self._TASK_STATE:
+                getattr(self, k)[idx] = common.to_tensor(task[k.lstrip("_")], device=self.device).to(getattr(self, k).dtype)
+            self._fixture_moving = not torch.equal(self._fx_current, self._fx_target)
+
+    # ------------------------------------------------------------------------------------------ #
+    # The outer loop's context
+    # ------------------------------------------------------------------------------------------ #
+    def _context_hidden_bodies(self) -> list:
+        """Render bodies hidden from the context image: the robot, the fixture, and the task's held object."""
+        bodies = []
+        for link in self.agent.robot.links:
+            bodies.extend(obj.entity for obj in link._objs)
+        bodies.extend(self.fixture._objs)
+        for actor in self._context_hidden_actors():
+            bodies.extend(actor._objs)
+        return bodies
+
+    def _context_hidden_actors(self) -> list:
+        return []
+
+    def fixture_context(self) -> torch.Tensor:
+        """The outer loop's context: a top-down depth image of the scene without the fixture, the robot or the
+        held object, float32 metres, ``(num_envs, 60, 80)``, rendered now (the first render in a process
+        takes seconds; later ones tens of milliseconds on lavapipe)."""
+        if self.gpu_sim_enabled:
+            raise RuntimeError(
+                "fixture_context() renders with the CPU scene's visibility switches; on the GPU backend build a "
+                "physx_cpu env with the same layout_seed to render contexts"
+            )
+        entities = self._context_hidden_bodies()
+        comps = [e.find_component_by_type(sapien.render.RenderBodyComponent) for e in entities]
+        comps = [c for c in comps if c is not None]
+        old = [c.visibility for c in comps]
+        try:
+            for c in comps:
+                c.visibility = 0.0
+            self.scene.update_render(update_sensors=False, update_human_render_cameras=False)
+            self._context_cam.capture()
+            obs = self._context_cam.get_obs(rgb=False, depth=True, segmentation=False, position=False)
+        finally:
+            for c, v in zip(comps, old):
+                c.visibility = v
+        depth = obs["depth"][..., 0].to(torch.float32) / 1000.0  # int16 millimetres -> metres
+        return depth

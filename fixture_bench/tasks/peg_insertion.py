@@ -1,0 +1,344 @@
+"""FixturePegInsertion-v1: insert a grasped round peg into a vertical round hole, with a wall as the fixture."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Optional
+
+import numpy as np
+import sapien
+import torch
+from mani_skill.sensors.camera import CameraConfig
+from mani_skill.utils import common, sapien_utils
+from mani_skill.utils.registration import register_env
+from mani_skill.utils.scene_builder.table import TableSceneBuilder
+from mani_skill.utils.structs.pose import Pose
+from mani_skill.utils.structs.types import SceneConfig, SimConfig
+
+from fixture_bench.fixtures import BoxGeometry, FixtureSpec, PlanarXYYaw, boxes_overlap_sat, footprint_inside_rect, quat_to_yaw
+from fixture_bench.tasks.base import ContextCameraConfig, FixtureTaskEnv, _as_config
+
+# Robot geometry, measured: with ManiSkill's Panda rest joint angles the TCP sits this far from the base,
+# pointing straight down, fingers closing along world y.
+PANDA_REST_QPOS = (0.0, math.pi / 8, 0.0, -math.pi * 5 / 8, 0.0, math.pi * 3 / 4, math.pi / 4)
+PANDA_REST_TCP_OFFSET = (0.615, 0.0, 0.1698)
+NOMINAL_BASE = (-0.615, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class PegInsertionConfig:
+    """Geometry, randomization and simulation settings of FixturePegInsertion-v1 (metres, radians)."""
+
+    peg_radius_m: float = 0.010
+    """Radius of the round peg."""
+    peg_length_m: float = 0.08
+    """Length of the peg."""
+    peg_density_kg_m3: float = 700.0
+    """Density of the peg (hard wood)."""
+    clearance_m: float = 0.0010
+    """Radial clearance between the peg and the hole."""
+    chamfer_m: float = 0.0
+    """Width of a 45° chamfer at the hole's mouth (0: a sharp edge)."""
+    hole_polygon_sides: int = 32
+    """The round hole is built from this many convex slabs (its inradius is peg radius + clearance)."""
+    box_half_xy_m: float = 0.08
+    """Half width of the box's square top face."""
+    box_height_m: float = 0.06
+    """Height of the box's top face above the table."""
+    hole_depth_m: float = 0.04
+    """Depth of the (blind) hole."""
+    wall_thickness_m: float = 0.01
+    """Thickness of the wall fixture."""
+    wall_length_m: float = 0.08
+    """Length of the wall fixture."""
+    wall_height_m: float = 0.015
+    """Height of the wall above the box's top face: tall enough to stop a peg sliding just above the top,
+    low enough that a descent onto the estimate that lands on it does not flip the peg in the grasp."""
+    hole_xy_range_m: float = 0.04
+    """The hole's centre is uniform in ±this around its nominal position, per axis (the paper's code)."""
+    start_along_m: tuple[float, float] = (-0.05, -0.03)
+    """Range of the peg tip's start offset from the hole along the approach direction (approach side)."""
+    start_across_m: tuple[float, float] = (-0.01, 0.01)
+    """Range of the start offset across the approach direction."""
+    start_height_m: tuple[float, float] = (0.05, 0.10)
+    """Range of the peg tip's start height above the box's top face."""
+    grasp_from_top_m: float = 0.02
+    """Nominal distance from the peg's top to the TCP."""
+    grasp_offset_m: float = 0.003
+    """The grasp point is uniform in ±this along the peg's axis and along the fingers' normal."""
+    success_depth_m: float = 0.02
+    """Success: the peg tip at least this far below the hole's top, inside the hole."""
+    sim_freq: int = 100
+    """Physics steps per second."""
+    control_freq: int = 20
+    """Control steps per second."""
+    solver_position_iterations: int = 50
+    """PhysX position iterations: at 15 the fingers sink into the peg and it pivots when pushed; 50 holds it."""
+
+
+@register_env("FixturePegInsertion-v1", max_episode_steps=100)
+class FixturePegInsertionEnv(FixtureTaskEnv):
+    """
+    **Task Description:**
+    A Panda holds a round peg upright and must insert it into a vertical round hole in a box on the table
+    (the paper's peg insertion, round peg in round hole). The action is the end-effector's 3-D translation
+    in the robot-base frame (±1 = ±10 cm target delta, ManiSkill's pd_ee_delta_pos), the gripper held closed.
+    The policy never sees the true hole position: its state holds a per-episode noisy estimate, with a
+    camera-like error of σ 1 cm along the approach (+x, the viewing direction) and 1 mm across it.
+
+    **Randomizations:**
+    - the hole's centre: uniform in ±4 cm around (0, 0) in x and y (the box moves with it; its yaw is fixed)
+    - the peg tip's start: 3–5 cm before the hole along the approach (−x side), ±1 cm across, 5–10 cm above
+      the box's top face; the robot base moves with it, the arm in its rest posture
+    - the grasp: ±3 mm along the peg's axis and ±3 mm along the fingers' normal
+    - the hole estimate's error (see above), per episode
+
+    **Success Conditions:**
+    - the peg tip is at least 2 cm below the hole's top, inside the hole
+
+    **Fixture:**
+    A wall (1 cm thick, 8 cm long, 1.5 cm tall) standing on the box's top face; pose (x, y, θ): the wall
+    centre's offset from the hole centre and its yaw. ``optimal``: its face tangent to the hole's far edge
+    across the approach direction, so a peg slid along the approach just above the top stops over the
+    hole; ``suboptimal``: 1 cm further away; ``blocking`` (``blocking_fixture_pose``): 5 mm toward the hole,
+    covering part of it (insertion impossible). Poses whose wall would not stand on the box's top face, or
+    would overlap the peg at reset, are infeasible.
+    """
+
+    reference_name = "hole"
+    approach_dir_xy = (1.0, 0.0)
+    context_camera = ContextCameraConfig(center_xy_m=(0.0, 0.0), height_m=0.6, coverage_x_m=0.2)
+
+    def __init__(self, *args, task_config: Optional[PegInsertionConfig | dict] = None, **kwargs):
+        self.cfg = _as_config(task_config, PegInsertionConfig, "task_config")
+        c = self.cfg
+        if c.clearance_m <= 0:
+            raise ValueError(f"clearance_m must be > 0, got {c.clearance_m}")
+        self.hole_radius_m = c.peg_radius_m + c.clearance_m
+        wall_half = (c.wall_thickness_m / 2, c.wall_length_m / 2, c.wall_height_m / 2)
+        reach = c.box_half_xy_m
+        self.fixture_spec = FixtureSpec(
+            geometry=BoxGeometry(wall_half),
+            parameterization=PlanarXYYaw(),
+            task_low=(-reach, -reach, -math.pi / 2),
+            task_high=(reach, reach, math.pi / 2),
+            table_margin_m=(c.hole_xy_range_m, c.hole_xy_range_m),
+            z_rest_m=c.wall_height_m / 2,
+        )
+        super().__init__(*args, **kwargs)
+
+    # ------------------------------------------------------------------------------------------ #
+    @property
+    def _default_sim_config(self):
+        c = self.cfg
+        return SimConfig(
+            sim_freq=c.sim_freq,
+            control_freq=c.control_freq,
+            scene_config=SceneConfig(solver_position_iterations=c.solver_position_iterations, contact_offset=0.005),
+        )
+
+    @property
+    def _default_sensor_configs(self):
+        # The inner loop's camera, the paper's 120x160, looking at the box from the side of the approach.
+        pose = sapien_utils.look_at([0.05, -0.40, 0.30], [0.0, 0.0, 0.06])
+        return [CameraConfig("base_camera", pose, 160, 120, np.deg2rad(55), 0.01, 10)]
+
+    @property
+    def _default_human_render_camera_configs(self):
+        pose = sapien_utils.look_at([0.30, -0.30, 0.30], [0.0, 0.0, 0.07])
+        return CameraConfig("render_camera", pose, 512, 512, 1.0, 0.01, 10)
+
+    def _load_agent(self, options: dict):
+        super()._load_agent(options, sapien.Pose(p=list(NOMINAL_BASE)))
+
+    def _load_task_scene(self, options: dict):
+        c = self.cfg
+        self.table_scene = TableSceneBuilder(self)
+        self.table_scene.build()
+        self.box = self._build_box_with_round_hole()
+        builder = self.scene.create_actor_builder()
+        upright = sapien.Pose(q=[0.7071068, 0, 0.7071068, 0])  # cylinder axis x -> world z
+        peg_mat = sapien.physx.PhysxMaterial(static_friction=1.0, dynamic_friction=0.8, restitution=0.0)
+        builder.add_cylinder_collision(upright, radius=c.peg_radius_m, half_length=c.peg_length_m / 2, material=peg_mat,
+                                       density=c.peg_density_kg_m3)
+        builder.add_cylinder_visual(upright, radius=c.peg_radius_m, half_length=c.peg_length_m / 2,
+                                    material=sapien.render.RenderMaterial(base_color=[0.93, 0.45, 0.34, 1]))
+        builder.initial_pose = sapien.Pose(p=[0, 0, 0.3])
+        self.peg = builder.build("peg")
+        self._hole_xy = torch.zeros(self.num_envs, 2, device=self.device)
+
+    def _build_box_with_round_hole(self):
+        """A box with a blind round hole, from convex pieces: a ring of slabs whose inner faces form a regular
+        polygon of inradius ``hole_radius``, a square frame around the ring, and a floor."""
+        c = self.cfg
+        r = self.hole_radius_m
+        ring = r  # radial thickness of the ring; the frame's inner half-width then fits inside it
+        n = c.hole_polygon_sides
+        top = c.box_height_m
+        depth = c.hole_depth_m
+        builder = self.scene.create_actor_builder()
+        mat = sapien.render.RenderMaterial(base_color=[1.0, 0.82, 0.54, 1.0], roughness=0.6)
+        # frame: four boxes leaving a square opening of half-width a, with a*sqrt(2) inside the ring's outer polygon
+        a = (r + ring) / math.sqrt(2) * 0.999
+        b = c.box_half_xy_m
+        zc = top - depth / 2
+        for sx, sy, hx, hy in (((a + b) / 2, 0, (b - a) / 2, b), (-(a + b) / 2, 0, (b - a) / 2, b),
+                               (0, (a + b) / 2, a, (b - a) / 2), (0, -(a + b) / 2, a, (b - a) / 2)):
+            p = sapien.Pose(p=[sx, sy, zc])
+            builder.add_box_collision(p, [hx, hy, depth / 2])
+            builder.add_box_visual(p, [hx, hy, depth / 2], material=mat)
+        half_w = (r + ring) * math.tan(math.pi / n) * 1.01
+        chamfer = c.chamfer_m
+        for k in range(n):
+            phi = 2 * math.pi * k / n
+            q = [math.cos(phi / 2), 0, 0, math.sin(phi / 2)]
+            body_h = depth - chamfer
+            p = sapien.Pose(p=[(r + ring / 2) * math.cos(phi), (r + ring / 2) * math.sin(phi), top - depth + body_h / 2], q=q)
+            builder.add_box_collision(p, [ring / 2, half_w, body_h / 2])
+            builder.add_box_visual(p, [ring / 2, half_w, body_h / 2], material=mat)
+            if chamfer > 0:
+                # a 45° bevel: a slab tilted about its tangent axis, its inner top edge receding by `chamfer`
+                tilt = sapien.Pose(q=[math.cos(-math.pi / 8), 0, math.sin(-math.pi / 8), 0])
+                rc = r + chamfer + ring / 2
+                pc = sapien.Pose(p=[rc * math.cos(phi), rc * math.sin(phi), top - chamfer / 2], q=q) * tilt
+                builder.add_box_collision(pc, [ring / 2, half_w, chamfer / 2])
+                builder.add_box_visual(pc, [ring / 2, half_w, chamfer / 2], material=mat)
+        floor_h = top - depth
+        p = sapien.Pose(p=[0, 0, floor_h / 2])
+        builder.add_box_collision(p, [b, b, floor_h / 2])
+        builder.add_box_visual(p, [b, b, floor_h / 2], material=mat)
+        builder.initial_pose = sapien.Pose(p=[0, 0, 0])
+        return builder.build_kinematic(name="box_with_hole")
+
+    # ------------------------------------------------------------------------------------------ #
+    def _initialize_layout(self, env_idx, layout_rng, options):
+        c = self.cfg
+        b = len(env_idx)
+        xy = torch.as_tensor(layout_rng.uniform(-c.hole_xy_range_m, c.hole_xy_range_m, size=(2,)), dtype=torch.float32)
+        self.table_scene.initialize(env_idx)
+        pos = torch.zeros(b, 3)
+        pos[:, :2] = xy
+        self.box.set_pose(Pose.create_from_pq(pos, torch.tensor([1.0, 0, 0, 0]).expand(b, 4)))
+        self._hole_xy[env_idx] = xy.to(self.device)
+
+    def _initialize_robot(self, env_idx, options):
+        c = self.cfg
+        b = len(env_idx)
+        rng = self._batched_episode_rng[common.to_numpy(env_idx)]
+        u = lambda lo, hi: torch.as_tensor(rng.uniform(lo, hi, size=(1,)), dtype=torch.float32)[:, 0]  # noqa: E731
+        along, across, height = u(*c.start_along_m), u(*c.start_across_m), u(*c.start_height_m)
+        g_axis, g_normal = u(-c.grasp_offset_m, c.grasp_offset_m), u(-c.grasp_offset_m, c.grasp_offset_m)
+        ax, ay = self.approach_dir_xy
+        hole = self.reference_pos_true()[env_idx]
+        tip = torch.stack([hole[:, 0] + along * ax - across * ay, hole[:, 1] + along * ay + across * ax, hole[:, 2] + height], -1)
+        peg_center = tip + torch.tensor([0.0, 0.0, c.peg_length_m / 2])
+        # TCP: grasp_from_top below the peg's top (± the axis offset); the peg sits g_normal off the TCP along
+        # world x (the fingers' normal; the fingers centre it along y).
+        tcp = peg_center + torch.stack([-g_normal, torch.zeros(b), c.peg_length_m / 2 - c.grasp_from_top_m + g_axis], -1)
+        base = tcp - torch.tensor(PANDA_REST_TCP_OFFSET)
+        qpos = torch.tensor([*PANDA_REST_QPOS, c.peg_radius_m, c.peg_radius_m]).expand(b, 9)
+        self.agent.robot.set_qpos(qpos)
+        self.agent.robot.set_pose(Pose.create_from_pq(base, torch.tensor([1.0, 0, 0, 0]).expand(b, 4)))
+        self.peg.set_pose(Pose.create_from_pq(peg_center, torch.tensor([1.0, 0, 0, 0]).expand(b, 4)))
+        self.peg.set_linear_velocity(torch.zeros(b, 3))
+        self.peg.set_angular_velocity(torch.zeros(b, 3))
+
+    # ------------------------------------------------------------------------------------------ #
+    def reference_pos_true(self):
+        z = torch.full((self.num_envs, 1), self.cfg.box_height_m, device=self.device)
+        return torch.cat([self._hole_xy, z], dim=-1)
+
+    def nominal_reference_pos(self):
+        return torch.tensor([0.0, 0.0, self.cfg.box_height_m], device=self.device)
+
+    def _reference_fixture_poses_task(self):
+        c = self.cfg
+        n = self.num_envs
+        x_opt = self.hole_radius_m + c.wall_thickness_m / 2
+        base = torch.zeros(n, 3, device=self.device)
+        out = {}
+        for name, dx in (("optimal", 0.0), ("suboptimal", 0.01), ("blocking", -0.005)):
+            p = base.clone()
+            p[:, 0] = x_opt + dx
+            out[name] = p
+        return out
+
+    def _fixture_feasible_world(self, pos, quat):
+        c = self.cfg
+        yaw = quat_to_yaw(quat)
+        hole = self.reference_pos_true()
+        n = pos.shape[0]
+        on_top = footprint_inside_rect(
+            self.fixture_spec, pos[:, :2], yaw, hole[:n, :2], torch.full((n, 2), c.box_half_xy_m, device=self.device)
+        )
+        # the wall must not overlap the peg where it starts (its tip 5-10 cm above the top face)
+        peg_p = self.peg.pose.p[:n]
+        peg_half = torch.tensor([c.peg_radius_m, c.peg_radius_m, c.peg_length_m / 2], device=self.device)
+        wall_half = torch.tensor(self.fixture_spec.geometry.half_size_m, device=self.device)
+        clear_of_peg = ~boxes_overlap_sat(pos, yaw, wall_half, peg_p, torch.zeros(n, device=self.device), peg_half)
+        return on_top & clear_of_peg
+
+    # ------------------------------------------------------------------------------------------ #
+    @property
+    def peg_tip_pos(self) -> torch.Tensor:
+        p = self.peg.pose
+        down = torch.tensor([0.0, 0.0, -self.cfg.peg_length_m / 2], device=self.device).expand(self.num_envs, 3)
+        return p.p + _quat_apply(p.q, down)
+
+    def held_object_points(self):
+        """The peg's axis (five points from tip to top) and the rim of its bottom face (eight points)."""
+        c = self.cfg
+        p = self.peg.pose
+        zs = torch.linspace(-c.peg_length_m / 2, c.peg_length_m / 2, 5, device=self.device)
+        axis = torch.stack([torch.zeros_like(zs), torch.zeros_like(zs), zs], -1)
+        ang = torch.arange(8, device=self.device) * (math.pi / 4)
+        rim = torch.stack([c.peg_radius_m * torch.cos(ang), c.peg_radius_m * torch.sin(ang), torch.full_like(ang, -c.peg_length_m / 2)], -1)
+        local = torch.cat([axis, rim], 0)[None].expand(self.num_envs, -1, 3)
+        q = p.q[:, None, :].expand(-1, local.shape[1], 4)
+        return p.p[:, None, :] + _quat_apply(q.reshape(-1, 4), local.reshape(-1, 3)).view(self.num_envs, -1, 3)
+
+    def _evaluate_task(self):
+        tip = self.peg_tip_pos
+        hole = self._ref_origin
+        radial = torch.linalg.norm(tip[:, :2] - hole[:, :2], dim=-1)
+        depth = hole[:, 2] - tip[:, 2]
+        inside = radial <= self.hole_radius_m + 1e-4
+        success = inside & (depth >= self.cfg.success_depth_m)
+        dist = torch.linalg.norm(tip - hole, dim=-1)
+        return dict(
+            success=success,
+            peg_hole_distance=dist,
+            peg_hole_radial_distance=radial,
+            insertion_depth=depth,
+            reference_distance=dist,
+        )
+
+    def _task_obs_extra(self, info):
+        return dict(peg_pose=self.peg.pose.raw_pose, peg_tip_pos=self.peg_tip_pos)
+
+    def _context_hidden_actors(self):
+        return [self.peg]
+
+    # ------------------------------------------------------------------------------------------ #
+    def compute_dense_reward(self, obs: Any, action: torch.Tensor, info: dict):
+        """Reach a point 1 cm above the true hole, then descend inside it; 5 on success. (The policy never
+        sees the truth; the reward may, as the paper's does.)"""
+        tip = self.peg_tip_pos
+        hole = self._ref_origin
+        above = hole + torch.tensor([0.0, 0.0, 0.01], device=self.device)
+        reach = 1 - torch.tanh(20 * torch.linalg.norm(tip - above, dim=-1))
+        inside = info["peg_hole_radial_distance"] <= self.hole_radius_m
+        insert = (info["insertion_depth"] / self.cfg.success_depth_m).clamp(0, 1) * inside
+        reward = reach + 2 * insert
+        return torch.where(info["success"], torch.full_like(reward, 5.0), reward)
+
+    def compute_normalized_dense_reward(self, obs: Any, action: torch.Tensor, info: dict):
+        return self.compute_dense_reward(obs=obs, action=action, info=info) / 5.0
+
+
+def _quat_apply(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """Rotate vectors ``v`` (n, 3) by wxyz quaternions ``q`` (n, 4)."""
+    w, xyz = q[:, :1], q[:, 1:]
+    t = 2 * torch.cross(xyz, v, dim=-1)
+    return v + w * t + torch.cross(xyz, t, dim=-1)
