@@ -8,7 +8,9 @@ The harness and the outer loop reuse the probes as their cheap inner loop.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 import torch
@@ -17,6 +19,8 @@ from fixture_bench.tasks.base import FixtureTaskEnv
 
 ACTION_SCALE_M = 0.1
 """pd_ee_delta_pos: ±1 = ±10 cm target delta."""
+_APPROACH = (1.0, 0.0)
+"""The peg task's approach direction in the world's horizontal plane (FixturePegInsertionEnv.approach_dir_xy)."""
 
 
 def observation_extras(env: FixtureTaskEnv) -> dict[str, torch.Tensor]:
@@ -32,11 +36,21 @@ def _toward(current: torch.Tensor, target: torch.Tensor, max_step_m: float) -> t
     return (delta / ACTION_SCALE_M).clamp(-1, 1)
 
 
+def _triangle(s: torch.Tensor, amplitude: float) -> torch.Tensor:
+    """0 -> +amplitude -> -amplitude -> 0 ... as ``s`` (path length) grows."""
+    period = 4 * amplitude
+    ph = torch.remainder(s + amplitude, period)
+    return torch.where(ph < 2 * amplitude, ph - amplitude, 3 * amplitude - ph)
+
+
 @dataclass
 class PegWallProbe:
     """The fixture probe for peg insertion: move the peg tip 3 cm short of the estimate on the approach side,
     just above the box top; slide toward and past the estimate slowly; stop as soon as the peg stops
-    advancing (the wall); then push down. Uses only the noisy estimate."""
+    advancing (the wall); then push down, pressed against the wall. If the peg lands on the rim (the
+    across-approach error exceeds the clearance), it sweeps across along the wall's face, ±``across_sweep_m``,
+    while pushing, until it drops. The wall pins the along-approach error; the sweep covers the across
+    error, which is ten times smaller. Uses only the noisy estimate and proprioception."""
 
     num_envs: int
     device: str | torch.device = "cpu"
@@ -55,7 +69,15 @@ class PegWallProbe:
     push_step_m: float = 0.005
     """Commanded descent per step while pushing down."""
     keep_pressing_m: float = 0.0
-    """While pushing down, keep this much commanded advance against the wall."""
+    """While pushing down, keep this much commanded advance against the wall (pressing on pivots the peg)."""
+    across_sweep_m: float = 0.003
+    """Half-range of the across sweep along the wall (3 sigma of the default across error)."""
+    across_step_m: float = 0.0005
+    """Across travel per control step during the sweep."""
+    drop_m: float = 0.0015
+    """A tip this far below where it landed means it is in the hole: the sweep stops."""
+    sweep_press_m: float = 0.001
+    """Commanded descent per step during the sweep: a light press, so friction on the rim lets the peg slide."""
 
     def __post_init__(self):
         self.reset()
@@ -63,102 +85,205 @@ class PegWallProbe:
     def reset(self, mask: torch.Tensor | None = None):
         n, dev = self.num_envs, self.device
         if mask is None:
+            mask = torch.ones(n, dtype=torch.bool, device=dev)
             self.phase = torch.zeros(n, dtype=torch.long, device=dev)
             self.stalls = torch.zeros(n, dtype=torch.long, device=dev)
-            self.prev_x = torch.zeros(n, device=dev)
+            self.prev_tip = torch.zeros(n, 3, device=dev)
             self.stop_xy = torch.zeros(n, 2, device=dev)
-        else:
-            self.phase[mask] = 0
-            self.stalls[mask] = 0
+            self.stop_z = torch.zeros(n, device=dev)
+            self.landed = torch.zeros(n, dtype=torch.bool, device=dev)
+            self.dropped = torch.zeros(n, dtype=torch.bool, device=dev)
+            self.surface_z = torch.zeros(n, device=dev)
+            self.s = torch.zeros(n, device=dev)
+            self.phase_steps = torch.zeros(n, dtype=torch.long, device=dev)
+        for t in (self.phase, self.stalls, self.phase_steps):
+            t[mask] = 0
+        self.landed[mask] = False
+        self.dropped[mask] = False
+        self.s[mask] = 0.0
+        self.prev_tip[mask] = 1e3
 
     def __call__(self, extra: dict[str, torch.Tensor]) -> torch.Tensor:
         tip = extra["peg_tip_pos"]
         est = extra["hole_pos_estimate"]
-        a = torch.zeros(tip.shape[0], 3, device=tip.device)
-        start = est + torch.tensor([-self.start_back_m, 0.0, self.hover_m], device=tip.device)
-        # phase 0: go to the start point (above first, so the descent never sweeps the box)
-        at_start = torch.linalg.norm(tip - start, dim=-1) < 0.003
+        dev = tip.device
+        ax, ay = _APPROACH
+        along = torch.tensor([ax, ay], device=dev)
+        across = torch.tensor([-ay, ax], device=dev)
+        a = torch.zeros(tip.shape[0], 3, device=dev)
+        start = est + torch.tensor([-self.start_back_m * ax, -self.start_back_m * ay, self.hover_m], device=dev)
+        # phase 0: go to the start point
         p0 = self.phase == 0
-        go = _toward(tip, start, 0.02)
-        a = torch.where(p0[:, None], go, a)
-        self.phase = torch.where(p0 & at_start, torch.ones_like(self.phase), self.phase)
-        # phase 1: slide along +x at the hover height, watching for a stall
-        p1 = (self.phase == 1) & ~(p0 & at_start)
-        advance = tip[:, 0] - self.prev_x
+        at_start = p0 & (torch.linalg.norm(tip - start, dim=-1) < 0.003)
+        a = torch.where(p0[:, None], _toward(tip, start, 0.02), a)
+        # phase 1: slide along the approach at the hover height, on the estimate's across line; watch for a stall
+        p1 = self.phase == 1
+        advance = ((tip[:, :2] - self.prev_tip[:, :2]) * along).sum(-1)
         self.stalls = torch.where(p1 & (advance < self.stall_m), self.stalls + 1, torch.zeros_like(self.stalls))
-        hold_z = _toward(tip[:, 2:], start[:, 2:], 0.01)[:, 0]
-        slide = torch.stack([torch.full_like(hold_z, self.slide_step_m / ACTION_SCALE_M),
-                             _toward(tip[:, 1:2], est[:, 1:2], 0.01)[:, 0], hold_z], -1)
+        rel = tip[:, :2] - est[:, :2]
+        across_err = (rel * across).sum(-1, keepdim=True)
+        slide_xy = along * self.slide_step_m - across * across_err.clamp(-0.01, 0.01)
+        slide = torch.cat([slide_xy / ACTION_SCALE_M, _toward(tip[:, 2:], start[:, 2:], 0.01)], -1)
         a = torch.where(p1[:, None], slide, a)
         stalled = p1 & (self.stalls >= self.stall_steps)
-        too_far = p1 & (tip[:, 0] > est[:, 0] + self.max_past_m)
-        self.stop_xy = torch.where((stalled | too_far)[:, None], tip[:, :2], self.stop_xy)
-        self.phase = torch.where(stalled | too_far, torch.full_like(self.phase, 2), self.phase)
-        # phase 2: push down where the slide stopped, a little toward the wall
+        too_far = p1 & ((rel * along).sum(-1) > self.max_past_m)
+        ends = stalled | too_far
+        tcp = extra["tcp_pose"][:, :3]
+        # x-y is held on the TCP, not the tip: a peg that pivots in the grasp moves its tip, and chasing the tip
+        # with the hand would pivot it further.
+        self.stop_xy = torch.where(ends[:, None], tcp[:, :2], self.stop_xy)
+        self.stop_z = torch.where(ends, tip[:, 2], self.stop_z)
+        # phase 2: push down where the slide stopped, pressed toward the wall; if the peg lands on the rim, sweep
+        # across along the wall; once the tip is clearly below the top (in the hole), only push down.
         p2 = self.phase == 2
-        hold_xy = _toward(tip[:, :2], self.stop_xy + torch.tensor([self.keep_pressing_m, 0.0], device=tip.device), 0.002)
-        push = torch.cat([hold_xy, torch.full_like(hold_z, -self.push_step_m / ACTION_SCALE_M)[:, None]], -1)
-        a = torch.where(p2[:, None] & ~stalled[:, None], push, a)
-        self.prev_x = tip[:, 0].clone()
+        in_hole = tip[:, 2] < self.stop_z - self.hover_m - self.drop_m
+        self.dropped = self.dropped | (p2 & (in_hole | (self.landed & (tip[:, 2] < self.surface_z - self.drop_m))))
+        newly_landed = p2 & ~self.landed & ~self.dropped & (self.phase_steps >= 2) & (self.prev_tip[:, 2] - tip[:, 2] < 0.0003)
+        self.surface_z = torch.where(newly_landed, tip[:, 2], self.surface_z)
+        self.landed = self.landed | newly_landed
+        sweeping = p2 & self.landed & ~self.dropped
+        self.s = torch.where(sweeping, self.s + self.across_step_m, self.s)
+        offset = _triangle(self.s, self.across_sweep_m)[:, None]
+        goal_xy = self.stop_xy + along * self.keep_pressing_m + across * offset
+        xy_cmd = torch.where(self.dropped[:, None], torch.zeros_like(goal_xy), _toward(tcp[:, :2], goal_xy, 0.003))
+        # on the rim, press lightly so the sweep can slide the peg; in the hole or before landing, push firmly
+        z_cmd = torch.where(sweeping, -self.sweep_press_m, -self.push_step_m)[:, None] / ACTION_SCALE_M
+        push = torch.cat([xy_cmd, z_cmd], -1)
+        a = torch.where(p2[:, None], push, a)
+        advanced = at_start | ends
+        self.phase = self.phase + advanced.long()
+        self.phase_steps = torch.where(advanced, torch.zeros_like(self.phase_steps), self.phase_steps + 1)
+        self.prev_tip = tip.clone()
         return a
 
 
+SEARCH_PATTERNS = ("line", "wiggle", "spiral")
+
+
 @dataclass
-class PegPressSlideSearch:
-    """The strongest no-fixture search we found for peg insertion: touch down on the box top before the
-    estimate, then slide back and forth along the approach axis (where the estimate is poor) while pressing
-    down, sweeping ±``sweep_m`` around the estimate; as soon as the tip drops below the top, push down."""
+class PegPressSearch:
+    """The no-fixture searches: touch down on the box top before the estimate and measure the surface's height
+    by proprioception, then drag the peg under pressure along a search pattern around the estimate; as soon as
+    the tip drops below the measured surface, hold x-y and push down.
+
+    Patterns (in the estimate's frame; ``u`` along the approach, where the estimate is poor, ``v`` across):
+
+    - ``line``: back and forth along the approach over ±``sweep_m`` (press-and-slide),
+    - ``wiggle``: the line plus a sinusoid across of amplitude ``wiggle_m`` every ``wiggle_period_m`` of travel,
+    - ``spiral``: an Archimedean spiral of pitch ``spiral_pitch_m``, stretched ``spiral_aspect`` times along
+      the approach (the noise's shape), out to ``sweep_m``, then back in.
+    """
 
     num_envs: int
     device: str | torch.device = "cpu"
+    pattern: str = "line"
+    """One of ``SEARCH_PATTERNS``."""
     sweep_m: float = 0.025
-    """Half-range of the sweep around the estimate along the approach."""
-    slide_step_m: float = 0.002
-    """Commanded advance per control step while sliding."""
+    """Reach of the pattern along the approach, around the estimate (2.5 sigma of the default noise)."""
+    speed_m: float = 0.002
+    """Path length advanced per control step along the pattern."""
     press_m: float = 0.004
-    """How far below the estimated top the slide's height target sits (the pressing force)."""
+    """How far below the measured surface the height target sits while dragging (the pressing force)."""
     drop_m: float = 0.0015
-    """A tip this far below the estimated top means the peg found the hole."""
+    """A tip this far below the measured surface means the peg found the hole."""
+    wiggle_m: float = 0.002
+    """Amplitude of the across-approach wiggle."""
+    wiggle_period_m: float = 0.008
+    """Travel along the approach per wiggle period."""
+    spiral_pitch_m: float = 0.0015
+    """Radial growth of the spiral per turn, across the approach."""
+    spiral_aspect: float = 10.0
+    """Stretch of the spiral along the approach (sigma_along / sigma_across by default)."""
     push_step_m: float = 0.01
+    """Commanded descent per step once the hole is found."""
 
     def __post_init__(self):
+        if self.pattern not in SEARCH_PATTERNS:
+            raise ValueError(f"unknown search pattern {self.pattern!r}; allowed: {', '.join(SEARCH_PATTERNS)}")
         self.reset()
 
     def reset(self, mask: torch.Tensor | None = None):
         n, dev = self.num_envs, self.device
         if mask is None:
+            mask = torch.ones(n, dtype=torch.bool, device=dev)
             self.phase = torch.zeros(n, dtype=torch.long, device=dev)
-            self.direction = torch.ones(n, device=dev)
-        else:
-            self.phase[mask] = 0
-            self.direction[mask] = 1.0
+            self.s = torch.zeros(n, device=dev)
+            self.surface_z = torch.zeros(n, device=dev)
+            self.prev_z = torch.zeros(n, device=dev)
+            self.grasp_xy = torch.zeros(n, 2, device=dev)
+            self.phase_steps = torch.zeros(n, dtype=torch.long, device=dev)
+        self.phase[mask] = 0
+        self.phase_steps[mask] = 0
+        self.s[mask] = 0.0
+        self.prev_z[mask] = 1e3
+
+    def _pattern_uv(self, s: torch.Tensor) -> torch.Tensor:
+        """Offsets (u, v) from the estimate at path parameter ``s`` (metres travelled)."""
+        w = self.sweep_m
+        if self.pattern in ("line", "wiggle"):
+            # triangle wave from -w to +w and back
+            period = 4 * w
+            ph = torch.remainder(s, period)
+            u = torch.where(ph < 2 * w, -w + ph, 3 * w - ph)
+            v = torch.zeros_like(u)
+            if self.pattern == "wiggle":
+                v = self.wiggle_m * torch.sin(2 * math.pi * s / self.wiggle_period_m)
+            return torch.stack([u, v], -1)
+        # spiral: radius across r(theta) = pitch * theta / 2pi, path length ~ a * pitch * theta^2 / 4pi
+        a, pitch = self.spiral_aspect, self.spiral_pitch_m
+        r_max = w / a
+        theta_max = 2 * math.pi * r_max / pitch
+        s_max = 0.5 * pitch * theta_max**2 / (2 * math.pi) * (1 + a) / 2
+        ph = torch.remainder(s, 2 * s_max)
+        ph = torch.where(ph < s_max, ph, 2 * s_max - ph)
+        theta = torch.sqrt(ph * 2 * 2 * math.pi / (pitch * (1 + a) / 2 + 1e-12))
+        r = pitch * theta / (2 * math.pi)
+        return torch.stack([a * r * torch.cos(theta), r * torch.sin(theta)], -1)
 
     def __call__(self, extra):
         tip = extra["peg_tip_pos"]
         est = extra["hole_pos_estimate"]
         dev = tip.device
-        a = torch.zeros(tip.shape[0], 3, device=dev)
-        above = est + torch.tensor([-self.sweep_m, 0.0, 0.005], device=dev)
+        n = tip.shape[0]
+        a = torch.zeros(n, 3, device=dev)
+        ax, ay = _APPROACH
+        along = torch.tensor([ax, ay], device=dev)
+        across = torch.tensor([-ay, ax], device=dev)
+        uv0 = self._pattern_uv(torch.zeros(n, device=dev))
+        start_xy = est[:, :2] + uv0[:, :1] * along + uv0[:, 1:] * across
+        # phase 0: go above the pattern's start, 1 cm over the estimated top
         p0 = self.phase == 0
-        arrived = torch.linalg.norm(tip - above, dim=-1) < 0.003
+        above = torch.cat([start_xy, est[:, 2:] + 0.01], -1)
         a = torch.where(p0[:, None], _toward(tip, above, 0.02), a)
-        self.phase = torch.where(p0 & arrived, torch.ones_like(self.phase), self.phase)
-        # phase 1: slide with pressure, reversing at the ends of the sweep
+        arrived = p0 & (torch.linalg.norm(tip - above, dim=-1) < 0.003)
+        # phase 1: descend slowly until the tip stops descending: that height is the surface
         p1 = self.phase == 1
-        rel = tip[:, 0] - est[:, 0]
-        self.direction = torch.where(p1 & (rel > self.sweep_m), -torch.ones_like(self.direction), self.direction)
-        self.direction = torch.where(p1 & (rel < -self.sweep_m), torch.ones_like(self.direction), self.direction)
-        z_target = est[:, 2] - self.press_m
-        slide = torch.stack([self.direction * self.slide_step_m / ACTION_SCALE_M,
-                             _toward(tip[:, 1:2], est[:, 1:2], 0.01)[:, 0],
-                             _toward(tip[:, 2:], z_target[:, None], 0.01)[:, 0]], -1)
-        a = torch.where(p1[:, None], slide, a)
-        dropped = p1 & (tip[:, 2] < est[:, 2] - self.drop_m)
-        self.phase = torch.where(dropped, torch.full_like(self.phase, 2), self.phase)
+        down = torch.cat([_toward(tip[:, :2], start_xy, 0.005), torch.full((n, 1), -0.003 / ACTION_SCALE_M, device=dev)], -1)
+        a = torch.where(p1[:, None], down, a)
+        landed = p1 & (self.phase_steps >= 3) & (self.prev_z - tip[:, 2] < 0.0003)
+        self.surface_z = torch.where(landed, tip[:, 2], self.surface_z)
+        # The drag steers the TCP, offset by the grasp as measured at touchdown: chasing the tip of a peg that
+        # pivots in the grasp would pivot it further.
+        tcp = extra["tcp_pose"][:, :3]
+        self.grasp_xy = torch.where(landed[:, None], tcp[:, :2] - tip[:, :2], self.grasp_xy)
+        # phase 2: drag along the pattern under pressure
         p2 = self.phase == 2
-        push = torch.zeros_like(a)
-        push[:, 2] = -self.push_step_m / ACTION_SCALE_M
-        return torch.where(p2[:, None], push, a)
+        self.s = torch.where(p2, self.s + self.speed_m, self.s)
+        uv = self._pattern_uv(self.s)
+        goal_xy = est[:, :2] + uv[:, :1] * along + uv[:, 1:] * across
+        z_goal = (self.surface_z - self.press_m)[:, None]
+        drag = torch.cat([_toward(tcp[:, :2], goal_xy + self.grasp_xy, 2 * self.speed_m + 0.002), _toward(tip[:, 2:], z_goal, 0.01)], -1)
+        a = torch.where(p2[:, None], drag, a)
+        dropped = p2 & (tip[:, 2] < self.surface_z - self.drop_m)
+        # phase 3: found it: push straight down, x-y left compliant
+        p3 = self.phase == 3
+        push = torch.cat([torch.zeros(n, 2, device=dev), torch.full((n, 1), -self.push_step_m / ACTION_SCALE_M, device=dev)], -1)
+        a = torch.where(p3[:, None], push, a)
+        advanced = arrived | landed | dropped
+        self.phase = self.phase + advanced.long()
+        self.phase_steps = torch.where(advanced, torch.zeros_like(self.phase_steps), self.phase_steps + 1)
+        self.prev_z = tip[:, 2].clone()
+        return a
 
 
 @dataclass
@@ -184,7 +309,9 @@ class PegDescendOnEstimate:
 
 PEG_POLICIES = {
     "wall_probe": PegWallProbe,
-    "press_slide": PegPressSlideSearch,
+    "press_line": partial(PegPressSearch, pattern="line"),
+    "press_wiggle": partial(PegPressSearch, pattern="wiggle"),
+    "press_spiral": partial(PegPressSearch, pattern="spiral"),
     "descend": PegDescendOnEstimate,
 }
 

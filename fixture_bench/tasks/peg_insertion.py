@@ -36,6 +36,10 @@ class PegInsertionConfig:
     """Length of the peg."""
     peg_density_kg_m3: float = 700.0
     """Density of the peg (hard wood)."""
+    peg_friction: float = 1.0
+    """Static and dynamic friction coefficient of the peg (PhysX averages the two bodies' coefficients)."""
+    box_friction: float = 0.3
+    """Static and dynamic friction coefficient of the box and its hole."""
     clearance_m: float = 0.0010
     """Radial clearance between the peg and the hole."""
     chamfer_m: float = 0.0
@@ -73,6 +77,10 @@ class PegInsertionConfig:
     """Physics steps per second."""
     control_freq: int = 20
     """Control steps per second."""
+    fingers_along_approach: bool = True
+    """Grip the peg with the fingers closing along the approach direction (hand yawed 90° from ManiSkill's rest
+    posture). A two-pad grasp pivots the peg easily about the line through its pads; with the fingers along
+    the approach, dragging or stopping the peg along the approach does not tilt it."""
     solver_position_iterations: int = 50
     """PhysX position iterations: at 15 the fingers sink into the peg and it pivots when pushed; 50 holds it."""
 
@@ -159,7 +167,7 @@ class FixturePegInsertionEnv(FixtureTaskEnv):
         self.box = self._build_box_with_round_hole()
         builder = self.scene.create_actor_builder()
         upright = sapien.Pose(q=[0.7071068, 0, 0.7071068, 0])  # cylinder axis x -> world z
-        peg_mat = sapien.physx.PhysxMaterial(static_friction=1.0, dynamic_friction=0.8, restitution=0.0)
+        peg_mat = sapien.physx.PhysxMaterial(static_friction=c.peg_friction, dynamic_friction=c.peg_friction, restitution=0.0)
         builder.add_cylinder_collision(upright, radius=c.peg_radius_m, half_length=c.peg_length_m / 2, material=peg_mat,
                                        density=c.peg_density_kg_m3)
         builder.add_cylinder_visual(upright, radius=c.peg_radius_m, half_length=c.peg_length_m / 2,
@@ -179,6 +187,7 @@ class FixturePegInsertionEnv(FixtureTaskEnv):
         depth = c.hole_depth_m
         builder = self.scene.create_actor_builder()
         mat = sapien.render.RenderMaterial(base_color=[1.0, 0.82, 0.54, 1.0], roughness=0.6)
+        phys = sapien.physx.PhysxMaterial(static_friction=c.box_friction, dynamic_friction=c.box_friction, restitution=0.0)
         # frame: four boxes leaving a square opening of half-width a, with a*sqrt(2) inside the ring's outer polygon
         a = (r + ring) / math.sqrt(2) * 0.999
         b = c.box_half_xy_m
@@ -186,7 +195,7 @@ class FixturePegInsertionEnv(FixtureTaskEnv):
         for sx, sy, hx, hy in (((a + b) / 2, 0, (b - a) / 2, b), (-(a + b) / 2, 0, (b - a) / 2, b),
                                (0, (a + b) / 2, a, (b - a) / 2), (0, -(a + b) / 2, a, (b - a) / 2)):
             p = sapien.Pose(p=[sx, sy, zc])
-            builder.add_box_collision(p, [hx, hy, depth / 2])
+            builder.add_box_collision(p, [hx, hy, depth / 2], material=phys)
             builder.add_box_visual(p, [hx, hy, depth / 2], material=mat)
         half_w = (r + ring) * math.tan(math.pi / n) * 1.01
         chamfer = c.chamfer_m
@@ -195,18 +204,18 @@ class FixturePegInsertionEnv(FixtureTaskEnv):
             q = [math.cos(phi / 2), 0, 0, math.sin(phi / 2)]
             body_h = depth - chamfer
             p = sapien.Pose(p=[(r + ring / 2) * math.cos(phi), (r + ring / 2) * math.sin(phi), top - depth + body_h / 2], q=q)
-            builder.add_box_collision(p, [ring / 2, half_w, body_h / 2])
+            builder.add_box_collision(p, [ring / 2, half_w, body_h / 2], material=phys)
             builder.add_box_visual(p, [ring / 2, half_w, body_h / 2], material=mat)
             if chamfer > 0:
                 # a 45° bevel: a slab tilted about its tangent axis, its inner top edge receding by `chamfer`
                 tilt = sapien.Pose(q=[math.cos(-math.pi / 8), 0, math.sin(-math.pi / 8), 0])
                 rc = r + chamfer + ring / 2
                 pc = sapien.Pose(p=[rc * math.cos(phi), rc * math.sin(phi), top - chamfer / 2], q=q) * tilt
-                builder.add_box_collision(pc, [ring / 2, half_w, chamfer / 2])
+                builder.add_box_collision(pc, [ring / 2, half_w, chamfer / 2], material=phys)
                 builder.add_box_visual(pc, [ring / 2, half_w, chamfer / 2], material=mat)
         floor_h = top - depth
         p = sapien.Pose(p=[0, 0, floor_h / 2])
-        builder.add_box_collision(p, [b, b, floor_h / 2])
+        builder.add_box_collision(p, [b, b, floor_h / 2], material=phys)
         builder.add_box_visual(p, [b, b, floor_h / 2], material=mat)
         builder.initial_pose = sapien.Pose(p=[0, 0, 0])
         return builder.build_kinematic(name="box_with_hole")
@@ -233,12 +242,18 @@ class FixturePegInsertionEnv(FixtureTaskEnv):
         hole = self.reference_pos_true()[env_idx]
         tip = torch.stack([hole[:, 0] + along * ax - across * ay, hole[:, 1] + along * ay + across * ax, hole[:, 2] + height], -1)
         peg_center = tip + torch.tensor([0.0, 0.0, c.peg_length_m / 2])
-        # TCP: grasp_from_top below the peg's top (± the axis offset); the peg sits g_normal off the TCP along
-        # world x (the fingers' normal; the fingers centre it along y).
-        tcp = peg_center + torch.stack([-g_normal, torch.zeros(b), c.peg_length_m / 2 - c.grasp_from_top_m + g_axis], -1)
+        # TCP: grasp_from_top below the peg's top (± the axis offset); the peg sits g_normal off the TCP along the
+        # fingers' normal (the fingers centre it along their closing axis).
+        normal_off = torch.stack([torch.zeros(b), -g_normal], -1) if c.fingers_along_approach else torch.stack([-g_normal, torch.zeros(b)], -1)
+        tcp = peg_center + torch.cat([normal_off, (c.peg_length_m / 2 - c.grasp_from_top_m + g_axis)[:, None]], -1)
         base = tcp - torch.tensor(PANDA_REST_TCP_OFFSET)
-        qpos = torch.tensor([*PANDA_REST_QPOS, c.peg_radius_m, c.peg_radius_m]).expand(b, 9)
+        rest = list(PANDA_REST_QPOS)
+        if c.fingers_along_approach:
+            rest[6] += math.pi / 2  # the flange joint turns the hand about the TCP's vertical axis
+        qpos = torch.tensor([*rest, c.peg_radius_m, c.peg_radius_m]).expand(b, 9)
         self.agent.robot.set_qpos(qpos)
+        # the previous episode's joint velocities would otherwise carry over and make outcomes depend on history
+        self.agent.robot.set_qvel(torch.zeros(b, 9))
         self.agent.robot.set_pose(Pose.create_from_pq(base, torch.tensor([1.0, 0, 0, 0]).expand(b, 4)))
         self.peg.set_pose(Pose.create_from_pq(peg_center, torch.tensor([1.0, 0, 0, 0]).expand(b, 4)))
         self.peg.set_linear_velocity(torch.zeros(b, 3))

@@ -1,0 +1,68 @@
+"""The funnel effect of the peg task's wall, measured with the scripted probe and the no-fixture searches
+over 20 seeded episodes at the default noise (the full 40-seed table: ``python -m fixture_bench.evidence``)."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import fixture_bench  # noqa: F401
+from fixture_bench.evidence import TARGETS
+from fixture_bench.scripted import PEG_POLICIES, run_scripted_episodes
+
+SEEDS = list(range(2000, 2020))  # not the evidence run's seeds (1000-1039)
+NO_FIXTURE_SEARCHES = ("press_line", "press_wiggle", "press_spiral")
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = gym.make("FixturePegInsertion-v1", fixture="optimal", obs_mode="state_dict", sim_backend="physx_cpu",
+                 render_backend="cpu")
+    yield e
+    e.close()
+
+
+@pytest.fixture(scope="module")
+def rates(env):
+    """Success rates of the probe under each fixture mode and of each search without a fixture (run once)."""
+    out = {}
+    for mode in ("optimal", "none", "blocking"):
+        r = run_scripted_episodes(env, PEG_POLICIES["wall_probe"](num_envs=1), SEEDS, fixture=mode)
+        out[("wall_probe", mode)] = float(r["success_once"].mean())
+    for name in NO_FIXTURE_SEARCHES:
+        r = run_scripted_episodes(env, PEG_POLICIES[name](num_envs=1), SEEDS, fixture="none")
+        out[(name, "none")] = float(r["success_once"].mean())
+    return out
+
+
+def test_probe_succeeds_with_the_optimal_wall(rates):
+    assert rates[("wall_probe", "optimal")] >= TARGETS["probe_optimal_min"], rates
+
+
+def test_probe_fails_without_a_wall(rates):
+    assert rates[("wall_probe", "none")] <= TARGETS["probe_none_max"], rates
+
+
+def test_blocking_wall_makes_insertion_impossible(rates):
+    assert rates[("wall_probe", "blocking")] == 0.0, rates
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="open (issue 2): the press-and-slide searches reach ~0.5-0.6 without a wall at the current physics "
+           "(leaderboards/funnel.md), so the probe's margin over them is ~0.3, short of the 0.4 target",
+)
+def test_wall_beats_the_best_no_fixture_search(rates):
+    best = max(rates[(n, "none")] for n in NO_FIXTURE_SEARCHES)
+    assert rates[("wall_probe", "optimal")] - best >= TARGETS["probe_minus_best_search_min"], rates
+
+
+def test_wall_does_not_obstruct_a_descent_onto_the_estimate(env):
+    """The naive descent does at least as well with the optimal wall as without it (same seeds)."""
+    with_wall = run_scripted_episodes(env, PEG_POLICIES["descend"](num_envs=1), SEEDS, fixture="optimal")
+    without = run_scripted_episodes(env, PEG_POLICIES["descend"](num_envs=1), SEEDS, fixture="none")
+    assert with_wall["success_once"].mean() >= without["success_once"].mean(), (with_wall, without)
+    assert np.isfinite(with_wall["steps"]).all()
