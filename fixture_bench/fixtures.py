@@ -47,7 +47,8 @@ class BoxGeometry:
         half = torch.as_tensor(self.half_size_m, dtype=points_local.dtype, device=points_local.device)
         q = points_local.abs() - half
         outside = torch.linalg.norm(q.clamp(min=0.0), dim=-1)
-        inside = q.max(dim=-1).values.clamp(max=0.0)
+        # amax, not max(dim=-1): on CPU torch, max over a size-3 inner dim takes a ~0.1-0.5 ms parallel path.
+        inside = q.amax(dim=-1).clamp(max=0.0)
         return outside + inside
 
     def footprint_corners(self) -> np.ndarray:
@@ -208,12 +209,13 @@ def as_pose_batch(poses, n: int, space: PoseSpace, device, what: str = "fixture_
         t = torch.as_tensor(np.asarray(poses.cpu() if isinstance(poses, torch.Tensor) else poses, dtype=np.float64))
     except (TypeError, ValueError) as e:
         raise ValueError(f"{what} must be numeric, got {poses!r}") from e
+    given_shape = tuple(t.shape)  # reported as given, not as expanded below
     if t.dim() == 1:
         t = t[None].expand(n, -1)
     if t.dim() != 2 or t.shape[1] != space.dim or t.shape[0] != n:
         raise ValueError(
             f"{what} must have shape ({space.dim},) or ({n}, {space.dim}) for ({', '.join(space.names)}), "
-            f"got shape {tuple(t.shape)}"
+            f"got shape {given_shape}"
         )
     finite = torch.isfinite(t)
     if not bool(finite.all()):

@@ -180,7 +180,8 @@ class FixtureTaskEnv(BaseEnv):
         raise NotImplementedError
 
     def _fixture_feasible_world(self, pos: torch.Tensor, quat: torch.Tensor) -> torch.Tensor:
-        """Whether a fixture at these world poses (centre, quaternion) is clear of the task's bodies at reset."""
+        """Whether a fixture at these world poses (centre, quaternion), ``(num_envs, 3)`` and ``(num_envs, 4)``
+        (row i for env i), is clear of the task's bodies at reset."""
         raise NotImplementedError
 
     def held_object_points(self) -> torch.Tensor:
@@ -221,6 +222,9 @@ class FixtureTaskEnv(BaseEnv):
         self._field_on = torch.zeros(n, dtype=torch.bool, device=dev)
         self._field_pose = torch.zeros(n, d, device=dev)
         self._field_magnitude = torch.zeros(n, device=dev)
+        # The mode each env's episode was placed with (a reset option can override the construction mode).
+        self._fx_mode = torch.full((n,), FIXTURE_MODES.index(self.fixture_mode), dtype=torch.int64, device=dev)
+        self._fx_mode_label = self.fixture_mode
         self._ref_estimate = torch.zeros(n, 3, device=dev)
         self._ref_origin = torch.zeros(n, 3, device=dev)
         self._schedule_steps = torch.zeros(n, dtype=torch.int64, device=dev)
@@ -244,11 +248,17 @@ class FixtureTaskEnv(BaseEnv):
         seed = options.get("layout_seed", self._layout_seed)
         if seed is None:
             return self._batched_episode_rng[common.to_numpy(env_idx)]
-        seeds = np.atleast_1d(np.asarray(seed, dtype=np.int64))
+        n = self.num_envs
+        allowed = f"one int in [0, 2**32 - {n}] (env i gets seed + i) or {n} ints in [0, 2**32 - 1]"
+        # Checked element by element: np.asarray(..., int64) would silently truncate 1.5 or accept True.
+        flat = np.atleast_1d(np.asarray(common.to_numpy(seed) if isinstance(seed, torch.Tensor) else seed, dtype=object))
+        if flat.ndim != 1 or not all(isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_)) for v in flat):
+            raise ValueError(f"layout_seed must be {allowed}, got {seed!r}")
+        seeds = flat.astype(np.int64)
         if seeds.size == 1:
             seeds = seeds[0] + np.arange(self.num_envs)
-        if seeds.size != self.num_envs:
-            raise ValueError(f"layout_seed must be one int or {self.num_envs} ints, got {seed!r}")
+        if seeds.size != self.num_envs or seeds.min() < 0 or seeds.max() >= 2**32:
+            raise ValueError(f"layout_seed must be {allowed}, got {seed!r}")
         return BatchedRNG.from_seeds(seeds[common.to_numpy(env_idx)].tolist())
 
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
@@ -318,6 +328,8 @@ class FixtureTaskEnv(BaseEnv):
                 )
         self._fx_present[env_idx] = present and self.physical_fixture
         self._fx_base[env_idx] = poses
+        self._fx_mode[env_idx] = FIXTURE_MODES.index(mode)
+        self._update_mode_label()
         self._fx_current[env_idx] = poses
         self._fx_target[env_idx] = poses
         self._field_on[env_idx] = present and self.potential_field
@@ -337,6 +349,12 @@ class FixtureTaskEnv(BaseEnv):
             self._fx_target[env_idx] = self._fx_current[env_idx]
         self._write_fixture_pose(env_idx, teleport=True)
 
+    def _update_mode_label(self):
+        """``info["fixture_mode"]``: the mode's name when every env's episode uses it, else a tuple of names
+        per env (partial resets with different options). Computed at reset, not per step (a GPU sync)."""
+        idx = self._fx_mode.tolist()
+        self._fx_mode_label = FIXTURE_MODES[idx[0]] if len(set(idx)) == 1 else tuple(FIXTURE_MODES[i] for i in idx)
+
     def _displaced(self, base: torch.Tensor, direction: torch.Tensor, dist: torch.Tensor) -> torch.Tensor:
         out = base.clone()
         for k, i in enumerate(self.fixture_spec.parameterization.translation_dims):
@@ -353,6 +371,10 @@ class FixtureTaskEnv(BaseEnv):
         raw = torch.cat([pos, quat], dim=-1)
         if teleport or self.gpu_sim_enabled:
             # On the GPU backend a kinematic actor only moves through its pose.
+            if self.gpu_sim_enabled and not teleport:
+                # Between substeps the GPU body buffer still holds the poses fetched before this control step;
+                # applying it unrefreshed would teleport every other body (the held peg) back to them.
+                self.scene.px.gpu_fetch_rigid_dynamic_data()
             if len(env_idx) == self.num_envs:
                 self.fixture.set_pose(Pose.create(raw))
             else:
@@ -403,9 +425,13 @@ class FixtureTaskEnv(BaseEnv):
         return self._fx_present.clone()
 
     def _feasible_task(self, poses_task: torch.Tensor, env_idx: torch.Tensor) -> torch.Tensor:
-        pos, quat = self._fixture_world_pose(poses_task, env_idx)
-        ok = self._fixture_feasible_world(pos, quat)
-        return ok[env_idx] if ok.shape[0] != len(env_idx) else ok
+        # A task's check compares with its own per-env tensors (hole, held object) row by row, so it gets a full
+        # (num_envs, d) batch: the rows being placed hold the new poses, the others their current ones. Passing
+        # only the placed rows would compare env_idx's poses with envs 0..len(env_idx)-1 on a partial reset.
+        full = self._fx_current.clone()
+        full[env_idx] = poses_task
+        pos, quat = self.fixture_spec.to_world(full, self._ref_origin)
+        return self._fixture_feasible_world(pos, quat)[env_idx]
 
     def fixture_pose_feasible(self, poses) -> torch.Tensor:
         """One bool per env: whether the fixture at ``poses`` (this env's frame; one pose or ``(num_envs, d)``)
@@ -535,7 +561,7 @@ class FixtureTaskEnv(BaseEnv):
         info["field_active"] = self._field_on.clone()
         info["field_magnitude"] = self._field_magnitude.clone()
         info[f"{self.reference_name}_pos_true"] = self._ref_origin.clone()
-        info["fixture_mode"] = self.fixture_mode
+        info["fixture_mode"] = self._fx_mode_label
         return info
 
     def compute_sparse_reward(self, obs: Any, action: torch.Tensor, info: dict):
@@ -566,7 +592,7 @@ class FixtureTaskEnv(BaseEnv):
     # State round trip
     # ------------------------------------------------------------------------------------------ #
     _TASK_STATE = ("_fx_present", "_fx_base", "_fx_current", "_fx_target", "_fx_speed", "_fx_retreat_dir", "_field_on",
-                   "_field_pose", "_ref_estimate", "_ref_origin", "_schedule_steps")
+                   "_field_pose", "_ref_estimate", "_ref_origin", "_schedule_steps", "_fx_mode")
 
     def get_state_dict(self):
         state = super().get_state_dict()
@@ -582,6 +608,7 @@ class FixtureTaskEnv(BaseEnv):
             for k in self._TASK_STATE:
                 getattr(self, k)[idx] = common.to_tensor(task[k.lstrip("_")], device=self.device).to(getattr(self, k).dtype)
             self._fixture_moving = not torch.equal(self._fx_current, self._fx_target)
+            self._update_mode_label()
 
     # ------------------------------------------------------------------------------------------ #
     # The outer loop's context

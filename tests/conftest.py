@@ -1,0 +1,142 @@
+"""Shared test machinery: task parametrisation, CPU env factories, the GPU skip, and a per-test timeout.
+
+Every test that takes a ``task_id`` argument runs once per registered task (``fixture_bench.tasks.TASK_IDS``),
+so a new task is picked up without copying a test. Tests written against one task (the peg: its geometry,
+its scripted motions) name it instead.
+
+Envs: creating one costs ~1 s and the first render in a process ~7 s, so ``shared_env`` hands out envs cached
+for the whole session, keyed by their construction kwargs. A test using one must start with a seeded
+``reset`` and must not leave state behind that a reset does not clear (a fixture schedule's step counter, a
+field gain scale, a ``move_fixture`` in flight): such tests build their own env with ``make_env``.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import fixture_bench  # noqa: F401  (registers the tasks)
+from fixture_bench.tasks import FIXTURE_MODES, TASK_IDS
+
+CPU = dict(sim_backend="physx_cpu", render_backend="cpu")
+"""The only backend this machine (and CI) has: one env per process."""
+DEFAULT_TIMEOUT_S = 600
+"""For tests that set no timeout of their own: a hang fails instead of blocking the suite. Generous, since
+some modules build minutes-long evidence fixtures on a busy 2-core machine; the foundation modules set
+120 s a test (their slowest takes ~15 s, the first render in a process ~7 s of it)."""
+
+
+def pytest_configure(config):
+    # mani_skill 3.0.1 calls np.isnan on torch tensors every step: thousands of numpy 2 deprecation notices
+    config.addinivalue_line("filterwarnings", "ignore:__array_wrap__ must accept context:DeprecationWarning")
+
+
+def pytest_collection_modifyitems(config, items):
+    has_cuda = torch.cuda.is_available()
+    skip_gpu = pytest.mark.skip(reason="needs a CUDA GPU for physx_cuda (torch.cuda.is_available() is False)")
+    for item in items:
+        if item.get_closest_marker("timeout") is None:
+            item.add_marker(pytest.mark.timeout(DEFAULT_TIMEOUT_S))
+        if item.get_closest_marker("gpu") is not None and not has_cuda:
+            item.add_marker(skip_gpu)
+
+
+def pytest_generate_tests(metafunc):
+    if "task_id" not in metafunc.fixturenames:
+        return
+    for marker in metafunc.definition.iter_markers("parametrize"):
+        names = marker.args[0]
+        if "task_id" in (names.replace(" ", "").split(",") if isinstance(names, str) else names):
+            return  # the test picks its own tasks
+    metafunc.parametrize("task_id", TASK_IDS, ids=list(TASK_IDS))
+
+
+def _freeze(value):
+    """A hashable key for construction kwargs (dicts, lists, arrays; frozen dataclasses hash themselves)."""
+    if isinstance(value, dict):
+        return tuple(sorted((k, _freeze(v)) for k, v in value.items()))
+    if isinstance(value, (list, tuple)):
+        return tuple(_freeze(v) for v in value)
+    if isinstance(value, (np.ndarray, torch.Tensor)):
+        return ("array", tuple(np.asarray(value).reshape(-1).tolist()), tuple(np.asarray(value).shape))
+    return value
+
+
+def _make(env_id: str, **kwargs):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # ManiSkill's notices about the CPU backend and the env's wrappers
+        return gym.make(env_id, **CPU, **kwargs)
+
+
+class _EnvCache:
+    def __init__(self):
+        self._envs = {}
+
+    def __call__(self, env_id: str, **kwargs):
+        key = (env_id, _freeze(kwargs))
+        if key not in self._envs:
+            self._envs[key] = _make(env_id, **kwargs)
+        return self._envs[key]
+
+    def close(self):
+        for env in self._envs.values():
+            env.close()
+        self._envs.clear()
+
+
+@pytest.fixture(scope="session")
+def shared_env():
+    """``shared_env(env_id, **kwargs)``: a CPU env cached for the session (see the module docstring)."""
+    cache = _EnvCache()
+    yield cache
+    cache.close()
+
+
+@pytest.fixture
+def make_env():
+    """``make_env(env_id, **kwargs)``: a fresh CPU env, closed when the test ends."""
+    made = []
+
+    def factory(env_id: str, **kwargs):
+        env = _make(env_id, **kwargs)
+        made.append(env)
+        return env
+
+    yield factory
+    for env in made:
+        env.close()
+
+
+@pytest.fixture(scope="session")
+def task_poses(shared_env):
+    """Per task: task-frame ``optimal``, ``suboptimal``, ``blocking`` and a ``custom`` pose (the midpoint of
+    optimal and suboptimal: a pose no named mode uses), as ``(d,)`` float tensors read from a reset env."""
+    out = {}
+    for task_id in TASK_IDS:
+        env = shared_env(task_id, obs_mode="state", fixture="optimal")
+        env.reset(seed=0)
+        u = env.unwrapped
+        poses = {k: getattr(u, f"{k}_fixture_pose")[0].clone() for k in ("optimal", "suboptimal", "blocking")}
+        poses["custom"] = 0.5 * (poses["optimal"] + poses["suboptimal"])
+        feasible = u.fixture_pose_feasible(poses["custom"])
+        assert bool(feasible.all()), f"{task_id}: the custom test pose {poses['custom'].tolist()} is infeasible"
+        out[task_id] = poses
+    return out
+
+
+def mode_kwargs(task_poses, task_id: str, mode: str) -> dict:
+    """Construction kwargs for a fixture mode (``custom`` gets the task's custom test pose)."""
+    assert mode in FIXTURE_MODES
+    if mode == "custom":
+        return dict(fixture="custom", fixture_pose=tuple(task_poses[task_id]["custom"].tolist()))
+    return dict(fixture=mode)
+
+
+@pytest.fixture(scope="session")
+def fixture_mode_kwargs(task_poses):
+    """``fixture_mode_kwargs(task_id, mode)`` -> construction kwargs for that fixture mode."""
+    return lambda task_id, mode: mode_kwargs(task_poses, task_id, mode)
