@@ -57,6 +57,8 @@ class EvidenceConfig:
     """The generated table."""
     readme: bool = True
     """Also regenerate the table in README.md between its funnel-table markers."""
+    render_only: bool = False
+    """Run nothing: regenerate the table(s) from the existing result files."""
     env_kwargs_json: str = "{}"
     """Extra ``gym.make`` kwargs as JSON, e.g. '{"task_config": {"clearance_m": 0.0005}}' (a physics variant)."""
 
@@ -235,6 +237,9 @@ def _atomic_write_text(path: Path, text: str) -> None:
 
 def main(cfg: Optional[EvidenceConfig] = None) -> dict:
     cfg = cfg or tyro.cli(EvidenceConfig)
+    if cfg.render_only:
+        print(regenerate(cfg))
+        return {}
     t0 = time.perf_counter()
     print(f"funnel evidence: {cfg.env_id}, {cfg.seeds} seeds from {cfg.first_seed}", flush=True)
     rows, params = run_conditions(cfg)

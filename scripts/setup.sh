@@ -15,10 +15,21 @@ sudo_() { if [ "$(id -u)" = 0 ]; then "$@"; else sudo "$@"; fi; }
 
 # --- Python environment --------------------------------------------------------------------------
 stamp="$VENV/.fixture-bench-installed"
-want="$(cat pyproject.toml | sha1sum | cut -c1-12)"
+want="$(cat pyproject.toml setup.py | sha1sum | cut -c1-12)"
 if [ ! -x "$VENV/bin/python" ]; then
+  if ! command -v "$PY" >/dev/null 2>&1; then
+    echo "fixture-bench: $PY was not found; fixture-bench needs Python 3.11 (Debian bookworm: apt-get install python3.11 python3.11-venv)." >&2
+    exit 3
+  fi
   say "creating virtual environment $VENV"
-  "$PY" -m venv "$VENV"
+  if ! "$PY" -m venv "$VENV" 2>/dev/null; then
+    # Debian ships venv's ensurepip separately
+    say "installing python3.11-venv"
+    rm -rf "$VENV"
+    sudo_ apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive sudo_ apt-get install -y -qq python3.11-venv >/dev/null
+    "$PY" -m venv "$VENV"
+  fi
 fi
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   say "installing fixture-bench and its dependencies into $VENV (torch==2.13.0: the CPU build on this disk)"

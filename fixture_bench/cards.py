@@ -1,0 +1,524 @@
+"""Task cards: one TOML file per task (``tasks/<name>.toml``), the data the harness runs a task from.
+
+A card holds the registered env ID, the gym.make kwargs of each evaluation condition (at least ``none``,
+``suboptimal`` and ``optimal``), the fixture pose space, the evaluation seeds, the paper's protocol numbers, the
+scripted probe the harness uses as its cheap inner loop, and the episode length. Cards are data: environment
+code never reads them. They ship as the data package ``fixture_bench.task_cards`` (``setup.py`` maps the
+top-level ``tasks/`` to it), so editable and regular installs find them alike, and a new ``tasks/*.toml`` needs
+no code change.
+
+``load_card`` validates every field and raises ``ValueError`` naming the file, the field and the bad value:
+unknown or missing keys, wrong types, non-positive protocol numbers, and condition kwargs that gym.make would
+reject (an unknown keyword, a value of the wrong type, an unknown fixture mode or frame, a custom pose outside
+the pose space). What only the simulator can tell (e.g. that the card's pose space equals the env's) is
+checked by ``check_card_against_env``, which builds each condition once.
+
+    fixture-bench cards                   # list the cards
+    fixture-bench cards show peg_insertion
+    fixture-bench cards check             # build every condition of every card and compare
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import dataclasses
+import importlib.resources
+import inspect
+import math
+import sys
+import tomllib
+import types
+import typing
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from fixture_bench.fixtures import FRAMES, PoseSpace, as_pose_batch
+from fixture_bench.tasks import FIXTURE_MODES, TASK_IDS
+
+CARDS_PACKAGE = "fixture_bench.task_cards"
+REQUIRED_CONDITIONS = ("none", "suboptimal", "optimal")
+"""The paper's three evaluation conditions (Section V-A); a card may add more (e.g. ``blocking``)."""
+HARNESS_KWARGS = (
+    "num_envs", "sim_backend", "render_backend", "render_mode", "obs_mode", "control_mode", "reward_mode",
+    "max_episode_steps",
+)
+"""gym.make kwargs that the harness or the learner chooses; an evaluation condition must not fix them."""
+
+_TOP_KEYS = ("env_id", "description", "max_episode_steps", "scripted_probe", "protocol", "evaluation_seeds",
+             "fixture_pose_space", "conditions")
+_PROTOCOL_KEYS = ("training_steps", "checkpoint_interval_steps", "evaluation_steps_per_checkpoint")
+_POSE_SPACE_KEYS = ("frame", "names", "units", "low", "high")
+_SEED_RANGE_KEYS = ("start", "count")
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """The paper's training and evaluation protocol of a task (Section V-A)."""
+
+    training_steps: int
+    """Environment (control) steps of one training run."""
+    checkpoint_interval_steps: int
+    """A checkpoint is saved (and later evaluated) every this many training steps."""
+    evaluation_steps_per_checkpoint: int
+    """Environment steps each checkpoint is evaluated for, in each condition."""
+
+    @property
+    def checkpoint_steps(self) -> tuple[int, ...]:
+        """The training steps at which checkpoints are saved: one interval, two, ..., up to ``training_steps``."""
+        return tuple(range(self.checkpoint_interval_steps, self.training_steps + 1, self.checkpoint_interval_steps))
+
+
+@dataclass(frozen=True)
+class CardPoseSpace:
+    """The fixture pose space a card declares (it must equal the env's ``fixture_pose_space`` in ``frame``)."""
+
+    frame: str
+    """The fixture frame the bounds are in: ``task`` or ``table``."""
+    names: tuple[str, ...]
+    """Name of each pose dimension, e.g. ``("x", "y", "theta")``."""
+    units: tuple[str, ...]
+    """Unit of each dimension (``m``, ``rad``)."""
+    low: tuple[float, ...]
+    """Lower bound of each dimension, in its unit."""
+    high: tuple[float, ...]
+    """Upper bound of each dimension, in its unit."""
+
+    def as_pose_space(self) -> PoseSpace:
+        return PoseSpace(self.names, self.units, self.low, self.high)
+
+
+@dataclass(frozen=True)
+class TaskCard:
+    """One validated task card. ``conditions`` is read-only; ``condition_kwargs`` returns a fresh copy."""
+
+    name: str
+    """The card's file name without ``.toml`` (e.g. ``peg_insertion``)."""
+    source: str
+    """Where the card was read from."""
+    env_id: str
+    """The registered env ID, e.g. ``FixturePegInsertion-v1``."""
+    description: str
+    """One sentence on the task."""
+    max_episode_steps: int
+    """Control steps per episode (the harness passes it to gym.make)."""
+    scripted_probe: str
+    """Name of the task's scripted probe in a ``*_POLICIES`` registry of ``fixture_bench.scripted``."""
+    protocol: Protocol
+    """Training steps, checkpoint interval and evaluation steps of the paper."""
+    evaluation_seeds: tuple[int, ...]
+    """Reset seeds of the evaluation episodes, in the order they are used."""
+    fixture_pose_space: CardPoseSpace
+    """The fixture pose space, named, with units and bounds."""
+    conditions: Mapping[str, Mapping[str, Any]]
+    """Evaluation condition name -> gym.make kwargs (read-only)."""
+
+    def condition_kwargs(self, condition: str) -> dict[str, Any]:
+        """The gym.make kwargs of ``condition``, as a new dict the caller may change."""
+        if condition not in self.conditions:
+            raise ValueError(f"task card {self.name!r} has no condition {condition!r}; allowed: {', '.join(self.conditions)}")
+        return copy.deepcopy(dict(self.conditions[condition]))
+
+
+# --------------------------------------------------------------------------------------------- #
+# Finding and loading cards
+# --------------------------------------------------------------------------------------------- #
+def cards_dir():
+    """The folder the installed cards are in (a ``Traversable``: the checkout's ``tasks/`` for an editable
+    install, ``fixture_bench/task_cards/`` inside a regular one)."""
+    try:
+        return importlib.resources.files(CARDS_PACKAGE)
+    except ModuleNotFoundError as e:
+        raise RuntimeError(
+            f"the task cards package {CARDS_PACKAGE} is not installed; reinstall fixture-bench "
+            "(pip install -e . in the checkout: setup.py maps tasks/ to it)"
+        ) from e
+
+
+def _card_files() -> list:
+    return sorted((f for f in cards_dir().iterdir() if f.name.endswith(".toml")), key=lambda f: f.name)
+
+
+def list_cards() -> tuple[TaskCard, ...]:
+    """Every installed card, validated, sorted by name. Two cards with the same env ID raise ``ValueError``."""
+    cards = tuple(parse_card(_read_toml(f.read_text(encoding="utf-8"), f.name), f.name[: -len(".toml")], str(f))
+                  for f in _card_files())
+    seen: dict[str, str] = {}
+    for c in cards:
+        if c.env_id in seen:
+            raise ValueError(f"task cards {seen[c.env_id]!r} and {c.name!r} both describe env_id {c.env_id!r}")
+        seen[c.env_id] = c.name
+    return cards
+
+
+def load_card(name_or_env_id: str | Path) -> TaskCard:
+    """Load one card by its name (``peg_insertion``), its env ID (``FixturePegInsertion-v1``) or the path of a
+    ``.toml`` file. An unknown name raises ``ValueError`` listing the installed cards."""
+    if isinstance(name_or_env_id, Path) or str(name_or_env_id).endswith(".toml"):
+        return load_card_file(name_or_env_id)
+    if not isinstance(name_or_env_id, str):
+        raise ValueError(f"load_card takes a card name, an env ID or a .toml path, got {name_or_env_id!r}")
+    files = {f.name[: -len(".toml")]: f for f in _card_files()}
+    if name_or_env_id in files:
+        f = files[name_or_env_id]
+        return parse_card(_read_toml(f.read_text(encoding="utf-8"), f.name), name_or_env_id, str(f))
+    for card in list_cards():
+        if card.env_id == name_or_env_id:
+            return card
+    known = ", ".join(f"{c.name} ({c.env_id})" for c in list_cards()) or "none"
+    raise ValueError(f"no task card named {name_or_env_id!r} or with that env ID; installed cards: {known}")
+
+
+def load_card_file(path: str | Path) -> TaskCard:
+    """Load and validate the card at ``path`` (its name is the file name without ``.toml``)."""
+    p = Path(path)
+    if p.suffix != ".toml":
+        raise ValueError(f"a task card is a .toml file, got {str(p)!r}")
+    if not p.is_file():
+        raise ValueError(f"task card file {str(p)!r} does not exist")
+    return parse_card(_read_toml(p.read_text(encoding="utf-8"), str(p)), p.stem, str(p))
+
+
+def _read_toml(text: str, where: str) -> dict:
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"task card {where}: not valid TOML: {e}") from e
+
+
+# --------------------------------------------------------------------------------------------- #
+# Validation
+# --------------------------------------------------------------------------------------------- #
+def parse_card(data: Mapping[str, Any], name: str, source: str = "<memory>") -> TaskCard:
+    """Validate a card's parsed TOML and return it typed; every problem is a ``ValueError`` naming the file,
+    the field and the bad value."""
+    w = f"task card {source}"
+    if not isinstance(data, Mapping):
+        raise ValueError(f"{w}: a card is a TOML table, got {type(data).__name__}")
+    _check_keys(data, _TOP_KEYS, w)
+
+    env_id = _string(data["env_id"], f"{w}: env_id")
+    if env_id not in TASK_IDS:
+        raise ValueError(f"{w}: env_id={env_id!r} is not a fixture-bench task; registered: {', '.join(TASK_IDS)}")
+    description = _string(data["description"], f"{w}: description")
+    max_steps = _positive_int(data["max_episode_steps"], f"{w}: max_episode_steps")
+    probe = _string(data["scripted_probe"], f"{w}: scripted_probe")
+    from fixture_bench.record import scripted_policies  # a policy-layer lookup (lazy: it imports rerun)
+
+    registry = scripted_policies()
+    if probe not in registry:
+        raise ValueError(f"{w}: scripted_probe={probe!r} is not a scripted policy; known: {', '.join(sorted(registry))}")
+
+    protocol = _parse_protocol(data["protocol"], f"{w}: [protocol]")
+    seeds = _parse_seeds(data["evaluation_seeds"], f"{w}: evaluation_seeds")
+    space = _parse_pose_space(data["fixture_pose_space"], f"{w}: [fixture_pose_space]")
+
+    conds = data["conditions"]
+    if not isinstance(conds, Mapping):
+        raise ValueError(f"{w}: [conditions] must be a table of condition tables, got {conds!r}")
+    missing = [c for c in REQUIRED_CONDITIONS if c not in conds]
+    if missing:
+        raise ValueError(f"{w}: missing condition(s) {missing} in [conditions]; a card needs {', '.join(REQUIRED_CONDITIONS)}")
+    env_cls = _env_class(env_id)
+    conditions = {}
+    for cname, kwargs in conds.items():
+        where = f"{w}: [conditions.{cname}]"
+        if not cname.isidentifier():
+            raise ValueError(f"{where}: a condition name must be an identifier, got {cname!r}")
+        if not isinstance(kwargs, Mapping):
+            raise ValueError(f"{where} must be a table of gym.make kwargs, got {kwargs!r}")
+        _check_env_kwargs(env_cls, env_id, dict(kwargs), space, where)
+        conditions[cname] = types.MappingProxyType(copy.deepcopy(dict(kwargs)))
+
+    return TaskCard(
+        name=name, source=source, env_id=env_id, description=description, max_episode_steps=max_steps,
+        scripted_probe=probe, protocol=protocol, evaluation_seeds=seeds, fixture_pose_space=space,
+        conditions=types.MappingProxyType(conditions),
+    )
+
+
+def _check_keys(table: Mapping, required: tuple[str, ...], where: str) -> None:
+    unknown = sorted(set(table) - set(required))
+    if unknown:
+        raise ValueError(f"{where}: unknown key(s) {unknown}; allowed: {', '.join(required)}")
+    missing = [k for k in required if k not in table]
+    if missing:
+        raise ValueError(f"{where}: missing key(s) {missing}")
+
+
+def _string(v, where: str) -> str:
+    if not isinstance(v, str) or not v.strip():
+        raise ValueError(f"{where} must be a non-empty string, got {v!r}")
+    return v
+
+
+def _positive_int(v, where: str) -> int:
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise ValueError(f"{where} must be an integer, got {v!r}")
+    if v <= 0:
+        raise ValueError(f"{where} must be positive, got {v!r}")
+    return v
+
+
+def _parse_protocol(t, where: str) -> Protocol:
+    if not isinstance(t, Mapping):
+        raise ValueError(f"{where} must be a table with {', '.join(_PROTOCOL_KEYS)}, got {t!r}")
+    _check_keys(t, _PROTOCOL_KEYS, where)
+    vals = {k: _positive_int(t[k], f"{where} {k}") for k in _PROTOCOL_KEYS}
+    if vals["checkpoint_interval_steps"] > vals["training_steps"]:
+        raise ValueError(
+            f"{where} checkpoint_interval_steps={vals['checkpoint_interval_steps']} exceeds "
+            f"training_steps={vals['training_steps']}: no checkpoint would be saved"
+        )
+    return Protocol(**vals)
+
+
+def _parse_seeds(v, where: str) -> tuple[int, ...]:
+    """A list of distinct non-negative ints, or a table ``{start, count}`` meaning ``start .. start+count-1``."""
+    if isinstance(v, Mapping):
+        _check_keys(v, _SEED_RANGE_KEYS, where)
+        start = v["start"]
+        if isinstance(start, bool) or not isinstance(start, int) or start < 0:
+            raise ValueError(f"{where} start must be an integer >= 0, got {start!r}")
+        count = _positive_int(v["count"], f"{where} count")
+        return tuple(range(start, start + count))
+    if isinstance(v, list):
+        if not v:
+            raise ValueError(f"{where} must not be empty")
+        for s in v:
+            if isinstance(s, bool) or not isinstance(s, int) or s < 0:
+                raise ValueError(f"{where} must hold integers >= 0, got {s!r}")
+        dup = sorted({s for s in v if v.count(s) > 1})
+        if dup:
+            raise ValueError(f"{where} repeats seed(s) {dup}")
+        return tuple(v)
+    raise ValueError(f"{where} must be a list of seeds or a table {{start = ..., count = ...}}, got {v!r}")
+
+
+def _parse_pose_space(t, where: str) -> CardPoseSpace:
+    if not isinstance(t, Mapping):
+        raise ValueError(f"{where} must be a table with {', '.join(_POSE_SPACE_KEYS)}, got {t!r}")
+    _check_keys(t, _POSE_SPACE_KEYS, where)
+    frame = t["frame"]
+    if frame not in FRAMES:
+        raise ValueError(f"{where} frame={frame!r} is not a fixture frame; allowed: {', '.join(FRAMES)}")
+    out: dict[str, tuple] = {}
+    for k in ("names", "units"):
+        v = t[k]
+        if not isinstance(v, list) or not v or not all(isinstance(s, str) and s for s in v):
+            raise ValueError(f"{where} {k} must be a non-empty list of strings, got {v!r}")
+        out[k] = tuple(v)
+    if len(set(out["names"])) != len(out["names"]):
+        raise ValueError(f"{where} names must be distinct, got {list(out['names'])}")
+    d = len(out["names"])
+    for k in ("units", "low", "high"):
+        v = t[k]
+        if not isinstance(v, list) or len(v) != d:
+            raise ValueError(f"{where} {k} must be a list of {d} values (one per name {list(out['names'])}), got {v!r}")
+    for k in ("low", "high"):
+        for x in t[k]:
+            if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+                raise ValueError(f"{where} {k} must hold finite numbers, got {x!r}")
+        out[k] = tuple(float(x) for x in t[k])
+    for name, lo, hi in zip(out["names"], out["low"], out["high"]):
+        if not lo < hi:
+            raise ValueError(f"{where} {name}: low={lo:g} must be below high={hi:g}")
+    return CardPoseSpace(frame=frame, **out)
+
+
+def _env_class(env_id: str) -> type:
+    from mani_skill.utils.registration import REGISTERED_ENVS
+
+    return REGISTERED_ENVS[env_id].cls
+
+
+def _init_params(env_cls: type) -> dict[str, tuple[inspect.Parameter, Any]]:
+    """Keyword -> (parameter, type hint or None) of every ``__init__`` along the MRO that gym.make's kwargs
+    reach (each one passing ``**kwargs`` on, down to ManiSkill's ``BaseEnv``)."""
+    params: dict[str, tuple[inspect.Parameter, Any]] = {}
+    for cls in env_cls.__mro__:
+        if "__init__" not in vars(cls):
+            continue
+        init = vars(cls)["__init__"]
+        try:
+            hints = typing.get_type_hints(init)
+        except Exception:  # an unresolvable annotation: names are still checked, the build check does the rest
+            hints = {}
+        sig = inspect.signature(init)
+        for p in list(sig.parameters.values())[1:]:
+            if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and p.name not in params:
+                params[p.name] = (p, hints.get(p.name))
+        if not any(p.kind == p.VAR_KEYWORD for p in sig.parameters.values()):
+            break
+    return params
+
+
+def _check_env_kwargs(env_cls: type, env_id: str, kwargs: dict, space: CardPoseSpace, where: str) -> None:
+    params = _init_params(env_cls)
+    for k, v in kwargs.items():
+        if k in HARNESS_KWARGS:
+            raise ValueError(f"{where}: {k}={v!r} is chosen by the harness or the learner, not by an evaluation condition")
+        if k not in params:
+            raise ValueError(f"{where}: {env_id} takes no keyword {k!r}; accepted: {', '.join(sorted(set(params) - set(HARNESS_KWARGS)))}")
+        hint = params[k][1]
+        if hint is not None and _matches(v, hint, f"{where}: {k}") is False:
+            raise ValueError(f"{where}: {k}={v!r} has the wrong type; {env_id} expects {_hint_name(hint)}")
+    if "fixture" not in kwargs:
+        raise ValueError(f"{where}: missing key 'fixture'; each condition names its fixture mode ({', '.join(FIXTURE_MODES)})")
+    fixture = kwargs["fixture"]
+    if fixture not in FIXTURE_MODES:
+        raise ValueError(f"{where}: unknown fixture mode {fixture!r}; allowed: {', '.join(FIXTURE_MODES)}")
+    frame = kwargs.get("fixture_frame", "task")
+    if frame not in FRAMES:
+        raise ValueError(f"{where}: unknown fixture_frame {frame!r}; allowed: {', '.join(FRAMES)}")
+    if fixture == "custom":
+        if "fixture_pose" not in kwargs:
+            raise ValueError(f"{where}: fixture='custom' needs fixture_pose = [{', '.join(space.names)}]")
+        if frame == space.frame:
+            as_pose_batch(np.asarray(kwargs["fixture_pose"], dtype=np.float64), 1, space.as_pose_space(), "cpu",
+                          what=f"{where}: fixture_pose")
+    elif "fixture_pose" in kwargs:
+        raise ValueError(f"{where}: fixture_pose is only used with fixture='custom', got fixture={fixture!r}")
+    if fixture == "none" and kwargs.get("potential_field", False):
+        raise ValueError(f"{where}: potential_field=true needs a fixture pose; fixture='none' has none")
+
+
+def _matches(value, hint, where: str) -> bool | None:
+    """Whether a TOML value fits a type hint: True, False, or None where the hint is not checkable here. A
+    dict for a dataclass config is checked by building the dataclass (its own errors name the field)."""
+    origin = typing.get_origin(hint)
+    if hint is Any:
+        return True
+    if origin in (typing.Union, types.UnionType):
+        members = typing.get_args(hint)
+        if isinstance(value, dict):
+            for m in members:
+                if dataclasses.is_dataclass(m):
+                    return _matches(value, m, where)
+        results = [_matches(value, m, where) for m in members]
+        if any(r is True for r in results):
+            return True
+        return None if any(r is None for r in results) else False
+    if hint is type(None):
+        return False  # TOML has no null
+    if hint is bool:
+        return isinstance(value, bool)
+    if hint is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if hint is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if hint is str:
+        return isinstance(value, str)
+    if hint is dict or origin is dict:
+        return isinstance(value, dict)
+    if origin in (list, tuple) or hint in (list, tuple):
+        if not isinstance(value, list):
+            return False
+        args = [a for a in typing.get_args(hint) if a is not Ellipsis]
+        if len(args) == 1:
+            results = [_matches(x, args[0], where) for x in value]
+            return False if any(r is False for r in results) else (None if any(r is None for r in results) else True)
+        return True
+    if isinstance(hint, type) and dataclasses.is_dataclass(hint):
+        if not isinstance(value, dict):
+            return False
+        try:
+            hint(**value)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"{where}: {value!r} is not a valid {hint.__name__}: {e}") from e
+        return True
+    return None
+
+
+def _hint_name(hint) -> str:
+    return getattr(hint, "__name__", None) or str(hint).replace("typing.", "")
+
+
+# --------------------------------------------------------------------------------------------- #
+# The check that needs the simulator
+# --------------------------------------------------------------------------------------------- #
+def check_card_against_env(card: TaskCard) -> None:
+    """Build every condition of ``card`` once (one CPU env each) and reset it with the first evaluation seed;
+    check that the card's pose space equals the env's in the card's frame. Raises ``ValueError`` on a
+    mismatch (gym.make's own errors pass through)."""
+    import gymnasium as gym
+
+    w = f"task card {card.source}"
+    for cname in card.conditions:
+        env = gym.make(card.env_id, num_envs=1, obs_mode="state", sim_backend="physx_cpu", render_backend="cpu",
+                       max_episode_steps=card.max_episode_steps, **card.condition_kwargs(cname))
+        try:
+            env.reset(seed=card.evaluation_seeds[0])
+            base = env.unwrapped
+            got = base.fixture_spec.pose_space(card.fixture_pose_space.frame)
+            want = card.fixture_pose_space
+            if tuple(got.names) != want.names or tuple(got.units) != want.units:
+                raise ValueError(
+                    f"{w}: fixture_pose_space names/units {list(want.names)}/{list(want.units)} differ from the env's "
+                    f"{list(got.names)}/{list(got.units)}"
+                )
+            for k in ("low", "high"):
+                if not np.allclose(getattr(got, k), getattr(want, k), rtol=0, atol=1e-9):
+                    raise ValueError(f"{w}: fixture_pose_space {k}={list(getattr(want, k))} differs from the env's "
+                                     f"{list(getattr(got, k))} ({want.frame} frame)")
+        finally:
+            env.close()
+
+
+# --------------------------------------------------------------------------------------------- #
+# ``fixture-bench cards``
+# --------------------------------------------------------------------------------------------- #
+def format_card(card: TaskCard) -> str:
+    s = card.fixture_pose_space
+    p = card.protocol
+    seeds = card.evaluation_seeds
+    contiguous = seeds == tuple(range(seeds[0], seeds[0] + len(seeds)))
+    seed_txt = f"{seeds[0]}..{seeds[-1]}" if contiguous and len(seeds) > 1 else ", ".join(map(str, seeds))
+    lines = [
+        f"{card.name}: {card.env_id}",
+        f"  {card.description}",
+        f"  source: {card.source}",
+        f"  max episode steps: {card.max_episode_steps}; scripted probe: {card.scripted_probe}",
+        f"  protocol: {p.training_steps} training steps, a checkpoint every {p.checkpoint_interval_steps}, "
+        f"{p.evaluation_steps_per_checkpoint} evaluation steps per checkpoint",
+        f"  evaluation seeds: {len(seeds)} ({seed_txt})",
+        f"  fixture pose space ({s.frame} frame): "
+        + ", ".join(f"{n} in [{lo:g}, {hi:g}] {u}" for n, u, lo, hi in zip(s.names, s.units, s.low, s.high)),
+        "  conditions:",
+    ]
+    for cname, kw in card.conditions.items():
+        lines.append(f"    {cname}: " + ", ".join(f"{k}={v!r}" for k, v in kw.items()))
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog=Path(sys.argv[0]).name, description="List, show and check the task cards (tasks/*.toml).")
+    sub = parser.add_subparsers(dest="action", metavar="{list,show,check}")
+    sub.add_parser("list", help="one line per installed card (the default)")
+    show = sub.add_parser("show", help="print one card's fields")
+    show.add_argument("card", help="card name, env ID or .toml path")
+    check = sub.add_parser("check", help="build every condition and compare the card with the env (slow: seconds per condition)")
+    check.add_argument("cards", nargs="*", help="card names, env IDs or .toml paths (default: all installed)")
+    args = parser.parse_args(sys.argv[1:] if argv is None else argv)
+    try:
+        if args.action in (None, "list"):
+            for c in list_cards():
+                print(f"{c.name:<20} {c.env_id:<28} conditions: {', '.join(c.conditions)}; probe: {c.scripted_probe}")
+        elif args.action == "show":
+            print(format_card(load_card(args.card)))
+        else:
+            cards = [load_card(c) for c in args.cards] if args.cards else list(list_cards())
+            for c in cards:
+                check_card_against_env(c)
+                print(f"{c.name}: OK ({len(c.conditions)} conditions built; pose space matches the env)")
+    except ValueError as e:
+        print(f"fixture-bench cards: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,89 @@
+"""``fixture-bench``: one command in front of the package's entry points.
+
+Each subcommand is a module of the package with a ``main``: either ``main()``, which parses ``sys.argv``
+itself (tyro or argparse), or ``main(cfg)`` taking one dataclass config, which this parses with tyro. Either
+way ``fixture-bench bench --help`` and ``python -m fixture_bench.bench --help`` show the same options. The
+module is imported only when its subcommand runs: ``fixture-bench --help`` does not load the simulator.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import inspect
+import sys
+import typing
+
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "demo": ("fixture_bench.demo", "run the scripted probe without, with a suboptimal and with an optimal fixture; record one episode"),
+    "bench": ("fixture_bench.bench", "control steps per second against ManiSkill's PegInsertionSide-v1"),
+    "record": ("fixture_bench.record", "record one scripted episode to a rerun recording (.rrd) and an mp4"),
+    "evidence": ("fixture_bench.evidence", "the funnel-effect evidence: fixture probe against the best no-fixture searches"),
+    "robustness": ("fixture_bench.robustness", "random-action episodes across fixture modes: NaNs, escapes, errors, memory"),
+    "cards": ("fixture_bench.cards", "list, show and check the task cards (tasks/*.toml)"),
+}
+PROG = "fixture-bench"
+
+
+def usage() -> str:
+    width = max(map(len, SUBCOMMANDS))
+    lines = [f"usage: {PROG} {{{','.join(SUBCOMMANDS)}}} [ARGS...]", "",
+             "Fixture-scaffolded robot skill learning on ManiSkill3 (Shao, Migimatsu, Bohg, ICRA 2020).", "",
+             "subcommands:"]
+    lines += [f"  {name:<{width}}  {text}" for name, (_, text) in SUBCOMMANDS.items()]
+    lines += ["", f"'{PROG} SUBCOMMAND --help' shows a subcommand's options."]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = list(sys.argv[1:] if argv is None else argv)
+    if not args or args[0] in ("-h", "--help"):
+        print(usage())
+        return 0 if args else 2
+    if args[0] == "--version":
+        from importlib.metadata import version
+
+        print(f"{PROG} {version('fixture-bench')}")
+        return 0
+    name, rest = args[0], args[1:]
+    if name not in SUBCOMMANDS:
+        print(f"{PROG}: unknown subcommand {name!r}; allowed: {', '.join(SUBCOMMANDS)}", file=sys.stderr)
+        return 2
+    module_name = SUBCOMMANDS[name][0]
+    if importlib.util.find_spec(module_name) is None:
+        print(f"{PROG} {name}: the module {module_name} is not part of this installation", file=sys.stderr)
+        return 2
+    module = importlib.import_module(module_name)
+    return _run(module, name, rest)
+
+
+def _run(module, name: str, rest: list[str]) -> int:
+    """Call ``module.main``: either ``main()`` parsing ``sys.argv`` itself, or ``main(cfg)`` taking one
+    dataclass config, which is parsed here with tyro (the ``python -m`` block of such a module does the same)."""
+    main_fn = getattr(module, "main", None)
+    if main_fn is None:
+        raise RuntimeError(f"{module.__name__} has no main() for '{PROG} {name}'")
+    prog = f"{PROG} {name}"
+    required = [p for p in inspect.signature(main_fn).parameters.values()
+                if p.default is p.empty and p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
+    if len(required) == 1:
+        import tyro
+
+        config_type = typing.get_type_hints(main_fn).get(required[0].name)
+        if config_type is None:
+            raise RuntimeError(f"{module.__name__}.main({required[0].name}) has no config type annotation for tyro")
+        code = main_fn(tyro.cli(config_type, args=rest, prog=prog))
+    elif not required:
+        saved = sys.argv
+        sys.argv = [prog, *rest]
+        try:
+            code = main_fn()
+        finally:
+            sys.argv = saved
+    else:
+        raise RuntimeError(f"{module.__name__}.main takes {len(required)} arguments; '{PROG} {name}' supports none or one config")
+    # A main() that returns its results (a dict) has succeeded; one that returns an int gives the exit status.
+    return code if isinstance(code, int) and not isinstance(code, bool) else 0
+
+if __name__ == "__main__":
+    raise SystemExit(main())

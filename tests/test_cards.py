@@ -1,0 +1,216 @@
+"""Task cards: the installed peg card agrees with the env, and every malformed card fails with a clear error."""
+
+from __future__ import annotations
+
+import math
+import re
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from mani_skill.utils.registration import REGISTERED_ENVS
+
+import fixture_bench  # noqa: F401  (registers the tasks)
+from fixture_bench.cards import (
+    REQUIRED_CONDITIONS,
+    check_card_against_env,
+    cards_dir,
+    list_cards,
+    load_card,
+    load_card_file,
+)
+from fixture_bench.scripted import PEG_POLICIES
+
+REPO = Path(__file__).resolve().parents[1]
+PEG_CARD = REPO / "tasks" / "peg_insertion.toml"
+PEG_ID = "FixturePegInsertion-v1"
+
+
+def test_installed_cards_are_the_checkouts_tasks_folder():
+    installed = sorted(f.name for f in cards_dir().iterdir() if f.name.endswith(".toml"))
+    assert installed == sorted(p.name for p in (REPO / "tasks").glob("*.toml"))
+    assert "peg_insertion.toml" in installed
+
+
+def test_peg_card_fields():
+    card = load_card("peg_insertion")
+    assert card.env_id == PEG_ID
+    assert card.name == "peg_insertion"
+    # the paper's insertion protocol (Section V-A)
+    assert (card.protocol.training_steps, card.protocol.checkpoint_interval_steps,
+            card.protocol.evaluation_steps_per_checkpoint) == (40000, 500, 5000)
+    assert len(card.protocol.checkpoint_steps) == 80 and card.protocol.checkpoint_steps[-1] == 40000
+    assert card.max_episode_steps == REGISTERED_ENVS[PEG_ID].max_episode_steps == 100
+    assert card.scripted_probe == "wall_probe" and card.scripted_probe in PEG_POLICIES
+    assert tuple(card.conditions)[:3] == REQUIRED_CONDITIONS
+    assert {c: card.condition_kwargs(c)["fixture"] for c in REQUIRED_CONDITIONS} == {c: c for c in REQUIRED_CONDITIONS}
+    assert len(card.evaluation_seeds) == len(set(card.evaluation_seeds)) >= 100
+    # enough seeds for 5000 evaluation steps even with 10-step episodes
+    assert len(card.evaluation_seeds) * 10 >= card.protocol.evaluation_steps_per_checkpoint
+
+
+def test_load_by_name_env_id_and_path_agree():
+    by_name, by_id, by_path = load_card("peg_insertion"), load_card(PEG_ID), load_card(PEG_CARD)
+    assert by_name.env_id == by_id.env_id == by_path.env_id
+    assert by_name.evaluation_seeds == by_id.evaluation_seeds == by_path.evaluation_seeds
+    assert dict(by_name.conditions) == dict(by_path.conditions)
+    assert [c.name for c in list_cards()].count("peg_insertion") == 1
+
+
+def test_condition_kwargs_are_copies():
+    card = load_card("peg_insertion")
+    kw = card.condition_kwargs("optimal")
+    kw["fixture"] = "none"
+    assert card.condition_kwargs("optimal")["fixture"] == "optimal"
+    with pytest.raises(TypeError):
+        card.conditions["optimal"]["fixture"] = "none"
+    with pytest.raises(ValueError, match=r"no condition 'optimum'; allowed: none, suboptimal, optimal"):
+        card.condition_kwargs("optimum")
+
+
+def test_unknown_card_lists_the_installed_ones():
+    with pytest.raises(ValueError, match=r"no task card named 'peg'.*peg_insertion \(FixturePegInsertion-v1\)"):
+        load_card("peg")
+
+
+def test_peg_pose_space_equals_the_envs():
+    card = load_card("peg_insertion")
+    space = card.fixture_pose_space
+    env = gym.make(PEG_ID, num_envs=1, obs_mode="state", sim_backend="physx_cpu", render_backend="cpu",
+                   fixture_frame=space.frame)
+    try:
+        base = env.unwrapped
+        box = base.fixture_pose_space
+        assert tuple(base.fixture_pose_names) == space.names
+        assert tuple(base.fixture_spec.parameterization.units) == space.units
+        np.testing.assert_allclose(box.low, space.low, atol=1e-6)
+        np.testing.assert_allclose(box.high, space.high, atol=1e-6)
+    finally:
+        env.close()
+    assert space.high[2] == pytest.approx(math.pi / 2)
+
+
+def test_check_card_against_env_builds_every_condition():
+    check_card_against_env(load_card("peg_insertion"))
+
+
+def test_check_card_against_env_catches_a_wrong_pose_space(tmp_path):
+    text = PEG_CARD.read_text().replace("low = [-0.08, -0.08,", "low = [-0.07, -0.08,")
+    card = load_card_file(_write(tmp_path, text))
+    with pytest.raises(ValueError, match=r"fixture_pose_space low=\[-0.07, -0.08, .*differs from the env's"):
+        check_card_against_env(card)
+
+
+# --------------------------------------------------------------------------------------------- #
+# Malformed cards: each edit of the peg card must fail with the field and the bad value named
+# --------------------------------------------------------------------------------------------- #
+def _write(tmp_path: Path, text: str, name: str = "bad_card") -> Path:
+    p = tmp_path / f"{name}.toml"
+    p.write_text(text)
+    return p
+
+
+def _replace(old: str, new: str):
+    def edit(text: str) -> str:
+        assert old in text, f"the peg card no longer contains {old!r}; update this test"
+        return text.replace(old, new, 1)
+    return edit
+
+
+def _append(extra: str):
+    return lambda text: text + "\n" + extra + "\n"
+
+
+def _insert_top(line: str):
+    return lambda text: line + "\n" + text
+
+
+BAD_CARDS = {
+    "unknown top key": (_insert_top("colour = 'red'"), r"unknown key\(s\) \['colour'\]; allowed: env_id"),
+    "missing key": (_replace('scripted_probe = "wall_probe"', ""), r"missing key\(s\) \['scripted_probe'\]"),
+    "max steps a string": (_replace("max_episode_steps = 100", 'max_episode_steps = "100"'),
+                           r"max_episode_steps must be an integer, got '100'"),
+    "max steps zero": (_replace("max_episode_steps = 100", "max_episode_steps = 0"), r"max_episode_steps must be positive, got 0"),
+    "unknown env id": (_replace('env_id = "FixturePegInsertion-v1"', 'env_id = "PegInsertionSide-v1"'),
+                       r"env_id='PegInsertionSide-v1' is not a fixture-bench task"),
+    "unknown probe": (_replace('scripted_probe = "wall_probe"', 'scripted_probe = "wall_prob"'),
+                      r"scripted_probe='wall_prob' is not a scripted policy; known: .*wall_probe"),
+    "training steps zero": (_replace("training_steps = 40000", "training_steps = 0"), r"\[protocol\] training_steps must be positive, got 0"),
+    "negative checkpoint interval": (_replace("checkpoint_interval_steps = 500", "checkpoint_interval_steps = -500"),
+                                     r"checkpoint_interval_steps must be positive, got -500"),
+    "float evaluation steps": (_replace("evaluation_steps_per_checkpoint = 5000", "evaluation_steps_per_checkpoint = 5000.0"),
+                               r"evaluation_steps_per_checkpoint must be an integer, got 5000.0"),
+    "interval above training": (_replace("checkpoint_interval_steps = 500", "checkpoint_interval_steps = 50000"),
+                                r"checkpoint_interval_steps=50000 exceeds training_steps=40000"),
+    "unknown protocol key": (_replace("training_steps = 40000", "training_steps = 40000\nwarmup_steps = 10"),
+                             r"\[protocol\]: unknown key\(s\) \['warmup_steps'\]"),
+    "seed count zero": (_replace("count = 500", "count = 0"), r"evaluation_seeds count must be positive, got 0"),
+    "negative seed start": (_replace("start = 10000", "start = -1"), r"evaluation_seeds start must be an integer >= 0, got -1"),
+    "bad frame": (_replace('frame = "task"', 'frame = "world"'), r"frame='world' is not a fixture frame; allowed: task, table"),
+    "low above high": (_replace("low = [-0.08,", "low = [0.09,"), r"x: low=0.09 must be below high=0.08"),
+    "short units": (_replace('units = ["m", "m", "rad"]', 'units = ["m", "m"]'), r"units must be a list of 3 values"),
+    "unknown fixture mode": (_replace('[conditions.optimal]\nfixture = "optimal"', '[conditions.optimal]\nfixture = "optimall"'),
+                             r"\[conditions.optimal\]: unknown fixture mode 'optimall'; allowed: none, optimal, suboptimal, blocking, custom"),
+    "missing condition": (_replace('[conditions.suboptimal]\nfixture = "suboptimal"', ""),
+                          r"missing condition\(s\) \['suboptimal'\]"),
+    "condition without fixture": (_replace('[conditions.none]\nfixture = "none"', "[conditions.none]\nphysical_fixture = false"),
+                                  r"\[conditions.none\]: missing key 'fixture'"),
+    "unknown env kwarg": (_append("[conditions.extra]\nfixture = 'optimal'\nfixtur_frame = 'task'"),
+                          r"\[conditions.extra\]: FixturePegInsertion-v1 takes no keyword 'fixtur_frame'; accepted: .*fixture_frame"),
+    "kwarg of wrong type": (_append("[conditions.extra]\nfixture = 'optimal'\nphysical_fixture = 'yes'"),
+                            r"physical_fixture='yes' has the wrong type; FixturePegInsertion-v1 expects bool"),
+    "harness kwarg": (_append("[conditions.extra]\nfixture = 'optimal'\nnum_envs = 4"),
+                      r"num_envs=4 is chosen by the harness or the learner"),
+    "bad uncertainty value": (_append("[conditions.extra]\nfixture = 'optimal'\nuncertainty = {sigma_along_m = -1.0}"),
+                              r"uncertainty: .* is not a valid UncertaintyConfig: UncertaintyConfig.sigma_along_m must be a finite number >= 0, got -1.0"),
+    "unknown uncertainty field": (_append("[conditions.extra]\nfixture = 'optimal'\nuncertainty = {sigma_alng_m = 0.01}"),
+                                  r"is not a valid UncertaintyConfig: .*sigma_alng_m"),
+    "unknown frame kwarg": (_append("[conditions.extra]\nfixture = 'optimal'\nfixture_frame = 'world'"),
+                            r"unknown fixture_frame 'world'; allowed: task, table"),
+    "custom without pose": (_append("[conditions.extra]\nfixture = 'custom'"), r"fixture='custom' needs fixture_pose = \[x, y, theta\]"),
+    "custom pose outside": (_append("[conditions.extra]\nfixture = 'custom'\nfixture_pose = [0.5, 0.0, 0.0]"),
+                            r"fixture_pose x=0.5 m is outside the pose space \[-0.08, 0.08\]"),
+    "pose without custom": (_append("[conditions.extra]\nfixture = 'optimal'\nfixture_pose = [0.02, 0.0, 0.0]"),
+                            r"fixture_pose is only used with fixture='custom', got fixture='optimal'"),
+    "field without fixture": (_append("[conditions.extra]\nfixture = 'none'\npotential_field = true"),
+                              r"potential_field=true needs a fixture pose"),
+    "condition not a table": (_append("[conditions]\nextra = 3"), r"\[conditions.extra\] must be a table of gym.make kwargs, got 3"),
+    "invalid toml": (_append("this is = = not toml"), r"not valid TOML"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_CARDS), ids=list(BAD_CARDS))
+def test_malformed_card_raises_a_clear_error(tmp_path, case):
+    edit, message = BAD_CARDS[case]
+    path = _write(tmp_path, edit(PEG_CARD.read_text()))
+    with pytest.raises(ValueError, match=message) as err:
+        load_card_file(path)
+    assert str(path) in str(err.value) or "bad_card" in str(err.value)
+
+
+def _with_seed_list(seeds: str) -> str:
+    """The peg card with its [evaluation_seeds] table replaced by a top-level list."""
+    text, n = re.subn(r"\[evaluation_seeds\]\n.*?(?=\n\[)", "", PEG_CARD.read_text(), count=1, flags=re.S)
+    assert n == 1, "the peg card has no [evaluation_seeds] table; update this test"
+    return f"evaluation_seeds = {seeds}\n" + text
+
+
+def test_seed_list_forms(tmp_path):
+    card = load_card_file(_write(tmp_path, _with_seed_list("[5, 3, 9]"), "listed"))
+    assert card.evaluation_seeds == (5, 3, 9)
+    with pytest.raises(ValueError, match=r"evaluation_seeds repeats seed\(s\) \[5\]"):
+        load_card_file(_write(tmp_path, _with_seed_list("[5, 3, 5]"), "dup"))
+    with pytest.raises(ValueError, match=r"evaluation_seeds must hold integers >= 0, got -3"):
+        load_card_file(_write(tmp_path, _with_seed_list("[5, -3]"), "neg"))
+    with pytest.raises(ValueError, match=r"evaluation_seeds must not be empty"):
+        load_card_file(_write(tmp_path, _with_seed_list("[]"), "empty"))
+    with pytest.raises(ValueError, match=r"evaluation_seeds must be a list of seeds or a table"):
+        load_card_file(_write(tmp_path, _with_seed_list("'0..9'"), "text"))
+
+
+def test_a_valid_extra_condition_is_kept(tmp_path):
+    text = PEG_CARD.read_text() + "\n[conditions.blocking]\nfixture = 'blocking'\nuncertainty = {sigma_along_m = 0.0, sigma_across_m = 0.0}\n"
+    card = load_card_file(_write(tmp_path, text, "with_blocking"))
+    assert list(card.conditions) == ["none", "suboptimal", "optimal", "blocking"]
+    assert card.condition_kwargs("blocking")["uncertainty"] == {"sigma_along_m": 0.0, "sigma_across_m": 0.0}

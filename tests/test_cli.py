@@ -1,0 +1,103 @@
+"""The ``fixture-bench`` command: every subcommand's help, a clear error for an unknown one, ``cards``, and the
+demo end to end on two seeds."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from fixture_bench import cli
+
+FORWARDED = ("bench", "evidence", "robustness")
+"""Subcommands whose modules other parts of the project provide."""
+
+
+def test_console_script_help_lists_every_subcommand():
+    exe = Path(sys.executable).with_name("fixture-bench")
+    assert exe.exists(), "the fixture-bench console script is not installed (pip install -e .)"
+    out = subprocess.run([str(exe), "--help"], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    for name in cli.SUBCOMMANDS:
+        assert f"  {name} " in out.stdout
+    assert "usage: fixture-bench {demo,bench,record,evidence,robustness,cards}" in out.stdout
+
+
+def test_no_subcommand_prints_usage_and_fails(capsys):
+    assert cli.main([]) == 2
+    assert "usage: fixture-bench" in capsys.readouterr().out
+
+
+def test_unknown_subcommand_names_the_allowed_ones(capsys):
+    assert cli.main(["trian", "--steps", "5"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown subcommand 'trian'; allowed: demo, bench, record, evidence, robustness, cards" in err
+
+
+@pytest.mark.parametrize("name", [n for n in cli.SUBCOMMANDS if n not in FORWARDED])
+def test_own_subcommand_help(name, capsys):
+    with pytest.raises(SystemExit) as ex:
+        cli.main([name, "--help"])
+    assert ex.value.code == 0
+    out = capsys.readouterr().out
+    assert f"usage: fixture-bench {name}" in out
+
+
+@pytest.mark.parametrize("name", FORWARDED)
+def test_forwarded_subcommand_help(name, capsys):
+    module = cli.SUBCOMMANDS[name][0]
+    if importlib.util.find_spec(module) is None:
+        # not written yet in this checkout: the command must say so in one line, not with a traceback
+        assert cli.main([name, "--help"]) == 2
+        assert f"fixture-bench {name}: the module {module} is not part of this installation" in capsys.readouterr().err
+        return
+    with pytest.raises(SystemExit) as ex:
+        cli.main([name, "--help"])
+    assert ex.value.code == 0
+    assert f"usage: fixture-bench {name}" in capsys.readouterr().out
+
+
+def test_subcommand_rejects_an_unknown_option(capsys):
+    with pytest.raises(SystemExit) as ex:
+        cli.main(["demo", "--episods", "3"])
+    assert ex.value.code == 2
+    assert "--episods" in capsys.readouterr().err
+
+
+def test_cards_lists_peg_insertion(capsys):
+    assert cli.main(["cards"]) == 0
+    out = capsys.readouterr().out
+    assert "peg_insertion" in out and "FixturePegInsertion-v1" in out and "wall_probe" in out
+
+
+def test_cards_show_and_unknown(capsys):
+    assert cli.main(["cards", "show", "FixturePegInsertion-v1"]) == 0
+    out = capsys.readouterr().out
+    assert "protocol: 40000 training steps, a checkpoint every 500, 5000 evaluation steps per checkpoint" in out
+    assert "optimal: fixture='optimal'" in out
+    assert cli.main(["cards", "show", "wrench"]) == 2
+    assert "no task card named 'wrench'" in capsys.readouterr().err
+
+
+def test_demo_end_to_end(tmp_path, capsys):
+    out_dir = tmp_path / "demo"
+    assert cli.main(["demo", "--episodes", "2", "--out-dir", str(out_dir)]) == 0
+    printed = capsys.readouterr().out
+    for cond in ("none", "suboptimal", "optimal"):
+        assert f"\n{cond:<12} {cond:<11}" in printed
+    results = json.loads((out_dir / "results.json").read_text())
+    assert results["env_id"] == "FixturePegInsertion-v1"
+    assert set(results["conditions"]) == {"none", "suboptimal", "optimal"}
+    for cond, r in results["conditions"].items():
+        assert r["episodes"] == 2 and r["seeds"] == [10000, 10001] and r["kwargs"] == {"fixture": cond}
+        assert r["success_rate"] == sum(r["success"]) / 2
+    rec = results["recording"]
+    assert Path(rec["rrd"]).is_file() and Path(rec["mp4"]).is_file()
+    assert f"rerun {rec['rrd']}" in printed
+    # a second run into the same folder refuses instead of overwriting
+    assert cli.main(["demo", "--episodes", "1", "--out-dir", str(out_dir), "--no-record"]) == 2
+    assert "exists" in capsys.readouterr().err
