@@ -23,6 +23,7 @@ from typing import Optional
 import gymnasium as gym
 import numpy as np
 import tyro
+from mani_skill.utils.registration import REGISTERED_ENVS
 
 import fixture_bench  # noqa: F401  (registers the tasks)
 from fixture_bench import leaderboard_io as lio
@@ -92,7 +93,8 @@ def physics_parameters(env) -> dict:
         "sim_freq_hz": c.sim_freq,
         "control_freq_hz": c.control_freq,
         "solver_position_iterations": c.solver_position_iterations,
-        "max_episode_steps": env.spec.max_episode_steps,
+        # ManiSkill applies its own time limit, so gymnasium's spec holds None; its registry has the length
+        "max_episode_steps": REGISTERED_ENVS[env.unwrapped.spec.id].max_episode_steps,
     }
 
 

@@ -52,8 +52,8 @@ def test_blocking_wall_makes_insertion_impossible(rates):
 
 @pytest.mark.xfail(
     strict=True,
-    reason="open (issue 2): the press-and-slide searches reach ~0.5-0.6 without a wall at the current physics "
-           "(leaderboards/funnel.md), so the probe's margin over them is ~0.3, short of the 0.4 target",
+    reason="open (issue 2): over seeds 1000-1039 the best no-fixture search (press_line) reaches 0.65 without a "
+           "wall against the probe's 0.68 with it (leaderboards/funnel.md): the margin is far short of 0.4",
 )
 def test_wall_beats_the_best_no_fixture_search(rates):
     best = max(rates[(n, "none")] for n in NO_FIXTURE_SEARCHES)

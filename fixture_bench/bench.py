@@ -1,0 +1,475 @@
+"""Throughput benchmark (not a test): control steps per second of FixturePegInsertion-v1 against ManiSkill's
+PegInsertionSide-v1, in the same run.
+
+    python -m fixture_bench.bench                                   # CPU: one env, physx_cpu
+    python -m fixture_bench.bench --sim-backend physx_cuda --num-envs 1024 4096 --steps 200 --repeats 3
+
+What is compared
+----------------
+- ``ours``: FixturePegInsertion-v1, ``obs_mode="state"``, its default control mode (``pd_ee_delta_pos_held``,
+  3-D), ``reward_mode`` from the config (default ``dense``: the shaped reward costs a little more than the
+  paper's sparse one, so the number is the conservative one). Fixture: ``optimal`` on the CPU; on the GPU a
+  different feasible pose per env, drawn uniformly from the pose space (``fixture_poses="random_feasible"``).
+- ``reference_default``: PegInsertionSide-v1 with ``control_mode="pd_ee_delta_pos"``, ``obs_mode="state"``, its
+  default reward (``normalized_dense``) and ManiSkill's default ``reconfiguration_freq``: with one env that is
+  1, so *every reset rebuilds the scene* (~0.1 s). This is the task as ManiSkill ships it and the reference
+  the target ratio (``target_ratio``, 0.9) is checked against, with resets.
+- ``reference_no_reconfig``: the same with ``reconfiguration_freq=0`` (resets only re-place the objects): the
+  stricter comparison, reported beside it. With ``num_envs > 1`` ManiSkill's default already is 0, so on the
+  GPU backend the two are the same env and only ``reference_default`` is measured.
+
+How
+---
+Every measurement is ``steps`` control steps of random actions (uniform in [-1, 1], one seeded sequence per
+repeat, shared by all variants: ours takes the first three components, the reference also gets a random
+gripper command), either *with resets* (a reset before every ``episode_steps`` control steps, the first one
+included, all inside the timed section) or *without resets* (one untimed reset, then ``steps`` steps).
+Terminations are ignored (random actions essentially never succeed; a raw ManiSkill env keeps stepping).
+On the CPU all envs live in one process and the variants are interleaved, the order rotating from repeat to
+repeat, so a noisy machine (other users) slows all of them alike; the figures are medians over repeats, and the
+ratio is also given as the median of the per-repeat ratios. On the GPU one env is alive at a time (a
+4,096-env scene is large, and the GPU is not shared), each measured ``repeats`` times after a warm-up.
+
+The result, with the machine and the git state, goes to ``leaderboards/results/throughput/<UTC>_<host>.json``
+and ``leaderboards/throughput.md`` is regenerated from all results.
+"""
+
+from __future__ import annotations
+
+import cProfile
+import gc
+import io
+import math
+import pstats
+import statistics
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Literal, Optional
+
+import numpy as np
+import torch
+
+from fixture_bench.leaderboard_io import (
+    REPO_ROOT,
+    SCHEMAS,
+    check_leaderboards_dir,
+    describe_machine,
+    host_kind,
+    regenerate_leaderboard,
+    write_result,
+)
+
+OURS_ID = "FixturePegInsertion-v1"
+REFERENCE_ID = "PegInsertionSide-v1"
+VARIANT_NAMES = ("ours", "reference_default", "reference_no_reconfig")
+WARMUP_STREAM = 2**31 - 1
+"""Action-stream ids (the ``repeat`` slot of the seed) of the warm-up and the profile, apart from the repeats'."""
+PROFILE_STREAM = 2**31 - 2
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """Settings of one throughput run."""
+
+    steps: int = 1000
+    """Control steps per measurement (per variant, repeat and reset mode)."""
+    repeats: int = 5
+    """Measurements per variant and reset mode; medians are taken over them."""
+    episode_steps: int = 100
+    """Control steps between two resets in the *with resets* measurements (both tasks' episode length)."""
+    warmup_steps: int = 50
+    """Untimed control steps (after one reset) per env before the first measurement."""
+    seed: int = 0
+    """Seed of the random actions (repeat ``r`` uses ``[seed, r]``) and of the first reset of each measurement."""
+    sim_backend: Literal["physx_cpu", "physx_cuda"] = "physx_cpu"
+    """Physics backend. ``physx_cpu`` allows one env only."""
+    num_envs: tuple[int, ...] = (1,)
+    """Env counts to measure, e.g. ``--num-envs 1024 4096`` on the GPU."""
+    render_backend: Optional[str] = None
+    """SAPIEN render backend; None: ``cpu`` with physx_cpu, ``gpu`` with physx_cuda (state obs render nothing, but
+    SAPIEN needs a render device to load the robot)."""
+    reward_mode: Literal["sparse", "dense", "normalized_dense"] = "dense"
+    """Reward mode of ours (the reference always runs its default, normalized_dense)."""
+    fixture_poses: Optional[Literal["optimal", "random_feasible"]] = None
+    """Fixture of ours: ``optimal``, or a feasible pose per env drawn uniformly from the pose space;
+    None: optimal on physx_cpu, random_feasible on physx_cuda."""
+    reset_modes: tuple[Literal["resets", "no_resets"], ...] = ("resets", "no_resets")
+    """Which measurements to take."""
+    target_ratio: float = 0.9
+    """Ours / reference_default steps/s wanted with resets."""
+    profile_steps: int = 0
+    """If > 0, also profile ours (cProfile) for this many control steps with resets and store the hot spots."""
+    leaderboards_dir: Path = REPO_ROOT / "leaderboards"
+    """Folder with ``throughput.md`` and ``results/throughput/``."""
+    write: bool = True
+    """Write the result file and regenerate the table (False: print only)."""
+
+    def __post_init__(self):
+        for k in ("steps", "repeats", "episode_steps"):
+            v = getattr(self, k)
+            if not isinstance(v, int) or v < 1:
+                raise ValueError(f"BenchConfig.{k} must be an int >= 1, got {v!r}")
+        for k in ("warmup_steps", "profile_steps"):
+            v = getattr(self, k)
+            if not isinstance(v, int) or v < 0:
+                raise ValueError(f"BenchConfig.{k} must be an int >= 0, got {v!r}")
+        if not self.num_envs or any((not isinstance(n, int)) or n < 1 for n in self.num_envs):
+            raise ValueError(f"BenchConfig.num_envs must be one or more ints >= 1, got {self.num_envs!r}")
+        if self.sim_backend == "physx_cpu" and any(n != 1 for n in self.num_envs):
+            raise ValueError(f"physx_cpu runs one env only; got num_envs={self.num_envs!r} (use --sim-backend physx_cuda)")
+        if not self.reset_modes:
+            raise ValueError("BenchConfig.reset_modes must name at least one of 'resets', 'no_resets'")
+        if "resets" in self.reset_modes and self.steps < self.episode_steps:
+            raise ValueError(f"steps ({self.steps}) must be >= episode_steps ({self.episode_steps}) to include a reset")
+        for k, allowed in (("sim_backend", ("physx_cpu", "physx_cuda")), ("reward_mode", ("sparse", "dense", "normalized_dense")),
+                           ("fixture_poses", (None, "optimal", "random_feasible"))):
+            if getattr(self, k) not in allowed:
+                raise ValueError(f"BenchConfig.{k}={getattr(self, k)!r}; allowed: {allowed}")
+        bad_modes = [m for m in self.reset_modes if m not in ("resets", "no_resets")]
+        if bad_modes:
+            raise ValueError(f"BenchConfig.reset_modes has {bad_modes}; allowed: 'resets', 'no_resets'")
+        if not (math.isfinite(self.target_ratio) and self.target_ratio > 0):
+            raise ValueError(f"BenchConfig.target_ratio must be a positive number, got {self.target_ratio!r}")
+
+    @property
+    def resolved_render_backend(self) -> str:
+        if self.render_backend is not None:
+            return self.render_backend
+        return "cpu" if self.sim_backend == "physx_cpu" else "gpu"
+
+    @property
+    def resolved_fixture_poses(self) -> str:
+        if self.fixture_poses is not None:
+            return self.fixture_poses
+        return "optimal" if self.sim_backend == "physx_cpu" else "random_feasible"
+
+
+# --------------------------------------------------------------------------------------------- #
+# Envs
+# --------------------------------------------------------------------------------------------- #
+def variant_kwargs(cfg: BenchConfig, name: str) -> tuple[str, dict]:
+    """(env id, gym.make kwargs without num_envs / backends) of a variant."""
+    if name == "ours":
+        return OURS_ID, dict(obs_mode="state", reward_mode=cfg.reward_mode, fixture="optimal")
+    if name == "reference_default":
+        return REFERENCE_ID, dict(obs_mode="state", control_mode="pd_ee_delta_pos")
+    if name == "reference_no_reconfig":
+        return REFERENCE_ID, dict(obs_mode="state", control_mode="pd_ee_delta_pos", reconfiguration_freq=0)
+    raise ValueError(f"unknown variant {name!r}; allowed: {', '.join(VARIANT_NAMES)}")
+
+
+def variants_for(cfg: BenchConfig, num_envs: int) -> tuple[str, ...]:
+    # With num_envs > 1 ManiSkill's default reconfiguration_freq is 0: "no_reconfig" would be the same env.
+    return VARIANT_NAMES if num_envs == 1 else ("ours", "reference_default")
+
+
+def make_env(cfg: BenchConfig, name: str, num_envs: int):
+    import gymnasium as gym
+    import mani_skill.envs  # noqa: F401  (registers PegInsertionSide-v1)
+
+    import fixture_bench  # noqa: F401  (registers ours)
+
+    env_id, kw = variant_kwargs(cfg, name)
+    env = gym.make(env_id, num_envs=num_envs, sim_backend=cfg.sim_backend, render_backend=cfg.resolved_render_backend, **kw)
+    if name == "reference_default" and num_envs > 1 and env.unwrapped.reconfiguration_freq != 0:
+        raise RuntimeError(f"expected ManiSkill's default reconfiguration_freq=0 for {num_envs} envs, got "
+                           f"{env.unwrapped.reconfiguration_freq}; measure reference_no_reconfig separately")
+    return env
+
+
+def random_feasible_poses(env, generator: torch.Generator, max_rounds: int = 200) -> torch.Tensor:
+    """One fixture pose per env, uniform over the pose space (this env's fixture frame), rejection-sampled until
+    ``fixture_pose_feasible`` accepts every env's in the current layout. ``(num_envs, d)`` on the CPU.
+
+    For FixturePegInsertion-v1 in the task frame feasibility does not depend on the layout (the wall must stand
+    on the box's top face, which moves with the hole; the peg starts 5-10 cm above that face, higher than the
+    1.5 cm wall), so poses drawn once stay valid at every later reset; a reset that finds one infeasible raises.
+    """
+    u = env.unwrapped
+    space = u.fixture_pose_space
+    low = torch.as_tensor(space.low, dtype=torch.float32)
+    high = torch.as_tensor(space.high, dtype=torch.float32)
+    n = u.num_envs
+    poses = low + (high - low) * torch.rand(n, low.numel(), generator=generator)
+    for _ in range(max_rounds):
+        ok = u.fixture_pose_feasible(poses).cpu()
+        if bool(ok.all()):
+            return poses
+        bad = int((~ok).sum())
+        poses[~ok] = low + (high - low) * torch.rand(bad, low.numel(), generator=generator)
+    raise RuntimeError(f"{int((~ok).sum())} of {n} envs found no feasible fixture pose in {max_rounds} draws each")
+
+
+class Runner:
+    """One live env of one variant, with what its resets need."""
+
+    def __init__(self, cfg: BenchConfig, name: str, num_envs: int):
+        self.cfg, self.name, self.num_envs = cfg, name, num_envs
+        self.env = make_env(cfg, name, num_envs)
+        u = self.env.unwrapped
+        self.device = u.device
+        self.action_dim = int(u.single_action_space.shape[0])
+        self.reset_options: Optional[dict] = None
+        self.env.reset(seed=cfg.seed)
+        if name == "ours" and cfg.resolved_fixture_poses == "random_feasible":
+            g = torch.Generator().manual_seed(cfg.seed)
+            poses = random_feasible_poses(self.env, g)
+            self.reset_options = {"fixture": "custom", "fixture_pose": poses}
+            self.env.reset(seed=cfg.seed, options=self.reset_options)
+            self.pose_summary = {"min": poses.min(0).values.tolist(), "max": poses.max(0).values.tolist(),
+                                 "distinct": int(torch.unique(poses, dim=0).shape[0])}
+        else:
+            self.pose_summary = None
+        self.is_cuda = self.device.type == "cuda"
+
+    def sync(self):
+        if self.is_cuda:
+            torch.cuda.synchronize()
+
+    def reset(self, seed=None):
+        self.env.reset(seed=seed, options=self.reset_options)
+
+    def warmup(self, actions: torch.Tensor):
+        self.reset(self.cfg.seed)
+        for a in actions:
+            self.env.step(a[..., : self.action_dim])
+        self.sync()
+
+    def measure(self, actions: torch.Tensor, resets: bool) -> dict:
+        """Time ``len(actions)`` control steps; with resets, one before every ``episode_steps`` steps (timed)."""
+        ep = self.cfg.episode_steps
+        acts = actions[..., : self.action_dim]
+        reset_s = 0.0
+        n_resets = 0
+        if not resets:
+            self.reset(self.cfg.seed)
+        self.sync()
+        t0 = time.perf_counter()
+        for i in range(acts.shape[0]):
+            if resets and i % ep == 0:
+                tr = time.perf_counter()
+                self.reset(self.cfg.seed if i == 0 else None)
+                self.sync()
+                reset_s += time.perf_counter() - tr
+                n_resets += 1
+            self.env.step(acts[i])
+        self.sync()
+        total = time.perf_counter() - t0
+        steps = int(acts.shape[0])
+        return dict(
+            steps=steps,
+            seconds=total,
+            steps_per_s=steps / total,
+            env_steps_per_s=steps * self.num_envs / total,
+            reset_count=n_resets,
+            reset_ms_mean=1000 * reset_s / n_resets if n_resets else None,
+            step_ms_mean=1000 * (total - reset_s) / steps,
+        )
+
+    def close(self):
+        self.env.close()
+        del self.env
+        gc.collect()
+        if self.is_cuda:
+            torch.cuda.empty_cache()
+
+
+def action_sequence(cfg: BenchConfig, repeat: int, steps: int, num_envs: int, device) -> torch.Tensor:
+    """``(steps, num_envs, 4)`` uniform in [-1, 1], seeded by ``[seed, repeat]``; generated before timing."""
+    rng = np.random.default_rng([cfg.seed, repeat])
+    a = rng.uniform(-1.0, 1.0, size=(steps, num_envs, 4)).astype(np.float32)
+    return torch.from_numpy(a).to(device)
+
+
+# --------------------------------------------------------------------------------------------- #
+# Profiling
+# --------------------------------------------------------------------------------------------- #
+def _bucket(filename: str) -> str:
+    f = filename.replace("\\", "/")
+    for key in ("fixture_bench/tasks/base.py", "fixture_bench/tasks/peg_insertion.py", "fixture_bench/potential_field.py",
+                "fixture_bench/fixtures.py", "fixture_bench/agents.py"):
+        if f.endswith(key):
+            return key
+    if "/mani_skill/" in f:
+        return "mani_skill/" + f.split("/mani_skill/", 1)[1].split("/", 1)[0]
+    if "/torch/" in f:
+        return "torch (python)"
+    if "/gymnasium/" in f:
+        return "gymnasium"
+    return "other"
+
+
+def profile_ours(cfg: BenchConfig, runner: Runner, actions: torch.Tensor) -> dict:
+    """cProfile ours for ``len(actions)`` steps with resets. Returns self time per source bucket (physics is the
+    ``sapien.pysapien.step`` builtin) and the top functions by self time, both in ms per control step."""
+    prof = cProfile.Profile()
+    prof.enable()
+    runner.measure(actions, resets=True)
+    prof.disable()
+    st = pstats.Stats(prof, stream=io.StringIO())
+    steps = int(actions.shape[0])
+    buckets: dict[str, float] = {}
+    funcs = []
+    for (filename, line, fn), (cc, nc, tt, ct, callers) in st.stats.items():
+        if filename == "~":
+            key = "physx step (sapien.pysapien.step)" if "sapien.pysapien.step" in fn else "builtins (torch ops, sapien getters)"
+        else:
+            key = _bucket(filename)
+        buckets[key] = buckets.get(key, 0.0) + tt
+        funcs.append((tt, ct, nc, f"{Path(filename).name}:{line}({fn})" if filename != "~" else fn))
+    funcs.sort(reverse=True)
+    return dict(
+        steps=steps,
+        total_ms_per_step=1000 * st.total_tt / steps,
+        self_ms_per_step_by_source={k: 1000 * v / steps for k, v in sorted(buckets.items(), key=lambda kv: -kv[1])},
+        top_functions=[dict(function=name, self_ms_per_step=1000 * tt / steps, cumulative_ms_per_step=1000 * ct / steps,
+                            calls_per_step=nc / steps) for tt, ct, nc, name in funcs[:25]],
+        note="cProfile slows Python code more than the physics builtin; read the shares, not the absolute speed",
+    )
+
+
+# --------------------------------------------------------------------------------------------- #
+# The run
+# --------------------------------------------------------------------------------------------- #
+def _median(xs: list[float]) -> float:
+    return float(statistics.median(xs))
+
+
+def summarize(runs: list[dict], cfg: BenchConfig) -> list[dict]:
+    out = []
+    for n in cfg.num_envs:
+        for mode in cfg.reset_modes:
+            resets = mode == "resets"
+            sel = [r for r in runs if r["num_envs"] == n and r["resets"] == resets]
+            names = [v for v in VARIANT_NAMES if any(r["variant"] == v for r in sel)]
+            med = {v: _median([r["steps_per_s"] for r in sel if r["variant"] == v]) for v in names}
+            med_reset = {v: (_median([r["reset_ms_mean"] for r in sel if r["variant"] == v]) if resets else None) for v in names}
+            med_step = {v: _median([r["step_ms_mean"] for r in sel if r["variant"] == v]) for v in names}
+            ratios, paired = {}, {}
+            for ref in ("reference_default", "reference_no_reconfig"):
+                if ref not in med:
+                    ratios[ref], paired[ref] = None, None
+                    continue
+                ratios[ref] = med["ours"] / med[ref]
+                by_rep = {}
+                for r in sel:
+                    by_rep.setdefault(r["repeat"], {})[r["variant"]] = r["steps_per_s"]
+                paired[ref] = _median([d["ours"] / d[ref] for d in by_rep.values() if "ours" in d and ref in d])
+            out.append(dict(num_envs=n, resets=resets, median_steps_per_s=med,
+                            median_env_steps_per_s={v: s * n for v, s in med.items()},
+                            median_reset_ms=med_reset, median_step_ms=med_step, ratios=ratios,
+                            median_paired_ratios=paired))
+    return out
+
+
+def run(cfg: BenchConfig) -> dict:
+    """Measure, and (``cfg.write``) write the result and regenerate the table. Returns the result dict."""
+    if cfg.write:
+        check_leaderboards_dir(cfg.leaderboards_dir)
+    if cfg.sim_backend == "physx_cuda" and not torch.cuda.is_available():
+        raise RuntimeError("--sim-backend physx_cuda needs a CUDA GPU and a CUDA build of torch; none is visible")
+    t_start = time.time()
+    date = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    machine = describe_machine()
+    runs: list[dict] = []
+    variants_info: dict[str, Any] = {}
+    profile = None
+    for n in cfg.num_envs:
+        names = variants_for(cfg, n)
+        for name in names:
+            env_id, kw = variant_kwargs(cfg, name)
+            variants_info[name] = dict(env_id=env_id, kwargs=kw)
+            if name == "ours" and cfg.resolved_fixture_poses == "random_feasible":
+                variants_info[name]["reset_options"] = "fixture='custom', one feasible pose per env (uniform over the pose space)"
+        if cfg.sim_backend == "physx_cpu":
+            # All envs alive at once, interleaved, so slow phases of a shared machine hit every variant.
+            runners = {name: Runner(cfg, name, n) for name in names}
+            for name, r in runners.items():
+                variants_info[name]["fixture_poses"] = r.pose_summary
+                if cfg.warmup_steps:
+                    r.warmup(action_sequence(cfg, WARMUP_STREAM, cfg.warmup_steps, n, r.device))
+            for rep in range(cfg.repeats):
+                order = names[rep % len(names):] + names[: rep % len(names)]
+                acts = action_sequence(cfg, rep, cfg.steps, n, "cpu")
+                for mode in cfg.reset_modes:
+                    for name in order:
+                        m = runners[name].measure(acts, resets=mode == "resets")
+                        runs.append(dict(num_envs=n, variant=name, repeat=rep, resets=mode == "resets", **m))
+                        _print_run(runs[-1])
+            if cfg.profile_steps:
+                profile = profile_ours(cfg, runners["ours"], action_sequence(cfg, PROFILE_STREAM, cfg.profile_steps, n, "cpu"))
+            for r in runners.values():
+                r.close()
+        else:
+            # One env at a time on the GPU: a 4096-env scene is large and the GPU is not shared.
+            for name in names:
+                r = Runner(cfg, name, n)
+                variants_info[name][f"fixture_poses_{n}"] = r.pose_summary
+                if cfg.warmup_steps:
+                    r.warmup(action_sequence(cfg, WARMUP_STREAM, cfg.warmup_steps, n, r.device))
+                for rep in range(cfg.repeats):
+                    acts = action_sequence(cfg, rep, cfg.steps, n, r.device)
+                    for mode in cfg.reset_modes:
+                        m = r.measure(acts, resets=mode == "resets")
+                        runs.append(dict(num_envs=n, variant=name, repeat=rep, resets=mode == "resets", **m))
+                        _print_run(runs[-1])
+                if cfg.profile_steps and name == "ours" and profile is None:
+                    profile = profile_ours(cfg, r, action_sequence(cfg, PROFILE_STREAM, cfg.profile_steps, n, r.device))
+                r.close()
+    summary = summarize(runs, cfg)
+    with_resets = [s for s in summary if s["resets"]]
+    result = dict(
+        schema=SCHEMAS["throughput"],
+        kind="throughput",
+        date_utc=date,
+        wall_time_s=time.time() - t_start,
+        config={**asdict(cfg), "render_backend": cfg.resolved_render_backend, "fixture_poses": cfg.resolved_fixture_poses,
+                "leaderboards_dir": str(cfg.leaderboards_dir)},
+        machine=machine,
+        variants=variants_info,
+        reference_for_ratio="reference_default",
+        target_ratio=cfg.target_ratio,
+        meets_target=(all(s["ratios"]["reference_default"] >= cfg.target_ratio for s in with_resets) if with_resets else None),
+        runs=runs,
+        summary=summary,
+        profile=profile,
+    )
+    _print_summary(result)
+    if cfg.write:
+        path = write_result(cfg.leaderboards_dir / "results" / "throughput", host_kind(machine), result)
+        md = regenerate_leaderboard("throughput", cfg.leaderboards_dir / "results" / "throughput", cfg.leaderboards_dir / "throughput.md")
+        print(f"wrote {path}\nregenerated {md}")
+        result["_path"] = str(path)
+    return result
+
+
+def _print_run(r: dict):
+    extra = f", reset {r['reset_ms_mean']:.1f} ms" if r["reset_ms_mean"] is not None else ""
+    print(f"  envs={r['num_envs']:<5} {'resets' if r['resets'] else 'no resets':<9} rep {r['repeat']} {r['variant']:<22} "
+          f"{r['steps_per_s']:8.1f} steps/s (step {r['step_ms_mean']:.2f} ms{extra})", flush=True)
+
+
+def _print_summary(result: dict):
+    print("\nmedian control steps/s (whole batch)")
+    for s in result["summary"]:
+        med = "  ".join(f"{k}={v:.1f}" for k, v in s["median_steps_per_s"].items())
+        rat = "  ".join(f"ours/{k}={v:.3f}" for k, v in s["ratios"].items() if v is not None)
+        print(f"  envs={s['num_envs']:<5} {'resets' if s['resets'] else 'no resets':<9} {med}\n      {rat}")
+    print(f"target ours/reference_default >= {result['target_ratio']} with resets: "
+          f"{'met' if result['meets_target'] else 'NOT met' if result['meets_target'] is not None else 'not measured'}")
+    if result.get("profile"):
+        p = result["profile"]
+        print(f"\nprofile of ours ({p['steps']} steps with resets, {p['total_ms_per_step']:.2f} ms/step under cProfile), self time:")
+        for k, v in list(p["self_ms_per_step_by_source"].items())[:10]:
+            print(f"  {v:6.3f} ms/step  {k}")
+
+
+def main(cfg: BenchConfig) -> dict:
+    return run(cfg)
+
+
+if __name__ == "__main__":
+    import tyro
+
+    main(tyro.cli(BenchConfig))

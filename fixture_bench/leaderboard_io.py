@@ -1,0 +1,393 @@
+"""Result files and the leaderboard tables generated from them.
+
+A benchmark writes one JSON result file per run under ``leaderboards/results/<kind>/``; the markdown tables in
+``leaderboards/<kind>.md`` are generated from all of them and never edited by hand:
+
+    python -m fixture_bench.leaderboard_io throughput     # or: robustness
+
+Rules kept here, once: a result file is written atomically (a temporary file in the same folder, then a
+hard link to the final name, which fails instead of replacing an existing file), and an existing result is
+never overwritten (``write_result`` picks a new timestamped name instead). Only run *checkpoints* (partial
+progress of a resumable run) are replaced in place, and only when the caller says so.
+
+Pure JSON and markdown: this module imports no simulator, so rendering a table is instant.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import os
+import platform
+import re
+import subprocess
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Literal, Optional
+
+import tyro
+
+RESULT_KINDS = ("throughput", "robustness")
+SCHEMAS = {"throughput": "fixture_bench.throughput/1", "robustness": "fixture_bench.robustness/1"}
+REQUIRED_KEYS = {
+    "throughput": ("schema", "kind", "date_utc", "wall_time_s", "config", "machine", "variants", "runs", "summary",
+                   "reference_for_ratio", "target_ratio"),
+    "robustness": ("schema", "kind", "date_utc", "wall_time_s", "config", "machine", "episodes_done", "conditions",
+                   "checks", "passed", "violations", "memory"),
+}
+REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+# --------------------------------------------------------------------------------------------- #
+# Writing
+# --------------------------------------------------------------------------------------------- #
+def _json_default(obj):
+    if isinstance(obj, Path):
+        return str(obj)
+    if hasattr(obj, "tolist"):  # numpy / torch scalars and arrays
+        return obj.tolist()
+    raise TypeError(f"not JSON-serialisable: {type(obj).__name__} {obj!r}")
+
+
+def atomic_write_json(path: Path | str, obj: Any, *, overwrite: bool = False) -> Path:
+    """Write ``obj`` as JSON to ``path`` atomically: readers see the old file or the whole new one, never half.
+
+    ``overwrite=False`` (results): fails with ``FileExistsError`` if ``path`` exists, also when another process
+    creates it at the same moment (the final step is a hard link, which never replaces). ``overwrite=True``
+    (checkpoints only): ``os.replace``.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    text = json.dumps(obj, indent=2, sort_keys=False, default=_json_default, allow_nan=False) + "\n"
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        if overwrite:
+            os.replace(tmp, path)
+        else:
+            try:
+                os.link(tmp, path)
+            except FileExistsError:
+                raise FileExistsError(f"refusing to overwrite the existing result file {path}") from None
+            os.unlink(tmp)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def utc_timestamp(now: Optional[_dt.datetime] = None) -> str:
+    """``20250131T142501Z``: sortable, and safe in a file name."""
+    now = now or _dt.datetime.now(_dt.timezone.utc)
+    return now.astimezone(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+
+
+def write_result(results_dir: Path | str, host_kind: str, obj: dict, now: Optional[_dt.datetime] = None) -> Path:
+    """Write a result as ``<results_dir>/<UTC timestamp>_<host_kind>.json``. If that name is taken (two runs in
+    the same second), a suffix ``-2``, ``-3``, ... makes a new name: an existing result is never replaced."""
+    if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", host_kind):
+        raise ValueError(f"host_kind {host_kind!r} must be letters, digits, '_', '.', '-' (it goes in a file name)")
+    results_dir = Path(results_dir)
+    stem = f"{utc_timestamp(now)}_{host_kind}"
+    for k in range(1, 1000):
+        path = results_dir / (f"{stem}.json" if k == 1 else f"{stem}-{k}.json")
+        try:
+            return atomic_write_json(path, obj, overwrite=False)
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"999 result files named {stem}*.json already exist in {results_dir}")
+
+
+# --------------------------------------------------------------------------------------------- #
+# Describing the machine and the code
+# --------------------------------------------------------------------------------------------- #
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _version(dist: str) -> Optional[str]:
+    from importlib import metadata
+
+    try:
+        return metadata.version(dist)
+    except metadata.PackageNotFoundError:
+        return None
+
+
+def git_state(repo: Path = REPO_ROOT) -> dict:
+    """Commit and dirty flag of the checkout this package runs from; ``commit: None`` with the reason when it is
+    not a git checkout (an installed copy)."""
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=repo, capture_output=True, text=True, timeout=10)
+        if commit.returncode != 0:
+            return {"commit": None, "dirty": None, "error": commit.stderr.strip()[:200]}
+        status = subprocess.run(["git", "status", "--porcelain"], cwd=repo, capture_output=True, text=True, timeout=10)
+        # Untracked code counts (it ran); result files and generated tables under leaderboards/ do not.
+        dirty_files = [ln[3:] for ln in status.stdout.splitlines() if not ln[3:].startswith("leaderboards/")]
+        return {"commit": commit.stdout.strip(), "dirty": bool(dirty_files), "dirty_files": dirty_files[:50]}
+    except (OSError, subprocess.TimeoutExpired) as e:
+        return {"commit": None, "dirty": None, "error": f"{type(e).__name__}: {e}"}
+
+
+def describe_machine() -> dict:
+    """CPU, cores, memory, GPU (if torch sees one), load, library versions and the git state."""
+    info: dict[str, Any] = {
+        "cpu_model": _cpu_model(),
+        "cpu_count": os.cpu_count(),
+        "cpu_affinity": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        # Other users of the machine make timings noisy; the load when the run started says how much.
+        "load_avg_1_5_15": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+    }
+    try:
+        pages = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+        info["memory_gib"] = round(pages / 2**30, 1)
+    except (ValueError, OSError):
+        info["memory_gib"] = None
+    import torch
+
+    info["torch_threads"] = torch.get_num_threads()
+    if torch.cuda.is_available():
+        p = torch.cuda.get_device_properties(0)
+        info["gpu"] = {"name": p.name, "memory_gib": round(p.total_memory / 2**30, 1), "count": torch.cuda.device_count(),
+                       "cuda": torch.version.cuda}
+    else:
+        info["gpu"] = None
+    info["versions"] = {d: _version(d) for d in ("sapien", "mani-skill", "torch", "numpy", "gymnasium", "fixture-bench")}
+    info["git"] = git_state()
+    return info
+
+
+def host_kind(machine: dict) -> str:
+    """A short name for the kind of machine, for file names: ``cpu-2core`` or the GPU's name."""
+    if machine.get("gpu"):
+        return re.sub(r"[^a-z0-9]+", "-", machine["gpu"]["name"].lower()).strip("-")
+    return f"cpu-{machine.get('cpu_affinity') or machine.get('cpu_count')}core"
+
+
+# --------------------------------------------------------------------------------------------- #
+# Reading and validating
+# --------------------------------------------------------------------------------------------- #
+def validate_result(obj: Any, kind: str, source: str = "result") -> dict:
+    """Check a result's schema tag and top-level keys; ``ValueError`` naming the file and what is wrong."""
+    if kind not in RESULT_KINDS:
+        raise ValueError(f"unknown result kind {kind!r}; allowed: {', '.join(RESULT_KINDS)}")
+    if not isinstance(obj, dict):
+        raise ValueError(f"{source}: a result must be a JSON object, got {type(obj).__name__}")
+    missing = [k for k in REQUIRED_KEYS[kind] if k not in obj]
+    if missing:
+        raise ValueError(f"{source}: missing key(s) {missing} of a {kind} result")
+    if obj["schema"] != SCHEMAS[kind]:
+        raise ValueError(f"{source}: schema {obj['schema']!r}, expected {SCHEMAS[kind]!r}")
+    if obj["kind"] != kind:
+        raise ValueError(f"{source}: kind {obj['kind']!r}, expected {kind!r}")
+    return obj
+
+
+def load_results(results_dir: Path | str, kind: str) -> list[tuple[Path, dict]]:
+    """All ``*.json`` results of one kind in ``results_dir`` (not its subfolders: checkpoints live in
+    ``partial/``), oldest first. A malformed file raises: a table must not silently drop a run."""
+    results_dir = Path(results_dir)
+    if not results_dir.is_dir():
+        return []
+    out = []
+    for p in sorted(results_dir.glob("*.json")):
+        try:
+            obj = json.loads(p.read_text())
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{p}: not valid JSON ({e})") from e
+        out.append((p, validate_result(obj, kind, str(p))))
+    out.sort(key=lambda t: (t[1]["date_utc"], t[0].name))
+    return out
+
+
+# --------------------------------------------------------------------------------------------- #
+# Markdown
+# --------------------------------------------------------------------------------------------- #
+def _fmt(v: Any, digits: int = 3) -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            return str(v)
+        return f"{v:.{digits}g}" if abs(v) < 1000 else f"{v:.0f}"
+    return str(v).replace("|", "\\|")
+
+
+def markdown_table(headers: list[str], rows: list[list[Any]]) -> str:
+    """A GitHub markdown table; cells are formatted with ``_fmt`` (3 significant digits, ``–`` for None)."""
+    for r in rows:
+        if len(r) != len(headers):
+            raise ValueError(f"row {r!r} has {len(r)} cells, the table has {len(headers)} columns")
+    lines = ["| " + " | ".join(headers) + " |", "|" + "|".join("---" for _ in headers) + "|"]
+    lines += ["| " + " | ".join(_fmt(c) for c in r) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def _machine_cell(m: dict) -> str:
+    gpu = m.get("gpu")
+    cores = m.get("cpu_affinity") or m.get("cpu_count")
+    s = f"{m.get('cpu_model', '?')}, {cores} cores"
+    if gpu:
+        s = f"{gpu['name']}; " + s
+    load = m.get("load_avg_1_5_15")
+    if load:
+        s += f", load {load[0]:.1f}"
+    return s
+
+
+def _commit_cell(m: dict) -> str:
+    g = m.get("git") or {}
+    c = g.get("commit")
+    if not c:
+        return "unknown"
+    return c[:8] + (" (dirty)" if g.get("dirty") else "")
+
+
+def _throughput_rows(results: list[tuple[Path, dict]]) -> tuple[list[str], list[list[Any]], list[str], list[list[Any]]]:
+    h_resets = ["date (UTC)", "machine", "commit", "backend", "envs", "ours fixture", "ours steps/s", "PegInsertionSide default",
+                "PegInsertionSide reconf=0", "ratio vs default", "ratio vs reconf=0", "meets target", "file"]
+    h_free = ["date (UTC)", "machine", "commit", "backend", "envs", "ours fixture", "ours steps/s", "PegInsertionSide",
+              "ratio", "file"]
+    with_resets, without = [], []
+    for path, r in results:
+        m = r["machine"]
+        backend = r["config"].get("sim_backend")
+        for s in r["summary"]:
+            med = s["median_steps_per_s"]
+            base = [r["date_utc"], _machine_cell(m), _commit_cell(m), backend, s["num_envs"], r["config"].get("fixture_poses"),
+                    med.get("ours")]
+            if s["resets"]:
+                ratio_ref = s["ratios"].get(r["reference_for_ratio"])
+                with_resets.append(base + [med.get("reference_default"), med.get("reference_no_reconfig"),
+                                           s["ratios"].get("reference_default"), s["ratios"].get("reference_no_reconfig"),
+                                           None if ratio_ref is None else ratio_ref >= r["target_ratio"], path.name])
+            else:
+                without.append(base + [med.get("reference_default"), s["ratios"].get("reference_default"), path.name])
+    return h_resets, with_resets, h_free, without
+
+
+def render_throughput(results: list[tuple[Path, dict]], command: str) -> str:
+    h1, r1, h2, r2 = _throughput_rows(results)
+    ref_note = ""
+    if results:
+        last = results[-1][1]
+        ref_note = (f"Ratios are medians of FixturePegInsertion-v1's steps/s over PegInsertionSide-v1's (both measured in "
+                    f"the same process, interleaved). The target ({last['target_ratio']}) is checked against "
+                    f"`{last['reference_for_ratio']}`: PegInsertionSide-v1 as ManiSkill ships it, which on one CPU env "
+                    "reconfigures (rebuilds) its scene on every reset; `reconf=0` is the same task with "
+                    "`reconfiguration_freq=0` (no rebuild), the stricter comparison. On the GPU backend (num_envs > 1) "
+                    "ManiSkill's default already is reconfiguration_freq=0.\n\n")
+    cfg_note = ""
+    if results:
+        c = results[-1][1]["config"]
+        cfg_note = (f"Settings of the latest run: ours `{results[-1][1]['variants']['ours']['kwargs']}`; control steps per "
+                    f"measurement {c.get('steps')}, repeats {c.get('repeats')}, reset every {c.get('episode_steps')} "
+                    "control steps in the *with resets* table. *ours fixture*: `optimal`, or `random_feasible` (a "
+                    "different feasible pose per env, as reset options). steps/s counts control steps of the whole batch "
+                    "(multiply by envs for env-steps/s).\n\n")
+    return (
+        f"<!-- GENERATED by `{command}` from leaderboards/results/throughput/*.json. Do not edit by hand. -->\n"
+        f"# Throughput\n\nGenerated by `{command}` from the result files in `leaderboards/results/throughput/`; "
+        "do not edit by hand. Produce a new row with `python -m fixture_bench.bench`.\n\n"
+        + ref_note + cfg_note
+        + "## With resets at the episode length\n\n" + markdown_table(h1, r1)
+        + "\n## Without resets\n\n" + markdown_table(h2, r2)
+    )
+
+
+def render_robustness(results: list[tuple[Path, dict]], command: str) -> str:
+    headers = ["date (UTC)", "machine", "commit", "env", "episodes", "conditions", "passed", "non-finite", "out of workspace",
+               "too fast", "velocity spikes", "hand too fast", "blocked success", "exceptions", "max peg displacement speed m/s",
+               "max reported peg speed m/s", "max speed / bound", "RSS growth", "file"]
+    rows = []
+    for path, r in results:
+        m, ch, mem = r["machine"], r["checks"], r["memory"]
+        growth = mem.get("growth_fraction")
+        rows.append([
+            r["date_utc"], _machine_cell(m), _commit_cell(m), r["config"].get("env_id"), r["episodes_done"],
+            len(r["conditions"]), r["passed"], ch["non_finite"]["count"], ch["out_of_workspace"]["count"],
+            ch["too_fast"]["count"], ch["velocity_spike"]["count"], ch["hand_too_fast"]["count"], ch["blocked_success"]["count"],
+            ch["exceptions"]["count"], ch["too_fast"].get("max_displacement_speed_m_s"), ch["too_fast"].get("max_speed_m_s"),
+            ch["too_fast"].get("max_speed_over_bound"), None if growth is None else f"{100 * growth:+.2f}%", path.name,
+        ])
+    return (
+        f"<!-- GENERATED by `{command}` from leaderboards/results/robustness/*.json. Do not edit by hand. -->\n"
+        f"# Robustness\n\nGenerated by `{command}` from the result files in `leaderboards/results/robustness/`; do not "
+        "edit by hand. Produce a new row with `python -m fixture_bench.robustness`.\n\n"
+        "Random-action episodes over every fixture mode with the potential field off and on (with and without the "
+        "physical fixture). A run passes when no observation, reward or info value is NaN/inf, the peg never leaves "
+        "the workspace box nor moves faster than the bound (the hand's top speed plus what a fall from the highest "
+        "point since the peg left the grasp adds; *too fast* judges its displacement per control step, *velocity spikes* the "
+        "velocity PhysX reports, which the TGS solver inflates for a squeezed peg; *hand too fast*: the TCP itself beyond "
+        "that speed), no success under the blocking "
+        "fixture, nothing raises, and resident memory at the end is within the allowed "
+        "growth of memory after the baseline episodes. Check columns count *episodes* with a violation; each result "
+        "file lists the first violating step of each.\n\n"
+        + markdown_table(headers, rows)
+    )
+
+
+RENDERERS: dict[str, Callable[[list[tuple[Path, dict]], str], str]] = {
+    "throughput": render_throughput,
+    "robustness": render_robustness,
+}
+
+
+def regenerate_leaderboard(kind: str, results_dir: Path | str, out_md: Path | str) -> Path:
+    """Render ``out_md`` from every result in ``results_dir`` (atomically replaced: the table is derived data)."""
+    if kind not in RENDERERS:
+        raise ValueError(f"unknown result kind {kind!r}; allowed: {', '.join(RENDERERS)}")
+    text = RENDERERS[kind](load_results(results_dir, kind), f"python -m fixture_bench.leaderboard_io {kind}")
+    out_md = Path(out_md)
+    out_md.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{out_md.name}.", suffix=".tmp", dir=out_md.parent)
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    os.replace(tmp, out_md)
+    return out_md
+
+
+@dataclass(frozen=True)
+class RenderConfig:
+    """Regenerate a leaderboard table from its result files."""
+
+    kind: tyro.conf.Positional[Literal["throughput", "robustness"]]
+    """Which table."""
+    leaderboards_dir: Path = REPO_ROOT / "leaderboards"
+    """Folder holding ``<kind>.md`` and ``results/<kind>/``."""
+
+
+def check_leaderboards_dir(path: Path | str) -> Path:
+    """The leaderboards folder must exist (the repository's ``leaderboards/``): an installed copy of the package has
+    none, and writing results next to site-packages would lose them."""
+    path = Path(path)
+    if not path.is_dir():
+        raise ValueError(f"leaderboards folder {path} does not exist; run from a checkout or pass --leaderboards-dir")
+    return path
+
+
+def main(cfg: RenderConfig) -> Path:
+    check_leaderboards_dir(cfg.leaderboards_dir)
+    out = regenerate_leaderboard(cfg.kind, cfg.leaderboards_dir / "results" / cfg.kind, cfg.leaderboards_dir / f"{cfg.kind}.md")
+    print(f"wrote {out}")
+    return out
+
+
+if __name__ == "__main__":
+    main(tyro.cli(RenderConfig))

@@ -1,0 +1,593 @@
+"""Robustness run (a benchmark, not a test): many random-action episodes over every fixture condition, checking
+what must never happen.
+
+    python -m fixture_bench.robustness                       # 1,000 episodes, ~10 min on one core
+    python -m fixture_bench.robustness --episodes 50 --memory-baseline-episodes 10
+    python -m fixture_bench.robustness --resume leaderboards/results/robustness/partial/<run>.json
+
+Conditions (episode ``i`` runs condition ``i mod 14`` with seed ``seed + i``): fixture ``none``; each of
+``optimal``, ``suboptimal``, ``blocking`` and ``custom`` (a random feasible pose from the pose space) with the
+physical fixture alone, with fixture and potential field, and with the field alone (``physical_fixture=False``:
+the field needs a fixture pose); and ``optimal`` under a fast removal schedule (the wall retreats during the
+episode, the kinematic motion the removal curriculum uses). The fixture mode is switched by reset options, so
+four envs (one per construction-time setting) serve all conditions and are built before the first episode.
+Actions are uniform in [-1, 1] (``uniform``) or a random action held for 5-20 steps (``sticky``: pushes
+into walls and the table the way learners do), alternating per pass over the conditions.
+
+Checks, every control step (and after every reset); each check counts the episodes that broke it (and the
+steps), and lists the first violating step of each such episode:
+- ``non_finite``: no NaN/inf in the observation, the reward or any numeric info value;
+- ``out_of_workspace``: the peg's centre stays where the robot can carry it (within ``reach_radius_m`` of the
+  arm's shoulder) or where it can lie after a drop (above the table's top face), and never below the table's top
+  inside the table's footprint;
+- ``too_fast``: the peg's displacement over each control step, divided by the step's duration, stays below
+  ``hand_speed_bound_m_s + sqrt(2 g max(0, z_free - z))``, where ``z_free`` is the highest the peg has been since
+  it last sat in the grasp (``agent.is_grasping``): held, it moves with the hand; released, it keeps at most the
+  hand's speed (restitution 0: a struck peg takes the striker's speed, not more) plus what falling from
+  ``z_free`` adds (energy). While held, the height it is carried down does not count: the arm absorbs that
+  energy. An ejection by a kinematic body, a squeeze between fingers and box, or a solver blow-up breaks it;
+- ``velocity_spike``: the peg's velocity as PhysX reports it stays below the same bound. Kept apart from
+  ``too_fast`` because the two disagree: with the TGS solver a peg squeezed by the fingers reports ~15 rad/s
+  and ~0.1 m/s while its pose stays still, and brief spikes of several m/s when pressed against an edge, while
+  it actually moves less than 1.3 m/s (measured). Both count as failures;
+- ``hand_too_fast``: the TCP's displacement per control step stays below ``hand_speed_bound_m_s`` (the arm itself:
+  the IK of ``pd_ee_delta_pos`` can whip the simulated arm faster than a real Panda moves);
+- ``blocked_success``: no success under the blocking fixture (insertion is geometrically impossible there; a
+  success means the peg passed through the wall);
+- ``exceptions``: nothing raises (recorded with its traceback; the run goes on with the next episode);
+- ``memory``: resident memory (``/proc/self/statm``) at the end within ``max_rss_growth`` of memory after the
+  first ``memory_baseline_episodes`` episodes of the process.
+
+Progress is checkpointed atomically every ``checkpoint_every`` episodes to ``results/robustness/partial/``;
+``--resume`` continues a run from its checkpoint (episodes are determined by their index, so the resumed run
+runs exactly the episodes the first one would have). The final result goes to
+``leaderboards/results/robustness/<UTC>_<host>.json`` and ``leaderboards/robustness.md`` is regenerated.
+"""
+
+from __future__ import annotations
+
+import gc
+import json
+import math
+import os
+import time
+import traceback
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any, Optional
+
+import numpy as np
+import torch
+
+from fixture_bench.leaderboard_io import (
+    REPO_ROOT,
+    SCHEMAS,
+    atomic_write_json,
+    check_leaderboards_dir,
+    describe_machine,
+    host_kind,
+    regenerate_leaderboard,
+    utc_timestamp,
+    write_result,
+)
+
+GRAVITY_M_S2 = 9.81
+ACTION_STYLES = ("uniform", "sticky")
+
+
+@dataclass(frozen=True)
+class RobustnessConfig:
+    """Settings of one robustness run."""
+
+    episodes: int = 1000
+    """Random-action episodes in total (over all conditions)."""
+    env_id: str = "FixturePegInsertion-v1"
+    """Task to check."""
+    held_actor: str = "peg"
+    """Attribute of the unwrapped env holding the free object that is tracked (position and velocity)."""
+    seed: int = 0
+    """Episode ``i`` resets with seed ``seed + i`` and draws its actions from ``[seed, i]``."""
+    max_episode_steps: int = 100
+    """Control steps per episode (the task's episode length); an episode ends earlier when it terminates."""
+    hand_speed_bound_m_s: float = 2.0
+    """Fastest the hand can move the peg, and so the fastest a peg it strikes can leave (restitution 0), m/s:
+    Franka's Cartesian translation limit is 1.7 m/s (datasheet), plus
+    0.3 m/s for the peg's centre swinging about the TCP (a lever of <= 6 cm at the wrist's 2.6 rad/s limit gives
+    0.16). Measured under random pd_ee_delta_pos actions: TCP <= 1.02 m/s, peg displacement <= 1.2 m/s."""
+    reach_radius_m: float = 1.18
+    """Farthest the peg's centre can be from the arm's shoulder while held, metres: the Panda's reach (0.855 m,
+    datasheet) + flange to TCP (0.107 + 0.103 m in ManiSkill's panda) + TCP to the peg's centre (<= 0.06 m) +
+    5 cm. (The arm does reach back over its own base: held pegs were seen at x = -1.36 m, behind the table.)"""
+    shoulder_height_m: float = 0.333
+    """Height of the Panda's shoulder (joint 2) above its base, metres."""
+    table_x_range_m: tuple[float, float] = (-0.7245, 0.4845)
+    """World x extent of the table's top face (ManiSkill's TableSceneBuilder collision box), metres; a dropped peg
+    may lie or roll anywhere on it."""
+    table_y_range_m: tuple[float, float] = (-1.209, 1.209)
+    """World y extent of the table's top face, metres."""
+    table_top_z_m: float = 0.0
+    """Height of the table's top face, metres. Inside the footprint the peg's centre must stay above it (minus
+    2 mm of contact tolerance); its radius keeps it 1 cm above when lying."""
+    max_height_m: float = 1.55
+    """Highest the peg's centre can be, metres: the shoulder's height (base <= 0.03 m + 0.333 m) plus
+    ``reach_radius_m`` (1.18 m)."""
+    memory_baseline_episodes: int = 100
+    """Resident memory is first measured after this many episodes of the process (allocator warm-up)."""
+    max_rss_growth: float = 0.05
+    """Allowed growth of resident memory from the baseline to the end, as a fraction."""
+    retreat_interval_steps: int = 10
+    """Removal-schedule condition: control steps between two retreats of the wall."""
+    retreat_step_m: float = 0.005
+    """Removal-schedule condition: distance of each retreat, metres."""
+    retreat_max_m: float = 0.03
+    """Removal-schedule condition: total retreat, metres (reached in 60 of the episode's 100 steps)."""
+    retreat_speed_m_s: float = 0.02
+    """Removal-schedule condition: speed of the wall's motion, m/s (the removal curriculum's default)."""
+    checkpoint_every: int = 25
+    """Episodes between two checkpoints of the partial result."""
+    max_exceptions: int = 20
+    """Stop the run after this many exceptions (a broken env would only repeat them)."""
+    max_violation_records: int = 200
+    """Violations listed in detail in the result (all are counted)."""
+    resume: Optional[Path] = None
+    """A checkpoint (``results/robustness/partial/*.json``) to continue; the other settings must match it."""
+    leaderboards_dir: Path = REPO_ROOT / "leaderboards"
+    """Folder with ``robustness.md`` and ``results/robustness/``."""
+    write: bool = True
+    """Write the result file and the table (False: checkpoints and result are not written)."""
+
+    def __post_init__(self):
+        for k in ("episodes", "max_episode_steps", "memory_baseline_episodes", "checkpoint_every", "max_exceptions",
+                  "retreat_interval_steps"):
+            v = getattr(self, k)
+            if not isinstance(v, int) or v < 1:
+                raise ValueError(f"RobustnessConfig.{k} must be an int >= 1, got {v!r}")
+        for k in ("hand_speed_bound_m_s", "max_rss_growth", "retreat_step_m", "retreat_max_m", "retreat_speed_m_s"):
+            v = getattr(self, k)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"RobustnessConfig.{k} must be a positive number, got {v!r}")
+        for k in ("reach_radius_m", "shoulder_height_m", "max_height_m"):
+            v = getattr(self, k)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"RobustnessConfig.{k} must be a positive number, got {v!r}")
+        for k in ("table_x_range_m", "table_y_range_m"):
+            lo, hi = getattr(self, k)
+            if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+                raise ValueError(f"RobustnessConfig.{k} must be (low, high) with low < high, got {getattr(self, k)!r}")
+
+
+# --------------------------------------------------------------------------------------------- #
+# Conditions
+# --------------------------------------------------------------------------------------------- #
+@dataclass(frozen=True)
+class Condition:
+    name: str
+    fixture: str
+    """Fixture mode, passed as a reset option."""
+    physical_fixture: bool
+    potential_field: bool
+    retreat: bool = False
+    """Under the removal schedule (the wall retreats during the episode)."""
+
+    @property
+    def env_key(self) -> tuple[bool, bool, bool]:
+        return (self.physical_fixture, self.potential_field, self.retreat)
+
+
+def conditions() -> tuple[Condition, ...]:
+    out = [Condition("none", "none", True, False)]
+    for mode in ("optimal", "suboptimal", "blocking", "custom"):
+        out.append(Condition(mode, mode, True, False))
+        out.append(Condition(f"{mode}+field", mode, True, True))
+        out.append(Condition(f"{mode} field-only", mode, False, True))
+    out.append(Condition("optimal+retreat", "optimal", True, False, retreat=True))
+    return tuple(out)
+
+
+def make_envs(cfg: RobustnessConfig) -> dict[tuple[bool, bool, bool], Any]:
+    """One env per construction-time setting (physical fixture, field, schedule); modes switch at reset."""
+    import gymnasium as gym
+
+    import fixture_bench  # noqa: F401  (registers the tasks)
+    from fixture_bench.fixtures import StepwiseRetreat
+
+    envs = {}
+    for c in conditions():
+        if c.env_key in envs:
+            continue
+        kw = dict(fixture="optimal", physical_fixture=c.physical_fixture, potential_field=c.potential_field)
+        if c.retreat:
+            kw["fixture_schedule"] = StepwiseRetreat(step_m=cfg.retreat_step_m, interval_steps=cfg.retreat_interval_steps,
+                                                     max_distance_m=cfg.retreat_max_m, speed_m_per_s=cfg.retreat_speed_m_s)
+        env = gym.make(cfg.env_id, num_envs=1, sim_backend="physx_cpu", render_backend="cpu", obs_mode="state", **kw)
+        if not hasattr(env.unwrapped, cfg.held_actor):
+            raise ValueError(f"{cfg.env_id} has no attribute {cfg.held_actor!r} to track (held_actor)")
+        if not hasattr(env.unwrapped.agent, "is_grasping"):
+            raise ValueError(f"{cfg.env_id}'s robot has no is_grasping(): the speed bound needs to know when the peg is held")
+        envs[c.env_key] = env
+    return envs
+
+
+def feasible_custom_pose(env, rng: np.random.Generator, tries: int = 500) -> np.ndarray:
+    """A pose drawn uniformly from the pose space until ``fixture_pose_feasible`` accepts it in the current layout."""
+    u = env.unwrapped
+    space = u.fixture_pose_space
+    for _ in range(tries):
+        pose = rng.uniform(space.low, space.high).astype(np.float32)
+        if bool(u.fixture_pose_feasible(pose)[0]):
+            return pose
+    raise RuntimeError(f"no feasible fixture pose in {tries} uniform draws from {space}")
+
+
+# --------------------------------------------------------------------------------------------- #
+# Checks
+# --------------------------------------------------------------------------------------------- #
+TABLE_CONTACT_TOLERANCE_M = 0.002
+
+
+def workspace_violation(cfg: RobustnessConfig, p: np.ndarray, shoulder: np.ndarray) -> Optional[str]:
+    """Why the peg's centre ``p`` is somewhere it should never be, or None. ``shoulder``: the arm's shoulder."""
+    on_table_xy = (cfg.table_x_range_m[0] <= p[0] <= cfg.table_x_range_m[1]
+                   and cfg.table_y_range_m[0] <= p[1] <= cfg.table_y_range_m[1])
+    if on_table_xy and p[2] < cfg.table_top_z_m - TABLE_CONTACT_TOLERANCE_M:
+        return "below the table's top"  # through the table: tunnelling
+    if p[2] > cfg.max_height_m:
+        return "above max_height_m"
+    if on_table_xy or float(np.linalg.norm(p - shoulder)) <= cfg.reach_radius_m:
+        return None
+    if p[2] < cfg.table_top_z_m:
+        return "off the table, below its top (fell or was thrown off)"
+    return "beyond the arm's reach and off the table"
+
+
+def rss_bytes() -> int:
+    """Resident set size of this process, from /proc/self/statm (Linux)."""
+    try:
+        with open("/proc/self/statm") as f:
+            resident_pages = int(f.read().split()[1])
+    except OSError as e:
+        raise RuntimeError(f"cannot read /proc/self/statm ({e}); the memory check needs Linux") from e
+    return resident_pages * os.sysconf("SC_PAGE_SIZE")
+
+
+def non_finite_keys(obs, reward, info: dict) -> list[str]:
+    """Names of the observation, the reward and the numeric info entries that hold a NaN or inf."""
+    bad = []
+
+    def check(name, v):
+        if isinstance(v, torch.Tensor):
+            if v.is_floating_point() and not bool(torch.isfinite(v).all()):
+                bad.append(name)
+        elif isinstance(v, np.ndarray):
+            if np.issubdtype(v.dtype, np.floating) and not np.isfinite(v).all():
+                bad.append(name)
+        elif isinstance(v, float):
+            if not math.isfinite(v):
+                bad.append(name)
+        elif isinstance(v, dict):
+            for k, x in v.items():
+                check(f"{name}.{k}", x)
+
+    check("obs", obs)
+    check("reward", reward)
+    for k, v in info.items():
+        check(f"info.{k}", v)
+    return bad
+
+
+CHECKS = ("non_finite", "out_of_workspace", "too_fast", "velocity_spike", "hand_too_fast", "blocked_success",
+          "exceptions")
+
+
+class Tally:
+    """Per check: ``count`` = episodes with at least one violation, ``steps`` = violating steps; the first violating
+    step of each (episode, check) is listed, up to ``limit`` entries. JSON-ready."""
+
+    def __init__(self, limit: int, state: Optional[dict] = None):
+        self.limit = limit
+        s = state or {}
+        self.checks = s.get("checks") or {k: {"count": 0, "steps": 0} for k in CHECKS}
+        self.checks["too_fast"].setdefault("max_speed_m_s", 0.0)
+        self.checks["too_fast"].setdefault("max_displacement_speed_m_s", 0.0)
+        self.checks["too_fast"].setdefault("max_speed_over_bound", 0.0)
+        self.checks["hand_too_fast"].setdefault("max_tcp_speed_m_s", 0.0)
+        self.checks["out_of_workspace"].setdefault("min_xyz_m", None)
+        self.checks["out_of_workspace"].setdefault("max_xyz_m", None)
+        self.violations: list[dict] = s.get("violations", [])
+        self.per_condition: dict[str, dict] = s.get("per_condition", {})
+        self._seen: set[tuple[int, str]] = set()  # episodes are never repeated, so this need not survive a resume
+
+    def violation(self, check: str, where: dict, detail: dict):
+        self.checks[check]["steps"] += 1
+        key = (where["episode"], check)
+        if key in self._seen:
+            return
+        self._seen.add(key)
+        self.checks[check]["count"] += 1
+        if len(self.violations) < self.limit:
+            self.violations.append(dict(check=check, **where, **detail))
+
+    def cond(self, name: str) -> dict:
+        return self.per_condition.setdefault(name, dict(episodes=0, steps=0, successes=0, dropped=0, max_speed_m_s=0.0,
+                                                        max_displacement_speed_m_s=0.0, max_tcp_speed_m_s=0.0,
+                                                        max_field_magnitude_m=0.0, action_styles={}))
+
+    def state(self) -> dict:
+        return dict(checks=self.checks, violations=self.violations, per_condition=self.per_condition)
+
+
+def run_episode(cfg: RobustnessConfig, env, cond: Condition, episode: int, tally: Tally) -> None:
+    """One episode with every check; violations and exceptions go to ``tally``."""
+    u = env.unwrapped
+    seed = cfg.seed + episode
+    style = ACTION_STYLES[(episode // len(conditions())) % len(ACTION_STYLES)]
+    rng = np.random.default_rng([cfg.seed, episode])
+    where = dict(episode=episode, seed=seed, condition=cond.name, style=style)
+    c = tally.cond(cond.name)
+    c["episodes"] += 1
+    c["action_styles"][style] = c["action_styles"].get(style, 0) + 1
+    dt = float(u.control_timestep)
+    ws, tf = tally.checks["out_of_workspace"], tally.checks["too_fast"]
+    step = -1
+    try:
+        if cond.retreat:
+            u.set_schedule_steps(0)  # the schedule spans episodes: restart it so every episode sees the wall move
+        if cond.fixture == "custom":
+            env.reset(seed=seed, options={"fixture": "none"})  # the layout this seed gives, to check feasibility in
+            options = {"fixture": "custom", "fixture_pose": feasible_custom_pose(env, rng)}
+        else:
+            options = {"fixture": cond.fixture}
+        obs, info = env.reset(seed=seed, options=options)
+        actor = getattr(u, cfg.held_actor)
+        bad = non_finite_keys(obs, None, info)
+        if bad:
+            tally.violation("non_finite", {**where, "step": step}, dict(keys=bad))
+        p_prev = actor.pose.p[0].double().cpu().numpy()
+        shoulder = u.agent.robot.pose.p[0].double().cpu().numpy() + np.array([0.0, 0.0, cfg.shoulder_height_m])
+        z_free = p_prev[2]  # the reset puts the peg in the grasp
+        tcp_prev = u.agent.tcp.pose.p[0].double().cpu().numpy()
+        grasp_dist0 = float(np.linalg.norm(p_prev - tcp_prev))
+        a = rng.uniform(-1, 1, size=u.single_action_space.shape).astype(np.float32)
+        hold = 0
+        dropped = False
+        for step in range(cfg.max_episode_steps):
+            if style == "uniform":
+                a = rng.uniform(-1, 1, size=a.shape).astype(np.float32)
+            elif hold <= 0:
+                a = rng.uniform(-1, 1, size=a.shape).astype(np.float32)
+                hold = int(rng.integers(5, 21))
+            hold -= 1
+            obs, reward, terminated, truncated, info = env.step(torch.from_numpy(a))
+            at = {**where, "step": step}
+            bad = non_finite_keys(obs, reward, info)
+            if bad:
+                tally.violation("non_finite", at, dict(keys=bad))
+            p = actor.pose.p[0].double().cpu().numpy()
+            v = actor.linear_velocity[0].double().cpu().numpy()
+            if not (np.isfinite(p).all() and np.isfinite(v).all()):
+                tally.violation("non_finite", at, dict(keys=[f"{cfg.held_actor}.pose/velocity"]))
+                break
+            ws["min_xyz_m"] = p.tolist() if ws["min_xyz_m"] is None else np.minimum(ws["min_xyz_m"], p).tolist()
+            ws["max_xyz_m"] = p.tolist() if ws["max_xyz_m"] is None else np.maximum(ws["max_xyz_m"], p).tolist()
+            why = workspace_violation(cfg, p, shoulder)
+            if why is not None:
+                tally.violation("out_of_workspace", at, dict(reason=why, position_m=p.round(4).tolist(),
+                                                             shoulder_distance_m=round(float(np.linalg.norm(p - shoulder)), 4)))
+            tcp = u.agent.tcp.pose.p[0].double().cpu().numpy()
+            tcp_speed = float(np.linalg.norm(tcp - tcp_prev)) / dt
+            tcp_prev = tcp
+            tally.checks["hand_too_fast"]["max_tcp_speed_m_s"] = max(tally.checks["hand_too_fast"]["max_tcp_speed_m_s"],
+                                                                     tcp_speed)
+            c["max_tcp_speed_m_s"] = max(c["max_tcp_speed_m_s"], tcp_speed)
+            if tcp_speed > cfg.hand_speed_bound_m_s:
+                # The arm itself beyond the real Panda's limit (the IK controller can whip the arm near its reach).
+                tally.violation("hand_too_fast", at, dict(tcp_speed_m_s=round(tcp_speed, 4), tcp_m=tcp.round(4).tolist(),
+                                                          action=a.round(3).tolist()))
+            held = bool(u.agent.is_grasping(actor)[0])
+            z_free = p[2] if held else max(z_free, p[2])
+            bound = cfg.hand_speed_bound_m_s + math.sqrt(2 * GRAVITY_M_S2 * max(0.0, z_free - p[2]))
+            speed = float(np.linalg.norm(v))
+            disp = float(np.linalg.norm(p - p_prev)) / dt
+            p_prev = p
+            tf["max_speed_m_s"] = max(tf["max_speed_m_s"], speed)
+            tf["max_displacement_speed_m_s"] = max(tf["max_displacement_speed_m_s"], disp)
+            tf["max_speed_over_bound"] = max(tf["max_speed_over_bound"], max(speed, disp) / bound)
+            c["max_speed_m_s"] = max(c["max_speed_m_s"], speed)
+            c["max_displacement_speed_m_s"] = max(c["max_displacement_speed_m_s"], disp)
+            for check, bad in (("too_fast", disp > bound), ("velocity_spike", speed > bound)):
+                if bad:
+                    tally.violation(check, at, dict(speed_m_s=round(speed, 4), displacement_speed_m_s=round(disp, 4),
+                                                    bound_m_s=round(bound, 4), tcp_speed_m_s=round(tcp_speed, 4),
+                                                    position_m=p.round(4).tolist(), held=held,
+                                                    z_free_m=round(float(z_free), 4)))
+            if "field_magnitude" in info:
+                c["max_field_magnitude_m"] = max(c["max_field_magnitude_m"], float(info["field_magnitude"].max()))
+            # A diagnostic, not a check: random actions may knock the peg out of the fingers.
+            dropped = dropped or float(np.linalg.norm(p - tcp)) > grasp_dist0 + 0.05
+            c["steps"] += 1
+            success = bool(info["success"].any())
+            if success:
+                c["successes"] += 1
+                if cond.fixture == "blocking" and cond.physical_fixture:
+                    tally.violation("blocked_success", at, dict(position_m=p.round(4).tolist()))
+            if bool(torch.as_tensor(terminated).any()):
+                break  # success (or fail with terminate_when_far); truncation is the step limit above
+        c["dropped"] += int(dropped)
+    except Exception as e:  # noqa: BLE001  (recorded, then the run goes on: an exception is a finding)
+        tally.violation("exceptions", {**where, "step": step},
+                        dict(error=f"{type(e).__name__}: {e}"[:500], traceback=traceback.format_exc()[-2000:]))
+
+
+# --------------------------------------------------------------------------------------------- #
+# The run
+# --------------------------------------------------------------------------------------------- #
+_NOT_COMPARED = ("resume", "write", "leaderboards_dir", "episodes")
+
+
+def _config_dict(cfg: RobustnessConfig) -> dict:
+    d = asdict(cfg)
+    d["resume"] = None if cfg.resume is None else str(cfg.resume)
+    d["leaderboards_dir"] = str(cfg.leaderboards_dir)
+    return json.loads(json.dumps(d))  # tuples -> lists, as they come back from a checkpoint
+
+
+def _check_resume(cfg: RobustnessConfig, stored: dict) -> None:
+    mine = _config_dict(cfg)
+    diff = [f.name for f in fields(cfg) if f.name not in _NOT_COMPARED and mine[f.name] != stored["config"][f.name]]
+    if diff:
+        raise ValueError(f"--resume {cfg.resume}: settings differ from the checkpoint's: "
+                         + ", ".join(f"{k}={mine[k]!r} (checkpoint {stored['config'][k]!r})" for k in diff))
+    if cfg.episodes < stored["episodes_done"]:
+        raise ValueError(f"--episodes {cfg.episodes} is below the {stored['episodes_done']} the checkpoint already ran")
+
+
+def _memory_summary(segments: list[dict], cfg: RobustnessConfig) -> dict:
+    measured = [s for s in segments if s.get("baseline_rss_bytes") is not None and s.get("end_rss_bytes") is not None]
+    for s in measured:
+        s["growth_fraction"] = s["end_rss_bytes"] / s["baseline_rss_bytes"] - 1.0
+    last = measured[-1] if measured else None
+    return dict(
+        segments=segments,
+        baseline_episodes=cfg.memory_baseline_episodes,
+        max_growth_fraction=cfg.max_rss_growth,
+        growth_fraction=None if last is None else last["growth_fraction"],
+        passed=(all(s["growth_fraction"] <= cfg.max_rss_growth for s in measured) if measured else None),
+        note=("measured per process segment (a resumed run starts a new one): RSS after the segment's first "
+              "baseline_episodes episodes vs RSS at its end" if measured else
+              "not measured: no process segment ran more than baseline_episodes episodes"),
+    )
+
+
+def run(cfg: RobustnessConfig) -> dict:
+    """Run (or resume) the episodes, checkpointing as it goes; write the result and the table. Returns the result."""
+    if cfg.write:
+        check_leaderboards_dir(cfg.leaderboards_dir)
+    results_dir = cfg.leaderboards_dir / "results" / "robustness"
+    machine = describe_machine()
+    conds = conditions()
+    if cfg.resume is not None:
+        stored = json.loads(Path(cfg.resume).read_text())
+        if stored.get("schema") != SCHEMAS["robustness"] + "+partial":
+            raise ValueError(f"--resume {cfg.resume} is not a robustness checkpoint (schema {stored.get('schema')!r})")
+        _check_resume(cfg, stored)
+        run_id, start_episode = stored["run_id"], stored["episodes_done"]
+        tally = Tally(cfg.max_violation_records, stored["tally"])
+        segments, elapsed_before, date = stored["memory_segments"], stored["wall_time_s"], stored["date_utc"]
+        checkpoint_path = Path(cfg.resume)
+    else:
+        run_id, start_episode = f"{utc_timestamp()}_{host_kind(machine)}", 0
+        tally = Tally(cfg.max_violation_records)
+        segments, elapsed_before = [], 0.0
+        date = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+        checkpoint_path = results_dir / "partial" / f"{run_id}.json"
+    t0 = time.time()
+    envs = make_envs(cfg)
+    segment = dict(start_episode=start_episode, baseline_episode=None, baseline_rss_bytes=None, end_episode=None,
+                   end_rss_bytes=None, rss_trace=[])
+    segments.append(segment)
+    aborted = None
+
+    def snapshot(done: int, final: bool) -> dict:
+        return dict(
+            schema=SCHEMAS["robustness"] + ("" if final else "+partial"),
+            kind="robustness",
+            run_id=run_id,
+            date_utc=date,
+            wall_time_s=elapsed_before + time.time() - t0,
+            config=_config_dict(cfg),
+            machine=machine,
+            episodes_done=done,
+            conditions=[asdict(c) for c in conds],
+            tally=tally.state(),
+            memory_segments=segments,
+        )
+
+    done = start_episode
+    try:
+        for episode in range(start_episode, cfg.episodes):
+            cond = conds[episode % len(conds)]
+            run_episode(cfg, envs[cond.env_key], cond, episode, tally)
+            done = episode + 1
+            if done - start_episode == cfg.memory_baseline_episodes:
+                gc.collect()
+                segment["baseline_episode"], segment["baseline_rss_bytes"] = done, rss_bytes()
+            if done % cfg.checkpoint_every == 0 or done == cfg.episodes:
+                gc.collect()
+                segment["rss_trace"].append([done, rss_bytes()])
+                # Provisional end of this process segment: an interrupted run is measured up to here.
+                segment["end_episode"], segment["end_rss_bytes"] = segment["rss_trace"][-1]
+                if cfg.write and done < cfg.episodes:
+                    atomic_write_json(checkpoint_path, snapshot(done, final=False), overwrite=True)
+                print(f"  {done}/{cfg.episodes} episodes, {tally.checks['exceptions']['count']} exceptions, "
+                      f"{sum(v['count'] for v in tally.checks.values())} violations, RSS {rss_bytes() / 2**20:.0f} MiB",
+                      flush=True)
+            if tally.checks["exceptions"]["count"] >= cfg.max_exceptions:
+                aborted = f"stopped after {cfg.max_exceptions} exceptions (episode {episode})"
+                break
+        # Measured before the envs close: the check is about growth while they run.
+        gc.collect()
+        segment["end_episode"], segment["end_rss_bytes"] = done, rss_bytes()
+    finally:
+        for env in envs.values():
+            env.close()
+
+    snap = snapshot(done, final=True)
+    memory = _memory_summary(segments, cfg)
+    checks = snap["tally"]["checks"]
+    violations_ok = all(checks[k]["count"] == 0 for k in checks)
+    result = dict(
+        schema=SCHEMAS["robustness"],
+        kind="robustness",
+        run_id=run_id,
+        date_utc=date,
+        wall_time_s=snap["wall_time_s"],
+        config=snap["config"],
+        machine=machine,
+        episodes_done=done,
+        complete=done == cfg.episodes and aborted is None,
+        aborted=aborted,
+        conditions=snap["conditions"],
+        checks=checks,
+        per_condition=snap["tally"]["per_condition"],
+        violations=snap["tally"]["violations"],
+        memory=memory,
+        # Passing needs every check clean, the memory check measured and within bounds, and the run complete.
+        passed=bool(violations_ok and memory["passed"] is True and aborted is None and done == cfg.episodes),
+    )
+    _print_summary(result)
+    if cfg.write:
+        path = write_result(results_dir, host_kind(machine), result)
+        if checkpoint_path.exists():
+            checkpoint_path.unlink()  # the result holds everything the checkpoint did
+        md = regenerate_leaderboard("robustness", results_dir, cfg.leaderboards_dir / "robustness.md")
+        print(f"wrote {path}\nregenerated {md}")
+        result["_path"] = str(path)
+    return result
+
+
+def _print_summary(r: dict):
+    print(f"\n{r['episodes_done']} episodes in {r['wall_time_s']:.0f} s; passed: {r['passed']}"
+          + (f" ({r['aborted']})" if r["aborted"] else ""))
+    for k, v in r["checks"].items():
+        print(f"  {k:<17} {v['count']} episodes ({v['steps']} steps)")
+    tf = r["checks"]["too_fast"]
+    print(f"  peg speed max {tf['max_speed_m_s']:.2f} m/s (reported), {tf['max_displacement_speed_m_s']:.2f} m/s "
+          f"(displacement), max ratio to bound {tf['max_speed_over_bound']:.2f}; TCP speed max "
+          f"{r['checks']['hand_too_fast']['max_tcp_speed_m_s']:.2f} m/s")
+    m = r["memory"]
+    g = m["growth_fraction"]
+    print(f"  memory: {'growth %+.2f%%' % (100 * g) if g is not None else m['note']}")
+    for name, c in r["per_condition"].items():
+        print(f"  {name:<22} episodes {c['episodes']:>4}  successes {c['successes']:>3}  dropped {c['dropped']:>3}  "
+              f"peg speed {c['max_displacement_speed_m_s']:.2f} ({c['max_speed_m_s']:.2f} reported)  TCP speed "
+              f"{c['max_tcp_speed_m_s']:.2f}  max field {c['max_field_magnitude_m'] * 1000:.1f} mm")
+
+
+def main(cfg: RobustnessConfig) -> dict:
+    return run(cfg)
+
+
+if __name__ == "__main__":
+    import tyro
+
+    main(tyro.cli(RobustnessConfig))
