@@ -50,12 +50,9 @@ def test_blocking_wall_makes_insertion_impossible(rates):
     assert rates[("wall_probe", "blocking")] == 0.0, rates
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="open (issue 2): over seeds 1000-1039 the best no-fixture search (press_line) reaches 0.65 without a "
-           "wall against the probe's 0.68 with it (leaderboards/funnel.md): the margin is far short of 0.4",
-)
 def test_wall_beats_the_best_no_fixture_search(rates):
+    """Issue 2's bar for the funnel effect. It fails at the current physics (leaderboards/funnel.md): the
+    press-and-slide search finds the hole about as often without a wall as the probe does with it."""
     best = max(rates[(n, "none")] for n in NO_FIXTURE_SEARCHES)
     assert rates[("wall_probe", "optimal")] - best >= TARGETS["probe_minus_best_search_min"], rates
 
