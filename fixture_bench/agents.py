@@ -3,6 +3,7 @@ actions move only the end-effector; the object is already grasped)."""
 
 from __future__ import annotations
 
+import dataclasses
 from copy import deepcopy
 from dataclasses import dataclass
 
@@ -10,7 +11,9 @@ import numpy as np
 import torch
 from gymnasium import spaces
 from mani_skill.agents.controllers import PDJointPosMimicControllerConfig
+from mani_skill.agents.controllers.pd_ee_pose import PDEEPoseController, PDEEPoseControllerConfig
 from mani_skill.agents.controllers.pd_joint_pos import PDJointPosMimicController
+from mani_skill.utils import gym_utils
 from mani_skill.agents.registration import register_agent
 from mani_skill.agents.robots.panda import Panda
 
@@ -37,24 +40,45 @@ class HeldGripperControllerConfig(PDJointPosMimicControllerConfig):
     controller_cls = HeldGripperController
 
 
+class SignedPDEEPoseController(PDEEPoseController):
+    """ManiSkill 3.0.1's delta-pose controller with the rotation's sign fixed: it scales the norm-clipped rotation
+    action by ``rot_lower`` (negative), so +1 about z turned the hand clockwise (ManiSkill issue #1469, fix
+    proposed in PR #1472: scale by ``rot_upper``). Here +droll/dpitch/dyaw rotate positively about the base's axes."""
+
+    def _clip_and_scale_action(self, action):
+        pos = gym_utils.clip_and_scale_action(action[:, :3], self.action_space_low[:3], self.action_space_high[:3])
+        rot = action[:, 3:].clone()
+        norm = torch.linalg.norm(rot, dim=1, keepdim=True)
+        rot = torch.where(norm > 1, rot / norm.clamp(min=1e-12), rot)  # clipped by its norm, as upstream
+        return torch.hstack([pos, rot * torch.as_tensor(self.config.rot_upper, dtype=rot.dtype, device=rot.device)])
+
+
+@dataclass
+class SignedPDEEPoseControllerConfig(PDEEPoseControllerConfig):
+    controller_cls = SignedPDEEPoseController
+
+
 @register_agent()
 class PandaFixtureBench(Panda):
     """Panda with two extra control modes:
 
     - ``pd_ee_delta_pos_held``: 3-D end-effector translation in the robot-base frame, ±1 = ±10 cm target
       delta (ManiSkill's pd_ee_delta_pos), gripper held closed.
-    - ``pd_ee_delta_pose_held``: 6-D delta pose (±10 cm, ±0.1 rad), gripper held closed.
+    - ``pd_ee_delta_pose_held``: 6-D delta pose (±10 cm, ±0.1 rad), gripper held closed; rotation about the
+      base's axes with the sign ManiSkill 3.0.1's ``pd_ee_delta_pose`` inverts (``SignedPDEEPoseController``).
 
     All of ManiSkill's Panda modes stay available.
     """
 
     uid = "panda_fixture_bench"
-    # A firmer grip than ManiSkill's default: stiffness 5e3 squeezes with the full 100 N force limit (1e3
-    # gave 20 N, and a peg pushed into the wall pivoted in the fingers and jammed in the hole: the wall
-    # probe's success fell from 85% to 50%). 5e3 does not crush through at 50 solver iterations.
-    gripper_stiffness = 5e3
+    # A firmer grip than ManiSkill's default (stiffness 1e3, 20 N of squeeze): a peg that stops against the
+    # wall tilts in the fingers, and in the 0.3 mm bore a peg tilted by a few degrees jams. At 5e3 / 100 N
+    # the probe reached 0.70 (30 seeds, sigma_along 2 cm), at 1e4 / 200 N 0.83. 1e4 does not crush through
+    # at 50 solver iterations (it does at 15). Franka's hand squeezes 70 N continuous, 140 N peak: 200 N is
+    # a stiffer industrial gripper.
+    gripper_stiffness = 1e4
     gripper_damping = 1e2
-    gripper_force_limit = 100
+    gripper_force_limit = 200
 
     @property
     def _controller_configs(self):
@@ -69,5 +93,7 @@ class PandaFixtureBench(Panda):
             mimic={"panda_finger_joint2": {"joint": "panda_finger_joint1"}},
         )
         configs["pd_ee_delta_pos_held"] = dict(arm=deepcopy(configs["pd_ee_delta_pos"]["arm"]), gripper=held)
-        configs["pd_ee_delta_pose_held"] = dict(arm=deepcopy(configs["pd_ee_delta_pose"]["arm"]), gripper=deepcopy(held))
+        pose_arm = SignedPDEEPoseControllerConfig(**{f.name: getattr(configs["pd_ee_delta_pose"]["arm"], f.name)
+                                                      for f in dataclasses.fields(PDEEPoseControllerConfig)})
+        configs["pd_ee_delta_pose_held"] = dict(arm=pose_arm, gripper=deepcopy(held))
         return configs

@@ -31,7 +31,7 @@ from fixture_bench.scripted import PEG_POLICIES, run_scripted_episodes
 
 SCHEMA = "fixture_bench.funnel/1"
 PROBE = "wall_probe"
-SEARCHES = ("press_line", "press_wiggle", "press_spiral", "descend")
+SEARCHES = ("press_line", "press_line_jiggle", "press_wiggle", "press_spiral", "descend")
 PROBE_MODES = ("none", "suboptimal", "optimal", "blocking")
 README_BEGIN = "<!-- funnel-table -->"
 README_END = "<!-- /funnel-table -->"
@@ -89,7 +89,8 @@ def physics_parameters(env) -> dict:
         "fingers_along_approach": c.fingers_along_approach,
         "gripper_stiffness": base.agent.gripper_stiffness,
         "peg_friction": c.peg_friction,
-        "box_friction": c.box_friction,
+        "top_friction": c.top_friction,
+        "bore_friction": c.bore_friction,
         "sim_freq_hz": c.sim_freq,
         "control_freq_hz": c.control_freq,
         "solver_position_iterations": c.solver_position_iterations,

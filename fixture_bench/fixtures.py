@@ -86,14 +86,20 @@ class PlanarXYYaw:
 
 @dataclass(frozen=True)
 class TranslationXYZ:
-    """(x, y, z): a position, the fixture's orientation fixed (yaw 0)."""
+    """(x, y, z): a position, the fixture's orientation fixed (yaw 0). The position names the fixture's centre,
+    or with ``center_below_m`` the point that far above it (a support's top face: its half height)."""
 
     names: tuple[str, ...] = ("x", "y", "z")
     units: tuple[str, ...] = ("m", "m", "m")
     translation_dims: tuple[int, ...] = (0, 1, 2)
+    center_below_m: float = 0.0
+    """How far the fixture's centre lies below the point the pose names, metres."""
 
     def to_position_yaw(self, poses, z_default):
-        return poses[:, :3], torch.zeros_like(poses[:, 0])
+        pos = poses[:, :3]
+        if self.center_below_m != 0.0:
+            pos = pos - torch.tensor([0.0, 0.0, self.center_below_m], dtype=poses.dtype, device=poses.device)
+        return pos, torch.zeros_like(poses[:, 0])
 
 
 def yaw_to_quat(yaw: torch.Tensor) -> torch.Tensor:

@@ -36,48 +36,49 @@ def _toward(current: torch.Tensor, target: torch.Tensor, max_step_m: float) -> t
     return (delta / ACTION_SCALE_M).clamp(-1, 1)
 
 
-def _triangle(s: torch.Tensor, amplitude: float) -> torch.Tensor:
-    """0 -> +amplitude -> -amplitude -> 0 ... as ``s`` (path length) grows."""
-    period = 4 * amplitude
-    ph = torch.remainder(s + amplitude, period)
-    return torch.where(ph < 2 * amplitude, ph - amplitude, 3 * amplitude - ph)
+def _push_down(steps_in_phase: torch.Tensor, push_step_m: float, wiggle_m: float, wiggle_period_steps: int) -> torch.Tensor:
+    """Action that pushes straight down, the hand circling with radius ``wiggle_m`` (a delta per step that
+    traces the circle; 0: x-y left compliant, the arm yields to the chamfer). The wiggle frees a peg that has
+    jammed in the bore."""
+    ang = 2 * math.pi * steps_in_phase.float() / wiggle_period_steps
+    step = 2 * math.sin(math.pi / wiggle_period_steps) * wiggle_m
+    circle = torch.stack([-torch.sin(ang), torch.cos(ang)], -1) * step / ACTION_SCALE_M
+    down = torch.full_like(circle[:, :1], -push_step_m / ACTION_SCALE_M)
+    return torch.cat([circle, down], -1)
 
 
 @dataclass
 class PegWallProbe:
-    """The fixture probe for peg insertion: move the peg tip 3 cm short of the estimate on the approach side,
-    just above the box top; slide toward and past the estimate slowly; stop as soon as the peg stops
-    advancing (the wall); then push down, pressed against the wall. If the peg lands on the rim (the
-    across-approach error exceeds the clearance), it sweeps across along the wall's face, ±``across_sweep_m``,
-    while pushing, until it drops. The wall pins the along-approach error; the sweep covers the across
-    error, which is ten times smaller. Uses only the noisy estimate and proprioception."""
+    """The fixture probe for peg insertion: move the peg tip 3 sigma (6 cm) short of the estimate on the
+    approach side, just above the box top; slide toward and past the estimate; stop as soon as the peg stops
+    advancing (the wall); then push straight down while circling the hand by 1 mm: the wall has pinned the
+    along-approach error, the hole's chamfer centres the peg across (the across error, 20 times smaller, is
+    within its reach) and the small circle frees a peg that catches in the 0.3 mm bore. The slide hovers, so
+    the peg is never dragged over the box top and arrives upright in the grasp. Uses only the noisy estimate
+    and proprioception."""
 
     num_envs: int
     device: str | torch.device = "cpu"
-    start_back_m: float = 0.03
-    """How far before the estimate (along the approach) the slide starts."""
+    start_back_m: float = 0.06
+    """How far before the estimate (along the approach) the slide starts: 3 sigma of the task's default
+    along-approach error (2 cm)."""
     hover_m: float = 0.005
     """Height of the peg tip above the estimated box top while sliding."""
-    slide_step_m: float = 0.004
-    """Commanded advance per control step while sliding."""
-    max_past_m: float = 0.03
+    slide_step_m: float = 0.005
+    """Commanded advance per control step while sliding (the arm covers ~40% of it per step). Faster slides hit
+    the wall harder and tilt the peg in the grasp (40 seeds: 6 mm 0.75, 5 mm 0.90, 4 mm 0.83)."""
+    max_past_m: float = 0.06
     """The slide gives up this far past the estimate."""
     stall_m: float = 0.0006
     """An advance smaller than this over one step counts as a stall."""
     stall_steps: int = 2
     """Consecutive stalled steps that end the slide."""
-    push_step_m: float = 0.005
+    push_step_m: float = 0.01
     """Commanded descent per step while pushing down."""
-    keep_pressing_m: float = 0.0
-    """While pushing down, keep this much commanded advance against the wall (pressing on pivots the peg)."""
-    across_sweep_m: float = 0.003
-    """Half-range of the across sweep along the wall (3 sigma of the default across error)."""
-    across_step_m: float = 0.0005
-    """Across travel per control step during the sweep."""
-    drop_m: float = 0.0015
-    """A tip this far below where it landed means it is in the hole: the sweep stops."""
-    sweep_press_m: float = 0.001
-    """Commanded descent per step during the sweep: a light press, so friction on the rim lets the peg slide."""
+    insert_wiggle_m: float = 0.001
+    """While pushing down, circle the hand with this radius (frees a jammed peg); 0: x-y left compliant."""
+    insert_wiggle_period_steps: int = 4
+    """Control steps per circle of that wiggle."""
 
     def __post_init__(self):
         self.reset()
@@ -89,33 +90,25 @@ class PegWallProbe:
             self.phase = torch.zeros(n, dtype=torch.long, device=dev)
             self.stalls = torch.zeros(n, dtype=torch.long, device=dev)
             self.prev_tip = torch.zeros(n, 3, device=dev)
-            self.stop_xy = torch.zeros(n, 2, device=dev)
-            self.stop_z = torch.zeros(n, device=dev)
-            self.landed = torch.zeros(n, dtype=torch.bool, device=dev)
-            self.dropped = torch.zeros(n, dtype=torch.bool, device=dev)
-            self.surface_z = torch.zeros(n, device=dev)
-            self.s = torch.zeros(n, device=dev)
             self.phase_steps = torch.zeros(n, dtype=torch.long, device=dev)
-        for t in (self.phase, self.stalls, self.phase_steps):
-            t[mask] = 0
-        self.landed[mask] = False
-        self.dropped[mask] = False
-        self.s[mask] = 0.0
+        self.phase[mask] = 0
+        self.stalls[mask] = 0
+        self.phase_steps[mask] = 0
         self.prev_tip[mask] = 1e3
 
     def __call__(self, extra: dict[str, torch.Tensor]) -> torch.Tensor:
         tip = extra["peg_tip_pos"]
         est = extra["hole_pos_estimate"]
         dev = tip.device
+        n = tip.shape[0]
         ax, ay = _APPROACH
         along = torch.tensor([ax, ay], device=dev)
         across = torch.tensor([-ay, ax], device=dev)
-        a = torch.zeros(tip.shape[0], 3, device=dev)
         start = est + torch.tensor([-self.start_back_m * ax, -self.start_back_m * ay, self.hover_m], device=dev)
         # phase 0: go to the start point
         p0 = self.phase == 0
         at_start = p0 & (torch.linalg.norm(tip - start, dim=-1) < 0.003)
-        a = torch.where(p0[:, None], _toward(tip, start, 0.02), a)
+        a = _toward(tip, start, 0.02)
         # phase 1: slide along the approach at the hover height, on the estimate's across line; watch for a stall
         p1 = self.phase == 1
         advance = ((tip[:, :2] - self.prev_tip[:, :2]) * along).sum(-1)
@@ -125,30 +118,10 @@ class PegWallProbe:
         slide_xy = along * self.slide_step_m - across * across_err.clamp(-0.01, 0.01)
         slide = torch.cat([slide_xy / ACTION_SCALE_M, _toward(tip[:, 2:], start[:, 2:], 0.01)], -1)
         a = torch.where(p1[:, None], slide, a)
-        stalled = p1 & (self.stalls >= self.stall_steps)
-        too_far = p1 & ((rel * along).sum(-1) > self.max_past_m)
-        ends = stalled | too_far
-        tcp = extra["tcp_pose"][:, :3]
-        # x-y is held on the TCP, not the tip: a peg that pivots in the grasp moves its tip, and chasing the tip
-        # with the hand would pivot it further.
-        self.stop_xy = torch.where(ends[:, None], tcp[:, :2], self.stop_xy)
-        self.stop_z = torch.where(ends, tip[:, 2], self.stop_z)
-        # phase 2: push down where the slide stopped, pressed toward the wall; if the peg lands on the rim, sweep
-        # across along the wall; once the tip is clearly below the top (in the hole), only push down.
+        ends = p1 & ((self.stalls >= self.stall_steps) | ((rel * along).sum(-1) > self.max_past_m))
+        # phase 2: push straight down, x-y compliant
         p2 = self.phase == 2
-        in_hole = tip[:, 2] < self.stop_z - self.hover_m - self.drop_m
-        self.dropped = self.dropped | (p2 & (in_hole | (self.landed & (tip[:, 2] < self.surface_z - self.drop_m))))
-        newly_landed = p2 & ~self.landed & ~self.dropped & (self.phase_steps >= 2) & (self.prev_tip[:, 2] - tip[:, 2] < 0.0003)
-        self.surface_z = torch.where(newly_landed, tip[:, 2], self.surface_z)
-        self.landed = self.landed | newly_landed
-        sweeping = p2 & self.landed & ~self.dropped
-        self.s = torch.where(sweeping, self.s + self.across_step_m, self.s)
-        offset = _triangle(self.s, self.across_sweep_m)[:, None]
-        goal_xy = self.stop_xy + along * self.keep_pressing_m + across * offset
-        xy_cmd = torch.where(self.dropped[:, None], torch.zeros_like(goal_xy), _toward(tcp[:, :2], goal_xy, 0.003))
-        # on the rim, press lightly so the sweep can slide the peg; in the hole or before landing, push firmly
-        z_cmd = torch.where(sweeping, -self.sweep_press_m, -self.push_step_m)[:, None] / ACTION_SCALE_M
-        push = torch.cat([xy_cmd, z_cmd], -1)
+        push = _push_down(self.phase_steps, self.push_step_m, self.insert_wiggle_m, self.insert_wiggle_period_steps)
         a = torch.where(p2[:, None], push, a)
         advanced = at_start | ends
         self.phase = self.phase + advanced.long()
@@ -178,9 +151,11 @@ class PegPressSearch:
     device: str | torch.device = "cpu"
     pattern: str = "line"
     """One of ``SEARCH_PATTERNS``."""
-    sweep_m: float = 0.025
-    """Reach of the pattern along the approach, around the estimate (2.5 sigma of the default noise)."""
-    speed_m: float = 0.002
+    sweep_m: float = 0.04
+    """Reach of the pattern along the approach, around the estimate: 2 sigma of the default noise (at sigma
+    1.5 cm it found the hole more often than 2.5 sigma over 40 seeds, 0.33 vs 0.25: shorter drags tilt the
+    peg less)."""
+    speed_m: float = 0.003
     """Path length advanced per control step along the pattern."""
     press_m: float = 0.004
     """How far below the measured surface the height target sits while dragging (the pressing force)."""
@@ -192,10 +167,15 @@ class PegPressSearch:
     """Travel along the approach per wiggle period."""
     spiral_pitch_m: float = 0.0015
     """Radial growth of the spiral per turn, across the approach."""
-    spiral_aspect: float = 10.0
+    spiral_aspect: float = 20.0
     """Stretch of the spiral along the approach (sigma_along / sigma_across by default)."""
     push_step_m: float = 0.01
     """Commanded descent per step once the hole is found."""
+    insert_wiggle_m: float = 0.0
+    """Once the hole is found, circle the hand with this radius while pushing down (frees a jammed peg); 0: x-y
+    left compliant."""
+    insert_wiggle_period_steps: int = 4
+    """Control steps per circle of that wiggle."""
 
     def __post_init__(self):
         if self.pattern not in SEARCH_PATTERNS:
@@ -277,7 +257,7 @@ class PegPressSearch:
         dropped = p2 & (tip[:, 2] < self.surface_z - self.drop_m)
         # phase 3: found it: push straight down, x-y left compliant
         p3 = self.phase == 3
-        push = torch.cat([torch.zeros(n, 2, device=dev), torch.full((n, 1), -self.push_step_m / ACTION_SCALE_M, device=dev)], -1)
+        push = _push_down(self.phase_steps, self.push_step_m, self.insert_wiggle_m, self.insert_wiggle_period_steps)
         a = torch.where(p3[:, None], push, a)
         advanced = arrived | landed | dropped
         self.phase = self.phase + advanced.long()
@@ -312,6 +292,7 @@ PEG_POLICIES = {
     "press_line": partial(PegPressSearch, pattern="line"),
     "press_wiggle": partial(PegPressSearch, pattern="wiggle"),
     "press_spiral": partial(PegPressSearch, pattern="spiral"),
+    "press_line_jiggle": partial(PegPressSearch, pattern="line", insert_wiggle_m=0.001),
     "descend": PegDescendOnEstimate,
 }
 

@@ -96,9 +96,9 @@ def test_check_card_against_env_builds_every_condition():
 
 
 def test_check_card_against_env_catches_a_wrong_pose_space(tmp_path):
-    text = PEG_CARD.read_text().replace("low = [-0.08, -0.08,", "low = [-0.07, -0.08,")
+    text = PEG_CARD.read_text().replace("low = [-0.12, -0.12,", "low = [-0.07, -0.12,")
     card = load_card_file(_write(tmp_path, text))
-    with pytest.raises(ValueError, match=r"fixture_pose_space low=\[-0.07, -0.08, .*differs from the env's"):
+    with pytest.raises(ValueError, match=r"fixture_pose_space low=\[-0.07, -0.12, .*differs from the env's"):
         check_card_against_env(card)
 
 
@@ -148,7 +148,7 @@ BAD_CARDS = {
     "seed count zero": (_replace("count = 500", "count = 0"), r"evaluation_seeds count must be positive, got 0"),
     "negative seed start": (_replace("start = 10000", "start = -1"), r"evaluation_seeds start must be an integer >= 0, got -1"),
     "bad frame": (_replace('frame = "task"', 'frame = "world"'), r"frame='world' is not a fixture frame; allowed: task, table"),
-    "low above high": (_replace("low = [-0.08,", "low = [0.09,"), r"x: low=0.09 must be below high=0.08"),
+    "low above high": (_replace("low = [-0.12,", "low = [0.13,"), r"x: low=0.13 must be below high=0.12"),
     "short units": (_replace('units = ["m", "m", "rad"]', 'units = ["m", "m"]'), r"units must be a list of 3 values"),
     "unknown fixture mode": (_replace('[conditions.optimal]\nfixture = "optimal"', '[conditions.optimal]\nfixture = "optimall"'),
                              r"\[conditions.optimal\]: unknown fixture mode 'optimall'; allowed: none, optimal, suboptimal, blocking, custom"),
@@ -170,7 +170,7 @@ BAD_CARDS = {
                             r"unknown fixture_frame 'world'; allowed: task, table"),
     "custom without pose": (_append("[conditions.extra]\nfixture = 'custom'"), r"fixture='custom' needs fixture_pose = \[x, y, theta\]"),
     "custom pose outside": (_append("[conditions.extra]\nfixture = 'custom'\nfixture_pose = [0.5, 0.0, 0.0]"),
-                            r"fixture_pose x=0.5 m is outside the pose space \[-0.08, 0.08\]"),
+                            r"fixture_pose x=0.5 m is outside the pose space \[-0.12, 0.12\]"),
     "pose without custom": (_append("[conditions.extra]\nfixture = 'optimal'\nfixture_pose = [0.02, 0.0, 0.0]"),
                             r"fixture_pose is only used with fixture='custom', got fixture='optimal'"),
     "field without fixture": (_append("[conditions.extra]\nfixture = 'none'\npotential_field = true"),

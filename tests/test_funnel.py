@@ -10,9 +10,10 @@ import pytest
 import fixture_bench  # noqa: F401
 from fixture_bench.evidence import TARGETS
 from fixture_bench.scripted import PEG_POLICIES, run_scripted_episodes
+from fixture_bench.tasks import UncertaintyConfig
 
 SEEDS = list(range(2000, 2020))  # not the evidence run's seeds (1000-1039)
-NO_FIXTURE_SEARCHES = ("press_line", "press_wiggle", "press_spiral")
+NO_FIXTURE_SEARCHES = ("press_line", "press_line_jiggle", "press_wiggle", "press_spiral")
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
 
@@ -51,10 +52,24 @@ def test_blocking_wall_makes_insertion_impossible(rates):
 
 
 def test_wall_beats_the_best_no_fixture_search(rates):
-    """Issue 2's bar for the funnel effect. It fails at the current physics (leaderboards/funnel.md): the
-    press-and-slide search finds the hole about as often without a wall as the probe does with it."""
+    """Issue 2's bar for the funnel effect: the probe with the optimal wall beats the best no-fixture search by
+    at least 0.4 (the searches drag the peg over the box top, which tilts it in the grasp, and a tilted peg
+    jams in the 0.3 mm bore; the probe hovers into the wall and arrives upright)."""
     best = max(rates[(n, "none")] for n in NO_FIXTURE_SEARCHES)
     assert rates[("wall_probe", "optimal")] - best >= TARGETS["probe_minus_best_search_min"], rates
+
+
+def test_wall_leaves_the_hole_open_to_a_straight_descent():
+    """With no noise (the oracle estimate), a straight descent onto the hole inserts every time, with the optimal
+    wall as without: the wall covers none of the hole's mouth."""
+    oracle = gym.make("FixturePegInsertion-v1", fixture="optimal", obs_mode="state_dict", sim_backend="physx_cpu",
+                      render_backend="cpu", uncertainty=UncertaintyConfig.oracle())
+    try:
+        for mode in ("optimal", "none"):
+            r = run_scripted_episodes(oracle, PEG_POLICIES["descend"](num_envs=1), SEEDS[:10], fixture=mode)
+            assert r["success_once"].all(), (mode, r)
+    finally:
+        oracle.close()
 
 
 def test_wall_does_not_obstruct_a_descent_onto_the_estimate(env):

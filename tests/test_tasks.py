@@ -444,11 +444,16 @@ def test_state_vector_hides_the_true_reference(task_id, shared_env, make_env):
     assert contains_window(obs[0], truth(oracle.unwrapped, info)[0], atol=1e-7)
 
 
-@pytest.mark.parametrize("sigmas", [(0.01, 0.001, 0.001), (0.02, 0.004, 0.0005)], ids=["default", "custom"])
+@pytest.mark.parametrize("sigmas", [None, (0.02, 0.004, 0.0005)], ids=["default", "custom"])
 def test_estimate_noise_matches_the_camera_model(task_id, sigmas, shared_env):
-    along, across, vertical = sigmas
-    kwargs = {} if sigmas == (0.01, 0.001, 0.001) else dict(uncertainty=dict(sigma_along_m=along, sigma_across_m=across, sigma_vertical_m=vertical))
-    env = shared_env(task_id, obs_mode="state", fixture="optimal", **kwargs)
+    if sigmas is None:  # the task's own defaults
+        env = shared_env(task_id, obs_mode="state", fixture="optimal")
+        u0 = type(env.unwrapped).default_uncertainty
+        along, across, vertical = u0.sigma_along_m, u0.sigma_across_m, u0.sigma_vertical_m
+    else:
+        along, across, vertical = sigmas
+        env = shared_env(task_id, obs_mode="state", fixture="optimal",
+                         uncertainty=dict(sigma_along_m=along, sigma_across_m=across, sigma_vertical_m=vertical))
     u = env.unwrapped
     ax, ay = u.approach_dir_xy
     errs = []
@@ -619,6 +624,7 @@ def test_state_dict_round_trip_of_fixture_and_field(task_id, make_env):
         field_pose=u.field_pose.clone(),
         field_active=u.field_active.clone(),
         present=u.fixture_present.clone(),
+        reference=u.reference_pos_true().clone(),
         obs=_flat(u.get_obs()),
     )
     later = []
@@ -637,7 +643,10 @@ def test_state_dict_round_trip_of_fixture_and_field(task_id, make_env):
     torch.testing.assert_close(u.field_pose, snap["field_pose"], atol=0, rtol=0)
     assert torch.equal(u.field_active, snap["field_active"]) and u.field_active.tolist() == [True]
     assert torch.equal(u.fixture_present, snap["present"])
-    assert torch.equal(_flat(u.get_obs()), snap["obs"])
+    # the layout (where the hole is) comes back with it: feasibility checks and rewards read it
+    torch.testing.assert_close(u.reference_pos_true(), snap["reference"], atol=0, rtol=0)
+    # the TCP's pose is PhysX's forward kinematics of the restored joints: equal to one float32 ulp (6e-8 seen)
+    torch.testing.assert_close(_flat(u.get_obs()), snap["obs"], atol=1e-6, rtol=0)
     for (fx, tcp), a in zip(later, gentle[4:]):
         obs, *_ = env.step(a[None])
         # the kinematic fixture's motion is the task's own state: exactly reproduced
@@ -677,7 +686,11 @@ def test_peg_context_shows_box_and_hole(shared_env):
     u = env.unwrapped
     cc, c = u.context_camera, u.cfg
     saw_table = False
-    for seed in (3, 6):
+    # the view (20 x 15 cm) shows the table beside the 24 cm box only for holes far off centre: go through
+    # layouts until one does, checking every layout on the way
+    for checked, seed in enumerate(range(3, 40)):
+        if checked >= 2 and saw_table:
+            break
         _, info = env.reset(seed=seed)
         hole = info["hole_pos_true"][0]
         ctx = u.fixture_context()[0]
@@ -712,14 +725,17 @@ def test_peg_context_shows_box_and_hole(shared_env):
 # --------------------------------------------------------------------------------------------- #
 # the sparse reward
 # --------------------------------------------------------------------------------------------- #
-def _oracle_insert(env, seed: int, steps: int = 40):
-    """Peg: with the true hole (privileged), move 1 cm above it, then push straight down. Yields per step."""
+def _oracle_insert(env, seed: int, steps: int = 60):
+    """Peg: with the true hole (privileged), move 1 cm above it, then push straight down, x-y left compliant
+    (the chamfer centres the peg; steering the tip would fight it). Yields per step."""
     obs, info = env.reset(seed=seed)
     hole = info["hole_pos_true"][0]
+    pushing = False
     for _ in range(steps):
         tip = obs["extra"]["peg_tip_pos"][0]
-        if torch.linalg.norm(tip[:2] - hole[:2]) < 0.0015 and tip[2] < hole[2] + 0.015:
-            a = torch.cat([(hole[:2] - tip[:2]).clamp(-0.002, 0.002) / 0.1, torch.tensor([-0.1])])
+        pushing = pushing or bool(torch.linalg.norm(tip[:2] - hole[:2]) < 0.0015 and tip[2] < hole[2] + 0.015)
+        if pushing:
+            a = torch.tensor([0.0, 0.0, -0.1])
         else:
             a = (hole + torch.tensor([0.0, 0.0, 0.01]) - tip).clamp(-0.02, 0.02) / 0.1
         obs, reward, terminated, truncated, info = env.step(a[None])

@@ -10,6 +10,8 @@ which fixture poses are optimal, suboptimal and blocking, and what success means
 
 from __future__ import annotations
 
+import dataclasses
+
 import math
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Optional
@@ -85,14 +87,17 @@ class ContextCameraConfig:
     """Extent of the view along world x at table height (80 px), metres."""
 
 
-def _as_config(value, cls, name):
+def _as_config(value, cls, name, default=None):
+    """A config from None (``default``, else ``cls()``), an instance, or a dict of fields that override
+    ``default``'s."""
+    base = cls() if default is None else default
     if value is None:
-        return cls()
+        return base
     if isinstance(value, cls):
         return value
     if isinstance(value, dict):
         try:
-            return cls(**value)
+            return dataclasses.replace(base, **value)
         except TypeError as e:
             raise ValueError(f"bad {name}: {e}") from e
     raise ValueError(f"{name} must be a {cls.__name__} or a dict, got {type(value).__name__}")
@@ -111,6 +116,8 @@ class FixtureTaskEnv(BaseEnv):
     """Unit vector of the approach (= camera viewing) direction in the world's horizontal plane."""
     context_camera: ClassVar[ContextCameraConfig] = ContextCameraConfig()
     default_control_mode: ClassVar[str] = "pd_ee_delta_pos_held"
+    default_uncertainty: ClassVar[UncertaintyConfig] = UncertaintyConfig()
+    """The task's noise at its defaults (the ``uncertainty=`` kwarg as a dict overrides fields of it)."""
 
     def __init__(
         self,
@@ -144,7 +151,7 @@ class FixtureTaskEnv(BaseEnv):
         self.potential_field = bool(potential_field)
         self.field_config = _as_config(field_config, PotentialFieldConfig, "field_config")
         self.fixture_schedule = fixture_schedule
-        self.uncertainty = _as_config(uncertainty, UncertaintyConfig, "uncertainty")
+        self.uncertainty = _as_config(uncertainty, UncertaintyConfig, "uncertainty", self.default_uncertainty)
         self.terminate_when_far = bool(terminate_when_far)
         self._layout_seed = layout_seed
         self._motor_gen: Optional[torch.Generator] = None
@@ -196,6 +203,24 @@ class FixtureTaskEnv(BaseEnv):
     def _sparse_shaping(self, info: dict) -> torch.Tensor:
         """The paper's 'otherwise' term of the sparse reward (0 for peg insertion)."""
         return torch.zeros(self.num_envs, device=self.device)
+
+    def tcp_workspace(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """World-frame corners ``(low, high)``, each ``(num_envs, 3)``, of the box the commanded TCP target is
+        clamped to (every task has one: unbounded end-effector targets drive the arm to the edge of its reach)."""
+        raise NotImplementedError
+
+    def _clamp_to_workspace(self, action: torch.Tensor) -> torch.Tensor:
+        """Shorten the end-effector translation so that the target (TCP + delta, as pd_ee_delta_pos computes
+        it) stays inside ``tcp_workspace()``. End-effector control modes only (their first three action dims are
+        the translation, ±1 = ±10 cm); joint-space modes are bounded by the joint limits."""
+        if not self.control_mode.startswith("pd_ee_delta_pos"):
+            return action
+        low, high = self.tcp_workspace()
+        tcp = self.agent.tcp.pose.p
+        target = torch.clamp(tcp + action[:, :3] * 0.1, low, high)
+        out = action.clone()
+        out[:, :3] = (target - tcp) / 0.1
+        return out
 
     def _apply_command_displacement(self, action: torch.Tensor, displacement_m: torch.Tensor) -> torch.Tensor:
         """Add a world-frame displacement (metres) to the end-effector translation part of the action."""
@@ -514,7 +539,7 @@ class FixtureTaskEnv(BaseEnv):
             )
             self._field_magnitude = mag
             a = self._apply_command_displacement(a, disp)
-        return torch.clamp(a, low, high)
+        return self._clamp_to_workspace(torch.clamp(a, low, high))
 
     def _before_control_step(self):
         if self.fixture_schedule is not None:

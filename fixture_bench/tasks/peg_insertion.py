@@ -17,7 +17,7 @@ from mani_skill.utils.structs.pose import Pose
 from mani_skill.utils.structs.types import SceneConfig, SimConfig
 
 from fixture_bench.fixtures import BoxGeometry, FixtureSpec, PlanarXYYaw, boxes_overlap_sat, footprint_inside_rect, quat_to_yaw
-from fixture_bench.tasks.base import ContextCameraConfig, FixtureTaskEnv, _as_config
+from fixture_bench.tasks.base import ContextCameraConfig, FixtureTaskEnv, UncertaintyConfig, _as_config
 
 # Robot geometry, measured: with ManiSkill's Panda rest joint angles the TCP sits this far from the base,
 # pointing straight down, fingers closing along world y.
@@ -38,15 +38,19 @@ class PegInsertionConfig:
     """Density of the peg (hard wood)."""
     peg_friction: float = 1.0
     """Static and dynamic friction coefficient of the peg (PhysX averages the two bodies' coefficients)."""
-    box_friction: float = 0.3
-    """Static and dynamic friction coefficient of the box and its hole."""
-    clearance_m: float = 0.0010
-    """Radial clearance between the peg and the hole."""
-    chamfer_m: float = 0.0
-    """Width of a 45° chamfer at the hole's mouth (0: a sharp edge)."""
+    top_friction: float = 0.3
+    """Static and dynamic friction coefficient of the box's top face."""
+    bore_friction: float = 0.3
+    """Static and dynamic friction coefficient of the hole's wall, chamfer and floor."""
+    clearance_m: float = 0.0003
+    """Radial clearance between the peg and the hole (an industrial fit: a peg dragged over the box top tilts in
+    the grasp by a few degrees and then jams in the bore; one that arrives upright slides in)."""
+    chamfer_m: float = 0.002
+    """Width of the 45° lead-in chamfer at the hole's mouth (0: a sharp edge). It centres a peg pushed down
+    within clearance + chamfer of the axis, which covers the across-approach error (σ 1 mm)."""
     hole_polygon_sides: int = 32
     """The round hole is built from this many convex slabs (its inradius is peg radius + clearance)."""
-    box_half_xy_m: float = 0.08
+    box_half_xy_m: float = 0.12
     """Half width of the box's square top face."""
     box_height_m: float = 0.06
     """Height of the box's top face above the table."""
@@ -83,17 +87,25 @@ class PegInsertionConfig:
     the approach, dragging or stopping the peg along the approach does not tilt it."""
     solver_position_iterations: int = 50
     """PhysX position iterations: at 15 the fingers sink into the peg and it pivots when pushed; 50 holds it."""
+    tcp_workspace_low_m: tuple[float, float, float] = (-0.12, -0.15, -0.13)
+    """Lower corner of the box the commanded TCP target is clamped to, relative to the TCP's rest position over
+    the robot's base. It spans the hole's range, the wall and the approach; beyond it, near the edge of the
+    arm's reach, the IK whips the arm (the robustness run saw the hand at 3.4 m/s)."""
+    tcp_workspace_high_m: tuple[float, float, float] = (0.12, 0.15, 0.20)
+    """Upper corner of that box."""
 
 
 @register_env("FixturePegInsertion-v1", max_episode_steps=100)
 class FixturePegInsertionEnv(FixtureTaskEnv):
     """
     **Task Description:**
-    A Panda holds a round peg upright and must insert it into a vertical round hole in a box on the table
-    (the paper's peg insertion, round peg in round hole). The action is the end-effector's 3-D translation
-    in the robot-base frame (±1 = ±10 cm target delta, ManiSkill's pd_ee_delta_pos), the gripper held closed.
-    The policy never sees the true hole position: its state holds a per-episode noisy estimate, with a
-    camera-like error of σ 1 cm along the approach (+x, the viewing direction) and 1 mm across it.
+    A Panda holds a round peg (radius 1 cm, 8 cm long) upright and must insert it into a vertical round hole
+    in a 24 cm box on the table (the paper's peg insertion, round peg in round hole): radial clearance 0.3 mm,
+    a 2 mm 45° lead-in chamfer. The action is the end-effector's 3-D translation in the robot-base frame
+    (±1 = ±10 cm target delta, ManiSkill's pd_ee_delta_pos), the gripper held closed; the commanded target is
+    clamped to a box around the arm's rest pose (``tcp_workspace``). The policy never sees the true hole
+    position: its state holds a per-episode noisy estimate, with a camera-like error of σ 2 cm along the
+    approach (+x, the viewing direction) and 1 mm across it and in height.
 
     **Randomizations:**
     - the hole's centre: uniform in ±4 cm around (0, 0) in x and y (the box moves with it; its yaw is fixed)
@@ -115,6 +127,9 @@ class FixturePegInsertionEnv(FixtureTaskEnv):
     """
 
     reference_name = "hole"
+    _TASK_STATE = FixtureTaskEnv._TASK_STATE + ("_hole_xy",)
+    # σ_along 2 cm (a depth camera's error at ~1 m): a blind search must drag the peg over ±2σ of box top
+    default_uncertainty = UncertaintyConfig(sigma_along_m=0.02)
     approach_dir_xy = (1.0, 0.0)
     context_camera = ContextCameraConfig(center_xy_m=(0.0, 0.0), height_m=0.6, coverage_x_m=0.2)
 
@@ -123,6 +138,8 @@ class FixturePegInsertionEnv(FixtureTaskEnv):
         c = self.cfg
         if c.clearance_m <= 0:
             raise ValueError(f"clearance_m must be > 0, got {c.clearance_m}")
+        if not 0 <= c.chamfer_m < min(c.peg_radius_m / 2, c.hole_depth_m / 2):
+            raise ValueError(f"chamfer_m must be in [0, {min(c.peg_radius_m / 2, c.hole_depth_m / 2)}) m, got {c.chamfer_m}")
         self.hole_radius_m = c.peg_radius_m + c.clearance_m
         wall_half = (c.wall_thickness_m / 2, c.wall_length_m / 2, c.wall_height_m / 2)
         reach = c.box_half_xy_m
@@ -187,7 +204,8 @@ class FixturePegInsertionEnv(FixtureTaskEnv):
         depth = c.hole_depth_m
         builder = self.scene.create_actor_builder()
         mat = sapien.render.RenderMaterial(base_color=[1.0, 0.82, 0.54, 1.0], roughness=0.6)
-        phys = sapien.physx.PhysxMaterial(static_friction=c.box_friction, dynamic_friction=c.box_friction, restitution=0.0)
+        phys = sapien.physx.PhysxMaterial(static_friction=c.bore_friction, dynamic_friction=c.bore_friction, restitution=0.0)
+        phys_top = sapien.physx.PhysxMaterial(static_friction=c.top_friction, dynamic_friction=c.top_friction, restitution=0.0)
         # frame: four boxes leaving a square opening of half-width a, with a*sqrt(2) inside the ring's outer polygon
         a = (r + ring) / math.sqrt(2) * 0.999
         b = c.box_half_xy_m
@@ -195,24 +213,33 @@ class FixturePegInsertionEnv(FixtureTaskEnv):
         for sx, sy, hx, hy in (((a + b) / 2, 0, (b - a) / 2, b), (-(a + b) / 2, 0, (b - a) / 2, b),
                                (0, (a + b) / 2, a, (b - a) / 2), (0, -(a + b) / 2, a, (b - a) / 2)):
             p = sapien.Pose(p=[sx, sy, zc])
-            builder.add_box_collision(p, [hx, hy, depth / 2], material=phys)
+            builder.add_box_collision(p, [hx, hy, depth / 2], material=phys_top)
             builder.add_box_visual(p, [hx, hy, depth / 2], material=mat)
         half_w = (r + ring) * math.tan(math.pi / n) * 1.01
-        chamfer = c.chamfer_m
+        w = c.chamfer_m
         for k in range(n):
             phi = 2 * math.pi * k / n
             q = [math.cos(phi / 2), 0, 0, math.sin(phi / 2)]
-            body_h = depth - chamfer
-            p = sapien.Pose(p=[(r + ring / 2) * math.cos(phi), (r + ring / 2) * math.sin(phi), top - depth + body_h / 2], q=q)
+            radial = lambda rho, z: sapien.Pose(p=[rho * math.cos(phi), rho * math.sin(phi), z], q=q)  # noqa: E731
+            # the bore's wall, up to where the chamfer starts
+            body_h = depth - w
+            p = radial(r + ring / 2, top - depth + body_h / 2)
             builder.add_box_collision(p, [ring / 2, half_w, body_h / 2], material=phys)
             builder.add_box_visual(p, [ring / 2, half_w, body_h / 2], material=mat)
-            if chamfer > 0:
-                # a 45° bevel: a slab tilted about its tangent axis, its inner top edge receding by `chamfer`
-                tilt = sapien.Pose(q=[math.cos(-math.pi / 8), 0, math.sin(-math.pi / 8), 0])
-                rc = r + chamfer + ring / 2
-                pc = sapien.Pose(p=[rc * math.cos(phi), rc * math.sin(phi), top - chamfer / 2], q=q) * tilt
-                builder.add_box_collision(pc, [ring / 2, half_w, chamfer / 2], material=phys)
-                builder.add_box_visual(pc, [ring / 2, half_w, chamfer / 2], material=mat)
+            if w > 0:
+                # the ring's full-height part outside the chamfer's mouth
+                p = radial(r + w + (ring - w) / 2, top - w / 2)
+                builder.add_box_collision(p, [(ring - w) / 2, half_w, w / 2], material=phys_top)
+                builder.add_box_visual(p, [(ring - w) / 2, half_w, w / 2], material=mat)
+                # the 45° bevel: a slab whose upper face lies on the bevel, from (r, top - w) to (r + w, top), and
+                # whose thickness w/sqrt(2) fills the triangle below it; every corner stays below the top face
+                # and outside the bore
+                t = w / math.sqrt(2)
+                mid_r, mid_z = r + w / 2 + t / 2 / math.sqrt(2), top - w / 2 - t / 2 / math.sqrt(2)
+                tilt = sapien.Pose(q=[math.cos(-math.pi / 8), 0, math.sin(-math.pi / 8), 0])  # -45° about the tangent
+                p = radial(mid_r, mid_z) * tilt
+                builder.add_box_collision(p, [w / math.sqrt(2), half_w, t / 2], material=phys)
+                builder.add_box_visual(p, [w / math.sqrt(2), half_w, t / 2], material=mat)
         floor_h = top - depth
         p = sapien.Pose(p=[0, 0, floor_h / 2])
         builder.add_box_collision(p, [b, b, floor_h / 2], material=phys)
@@ -258,6 +285,11 @@ class FixturePegInsertionEnv(FixtureTaskEnv):
         self.peg.set_pose(Pose.create_from_pq(peg_center, torch.tensor([1.0, 0, 0, 0]).expand(b, 4)))
         self.peg.set_linear_velocity(torch.zeros(b, 3))
         self.peg.set_angular_velocity(torch.zeros(b, 3))
+
+    def tcp_workspace(self) -> tuple[torch.Tensor, torch.Tensor]:
+        c = self.cfg
+        rest = self.agent.robot.pose.p + torch.tensor(PANDA_REST_TCP_OFFSET, device=self.device)
+        return rest + torch.tensor(c.tcp_workspace_low_m, device=self.device), rest + torch.tensor(c.tcp_workspace_high_m, device=self.device)
 
     # ------------------------------------------------------------------------------------------ #
     def reference_pos_true(self):
