@@ -79,6 +79,11 @@ class PandaFixtureBench(Panda):
     gripper_stiffness = 1e4
     gripper_damping = 1e2
     gripper_force_limit = 200
+    # Franka's joint torque limits (datasheet: 87 N·m for joints 1-4, 12 N·m for 5-7) instead of ManiSkill's 100
+    # for all: random actions that press the peg into the box squeeze it out of the fingers less often
+    # (robustness run, 1000 episodes: peg out of the workspace in 8 vs 12, reported-velocity spikes in 20 vs 43);
+    # the probe and the searches do not notice (40 seeds: probe 0.88, best search 0.12).
+    arm_force_limit = (87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0)
 
     @property
     def _controller_configs(self):
