@@ -4,6 +4,7 @@ actions move only the end-effector; the object is already grasped)."""
 from __future__ import annotations
 
 import dataclasses
+import math
 from copy import deepcopy
 from dataclasses import dataclass
 
@@ -56,6 +57,14 @@ class SignedPDEEPoseController(PDEEPoseController):
 @dataclass
 class SignedPDEEPoseControllerConfig(PDEEPoseControllerConfig):
     controller_cls = SignedPDEEPoseController
+
+
+# Robot geometry, measured: with ManiSkill's Panda rest joint angles the TCP sits this far from the base,
+# pointing straight down, fingers closing along world y. Tasks place the base so the TCP starts where they want.
+PANDA_REST_QPOS = (0.0, math.pi / 8, 0.0, -math.pi * 5 / 8, 0.0, math.pi * 3 / 4, math.pi / 4)
+PANDA_REST_TCP_OFFSET = (0.615, 0.0, 0.1698)
+NOMINAL_BASE = (-0.615, 0.0, 0.0)
+"""Where the base is built: the rest TCP then sits over the world origin."""
 
 
 @register_agent()

@@ -27,6 +27,7 @@ from mani_skill.utils import common
 from mani_skill.utils.structs.pose import Pose
 
 from fixture_bench import agents  # noqa: F401  (registers the robot)
+from fixture_bench.agents import PANDA_REST_TCP_OFFSET
 from fixture_bench.fixtures import (
     PARKED_POSITION,
     FixtureSchedule,
@@ -206,8 +207,13 @@ class FixtureTaskEnv(BaseEnv):
 
     def tcp_workspace(self) -> tuple[torch.Tensor, torch.Tensor]:
         """World-frame corners ``(low, high)``, each ``(num_envs, 3)``, of the box the commanded TCP target is
-        clamped to (every task has one: unbounded end-effector targets drive the arm to the edge of its reach)."""
-        raise NotImplementedError
+        clamped to (every task has one: unbounded end-effector targets drive the arm to the edge of its reach):
+        the task config's ``tcp_workspace_low_m`` / ``tcp_workspace_high_m``, relative to the TCP's rest
+        position over the robot's base."""
+        rest = self.agent.robot.pose.p + torch.tensor(PANDA_REST_TCP_OFFSET, device=self.device)
+        low = torch.tensor(self.cfg.tcp_workspace_low_m, device=self.device)
+        high = torch.tensor(self.cfg.tcp_workspace_high_m, device=self.device)
+        return rest + low, rest + high
 
     def _clamp_to_workspace(self, action: torch.Tensor) -> torch.Tensor:
         """Shorten the end-effector translation so that the target (TCP + delta, as pd_ee_delta_pos computes

@@ -16,14 +16,10 @@ from mani_skill.utils.scene_builder.table import TableSceneBuilder
 from mani_skill.utils.structs.pose import Pose
 from mani_skill.utils.structs.types import SceneConfig, SimConfig
 
+from fixture_bench.agents import NOMINAL_BASE, PANDA_REST_QPOS, PANDA_REST_TCP_OFFSET
 from fixture_bench.fixtures import BoxGeometry, FixtureSpec, PlanarXYYaw, boxes_overlap_sat, footprint_inside_rect, quat_to_yaw
 from fixture_bench.tasks.base import ContextCameraConfig, FixtureTaskEnv, UncertaintyConfig, _as_config
 
-# Robot geometry, measured: with ManiSkill's Panda rest joint angles the TCP sits this far from the base,
-# pointing straight down, fingers closing along world y.
-PANDA_REST_QPOS = (0.0, math.pi / 8, 0.0, -math.pi * 5 / 8, 0.0, math.pi * 3 / 4, math.pi / 4)
-PANDA_REST_TCP_OFFSET = (0.615, 0.0, 0.1698)
-NOMINAL_BASE = (-0.615, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -285,11 +281,6 @@ class FixturePegInsertionEnv(FixtureTaskEnv):
         self.peg.set_pose(Pose.create_from_pq(peg_center, torch.tensor([1.0, 0, 0, 0]).expand(b, 4)))
         self.peg.set_linear_velocity(torch.zeros(b, 3))
         self.peg.set_angular_velocity(torch.zeros(b, 3))
-
-    def tcp_workspace(self) -> tuple[torch.Tensor, torch.Tensor]:
-        c = self.cfg
-        rest = self.agent.robot.pose.p + torch.tensor(PANDA_REST_TCP_OFFSET, device=self.device)
-        return rest + torch.tensor(c.tcp_workspace_low_m, device=self.device), rest + torch.tensor(c.tcp_workspace_high_m, device=self.device)
 
     # ------------------------------------------------------------------------------------------ #
     def reference_pos_true(self):

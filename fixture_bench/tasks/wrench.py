@@ -22,10 +22,10 @@ from mani_skill.utils.scene_builder.table import TableSceneBuilder
 from mani_skill.utils.structs.pose import Pose
 from mani_skill.utils.structs.types import SceneConfig, SimConfig
 
+from fixture_bench.agents import NOMINAL_BASE, PANDA_REST_QPOS, PANDA_REST_TCP_OFFSET
 from fixture_bench.fixtures import BoxGeometry, FixtureSpec, TranslationXYZ, boxes_overlap_sat, quat_to_yaw, yaw_to_quat
 from fixture_bench.meshes import CoacdParams, HexPrismGeometry, OpenJawGeometry, convex_decomposition, convex_mesh_file
 from fixture_bench.tasks.base import ContextCameraConfig, FixtureTaskEnv, UncertaintyConfig, _as_config
-from fixture_bench.tasks.peg_insertion import PANDA_REST_QPOS, PANDA_REST_TCP_OFFSET, NOMINAL_BASE
 
 SUCCESS_ANGLE_DEG = 30.0
 """The paper's success: the bolt turned this far in the tightening direction."""
@@ -365,10 +365,6 @@ class FixtureWrenchEnv(FixtureTaskEnv):
         self.wrench.set_linear_velocity(torch.zeros(b, 3, device=dev))
         self.wrench.set_angular_velocity(torch.zeros(b, 3, device=dev))
 
-    def tcp_workspace(self) -> tuple[torch.Tensor, torch.Tensor]:
-        c = self.cfg
-        rest = self.agent.robot.pose.p + torch.tensor(PANDA_REST_TCP_OFFSET, device=self.device)
-        return rest + torch.tensor(c.tcp_workspace_low_m, device=self.device), rest + torch.tensor(c.tcp_workspace_high_m, device=self.device)
 
     # ------------------------------------------------------------------------------------------ #
     def reference_pos_true(self):
