@@ -66,14 +66,20 @@ PANDA_REST_TCP_OFFSET = (0.615, 0.0, 0.1698)
 NOMINAL_BASE = (-0.615, 0.0, 0.0)
 """Where the base is built: the rest TCP then sits over the world origin."""
 
+EE_DELTA_POS_LIMIT_M = 0.02
+"""The held modes' end-effector translation per control step at action ±1, metres (0.4 m/s at 20 Hz).
+ManiSkill's pd_ee_delta_pos allows ±10 cm (2 m/s): random actions then drive a grasped peg into the box at
+1-2 m/s and PhysX squeezes it out of the fingers at several m/s. The paper's public code moves the hand at most
+1 cm per step (dv = 0.01); every scripted policy here commands at most 2 cm."""
+
 
 @register_agent()
 class PandaFixtureBench(Panda):
     """Panda with two extra control modes:
 
-    - ``pd_ee_delta_pos_held``: 3-D end-effector translation in the robot-base frame, ±1 = ±10 cm target
-      delta (ManiSkill's pd_ee_delta_pos), gripper held closed.
-    - ``pd_ee_delta_pose_held``: 6-D delta pose (±10 cm, ±0.1 rad), gripper held closed; rotation about the
+    - ``pd_ee_delta_pos_held``: 3-D end-effector translation in the robot-base frame, ±1 = ±2 cm target
+      delta (``EE_DELTA_POS_LIMIT_M``; ManiSkill's pd_ee_delta_pos with a smaller range), gripper held closed.
+    - ``pd_ee_delta_pose_held``: 6-D delta pose (±2 cm, ±0.1 rad), gripper held closed; rotation about the
       base's axes with the sign ManiSkill 3.0.1's ``pd_ee_delta_pose`` inverts (``SignedPDEEPoseController``).
 
     All of ManiSkill's Panda modes stay available.
@@ -106,8 +112,11 @@ class PandaFixtureBench(Panda):
             force_limit=self.gripper_force_limit,
             mimic={"panda_finger_joint2": {"joint": "panda_finger_joint1"}},
         )
-        configs["pd_ee_delta_pos_held"] = dict(arm=deepcopy(configs["pd_ee_delta_pos"]["arm"]), gripper=held)
+        pos_arm = deepcopy(configs["pd_ee_delta_pos"]["arm"])
+        pos_arm.pos_lower, pos_arm.pos_upper = -EE_DELTA_POS_LIMIT_M, EE_DELTA_POS_LIMIT_M
+        configs["pd_ee_delta_pos_held"] = dict(arm=pos_arm, gripper=held)
         pose_arm = SignedPDEEPoseControllerConfig(**{f.name: getattr(configs["pd_ee_delta_pose"]["arm"], f.name)
                                                       for f in dataclasses.fields(PDEEPoseControllerConfig)})
+        pose_arm.pos_lower, pose_arm.pos_upper = -EE_DELTA_POS_LIMIT_M, EE_DELTA_POS_LIMIT_M
         configs["pd_ee_delta_pose_held"] = dict(arm=pose_arm, gripper=deepcopy(held))
         return configs

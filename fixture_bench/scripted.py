@@ -15,10 +15,11 @@ from functools import partial
 import numpy as np
 import torch
 
+from fixture_bench.agents import EE_DELTA_POS_LIMIT_M
 from fixture_bench.tasks.base import FixtureTaskEnv
 
-ACTION_SCALE_M = 0.1
-"""pd_ee_delta_pos: ±1 = ±10 cm target delta."""
+ACTION_SCALE_M = EE_DELTA_POS_LIMIT_M
+"""pd_ee_delta_pos_held: ±1 = ±2 cm target delta; no policy here commands more than that per step."""
 _APPROACH = (1.0, 0.0)
 """The peg task's approach direction in the world's horizontal plane (FixturePegInsertionEnv.approach_dir_xy)."""
 
@@ -283,7 +284,7 @@ class PegDescendOnEstimate:
         xy_ok = torch.linalg.norm(tip[:, :2] - above[:, :2], dim=-1) < 0.002
         a = _toward(tip, above, 0.02)
         down = a.clone()
-        down[:, 2] = -0.1
+        down[:, 2] = -0.01 / ACTION_SCALE_M  # 1 cm per step
         return torch.where(xy_ok[:, None], down, a)
 
 

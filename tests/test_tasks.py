@@ -182,7 +182,7 @@ def test_motor_noise_is_seeded_and_acts(task_id, make_env):
 
     a, b, c = rollout(noisy, 3), rollout(noisy, 3), rollout(clean, 3)
     assert torch.equal(a, b)
-    # std 0.2 of a 10 cm action range is ~2 cm of commanded motion per step; zero actions alone hold still
+    # std 0.2 of the ±2 cm action range is ~4 mm of commanded motion per step; zero actions alone hold still
     assert float((a - c).abs().max()) > 5e-3
 
 

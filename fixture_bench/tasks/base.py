@@ -27,7 +27,7 @@ from mani_skill.utils import common
 from mani_skill.utils.structs.pose import Pose
 
 from fixture_bench import agents  # noqa: F401  (registers the robot)
-from fixture_bench.agents import PANDA_REST_TCP_OFFSET
+from fixture_bench.agents import EE_DELTA_POS_LIMIT_M, PANDA_REST_TCP_OFFSET
 from fixture_bench.fixtures import (
     PARKED_POSITION,
     FixtureSchedule,
@@ -60,7 +60,8 @@ class UncertaintyConfig:
     sigma_vertical_m: float = 0.001
     """Std of the estimate's error in height, metres."""
     motor_noise: float = 0.0
-    """Std of Gaussian noise added to each translation action component, in action units (1 = 10 cm)."""
+    """Std of Gaussian noise added to each translation action component, in action units (1 = the held modes'
+    ``EE_DELTA_POS_LIMIT_M``, 2 cm)."""
 
     def __post_init__(self):
         for k in ("sigma_along_m", "sigma_across_m", "sigma_vertical_m", "motor_noise"):
@@ -218,20 +219,20 @@ class FixtureTaskEnv(BaseEnv):
     def _clamp_to_workspace(self, action: torch.Tensor) -> torch.Tensor:
         """Shorten the end-effector translation so that the target (TCP + delta, as pd_ee_delta_pos computes
         it) stays inside ``tcp_workspace()``. End-effector control modes only (their first three action dims are
-        the translation, ±1 = ±10 cm); joint-space modes are bounded by the joint limits."""
+        the translation, ±1 = ±``EE_DELTA_POS_LIMIT_M``); joint-space modes are bounded by the joint limits."""
         if not self.control_mode.startswith("pd_ee_delta_pos"):
             return action
         low, high = self.tcp_workspace()
         tcp = self.agent.tcp.pose.p
-        target = torch.clamp(tcp + action[:, :3] * 0.1, low, high)
+        target = torch.clamp(tcp + action[:, :3] * EE_DELTA_POS_LIMIT_M, low, high)
         out = action.clone()
-        out[:, :3] = (target - tcp) / 0.1
+        out[:, :3] = (target - tcp) / EE_DELTA_POS_LIMIT_M
         return out
 
     def _apply_command_displacement(self, action: torch.Tensor, displacement_m: torch.Tensor) -> torch.Tensor:
         """Add a world-frame displacement (metres) to the end-effector translation part of the action."""
         out = action.clone()
-        out[:, :3] = out[:, :3] + displacement_m / 0.1
+        out[:, :3] = out[:, :3] + displacement_m / EE_DELTA_POS_LIMIT_M
         return out
 
     # ------------------------------------------------------------------------------------------ #

@@ -98,7 +98,7 @@ class FixturePegInsertionEnv(FixtureTaskEnv):
     A Panda holds a round peg (radius 1 cm, 8 cm long) upright and must insert it into a vertical round hole
     in a 24 cm box on the table (the paper's peg insertion, round peg in round hole): radial clearance 0.3 mm,
     a 2 mm 45° lead-in chamfer. The action is the end-effector's 3-D translation in the robot-base frame
-    (±1 = ±10 cm target delta, ManiSkill's pd_ee_delta_pos), the gripper held closed; the commanded target is
+    (±1 = ±2 cm target delta, ManiSkill's pd_ee_delta_pos with a smaller range), the gripper held closed; the commanded target is
     clamped to a box around the arm's rest pose (``tcp_workspace``). The policy never sees the true hole
     position: its state holds a per-episode noisy estimate, with a camera-like error of σ 2 cm along the
     approach (+x, the viewing direction) and 1 mm across it and in height.

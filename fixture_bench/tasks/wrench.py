@@ -163,7 +163,7 @@ class FixtureWrenchEnv(FixtureTaskEnv):
     **Task Description:**
     A Panda holds an open-end wrench by its handle, the jaw already engaged on the hex head of a bolt, and
     must tighten the bolt by 30 degrees (the paper's wrench manipulation). The action is a 6-D end-effector
-    delta pose (dx, dy, dz, droll, dpitch, dyaw) in the robot-base frame (±1 = ±10 cm / ±0.1 rad,
+    delta pose (dx, dy, dz, droll, dpitch, dyaw) in the robot-base frame (±1 = ±2 cm / ±0.1 rad,
     ManiSkill's pd_ee_delta_pose), the gripper held closed. Turning the bolt takes a sustained torque (it
     turns at T / ``bolt_damping_nms`` rad/s and stops when the torque stops). The head is 8 mm tall and the
     wrench 5 mm thick: a jaw more than 1.5 mm off the head's mid-plane meets the head's edge and cams off. The policy
