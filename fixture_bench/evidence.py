@@ -88,6 +88,7 @@ def physics_parameters(env) -> dict:
         "sigma_vertical_mm": u.sigma_vertical_m * 1000,
         "fingers_along_approach": c.fingers_along_approach,
         "gripper_stiffness": base.agent.gripper_stiffness,
+        "ee_action_limit_mm": float(base.agent.controller.controllers["arm"].config.pos_upper) * 1000,
         "peg_friction": c.peg_friction,
         "top_friction": c.top_friction,
         "bore_friction": c.bore_friction,

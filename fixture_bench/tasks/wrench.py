@@ -1,8 +1,14 @@
 """FixtureWrench-v1: turn a bolt 30 degrees with a grasped open-end wrench, with a support block as the fixture.
 
-Status: work in progress, not in ``TASK_IDS``. Known open problem: a seed's rollout is not reproducible in an env
-that has run other episodes before (the first step already differs by up to 0.5 in the state vector), with the
-bolt as an articulation and as a D6-jointed rigid body alike; without the bolt the rollouts repeat exactly.
+Status: work in progress, not in ``TASK_IDS``. Known open problem: only the *first* episode after the env is built
+differs from later ones with the same seed (seeds 11, 11, 11, 11 in one env: episodes 2-4 are identical to each
+other, episode 1 differs from them by up to 0.24 in the state vector after the first step with the delta-pose
+controller, 0.011 with delta-pos, 6e-5 with joint control; a fresh env repeats episode 1 exactly; the peg task does
+not show it; measured 2026-12-14 with /tmp scripts). What does not remove it: PhysX's enhanced determinism flag,
+disabling the stud-head contact, a bare ``scene.px.step()`` after the first reset, moving head and wrench far apart
+for one physics step before each reset (to drop the contact pairs). What does: ``reconfiguration_freq=1`` (exact,
+0.26-0.49 s per reset on the loaded 2-core machine), or one full ``env.step`` after the first reset (then episode 1
+matches later ones to 2e-7, not exactly).
 """
 
 from __future__ import annotations
