@@ -24,7 +24,7 @@ def test_console_script_help_lists_every_subcommand():
     assert out.returncode == 0, out.stderr
     for name in cli.SUBCOMMANDS:
         assert f"  {name} " in out.stdout
-    assert "usage: fixture-bench {demo,bench,record,evidence,robustness,cards}" in out.stdout
+    assert f"usage: fixture-bench {{{','.join(cli.SUBCOMMANDS)}}}" in out.stdout
 
 
 def test_no_subcommand_prints_usage_and_fails(capsys):

@@ -9,6 +9,7 @@ import math
 import pytest
 import torch
 
+from fixture_bench.agents import EE_DELTA_POS_LIMIT_M
 from fixture_bench.fixtures import BoxGeometry, FixtureSpec, PlanarXYYaw, StepwiseRetreat, yaw_to_quat
 from fixture_bench.potential_field import PotentialFieldConfig, field_displacement
 from fixture_bench.tasks import TASK_IDS
@@ -123,7 +124,7 @@ def field_sdf(u, points) -> float:
 def lower_to_hover(obs, hole, hover_m):
     """Action: hold the tip ``hover_m`` above the box top (at most 2 cm per step)."""
     a = torch.zeros(3)
-    a[2] = ((hole[2] + hover_m) - obs["extra"]["peg_tip_pos"][0, 2]).clamp(-0.02, 0.02) / 0.1
+    a[2] = ((hole[2] + hover_m) - obs["extra"]["peg_tip_pos"][0, 2]).clamp(-0.02, 0.02) / EE_DELTA_POS_LIMIT_M
     return a
 
 
@@ -151,7 +152,7 @@ def test_peg_field_pushes_the_peg_away_from_the_fixture_pose(shared_env, make_en
     for t in range(55):
         a = lower_to_hover(obs, hole, 0.007)
         if t >= 12:
-            a[0] = (hole[0] + wall_x - obs["extra"]["peg_tip_pos"][0, 0]).clamp(0.0, SLIDE) / 0.1
+            a[0] = (hole[0] + wall_x - obs["extra"]["peg_tip_pos"][0, 0]).clamp(0.0, SLIDE) / EE_DELTA_POS_LIMIT_M
         actions.append(a)
         obs, *_ = plain.step(a[None])
         plain_tips.append(obs["extra"]["peg_tip_pos"][0].clone())

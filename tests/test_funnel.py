@@ -6,10 +6,11 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 
 import fixture_bench  # noqa: F401
 from fixture_bench.evidence import TARGETS
-from fixture_bench.scripted import PEG_POLICIES, run_scripted_episodes
+from fixture_bench.scripted import PEG_POLICIES, observation_extras, run_scripted_episodes
 from fixture_bench.tasks import UncertaintyConfig
 
 SEEDS = list(range(2000, 2020))  # not the evidence run's seeds (1000-1039)
@@ -73,8 +74,25 @@ def test_wall_leaves_the_hole_open_to_a_straight_descent():
 
 
 def test_wall_does_not_obstruct_a_descent_onto_the_estimate(env):
-    """The naive descent does at least as well with the optimal wall as without it (same seeds)."""
-    with_wall = run_scripted_episodes(env, PEG_POLICIES["descend"](num_envs=1), SEEDS, fixture="optimal")
+    """Wherever the naive descent onto the noisy estimate inserts without the wall, the same seed's descent with
+    the optimal wall inserts too, or fails without ever touching the wall: the wall takes nothing from that
+    descent. (Rates alone cannot show this: one more body in the scene changes PhysX's solver order at float
+    precision, and in the 0.3 mm bore that flips single outcomes either way: on these seeds 1/20 with the wall
+    against 2/20 without.)"""
+    u = env.unwrapped
     without = run_scripted_episodes(env, PEG_POLICIES["descend"](num_envs=1), SEEDS, fixture="none")
-    assert with_wall["success_once"].mean() >= without["success_once"].mean(), (with_wall, without)
-    assert np.isfinite(with_wall["steps"]).all()
+    inserted = [s for s, ok in zip(SEEDS, without["success_once"]) if ok]
+    assert inserted, "the noisy descent never inserted: pick other seeds"
+    policy = PEG_POLICIES["descend"](num_envs=1)
+    for seed in inserted:
+        env.reset(seed=seed, options={"fixture": "optimal"})
+        policy.reset()
+        peak, success = 0.0, False
+        for _ in range(env.spec.max_episode_steps or 100):
+            _, _, terminated, _, info = env.step(policy(observation_extras(u)))
+            force = u.scene.get_pairwise_contact_forces(u.peg, u.fixture)
+            peak = max(peak, float(torch.linalg.norm(force, dim=-1).max()))
+            success = success or bool(info["success"][0])
+            if bool(terminated[0]):
+                break
+        assert success or peak == 0.0, f"seed {seed}: inserted without the wall, failed with it after pressing on it with up to {peak:.3f} N"

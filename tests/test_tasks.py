@@ -15,6 +15,7 @@ import torch
 from gymnasium.utils.env_checker import check_env
 
 from fixture_bench import make_single_env
+from fixture_bench.agents import EE_DELTA_POS_LIMIT_M
 from fixture_bench.fixtures import PARKED_POSITION
 from fixture_bench.scripted import observation_extras
 from fixture_bench.tasks import FIXTURE_MODES, TASK_IDS, UncertaintyConfig
@@ -523,9 +524,9 @@ def _hover_slide(env, stop_dx: float, steps: int, hover_m: float = 0.007):
     for t in range(steps):
         tip = obs["extra"]["peg_tip_pos"][0]
         a = torch.zeros(3)
-        a[2] = ((hole[2] + hover_m) - tip[2]).clamp(-0.02, 0.02) / 0.1
+        a[2] = ((hole[2] + hover_m) - tip[2]).clamp(-0.02, 0.02) / EE_DELTA_POS_LIMIT_M
         if t >= 12:
-            a[0] = (hole[0] + stop_dx - tip[0]).clamp(0.0, 0.005) / 0.1
+            a[0] = (hole[0] + stop_dx - tip[0]).clamp(0.0, 0.005) / EE_DELTA_POS_LIMIT_M
         obs, *_ = env.step(a[None])
         path.append(obs["extra"]["peg_tip_pos"][0].clone() - hole)
     return torch.stack(path)
@@ -609,7 +610,7 @@ def test_state_dict_round_trip_of_fixture_and_field(task_id, make_env):
     env = make_env(task_id, obs_mode="state_dict", fixture="optimal", potential_field=True)
     u = env.unwrapped
     env.reset(seed=0)
-    gentle = random_actions(env, 10, seed=9) * 0.1  # +-1 cm targets: no violent contact
+    gentle = random_actions(env, 10, seed=9) * 0.5  # +-1 cm targets: no violent contact
     for a in gentle[:3]:
         env.step(a[None])
     # a fixture move in flight: the restore must carry its target and speed too
@@ -735,9 +736,9 @@ def _oracle_insert(env, seed: int, steps: int = 60):
         tip = obs["extra"]["peg_tip_pos"][0]
         pushing = pushing or bool(torch.linalg.norm(tip[:2] - hole[:2]) < 0.0015 and tip[2] < hole[2] + 0.015)
         if pushing:
-            a = torch.tensor([0.0, 0.0, -0.1])
+            a = torch.tensor([0.0, 0.0, -0.01 / EE_DELTA_POS_LIMIT_M])  # 1 cm per step
         else:
-            a = (hole + torch.tensor([0.0, 0.0, 0.01]) - tip).clamp(-0.02, 0.02) / 0.1
+            a = (hole + torch.tensor([0.0, 0.0, 0.01]) - tip).clamp(-0.02, 0.02) / EE_DELTA_POS_LIMIT_M
         obs, reward, terminated, truncated, info = env.step(a[None])
         yield reward, terminated, info
         if bool(terminated[0]):

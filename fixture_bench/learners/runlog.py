@@ -1,0 +1,372 @@
+"""What PPO and SAC share around the algorithm: the run's common config, its folder, logs, checkpoints, resume.
+
+A run lives in ``<runs_dir>/<run_name>/`` (``run_name`` defaults to ``{env_id}__{exp_name}__{seed}__{time}``):
+
+- ``config.json``: the config it was started with (a resume must match it);
+- ``log.jsonl``: one row per ``log_interval_steps`` (``step``, ``steps_per_s``, ``success_rate``, losses, ...);
+  a resumed run first drops the rows written after its last checkpoint, so the log continues, never restarts;
+- ``tb/``: the same scalars as TensorBoard events (``purge_step`` drops the lost tail on resume);
+- ``checkpoints/step_XXXXXXXX.pt``: every ``checkpoint_interval_steps`` env steps, the agent's full state
+  (networks, optimisers, observation normaliser, RNG states, step counters), each loadable as a deterministic
+  policy with ``fixture_bench.learners.load_policy``;
+- ``resume.pt``: the latest checkpoint plus what only a resume needs (SAC's replay buffer, PPO's partial
+  rollout, the episode statistics), replaced in place: keeping one buffer per checkpoint would cost GBs;
+- ``summary.json``: written when the run completes (the dict ``train`` returns).
+
+Every file is written atomically (a temporary file in the same folder, then ``os.replace``), so a run killed at
+any instant leaves the previous checkpoint intact.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import json
+import math
+import os
+import random
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, Optional
+
+import numpy as np
+import torch
+import tyro
+
+from fixture_bench.leaderboard_io import _json_default, atomic_write_json, utc_timestamp
+
+RESUME_MAY_DIFFER = ("resume", "run_name", "device")
+"""Config fields a resumed run may change; any other difference from the stored config is an error."""
+_RUN_NAME_OK = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_.-+")
+
+
+@dataclass
+class RunConfig:
+    """Fields every learner shares (the environment, the budget, the run's folder and logs)."""
+
+    env_id: str = "FixturePegInsertion-v1"
+    """Registered task id."""
+    exp_name: str = "run"
+    """Experiment name, the second part of the run name."""
+    seed: int = 1
+    """Seed of the networks' initialisation, the exploration noise and the training envs' resets."""
+    fixture: str = "optimal"
+    """The fixture condition trained with: ``none``, ``optimal``, ``suboptimal``, ``blocking`` or ``custom`` (the
+    last needs ``env_kwargs={"fixture_pose": ...}``)."""
+    env_kwargs: tyro.conf.Suppress[dict[str, Any]] = field(default_factory=dict)
+    """Further gym.make kwargs of every env (a task card's condition minus ``fixture``; Python callers only)."""
+    reward_mode: Literal["sparse", "dense", "normalized_dense"] = "sparse"
+    """``sparse``: the paper's +5 on success / -1 further than 4 cm / 0 (the headline track); ``dense``:
+    the task's shaped reward."""
+    obs_mode: Literal["state", "rgb"] = "state"
+    """``state``: the task's flat state with its noisy estimates (never the truth); ``rgb``: the cameras' images
+    plus the same state, through a small CNN (meant for GPU users: rendering on CPU costs ~10x)."""
+    backend: Literal["cpu", "gpu"] = "cpu"
+    """``cpu``: one spawned worker process per env (physx_cpu); ``gpu``: one physx_cuda scene of num_envs."""
+    num_envs: int = 1
+    """Parallel envs (on the CPU backend, worker processes: at most the cores you can spare)."""
+    total_timesteps: int = 40_000
+    """Training budget in env steps, summed over envs (the paper's 40k for peg insertion)."""
+    checkpoint_interval_steps: int = 500
+    """A checkpoint every this many env steps (the task card's interval; 500 for peg insertion)."""
+    log_interval_steps: int = 1_000
+    """A log row (JSONL, TensorBoard) and a progress line every this many env steps."""
+    success_window_episodes: int = 20
+    """``success_rate`` in the log is over the last this many finished training episodes."""
+    runs_dir: Path = Path("runs")
+    """Folder holding the run folders."""
+    run_name: Optional[str] = None
+    """The run's folder name; default ``{env_id}__{exp_name}__{seed}__{UTC time}``. With ``resume``: the run to
+    continue (default: the newest unfinished run of this env_id, exp_name and seed under runs_dir)."""
+    resume: bool = False
+    """Continue a killed run from its last checkpoint (its config must match this one)."""
+    device: Optional[str] = None
+    """Torch device of the networks; default ``cuda`` for the GPU backend, else ``cpu``."""
+    torch_threads: int = 1
+    """``torch.set_num_threads`` of the learner process (the CPU backend's workers use one each)."""
+
+    def check(self) -> None:
+        """``ValueError`` naming the field and the bad value."""
+        from fixture_bench.tasks import FIXTURE_MODES
+
+        if self.fixture not in FIXTURE_MODES:
+            raise ValueError(f"fixture={self.fixture!r} is not a fixture mode; allowed: {', '.join(FIXTURE_MODES)}")
+        if "fixture" in self.env_kwargs:
+            raise ValueError("env_kwargs must not hold 'fixture': set the config's fixture field instead")
+        for name in ("num_envs", "total_timesteps", "checkpoint_interval_steps", "log_interval_steps",
+                     "success_window_episodes", "torch_threads"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
+                raise ValueError(f"{name} must be an int >= 1, got {v!r}")
+        if not (isinstance(self.seed, int) and self.seed >= 0):
+            raise ValueError(f"seed must be an int >= 0, got {self.seed!r}")
+        for name in ("exp_name",) + (("run_name",) if self.run_name is not None else ()):
+            v = getattr(self, name)
+            if not v or not set(v) <= _RUN_NAME_OK:
+                raise ValueError(f"{name}={v!r} must be non-empty letters, digits and _ . - + (it names a folder)")
+        if self.backend == "gpu" and self.device is not None and not self.device.startswith("cuda"):
+            raise ValueError(f"backend='gpu' keeps observations on the GPU; device={self.device!r} is not CUDA")
+
+    @property
+    def torch_device(self) -> torch.device:
+        return torch.device(self.device or ("cuda" if self.backend == "gpu" else "cpu"))
+
+
+def _json_safe(o):
+    if isinstance(o, Path) or hasattr(o, "tolist"):
+        return _json_default(o)
+    return repr(o)  # e.g. a FixtureSchedule in env_kwargs: recorded, compared on resume by its repr
+
+
+def config_to_dict(cfg) -> dict:
+    """A JSON-safe dict of a config (paths as strings; objects in env_kwargs as their repr)."""
+    out = {}
+    for f in dataclasses.fields(cfg):
+        v = getattr(cfg, f.name)
+        out[f.name] = json.loads(json.dumps(v, default=_json_safe))
+    return out
+
+
+# --------------------------------------------------------------------------------------------- #
+# Files
+# --------------------------------------------------------------------------------------------- #
+def atomic_torch_save(obj: Any, path: Path) -> Path:
+    """``torch.save`` to a temporary file beside ``path``, fsync, then ``os.replace``: never a half file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def checkpoint_path(run_dir: Path, step: int) -> Path:
+    return Path(run_dir) / "checkpoints" / f"step_{step:08d}.pt"
+
+
+def list_checkpoints(run_dir: Path) -> list[Path]:
+    """The run's policy checkpoints, by step."""
+    return sorted((Path(run_dir) / "checkpoints").glob("step_*.pt"))
+
+
+def rng_state() -> dict:
+    s = {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state()}
+    if torch.cuda.is_available():
+        s["cuda"] = torch.cuda.get_rng_state_all()
+    return s
+
+
+def set_rng_state(s: dict) -> None:
+    random.setstate(s["python"])
+    np.random.set_state(s["numpy"])
+    torch.set_rng_state(s["torch"])
+    if "cuda" in s and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(s["cuda"])
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def env_reset_seed(seed: int, session: int) -> int:
+    """Seed of the training envs' first reset in a session (0: the run's start; k: its k-th resume). Drawn at
+    >= 2**30, so training never replays the task cards' held-out evaluation seeds (small numbers)."""
+    return 2**30 + int(np.random.SeedSequence([seed, session]).generate_state(1)[0]) % 2**29
+
+
+# --------------------------------------------------------------------------------------------- #
+# The run: folder, resume, logs
+# --------------------------------------------------------------------------------------------- #
+class Run:
+    """A run's folder and logs. ``Run.open(cfg, algo)`` starts one, or finds the one to resume; then
+    ``resume_state`` is the loaded ``resume.pt`` (None when starting at step 0)."""
+
+    def __init__(self, cfg: RunConfig, algo: str, run_dir: Path, resume_state: Optional[dict], finished: Optional[dict]):
+        self.cfg, self.algo, self.dir = cfg, algo, run_dir
+        self.name = run_dir.name
+        self.resume_state = resume_state
+        self.finished_summary = finished
+        self.session = 0 if resume_state is None else resume_state["session"] + 1
+        start_step = 0 if resume_state is None else resume_state["global_step"]
+        self.wall_time_before = 0.0 if resume_state is None else resume_state["wall_time_s"]
+        self._t0 = time.perf_counter()
+        self._last_log = (time.perf_counter(), start_step)
+        s = None if resume_state is None else resume_state["episodes"]
+        self.episodes = collections.deque(s["recent"] if s else [], maxlen=cfg.success_window_episodes)
+        self.episodes_total = s["total"] if s else 0
+        self.successes_total = s["successes"] if s else 0
+        self._writer = None
+        if finished is None:
+            self._open_logs(start_step, resume_state is not None)
+
+    # ---------------------------------------------------------------- opening
+    @classmethod
+    def open(cls, cfg: RunConfig, algo: str) -> "Run":
+        cfg.check()
+        runs_dir = Path(cfg.runs_dir)
+        if cfg.resume:
+            run_dir = runs_dir / cfg.run_name if cfg.run_name else _newest_unfinished(runs_dir, cfg)
+            if not (run_dir / "config.json").is_file():
+                raise ValueError(f"--resume: {run_dir} is not a run folder (no config.json)")
+            _check_same_config(json.loads((run_dir / "config.json").read_text()), config_to_dict(cfg), run_dir)
+            if (run_dir / "summary.json").is_file():
+                return cls(cfg, algo, run_dir, None, json.loads((run_dir / "summary.json").read_text()))
+            state = None
+            if (run_dir / "resume.pt").is_file():
+                state = torch.load(run_dir / "resume.pt", map_location="cpu", weights_only=False)
+                if state["algo"] != algo:
+                    raise ValueError(f"--resume: {run_dir} is a {state['algo']} run, not {algo}")
+            return cls(cfg, algo, run_dir, state, None)
+        name = cfg.run_name or f"{cfg.env_id}__{cfg.exp_name}__{cfg.seed}__{utc_timestamp()}"
+        run_dir = runs_dir / name
+        if run_dir.exists():
+            raise ValueError(f"run folder {run_dir} already exists; pass --resume to continue it or another --run-name")
+        run_dir.mkdir(parents=True)
+        atomic_write_json(run_dir / "config.json", {"algo": algo, **config_to_dict(cfg)})
+        return cls(cfg, algo, run_dir, None, None)
+
+    def _open_logs(self, start_step: int, resumed: bool) -> None:
+        from torch.utils.tensorboard import SummaryWriter
+
+        log = self.dir / "log.jsonl"
+        if log.exists():
+            # keep the rows up to the checkpoint we continue from (none when killed before the first one)
+            rows = [ln for ln in log.read_text().splitlines() if ln.strip()]
+            if rows and not _parses(rows[-1]):
+                rows = rows[:-1]  # a row cut off by the kill
+            kept = [ln for ln in rows if json.loads(ln)["step"] <= start_step] if resumed else []
+            _atomic_write_text(log, "".join(ln + "\n" for ln in kept))
+        if not resumed and (self.dir / "tb").exists():
+            shutil.rmtree(self.dir / "tb")  # events of a session killed before its first checkpoint
+        self._log = open(log, "a")
+        self._writer = SummaryWriter(str(self.dir / "tb"), purge_step=start_step if resumed else None)
+
+    # ---------------------------------------------------------------- episodes and logs
+    @property
+    def wall_time_s(self) -> float:
+        return self.wall_time_before + time.perf_counter() - self._t0
+
+    def record_episodes(self, info: dict) -> None:
+        """Add the episodes that ended this step (``info`` from a ``TorchVecEnv.step``)."""
+        if "episode" not in info:
+            return
+        done = info["done"].cpu()
+        ep = {k: v.cpu()[done] for k, v in info["episode"].items()}
+        for s, r, n in zip(ep["success_once"].tolist(), ep["return"].tolist(), ep["length"].tolist()):
+            self.episodes.append((bool(s), float(r), int(n)))
+            self.episodes_total += 1
+            self.successes_total += int(s)
+
+    def episode_state(self) -> dict:
+        return {"recent": list(self.episodes), "total": self.episodes_total, "successes": self.successes_total}
+
+    def log(self, step: int, scalars: dict[str, float]) -> dict:
+        """Write one log row (JSONL and TensorBoard) and print the progress line; returns the row."""
+        now = time.perf_counter()
+        t_prev, s_prev = self._last_log
+        sps = (step - s_prev) / max(now - t_prev, 1e-9)
+        self._last_log = (now, step)
+        eps = list(self.episodes)
+        row = {
+            "step": step,
+            "wall_time_s": round(self.wall_time_s, 3),
+            "steps_per_s": round(sps, 2),
+            "session": self.session,
+            "episodes": self.episodes_total,
+            "success_rate": (sum(e[0] for e in eps) / len(eps)) if eps else None,
+            "return_mean": (sum(e[1] for e in eps) / len(eps)) if eps else None,
+            "episode_length_mean": (sum(e[2] for e in eps) / len(eps)) if eps else None,
+            **{k: (None if v is None or not math.isfinite(float(v)) else float(v)) for k, v in scalars.items()},
+        }
+        self._log.write(json.dumps(row) + "\n")
+        self._log.flush()
+        for k, v in row.items():
+            if k != "step" and isinstance(v, (int, float)) and not isinstance(v, bool):
+                self._writer.add_scalar(f"train/{k}", v, step)
+        self._writer.flush()
+        sr = "–" if row["success_rate"] is None else f"{row['success_rate']:.2f}"
+        print(f"[{self.name}] step {step}/{self.cfg.total_timesteps} | {sps:.0f} steps/s | success {sr} "
+              f"(last {len(eps)} episodes, {self.episodes_total} total) | {self.wall_time_s:.0f} s", flush=True)
+        return row
+
+    # ---------------------------------------------------------------- checkpoints
+    def save_checkpoint(self, step: int, agent_state: dict, resume_extra: dict) -> Path:
+        """``checkpoints/step_<step>.pt`` (agent state, loadable as a policy), then ``resume.pt`` (the same plus
+        ``resume_extra``); the step file first, so ``resume.pt`` never names a checkpoint that is missing."""
+        base = {"algo": self.algo, "config": config_to_dict(self.cfg), "global_step": step, "session": self.session,
+                "wall_time_s": self.wall_time_s, "rng": rng_state(), **agent_state}
+        path = atomic_torch_save(base, checkpoint_path(self.dir, step))
+        atomic_torch_save({**base, "episodes": self.episode_state(), **resume_extra}, self.dir / "resume.pt")
+        return path
+
+    def finish(self, summary: dict) -> dict:
+        atomic_write_json(self.dir / "summary.json", summary)
+        self.close()
+        return summary
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+            self._log.close()
+            self._writer = None
+
+    def summary(self, step: int, **extra) -> dict:
+        eps = list(self.episodes)
+        return {
+            "algo": self.algo, "run_name": self.name, "run_dir": str(self.dir), "env_id": self.cfg.env_id,
+            "fixture": self.cfg.fixture, "reward_mode": self.cfg.reward_mode, "seed": self.cfg.seed, "env_steps": step,
+            "finished": step >= self.cfg.total_timesteps, "sessions": self.session + 1,
+            "wall_time_s": round(self.wall_time_s, 3), "episodes": self.episodes_total,
+            "success_rate_final_window": (sum(e[0] for e in eps) / len(eps)) if eps else None,
+            "checkpoints": [str(p) for p in list_checkpoints(self.dir)], **extra,
+        }
+
+
+def _parses(line: str) -> bool:
+    try:
+        json.loads(line)
+        return True
+    except json.JSONDecodeError:
+        return False
+
+
+def _newest_unfinished(runs_dir: Path, cfg: RunConfig) -> Path:
+    prefix = f"{cfg.env_id}__{cfg.exp_name}__{cfg.seed}__"
+    cands = sorted(p for p in runs_dir.glob(prefix + "*") if p.is_dir() and not (p / "summary.json").exists())
+    if not cands:
+        raise ValueError(f"--resume: no unfinished run {prefix}* under {runs_dir}; start one without --resume")
+    return cands[-1]  # the UTC timestamp in the name sorts by start time
+
+
+def _check_same_config(stored: dict, given: dict, run_dir: Path) -> None:
+    diff = {k: (stored.get(k), v) for k, v in given.items() if k not in RESUME_MAY_DIFFER and stored.get(k) != v}
+    if diff:
+        lines = "; ".join(f"{k}: stored {a!r}, given {b!r}" for k, (a, b) in diff.items())
+        raise ValueError(f"--resume: the config differs from {run_dir / 'config.json'}: {lines}")
+
+
+def crossed(prev_step: int, step: int, interval: int) -> bool:
+    """Whether a multiple of ``interval`` lies in ``(prev_step, step]``."""
+    return step // interval > prev_step // interval

@@ -1,0 +1,410 @@
+"""Soft Actor-Critic for continuous actions, CleanRL-style in one file, on any fixture-bench task.
+
+    python -m fixture_bench.learners.sac --fixture optimal --total-timesteps 40000
+    python -m fixture_bench.learners.sac --fixture optimal --resume      # continue the newest unfinished run
+
+Or from Python (the outer loop calls it once per round): ``summary = train(SACConfig(...))``.
+
+What it does, beyond textbook SAC (Haarnoja et al. 2018, automatic entropy tuning):
+
+- the envs come from ``fixture_bench.vec`` (CPU worker processes or one GPU scene) and every per-step
+  computation is batched over envs in torch; gradient updates sample minibatches from a torch replay buffer on
+  the networks' device;
+- ``utd_ratio`` gradient updates per env step (fractional credit carries over), below 1 by default: on a
+  2-core CPU the updates, not the physics, bound the speed;
+- the two critics are one batched ensemble (one matmul per layer) with layer norm;
+- stability: the critics' bootstrap is clipped to the range of discounted returns that the rewards seen so
+  far allow (:func:`return_bounds`). With the paper's sparse reward (+5 terminal, -1 / 0 otherwise) no value can
+  exceed 5; a prototype's SAC had critics far above that when it collapsed. The log reports ``q_max``,
+  ``value_high`` and the fraction of clipped targets, so the effect can be checked, not assumed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Optional
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+import tyro
+
+from fixture_bench.learners.nets import Encoder, EnsembleMLP, Preprocess, mlp, obs_shapes
+from fixture_bench.learners.runlog import Run, RunConfig, crossed, env_reset_seed, seed_everything, set_rng_state
+from fixture_bench.vec import Obs, make_vec_env
+
+LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
+
+
+@dataclass
+class SACConfig(RunConfig):
+    """SAC on a fixture-bench task (fields of the shared RunConfig first)."""
+
+    exp_name: str = "sac"
+    """Experiment name, the second part of the run name."""
+    gamma: float = 0.99
+    """Discount factor per control step."""
+    tau: float = 0.005
+    """Soft update rate of the target critics per gradient update."""
+    batch_size: int = 256
+    """Transitions per gradient update."""
+    learning_starts: int = 1_000
+    """Env steps of uniform random actions before the first update."""
+    utd_ratio: float = 0.5
+    """Gradient updates per env step (update-to-data ratio)."""
+    policy_lr: float = 3e-4
+    """Adam learning rate of the actor."""
+    q_lr: float = 3e-4
+    """Adam learning rate of the critics."""
+    alpha_lr: float = 3e-4
+    """Adam learning rate of the entropy temperature's log."""
+    init_alpha: float = 0.2
+    """Initial entropy temperature (then tuned toward an entropy of -action_dim)."""
+    hidden: tuple[int, ...] = (256, 256)
+    """Hidden layer widths of the actor and of each critic."""
+    critic_layer_norm: bool = True
+    """Layer norm after each hidden layer of the critics."""
+    clip_q_targets: bool = True
+    """Clip the critics' bootstrap to the discounted-return range the observed rewards allow."""
+    buffer_size: Optional[int] = None
+    """Replay buffer capacity in transitions; default total_timesteps (the whole run)."""
+
+    def check(self) -> None:
+        super().check()
+        if not 0 < self.gamma < 1:
+            raise ValueError(f"gamma must be in (0, 1), got {self.gamma!r}")
+        if not 0 < self.tau <= 1:
+            raise ValueError(f"tau must be in (0, 1], got {self.tau!r}")
+        if not (math.isfinite(self.utd_ratio) and self.utd_ratio > 0):
+            raise ValueError(f"utd_ratio must be > 0, got {self.utd_ratio!r}")
+        for name in ("batch_size",) + (("buffer_size",) if self.buffer_size is not None else ()):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
+        if self.learning_starts < 0:
+            raise ValueError(f"learning_starts must be >= 0, got {self.learning_starts!r}")
+        for name in ("policy_lr", "q_lr", "alpha_lr", "init_alpha"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        if not self.hidden or min(self.hidden) < 1:
+            raise ValueError(f"hidden must be a non-empty tuple of widths >= 1, got {self.hidden!r}")
+
+
+# --------------------------------------------------------------------------------------------- #
+# Networks
+# --------------------------------------------------------------------------------------------- #
+class Actor(nn.Module):
+    """Tanh-squashed Gaussian policy, scaled to the action bounds."""
+
+    def __init__(self, shapes: dict, act_dim: int, hidden: tuple[int, ...], low: torch.Tensor, high: torch.Tensor):
+        super().__init__()
+        self.encoder = Encoder(shapes)
+        self.net = mlp(self.encoder.out_dim, hidden, 2 * act_dim)
+        self.register_buffer("scale", (high - low) / 2)
+        self.register_buffer("bias", (high + low) / 2)
+
+    def _dist(self, obs: Obs):
+        mean, log_std = self.net(self.encoder(obs)).chunk(2, dim=-1)
+        log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (torch.tanh(log_std) + 1)
+        return mean, log_std
+
+    def sample(self, obs: Obs) -> tuple[torch.Tensor, torch.Tensor]:
+        """A reparameterised action and its log-probability (tanh change of variables)."""
+        mean, log_std = self._dist(obs)
+        std = log_std.exp()
+        u = mean + std * torch.randn_like(mean)
+        y = torch.tanh(u)
+        logp = (-0.5 * ((u - mean) / std) ** 2 - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+        logp = logp - torch.log(self.scale * (1 - y.pow(2)) + 1e-6).sum(-1)
+        return y * self.scale + self.bias, logp
+
+    def deterministic(self, obs: Obs) -> torch.Tensor:
+        mean, _ = self._dist(obs)
+        return torch.tanh(mean) * self.scale + self.bias
+
+
+class Critic(nn.Module):
+    """Two Q-functions as one ensemble: ``(obs, action) -> (2, B)``."""
+
+    def __init__(self, shapes: dict, act_dim: int, hidden: tuple[int, ...], layer_norm: bool):
+        super().__init__()
+        self.encoder = Encoder(shapes)
+        self.q = EnsembleMLP(2, self.encoder.out_dim + act_dim, hidden, 1, layer_norm)
+
+    def forward(self, obs: Obs, action: torch.Tensor) -> torch.Tensor:
+        return self.q(torch.cat([self.encoder(obs), action], dim=-1)).squeeze(-1)
+
+
+class SACAgent(nn.Module):
+    def __init__(self, shapes: dict, act_dim: int, cfg: SACConfig, low: torch.Tensor, high: torch.Tensor):
+        super().__init__()
+        self.pre = Preprocess(shapes)
+        self.actor = Actor(shapes, act_dim, cfg.hidden, low, high)
+        self.critic = Critic(shapes, act_dim, cfg.hidden, cfg.critic_layer_norm)
+        self.critic_target = Critic(shapes, act_dim, cfg.hidden, cfg.critic_layer_norm)
+        self.critic_target.load_state_dict(self.critic.state_dict())
+        self.critic_target.requires_grad_(False)
+        self.log_alpha = nn.Parameter(torch.tensor(math.log(cfg.init_alpha)))
+        self.target_entropy = -float(act_dim)
+
+
+# --------------------------------------------------------------------------------------------- #
+# The target and its bounds
+# --------------------------------------------------------------------------------------------- #
+def return_bounds(nonterminal: Optional[tuple[float, float]], terminal: Optional[tuple[float, float]],
+                  gamma: float) -> tuple[float, float]:
+    """The range of discounted returns of any episode made of the rewards seen: a run of non-terminal rewards in
+    ``nonterminal = (min, max)``, possibly ended by one terminal reward in ``terminal``. A return
+    ``sum_{t<T} g^t r_t + g^T r_T`` is a convex combination of ``r_nt / (1 - g)`` and ``r_T``, so it lies between
+    the smaller and the larger of those. (None: no such reward seen yet.)"""
+    lo, hi = [], []
+    if nonterminal is not None:
+        lo.append(nonterminal[0] / (1 - gamma))
+        hi.append(nonterminal[1] / (1 - gamma))
+    if terminal is not None:
+        lo.append(terminal[0])
+        hi.append(terminal[1])
+    if not lo:
+        raise ValueError("return_bounds needs at least one seen reward")
+    return min(lo), max(hi)
+
+
+def sac_target(reward: torch.Tensor, terminated: torch.Tensor, next_q: torch.Tensor, next_logp: torch.Tensor,
+               alpha: float | torch.Tensor, gamma: float, bounds: Optional[tuple[float, float]] = None) -> torch.Tensor:
+    """``r + gamma (1 - terminated) (min_k Q'_k(s', a') - alpha log pi(a'|s'))``. With ``bounds``, the critics'
+    estimate ``min_k Q'_k`` is clipped to them before the entropy term is added (the bounds are of returns of
+    rewards; the entropy bonus is not a reward the env gives). ``next_q``: ``(k, B)``; the others ``(B,)``."""
+    q = next_q.min(dim=0).values
+    if bounds is not None:
+        q = q.clamp(bounds[0], bounds[1])
+    return reward + gamma * (1.0 - terminated.float()) * (q - alpha * next_logp)
+
+
+# --------------------------------------------------------------------------------------------- #
+# Replay buffer
+# --------------------------------------------------------------------------------------------- #
+class ReplayBuffer:
+    """A ring of transitions in torch tensors on the networks' device; observations stored raw (the normaliser
+    is applied when sampling). It also keeps the observed reward range, split by whether the transition was
+    terminal, for :func:`return_bounds`."""
+
+    def __init__(self, capacity: int, shapes: dict, act_dim: int, device: torch.device):
+        self.capacity, self.device = capacity, device
+        self.pos, self.full = 0, False
+
+        def obs_store():
+            s = torch.zeros(capacity, *shapes["state"], device=device)
+            if "rgb" in shapes:
+                return {"state": s, "rgb": torch.zeros(capacity, *shapes["rgb"], dtype=torch.uint8, device=device)}
+            return s
+
+        self.obs, self.next_obs = obs_store(), obs_store()
+        self.actions = torch.zeros(capacity, act_dim, device=device)
+        self.rewards = torch.zeros(capacity, device=device)
+        self.terminated = torch.zeros(capacity, device=device)
+        inf = float("inf")
+        self.reward_range = torch.tensor([[inf, -inf], [inf, -inf]], device=device)  # rows: non-terminal, terminal
+
+    def __len__(self) -> int:
+        return self.capacity if self.full else self.pos
+
+    def add(self, obs: Obs, action, reward, next_obs: Obs, terminated) -> None:
+        n = action.shape[0]
+        idx = (self.pos + torch.arange(n, device=self.device)) % self.capacity
+        for store, x in ((self.obs, obs), (self.next_obs, next_obs)):
+            if isinstance(store, dict):
+                for k in store:
+                    store[k][idx] = x[k].to(self.device)
+            else:
+                store[idx] = x.to(self.device)
+        self.actions[idx] = action.to(self.device)
+        self.rewards[idx] = reward.to(self.device)
+        term = terminated.to(self.device)
+        self.terminated[idx] = term.float()
+        r = reward.to(self.device)
+        for row, mask in ((0, ~term), (1, term)):
+            if bool(mask.any()):
+                self.reward_range[row, 0] = torch.minimum(self.reward_range[row, 0], r[mask].min())
+                self.reward_range[row, 1] = torch.maximum(self.reward_range[row, 1], r[mask].max())
+        self.full = self.full or self.pos + n >= self.capacity
+        self.pos = (self.pos + n) % self.capacity
+
+    def bounds(self, gamma: float) -> tuple[float, float]:
+        rr = self.reward_range.tolist()
+        seen = [None if math.isinf(lo) else (lo, hi) for lo, hi in rr]
+        return return_bounds(seen[0], seen[1], gamma)
+
+    def sample(self, batch: int):
+        idx = torch.randint(0, len(self), (batch,), device=self.device)
+        take = lambda s: {k: v[idx] for k, v in s.items()} if isinstance(s, dict) else s[idx]  # noqa: E731
+        return take(self.obs), self.actions[idx], self.rewards[idx], take(self.next_obs), self.terminated[idx]
+
+    def state_dict(self) -> dict:
+        """The filled part only (a run saved early does not write a 40k-row buffer of zeros)."""
+        n = len(self)
+        cut = lambda s: {k: v[:n].cpu() for k, v in s.items()} if isinstance(s, dict) else s[:n].cpu()  # noqa: E731
+        return {"pos": self.pos, "full": self.full, "obs": cut(self.obs), "next_obs": cut(self.next_obs),
+                "actions": self.actions[:n].cpu(), "rewards": self.rewards[:n].cpu(),
+                "terminated": self.terminated[:n].cpu(), "reward_range": self.reward_range.cpu()}
+
+    def load_state_dict(self, s: dict) -> None:
+        n = s["actions"].shape[0]
+        if n > self.capacity:
+            raise ValueError(f"saved replay buffer holds {n} transitions, more than the capacity {self.capacity}")
+        for name in ("obs", "next_obs"):
+            store, saved = getattr(self, name), s[name]
+            if isinstance(store, dict):
+                for k in store:
+                    store[k][:n] = saved[k].to(self.device)
+            else:
+                store[:n] = saved.to(self.device)
+        self.actions[:n] = s["actions"].to(self.device)
+        self.rewards[:n] = s["rewards"].to(self.device)
+        self.terminated[:n] = s["terminated"].to(self.device)
+        self.reward_range = s["reward_range"].to(self.device)
+        self.pos, self.full = s["pos"], s["full"]
+
+
+# --------------------------------------------------------------------------------------------- #
+# One gradient update
+# --------------------------------------------------------------------------------------------- #
+def update(agent: SACAgent, opts: dict, batch, cfg: SACConfig, bounds: Optional[tuple[float, float]]) -> dict:
+    obs, actions, rewards, next_obs, terminated = batch
+    obs, next_obs = agent.pre(obs), agent.pre(next_obs)
+    alpha = agent.log_alpha.exp().detach()
+    with torch.no_grad():
+        next_a, next_logp = agent.actor.sample(next_obs)
+        next_q = agent.critic_target(next_obs, next_a)
+        target = sac_target(rewards, terminated, next_q, next_logp, alpha, cfg.gamma, bounds)
+        unclipped = sac_target(rewards, terminated, next_q, next_logp, alpha, cfg.gamma)
+    q = agent.critic(obs, actions)
+    critic_loss = F.mse_loss(q, target.expand_as(q), reduction="none").mean(1).sum()
+    opts["critic"].zero_grad(set_to_none=True)
+    critic_loss.backward()
+    opts["critic"].step()
+
+    a, logp = agent.actor.sample(obs)
+    q_pi = agent.critic(obs, a).min(dim=0).values
+    actor_loss = (alpha * logp - q_pi).mean()
+    opts["actor"].zero_grad(set_to_none=True)
+    actor_loss.backward()
+    opts["actor"].step()
+    alpha_loss = -(agent.log_alpha * (logp.detach() + agent.target_entropy)).mean()
+    opts["alpha"].zero_grad(set_to_none=True)
+    alpha_loss.backward()
+    opts["alpha"].step()
+
+    with torch.no_grad():
+        for p, tp in zip(agent.critic.parameters(), agent.critic_target.parameters()):
+            tp.lerp_(p, cfg.tau)
+    return {"critic_loss": critic_loss.detach(), "actor_loss": actor_loss.detach(), "alpha": alpha,
+            "entropy": -logp.detach().mean(), "q_mean": q.detach().mean(), "q_max": q.detach().max(),
+            "target_mean": target.mean(), "clip_frac": (target != unclipped).float().mean(),
+            "next_q_max": next_q.min(dim=0).values.max()}
+
+
+def _make_agent(shapes: dict, act_dim: int, cfg: SACConfig, low, high, device) -> tuple[SACAgent, dict]:
+    agent = SACAgent(shapes, act_dim, cfg, low.cpu(), high.cpu()).to(device)
+    opts = {
+        "actor": torch.optim.Adam(agent.actor.parameters(), lr=cfg.policy_lr),
+        "critic": torch.optim.Adam(agent.critic.parameters(), lr=cfg.q_lr),
+        "alpha": torch.optim.Adam([agent.log_alpha], lr=cfg.alpha_lr),
+    }
+    return agent, opts
+
+
+# --------------------------------------------------------------------------------------------- #
+# Training
+# --------------------------------------------------------------------------------------------- #
+def train(cfg: SACConfig) -> dict:
+    """Train (or, with ``cfg.resume``, continue) one SAC run; returns its summary (also ``summary.json``)."""
+    torch.set_num_threads(cfg.torch_threads)
+    run = Run.open(cfg, "sac")
+    if run.finished_summary is not None:
+        print(f"[{run.name}] already finished at step {run.finished_summary['env_steps']}; nothing to do", flush=True)
+        return run.finished_summary
+    device = cfg.torch_device
+    seed_everything(cfg.seed)
+    envs = make_vec_env(cfg.env_id, cfg.num_envs, backend=cfg.backend, obs_mode=cfg.obs_mode, reward_mode=cfg.reward_mode,
+                        env_kwargs={"fixture": cfg.fixture, **cfg.env_kwargs}, device=device)
+    try:
+        n = envs.num_envs
+        shapes = obs_shapes(envs.single_observation_space)
+        act_dim = envs.single_action_space.shape[0]
+        low, high = envs.action_low.to(device), envs.action_high.to(device)
+        agent, opts = _make_agent(shapes, act_dim, cfg, low, high, device)
+        rb = ReplayBuffer(cfg.buffer_size or cfg.total_timesteps, shapes, act_dim, device)
+        global_step, updates, credit = 0, 0, 0.0
+        if run.resume_state is not None:
+            s = run.resume_state
+            agent.load_state_dict(s["agent"])
+            for k, o in opts.items():
+                o.load_state_dict(s["optimizers"][k])
+            rb.load_state_dict(s["replay_buffer"])
+            global_step, updates, credit = s["global_step"], s["updates"], s["update_credit"]
+            set_rng_state(s["rng"])
+        obs, _ = envs.reset(seed=env_reset_seed(cfg.seed, run.session))
+        stats: dict = {}
+
+        def agent_state() -> dict:
+            return {"agent": agent.state_dict(), "optimizers": {k: o.state_dict() for k, o in opts.items()},
+                    "updates": updates, "update_credit": credit, "shapes": shapes, "act_dim": act_dim,
+                    "action_low": low.cpu(), "action_high": high.cpu()}
+
+        while global_step < cfg.total_timesteps:
+            agent.pre.update(obs)
+            with torch.no_grad():
+                if global_step < cfg.learning_starts:
+                    action = low + (high - low) * torch.rand(n, act_dim, device=device)
+                else:
+                    action, _ = agent.actor.sample(agent.pre(obs))
+            next_obs, reward, terminated, truncated, info = envs.step(action)
+            # truncation is not an end of the MDP: the target bootstraps from the final observation
+            rb.add(obs, action, reward, info["final_obs"], terminated)
+            run.record_episodes(info)
+            obs = next_obs
+            prev, global_step = global_step, global_step + n
+            if global_step >= cfg.learning_starts and len(rb) >= cfg.batch_size:
+                credit += n * cfg.utd_ratio
+                bounds = rb.bounds(cfg.gamma) if cfg.clip_q_targets else None
+                while credit >= 1.0:
+                    stats = update(agent, opts, rb.sample(cfg.batch_size), cfg, bounds)
+                    updates += 1
+                    credit -= 1.0
+                if bounds is not None:
+                    stats["value_low"], stats["value_high"] = bounds
+            final = global_step >= cfg.total_timesteps
+            if crossed(prev, global_step, cfg.log_interval_steps) or final:
+                run.log(global_step, {"updates": updates, **{k: float(v) for k, v in stats.items()}})
+            if crossed(prev, global_step, cfg.checkpoint_interval_steps) or final:
+                run.save_checkpoint(global_step, agent_state(), {"replay_buffer": rb.state_dict()})
+        return run.finish(run.summary(global_step, updates=updates))
+    finally:
+        envs.close()
+        run.close()
+
+
+# --------------------------------------------------------------------------------------------- #
+# A checkpoint as a policy
+# --------------------------------------------------------------------------------------------- #
+def policy_from_checkpoint(ckpt: dict, device: torch.device):
+    """The deterministic policy (tanh of the mean) of a SAC checkpoint: batched obs -> batched actions."""
+    cfg = SACConfig(**{k: v for k, v in ckpt["config"].items() if k in SACConfig.__dataclass_fields__ and k != "runs_dir"})
+    agent, _ = _make_agent(ckpt["shapes"], ckpt["act_dim"], cfg, ckpt["action_low"], ckpt["action_high"], device)
+    agent.load_state_dict(ckpt["agent"])
+    agent.eval()
+
+    @torch.no_grad()
+    def policy(obs: Obs) -> torch.Tensor:
+        obs = {k: v.to(device) for k, v in obs.items()} if isinstance(obs, dict) else obs.to(device)
+        return agent.actor.deterministic(agent.pre(obs))
+
+    return policy
+
+
+def main(cfg: SACConfig) -> dict:
+    return train(cfg)
+
+
+if __name__ == "__main__":
+    main(tyro.cli(SACConfig))

@@ -1,0 +1,323 @@
+"""One place that makes a batch of envs for any registered task, CPU or GPU, behind one torch interface.
+
+- ``backend="cpu"``: gymnasium's ``AsyncVectorEnv`` over ``fixture_bench.single_env.make_single_env``, one
+  worker process per env, ``context="spawn"`` (the fork context hung with SAPIEN), autoreset mode
+  ``SAME_STEP`` set explicitly (gymnasium 1.x defaults to ``NEXT_STEP``, whose extra reset step silently
+  breaks CleanRL-style loops: the step after a done would be a reset with reward 0).
+- ``backend="gpu"``: ManiSkill's ``ManiSkillVectorEnv`` over one ``physx_cuda`` scene; tensors stay on the GPU.
+
+Both give the learners the same thing (:class:`TorchVecEnv`): torch tensors in and out, with
+
+- ``obs``: ``(n, d)`` float32 for ``obs_mode="state"`` (the task's flat state: proprioception, the held
+  object, the *noisy* reference estimate, the fixture pose; never the true positions), or a dict
+  ``{"rgb": (n, H, W, 3·cameras) uint8, "state": (n, d) float32}`` for ``obs_mode="rgb"`` (the cameras' RGB
+  plus the flattened ``agent`` and ``extra`` parts of the observation, which likewise hold no truth);
+- ``reward`` ``(n,)`` float32, ``terminated`` / ``truncated`` ``(n,)`` bool;
+- ``info["success"]`` ``(n,)`` bool: success of the step just taken (at an autoreset, the finished episode's
+  last step, not the new episode's first state);
+- ``info["final_obs"]``: the true next observation of every env (the finished episode's last observation
+  where ``terminated | truncated``, else the same as ``obs``), so a learner bootstraps from it without a mask;
+- ``info["done"]`` ``(n,)`` bool, and ``info["episode"]`` (present when an episode ended this step):
+  ``return``, ``length``, ``success_once`` ``(n,)`` tensors, meaningful where ``info["done"]``.
+"""
+
+from __future__ import annotations
+
+import functools
+import warnings
+from typing import Any, Optional
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+BACKENDS = ("cpu", "gpu")
+OBS_MODES = ("state", "rgb")
+_OWN_KWARGS = ("num_envs", "sim_backend", "obs_mode", "reward_mode")
+"""gym.make kwargs this module sets itself: passing them in ``env_kwargs`` is an error, not an override."""
+
+Obs = Any
+"""A ``(n, d)`` tensor, or a dict of tensors (``obs_mode="rgb"``)."""
+
+
+# --------------------------------------------------------------------------------------------- #
+# Observation layout shared by both backends
+# --------------------------------------------------------------------------------------------- #
+def _leaves(d: dict) -> list:
+    out = []
+    for v in d.values():
+        out.extend(_leaves(v) if isinstance(v, dict) else [v])
+    return out
+
+
+def rgb_state_obs(obs: dict, batched: bool) -> dict:
+    """ManiSkill's ``rgb`` observation dict -> ``{"rgb": cameras' RGB stacked on channels, "state": flat
+    agent + extra}``. Works on numpy (one env, ``batched=False``) and on batched torch tensors, in the same
+    order, so a policy trained on one backend reads the other's observations."""
+    lead = 1 if batched else 0
+    parts = [obs["agent"], obs["extra"]]
+    leaves = [x for p in parts for x in _leaves(p)]
+    cams = [cam["rgb"] for cam in obs["sensor_data"].values()]
+    if not cams:
+        raise ValueError("obs_mode='rgb' gave no camera images (the task defines no sensor camera)")
+    if isinstance(cams[0], torch.Tensor):
+        state = torch.cat([x.reshape(*x.shape[:lead], -1).float() for x in leaves], dim=-1)
+        rgb = torch.cat(cams, dim=-1)
+    else:
+        state = np.concatenate([np.asarray(x, dtype=np.float32).reshape(*np.shape(x)[:lead], -1) for x in leaves], axis=-1)
+        rgb = np.concatenate(cams, axis=-1)
+    return {"rgb": rgb, "state": state}
+
+
+class _RGBStateObservation(gym.ObservationWrapper):
+    """The CPU worker's half of :func:`rgb_state_obs`: one env, numpy."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        obs, _ = env.reset(seed=0)  # the only way to learn the flat state's length; the learner reseeds
+        flat = rgb_state_obs(obs, batched=False)
+        self.observation_space = gym.spaces.Dict({
+            "rgb": gym.spaces.Box(0, 255, flat["rgb"].shape, np.uint8),
+            "state": gym.spaces.Box(-np.inf, np.inf, flat["state"].shape, np.float32),
+        })
+
+    def observation(self, observation):
+        return rgb_state_obs(observation, batched=False)
+
+
+def _make_cpu_env(env_id: str, obs_mode: str, reward_mode: str, ignore_terminations: bool, env_kwargs: dict):
+    """Runs in a spawned worker (module-level, so it pickles)."""
+    import fixture_bench  # noqa: F401  (registers the tasks in the fresh process)
+    from fixture_bench.single_env import make_single_env
+
+    torch.set_num_threads(1)  # one core per worker: the workers already use every core between them
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # ManiSkill's notices about the CPU backend
+        env = make_single_env(env_id, obs_mode=obs_mode, reward_mode=reward_mode,
+                              ignore_terminations=ignore_terminations, **env_kwargs)
+    return _RGBStateObservation(env) if obs_mode == "rgb" else env
+
+
+# --------------------------------------------------------------------------------------------- #
+# The common interface
+# --------------------------------------------------------------------------------------------- #
+def obs_to(obs: Obs, device) -> Obs:
+    return {k: v.to(device) for k, v in obs.items()} if isinstance(obs, dict) else obs.to(device)
+
+
+def obs_where(mask: torch.Tensor, a: Obs, b: Obs) -> Obs:
+    """Row-wise ``a`` where ``mask`` else ``b``."""
+    if isinstance(a, dict):
+        return {k: obs_where(mask, a[k], b[k]) for k in a}
+    return torch.where(mask.view(-1, *([1] * (a.dim() - 1))), a, b)
+
+
+def obs_clone(obs: Obs) -> Obs:
+    return {k: v.clone() for k, v in obs.items()} if isinstance(obs, dict) else obs.clone()
+
+
+class TorchVecEnv:
+    """The learners' view of a batch of envs (see the module docstring). Subclasses implement ``_reset`` and
+    ``_step`` returning torch tensors on ``self.device`` plus the step's own success and final observation."""
+
+    num_envs: int
+    device: torch.device
+    backend: str
+    obs_mode: str
+    single_observation_space: gym.Space
+    single_action_space: gym.spaces.Box
+
+    def _init_episode_stats(self):
+        n, dev = self.num_envs, self.device
+        self._ep_return = torch.zeros(n, dtype=torch.float32, device=dev)
+        self._ep_length = torch.zeros(n, dtype=torch.int64, device=dev)
+        self._ep_success = torch.zeros(n, dtype=torch.bool, device=dev)
+
+    @property
+    def action_low(self) -> torch.Tensor:
+        return torch.as_tensor(self.single_action_space.low, dtype=torch.float32, device=self.device)
+
+    @property
+    def action_high(self) -> torch.Tensor:
+        return torch.as_tensor(self.single_action_space.high, dtype=torch.float32, device=self.device)
+
+    def reset(self, seed: Optional[int] = None, options: Optional[dict] = None) -> tuple[Obs, dict]:
+        """Reset every env. ``seed`` makes the first observations (and, through the envs' own RNGs, every later
+        episode) reproducible; env ``i`` gets seed ``seed + i`` on the CPU backend."""
+        if seed is not None and not (isinstance(seed, (int, np.integer)) and not isinstance(seed, bool) and seed >= 0):
+            raise ValueError(f"seed must be a non-negative int or None, got {seed!r}")
+        obs, info = self._reset(None if seed is None else int(seed), options)
+        self._init_episode_stats()
+        return obs, info
+
+    def step(self, action: torch.Tensor) -> tuple[Obs, torch.Tensor, torch.Tensor, torch.Tensor, dict]:
+        action = torch.as_tensor(action, dtype=torch.float32)
+        expected = (self.num_envs, *self.single_action_space.shape)
+        if tuple(action.shape) != expected:
+            raise ValueError(f"action must have shape {expected}, got {tuple(action.shape)}")
+        obs, reward, terminated, truncated, success, final_obs = self._step(action)
+        done = terminated | truncated
+        self._ep_return += reward
+        self._ep_length += 1
+        self._ep_success |= success
+        info: dict[str, Any] = {"success": success, "final_obs": final_obs, "done": done}
+        if bool(done.any()):
+            info["episode"] = {"return": self._ep_return.clone(), "length": self._ep_length.clone(),
+                               "success_once": self._ep_success.clone()}
+            self._ep_return = torch.where(done, torch.zeros_like(self._ep_return), self._ep_return)
+            self._ep_length = torch.where(done, torch.zeros_like(self._ep_length), self._ep_length)
+            self._ep_success = self._ep_success & ~done
+        return obs, reward, terminated, truncated, info
+
+    def close(self):
+        raise NotImplementedError
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class CPUVecEnv(TorchVecEnv):
+    """``AsyncVectorEnv`` (spawn, SAME_STEP autoreset) over ``make_single_env``; numpy converted to torch."""
+
+    backend = "cpu"
+
+    def __init__(self, env_id: str, num_envs: int, obs_mode: str, reward_mode: str, ignore_terminations: bool,
+                 env_kwargs: dict, device: torch.device):
+        fn = functools.partial(_make_cpu_env, env_id, obs_mode, reward_mode, ignore_terminations, dict(env_kwargs))
+        self.env = gym.vector.AsyncVectorEnv([fn] * num_envs, context="spawn",
+                                             autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+        if self.env.metadata["autoreset_mode"] != gym.vector.AutoresetMode.SAME_STEP:
+            raise RuntimeError(f"AsyncVectorEnv ignored autoreset_mode=SAME_STEP: {self.env.metadata['autoreset_mode']}")
+        self.num_envs, self.device, self.obs_mode = num_envs, torch.device(device), obs_mode
+        self.single_observation_space = self.env.single_observation_space
+        self.single_action_space = self.env.single_action_space
+
+    def _obs(self, obs) -> Obs:
+        if isinstance(obs, dict):
+            return {k: torch.as_tensor(np.array(v)).to(self.device) for k, v in obs.items()}
+        return torch.as_tensor(np.array(obs, dtype=np.float32)).to(self.device)
+
+    def _reset(self, seed, options):
+        seeds = None if seed is None else [seed + i for i in range(self.num_envs)]
+        obs, info = self.env.reset(seed=seeds, options=options)
+        return self._obs(obs), info
+
+    def _step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action.cpu().numpy())
+        obs_t = self._obs(obs)
+        done = np.logical_or(terminated, truncated)
+        success = np.asarray(info["success"], dtype=bool).copy()
+        final_obs = obs_clone(obs_t)
+        if done.any():
+            # SAME_STEP: a done env's info is its reset info plus final_info / final_obs of the finished episode
+            fi = info["final_info"]
+            success[done] = np.asarray(fi["success"], dtype=bool)[done]
+            rows = np.flatnonzero(done)
+            last = [info["final_obs"][i] for i in rows]
+            idx = torch.as_tensor(rows, device=self.device)
+            if isinstance(final_obs, dict):
+                for k in final_obs:
+                    final_obs[k][idx] = torch.as_tensor(np.stack([o[k] for o in last])).to(self.device)
+            else:
+                final_obs[idx] = torch.as_tensor(np.stack(last).astype(np.float32)).to(self.device)
+        t = lambda x, dt: torch.as_tensor(np.asarray(x), dtype=dt).to(self.device)  # noqa: E731
+        return (obs_t, t(reward, torch.float32), t(terminated, torch.bool), t(truncated, torch.bool),
+                t(success, torch.bool), final_obs)
+
+    def close(self):
+        self.env.close()
+
+
+class GPUVecEnv(TorchVecEnv):
+    """ManiSkill's ``ManiSkillVectorEnv`` over one ``physx_cuda`` scene of ``num_envs`` sub-scenes."""
+
+    backend = "gpu"
+
+    def __init__(self, env_id: str, num_envs: int, obs_mode: str, reward_mode: str, ignore_terminations: bool,
+                 env_kwargs: dict):
+        import fixture_bench  # noqa: F401  (registers the tasks)
+        from mani_skill.vector.wrappers.gymnasium import ManiSkillVectorEnv
+
+        if not torch.cuda.is_available():
+            raise ValueError("backend='gpu' needs a CUDA GPU (torch.cuda.is_available() is False); use backend='cpu'")
+        env = gym.make(env_id, num_envs=num_envs, sim_backend="physx_cuda", obs_mode=obs_mode, reward_mode=reward_mode,
+                       **env_kwargs)
+        self.env = ManiSkillVectorEnv(env, num_envs, ignore_terminations=ignore_terminations, record_metrics=False)
+        self.num_envs, self.device, self.obs_mode = num_envs, self.env.device, obs_mode
+        base = self.env.base_env
+        self.single_action_space = base.single_action_space
+        if obs_mode == "rgb":
+            obs, _ = self.env.reset(seed=0)
+            flat = rgb_state_obs(obs, batched=True)
+            self.single_observation_space = gym.spaces.Dict({
+                "rgb": gym.spaces.Box(0, 255, tuple(flat["rgb"].shape[1:]), np.uint8),
+                "state": gym.spaces.Box(-np.inf, np.inf, tuple(flat["state"].shape[1:]), np.float32),
+            })
+        else:
+            self.single_observation_space = base.single_observation_space
+
+    def _obs(self, obs) -> Obs:
+        return rgb_state_obs(obs, batched=True) if self.obs_mode == "rgb" else obs.float()
+
+    def _reset(self, seed, options):
+        obs, info = self.env.reset(seed=seed, options=options)
+        return self._obs(obs), info
+
+    def _step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action.to(self.device))
+        obs_t = self._obs(obs)
+        terminated = terminated.bool().reshape(self.num_envs)
+        truncated = torch.as_tensor(truncated, device=self.device).bool().reshape(self.num_envs)
+        done = terminated | truncated
+        if "final_info" in info:
+            # ManiSkill replaces a done env's info with its reset info; the step's own lives in final_info
+            success = torch.where(done, info["final_info"]["success"], info["success"])
+            final_obs = obs_where(done, self._obs(info["final_observation"]), obs_t)
+        else:
+            success = info["success"].clone()
+            final_obs = obs_clone(obs_t)
+        return obs_t, reward.float().reshape(self.num_envs), terminated, truncated, success.bool(), final_obs
+
+    def close(self):
+        self.env.close()
+
+
+def make_vec_env(
+    env_id: str,
+    num_envs: int,
+    *,
+    backend: str = "cpu",
+    obs_mode: str = "state",
+    reward_mode: str = "sparse",
+    ignore_terminations: bool = False,
+    env_kwargs: Optional[dict] = None,
+    device: Optional[str | torch.device] = None,
+) -> TorchVecEnv:
+    """A batch of ``num_envs`` envs of ``env_id`` (see the module docstring). ``env_kwargs`` go to ``gym.make``
+    of every env (``fixture``, ``fixture_pose``, ``potential_field``, ``max_episode_steps``, ``sensor_configs``,
+    ...). ``device``: where the CPU backend's tensors go (default CPU); the GPU backend's stay on its GPU.
+    ``ignore_terminations``: episodes run to the time limit (ManiSkill's fair evaluation)."""
+    import fixture_bench  # noqa: F401  (registers the tasks)
+
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; allowed: {', '.join(BACKENDS)}")
+    if obs_mode not in OBS_MODES:
+        raise ValueError(f"unknown obs_mode {obs_mode!r}; allowed: {', '.join(OBS_MODES)}")
+    if not (isinstance(num_envs, (int, np.integer)) and not isinstance(num_envs, bool) and num_envs >= 1):
+        raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
+    if env_id not in gym.registry:
+        raise ValueError(f"unknown env_id {env_id!r}: not registered (fixture-bench tasks: "
+                         f"{', '.join(fixture_bench.TASK_IDS)})")
+    env_kwargs = dict(env_kwargs or {})
+    clash = [k for k in _OWN_KWARGS if k in env_kwargs]
+    if clash:
+        raise ValueError(f"env_kwargs must not set {clash}: make_vec_env sets them from its own arguments")
+    if backend == "gpu":
+        if device is not None and torch.device(device).type != "cuda":
+            raise ValueError(f"backend='gpu' keeps tensors on its GPU; device={device!r} is not a CUDA device")
+        return GPUVecEnv(env_id, int(num_envs), obs_mode, reward_mode, ignore_terminations, env_kwargs)
+    return CPUVecEnv(env_id, int(num_envs), obs_mode, reward_mode, ignore_terminations, env_kwargs,
+                     torch.device(device or "cpu"))

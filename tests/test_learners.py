@@ -1,0 +1,223 @@
+"""The learners: numerics against hand-computed values, tiny real runs as subprocesses (files, resume after a kill),
+the RGB variant, and checkpoints as policies."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from fixture_bench.learners import load_policy
+from fixture_bench.learners.ppo import PPOAgent, PPOConfig, Rollout, gae
+from fixture_bench.learners.ppo import update as ppo_update
+from fixture_bench.learners.runlog import Run
+from fixture_bench.learners.sac import ReplayBuffer, SACConfig, _make_agent, return_bounds, sac_target
+from fixture_bench.learners.sac import train as sac_train
+from fixture_bench.learners.sac import update as sac_update
+
+pytestmark = pytest.mark.timeout(240)
+ENV = "FixturePegInsertion-v1"
+
+
+# --------------------------------------------------------------------------------------------- #
+# Numerics
+# --------------------------------------------------------------------------------------------- #
+def test_gae_against_hand_computed_values():
+    # one env, 4 steps: step 1 terminates, step 2 is truncated (time limit), step 3 runs on past the rollout
+    g, lam = 0.9, 0.8
+    r = torch.tensor([[1.0], [2.0], [0.5], [-1.0]])
+    v = torch.tensor([[0.5], [1.0], [2.0], [0.3]])
+    nv = torch.tensor([[1.0], [9.0], [4.0], [0.7]])  # V(s'_t): 9 at a termination (must be ignored), 4 at truncation
+    term = torch.tensor([[False], [True], [False], [False]])
+    trunc = torch.tensor([[False], [False], [True], [False]])
+    adv, ret = gae(r, v, nv, term, trunc, g, lam)
+    d3 = -1.0 + g * 0.7 - 0.3            # bootstraps past the rollout's end
+    d2 = 0.5 + g * 4.0 - 2.0             # truncated: bootstraps from the final obs, recursion cut
+    d1 = 2.0 + 0.0 - 1.0                 # terminated: no bootstrap
+    d0 = 1.0 + g * 1.0 - 0.5
+    a3, a2, a1 = d3, d2, d1
+    a0 = d0 + g * lam * a1
+    expected = torch.tensor([[a0], [a1], [a2], [a3]])
+    assert torch.allclose(adv, expected, atol=1e-6), (adv, expected)
+    assert torch.allclose(ret, expected + v, atol=1e-6)
+    # batched over envs: a second, independent column gives the same as alone
+    adv2, _ = gae(r.repeat(1, 2), v.repeat(1, 2), nv.repeat(1, 2), term.repeat(1, 2), trunc.repeat(1, 2), g, lam)
+    assert torch.allclose(adv2[:, 1:], expected, atol=1e-6)
+
+
+def test_sac_target_against_hand_computed_value():
+    r = torch.tensor([1.0, -1.0, 5.0])
+    term = torch.tensor([False, False, True])
+    next_q = torch.tensor([[2.0, -3.0, 7.0], [1.5, -2.0, 8.0]])  # two critics
+    logp = torch.tensor([-1.0, 0.5, 2.0])
+    alpha, gamma = 0.2, 0.9
+    # r + γ(1−d)(min Q' − α log π)
+    expected = torch.tensor([1.0 + 0.9 * (1.5 + 0.2), -1.0 + 0.9 * (-3.0 - 0.1), 5.0])
+    assert torch.allclose(sac_target(r, term, next_q, logp, alpha, gamma), expected)
+    # clipped: min Q' into [-2, 1] before the entropy term
+    clipped = torch.tensor([1.0 + 0.9 * (1.0 + 0.2), -1.0 + 0.9 * (-2.0 - 0.1), 5.0])
+    assert torch.allclose(sac_target(r, term, next_q, logp, alpha, gamma, bounds=(-2.0, 1.0)), clipped)
+
+
+def test_return_bounds_of_the_sparse_reward():
+    # the paper's sparse reward: -1 / 0 while running, +5 at the (terminal) success
+    assert return_bounds((-1.0, 0.0), (5.0, 5.0), 0.99) == pytest.approx((-100.0, 5.0))
+    assert return_bounds((-1.0, 0.0), None, 0.9) == pytest.approx((-10.0, 0.0))
+    with pytest.raises(ValueError):
+        return_bounds(None, None, 0.9)
+    rb = ReplayBuffer(8, {"state": (2,)}, 1, torch.device("cpu"))
+    rb.add(torch.zeros(3, 2), torch.zeros(3, 1), torch.tensor([-1.0, 0.0, 5.0]), torch.zeros(3, 2),
+           torch.tensor([False, False, True]))
+    assert rb.bounds(0.99) == pytest.approx((-100.0, 5.0))
+
+
+# --------------------------------------------------------------------------------------------- #
+# Configs and run folders (no simulator)
+# --------------------------------------------------------------------------------------------- #
+def test_bad_config_and_run_folder_errors(tmp_path):
+    with pytest.raises(ValueError, match="fixture='nowhere'"):
+        Run.open(SACConfig(fixture="nowhere", runs_dir=tmp_path), "sac")
+    with pytest.raises(ValueError, match="utd_ratio"):
+        Run.open(SACConfig(utd_ratio=0.0, runs_dir=tmp_path), "sac")
+    with pytest.raises(ValueError, match="env_kwargs must not hold 'fixture'"):
+        Run.open(PPOConfig(env_kwargs={"fixture": "none"}, runs_dir=tmp_path), "ppo")
+    run = Run.open(SACConfig(run_name="r1", runs_dir=tmp_path), "sac")
+    run.close()
+    with pytest.raises(ValueError, match="already exists"):
+        Run.open(SACConfig(run_name="r1", runs_dir=tmp_path), "sac")
+    with pytest.raises(ValueError, match="gamma: stored 0.99, given 0.9"):
+        Run.open(SACConfig(run_name="r1", runs_dir=tmp_path, resume=True, gamma=0.9), "sac")
+    with pytest.raises(ValueError, match="no unfinished run"):
+        Run.open(SACConfig(seed=5, runs_dir=tmp_path, resume=True), "sac")
+
+
+# --------------------------------------------------------------------------------------------- #
+# Real runs as subprocesses: files, and resume after a kill
+# --------------------------------------------------------------------------------------------- #
+ARGS = {
+    # SAC on one env, PPO on two: both paths of the CPU vec helper
+    "sac": ["--num-envs", "1", "--learning-starts", "100", "--batch-size", "64", "--total-timesteps", "600"],
+    "ppo": ["--num-envs", "2", "--num-steps", "50", "--num-minibatches", "2", "--update-epochs", "2",
+            "--total-timesteps", "1000"],
+}
+TOTAL = {"sac": 600, "ppo": 1000}
+
+
+def _cmd(algo: str, runs_dir: Path, *extra: str) -> list[str]:
+    return [sys.executable, "-m", f"fixture_bench.learners.{algo}", "--runs-dir", str(runs_dir), "--run-name", "t",
+            "--checkpoint-interval-steps", "200", "--log-interval-steps", "100",
+            "--fixture", "optimal", *ARGS[algo], *extra]
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac"])
+def test_tiny_run_killed_then_resumed_completes(algo, tmp_path):
+    run_dir = tmp_path / "t"
+    proc = subprocess.Popen(_cmd(algo, tmp_path), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            start_new_session=True)  # its own process group: the kill takes its env workers too
+    try:
+        deadline = time.time() + 120
+        while not (run_dir / "resume.pt").exists():
+            assert proc.poll() is None, proc.stdout.read().decode()[-3000:]
+            assert time.time() < deadline, "no checkpoint within 120 s"
+            time.sleep(0.05)
+        os.killpg(proc.pid, signal.SIGKILL)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(30)
+    assert not (run_dir / "summary.json").exists(), "the run finished before the kill; the test needs a longer run"
+    killed_at = torch.load(run_dir / "resume.pt", weights_only=False)["global_step"]
+    assert 200 <= killed_at < TOTAL[algo]
+    rows_before = [json.loads(ln) for ln in (run_dir / "log.jsonl").read_text().splitlines() if ln.strip()]
+
+    out = subprocess.run(_cmd(algo, tmp_path, "--resume"), capture_output=True, text=True, timeout=180)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    assert "steps/s" in out.stdout and "success" in out.stdout  # the progress line
+
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["env_steps"] == TOTAL[algo] and summary["finished"] and summary["sessions"] == 2
+    rows = [json.loads(ln) for ln in (run_dir / "log.jsonl").read_text().splitlines()]
+    steps = [r["step"] for r in rows]
+    assert steps == sorted(set(steps)), f"log steps must increase without repeats: {steps}"
+    assert steps[0] == 100 and steps[-1] == TOTAL[algo]
+    assert {r["session"] for r in rows} == {0, 1}, "the log continues the killed session's rows"
+    assert rows[:len([r for r in rows_before if r["step"] <= killed_at])] == [r for r in rows_before if r["step"] <= killed_at]
+    for r in rows:
+        assert r["steps_per_s"] > 0 and "success_rate" in r and "episodes" in r
+    assert rows[-1]["episodes"] >= 2 and 0.0 <= rows[-1]["success_rate"] <= 1.0
+    ckpts = sorted(p.name for p in (run_dir / "checkpoints").glob("step_*.pt"))
+    expected = [f"step_{s:08d}.pt" for s in range(200, TOTAL[algo] + 1, 200)]
+    assert ckpts == expected
+
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(run_dir / "tb"))
+    acc.Reload()
+    sps = acc.Scalars("train/steps_per_s")
+    assert sps[-1].step == TOTAL[algo] and all(e.value > 0 for e in sps)
+
+    policy = load_policy(run_dir / "checkpoints" / expected[-1])
+    obs = torch.randn(5, 42)
+    a1, a2 = policy(obs), policy(obs)
+    assert a1.shape == (5, 3) and torch.equal(a1, a2) and bool((a1.abs() <= 1).all())
+
+
+# --------------------------------------------------------------------------------------------- #
+# The RGB variant
+# --------------------------------------------------------------------------------------------- #
+RGB_SHAPES = {"state": (42,), "rgb": (24, 32, 3)}
+
+
+def _rgb_obs(n):
+    return {"rgb": torch.randint(0, 256, (n, 24, 32, 3), dtype=torch.uint8), "state": torch.randn(n, 42)}
+
+
+def test_ppo_rgb_update_on_synthetic_rollout():
+    cfg = PPOConfig(num_steps=8, num_minibatches=2, update_epochs=2, obs_mode="rgb")
+    agent = PPOAgent(RGB_SHAPES, 3, cfg, -torch.ones(3), torch.ones(3))
+    opt = torch.optim.Adam(agent.parameters(), lr=1e-3)
+    ro = Rollout(8, 2, RGB_SHAPES, 3, torch.device("cpu"))
+    for t in range(8):
+        o = agent.pre(_rgb_obs(2))
+        dist, v = agent.dist_and_value(o)
+        a = dist.sample()
+        ro.put_obs(t, o)
+        ro.actions[t], ro.logprobs[t], ro.values[t] = a, dist.log_prob(a).sum(-1).detach(), v.detach()
+        ro.rewards[t], ro.next_values[t] = torch.tensor([-1.0, 0.0]), v.detach()
+    ro.step = 8
+    before = [p.clone() for p in agent.encoder.parameters()]
+    stats = ppo_update(agent, opt, ro, 2, cfg)
+    assert all(map(lambda x: x == x, stats.values()))  # no NaN
+    assert any(not torch.equal(b, p) for b, p in zip(before, agent.encoder.parameters())), "the CNN must learn"
+
+
+def test_sac_rgb_update_on_synthetic_batch():
+    cfg = SACConfig(obs_mode="rgb", batch_size=8)
+    agent, opts = _make_agent(RGB_SHAPES, 3, cfg, -torch.ones(3), torch.ones(3), torch.device("cpu"))
+    rb = ReplayBuffer(32, RGB_SHAPES, 3, torch.device("cpu"))
+    rb.add(_rgb_obs(16), torch.rand(16, 3) * 2 - 1, -torch.ones(16), _rgb_obs(16), torch.zeros(16, dtype=torch.bool))
+    before = [p.clone() for p in agent.critic.encoder.parameters()]
+    stats = sac_update(agent, opts, rb.sample(8), cfg, rb.bounds(cfg.gamma))
+    assert all(torch.isfinite(torch.as_tensor(v)) for v in stats.values())
+    assert any(not torch.equal(b, p) for b, p in zip(before, agent.critic.encoder.parameters()))
+
+
+def test_sac_rgb_real_env_tiny_run(tmp_path):
+    """One CPU env rendering a 32x24 camera: a few dozen steps and one update, then the checkpoint as a policy."""
+    cfg = SACConfig(obs_mode="rgb", num_envs=1, total_timesteps=40, learning_starts=30, batch_size=8, utd_ratio=1.0,
+                    checkpoint_interval_steps=40, log_interval_steps=20, runs_dir=tmp_path, run_name="rgb",
+                    env_kwargs={"sensor_configs": {"width": 32, "height": 24}, "max_episode_steps": 20})
+    summary = sac_train(cfg)
+    assert summary["env_steps"] == 40 and summary["updates"] == 11 and summary["episodes"] == 2
+    ckpt = torch.load(tmp_path / "rgb" / "checkpoints" / "step_00000040.pt", weights_only=False)
+    assert ckpt["shapes"] == RGB_SHAPES
+    policy = load_policy(tmp_path / "rgb" / "checkpoints" / "step_00000040.pt")
+    a = policy(_rgb_obs(3))
+    assert a.shape == (3, 3) and bool(torch.isfinite(a).all())

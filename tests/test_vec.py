@@ -1,0 +1,116 @@
+"""fixture_bench.vec: the one batch-of-envs helper (CPU AsyncVectorEnv with spawn; GPU ManiSkillVectorEnv)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from fixture_bench.learners.nets import Encoder
+from fixture_bench.vec import make_vec_env, rgb_state_obs
+
+pytestmark = pytest.mark.timeout(180)
+EPISODE = 4
+"""Short episodes (a max_episode_steps override) so a few steps reach an autoreset."""
+
+
+@pytest.fixture(scope="module")
+def cpu_vec():
+    env = make_vec_env("FixturePegInsertion-v1", 2, env_kwargs=dict(fixture="optimal", max_episode_steps=EPISODE))
+    yield env
+    env.close()
+
+
+def test_cpu_state_shapes_seeding_and_autoreset(cpu_vec):
+    env = cpu_vec
+    obs, _ = env.reset(seed=7)
+    assert obs.shape == (2, 42) and obs.dtype == torch.float32
+    again, _ = env.reset(seed=7)
+    assert torch.equal(obs, again), "the same seed must give the same first observations"
+    other, _ = env.reset(seed=8)
+    assert not torch.equal(obs, other)
+    assert not torch.equal(obs[0], obs[1]), "env i is seeded seed + i: the two envs must differ"
+
+    obs, _ = env.reset(seed=7)
+    first = obs
+    zero = torch.zeros(2, 3)
+    seen = [obs]
+    for t in range(EPISODE):
+        obs, reward, term, trunc, info = env.step(zero)
+        assert reward.shape == (2,) and reward.dtype == torch.float32
+        assert term.dtype == torch.bool and trunc.dtype == torch.bool and info["success"].dtype == torch.bool
+        assert set(reward.tolist()) <= {-1.0, 0.0, 5.0}, "sparse reward is +5 / -1 / 0"
+        if t < EPISODE - 1:
+            assert not bool(info["done"].any()) and "episode" not in info
+            assert torch.equal(info["final_obs"], obs), "without a reset the final obs is the obs"
+            seen.append(obs)
+    assert bool(trunc.all()) and bool(info["done"].all())
+    assert torch.equal(info["episode"]["length"], torch.tensor([EPISODE, EPISODE]))
+    assert torch.allclose(info["episode"]["return"], torch.full((2,), -1.0 * EPISODE))  # starts > 4 cm away
+    # The per-episode constants (the noisy hole estimate, the fixture pose) tell the episodes apart: the final obs
+    # keeps the finished episode's, the new first obs has new ones.
+    constant = (torch.stack(seen) == first).all(dim=0).all(dim=0)
+    assert int(constant.sum()) >= 4, "expected the estimate and fixture dims to stay constant within an episode"
+    assert torch.equal(info["final_obs"][:, constant], first[:, constant])
+    assert bool((obs[:, constant] != first[:, constant]).any(dim=1).all()), "the autoreset must start a new episode"
+    # the next step continues the new episode
+    obs, _, _, _, info = env.step(zero)
+    assert not bool(info["done"].any())
+
+
+def test_bad_arguments_raise():
+    with pytest.raises(ValueError, match="backend"):
+        make_vec_env("FixturePegInsertion-v1", 1, backend="tpu")
+    with pytest.raises(ValueError, match="obs_mode"):
+        make_vec_env("FixturePegInsertion-v1", 1, obs_mode="depth")
+    with pytest.raises(ValueError, match="num_envs"):
+        make_vec_env("FixturePegInsertion-v1", 0)
+    with pytest.raises(ValueError, match="NoSuchTask-v0"):
+        make_vec_env("NoSuchTask-v0", 1)
+    with pytest.raises(ValueError, match="reward_mode"):
+        make_vec_env("FixturePegInsertion-v1", 1, env_kwargs=dict(reward_mode="dense"))
+
+
+def _fake_rgb_obs(n: int, batched: bool, lib):
+    rng = np.random.default_rng(0)
+    arr = lambda *s, dt=np.float32: rng.uniform(0, 255, size=((n,) if batched else ()) + s).astype(dt)  # noqa: E731
+    obs = {"agent": {"qpos": arr(9), "qvel": arr(9)}, "extra": {"tcp_pose": arr(7), "fixture_present": arr(1)},
+           "sensor_param": {}, "sensor_data": {"base_camera": {"rgb": arr(6, 8, 3, dt=np.uint8)}}}
+    if lib == "torch":
+        conv = lambda d: {k: conv(v) if isinstance(v, dict) else torch.as_tensor(v) for k, v in d.items()}  # noqa: E731
+        return conv(obs)
+    return obs
+
+
+def test_rgb_layout_is_the_same_on_numpy_and_torch():
+    flat_np = rgb_state_obs(_fake_rgb_obs(1, True, "numpy"), batched=True)
+    flat_t = rgb_state_obs(_fake_rgb_obs(1, True, "torch"), batched=True)
+    assert flat_np["state"].shape == (1, 26) and flat_np["rgb"].shape == (1, 6, 8, 3) and flat_np["rgb"].dtype == np.uint8
+    assert torch.equal(torch.as_tensor(flat_np["state"]), flat_t["state"])
+    assert torch.equal(torch.as_tensor(flat_np["rgb"]), flat_t["rgb"])
+    single = rgb_state_obs({k: v for k, v in _fake_rgb_obs(1, True, "numpy").items()}, batched=True)
+    assert single["state"][0, :9].tolist() == _fake_rgb_obs(1, True, "numpy")["agent"]["qpos"][0].tolist()
+
+
+def test_cnn_encoder_on_paper_sized_images():
+    enc = Encoder({"state": (42,), "rgb": (120, 160, 3)})
+    obs = {"rgb": torch.randint(0, 256, (4, 120, 160, 3), dtype=torch.uint8), "state": torch.randn(4, 42)}
+    out = enc(obs)
+    assert out.shape == (4, enc.out_dim) and enc.out_dim == 256 + 42
+    out.sum().backward()
+    assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in enc.parameters())
+
+
+@pytest.mark.gpu
+def test_gpu_vec_shapes_and_autoreset():
+    env = make_vec_env("FixturePegInsertion-v1", 256, backend="gpu", env_kwargs=dict(fixture="optimal", max_episode_steps=EPISODE))
+    try:
+        obs, _ = env.reset(seed=3)
+        assert obs.shape == (256, 42) and obs.device.type == "cuda"
+        for _ in range(EPISODE):
+            obs, reward, term, trunc, info = env.step(torch.zeros(256, 3, device="cuda"))
+        assert reward.device.type == "cuda" and bool(info["done"].all())
+        assert info["final_obs"].shape == obs.shape and not torch.equal(info["final_obs"], obs)
+        assert torch.equal(info["episode"]["length"].cpu(), torch.full((256,), EPISODE))
+    finally:
+        env.close()
