@@ -14,6 +14,7 @@ from functools import partial
 
 import numpy as np
 import torch
+from mani_skill.utils.geometry.rotation_conversions import matrix_to_axis_angle, quaternion_to_matrix
 
 from fixture_bench.agents import EE_DELTA_POS_LIMIT_M
 from fixture_bench.tasks.base import FixtureTaskEnv
@@ -297,6 +298,80 @@ PEG_POLICIES = {
     "descend": PegDescendOnEstimate,
 }
 
+
+
+ROT_SCALE_RAD = 0.1
+"""pd_ee_delta_pose_held: ±1 = ±0.1 rad of rotation per step (ManiSkill's range, unchanged)."""
+TURN_CENTERS = ("estimate", "jaw")
+
+
+def _rot_z(theta: torch.Tensor) -> torch.Tensor:
+    c, s, z, o = torch.cos(theta), torch.sin(theta), torch.zeros_like(theta), torch.ones_like(theta)
+    return torch.stack([torch.stack([c, -s, z], -1), torch.stack([s, c, z], -1), torch.stack([z, z, o], -1)], -2)
+
+
+@dataclass
+class WrenchTurn:
+    """The wrench's turn: carry the hand along a circle about a vertical axis through ``center`` while turning it
+    by the same angle (clockwise from above, tightening), ``rate_deg`` per step up to ``final_deg``, holding the
+    hand ``press_m`` below where it started (a slight press onto the support). Uses only what a policy sees.
+
+    Centres: ``estimate`` (the noisy bolt estimate: the fixture probe) or ``jaw`` (the wrench's own jaw, which
+    the hand holds and proprioception knows: the strongest no-fixture turn we have, since a turn about the true
+    axis keeps the jaw on the head)."""
+
+    num_envs: int
+    device: str | torch.device = "cpu"
+    center: str = "estimate"
+    """One of ``TURN_CENTERS``."""
+    press_m: float = 0.003
+    """How far below its start the hand is held while turning, metres."""
+    rate_deg: float = 1.5
+    """Commanded turn per control step, degrees."""
+    final_deg: float = 36.0
+    """Total commanded turn, degrees (past the 30-degree success, to make up for lag)."""
+    max_step_m: float = 0.01
+    """Largest commanded translation per step and axis, metres."""
+
+    def __post_init__(self):
+        if self.center not in TURN_CENTERS:
+            raise ValueError(f"center must be one of {TURN_CENTERS}, got {self.center!r}")
+        self.reset()
+
+    def reset(self, mask: torch.Tensor | None = None):
+        n, dev = self.num_envs, self.device
+        if mask is None:
+            mask = torch.ones(n, dtype=torch.bool, device=dev)
+            self.t = torch.zeros(n, dtype=torch.long, device=dev)
+            self.p0 = torch.zeros(n, 3, device=dev)
+            self.r0 = torch.eye(3, device=dev).expand(n, 3, 3).clone()
+            self.c = torch.zeros(n, 3, device=dev)
+        self.t[mask] = 0
+
+    def __call__(self, extra: dict[str, torch.Tensor]) -> torch.Tensor:
+        tcp = extra["tcp_pose"]
+        p, r = tcp[:, :3], quaternion_to_matrix(tcp[:, 3:])
+        start = self.t == 0
+        centre = extra["bolt_pos_estimate"] if self.center == "estimate" else extra["wrench_head_pos"]
+        self.p0 = torch.where(start[:, None], p, self.p0)
+        self.r0 = torch.where(start[:, None, None], r, self.r0)
+        self.c = torch.where(start[:, None], centre, self.c)
+        self.t = self.t + 1
+        theta = (self.t.float() * math.radians(self.rate_deg)).clamp(max=math.radians(self.final_deg))
+        turn = _rot_z(-theta)
+        arm = self.p0 - self.c
+        arm[:, 2] = 0
+        target = self.c + (turn @ arm[..., None])[..., 0]
+        target[:, 2] = self.p0[:, 2] - self.press_m
+        rot_err = matrix_to_axis_angle(turn @ self.r0 @ r.transpose(-1, -2))
+        move = (target - p).clamp(-self.max_step_m, self.max_step_m) / ACTION_SCALE_M
+        return torch.cat([move, (rot_err / ROT_SCALE_RAD).clamp(-1, 1)], -1)
+
+
+WRENCH_POLICIES = {
+    "turn_about_estimate": partial(WrenchTurn, center="estimate"),
+    "turn_about_jaw": partial(WrenchTurn, center="jaw"),
+}
 
 def run_scripted_episodes(env, policy, seeds, fixture: str | None = None, fixture_pose=None, max_steps: int | None = None):
     """Run one episode per seed on a single (``num_envs=1``) unwrapped-able env; returns a dict of numpy arrays:

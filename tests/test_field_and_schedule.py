@@ -298,12 +298,12 @@ def test_schedule_spans_episodes_and_moves_smoothly(task_id, make_env):
     u = env.unwrapped
     env.reset(seed=0)
     base = u.fixture_pose.clone()
-    tdims = list(u.fixture_spec.parameterization.translation_dims)
-    direction = base[0, tdims] / torch.linalg.norm(base[0, tdims])  # away from the task origin
+    horizontal = list(u.fixture_spec.parameterization.translation_dims)[:2]  # x, y; a z (the wrench's) stays
+    direction = base[0, horizontal] / torch.linalg.norm(base[0, horizontal])  # horizontally away from the task origin
 
     def expected(dist):
         p = base.clone()
-        p[0, tdims] += direction * dist
+        p[0, horizontal] += direction * dist
         return p
 
     per_step = schedule.speed_m_per_s / u.control_freq

@@ -88,10 +88,10 @@ def test_bad_config_and_run_folder_errors(tmp_path):
         Run.open(SACConfig(utd_ratio=0.0, runs_dir=tmp_path), "sac")
     with pytest.raises(ValueError, match="env_kwargs must not hold 'fixture'"):
         Run.open(PPOConfig(env_kwargs={"fixture": "none"}, runs_dir=tmp_path), "ppo")
-    run = Run.open(SACConfig(run_name="r1", runs_dir=tmp_path), "sac")
+    run = Run.open(SACConfig(run_name="r1", runs_dir=tmp_path, gamma=0.99), "sac")
     run.close()
     with pytest.raises(ValueError, match="already exists"):
-        Run.open(SACConfig(run_name="r1", runs_dir=tmp_path), "sac")
+        Run.open(SACConfig(run_name="r1", runs_dir=tmp_path, gamma=0.99), "sac")
     with pytest.raises(ValueError, match="gamma: stored 0.99, given 0.9"):
         Run.open(SACConfig(run_name="r1", runs_dir=tmp_path, resume=True, gamma=0.9), "sac")
     with pytest.raises(ValueError, match="no unfinished run"):

@@ -607,7 +607,8 @@ def test_layout_seed_pins_the_layout_not_the_episode(task_id, make_env, shared_e
 # state round trip
 # --------------------------------------------------------------------------------------------- #
 def test_state_dict_round_trip_of_fixture_and_field(task_id, make_env):
-    env = make_env(task_id, obs_mode="state_dict", fixture="optimal", potential_field=True)
+    # no motor noise: its generator is not physics state, and its draws after the restore would differ
+    env = make_env(task_id, obs_mode="state_dict", fixture="optimal", potential_field=True, uncertainty=dict(motor_noise=0.0))
     u = env.unwrapped
     env.reset(seed=0)
     gentle = random_actions(env, 10, seed=9) * 0.5  # +-1 cm targets: no violent contact
@@ -655,7 +656,9 @@ def test_state_dict_round_trip_of_fixture_and_field(task_id, make_env):
         # the robot's: PhysX does not restore its contact caches, so the fingers' grip can differ by ~0.1 mm
         # (measured 0.09 mm over these steps); 1 mm still catches a restore that misses a body
         torch.testing.assert_close(obs["extra"]["tcp_pose"][:, :3], tcp[:, :3], atol=1e-3, rtol=0)
-    assert float((u.field_pose - u.fixture_pose).abs().max()) > 0.005  # the field stayed where it was placed
+    dims = list(u.fixture_spec.parameterization.translation_dims)
+    moved = torch.linalg.norm(u.field_pose[:, dims] - u.fixture_pose[:, dims], dim=-1)
+    assert float(moved.max()) > 0.005  # the field stayed where it was placed while the fixture moved on
 
 
 # --------------------------------------------------------------------------------------------- #
@@ -675,8 +678,12 @@ def test_fixture_context_shape_and_invisibility(task_id, shared_env):
     # the fixture, the robot and the held object are not in it
     env.reset(seed=3, options={"fixture": "none"})
     assert torch.equal(u.fixture_context(), ctx), "the fixture shows in the context"
-    for a in random_actions(env, 8, seed=3):
-        env.step(a[None])
+    # lift the hand and what it holds (random actions would also turn the wrench task's bolt, which the context
+    # rightly shows)
+    lift = torch.zeros(1, u.single_action_space.shape[0])
+    lift[0, 2] = 1.0
+    for _ in range(8):
+        env.step(lift)
     assert torch.equal(u.fixture_context(), ctx), "the robot or the held object shows in the context"
     env.reset(seed=4)
     assert not torch.equal(u.fixture_context(), ctx), "the context does not follow the layout"

@@ -43,8 +43,11 @@ class SACConfig(RunConfig):
 
     exp_name: str = "sac"
     """Experiment name, the second part of the run name."""
-    gamma: float = 0.99
-    """Discount factor per control step."""
+    gamma: float = 0.8
+    """Discount factor per control step. 0.8 as ManiSkill's SAC baseline: with the sparse reward (-1 until the peg
+    is within 4 cm, then 0) at 0.99 the critic's values creep toward -100 alike for every action and the actor
+    stays uniform (peg, optimal fixture, 10k steps: entropy 2.04 of 2.08, no success); at 0.8 and 0.9 the
+    approach is learnt and the first insertions come at 5-7k steps (2 of 2 seeds at 0.8)."""
     tau: float = 0.005
     """Soft update rate of the target critics per gradient update."""
     batch_size: int = 256

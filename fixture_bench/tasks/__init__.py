@@ -2,15 +2,18 @@
 
 from fixture_bench.tasks.base import FIXTURE_MODES, ContextCameraConfig, FixtureTaskEnv, UncertaintyConfig
 from fixture_bench.tasks.peg_insertion import FixturePegInsertionEnv, PegInsertionConfig
+from fixture_bench.tasks.wrench import FixtureWrenchEnv, WrenchConfig
 
-TASK_IDS = ("FixturePegInsertion-v1",)
+TASK_IDS = ("FixturePegInsertion-v1", "FixtureWrench-v1")
 
 __all__ = [
     "FIXTURE_MODES",
     "TASK_IDS",
     "ContextCameraConfig",
     "FixturePegInsertionEnv",
+    "FixtureWrenchEnv",
     "FixtureTaskEnv",
     "PegInsertionConfig",
     "UncertaintyConfig",
+    "WrenchConfig",
 ]

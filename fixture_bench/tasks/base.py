@@ -259,7 +259,9 @@ class FixtureTaskEnv(BaseEnv):
         self._fx_mode_label = self.fixture_mode
         self._ref_estimate = torch.zeros(n, 3, device=dev)
         self._ref_origin = torch.zeros(n, 3, device=dev)
-        self._schedule_steps = torch.zeros(n, dtype=torch.int64, device=dev)
+        # the schedule's count spans episodes, so it survives a scene rebuild at reset (reconfiguration_freq)
+        if getattr(self, "_schedule_steps", None) is None or self._schedule_steps.shape != (n,):
+            self._schedule_steps = torch.zeros(n, dtype=torch.int64, device=dev)
         self._fixture_moving = False
         self._setup_context_camera()
 

@@ -1,14 +1,17 @@
 """FixtureWrench-v1: turn a bolt 30 degrees with a grasped open-end wrench, with a support block as the fixture.
 
-Status: work in progress, not in ``TASK_IDS``. Known open problem: only the *first* episode after the env is built
-differs from later ones with the same seed (seeds 11, 11, 11, 11 in one env: episodes 2-4 are identical to each
-other, episode 1 differs from them by up to 0.24 in the state vector after the first step with the delta-pose
-controller, 0.011 with delta-pos, 6e-5 with joint control; a fresh env repeats episode 1 exactly; the peg task does
-not show it; measured 2026-12-14 with /tmp scripts). What does not remove it: PhysX's enhanced determinism flag,
-disabling the stud-head contact, a bare ``scene.px.step()`` after the first reset, moving head and wrench far apart
-for one physics step before each reset (to drop the contact pairs). What does: ``reconfiguration_freq=1`` (exact,
-0.26-0.49 s per reset on the loaded 2-core machine), or one full ``env.step`` after the first reset (then episode 1
-matches later ones to 2e-7, not exactly).
+Status: registered, and the shared task tests run over it; the funnel is not there yet. Measured 2026-12-14, 20
+seeds (1000-1019), default noise (motor noise 2 mm per step): the fixture probe (``turn_about_estimate``) turns
+the bolt 30 degrees in 0.95 with the optimal support, and ``turn_about_jaw`` in 1.00 without any support (at 0.4
+mm motor noise: 0.90, and 0.95 without support for either turn): the grasp alone keeps the jaw level, so the
+support does not matter yet (issue 3's target: optimal >= 0.8, none <= 0.3).
+
+Determinism: without a scene rebuild at reset, a seed's rollout depends on the episodes the env ran before (up to
+5.5 in the state vector over 20 random steps). (Tried while the bolt head still fell off its stud, a bug since
+fixed, and not rechecked: PhysX's enhanced determinism flag, dropping the contact pairs before a reset and a bare
+physics step did not remove it.) ``reconfiguration_freq=1`` does, exactly (0.33-0.37 s
+per reset on the loaded 2-core machine), so a single CPU env rebuilds at every reset by default, as ManiSkill's
+PegInsertionSide-v1 does. GPU envs (``num_envs > 1``) keep ManiSkill's default of no rebuild and are unverified.
 """
 
 from __future__ import annotations
@@ -206,10 +209,16 @@ class FixtureWrenchEnv(FixtureTaskEnv):
     approach_dir_xy = (1.0, 0.0)
     context_camera = ContextCameraConfig(center_xy_m=(-0.04, 0.0), height_m=0.6, coverage_x_m=0.2)
     default_control_mode = "pd_ee_delta_pose_held"
-    default_uncertainty = UncertaintyConfig(motor_noise=0.02)
-    """The camera's estimate noise of the peg task, plus motor noise: σ 2 mm per translation component per step."""
+    default_uncertainty = UncertaintyConfig(motor_noise=0.1)
+    """The camera's estimate noise of the peg task, plus motor noise: σ 2 mm per translation component per step (0.1 of
+    the ±2 cm action range)."""
 
-    def __init__(self, *args, task_config: Optional[WrenchConfig | dict] = None, **kwargs):
+    def __init__(self, *args, task_config: Optional[WrenchConfig | dict] = None, reconfiguration_freq: Optional[int] = None, **kwargs):
+        # One CPU env rebuilds its scene at every reset (as ManiSkill's PegInsertionSide-v1 does): without the
+        # rebuild the first episode after a build differs from later ones with the same seed (module docstring).
+        if reconfiguration_freq is None:
+            reconfiguration_freq = 1 if kwargs.get("num_envs", 1) == 1 else 0
+        kwargs["reconfiguration_freq"] = reconfiguration_freq
         self.cfg = _as_config(task_config, WrenchConfig, "task_config")
         c = self.cfg
         self.head_geometry = HexPrismGeometry(c.head_across_flats_m, c.head_height_m)
@@ -296,10 +305,15 @@ class FixtureWrenchEnv(FixtureTaskEnv):
                 if got != want:
                     raise RuntimeError(f"{actor.name} built with {got} collision shapes, expected {want} (a mesh that failed to cook?)")
         # A D6 joint's twist is about the joint frame's x axis: x -> world -z, so that a positive twist is a clockwise
-        # turn seen from above (tightening a right-hand thread). Translations and swing stay locked (PhysX's default).
+        # turn seen from above (tightening a right-hand thread). SAPIEN's drive leaves the translations free (not
+        # PhysX's locked default): without the zero limits below the head fell off the stud onto the table (measured).
         axis_down = sapien.Pose(q=[0.7071068, 0, 0.7071068, 0])
         self.bolt_drive = self.scene.create_drive(self.stud, axis_down, self.head, axis_down)
         for d in self.bolt_drive._objs:
+            d.set_limit_x(0.0, 0.0)
+            d.set_limit_y(0.0, 0.0)
+            d.set_limit_z(0.0, 0.0)
+            d.set_limit_cone(0.0, 0.0)
             d.set_limit_twist(-math.pi, math.pi)
             # no stiffness: torque = -damping * twist velocity, up to the force limit (the turning law)
             d.set_drive_property_twist(0.0, c.bolt_damping_nms, c.bolt_torque_limit_nm, "force")
