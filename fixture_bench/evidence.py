@@ -21,7 +21,6 @@ from pathlib import Path
 from typing import Optional
 
 import gymnasium as gym
-import numpy as np
 import tyro
 from mani_skill.utils.registration import REGISTERED_ENVS
 
@@ -216,7 +215,7 @@ def regenerate(cfg: EvidenceConfig) -> str:
           "# Funnel evidence: scripted probe vs the strongest no-fixture searches\n\n"
           f"## Latest run\n\n{body}\n## All runs\n\n{history}\n")
     # the markdown is a generated view of the result files: it is replaced; result files never are
-    _atomic_write_text(cfg.leaderboard, md)
+    lio.atomic_write_text(cfg.leaderboard, md, overwrite=True)
     if cfg.readme:
         readme = lio.REPO_ROOT / "README.md"
         text = readme.read_text()
@@ -224,19 +223,8 @@ def regenerate(cfg: EvidenceConfig) -> str:
             raise ValueError(f"README.md lacks the markers {README_BEGIN} ... {README_END}")
         head, rest = text.split(README_BEGIN, 1)
         _, tail = rest.split(README_END, 1)
-        _atomic_write_text(readme, f"{head}{README_BEGIN}\n{body}{README_END}{tail}")
+        lio.atomic_write_text(readme, f"{head}{README_BEGIN}\n{body}{README_END}{tail}", overwrite=True)
     return md
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    import os
-    import tempfile
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
 
 
 def main(cfg: Optional[EvidenceConfig] = None) -> dict:

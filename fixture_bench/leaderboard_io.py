@@ -51,20 +51,20 @@ def _json_default(obj):
     raise TypeError(f"not JSON-serialisable: {type(obj).__name__} {obj!r}")
 
 
-def atomic_write_json(path: Path | str, obj: Any, *, overwrite: bool = False) -> Path:
-    """Write ``obj`` as JSON to ``path`` atomically: readers see the old file or the whole new one, never half.
+def atomic_write_bytes(path: Path | str, data: bytes, *, overwrite: bool = False, what: str = "file") -> Path:
+    """Write ``data`` to ``path`` atomically: readers see the old file or the whole new one, never half (a
+    temporary file beside it, fsync'd, then put in place).
 
-    ``overwrite=False`` (results): fails with ``FileExistsError`` if ``path`` exists, also when another process
-    creates it at the same moment (the final step is a hard link, which never replaces). ``overwrite=True``
-    (checkpoints only): ``os.replace``.
+    ``overwrite=False`` (results): fails with ``FileExistsError`` naming the ``what`` if ``path`` exists, also when
+    another process creates it at the same moment (the final step is a hard link, which never replaces).
+    ``overwrite=True`` (checkpoints, derived files): ``os.replace``.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    text = json.dumps(obj, indent=2, sort_keys=False, default=_json_default, allow_nan=False) + "\n"
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
             f.flush()
             os.fsync(f.fileno())
         if overwrite:
@@ -73,7 +73,7 @@ def atomic_write_json(path: Path | str, obj: Any, *, overwrite: bool = False) ->
             try:
                 os.link(tmp, path)
             except FileExistsError:
-                raise FileExistsError(f"refusing to overwrite the existing result file {path}") from None
+                raise FileExistsError(f"refusing to overwrite the existing {what} {path}") from None
             os.unlink(tmp)
     except BaseException:
         if os.path.exists(tmp):
@@ -81,6 +81,16 @@ def atomic_write_json(path: Path | str, obj: Any, *, overwrite: bool = False) ->
         raise
     return path
 
+
+def atomic_write_text(path: Path | str, text: str, *, overwrite: bool = False, what: str = "file") -> Path:
+    """:func:`atomic_write_bytes` of UTF-8 text."""
+    return atomic_write_bytes(path, text.encode("utf-8"), overwrite=overwrite, what=what)
+
+
+def atomic_write_json(path: Path | str, obj: Any, *, overwrite: bool = False) -> Path:
+    """``obj`` as JSON (NaN refused), written by :func:`atomic_write_bytes`; ``overwrite=False`` for results."""
+    text = json.dumps(obj, indent=2, sort_keys=False, default=_json_default, allow_nan=False) + "\n"
+    return atomic_write_text(path, text, overwrite=overwrite, what="result file")
 
 def utc_timestamp(now: Optional[_dt.datetime] = None) -> str:
     """``20250131T142501Z``: sortable, and safe in a file name."""

@@ -102,7 +102,6 @@ class PegWallProbe:
         tip = extra["peg_tip_pos"]
         est = extra["hole_pos_estimate"]
         dev = tip.device
-        n = tip.shape[0]
         ax, ay = _APPROACH
         along = torch.tensor([ax, ay], device=dev)
         across = torch.tensor([-ay, ax], device=dev)

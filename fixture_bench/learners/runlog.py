@@ -20,13 +20,12 @@ any instant leaves the previous checkpoint intact.
 from __future__ import annotations
 
 import collections
+import io
 import dataclasses
 import json
 import math
-import os
 import random
 import shutil
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,7 +35,7 @@ import numpy as np
 import torch
 import tyro
 
-from fixture_bench.leaderboard_io import _json_default, atomic_write_json, utc_timestamp
+from fixture_bench.leaderboard_io import _json_default, atomic_write_bytes, atomic_write_json, atomic_write_text, utc_timestamp
 
 RESUME_MAY_DIFFER = ("resume", "run_name", "device")
 """Config fields a resumed run may change; any other difference from the stored config is an error."""
@@ -134,30 +133,10 @@ def config_to_dict(cfg) -> dict:
 # Files
 # --------------------------------------------------------------------------------------------- #
 def atomic_torch_save(obj: Any, path: Path) -> Path:
-    """``torch.save`` to a temporary file beside ``path``, fsync, then ``os.replace``: never a half file."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(obj, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    """``torch.save`` through :func:`fixture_bench.leaderboard_io.atomic_write_bytes` (replacing): never a half file."""
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    return atomic_write_bytes(path, buf.getvalue(), overwrite=True)
 
 
 def checkpoint_path(run_dir: Path, step: int) -> Path:
@@ -257,7 +236,7 @@ class Run:
             if rows and not _parses(rows[-1]):
                 rows = rows[:-1]  # a row cut off by the kill
             kept = [ln for ln in rows if json.loads(ln)["step"] <= start_step] if resumed else []
-            _atomic_write_text(log, "".join(ln + "\n" for ln in kept))
+            atomic_write_text(log, "".join(ln + "\n" for ln in kept), overwrite=True)
         if not resumed and (self.dir / "tb").exists():
             shutil.rmtree(self.dir / "tb")  # events of a session killed before its first checkpoint
         self._log = open(log, "a")

@@ -20,9 +20,8 @@ Torch on the CPU (or wherever the module is moved); no simulator import.
 from __future__ import annotations
 
 import dataclasses
+import io
 import math
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
@@ -32,6 +31,7 @@ import torch
 from torch import nn
 
 from fixture_bench.bandits.algorithms import _check_box
+from fixture_bench.leaderboard_io import atomic_write_bytes
 from fixture_bench.outer.cem import CEMConfig, CEMResult, cem_maximize
 
 FORMAT = "fixture_bench.qnet/1"
@@ -261,22 +261,9 @@ class QNet(nn.Module):
                    "pose_low": self.pose_low.cpu().tolist(), "pose_high": self.pose_high.cpu().tolist(),
                    "state_dict": {k: v.detach().cpu() for k, v in self.state_dict().items()},
                    "fit_history": list(self.fit_history)}
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        os.close(fd)
-        try:
-            torch.save(payload, tmp)
-            if overwrite:
-                os.replace(tmp, path)
-            else:
-                try:
-                    os.link(tmp, path)
-                except FileExistsError:
-                    raise FileExistsError(f"refusing to overwrite the existing Q-network file {path}") from None
-                os.unlink(tmp)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        buf = io.BytesIO()
+        torch.save(payload, buf)
+        atomic_write_bytes(path, buf.getvalue(), overwrite=overwrite, what="Q-network file")
         return path
 
     @classmethod

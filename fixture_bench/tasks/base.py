@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, ClassVar, Optional
 
 import numpy as np
@@ -35,8 +35,6 @@ from fixture_bench.fixtures import (
     as_pose_batch,
     build_fixture,
     check_frame,
-    quat_to_yaw,
-    rotate_z,
 )
 from fixture_bench.potential_field import PotentialFieldConfig, field_displacement
 

@@ -32,7 +32,7 @@ from mani_skill.utils.structs.pose import Pose
 from mani_skill.utils.structs.types import SceneConfig, SimConfig
 
 from fixture_bench.agents import NOMINAL_BASE, PANDA_REST_QPOS, PANDA_REST_TCP_OFFSET
-from fixture_bench.fixtures import BoxGeometry, FixtureSpec, TranslationXYZ, boxes_overlap_sat, quat_to_yaw, yaw_to_quat
+from fixture_bench.fixtures import BoxGeometry, FixtureSpec, TranslationXYZ, boxes_overlap_sat, quat_to_yaw
 from fixture_bench.meshes import CoacdParams, HexPrismGeometry, OpenJawGeometry, convex_decomposition, convex_mesh_file
 from fixture_bench.tasks.base import ContextCameraConfig, FixtureTaskEnv, UncertaintyConfig, _as_config
 
