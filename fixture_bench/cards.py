@@ -48,11 +48,21 @@ HARNESS_KWARGS = (
 )
 """gym.make kwargs that the harness or the learner chooses; an evaluation condition must not fix them."""
 
-_TOP_KEYS = ("env_id", "description", "max_episode_steps", "scripted_probe", "protocol", "evaluation_seeds",
-             "fixture_pose_space", "conditions")
+_TOP_KEYS = ("env_id", "description", "max_episode_steps", "scripted_probe", "metric", "protocol", "training_seeds",
+             "evaluation_seeds", "profiles", "fixture_pose_space", "conditions")
 _PROTOCOL_KEYS = ("training_steps", "checkpoint_interval_steps", "evaluation_steps_per_checkpoint")
 _POSE_SPACE_KEYS = ("frame", "names", "units", "low", "high")
 _SEED_RANGE_KEYS = ("start", "count")
+_PROFILE_KEYS = ("checkpoint_stride", "evaluation_episodes", "cross_evaluation")
+METRICS = ("success_once",)
+"""Per-episode metrics the harness computes: ``success_once`` is the paper's "completing the task before the end of
+the episode". (The wrench's ``turning_rate`` needs the bolt angle, which ``fixture_bench.vec`` does not pass on yet.)"""
+CROSS_EVALUATION = ("all", "final")
+PAPER_PROFILE = "paper"
+"""The profile every card has: the protocol as the paper runs it (derived from ``[protocol]``, not written in a card)."""
+EVALUATION_SEED_LIMIT = 2**30
+"""Evaluation seeds stay below this: the learners' training resets draw their seeds at >= 2**30
+(``fixture_bench.learners.runlog.env_reset_seed``), so training never replays an evaluation episode."""
 
 
 @dataclass(frozen=True)
@@ -70,6 +80,35 @@ class Protocol:
     def checkpoint_steps(self) -> tuple[int, ...]:
         """The training steps at which checkpoints are saved: one interval, two, ..., up to ``training_steps``."""
         return tuple(range(self.checkpoint_interval_steps, self.training_steps + 1, self.checkpoint_interval_steps))
+
+
+@dataclass(frozen=True)
+class Profile:
+    """How much of the protocol is evaluated: the paper's profile evaluates every checkpoint for the protocol's
+    evaluation steps; a cheaper one (``quick``, for CPU machines) evaluates fewer checkpoints and episodes. Training
+    is the same in every profile (the protocol's budget and checkpoint interval)."""
+
+    name: str
+    """``paper`` or the card's ``[profiles.<name>]`` table name."""
+    checkpoint_stride: int
+    """Evaluate every this-many-th checkpoint (1: all), counted from the first; the last is always evaluated."""
+    evaluation_episodes: int
+    """Episodes each evaluated checkpoint runs in each condition (all of the card's episode length)."""
+    cross_evaluation: str
+    """Checkpoints of a policy trained with the ``optimal`` fixture that are also evaluated in the card's other
+    required conditions: ``all`` evaluated checkpoints, or only the ``final`` one."""
+
+    def evaluated_steps(self, checkpoint_steps: tuple[int, ...]) -> tuple[int, ...]:
+        """The checkpoint steps this profile evaluates, out of a run's ``checkpoint_steps`` (ascending)."""
+        if not checkpoint_steps:
+            return ()
+        picked = list(checkpoint_steps[self.checkpoint_stride - 1 :: self.checkpoint_stride])
+        if not picked or picked[-1] != checkpoint_steps[-1]:
+            picked.append(checkpoint_steps[-1])
+        return tuple(picked)
+
+    def cross_steps(self, evaluated: tuple[int, ...]) -> tuple[int, ...]:
+        return evaluated if self.cross_evaluation == "all" else evaluated[-1:]
 
 
 @dataclass(frozen=True)
@@ -107,10 +146,16 @@ class TaskCard:
     """Control steps per episode (the harness passes it to gym.make)."""
     scripted_probe: str
     """Name of the task's scripted probe in a ``*_POLICIES`` registry of ``fixture_bench.scripted``."""
+    metric: str
+    """The leaderboard's per-episode metric (one of ``METRICS``), averaged over evaluation episodes."""
     protocol: Protocol
     """Training steps, checkpoint interval and evaluation steps of the paper."""
+    training_seeds: tuple[int, ...]
+    """Seeds of the leaderboard's training runs (learner seeds; disjoint from ``evaluation_seeds``)."""
     evaluation_seeds: tuple[int, ...]
     """Reset seeds of the evaluation episodes, in the order they are used."""
+    profiles: Mapping[str, Profile]
+    """Evaluation profiles by name: ``paper`` (derived from the protocol) and the card's own (e.g. ``quick``)."""
     fixture_pose_space: CardPoseSpace
     """The fixture pose space, named, with units and bounds."""
     conditions: Mapping[str, Mapping[str, Any]]
@@ -121,6 +166,12 @@ class TaskCard:
         if condition not in self.conditions:
             raise ValueError(f"task card {self.name!r} has no condition {condition!r}; allowed: {', '.join(self.conditions)}")
         return copy.deepcopy(dict(self.conditions[condition]))
+
+    def profile(self, name: str) -> Profile:
+        """The profile ``name``; ``ValueError`` listing the card's profiles otherwise."""
+        if name not in self.profiles:
+            raise ValueError(f"task card {self.name!r} has no profile {name!r}; allowed: {', '.join(self.profiles)}")
+        return self.profiles[name]
 
 
 # --------------------------------------------------------------------------------------------- #
@@ -212,8 +263,19 @@ def parse_card(data: Mapping[str, Any], name: str, source: str = "<memory>") -> 
     if probe not in registry:
         raise ValueError(f"{w}: scripted_probe={probe!r} is not a scripted policy; known: {', '.join(sorted(registry))}")
 
+    metric = data["metric"]
+    if metric not in METRICS:
+        raise ValueError(f"{w}: metric={metric!r} is not a harness metric; allowed: {', '.join(METRICS)}")
     protocol = _parse_protocol(data["protocol"], f"{w}: [protocol]")
     seeds = _parse_seeds(data["evaluation_seeds"], f"{w}: evaluation_seeds")
+    if max(seeds) >= EVALUATION_SEED_LIMIT:
+        raise ValueError(f"{w}: evaluation_seeds must be below {EVALUATION_SEED_LIMIT} (training resets use seeds above), "
+                         f"got {max(seeds)}")
+    train_seeds = _parse_seeds(data["training_seeds"], f"{w}: training_seeds")
+    shared = sorted(set(train_seeds) & set(seeds))
+    if shared:
+        raise ValueError(f"{w}: training_seeds and evaluation_seeds must be disjoint; both hold {shared[:5]}")
+    profiles = _parse_profiles(data["profiles"], protocol, max_steps, len(seeds), f"{w}: [profiles]")
     space = _parse_pose_space(data["fixture_pose_space"], f"{w}: [fixture_pose_space]")
 
     conds = data["conditions"]
@@ -235,7 +297,8 @@ def parse_card(data: Mapping[str, Any], name: str, source: str = "<memory>") -> 
 
     return TaskCard(
         name=name, source=source, env_id=env_id, description=description, max_episode_steps=max_steps,
-        scripted_probe=probe, protocol=protocol, evaluation_seeds=seeds, fixture_pose_space=space,
+        scripted_probe=probe, metric=metric, protocol=protocol, training_seeds=train_seeds, evaluation_seeds=seeds,
+        profiles=types.MappingProxyType(profiles), fixture_pose_space=space,
         conditions=types.MappingProxyType(conditions),
     )
 
@@ -274,6 +337,37 @@ def _parse_protocol(t, where: str) -> Protocol:
             f"training_steps={vals['training_steps']}: no checkpoint would be saved"
         )
     return Protocol(**vals)
+
+
+def _parse_profiles(t, protocol: Protocol, episode_steps: int, n_seeds: int, where: str) -> dict[str, Profile]:
+    """``paper`` from the protocol, then each ``[profiles.<name>]`` table of the card."""
+    paper_episodes = protocol.evaluation_steps_per_checkpoint // episode_steps
+    if paper_episodes < 1:
+        raise ValueError(f"{where}: evaluation_steps_per_checkpoint={protocol.evaluation_steps_per_checkpoint} is shorter "
+                         f"than one episode (max_episode_steps={episode_steps})")
+    if paper_episodes > n_seeds:
+        raise ValueError(f"{where}: the paper profile needs {paper_episodes} evaluation episodes, more than the "
+                         f"{n_seeds} evaluation seeds")
+    out = {PAPER_PROFILE: Profile(PAPER_PROFILE, 1, paper_episodes, "all")}
+    if not isinstance(t, Mapping):
+        raise ValueError(f"{where} must be a table of profile tables, got {t!r}")
+    for name, p in t.items():
+        pw = f"{where[:-1]}.{name}]"
+        if name == PAPER_PROFILE:
+            raise ValueError(f"{pw}: the {PAPER_PROFILE!r} profile is derived from [protocol]; name yours otherwise")
+        if not name.isidentifier():
+            raise ValueError(f"{pw}: a profile name must be an identifier, got {name!r}")
+        if not isinstance(p, Mapping):
+            raise ValueError(f"{pw} must be a table with {', '.join(_PROFILE_KEYS)}, got {p!r}")
+        _check_keys(p, _PROFILE_KEYS, pw)
+        stride = _positive_int(p["checkpoint_stride"], f"{pw} checkpoint_stride")
+        episodes = _positive_int(p["evaluation_episodes"], f"{pw} evaluation_episodes")
+        if episodes > n_seeds:
+            raise ValueError(f"{pw} evaluation_episodes={episodes} exceeds the {n_seeds} evaluation seeds")
+        if p["cross_evaluation"] not in CROSS_EVALUATION:
+            raise ValueError(f"{pw} cross_evaluation={p['cross_evaluation']!r}; allowed: {', '.join(CROSS_EVALUATION)}")
+        out[name] = Profile(name, stride, episodes, p["cross_evaluation"])
+    return out
 
 
 def _parse_seeds(v, where: str) -> tuple[int, ...]:
@@ -484,7 +578,10 @@ def format_card(card: TaskCard) -> str:
         f"  max episode steps: {card.max_episode_steps}; scripted probe: {card.scripted_probe}",
         f"  protocol: {p.training_steps} training steps, a checkpoint every {p.checkpoint_interval_steps}, "
         f"{p.evaluation_steps_per_checkpoint} evaluation steps per checkpoint",
+        f"  metric: {card.metric}; training seeds: {', '.join(map(str, card.training_seeds))}",
         f"  evaluation seeds: {len(seeds)} ({seed_txt})",
+        "  profiles: " + "; ".join(f"{p.name} (checkpoint stride {p.checkpoint_stride}, {p.evaluation_episodes} episodes, "
+                                   f"cross-evaluation: {p.cross_evaluation})" for p in card.profiles.values()),
         f"  fixture pose space ({s.frame} frame): "
         + ", ".join(f"{n} in [{lo:g}, {hi:g}] {u}" for n, u, lo, hi in zip(s.names, s.units, s.low, s.high)),
         "  conditions:",

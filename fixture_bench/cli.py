@@ -21,6 +21,11 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "evidence": ("fixture_bench.evidence", "the funnel-effect evidence: fixture probe against the best no-fixture searches"),
     "robustness": ("fixture_bench.robustness", "random-action episodes across fixture modes: NaNs, escapes, errors, memory"),
     "cards": ("fixture_bench.cards", "list, show and check the task cards (tasks/*.toml)"),
+    "train": ("fixture_bench.harness.train", "train SAC or PPO under a task card's protocol, then evaluate its checkpoints into a result file"),
+    "evaluate": ("fixture_bench.harness.evaluate_cli", "evaluate a training run's checkpoints, or the scripted probe, into a result file"),
+    "leaderboard": ("fixture_bench.harness.leaderboard", "regenerate leaderboards/README.md, <task>.json and the figures from the result files"),
+    "demos": ("fixture_bench.harness.demos", "the scripted probe's successful episodes as ManiSkill trajectories (.h5 + .json)"),
+    "outer": ("fixture_bench.outer.driver", "the outer loop: fixture pose per context by Q-guided Smoothed Zooming, inner loop per round"),
 }
 PROG = "fixture-bench"
 

@@ -197,8 +197,12 @@ def _with_seed_list(seeds: str) -> str:
 
 
 def test_seed_list_forms(tmp_path):
-    card = load_card_file(_write(tmp_path, _with_seed_list("[5, 3, 9]"), "listed"))
-    assert card.evaluation_seeds == (5, 3, 9)
+    # listed seeds keep their order; the paper profile needs 50 episodes, so at least 50 seeds
+    listed = [5, 3, 9] + list(range(100, 150))
+    card = load_card_file(_write(tmp_path, _with_seed_list(str(listed)), "listed"))
+    assert card.evaluation_seeds == tuple(listed)
+    with pytest.raises(ValueError, match=r"the paper profile needs 50 evaluation episodes, more than the 3 evaluation seeds"):
+        load_card_file(_write(tmp_path, _with_seed_list("[5, 3, 9]"), "few"))
     with pytest.raises(ValueError, match=r"evaluation_seeds repeats seed\(s\) \[5\]"):
         load_card_file(_write(tmp_path, _with_seed_list("[5, 3, 5]"), "dup"))
     with pytest.raises(ValueError, match=r"evaluation_seeds must hold integers >= 0, got -3"):

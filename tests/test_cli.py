@@ -35,7 +35,7 @@ def test_no_subcommand_prints_usage_and_fails(capsys):
 def test_unknown_subcommand_names_the_allowed_ones(capsys):
     assert cli.main(["trian", "--steps", "5"]) == 2
     err = capsys.readouterr().err
-    assert "unknown subcommand 'trian'; allowed: demo, bench, record, evidence, robustness, cards" in err
+    assert f"unknown subcommand 'trian'; allowed: {', '.join(cli.SUBCOMMANDS)}" in err
 
 
 @pytest.mark.parametrize("name", [n for n in cli.SUBCOMMANDS if n not in FORWARDED])

@@ -1,0 +1,67 @@
+"""The baselines as users run them (``baselines/*.py``): every learner and training seed of one fixture condition
+of a task card, through ``train`` / ``evaluate``, one process at a time.
+
+Made to span several sittings: a run whose result file exists is skipped; a training run killed before the end is
+resumed from its last checkpoint; a finished training run without a result is only evaluated.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+from fixture_bench.cards import load_card
+from fixture_bench.harness.results import RESULTS_DIR, result_path
+from fixture_bench.harness.train import PROBE, EvaluateConfig, TrainConfig, evaluate_main, run_name, train_main
+from fixture_bench.leaderboard_io import REPO_ROOT
+
+
+@dataclass
+class BaselineConfig:
+    """One fixture condition of a task card: every learner, every training seed of the card."""
+
+    task: str = "peg_insertion"
+    """Task card name, env ID or card path."""
+    learners: tuple[Literal["probe", "sac", "ppo"], ...] = ("probe", "sac", "ppo")
+    """Learners to run (the probe needs no training and one seed: it is deterministic given the evaluation seeds)."""
+    profile: str = "quick"
+    """Evaluation profile: ``quick`` (CPU machines) or ``paper``."""
+    reward_mode: Literal["sparse", "dense"] = "sparse"
+    """Reward track."""
+    num_envs: int = 1
+    """Training envs (CPU worker processes)."""
+    eval_num_envs: int = 2
+    """Evaluation envs (CPU worker processes)."""
+    results_dir: Path = RESULTS_DIR
+    """Folder of the task folders of result files."""
+    runs_dir: Path = REPO_ROOT / "runs"
+    """Folder of the training run folders."""
+
+
+def run_baseline(condition: str, cfg: BaselineConfig) -> list[Path]:
+    """Run what is missing of ``condition``; returns the result files (existing and new)."""
+    card = load_card(cfg.task)
+    card.condition_kwargs(condition)
+    out = []
+    for learner in cfg.learners:
+        seeds = card.training_seeds[:1] if learner == PROBE else card.training_seeds
+        for seed in seeds:
+            name = learner if cfg.reward_mode == "sparse" else f"{learner}+{cfg.reward_mode}"
+            path = result_path(cfg.results_dir, card, name, condition, cfg.profile, seed)
+            if path.exists():
+                print(f"[baseline {card.name} {condition}] {path.name} exists; skipped", flush=True)
+                out.append(path)
+                continue
+            t0 = time.perf_counter()
+            common = dict(task=cfg.task, learner=learner, condition=condition, seed=seed, profile=cfg.profile,
+                          reward_mode=cfg.reward_mode, eval_num_envs=cfg.eval_num_envs, results_dir=cfg.results_dir)
+            run_dir = Path(cfg.runs_dir) / run_name(card, learner, condition, seed, cfg.reward_mode)
+            if learner == PROBE or (run_dir / "summary.json").is_file():
+                evaluate_main(EvaluateConfig(**common, run_dir=None if learner == PROBE else run_dir))
+            else:
+                train_main(TrainConfig(**common, num_envs=cfg.num_envs, runs_dir=cfg.runs_dir, resume=run_dir.is_dir()))
+            print(f"[baseline {card.name} {condition}] {path.name} in {time.perf_counter() - t0:.0f} s", flush=True)
+            out.append(path)
+    return out

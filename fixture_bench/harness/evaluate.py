@@ -1,0 +1,271 @@
+"""Evaluate a policy under a task card's protocol, the way ManiSkill's fair-evaluation rules ask.
+
+- Every evaluation episode runs to the card's ``max_episode_steps`` (``ignore_terminations``: a success does not
+  end it), so ``success_once`` (succeeded at any step, the paper's "completing the task before the end of the
+  episode") and ``success_at_end`` (succeeded at the last step) are both measured on the same episodes.
+- Episode ``i`` of an evaluation is reset with the card's evaluation seed ``i``: every policy, checkpoint and
+  condition meets the same held-out episodes. (The card's geometry does not vary between episodes of one
+  condition, only poses, so no per-episode reconfiguration is needed beyond what ManiSkill's single-env default
+  already does; a task whose geometry varies sets its ``reconfiguration_freq`` itself, as the wrench does.)
+- Evaluation runs on the CPU backend (``num_envs`` worker processes), where each episode's reset seed is exact;
+  the policy may live on any device (its actions are moved to the CPU).
+- A policy is any callable from a batched observation (the ``(n, d)`` state tensor of ``fixture_bench.vec``) to
+  a batched action tensor ``(n, action_dim)``. One with a ``reset()`` method (a stateful one, such as the scripted
+  probe) has it called before each batch of episodes.
+
+:func:`evaluate_policy` evaluates one policy and writes the same result file as ``fixture-bench train``, so
+outside methods join the leaderboard; :class:`Evaluator` keeps one batch of envs open over many checkpoints.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Optional
+
+import numpy as np
+import torch
+
+from fixture_bench.cards import TaskCard, load_card
+
+Policy = Callable[[Any], torch.Tensor]
+
+
+@dataclass(frozen=True)
+class EpisodeStats:
+    """Outcomes of one evaluation: one entry per episode, in evaluation-seed order."""
+
+    seeds: tuple[int, ...]
+    """The evaluation seed of each episode."""
+    success_once: tuple[bool, ...]
+    """Succeeded at any step of the episode."""
+    success_at_end: tuple[bool, ...]
+    """Succeeded at the episode's last step."""
+    returns: tuple[float, ...]
+    """Undiscounted return under the evaluation's reward mode."""
+    wall_time_s: float
+    """Seconds the evaluation took (resets and steps)."""
+
+    @property
+    def episodes(self) -> int:
+        return len(self.seeds)
+
+    def summary(self, step: int) -> dict:
+        """One point of a learning curve (a result file's ``curve`` row)."""
+        n = self.episodes
+        return {
+            "step": int(step),
+            "episodes": n,
+            "success_once": sum(self.success_once) / n,
+            "success_at_end": sum(self.success_at_end) / n,
+            "return_mean": float(np.mean(self.returns)),
+            "episode_success_once": [int(s) for s in self.success_once],
+            "episode_success_at_end": [int(s) for s in self.success_at_end],
+            "wall_time_s": round(self.wall_time_s, 3),
+        }
+
+
+def _batches(seeds: tuple[int, ...], num_envs: int) -> list[tuple[int, ...]]:
+    """Consecutive chunks of ``num_envs`` seeds; each must be contiguous, because ``TorchVecEnv.reset(seed=s)``
+    gives env ``i`` seed ``s + i``."""
+    out = []
+    for k in range(0, len(seeds), num_envs):
+        chunk = seeds[k : k + num_envs]
+        if chunk != tuple(range(chunk[0], chunk[0] + len(chunk))):
+            raise ValueError(f"evaluation seeds {list(chunk)} are not consecutive: with num_envs={num_envs} each batch "
+                             "of seeds must be (a vec env seeds env i with seed + i); use num_envs=1")
+        out.append(chunk)
+    return out
+
+
+class Evaluator:
+    """One batch of CPU envs (worker processes) of one card condition, kept open to evaluate many policies on the same
+    held-out episodes. Use as a context manager, or call :meth:`close`."""
+
+    def __init__(self, card: TaskCard, condition: str, *, num_envs: int = 2, reward_mode: str = "sparse"):
+        from fixture_bench.vec import make_vec_env
+
+        if not (isinstance(num_envs, int) and not isinstance(num_envs, bool) and num_envs >= 1):
+            raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
+        self.card, self.condition, self.reward_mode = card, condition, reward_mode
+        kwargs = card.condition_kwargs(condition)
+        kwargs["max_episode_steps"] = card.max_episode_steps
+        self.env_kwargs = kwargs
+        # The CPU backend: there env i of a reset with seed s gets exactly seed s + i (ManiSkill's GPU vector env
+        # derives its envs' seeds from s instead), so every episode is the card's evaluation seed it claims to be.
+        self.envs = make_vec_env(card.env_id, num_envs, backend="cpu", obs_mode="state", reward_mode=reward_mode,
+                                 ignore_terminations=True, env_kwargs=kwargs)
+        self.num_envs = self.envs.num_envs
+
+    def run(self, policy: Policy, episodes: int) -> EpisodeStats:
+        """Run ``episodes`` episodes (the card's first ``episodes`` evaluation seeds) with ``policy``."""
+        card = self.card
+        if not (isinstance(episodes, int) and not isinstance(episodes, bool) and 1 <= episodes <= len(card.evaluation_seeds)):
+            raise ValueError(f"episodes must be an int in [1, {len(card.evaluation_seeds)}] (the card's evaluation seeds), "
+                             f"got {episodes!r}")
+        if len(card.evaluation_seeds) < math.ceil(episodes / self.num_envs) * self.num_envs:
+            raise ValueError(f"{episodes} episodes on {self.num_envs} envs need "
+                             f"{math.ceil(episodes / self.num_envs) * self.num_envs} evaluation seeds; the card has "
+                             f"{len(card.evaluation_seeds)}")
+        seeds = card.evaluation_seeds[:episodes]
+        # the last batch fills its spare envs with the next evaluation seeds; their episodes are not counted
+        padded = card.evaluation_seeds[: math.ceil(episodes / self.num_envs) * self.num_envs]
+        t0 = time.perf_counter()
+        once, end, rets = [], [], []
+        horizon = card.max_episode_steps
+        for chunk in _batches(padded, self.num_envs):
+            obs, _ = self.envs.reset(seed=chunk[0])
+            if hasattr(policy, "reset"):
+                policy.reset()
+            ep_once = torch.zeros(self.num_envs, dtype=torch.bool)
+            ep_ret = torch.zeros(self.num_envs)
+            for t in range(horizon):
+                action = policy(obs)
+                obs, reward, terminated, truncated, info = self.envs.step(torch.as_tensor(action).detach().cpu())
+                success = info["success"].cpu()
+                ep_once |= success
+                ep_ret += reward.cpu()
+                done = (terminated | truncated).cpu()
+                if bool(terminated.any()):
+                    raise RuntimeError(f"an evaluation episode of {card.env_id} terminated at step {t + 1} although "
+                                       "terminations are ignored")
+                if t < horizon - 1 and bool(done.any()):
+                    raise RuntimeError(f"an evaluation episode ended at step {t + 1}, before the card's {horizon}")
+            if not bool(done.all()):
+                raise RuntimeError(f"evaluation episodes did not end at the card's max_episode_steps={horizon}: the env's "
+                                   "time limit differs")
+            once += ep_once.tolist()
+            end += success.tolist()
+            rets += ep_ret.tolist()
+        return EpisodeStats(tuple(seeds), tuple(once[:episodes]), tuple(end[:episodes]), tuple(rets[:episodes]),
+                            time.perf_counter() - t0)
+
+    def close(self) -> None:
+        self.envs.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+# --------------------------------------------------------------------------------------------- #
+# The scripted probe as a policy of the flat state
+# --------------------------------------------------------------------------------------------- #
+def state_layout(card: TaskCard, condition: str) -> dict[str, tuple[int, int, tuple[int, ...]]]:
+    """Where each named observation extra lies in the flat ``state`` vector: name -> (start, stop, shape per env).
+    Read from one env of the condition and checked against its flat observation (ManiSkill flattens the
+    ``agent`` then ``extra`` dicts in order)."""
+    from fixture_bench.single_env import make_single_env
+
+    env = make_single_env(card.env_id, obs_mode="state", max_episode_steps=card.max_episode_steps,
+                          **card.condition_kwargs(condition))
+    try:
+        env.reset(seed=card.evaluation_seeds[0])
+        base = env.unwrapped
+        info = base.get_info()
+        tree = base.get_obs(info, unflattened=True)
+        flat = base.get_obs(info)
+        layout, parts, offset = {}, [], 0
+
+        def walk(d: dict, prefix: str):
+            nonlocal offset
+            for k, v in d.items():
+                if isinstance(v, dict):
+                    walk(v, f"{prefix}{k}/")
+                    continue
+                v = torch.as_tensor(v).float()
+                shape = tuple(v.shape[1:])
+                size = int(np.prod(shape)) if shape else 1
+                if prefix == "extra/":
+                    layout[k] = (offset, offset + size, shape)
+                parts.append(v.reshape(v.shape[0], -1))
+                offset += size
+
+        walk(tree, "")
+        if not torch.allclose(torch.cat(parts, -1), torch.as_tensor(flat).float().reshape(1, -1)):
+            raise RuntimeError(f"{card.env_id}: the flat state is not the agent and extra dicts flattened in order")
+        return layout
+    finally:
+        env.close()
+
+
+class ProbePolicy:
+    """The card's scripted probe (``fixture_bench.scripted``) as a policy of the batched flat state: it reads the
+    named extras it needs (the noisy estimate, the peg tip, the TCP) from the state vector."""
+
+    def __init__(self, card: TaskCard, condition: str, num_envs: int):
+        from fixture_bench.record import scripted_policies
+
+        self.layout = state_layout(card, condition)
+        self.policy = scripted_policies()[card.scripted_probe](num_envs=num_envs)
+        self.name = card.scripted_probe
+
+    def reset(self) -> None:
+        self.policy.reset()
+
+    def __call__(self, obs: torch.Tensor) -> torch.Tensor:
+        obs = torch.as_tensor(obs).float()
+        extra = {k: obs[:, a:b].reshape(obs.shape[0], *shape) for k, (a, b, shape) in self.layout.items()}
+        return self.policy(extra)
+
+
+# --------------------------------------------------------------------------------------------- #
+# One policy, one result file
+# --------------------------------------------------------------------------------------------- #
+def evaluate_policy(
+    policy: Policy,
+    task: str | TaskCard,
+    condition: str,
+    *,
+    learner: str,
+    seed: int,
+    profile: str = "quick",
+    env_steps: int = 0,
+    num_envs: int = 2,
+    reward_mode: str = "sparse",
+    results_dir: Optional[str | Path] = None,
+    overwrite: bool = False,
+    cross_evaluate: bool = True,
+) -> tuple[dict, Optional[Path]]:
+    """Evaluate ``policy`` (batched state obs -> batched actions) on ``task``'s ``condition`` for the profile's
+    episodes; a policy trained with the ``optimal`` fixture is also evaluated in the card's other required
+    conditions (unless ``cross_evaluate=False``: an untrained scripted policy has no training condition to cross
+    from). Returns the result dict and, when ``results_dir`` is given, the path of the result file written
+    there (``<learner>__<condition>__<profile>__seed<seed>.json``; an existing one raises unless ``overwrite``).
+
+    ``learner``: the method's name on the leaderboard; ``seed``: the training seed of this policy (one of the
+    card's ``training_seeds``); ``env_steps``: the environment steps it was trained for (0 for a scripted one)."""
+    from fixture_bench.harness.results import build_result, check_result_free, result_path, write_result_file
+
+    card = task if isinstance(task, TaskCard) else load_card(task)
+    prof = card.profile(profile)
+    card.condition_kwargs(condition)  # a ValueError naming the allowed conditions
+    path = None
+    if results_dir is not None:
+        path = result_path(results_dir, card, learner, condition, profile, seed)
+        check_result_free(path, overwrite)
+    t0 = time.perf_counter()
+    curves = {}
+    for cond in evaluation_conditions(card, condition) if cross_evaluate else [condition]:
+        with Evaluator(card, cond, num_envs=num_envs, reward_mode=reward_mode) as ev:
+            curves[cond] = [ev.run(policy, prof.evaluation_episodes).summary(env_steps)]
+    result = build_result(card, learner=learner, condition=condition, profile=prof, seed=seed, reward_mode=reward_mode,
+                          env_steps=env_steps, finished=True, curves=curves, training=None,
+                          evaluation_wall_time_s=time.perf_counter() - t0, training_wall_time_s=0.0,
+                          evaluation_num_envs=num_envs)
+    if path is not None:
+        write_result_file(path, result, overwrite)
+    return result, path
+
+
+def evaluation_conditions(card: TaskCard, condition: str) -> list[str]:
+    """The condition itself first; for ``optimal``, then the card's other required conditions (cross-evaluation)."""
+    from fixture_bench.cards import REQUIRED_CONDITIONS
+
+    if condition != "optimal":
+        return [condition]
+    return [condition] + [c for c in REQUIRED_CONDITIONS if c != condition]

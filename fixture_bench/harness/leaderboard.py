@@ -1,0 +1,273 @@
+"""``fixture-bench leaderboard``: regenerate ``leaderboards/README.md``, ``leaderboards/<task>.json`` and the
+figures ``leaderboards/<task>_curves.png`` from the result files in ``leaderboards/results/<task>/``. Never edit
+them by hand: they are derived data, replaced on every run.
+
+Each ``<task>.json`` is ``{"task", "env_id", "entries": [...]}``, one entry per (learner, condition, profile):
+``learner, condition, profile, metric, mean, ci95, seeds, finished, env_steps, steps_to_20pct, wall_time_s,
+commit, hardware``: ``mean`` is the final metric's mean over seeds, ``ci95`` its 95% stratified-bootstrap CI
+(rliable), ``steps_to_20pct`` the first evaluated step at which the seed-mean learning curve reaches 20%,
+``wall_time_s`` the summed wall time of the entry's runs (training and evaluation), ``env_steps`` the fewest
+training steps among its seeds, ``finished`` whether every seed trained for the card's whole budget.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import tyro
+
+from fixture_bench.cards import REQUIRED_CONDITIONS, TaskCard, list_cards, load_card
+from fixture_bench.harness import stats
+from fixture_bench.harness.results import RESULTS_DIR, load_task_results
+from fixture_bench.leaderboard_io import REPO_ROOT, _fmt, atomic_write_json, markdown_table
+
+CONDITION_COLORS = {"none": "C3", "suboptimal": "C1", "optimal": "C2"}
+"""One colour per condition in the figures (red, orange, green); a learner is told by its line style."""
+LEARNER_STYLES = (("-", "o"), ("--", "s"), ("-.", "^"), (":", "v"))
+"""Line style and marker of each trained learner (in name order); the untrained probe is a dotted flat line."""
+TRIALS = 5
+"""The paper's simulation table: each method's final policy in 5 trials with perturbed object positions (k/5);
+here the first 5 evaluation episodes (seeds) of the final checkpoint, per training seed."""
+
+
+@dataclass
+class LeaderboardConfig:
+    """Regenerate the leaderboard files from the result files."""
+
+    results_dir: Path = RESULTS_DIR
+    """Folder of the task folders of result files."""
+    out_dir: Path = REPO_ROOT / "leaderboards"
+    """Where README.md, <task>.json and <task>_curves.png are written."""
+    cards: tuple[str, ...] = ()
+    """Task cards (names, env IDs or .toml paths) to include; default every installed card."""
+
+
+def _write_text(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+def _groups(results: list[tuple[Path, dict]]) -> dict[tuple[str, str, str], list[dict]]:
+    out: dict[tuple[str, str, str], list[dict]] = {}
+    for _, r in results:
+        out.setdefault((r["learner"], r["condition"], r["profile"]), []).append(r)
+    for rs in out.values():
+        rs.sort(key=lambda r: r["seed"])
+    return out
+
+
+def _joined(values) -> str:
+    vals = sorted({str(v) for v in values})
+    return vals[0] if len(vals) == 1 else "mixed: " + ", ".join(vals)
+
+
+def _commit(r: dict) -> str:
+    c = r["provenance"]["commit"]
+    return "unknown" if not c else c[:12] + ("+dirty" if r["provenance"]["dirty"] else "")
+
+
+def _order(key: tuple[str, str, str]) -> tuple:
+    learner, cond, profile = key
+    ci = REQUIRED_CONDITIONS.index(cond) if cond in REQUIRED_CONDITIONS else len(REQUIRED_CONDITIONS)
+    return (learner, profile, ci, cond)
+
+
+def entry(card: TaskCard, key: tuple[str, str, str], runs: list[dict]) -> dict:
+    learner, cond, profile = key
+    finals = [r["final"][card.metric] for r in runs]
+    mean, ci = stats.mean_ci(finals)
+    curve = stats.mean_curve([[(row["step"], row[card.metric]) for row in r["curve"]] for r in runs])
+    return {
+        "learner": learner, "condition": cond, "profile": profile, "metric": card.metric,
+        "mean": mean, "ci95": [ci[0], ci[1]], "seeds": len(runs),
+        "finished": all(r["finished"] for r in runs),
+        "env_steps": min(r["env_steps"] for r in runs),
+        "steps_to_20pct": stats.steps_to_threshold([(s, m) for s, m, _, _ in curve]),
+        "wall_time_s": round(sum(r["wall_time_s"] for r in runs), 1),
+        "commit": _joined(_commit(r) for r in runs),
+        "hardware": _joined(r["provenance"]["hardware"] for r in runs),
+    }
+
+
+def task_leaderboard(card: TaskCard, results: list[tuple[Path, dict]]) -> dict:
+    groups = _groups(results)
+    return {"task": card.name, "env_id": card.env_id,
+            "entries": [entry(card, k, groups[k]) for k in sorted(groups, key=_order)]}
+
+
+def plot_curves(card: TaskCard, groups: dict, path: Path) -> Path:
+    """The learning curves of every (learner, condition, profile) on one axes: the seed mean, a band from the
+    lowest to the highest seed; an untrained learner (the probe) as a dashed horizontal line."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 5))
+    budget = card.protocol.training_steps
+    extra_conds = sorted({k[1] for k in groups} - set(CONDITION_COLORS))
+    colors = {**CONDITION_COLORS, **{c: f"C{4 + i}" for i, c in enumerate(extra_conds)}}
+    learners = sorted({k[0] for k in groups if k[0] != "probe"})
+    styles = {lr: LEARNER_STYLES[i % len(LEARNER_STYLES)] for i, lr in enumerate(learners)}
+    for key in sorted(groups, key=_order):
+        learner, cond, profile = key
+        runs = groups[key]
+        curve = stats.mean_curve([[(row["step"], row[card.metric]) for row in r["curve"]] for r in runs])
+        label = f"{learner} / {cond} ({profile}, {len(runs)} seed{'s' if len(runs) > 1 else ''})"
+        if all(r["env_steps"] == 0 for r in runs):  # untrained: one value for the whole budget
+            ax.hlines(curve[0][1], 0, budget, linestyles=(0, (1, 1.5)), lw=2, colors=colors[cond], label=label)
+            continue
+        steps = [c[0] for c in curve]
+        ls, marker = styles[learner]
+        ax.plot(steps, [c[1] for c in curve], ls=ls, marker=marker, ms=3, color=colors[cond], label=label)
+        ax.fill_between(steps, [c[2] for c in curve], [c[3] for c in curve], color=colors[cond], alpha=0.15)
+    ax.axhline(stats.THRESHOLD, color="grey", lw=0.8, ls=":")
+    ax.set_xlim(0, budget)
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel("training env steps")
+    ax.set_ylabel(f"{card.metric} (held-out evaluation episodes)")
+    ax.set_title(f"{card.name} ({card.env_id}): learning curves, band = lowest to highest seed")
+    if groups:
+        ax.legend(fontsize=7, loc="center right")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
+    os.close(fd)
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path
+
+
+def _ci_cell(e: dict) -> str:
+    return f"{e['mean']:.2f} [{e['ci95'][0]:.2f}, {e['ci95'][1]:.2f}]"
+
+
+def render_task(card: TaskCard, board: dict, groups: dict, png_name: str) -> str:
+    es = board["entries"]
+    out = [f"## {card.name} ({card.env_id})\n",
+           f"Metric: `{card.metric}` at the final checkpoint, mean over seeds with a 95% stratified-bootstrap CI "
+           f"(rliable); IQM where there are >= {stats.IQM_MIN_SEEDS} seeds. Budget {card.protocol.training_steps} "
+           f"env steps, a checkpoint every {card.protocol.checkpoint_interval_steps}; each evaluated checkpoint runs "
+           f"the profile's episodes on the card's held-out evaluation seeds, every episode the full "
+           f"{card.max_episode_steps} steps (terminations ignored). Learner `probe` is the card's scripted probe "
+           f"(`{card.scripted_probe}`, no training; deterministic given the evaluation seeds, so one seed).\n"]
+    if not es:
+        out.append("No results yet.\n")
+        return "\n".join(out)
+    rows = []
+    for e in es:
+        runs = groups[(e["learner"], e["condition"], e["profile"])]
+        iqm = stats.iqm_ci([r["final"][card.metric] for r in runs])
+        at_end = sum(r["final"]["success_at_end"] for r in runs) / len(runs)
+        rows.append([e["learner"], e["condition"], e["profile"], _ci_cell(e),
+                     None if iqm is None else f"{iqm[0]:.2f} [{iqm[1][0]:.2f}, {iqm[1][1]:.2f}]", round(at_end, 3),
+                     e["seeds"], runs[0]["final"]["episodes"], e["finished"], e["env_steps"], e["steps_to_20pct"], round(e["wall_time_s"]),
+                     e["commit"], e["hardware"]])
+    out.append(markdown_table(["learner", "condition", "profile", f"{card.metric} [95% CI]", "IQM [95% CI]",
+                               "success_at_end", "seeds", "episodes per seed", "finished", "env steps", "steps to 20%", "wall time s",
+                               "commit", "hardware"], rows))
+    # the fixture's effect: optimal against none, per learner and profile
+    eff = []
+    by = {(e["learner"], e["condition"], e["profile"]): e for e in es}
+    for (learner, cond, profile), e in by.items():
+        if cond != "optimal" or (learner, "none", profile) not in by:
+            continue
+        n = by[(learner, "none", profile)]
+        p, pci = stats.probability_of_improvement([r["final"][card.metric] for r in groups[(learner, "optimal", profile)]],
+                                                  [r["final"][card.metric] for r in groups[(learner, "none", profile)]])
+        if e["env_steps"] == 0 or n["env_steps"] == 0:
+            sp = "– (not trained)"
+        else:
+            _, sp = stats.speedup(e["steps_to_20pct"], n["steps_to_20pct"], card.protocol.training_steps)
+        eff.append([learner, profile, _ci_cell(e), _ci_cell(n), f"{p:.2f} [{pci[0]:.2f}, {pci[1]:.2f}]",
+                    e["steps_to_20pct"], n["steps_to_20pct"], sp])
+    if eff:
+        out.append("\n### The optimal fixture against none\n\nP(optimal > none): rliable's probability of improvement "
+                   "over seeds with its 95% CI. Speed-up: env steps to 20% without the fixture over steps with it "
+                   "(`>=`: no fixture never reached 20% within the budget).\n")
+        out.append(markdown_table(["learner", "profile", "optimal", "none", "P(optimal > none) [95% CI]",
+                                   "steps to 20% optimal", "steps to 20% none", "speed-up"], eff))
+    # cross-evaluation of optimal-trained policies
+    cross = []
+    for (learner, cond, profile), runs in sorted(groups.items(), key=lambda kv: _order(kv[0])):
+        evaluated = sorted({c for r in runs for c in r["cross_evaluation"]})
+        for c in evaluated:
+            vals = [r["cross_evaluation"][c][-1][card.metric] for r in runs if c in r["cross_evaluation"]]
+            m, ci = stats.mean_ci(vals)
+            cross.append([learner, cond, c, profile, f"{m:.2f} [{ci[0]:.2f}, {ci[1]:.2f}]", len(vals)])
+    if cross:
+        out.append("\n### Cross-evaluation\n\nPolicies trained with one fixture, evaluated (final checkpoint) in "
+                   "another version of the task (the paper's three versions).\n")
+        out.append(markdown_table(["learner", "trained with", "evaluated in", "profile", f"{card.metric} [95% CI]",
+                                   "seeds"], cross))
+    # the paper's simulation table
+    trials = []
+    for (learner, cond, profile), runs in sorted(groups.items(), key=lambda kv: _order(kv[0])):
+        ks = []
+        for r in runs:
+            eps = r["curve"][-1]["episode_success_once"][:TRIALS]
+            ks.append(f"{sum(eps)}/{len(eps)}")
+        trials.append([learner, cond, profile, ", ".join(ks)])
+    out.append(f"\n### {TRIALS} trials with perturbed object positions\n\nThe final policy on the first {TRIALS} "
+               "held-out evaluation episodes (each a different hole position, start pose, grasp and estimate "
+               "error), k/5 per training seed (the paper's simulation results table).\n")
+    out.append(markdown_table(["learner", "condition", "profile", f"k/{TRIALS} per seed"], trials))
+    out.append(f"\n![learning curves of {card.name}]({png_name})\n")
+    return "\n".join(out)
+
+
+def regenerate(results_dir: Path, out_dir: Path, cards: tuple[TaskCard, ...] = ()) -> list[Path]:
+    """Write each card's ``<task>.json`` and figure (default: every installed card), and the README; returns the
+    paths written."""
+    written, parts = [], []
+    for card in cards or list_cards():
+        results = load_task_results(results_dir, card.name)
+        board = task_leaderboard(card, results)
+        written.append(atomic_write_json(out_dir / f"{card.name}.json", board, overwrite=True))
+        groups = _groups(results)
+        png = out_dir / f"{card.name}_curves.png"
+        if groups:
+            written.append(plot_curves(card, groups, png))
+        parts.append(render_task(card, board, groups, png.name))
+    text = ("<!-- GENERATED by `fixture-bench leaderboard` from leaderboards/results/<task>/*.json. Do not edit by hand. -->\n"
+            "# Leaderboards\n\nGenerated by `fixture-bench leaderboard` from the result files in "
+            "`leaderboards/results/<task>/` (one per run: `<learner>__<condition>__<profile>__seed<k>.json`); do not "
+            "edit by hand. Add a row with `fixture-bench train` (SAC, PPO), `fixture-bench evaluate --learner probe`, "
+            "or `fixture_bench.harness.evaluate_policy` for your own policy; `baselines/reproduce.py` reruns them all. "
+            "Rows are the sparse-reward track unless the learner carries `+dense`. Other tables in this folder: "
+            "[funnel](funnel.md), [throughput](throughput.md), [robustness](robustness.md), [bandits](bandits.md).\n\n"
+            + "\n".join(parts))
+    readme = out_dir / "README.md"
+    _write_text(readme, text)
+    written.append(readme)
+    return written
+
+
+def _main(cfg: LeaderboardConfig) -> list[Path]:
+    if not Path(cfg.out_dir).is_dir():
+        raise ValueError(f"leaderboards folder {cfg.out_dir} does not exist; run from a checkout or pass --out-dir")
+    paths = regenerate(Path(cfg.results_dir), Path(cfg.out_dir), tuple(load_card(c) for c in cfg.cards))
+    for p in paths:
+        print(f"wrote {p}")
+    return paths
+
+
+def main(cfg: LeaderboardConfig) -> list[Path] | int:
+    try:
+        return _main(cfg)
+    except ValueError as e:
+        print(f"fixture-bench leaderboard: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    out = main(tyro.cli(LeaderboardConfig))
+    raise SystemExit(out if isinstance(out, int) else 0)

@@ -1,0 +1,112 @@
+"""Statistics of the leaderboard with rliable (Agarwal et al. 2021): per (task, learner, condition, profile)
+the final metric's mean over seeds with a 95% stratified-bootstrap CI, the interquartile mean where there are
+at least ``IQM_MIN_SEEDS`` seeds, and the probability that one condition improves on another; plus the env
+steps to first reach 20% success on the seed-mean learning curve, and the fixture's speed-up ratio.
+
+One task per table here, so the score matrices rliable takes are ``(seeds, 1)``: its stratified bootstrap then
+resamples seeds with replacement.
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Optional, Sequence
+
+import numpy as np
+
+BOOTSTRAP_REPS = 10_000
+"""Bootstrap replications of a mean or IQM CI (rliable's default is 50k; 10k keeps the CI ends' Monte-Carlo error
+near 0.005 at a tenth of a second)."""
+PROBABILITY_REPS = 2_000
+"""Replications of the probability-of-improvement CI: each one runs a Mann-Whitney test (~1 ms), so rliable's 50k
+would take a minute per pair."""
+IQM_MIN_SEEDS = 5
+"""The interquartile mean trims a quarter of the runs at each end: below 5 seeds it trims nothing meaningful."""
+THRESHOLD = 0.2
+"""The learning-speed threshold: the paper reports the steps to 20% success (5k with the optimal fixture, 40k without)."""
+
+
+def _matrix(scores: Sequence[float]) -> np.ndarray:
+    a = np.asarray(scores, dtype=np.float64).reshape(-1, 1)
+    if a.size == 0:
+        raise ValueError("no scores: a statistic needs at least one seed")
+    if not np.isfinite(a).all():
+        raise ValueError(f"scores must be finite, got {a.ravel().tolist()}")
+    return a
+
+
+def mean_ci(scores: Sequence[float], seed: int = 0, reps: int = BOOTSTRAP_REPS) -> tuple[float, tuple[float, float]]:
+    """Mean over seeds and its 95% percentile stratified-bootstrap CI. One seed gives a zero-width CI (there is no
+    spread over seeds to resample)."""
+    from rliable import library as rly
+    from rliable import metrics
+
+    m = _matrix(scores)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)  # arch 7 deprecates the RandomState that rliable passes
+        point, ci = rly.get_interval_estimates({"x": m}, lambda x: np.array([metrics.aggregate_mean(x)]), reps=reps,
+                                               random_state=np.random.RandomState(seed))
+    return float(point["x"][0]), (float(ci["x"][0, 0]), float(ci["x"][1, 0]))
+
+
+def iqm_ci(scores: Sequence[float], seed: int = 0, reps: int = BOOTSTRAP_REPS) -> Optional[tuple[float, tuple[float, float]]]:
+    """Interquartile mean and its 95% CI, or None with fewer than ``IQM_MIN_SEEDS`` seeds."""
+    from rliable import library as rly
+    from rliable import metrics
+
+    m = _matrix(scores)
+    if m.shape[0] < IQM_MIN_SEEDS:
+        return None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)  # arch 7 deprecates the RandomState that rliable passes
+        point, ci = rly.get_interval_estimates({"x": m}, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps,
+                                               random_state=np.random.RandomState(seed))
+    return float(point["x"][0]), (float(ci["x"][0, 0]), float(ci["x"][1, 0]))
+
+
+def probability_of_improvement(x: Sequence[float], y: Sequence[float], seed: int = 0,
+                               reps: int = PROBABILITY_REPS) -> tuple[float, tuple[float, float]]:
+    """P(X > Y) over seeds (Mann-Whitney: ties count one half) and its 95% CI (rliable's stratified independent
+    bootstrap of both sets of runs)."""
+    from rliable import library as rly
+    from rliable import metrics
+
+    mx, my = _matrix(x), _matrix(y)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)  # arch 7 deprecates the RandomState that rliable passes
+        point, ci = rly.get_interval_estimates({"p": [mx, my]}, lambda a, b: np.array([metrics.probability_of_improvement(a, b)]),
+                                               reps=reps, random_state=np.random.RandomState(seed))
+    return float(point["p"][0]), (float(ci["p"][0, 0]), float(ci["p"][1, 0]))
+
+
+def mean_curve(curves: Sequence[Sequence[tuple[int, float]]]) -> list[tuple[int, float, float, float]]:
+    """Seed curves ``[(step, value), ...]`` -> ``(step, mean, min, max)`` at the steps every seed evaluated."""
+    if not curves:
+        return []
+    common = set.intersection(*({s for s, _ in c} for c in curves))
+    out = []
+    for step in sorted(common):
+        vals = [dict(c)[step] for c in curves]
+        out.append((step, float(np.mean(vals)), float(np.min(vals)), float(np.max(vals))))
+    return out
+
+
+def steps_to_threshold(curve: Sequence[tuple[int, float]], threshold: float = THRESHOLD) -> Optional[int]:
+    """The first step of a ``(step, value)`` curve whose value reaches ``threshold``; None if none does."""
+    for step, v in sorted(curve):
+        if v >= threshold - 1e-12:
+            return int(step)
+    return None
+
+
+def speedup(steps_fixture: Optional[int], steps_none: Optional[int], budget: int) -> tuple[Optional[float], str]:
+    """How many times sooner the fixture reaches the threshold than no fixture: ``(ratio, text)``. Where no
+    fixture never reaches it within ``budget``, the ratio is a lower bound (``>= budget / steps_fixture``);
+    where the fixture never does, there is no ratio."""
+    if steps_fixture is None:
+        return None, "–" if steps_none is None else "< 1 (the fixture never reached it)"
+    if steps_none is None:
+        r = budget / steps_fixture
+        return r, f">= {r:.3g}"
+    r = steps_none / steps_fixture
+    return r, f"{r:.3g}"

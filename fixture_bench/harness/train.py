@@ -1,0 +1,253 @@
+"""``fixture-bench train`` and ``fixture-bench evaluate``: one run of the protocol of a task card.
+
+    fixture-bench train --task peg_insertion --learner sac --condition optimal --seed 0 --profile quick
+    fixture-bench train ... --resume            # continue a killed run, then evaluate it
+    fixture-bench evaluate --task peg_insertion --learner probe --condition optimal --seed 0 --profile quick
+    fixture-bench evaluate --task peg_insertion --learner sac --condition optimal --seed 0 --run-dir runs/...
+
+``train`` trains SAC or PPO (``fixture_bench.learners``) for the card's budget with a checkpoint at the card's
+interval, in the condition's fixture, then evaluates the profile's checkpoints (every ``checkpoint_stride``-th and
+the last) on the card's held-out evaluation seeds and writes
+``leaderboards/results/<task>/<learner>__<condition>__<profile>__seed<k>.json``. ``evaluate`` does the second half
+for a finished (or a killed) run's folder, or evaluates the scripted probe (learner ``probe``: no training).
+An existing result file is never replaced unless ``--overwrite`` is given; the check comes before any training.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shlex
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal, Optional
+
+import torch
+import tyro
+
+from fixture_bench.cards import TaskCard, load_card
+from fixture_bench.harness.evaluate import Evaluator, ProbePolicy, evaluate_policy, evaluation_conditions
+from fixture_bench.harness.results import RESULTS_DIR, build_result, check_result_free, result_path, write_result_file
+from fixture_bench.leaderboard_io import REPO_ROOT
+
+TRAINED_LEARNERS = ("sac", "ppo")
+PROBE = "probe"
+HARNESS_FIELDS = ("env_id", "fixture", "env_kwargs", "seed", "total_timesteps", "checkpoint_interval_steps", "runs_dir",
+                  "run_name", "resume", "reward_mode", "exp_name", "num_envs")
+"""Learner config fields the harness sets from the card and the run's identity; ``--learner-args`` must not set them."""
+
+
+@dataclass
+class HarnessConfig:
+    """What identifies a run of the protocol, and where its result goes."""
+
+    task: str = "peg_insertion"
+    """Task card name (``tasks/<task>.toml``), env ID or card path."""
+    learner: Literal["sac", "ppo", "probe"] = "sac"
+    """``sac`` / ``ppo`` (trained here) or ``probe`` (the card's scripted probe, evaluated without training)."""
+    condition: str = "optimal"
+    """The card's condition the policy is trained and evaluated with (``none``, ``suboptimal``, ``optimal``, ...)."""
+    seed: int = 0
+    """Training seed; one of the card's ``training_seeds``."""
+    profile: str = "quick"
+    """Evaluation profile: ``paper`` (every checkpoint, the protocol's evaluation steps) or one of the card's."""
+    reward_mode: Literal["sparse", "dense"] = "sparse"
+    """Reward track: ``sparse`` (the paper's, the headline) or ``dense``. Result files of the dense track carry
+    the learner name with a ``+dense`` suffix (e.g. ``sac+dense``), so the two tracks never share a row."""
+    eval_num_envs: int = 2
+    """Envs (CPU worker processes) of the evaluation."""
+    results_dir: Path = RESULTS_DIR
+    """Folder of the task folders of result files."""
+    overwrite: bool = False
+    """Replace an existing result file (otherwise an existing one is an error)."""
+
+
+@dataclass
+class TrainConfig(HarnessConfig):
+    """Train SAC or PPO under a task card's protocol, then evaluate its checkpoints into a result file."""
+
+    num_envs: int = 1
+    """Training envs (CPU worker processes)."""
+    training_steps: Optional[int] = None
+    """Training budget in env steps; default the card's. A smaller one gives a result marked unfinished."""
+    checkpoint_interval_steps: Optional[int] = None
+    """Checkpoint interval in env steps; default the card's."""
+    learner_args: str = ""
+    """Further learner options as on its command line, e.g. ``"--utd-ratio 0.25 --batch-size 128"``."""
+    runs_dir: Path = REPO_ROOT / "runs"
+    """Folder of the training run folders (``<task>__<learner>__<condition>__seed<k>``)."""
+    resume: bool = False
+    """Continue the killed run of this task, learner, condition and seed from its last checkpoint."""
+    evaluate: bool = True
+    """Evaluate the checkpoints after training and write the result (``fixture-bench evaluate`` can do it later)."""
+
+
+@dataclass
+class EvaluateConfig(HarnessConfig):
+    """Evaluate a training run's checkpoints, or the scripted probe, under a task card's protocol."""
+
+    run_dir: Optional[Path] = None
+    """The training run's folder (sac / ppo); default ``runs/<task>__<learner>__<condition>__seed<k>``."""
+
+
+def _track_learner(learner: str, reward_mode: str) -> str:
+    return learner if reward_mode == "sparse" else f"{learner}+{reward_mode}"
+
+
+def run_name(card: TaskCard, learner: str, condition: str, seed: int, reward_mode: str) -> str:
+    return f"{card.name}__{_track_learner(learner, reward_mode)}__{condition}__seed{seed}"
+
+
+def _check_seed(card: TaskCard, seed: int) -> None:
+    if seed not in card.training_seeds:
+        raise ValueError(f"seed={seed!r} is not one of task card {card.name!r}'s training_seeds "
+                         f"{list(card.training_seeds)}")
+
+
+def learner_config(cfg: TrainConfig, card: TaskCard):
+    """The learner's config: the card's env, condition, budget and interval, plus ``learner_args``."""
+    if cfg.learner == "sac":
+        from fixture_bench.learners.sac import SACConfig as C
+    else:
+        from fixture_bench.learners.ppo import PPOConfig as C
+    extra = tyro.cli(C, args=shlex.split(cfg.learner_args), prog=f"--learner-args of {cfg.learner}")
+    default = C()
+    clash = [f for f in HARNESS_FIELDS if getattr(extra, f) != getattr(default, f)]
+    if clash:
+        raise ValueError(f"--learner-args must not set {clash}: the harness sets them from the task card and the run")
+    kwargs = card.condition_kwargs(cfg.condition)
+    fixture = kwargs.pop("fixture")
+    kwargs["max_episode_steps"] = card.max_episode_steps
+    return dataclasses.replace(
+        extra, env_id=card.env_id, fixture=fixture, env_kwargs=kwargs, seed=cfg.seed, reward_mode=cfg.reward_mode,
+        total_timesteps=cfg.training_steps or card.protocol.training_steps, num_envs=cfg.num_envs,
+        checkpoint_interval_steps=cfg.checkpoint_interval_steps or card.protocol.checkpoint_interval_steps,
+        runs_dir=cfg.runs_dir, run_name=run_name(card, cfg.learner, cfg.condition, cfg.seed, cfg.reward_mode),
+        resume=cfg.resume, exp_name=cfg.learner)
+
+
+def evaluate_run(card: TaskCard, cfg: HarnessConfig, run_dir: Path, training_wall_time_s: Optional[float] = None) -> tuple[dict, Path]:
+    """Evaluate the profile's checkpoints of a run folder and write the result file."""
+    from fixture_bench.learners import load_policy
+    from fixture_bench.learners.runlog import list_checkpoints
+
+    learner = _track_learner(cfg.learner, cfg.reward_mode)
+    path = result_path(cfg.results_dir, card, learner, cfg.condition, cfg.profile, cfg.seed)
+    check_result_free(path, cfg.overwrite)
+    prof = card.profile(cfg.profile)
+    stored = json.loads((run_dir / "config.json").read_text()) if (run_dir / "config.json").is_file() else None
+    if stored is None:
+        raise ValueError(f"{run_dir} is not a training run folder (no config.json)")
+    if stored["algo"] != cfg.learner or stored["env_id"] != card.env_id or stored["seed"] != cfg.seed:
+        raise ValueError(f"{run_dir} is a {stored['algo']} run of {stored['env_id']} seed {stored['seed']}, not "
+                         f"{cfg.learner} of {card.env_id} seed {cfg.seed}")
+    want_fixture = card.condition_kwargs(cfg.condition)["fixture"]
+    if stored["fixture"] != want_fixture or stored["reward_mode"] != cfg.reward_mode:
+        raise ValueError(f"{run_dir} trained with fixture={stored['fixture']!r}, reward_mode={stored['reward_mode']!r}; "
+                         f"condition {cfg.condition!r} needs fixture={want_fixture!r}, reward_mode={cfg.reward_mode!r}")
+    ckpts = {int(p.stem.split("_")[1]): p for p in list_checkpoints(run_dir)}
+    if not ckpts:
+        raise ValueError(f"{run_dir} has no checkpoints to evaluate")
+    steps = prof.evaluated_steps(tuple(sorted(ckpts)))
+    summary_path = run_dir / "summary.json"
+    summary = json.loads(summary_path.read_text()) if summary_path.is_file() else None
+    env_steps = max(ckpts)
+    if training_wall_time_s is None:
+        last = torch.load(ckpts[env_steps], map_location="cpu", weights_only=False)
+        training_wall_time_s = float(last["wall_time_s"])
+    t0 = time.perf_counter()
+    curves: dict[str, list[dict]] = {}
+    for cond in evaluation_conditions(card, cfg.condition):
+        cond_steps = steps if cond == cfg.condition else prof.cross_steps(steps)
+        rows = []
+        with Evaluator(card, cond, num_envs=cfg.eval_num_envs, reward_mode=cfg.reward_mode) as ev:
+            for s in cond_steps:
+                stats = ev.run(load_policy(ckpts[s]), prof.evaluation_episodes)
+                row = stats.summary(s)
+                rows.append(row)
+                print(f"[evaluate {card.name} {learner} {cfg.condition} seed {cfg.seed}] in {cond}: step {s}: "
+                      f"{card.metric} {row[card.metric]:.2f} over {row['episodes']} episodes ({stats.wall_time_s:.0f} s)",
+                      flush=True)
+        curves[cond] = rows
+    training = {"run_dir": str(run_dir), "config": stored, "summary": summary,
+                "checkpoints_saved": sorted(ckpts), "budget_steps": card.protocol.training_steps}
+    finished = (summary is not None and env_steps >= card.protocol.training_steps
+                and stored["checkpoint_interval_steps"] == card.protocol.checkpoint_interval_steps)
+    result = build_result(card, learner=learner, condition=cfg.condition, profile=prof, seed=cfg.seed,
+                          reward_mode=cfg.reward_mode, env_steps=env_steps, finished=finished, curves=curves,
+                          training=training, evaluation_wall_time_s=time.perf_counter() - t0,
+                          training_wall_time_s=training_wall_time_s, evaluation_num_envs=cfg.eval_num_envs)
+    write_result_file(path, result, cfg.overwrite)
+    print(f"wrote {path}", flush=True)
+    return result, path
+
+
+def evaluate_probe(card: TaskCard, cfg: HarnessConfig) -> tuple[dict, Path]:
+    torch.set_num_threads(1)
+    policy = ProbePolicy(card, cfg.condition, cfg.eval_num_envs)
+    result, path = evaluate_policy(policy, card, cfg.condition, learner=_track_learner(PROBE, cfg.reward_mode),
+                                   seed=cfg.seed, profile=cfg.profile, env_steps=0, num_envs=cfg.eval_num_envs,
+                                   reward_mode=cfg.reward_mode, results_dir=cfg.results_dir, overwrite=cfg.overwrite,
+                                   cross_evaluate=False)
+    print(f"[evaluate {card.name} probe ({card.scripted_probe}) {cfg.condition}] {card.metric} "
+          f"{result['final'][card.metric]:.2f} over {result['final']['episodes']} episodes; wrote {path}", flush=True)
+    return result, path
+
+
+def train_main(cfg: TrainConfig) -> dict:
+    """Train, then (``evaluate``) evaluate and write the result."""
+    card = load_card(cfg.task)
+    _check_seed(card, cfg.seed)
+    card.profile(cfg.profile)
+    if cfg.learner not in TRAINED_LEARNERS:
+        raise ValueError(f"learner={cfg.learner!r} is not trained; allowed: {', '.join(TRAINED_LEARNERS)} "
+                         "(evaluate the probe with 'fixture-bench evaluate --learner probe')")
+    if cfg.evaluate:
+        check_result_free(result_path(cfg.results_dir, card, _track_learner(cfg.learner, cfg.reward_mode),
+                                      cfg.condition, cfg.profile, cfg.seed), cfg.overwrite)
+    lcfg = learner_config(cfg, card)
+    if cfg.learner == "sac":
+        from fixture_bench.learners.sac import train
+    else:
+        from fixture_bench.learners.ppo import train
+    summary = train(lcfg)
+    if not cfg.evaluate:
+        return summary
+    result, _ = evaluate_run(card, cfg, Path(summary["run_dir"]), float(summary["wall_time_s"]))
+    return result
+
+
+def evaluate_main(cfg: EvaluateConfig) -> dict:
+    card = load_card(cfg.task)
+    _check_seed(card, cfg.seed)
+    card.profile(cfg.profile)
+    if cfg.learner == PROBE:
+        if cfg.run_dir is not None:
+            raise ValueError("--run-dir is for a trained learner; the probe has no training run")
+        return evaluate_probe(card, cfg)[0]
+    run_dir = cfg.run_dir or REPO_ROOT / "runs" / run_name(card, cfg.learner, cfg.condition, cfg.seed, cfg.reward_mode)
+    if not run_dir.is_dir():
+        raise ValueError(f"run folder {run_dir} does not exist; train it first or pass --run-dir")
+    torch.set_num_threads(1)
+    return evaluate_run(card, cfg, run_dir)[0]
+
+
+def report_errors(name: str, fn, cfg):
+    """Run ``fn(cfg)``; a bad input (``ValueError``) or an existing result (``FileExistsError``) is one line on
+    stderr and exit status 2, not a traceback."""
+    try:
+        return fn(cfg)
+    except (ValueError, FileExistsError) as e:
+        print(f"fixture-bench {name}: {e}", file=sys.stderr)
+        return 2
+
+
+def main(cfg: TrainConfig) -> dict | int:
+    return report_errors("train", train_main, cfg)
+
+
+if __name__ == "__main__":
+    out = main(tyro.cli(TrainConfig))
+    raise SystemExit(out if isinstance(out, int) else 0)

@@ -1,0 +1,676 @@
+"""The outer-loop round driver (paper, Section IV-A, Algorithm 1 with the contextual Q-network).
+
+One round: a context (a scene pinned by ``layout_seed``, drawn from the training layouts, which are disjoint
+from the card's evaluation seeds) -> its depth image ``fixture_context()`` -> a fixture pose (table frame) ->
+infeasible (``fixture_pose_feasible`` false): R^f = 0, nothing runs; else the inner loop runs ``budget``
+episodes on that scene with the fixture there and its performance is R^f -> the bandit is told, the triple
+(context, pose, R^f) is appended. Q_w is refitted on all triples every ``refit_every`` rounds.
+
+How bandit and Q-network cooperate (the paper leaves it open; this is our reading, ``QGuidedSmoothedZooming``):
+the bandit's covering balls, counts, radii and activation are Algorithm 1's, shared across contexts (they say
+where the pose space has been explored and how finely). Until the first fit, a ball's score is its observed
+mean plus 2 r(n), plain Smoothed Zooming. After a fit, a ball's mean is replaced by Q_w's prediction for the
+*current* context at the ball's centre, plus the same count bonus 2 r(n); the pose is drawn uniformly in the
+chosen ball (the smoothing). So the context moves the choice (Q_w knows where the hole is) while the count
+bonus keeps exploring balls that were rarely tried.
+
+Rounds are independent: up to ``workers`` run at once in spawned local processes (``workers=0``: in this
+process, sharing its env), or as Ray tasks on an existing cluster (``ray_address``; untested here, Ray is not
+installed on the development machine). Everything is written as it arrives into the run folder:
+``rounds.jsonl`` (one line per finished round, appended and fsynced), ``contexts/<layout_seed>.npz`` (the depth
+image, hole position and optimal pose of each scene), ``state.json`` (the bandit's state_dict, the rounds in
+flight, the config; atomically replaced) and ``qnet.pt``. A killed run resumes from these when started again
+with the same ``--run-dir`` and config; a finished run (``result.json`` present) is never overwritten.
+
+    fixture-bench outer --task peg_insertion --inner probe --rounds 48 --episodes-per-round 6
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import shlex
+import sys
+import tempfile
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal, Optional
+
+import numpy as np
+
+from fixture_bench.bandits.algorithms import SmoothedZooming
+from fixture_bench.leaderboard_io import (REPO_ROOT, _json_default, atomic_write_json, describe_machine, host_kind,
+                                          utc_timestamp, write_result)
+
+SCHEMA = "fixture_bench.outer/1"
+STATE_FORMAT = "fixture_bench.outer_state/1"
+MAX_LOCAL_WORKERS = 2
+"""This machine has 2 cores shared with others: more local worker processes only thrash."""
+
+
+@dataclass(frozen=True)
+class OuterConfig:
+    """One outer-loop run: which task and inner loop, how many rounds, how rounds run and where files go."""
+
+    task: str = "peg_insertion"
+    """Task card name (``tasks/<name>.toml``) or env ID."""
+    inner: Literal["probe"] = "probe"
+    """Inner loop: ``probe`` (the card's scripted probe; R^f = success rate). SAC / PPO plug in later."""
+    rounds: int = 48
+    """Outer-loop rounds (the bandit's horizon T^f)."""
+    episodes_per_round: int = 6
+    """K: inner-loop budget per round (episodes for the probe)."""
+    refit_every: int = 8
+    """N: refit Q_w on all triples after every N finished rounds (and after the last)."""
+    workers: int = 2
+    """Rounds run at once in spawned local processes (at most 2 here); 0 runs them in this process."""
+    ray_address: Optional[str] = None
+    """Run rounds as Ray tasks on the Ray cluster at this address (e.g. ``ray://host:10001`` or ``auto``)
+    instead of local processes; ``workers`` then bounds the rounds in flight. Untested (no Ray here)."""
+    seed: int = 0
+    """Seed of the bandit, the layout draws, the Q-network's initial weights and its fits."""
+    train_layout_start: int = 0
+    """First training layout seed; round contexts are drawn uniformly from ``train_layout_count`` seeds from here."""
+    train_layout_count: int = 1000
+    """How many training layout seeds there are."""
+    episode_seed_start: int = 1_000_000
+    """Reset seed of round r's first inner episode is this + r * episodes_per_round."""
+    pose_box_low: Optional[tuple[float, ...]] = None
+    """Lower corner of the box the bandit searches (table frame, the pose space's units: m, m, rad); None: the
+    whole table-frame pose space. A sub-box must lie inside the pose space."""
+    pose_box_high: Optional[tuple[float, ...]] = None
+    """Upper corner of that box; given together with ``pose_box_low``."""
+    bandit_h: float = 0.2
+    """Initial covering-ball radius h in the normalised pose box."""
+    fit_epochs: int = 150
+    """Adam epochs per Q_w fit (from fresh weights each time, so a resumed run fits the same network)."""
+    qmap: bool = True
+    """Draw the Q-map figure (predicted R^f over x, y at theta = -15, 0, 15 degrees) when the run finishes."""
+    run_dir: Optional[Path] = None
+    """Run folder; default ``<leaderboards_dir>/outer/runs/<UTC time>_<task>_<inner>``. An unfinished run there
+    with the same config resumes; a finished one raises."""
+    leaderboards_dir: Path = REPO_ROOT / "leaderboards"
+    """Where ``outer/results/*.json`` and ``outer/qmap_<task>.png`` go."""
+
+    def __post_init__(self):
+        def _int(name, lo):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+                raise ValueError(f"--{name.replace('_', '-')} must be an int >= {lo}, got {v!r}")
+
+        _int("rounds", 1)
+        _int("episodes_per_round", 1)
+        _int("refit_every", 1)
+        _int("workers", 0)
+        _int("seed", 0)
+        _int("train_layout_start", 0)
+        _int("train_layout_count", 1)
+        _int("episode_seed_start", 0)
+        _int("fit_epochs", 1)
+        if self.ray_address is None and self.workers > MAX_LOCAL_WORKERS:
+            raise ValueError(f"--workers={self.workers}: at most {MAX_LOCAL_WORKERS} local worker processes on this machine "
+                             "(0 runs rounds in this process)")
+        if self.ray_address is not None and (not isinstance(self.ray_address, str) or not self.ray_address.strip()):
+            raise ValueError(f"--ray-address must be a non-empty address, got {self.ray_address!r}")
+        if self.ray_address is not None and self.workers < 1:
+            raise ValueError("--ray-address needs --workers >= 1 (the number of rounds in flight on the cluster)")
+        if (self.pose_box_low is None) != (self.pose_box_high is None):
+            raise ValueError("--pose-box-low and --pose-box-high go together (or neither: the whole pose space)")
+        if not (isinstance(self.bandit_h, (int, float)) and 0 < self.bandit_h <= 1):
+            raise ValueError(f"--bandit-h must be in (0, 1], got {self.bandit_h!r}")
+        if self.train_layout_start + self.train_layout_count > 2**32:
+            raise ValueError("training layout seeds must stay below 2**32")
+        if self.episode_seed_start + self.rounds * self.episodes_per_round > 2**32:
+            raise ValueError("episode seeds must stay below 2**32")
+
+    def run_signature(self) -> dict:
+        """The fields that define the run's results (a resumed run must match them)."""
+        d = dataclasses.asdict(self)
+        for k in ("workers", "ray_address", "qmap", "run_dir", "leaderboards_dir"):
+            d.pop(k)
+        return json.loads(json.dumps(d))  # as saved: tuples become lists
+
+
+# --------------------------------------------------------------------------------------------- #
+# The bandit, guided by Q_w
+# --------------------------------------------------------------------------------------------- #
+class QGuidedSmoothedZooming(SmoothedZooming):
+    """Smoothed Zooming whose ball means come from Q_w for the current context once a scorer is set
+    (``set_scorer``); counts, radii, activation and the smoothing are SmoothedZooming's (see the module
+    docstring). The scorer is not part of the state: the driver sets it each round from the saved Q_w."""
+
+    name = "q_guided_smoothed_zooming"
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._scorer = None
+
+    def set_scorer(self, scorer) -> None:
+        """``scorer(poses (k, d) in the box) -> (k,)`` predicted rewards in the reward range, or None for the
+        plain bandit."""
+        self._scorer = scorer
+
+    def _index(self) -> np.ndarray:
+        if self._scorer is None:
+            return super()._index()
+        n_eff = self._n.copy()
+        for p in self._pending_u:  # as SmoothedZooming: pending asks count for the bonus, so a batch spreads
+            n_eff += np.linalg.norm(self._centres - p, axis=1) <= self._radii + 1e-12
+        lo, hi = self.reward_range
+        q = np.asarray(self._scorer(self.low + self._centres * self._width), dtype=np.float64).reshape(-1)
+        if q.shape != (len(self._centres),) or not np.all(np.isfinite(q)):
+            raise ValueError(f"scorer must return {len(self._centres)} finite values, got shape {q.shape}")
+        return (q - lo) / (hi - lo) + 2.0 * self._r(n_eff)
+
+
+# --------------------------------------------------------------------------------------------- #
+# Files
+# --------------------------------------------------------------------------------------------- #
+def _append_jsonl(path: Path, obj: dict) -> None:
+    line = json.dumps(obj, default=_json_default, allow_nan=False) + "\n"
+    with open(path, "a", encoding="utf-8") as f:
+        f.write(line)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def read_rounds(path: Path) -> list[dict]:
+    """The finished rounds in ``rounds.jsonl``. A last line cut off by a kill mid-write is removed from the
+    file (its round reruns); a malformed line elsewhere raises."""
+    if not path.exists():
+        return []
+    raw = path.read_bytes()
+    lines = raw.split(b"\n")
+    out = []
+    for i, ln in enumerate(lines):
+        if not ln.strip():
+            continue
+        try:
+            out.append(json.loads(ln))
+        except json.JSONDecodeError:
+            if i == len(lines) - 1:  # no newline after it: the write was interrupted
+                keep = raw[: len(raw) - len(ln)]
+                with open(path, "r+b") as f:
+                    f.truncate(len(keep))
+                    f.flush()
+                    os.fsync(f.fileno())
+                print(f"outer: dropped a partly written last line of {path} (its round will rerun)", file=sys.stderr)
+                break
+            raise ValueError(f"{path}: line {i + 1} is not valid JSON") from None
+    rounds = [r["round"] for r in out]
+    if len(set(rounds)) != len(rounds):
+        raise ValueError(f"{path}: duplicated rounds {sorted(r for r in set(rounds) if rounds.count(r) > 1)}")
+    return out
+
+
+def _atomic_npz(path: Path, **arrays) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp.npz", dir=path.parent)
+    os.close(fd)
+    try:
+        np.savez(tmp, **arrays)
+        with open(tmp, "rb") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, path)  # the same scene renders the same image: replacing it changes nothing
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+# --------------------------------------------------------------------------------------------- #
+# Running rounds
+# --------------------------------------------------------------------------------------------- #
+def _worker_init() -> None:
+    import torch
+
+    torch.set_num_threads(1)
+
+
+_CARDS: dict[tuple[str, str], Any] = {}
+
+
+def _card_from_text(name: str, text: str):
+    """The card parsed from the TOML text the driver read once (a ``TaskCard`` holds read-only mappings, which
+    do not pickle; and a card edited on disk during a run must not change the run's later rounds)."""
+    key = (name, text)
+    if key not in _CARDS:
+        import tomllib
+
+        from fixture_bench.cards import parse_card
+
+        _CARDS[key] = parse_card(tomllib.loads(text), name, f"<{name}.toml as the driver read it>")
+    return _CARDS[key]
+
+
+def run_round(card_name: str, card_text: str, inner_name: str, layout_seed: int, pose: list[float], budget: int,
+              seed: int) -> dict:
+    """One inner-loop run (in a worker process, a Ray task or here): the inner loop's result as a dict."""
+    from fixture_bench.outer.inner import make_inner
+
+    t0 = time.perf_counter()
+    res = make_inner(inner_name)(_card_from_text(card_name, card_text), layout_seed, np.asarray(pose), budget, seed)
+    return {"performance": float(res.performance), "episodes": res.episodes, "details": res.details,
+            "wall_s": time.perf_counter() - t0}
+
+
+class _LocalPool:
+    def __init__(self, workers: int):
+        import multiprocessing as mp
+
+        self.ex = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_worker_init)
+
+    def submit(self, *args):
+        return self.ex.submit(run_round, *args)
+
+    def wait_any(self, handles):
+        done, _ = wait(handles, return_when=FIRST_COMPLETED)
+        return [(h, h.result()) for h in done]
+
+    def close(self):
+        self.ex.shutdown(wait=True, cancel_futures=True)
+
+
+class _RayPool:
+    """Rounds as Ray tasks on an existing cluster. Untested: Ray is not installed on the development machine."""
+
+    def __init__(self, address: str):
+        try:
+            import ray
+        except ImportError:
+            raise RuntimeError("--ray-address needs the 'ray' package, which is not installed in this environment "
+                               "(pip install 'ray[default]' on this machine and on the cluster's nodes)") from None
+        self.ray = ray
+        ray.init(address=address)
+        self.remote = ray.remote(num_cpus=1)(run_round)
+
+    def submit(self, *args):
+        return self.remote.remote(*args)
+
+    def wait_any(self, handles):
+        done, _ = self.ray.wait(list(handles), num_returns=1)
+        return [(h, self.ray.get(h)) for h in done]
+
+    def close(self):
+        self.ray.shutdown()
+
+
+class OuterRun:
+    """A run folder and the state of its loop (see the module docstring)."""
+
+    def __init__(self, cfg: OuterConfig, run_dir: Path, command: str):
+        from fixture_bench.cards import load_card
+        from fixture_bench.outer.inner import INNER_LOOPS, task_env
+
+        self.cfg, self.dir, self.command = cfg, run_dir, command
+        self.card = load_card(cfg.task)
+        self.card_text = Path(self.card.source).read_text(encoding="utf-8")
+        if cfg.inner not in INNER_LOOPS:
+            raise ValueError(f"unknown inner loop {cfg.inner!r}; allowed: {', '.join(INNER_LOOPS)}")
+        self._check_disjoint()
+        self._check_existing_run()  # before the env is built: a wrong resume fails at once
+        self.env = task_env(self.card)  # contexts and feasibility checks are made here, in the driver's process
+        # float64 bounds from the spec (the gym Box is float32: its pi/2 lies above the space's bound)
+        space = self.env.unwrapped.fixture_spec.pose_space("table")
+        self.low, self.high = np.asarray(space.low, np.float64), np.asarray(space.high, np.float64)
+        self.pose_names = tuple(space.names)
+        if cfg.pose_box_low is not None:
+            lo, hi = np.asarray(cfg.pose_box_low, np.float64), np.asarray(cfg.pose_box_high, np.float64)
+            if lo.shape != self.low.shape or hi.shape != self.low.shape:
+                raise ValueError(f"--pose-box-low/--pose-box-high need {self.low.size} values ({', '.join(self.pose_names)}), "
+                                 f"got {cfg.pose_box_low!r} and {cfg.pose_box_high!r}")
+            if np.any(lo < self.low) or np.any(hi > self.high) or np.any(lo >= hi):
+                raise ValueError(f"pose box [{lo.tolist()}, {hi.tolist()}] must satisfy low < high inside the table-frame "
+                                 f"pose space [{self.low.tolist()}, {self.high.tolist()}] ({', '.join(self.pose_names)})")
+            self.low, self.high = lo, hi
+        self.rounds_path = run_dir / "rounds.jsonl"
+        self.state_path = run_dir / "state.json"
+        self.qnet_path = run_dir / "qnet.pt"
+        (run_dir / "contexts").mkdir(parents=True, exist_ok=True)
+        self.qnet = None
+        self.contexts: dict[int, np.ndarray] = {}
+        self._load_or_start()
+
+    def _check_disjoint(self) -> None:
+        c = self.cfg
+        ev = set(self.card.evaluation_seeds)
+        lay = range(c.train_layout_start, c.train_layout_start + c.train_layout_count)
+        eps = range(c.episode_seed_start, c.episode_seed_start + c.rounds * c.episodes_per_round)
+        for what, r in (("training layout seeds", lay), ("inner-loop episode seeds", eps)):
+            if r.start < max(ev) + 1 and min(ev) < r.stop:
+                raise ValueError(f"{what} [{r.start}, {r.stop}) overlap the card's evaluation seeds "
+                                 f"[{min(ev)}, {max(ev)}]: training must not see evaluation scenes")
+
+    # -- state -------------------------------------------------------------------------------- #
+    def _new_bandit(self) -> QGuidedSmoothedZooming:
+        return QGuidedSmoothedZooming(self.low, self.high, self.cfg.rounds, self.cfg.seed, h=self.cfg.bandit_h)
+
+    def _check_existing_run(self) -> None:
+        if (self.dir / "result.json").exists():
+            raise FileExistsError(f"run {self.dir} is finished (result.json exists); choose a new --run-dir")
+        state_path = self.dir / "state.json"
+        if state_path.exists():
+            st = json.loads(state_path.read_text())
+            if st.get("format") != STATE_FORMAT:
+                raise ValueError(f"{state_path}: not an outer-loop state (format {st.get('format')!r})")
+            mine, theirs = self.cfg.run_signature(), st["config"]
+            diff = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
+            if diff:
+                raise ValueError(f"run {self.dir} was started with a different config; resume it with the same values: "
+                                 + "; ".join(f"{k}: saved {theirs.get(k)!r}, given {mine.get(k)!r}" for k in diff))
+
+    def _load_or_start(self) -> None:
+        self.bandit = self._new_bandit()
+        if not self.state_path.exists():
+            if self.rounds_path.exists():
+                raise ValueError(f"{self.rounds_path} exists without {self.state_path.name}: not a run this driver can resume")
+            self.in_flight: dict[int, dict] = {}
+            self.next_round = 0
+            self.sessions = []
+            self.qnet_fitted_at = 0
+            self.resumed = False
+            self._save_state()
+            return
+        st = json.loads(self.state_path.read_text())
+        self.bandit.load_state_dict(st["bandit"])
+        self.in_flight = {int(k): v for k, v in st["in_flight"].items()}
+        self.next_round = st["next_round"]
+        self.sessions = st["sessions"]
+        self.qnet_fitted_at = st["qnet_fitted_at"]
+        self.resumed = True
+        done = {r["round"]: r for r in read_rounds(self.rounds_path)}
+        # A round appended but killed before the state was saved: tell the bandit now, do not rerun it.
+        for r in sorted(set(done) & set(self.in_flight)):
+            self.bandit.update(np.asarray(done[r]["pose"]), float(done[r]["reward"]))
+            del self.in_flight[r]
+        told = self.bandit.n_told
+        if told != len(done):
+            raise ValueError(f"run {self.dir}: the bandit was told {told} rewards but {self.rounds_path.name} holds "
+                             f"{len(done)} rounds")
+        if self.qnet_fitted_at and self.qnet_path.exists():
+            from fixture_bench.outer.qnet import QNet
+
+            self.qnet = QNet.load(self.qnet_path)
+        print(f"outer: resuming {self.dir} at {told} finished rounds, {len(self.in_flight)} to rerun", file=sys.stderr)
+        self._save_state()
+
+    def _save_state(self) -> None:
+        if getattr(self, "_t0", None) is not None:  # this session's wall time so far: a killed session keeps its share
+            self.sessions[-1]["wall_time_s"] = time.time() - self._t0
+        atomic_write_json(self.state_path, {
+            "format": STATE_FORMAT, "config": self.cfg.run_signature(), "bandit": self.bandit.state_dict(),
+            "in_flight": {str(k): v for k, v in self.in_flight.items()}, "next_round": self.next_round,
+            "sessions": self.sessions, "qnet_fitted_at": self.qnet_fitted_at}, overwrite=True)
+
+    # -- contexts ----------------------------------------------------------------------------- #
+    def layout_of(self, r: int) -> int:
+        rng = np.random.default_rng([self.cfg.seed, r])
+        return self.cfg.train_layout_start + int(rng.integers(self.cfg.train_layout_count))
+
+    def episode_seed_of(self, r: int) -> int:
+        return self.cfg.episode_seed_start + r * self.cfg.episodes_per_round
+
+    def context(self, layout_seed: int, episode_seed: int) -> np.ndarray:
+        """Reset this process's env to the scene (no fixture) and return its depth image, saved once per scene."""
+        from fixture_bench.outer.inner import reset_scene
+
+        reset_scene(self.env, layout_seed, episode_seed)
+        if layout_seed not in self.contexts:
+            base = self.env.unwrapped
+            depth = base.fixture_context()[0].cpu().numpy().astype(np.float32)
+            path = self.dir / "contexts" / f"{layout_seed}.npz"
+            _atomic_npz(path, depth_m=depth, layout_seed=np.int64(layout_seed),
+                        reference_pos_true=base.reference_pos_true()[0].cpu().numpy(),
+                        optimal_pose_table=base.optimal_fixture_pose[0].cpu().numpy())
+            self.contexts[layout_seed] = depth
+        return self.contexts[layout_seed]
+
+    # -- one round ---------------------------------------------------------------------------- #
+    def ask(self, r: int) -> dict:
+        """Choose round ``r``'s context and pose; returns the round's plan (also kept in ``in_flight``)."""
+        from fixture_bench.outer.inner import pose_feasible
+
+        lay, eps = self.layout_of(r), self.episode_seed_of(r)
+        depth = self.context(lay, eps)
+        if self.qnet is not None:
+            import torch
+
+            with torch.no_grad():
+                feats = self.qnet.encode(self.qnet.check_contexts(depth))
+
+                def scorer(poses):
+                    p = self.qnet.check_poses(poses)
+                    return self.qnet.q_from_features(feats.expand(len(p), -1), p).double().numpy()
+
+            self.bandit.set_scorer(lambda poses: _no_grad(scorer, poses))
+            how = "q_w+bonus"
+        else:
+            self.bandit.set_scorer(None)
+            how = "bandit_mean+bonus"
+        pose = self.bandit.select()
+        self.bandit.set_scorer(None)
+        # the scene is still this round's (context() just reset it), so feasibility is judged in it
+        plan = {"round": r, "layout_seed": lay, "episode_seed": eps, "pose": pose.tolist(), "selected_by": how,
+                "feasible": pose_feasible(self.env, pose)}
+        self.in_flight[r] = plan
+        self.next_round = max(self.next_round, r + 1)
+        return plan
+
+    def finish(self, plan: dict, result: Optional[dict]) -> dict:
+        """Record a round: append its line, tell the bandit, save the state, refit Q_w when due."""
+        rec = dict(plan)
+        if result is None:  # infeasible: R^f = 0 without a run
+            rec.update({"ran": False, "reward": 0.0, "episodes": 0, "details": {}, "wall_s": 0.0})
+        else:
+            rec.update({"ran": True, "reward": result["performance"], "episodes": result["episodes"],
+                        "details": result["details"], "wall_s": result["wall_s"]})
+        rec["inner"] = self.cfg.inner
+        rec["budget"] = self.cfg.episodes_per_round
+        rec["context_file"] = f"contexts/{plan['layout_seed']}.npz"
+        rec["finished_utc"] = utc_timestamp()
+        _append_jsonl(self.rounds_path, rec)
+        self.bandit.update(np.asarray(plan["pose"]), float(rec["reward"]))
+        del self.in_flight[plan["round"]]
+        self._save_state()
+        told = self.bandit.n_told
+        if told % self.cfg.refit_every == 0 or told == self.cfg.rounds:
+            self.refit()
+        print(f"outer: round {plan['round']:3d} layout {plan['layout_seed']:4d} pose {np.round(plan['pose'], 3).tolist()} "
+              f"{'infeasible' if not plan['feasible'] else 'R^f'} {rec['reward']:.2f} ({told}/{self.cfg.rounds})",
+              file=sys.stderr)
+        return rec
+
+    def triples(self):
+        recs = sorted(read_rounds(self.rounds_path), key=lambda r: r["round"])
+        seeds = sorted({r["layout_seed"] for r in recs})
+        ctx = np.stack([self._load_context(s) for s in seeds])
+        idx = np.array([seeds.index(r["layout_seed"]) for r in recs], dtype=np.int64)
+        poses = np.array([r["pose"] for r in recs], dtype=np.float64)
+        rew = np.array([r["reward"] for r in recs], dtype=np.float64)
+        return ctx, idx, poses, rew, seeds
+
+    def _load_context(self, s: int) -> np.ndarray:
+        if s not in self.contexts:
+            with np.load(self.dir / "contexts" / f"{s}.npz") as z:
+                self.contexts[s] = z["depth_m"]
+        return self.contexts[s]
+
+    def refit(self) -> None:
+        """Fit a fresh Q_w on every triple so far (fresh weights: a resumed run refits the same network)."""
+        from fixture_bench.outer.qnet import FitConfig, QNet
+
+        ctx, idx, poses, rew, _ = self.triples()
+        net = QNet(self.low, self.high, seed=self.cfg.seed)
+        hist = net.fit(ctx, idx, poses, rew, FitConfig(epochs=self.cfg.fit_epochs, seed=self.cfg.seed))
+        net.save(self.qnet_path, overwrite=True)  # a checkpoint of the loop, derived from the triples
+        self.qnet = net
+        self.qnet_fitted_at = len(rew)
+        self._save_state()
+        print(f"outer: Q_w refitted on {len(rew)} triples ({len(ctx)} contexts), final mse {hist[-1]['mse']:.4f}",
+              file=sys.stderr)
+
+    # -- the loop ----------------------------------------------------------------------------- #
+    def run(self) -> None:
+        cfg = self.cfg
+        self._t0 = time.time()
+        self.sessions.append({"started_utc": utc_timestamp(), "wall_time_s": 0.0, "command": self.command})
+        pool = None
+        if cfg.ray_address is not None:
+            pool = _RayPool(cfg.ray_address)
+        elif cfg.workers > 0:
+            pool = _LocalPool(cfg.workers)
+        capacity = max(cfg.workers, 1)
+        handles: dict[Any, dict] = {}
+
+        def dispatch(plan):
+            if not plan["feasible"]:
+                self.finish(plan, None)
+            elif pool is None:
+                self.finish(plan, run_round(self.card.name, self.card_text, cfg.inner, plan["layout_seed"], plan["pose"],
+                                            cfg.episodes_per_round, plan["episode_seed"]))
+            else:
+                h = pool.submit(self.card.name, self.card_text, cfg.inner, plan["layout_seed"], plan["pose"], cfg.episodes_per_round,
+                                plan["episode_seed"])
+                handles[h] = plan
+
+        try:
+            for r in sorted(self.in_flight):  # rounds lost with a killed run: the same context and pose again
+                dispatch(self.in_flight[r])
+            while self.bandit.n_told < cfg.rounds:
+                while len(handles) < capacity and self.next_round < cfg.rounds:
+                    plan = self.ask(self.next_round)
+                    self._save_state()
+                    dispatch(plan)
+                if handles:
+                    for h, res in pool.wait_any(list(handles)):
+                        self.finish(handles.pop(h), res)
+        finally:
+            if pool is not None:
+                pool.close()
+            self._save_state()
+            self._t0 = None
+
+
+def _no_grad(fn, *args):
+    import torch
+
+    with torch.no_grad():
+        return fn(*args)
+
+
+# --------------------------------------------------------------------------------------------- #
+# Results and the Q-map
+# --------------------------------------------------------------------------------------------- #
+def qmap_figure(run_dir: Path, out_png: Path, layout_seed: Optional[int] = None, thetas_deg=(-15.0, 0.0, 15.0),
+                grid: int = 61) -> dict:
+    """The paper's Q-map: Q_w's predicted R^f over the table-frame (x, y) plane at each theta, for one context
+    of the run (the most used one by default), with the hole and the optimal pose marked. Returns what it drew."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import torch
+
+    from fixture_bench.outer.qnet import QNet
+
+    net = QNet.load(run_dir / "qnet.pt")
+    recs = read_rounds(run_dir / "rounds.jsonl")
+    if layout_seed is None:
+        seeds = [r["layout_seed"] for r in recs]
+        layout_seed = max(set(seeds), key=lambda s: (seeds.count(s), -s))
+    with np.load(run_dir / "contexts" / f"{layout_seed}.npz") as z:
+        depth, opt, ref = z["depth_m"], z["optimal_pose_table"], z["reference_pos_true"]
+    lo, hi = net.pose_low.numpy(), net.pose_high.numpy()
+    xs, ys = np.linspace(lo[0], hi[0], grid), np.linspace(lo[1], hi[1], grid)
+    X, Y = np.meshgrid(xs, ys, indexing="xy")
+    fig, axes = plt.subplots(1, len(thetas_deg), figsize=(4.2 * len(thetas_deg), 4.0), constrained_layout=True)
+    maps = {}
+    with torch.no_grad():
+        feats = net.encode(net.check_contexts(depth))
+        for ax, th in zip(np.atleast_1d(axes), thetas_deg):
+            P = np.stack([X.ravel(), Y.ravel(), np.full(X.size, math.radians(th))], axis=1)
+            q = net.q_from_features(feats.expand(len(P), -1), net.check_poses(P)).numpy().reshape(X.shape)
+            maps[th] = q
+            im = ax.imshow(q, origin="lower", extent=(lo[0], hi[0], lo[1], hi[1]), cmap="Greys", vmin=0, vmax=1)
+            ax.plot(ref[0], ref[1], "o", mfc="none", mec="tab:blue", ms=8, label="hole (true)")
+            ax.plot(opt[0], opt[1], "x", color="tab:red", ms=8, label="optimal pose (θ=0)")
+            # the poses tried on this scene with theta within 10 degrees of the panel's
+            here = [r for r in recs if r["layout_seed"] == layout_seed and abs(math.degrees(r["pose"][2]) - th) <= 10.0]
+            if here:
+                pp = np.array([r["pose"] for r in here])
+                ax.scatter(pp[:, 0], pp[:, 1], c=[r["reward"] for r in here], cmap="cool", vmin=0, vmax=1, s=14,
+                           edgecolors="k", linewidths=0.3, label="tried on this scene, |Δθ| ≤ 10° (colour: R^f)")
+            ax.set_title(f"θ = {th:g}°")
+            ax.set_xlabel("x, table frame (m)")
+            ax.set_ylabel("y, table frame (m)")
+        fig.colorbar(im, ax=axes, shrink=0.8, label="predicted R^f (darker = higher)")
+        np.atleast_1d(axes)[0].legend(loc="lower left", fontsize=7)
+    fig.suptitle(f"Q_w for layout {layout_seed}, fitted on {len(recs)} rounds ({run_dir.name})")
+    out_png.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{out_png.name}.", suffix=".tmp.png", dir=out_png.parent)
+    os.close(fd)
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, out_png)  # a figure is derived from the run's files: the newest run's replaces it
+    best = {th: (float(q.max()), float(xs[np.unravel_index(q.argmax(), q.shape)[1]]),
+                 float(ys[np.unravel_index(q.argmax(), q.shape)[0]])) for th, q in maps.items()}
+    return {"layout_seed": int(layout_seed), "hole_xy_table": ref[:2].tolist(), "optimal_pose_table": opt.tolist(),
+            "argmax_per_theta": {str(k): {"q": v[0], "x": v[1], "y": v[2]} for k, v in best.items()}}
+
+
+def summarise(run: OuterRun) -> dict:
+    recs = sorted(read_rounds(run.rounds_path), key=lambda r: r["round"])
+    rew = np.array([r["reward"] for r in recs])
+    half = len(rew) // 2
+    opt_err = []
+    for r in recs:
+        with np.load(run.dir / r["context_file"]) as z:
+            opt_err.append(float(np.linalg.norm(np.asarray(r["pose"][:2]) - z["optimal_pose_table"][:2])))
+    return {"rounds": len(recs), "infeasible_rounds": sum(not r["feasible"] for r in recs),
+            "mean_reward": float(rew.mean()), "mean_reward_first_half": float(rew[:half].mean()) if half else None,
+            "mean_reward_second_half": float(rew[half:].mean()),
+            "rounds_with_reward_gt_0": int((rew > 0).sum()),
+            "median_xy_distance_to_optimal_m": float(np.median(opt_err)),
+            "contexts": len({r["layout_seed"] for r in recs}),
+            "inner_wall_s_total": float(sum(r["wall_s"] for r in recs))}
+
+
+def main(cfg: OuterConfig) -> dict:
+    import torch
+
+    torch.set_num_threads(1)
+    command = " ".join(shlex.quote(a) for a in sys.argv)
+    run_dir = cfg.run_dir or (cfg.leaderboards_dir / "outer" / "runs" / f"{utc_timestamp()}_{cfg.task}_{cfg.inner}")
+    if not Path(cfg.leaderboards_dir).is_dir():
+        raise ValueError(f"leaderboards folder {cfg.leaderboards_dir} does not exist; run from a checkout or pass --leaderboards-dir")
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    machine = describe_machine()
+    run = OuterRun(cfg, run_dir, command)
+    run.run()
+    summary = summarise(run)
+    qmap = None
+    if cfg.qmap:
+        png = Path(cfg.leaderboards_dir) / "outer" / f"qmap_{run.card.name}.png"
+        qmap = qmap_figure(run_dir, png)
+        qmap["png"] = str(png)
+    result = {
+        "schema": SCHEMA, "kind": "outer", "date_utc": utc_timestamp(),
+        "wall_time_s": float(sum(s["wall_time_s"] for s in run.sessions)), "sessions": run.sessions,
+        "command": command, "config": {**dataclasses.asdict(cfg), "run_dir": str(run_dir)},
+        "machine": machine, "run_dir": str(run_dir), "pose_box_table": {"low": run.low.tolist(), "high": run.high.tolist()},
+        "bandit": run.bandit.config(), "summary": summary, "qmap": qmap,
+    }
+    atomic_write_json(run_dir / "result.json", result)  # the run's "finished" mark: never replaced
+    path = write_result(Path(cfg.leaderboards_dir) / "outer" / "results", host_kind(machine), result)
+    print(f"wrote {path}\n{json.dumps(summary, indent=1)}")
+    return result
+
+
+if __name__ == "__main__":
+    import tyro
+
+    main(tyro.cli(OuterConfig))

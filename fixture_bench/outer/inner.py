@@ -1,0 +1,145 @@
+"""Inner loops of the outer loop: what one round runs on a scene with the fixture placed, turned into the
+learning performance R^f in [0, 1] (paper, Section IV-A: "after a fixed number of inner-loop episodes, the
+outer loop receives a reward R^f representing the inner-loop learning performance").
+
+An inner loop is any callable with the ``InnerLoop`` signature: ``(card, layout_seed, fixture_pose, budget,
+seed) -> InnerResult``. ``fixture_pose`` is in the **table frame** (the frame the outer loop chooses in: its
+context image is what says where the hole is); ``budget`` is the inner loop's own unit (episodes for the
+scripted probe; the learners will read it as environment steps). It must be picklable (the driver sends it to
+spawned worker processes or Ray tasks) and deterministic for a given ``seed``.
+
+``ScriptedProbe``: the task card's scripted probe (``card.scripted_probe``) for ``budget`` episodes on the scene
+``layout_seed``; R^f = the fraction of episodes that succeed at least once. An episode whose start makes the
+pose infeasible (the peg's start height varies with the episode seed, and the wall must clear it) is counted
+as a failure without being run: the fixture could not be placed for it.
+
+Each worker process keeps one env per task (``task_env``): building one costs seconds, a reset milliseconds.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from fixture_bench.cards import TaskCard
+
+_ENVS: dict[str, Any] = {}
+"""Per-process cache: env ID -> the single CPU env rounds in this process share."""
+
+
+@dataclass(frozen=True)
+class InnerResult:
+    """What one inner-loop run reports back to the outer loop."""
+
+    performance: float
+    """The learning performance, in [0, 1]: the outer loop's reward R^f."""
+    episodes: int
+    """Episodes the inner loop ran (not counting those skipped as infeasible)."""
+    details: dict = field(default_factory=dict)
+    """JSON-serialisable extras (per-episode outcomes, counts), stored with the round."""
+
+    def __post_init__(self):
+        if not (isinstance(self.performance, (int, float)) and math.isfinite(self.performance) and 0.0 <= self.performance <= 1.0):
+            raise ValueError(f"InnerResult.performance must be a finite number in [0, 1], got {self.performance!r}")
+
+
+class InnerLoop(Protocol):
+    """The inner-loop interface the driver calls once per round (see the module docstring)."""
+
+    name: str
+
+    def __call__(self, card: TaskCard, layout_seed: int, fixture_pose: np.ndarray, budget: int, seed: int) -> InnerResult:
+        ...
+
+
+def task_env(card: TaskCard):
+    """This process's CPU env for ``card``'s task: no fixture by default, poses in the table frame, the card's
+    episode length, state-dict observations (what the scripted policies read)."""
+    env = _ENVS.get(card.env_id)
+    if env is None:
+        import gymnasium as gym
+
+        import fixture_bench  # noqa: F401  (registers the tasks)
+
+        env = gym.make(card.env_id, num_envs=1, sim_backend="physx_cpu", render_backend="cpu", obs_mode="state_dict",
+                       fixture="none", fixture_frame="table", max_episode_steps=card.max_episode_steps)
+        _ENVS[card.env_id] = env
+    return env
+
+
+def reset_scene(env, layout_seed: int, episode_seed: int, fixture_pose=None):
+    """Reset to the scene ``layout_seed`` with the episode randomness of ``episode_seed``; no fixture, or the
+    fixture at ``fixture_pose`` (table frame)."""
+    opts: dict[str, Any] = {"layout_seed": int(layout_seed)}
+    if fixture_pose is None:
+        opts["fixture"] = "none"
+    else:
+        opts["fixture_pose"] = np.asarray(fixture_pose, dtype=np.float64)  # float64: a float32 pi/2 lies outside the space
+    return env.reset(seed=int(episode_seed), options=opts)
+
+
+def pose_feasible(env, fixture_pose) -> bool:
+    """Whether the fixture fits at ``fixture_pose`` (table frame) in the env's current scene."""
+    return bool(env.unwrapped.fixture_pose_feasible(np.asarray(fixture_pose, dtype=np.float64)[None])[0])
+
+
+def _check_round_args(layout_seed, fixture_pose, budget, seed) -> np.ndarray:
+    for name, v, lo in (("layout_seed", layout_seed, 0), ("budget", budget, 1), ("seed", seed, 0)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
+            raise ValueError(f"{name} must be an int >= {lo}, got {v!r}")
+    p = np.asarray(fixture_pose, dtype=np.float64)
+    if p.ndim != 1 or not np.all(np.isfinite(p)):
+        raise ValueError(f"fixture_pose must be a finite 1-D pose, got {fixture_pose!r}")
+    return p
+
+
+@dataclass(frozen=True)
+class ScriptedProbe:
+    """The card's scripted probe as an inner loop: ``budget`` episodes (reset seeds ``seed``, ``seed + 1``, ...)
+    on the scene ``layout_seed``; R^f = success rate (success at any step of an episode)."""
+
+    name: str = "probe"
+    """Name recorded with each round."""
+
+    def __call__(self, card: TaskCard, layout_seed: int, fixture_pose: np.ndarray, budget: int, seed: int) -> InnerResult:
+        from fixture_bench.record import make_scripted_policy
+        from fixture_bench.scripted import observation_extras
+
+        pose = _check_round_args(layout_seed, fixture_pose, budget, seed)
+        env = task_env(card)
+        base = env.unwrapped
+        policy = make_scripted_policy(card.scripted_probe, num_envs=1, device=base.device)
+        outcomes: list[Any] = []  # True / False per run episode, None where the pose was infeasible
+        for k in range(budget):
+            s = seed + k
+            reset_scene(env, layout_seed, s)
+            if not pose_feasible(env, pose):
+                outcomes.append(None)
+                continue
+            reset_scene(env, layout_seed, s, pose)
+            policy.reset()
+            once = False
+            for _ in range(card.max_episode_steps):
+                _, _, _, _, info = env.step(policy(observation_extras(base)))
+                if bool(np.asarray(info["success"]).reshape(-1)[0]):
+                    once = True
+                    break  # success at any step is what counts; the rest of the episode cannot change it
+            outcomes.append(once)
+        successes = sum(1 for o in outcomes if o)
+        ran = sum(1 for o in outcomes if o is not None)
+        return InnerResult(performance=successes / budget, episodes=ran,
+                           details={"successes": successes, "infeasible_episodes": budget - ran, "outcomes": outcomes,
+                                    "policy": card.scripted_probe})
+
+
+INNER_LOOPS: dict[str, type] = {"probe": ScriptedProbe}
+"""Inner loops by CLI name. The SAC / PPO learners plug in here once ``fixture_bench.learners`` is settled."""
+
+
+def make_inner(name: str) -> InnerLoop:
+    if name not in INNER_LOOPS:
+        raise ValueError(f"unknown inner loop {name!r}; allowed: {', '.join(INNER_LOOPS)}")
+    return INNER_LOOPS[name]()

@@ -1,0 +1,257 @@
+"""The harness: statistics against hand-computed values, card protocol fields and their errors, evaluate_policy on
+a trivial policy, the scripted probe through the harness, and tiny SAC / PPO runs through train -> evaluate ->
+leaderboard as subprocesses, asserting on the files they produce."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from fixture_bench.cards import Profile, load_card, load_card_file
+from fixture_bench.harness import stats
+from fixture_bench.harness.results import card_sha256, validate_result
+
+pytestmark = pytest.mark.timeout(300)
+REPO = Path(__file__).resolve().parents[1]
+PEG_CARD = REPO / "tasks" / "peg_insertion.toml"
+TINY = "\n[profiles.tiny]\ncheckpoint_stride = 1\nevaluation_episodes = 2\ncross_evaluation = \"final\"\n"
+
+
+def _tiny_card(tmp_path: Path) -> Path:
+    """The peg card plus a ``tiny`` profile (2 episodes per checkpoint), under the card's own name."""
+    d = tmp_path / "cards"
+    d.mkdir()
+    p = d / "peg_insertion.toml"
+    p.write_text(PEG_CARD.read_text() + TINY)
+    return p
+
+
+# --------------------------------------------------------------------------------------------- #
+# Statistics (no simulator)
+# --------------------------------------------------------------------------------------------- #
+def test_stats_against_hand_computed_values():
+    # mean of three seeds; the percentile bootstrap's extremes: all three draws the lowest (or highest) seed has
+    # probability 1/27 = 3.7% > 2.5%, so the 95% CI is exactly [min, max]
+    m, ci = stats.mean_ci([0.2, 0.4, 0.6])
+    assert m == pytest.approx(0.4) and ci == pytest.approx((0.2, 0.6))
+    # two seeds: the bootstrap mean is 0 (p 1/4), 0.5 (1/2) or 1 (1/4): CI [0, 1]
+    m, ci = stats.mean_ci([0.0, 1.0])
+    assert m == pytest.approx(0.5) and ci == pytest.approx((0.0, 1.0))
+    # one seed: no spread to resample
+    m, ci = stats.mean_ci([0.7])
+    assert m == pytest.approx(0.7) and ci == pytest.approx((0.7, 0.7))
+    # IQM of 0..7: the middle half 2, 3, 4, 5
+    assert stats.iqm_ci([0, 1, 2, 3, 4, 5, 6, 7])[0] == pytest.approx(3.5)
+    assert stats.iqm_ci([0.1, 0.2, 0.3, 0.4]) is None  # fewer than 5 seeds
+    # P(X > Y): of the 9 pairs, 1>0; 2>0 and two ties (1/2 each); 3 beats all three: (1 + 2 + 3) / 9
+    p, pci = stats.probability_of_improvement([1, 2, 3], [0, 2, 2])
+    assert p == pytest.approx(6 / 9) and pci[0] <= p <= pci[1]
+    assert stats.probability_of_improvement([1.0, 1.0], [0.0, 0.0])[0] == 1.0
+    # learning speed
+    curve = [(2000, 0.0), (4000, 0.15), (6000, 0.2), (8000, 0.6)]
+    assert stats.steps_to_threshold(curve) == 6000
+    assert stats.steps_to_threshold([(2000, 0.1)]) is None
+    assert stats.mean_curve([[(1, 0.0), (2, 0.5)], [(1, 0.2), (2, 1.0), (3, 1.0)]]) == [(1, 0.1, 0.0, 0.2), (2, 0.75, 0.5, 1.0)]
+    assert stats.speedup(5000, 40000, 40000) == (8.0, "8")
+    assert stats.speedup(5000, None, 40000) == (8.0, ">= 8")
+    with pytest.raises(ValueError, match="finite"):
+        stats.mean_ci([float("nan")])
+
+
+def test_profiles_pick_checkpoints():
+    steps = tuple(range(500, 40001, 500))
+    quick = load_card("peg_insertion").profile("quick")
+    assert quick.evaluated_steps(steps) == tuple(range(2000, 40001, 2000))
+    assert quick.cross_steps(quick.evaluated_steps(steps)) == (40000,)
+    paper = load_card("peg_insertion").profile("paper")
+    assert paper.evaluated_steps(steps) == steps and paper.evaluation_episodes == 50
+    # the last checkpoint is always evaluated, also off the stride
+    assert Profile("p", 3, 5, "all").evaluated_steps((1, 2, 3, 4)) == (3, 4)
+    with pytest.raises(ValueError, match=r"no profile 'fast'; allowed: paper, quick"):
+        load_card("peg_insertion").profile("fast")
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda t: t.replace('metric = "success_once"', 'metric = "success"'),
+     r"metric='success' is not a harness metric; allowed: success_once"),
+    (lambda t: t.replace("training_seeds = [0, 1, 2]", "training_seeds = [0, 10001]"),
+     r"training_seeds and evaluation_seeds must be disjoint; both hold \[10001\]"),
+    (lambda t: t.replace("training_seeds = [0, 1, 2]\n", ""), r"missing key\(s\) \['training_seeds'\]"),
+    (lambda t: t.replace("evaluation_episodes = 20", "evaluation_episodes = 0"),
+     r"\[profiles.quick\] evaluation_episodes must be positive, got 0"),
+    (lambda t: t.replace("evaluation_episodes = 20", "evaluation_episodes = 900"),
+     r"\[profiles.quick\] evaluation_episodes=900 exceeds the 500 evaluation seeds"),
+    (lambda t: t.replace('cross_evaluation = "final"', 'cross_evaluation = "last"'),
+     r"\[profiles.quick\] cross_evaluation='last'; allowed: all, final"),
+    (lambda t: t.replace("checkpoint_stride = 4", "checkpoint_stride = 4\nseeds = 3"),
+     r"\[profiles.quick\]: unknown key\(s\) \['seeds'\]"),
+    (lambda t: t + "\n[profiles.paper]\ncheckpoint_stride = 1\nevaluation_episodes = 5\ncross_evaluation = 'all'\n",
+     r"\[profiles.paper\]: the 'paper' profile is derived from \[protocol\]"),
+    (lambda t: t.replace("start = 10000", f"start = {2**30}"), r"evaluation_seeds must be below 1073741824"),
+])
+def test_malformed_protocol_fields_name_the_card_and_field(tmp_path, edit, message):
+    text = PEG_CARD.read_text()
+    bad = edit(text)
+    assert bad != text, "the peg card no longer holds the edited text; update this test"
+    path = tmp_path / "bad_card.toml"
+    path.write_text(bad)
+    with pytest.raises(ValueError, match=message) as err:
+        load_card_file(path)
+    assert str(path) in str(err.value)
+
+
+# --------------------------------------------------------------------------------------------- #
+# evaluate_policy and the probe (simulator, CPU)
+# --------------------------------------------------------------------------------------------- #
+def test_evaluate_policy_on_a_trivial_policy_writes_a_valid_result(tmp_path):
+    from fixture_bench.harness import evaluate_policy
+
+    card = load_card_file(_tiny_card(tmp_path))
+
+    def still(obs):  # batched obs -> batched zero actions: the hand holds the peg above the box
+        return torch.zeros(obs.shape[0], 3)
+
+    res_dir = tmp_path / "results"
+    result, path = evaluate_policy(still, card, "suboptimal", learner="still", seed=0, profile="tiny",
+                                   num_envs=1, results_dir=res_dir)
+    assert path == res_dir / "peg_insertion" / "still__suboptimal__tiny__seed0.json"
+    on_disk = json.loads(path.read_text())
+    assert on_disk == json.loads(json.dumps(result))
+    validate_result(on_disk, str(path))
+    assert (on_disk["learner"], on_disk["condition"], on_disk["profile"], on_disk["seed"]) == ("still", "suboptimal", "tiny", 0)
+    assert on_disk["metric"] == "success_once" and on_disk["env_steps"] == 0 and on_disk["cross_evaluation"] == {}
+    (row,) = on_disk["curve"]
+    assert row["episodes"] == 2 and row["success_once"] == 0.0 and row["episode_success_once"] == [0, 0]
+    assert row["return_mean"] <= 0.0  # sparse reward: nothing above 0 without a success
+    assert on_disk["final"]["success_once"] == 0.0
+    prov = on_disk["provenance"]
+    assert prov["card_sha256"] == card_sha256(card) and prov["hardware"].startswith("cpu-")
+    assert prov["packages"]["mani-skill"] == "3.0.1" and prov["machine"]["cpu_count"] >= 1
+    assert on_disk["evaluation"]["ignore_terminations"] is True and on_disk["evaluation"]["first_evaluation_seed"] == 10000
+    # an existing result is not overwritten (the refusal comes before any simulation)
+    before = path.read_bytes()
+    with pytest.raises(FileExistsError, match="refusing to overwrite"):
+        evaluate_policy(still, card, "suboptimal", learner="still", seed=0, profile="tiny", num_envs=1, results_dir=res_dir)
+    assert path.read_bytes() == before
+    with pytest.raises(ValueError, match="no condition 'optimum'"):
+        evaluate_policy(still, card, "optimum", learner="still", seed=0, profile="tiny", num_envs=1)
+
+
+def test_probe_through_the_harness_matches_its_own_episode_runner(tmp_path):
+    """The probe reading the flat state vector acts as it does reading the env's named extras."""
+    import gymnasium as gym
+
+    from fixture_bench.harness import Evaluator, ProbePolicy
+    from fixture_bench.scripted import PEG_POLICIES, run_scripted_episodes
+
+    card = load_card("peg_insertion")
+    with Evaluator(card, "optimal", num_envs=2) as ev:
+        got = ev.run(ProbePolicy(card, "optimal", 2), 2)
+    env = gym.make(card.env_id, num_envs=1, obs_mode="state", sim_backend="physx_cpu", render_backend="cpu",
+                   max_episode_steps=card.max_episode_steps, **card.condition_kwargs("optimal"))
+    try:
+        ref = run_scripted_episodes(env, PEG_POLICIES[card.scripted_probe](num_envs=1), card.evaluation_seeds[:2])
+    finally:
+        env.close()
+    assert got.seeds == card.evaluation_seeds[:2]
+    assert list(got.success_once) == ref["success_once"].tolist()
+    assert list(got.success_at_end) == ref["success_at_end"].tolist()
+
+
+# --------------------------------------------------------------------------------------------- #
+# train -> evaluate -> leaderboard, as a user runs them
+# --------------------------------------------------------------------------------------------- #
+LEARNER_ARGS = {"sac": "--learning-starts 100 --batch-size 64", "ppo": "--num-steps 100 --num-minibatches 2 --update-epochs 2"}
+
+
+def _fb(*args: str, timeout: int = 240) -> subprocess.CompletedProcess:
+    exe = Path(sys.executable).with_name("fixture-bench")
+    return subprocess.run([str(exe), *args], capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.mark.parametrize("learner, condition", [("sac", "optimal"), ("ppo", "none")])
+def test_tiny_run_through_train_evaluate_leaderboard(learner, condition, tmp_path):
+    """SAC with the optimal fixture (cross-evaluated in the other two conditions), PPO without one."""
+    card_path = _tiny_card(tmp_path)
+    res, runs, out = tmp_path / "results", tmp_path / "runs", tmp_path / "board"
+    out.mkdir()
+    common = ["--task", str(card_path), "--learner", learner, "--condition", condition, "--seed", "1",
+              "--profile", "tiny", "--results-dir", str(res), "--eval-num-envs", "1"]
+    train = _fb("train", *common, "--runs-dir", str(runs), "--training-steps", "400", "--checkpoint-interval-steps", "200",
+                "--learner-args", LEARNER_ARGS[learner], "--no-evaluate")
+    assert train.returncode == 0, train.stdout[-2000:] + train.stderr[-3000:]
+    run_dir = runs / f"peg_insertion__{learner}__{condition}__seed1"
+    assert sorted(p.name for p in (run_dir / "checkpoints").glob("*.pt")) == ["step_00000200.pt", "step_00000400.pt"]
+    assert not res.exists(), "--no-evaluate wrote a result"
+
+    ev = _fb("evaluate", *common, "--run-dir", str(run_dir))
+    assert ev.returncode == 0, ev.stdout[-2000:] + ev.stderr[-3000:]
+    path = res / "peg_insertion" / f"{learner}__{condition}__tiny__seed1.json"
+    r = json.loads(path.read_text())
+    validate_result(r, str(path))
+    assert (r["learner"], r["condition"], r["seed"], r["env_steps"], r["finished"]) == (learner, condition, 1, 400, False)
+    assert [row["step"] for row in r["curve"]] == [200, 400] and all(row["episodes"] == 2 for row in r["curve"])
+    if condition == "optimal":
+        assert sorted(r["cross_evaluation"]) == ["none", "suboptimal"]
+        assert all([row["step"] for row in rows] == [400] for rows in r["cross_evaluation"].values())
+    else:
+        assert r["cross_evaluation"] == {}
+    cfg = r["training"]["config"]
+    assert (cfg["algo"], cfg["total_timesteps"], cfg["checkpoint_interval_steps"], cfg["fixture"]) == (learner, 400, 200, condition)
+    assert cfg["env_kwargs"] == {"max_episode_steps": 100} and r["training"]["budget_steps"] == 40000
+    assert r["training_wall_time_s"] > 0 and r["wall_time_s"] >= r["training_wall_time_s"]
+
+    if learner == "sac":  # (once: a subprocess costs seconds) the result exists: train refuses before any work
+        before = path.read_bytes()
+        again = _fb("train", *common, "--runs-dir", str(tmp_path / "runs2"), "--training-steps", "400",
+                    "--checkpoint-interval-steps", "200", "--learner-args", LEARNER_ARGS[learner])
+        assert again.returncode != 0 and "refusing to overwrite the existing result file" in again.stderr
+        assert not (tmp_path / "runs2").exists() and path.read_bytes() == before
+
+    lb = _fb("leaderboard", "--results-dir", str(res), "--out-dir", str(out), "--cards", str(card_path))
+    assert lb.returncode == 0, lb.stderr[-3000:]
+    board = json.loads((out / "peg_insertion.json").read_text())
+    assert set(board) == {"task", "env_id", "entries"} and board["env_id"] == "FixturePegInsertion-v1"
+    (e,) = board["entries"]
+    assert set(e) == {"learner", "condition", "profile", "metric", "mean", "ci95", "seeds", "finished", "env_steps",
+                      "steps_to_20pct", "wall_time_s", "commit", "hardware"}
+    assert (e["learner"], e["condition"], e["profile"], e["metric"], e["seeds"], e["finished"], e["env_steps"]) == \
+        (learner, condition, "tiny", "success_once", 1, False, 400)
+    assert e["mean"] == pytest.approx(r["final"]["success_once"]) and e["ci95"] == pytest.approx([e["mean"]] * 2)
+    assert e["wall_time_s"] == pytest.approx(r["wall_time_s"], abs=0.1)
+    readme = (out / "README.md").read_text()
+    assert f"| {learner} | {condition} | tiny | {e['mean']:.2f} [" in readme
+    assert ("Cross-evaluation" in readme) == (condition == "optimal")
+    assert (out / "peg_insertion_curves.png").stat().st_size > 5000
+
+
+def test_demos_are_maniskill_trajectories_that_replay(tmp_path):
+    out = tmp_path / "demos"
+    rec = _fb("demos", "--out-dir", str(out), "--episodes", "2", "--condition", "optimal", timeout=180)
+    assert rec.returncode == 0, rec.stderr[-3000:]
+    meta = json.loads((out / "probe.json").read_text())
+    assert meta["env_info"]["env_id"] == "FixturePegInsertion-v1" and meta["env_info"]["env_kwargs"]["fixture"] == "optimal"
+    assert meta["episodes"] and all(ep["success"] for ep in meta["episodes"])  # only successful episodes are kept
+    assert all(ep["reset_kwargs"]["seed"] >= 20000 for ep in meta["episodes"])  # not the held-out evaluation seeds
+    import h5py
+
+    with h5py.File(out / "probe.h5", "r") as f:
+        ep = meta["episodes"][0]
+        traj = f[f"traj_{ep['episode_id']}"]
+        assert traj["actions"].shape == (ep["elapsed_steps"], 3)
+        assert bool(np.asarray(traj["success"])[-1])
+    # ManiSkill's own replay tool re-runs the actions from the reset seed and reaches the success again
+    replay = subprocess.run(
+        [sys.executable, "-c", "import fixture_bench, sys; from mani_skill.trajectory.replay_trajectory import main, "
+         "parse_args; main(parse_args(sys.argv[1:]))", "--traj-path", str(out / "probe.h5"), "--count", "1"],
+        capture_output=True, text=True, timeout=180)
+    assert replay.returncode == 0, replay.stderr[-3000:]
+    assert "Replayed 1 episodes, 1/1=100.00% demos saved" in replay.stdout + replay.stderr
+    again = _fb("demos", "--out-dir", str(out), "--episodes", "1")
+    assert again.returncode == 2 and "refusing to overwrite the existing trajectory" in again.stderr

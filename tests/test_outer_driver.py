@@ -1,0 +1,180 @@
+"""The outer-loop driver end to end with the scripted inner loop: files written, resume after a kill, infeasible
+poses scored 0 without a run, the Q-guided bandit's use of the context, and bad CLI values."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fixture_bench.outer.driver import OuterConfig, QGuidedSmoothedZooming, read_rounds
+
+PY = sys.executable
+REPO = Path(__file__).resolve().parent.parent
+
+
+def _cli(lb: Path, run_dir: Path, rounds: int, *extra: str) -> list[str]:
+    return [PY, "-m", "fixture_bench.cli", "outer", "--task", "peg_insertion", "--inner", "probe", "--rounds", str(rounds),
+            "--episodes-per-round", "1", "--refit-every", "2", "--fit-epochs", "5", "--train-layout-count", "3",
+            "--leaderboards-dir", str(lb), "--run-dir", str(run_dir), "--no-qmap", *extra]
+
+
+def _env():
+    return {**os.environ, "OMP_NUM_THREADS": "1"}
+
+
+def test_tiny_run_end_to_end_with_a_worker_process(tmp_path):
+    lb, run = tmp_path / "lb", tmp_path / "lb" / "run"
+    lb.mkdir()
+    out = subprocess.run(_cli(lb, run, 3, "--workers", "1", "--qmap"), capture_output=True, text=True, timeout=120,
+                         env=_env(), cwd=REPO)
+    assert out.returncode == 0, out.stderr[-3000:]
+    recs = read_rounds(run / "rounds.jsonl")
+    assert sorted(r["round"] for r in recs) == [0, 1, 2]
+    for r in recs:
+        assert 0.0 <= r["reward"] <= 1.0 and len(r["pose"]) == 3
+        assert (run / r["context_file"]).exists()
+        with np.load(run / r["context_file"]) as z:
+            assert z["depth_m"].shape == (60, 80) and int(z["layout_seed"]) == r["layout_seed"]
+        if r["ran"]:
+            assert r["episodes"] + r["details"]["infeasible_episodes"] == 1
+    state = json.loads((run / "state.json").read_text())
+    assert state["bandit"]["n_told"] == 3 and state["in_flight"] == {}
+    assert state["qnet_fitted_at"] == 3 and (run / "qnet.pt").exists()
+    res = json.loads((run / "result.json").read_text())
+    assert res["summary"]["rounds"] == 3 and res["machine"]["git"]["commit"] and "outer" in res["command"]
+    assert res["wall_time_s"] > 0
+    assert len(list((lb / "outer" / "results").glob("*.json"))) == 1
+    assert (lb / "outer" / "qmap_peg_insertion.png").stat().st_size > 1000
+    # a finished run is never overwritten
+    from fixture_bench.outer.driver import OuterRun
+
+    with pytest.raises(FileExistsError, match="finished"):
+        OuterRun(OuterConfig(rounds=3, episodes_per_round=1, refit_every=2, fit_epochs=5, train_layout_count=3, workers=0),
+                 run, "test")
+
+
+def test_resume_after_kill(tmp_path):
+    lb, run = tmp_path / "lb", tmp_path / "lb" / "run"
+    lb.mkdir()
+    cmd = _cli(lb, run, 3, "--workers", "0")
+    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=_env(), cwd=REPO)
+    try:
+        deadline = time.time() + 90
+        while time.time() < deadline:
+            if (run / "rounds.jsonl").exists() and len(read_rounds(run / "rounds.jsonl")) >= 1:
+                break
+            if p.poll() is not None:
+                break
+            time.sleep(0.05)
+        assert p.poll() is None, "the run ended before it could be killed"
+        p.send_signal(signal.SIGKILL)
+        p.wait(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    n_before = len(read_rounds(run / "rounds.jsonl"))
+    assert 1 <= n_before < 3 and not (run / "result.json").exists()
+    # a changed config does not resume into the same folder (checked before any env is built)
+    from fixture_bench.outer.driver import OuterRun
+
+    with pytest.raises(ValueError, match="different config.*episodes_per_round"):
+        OuterRun(OuterConfig(rounds=3, episodes_per_round=2, refit_every=2, fit_epochs=5, train_layout_count=3, workers=0),
+                 run, "test")
+    assert len(read_rounds(run / "rounds.jsonl")) == n_before
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=_env(), cwd=REPO)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "resuming" in out.stderr
+    rounds = [r["round"] for r in read_rounds(run / "rounds.jsonl")]
+    assert sorted(rounds) == [0, 1, 2]  # no round lost, none twice
+    state = json.loads((run / "state.json").read_text())
+    assert state["bandit"]["n_told"] == 3 and len(state["sessions"]) == 2
+
+
+def test_infeasible_pose_scores_zero_without_a_run(tmp_path, monkeypatch):
+    import fixture_bench.outer.driver as drv
+
+    def no_run(*a, **k):
+        raise AssertionError("an infeasible pose was run")
+
+    monkeypatch.setattr(drv, "run_round", no_run)
+    # every selection goes to the pose box's far corner: the wall hangs off the box's top face there
+    monkeypatch.setattr(drv.QGuidedSmoothedZooming, "_select_u", lambda self: np.ones(self.dim))
+    lb = tmp_path / "lb"
+    lb.mkdir()
+    cfg = OuterConfig(rounds=2, episodes_per_round=1, workers=0, train_layout_count=2, qmap=False, leaderboards_dir=lb,
+                      run_dir=lb / "run", fit_epochs=2)
+    run = drv.OuterRun(cfg, lb / "run", "test")
+    run.run()
+    recs = read_rounds(lb / "run" / "rounds.jsonl")
+    assert [r["round"] for r in recs] == [0, 1]
+    for r in recs:
+        assert r["pose"] == pytest.approx(run.high.tolist())
+        assert r["feasible"] is False and r["ran"] is False and r["reward"] == 0.0 and r["episodes"] == 0
+    assert run.bandit.n_told == 2
+
+
+def test_q_guided_bandit_follows_the_scorer_per_context():
+    low, high = np.zeros(2), np.ones(2)
+    for target in (np.array([0.2, 0.2]), np.array([0.8, 0.6])):
+        b = QGuidedSmoothedZooming(low, high, 60, seed=1, h=0.2)
+        b.set_scorer(lambda p, t=target: np.exp(-np.sum((p - t) ** 2, axis=1) / 0.01))
+        picks = []
+        for _ in range(30):
+            a = b.select()
+            picks.append(a)
+            b.update(a, float(np.exp(-np.sum((a - target) ** 2) / 0.01)))
+        # with a scorer the early picks already go near the context's optimum (no blind exploration first)
+        d = np.linalg.norm(np.array(picks[:10]) - target, axis=1)
+        assert np.median(d) < 0.25, d
+    # without a scorer it is plain SmoothedZooming (state round trip keeps the algorithm)
+    b = QGuidedSmoothedZooming(low, high, 5, seed=0)
+    b2 = QGuidedSmoothedZooming(low, high, 5, seed=0)
+    b2.load_state_dict(b.state_dict())
+    assert np.allclose(b.select(), b2.select())
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--rounds", "0"], "--rounds"),
+    (["--episodes-per-round", "-1"], "--episodes-per-round"),
+    (["--workers", "5"], "--workers"),
+    (["--task", "no_such_task"], "no_such_task"),
+    (["--train-layout-start", "9990", "--train-layout-count", "20"], "evaluation seeds"),
+    (["--pose-box-low", "0", "0", "0"], "--pose-box-high"),
+    (["--pose-box-low", "0", "0", "0", "--pose-box-high", "0.5", "0.1", "0.1"], "inside the table-frame pose space"),
+])
+def test_bad_cli_values_give_clear_errors(tmp_path, args, needle):
+    from fixture_bench import cli
+
+    with pytest.raises(ValueError, match=needle):
+        cli.main(["outer", "--leaderboards-dir", str(tmp_path), "--run-dir", str(tmp_path / "r"), "--no-qmap", *args])
+    assert not (tmp_path / "r" / "rounds.jsonl").exists()
+
+
+def test_unknown_inner_loop_is_refused(tmp_path, capsys):
+    from fixture_bench import cli
+
+    with pytest.raises(SystemExit):
+        cli.main(["outer", "--inner", "dqn", "--leaderboards-dir", str(tmp_path)])
+    assert "dqn" in capsys.readouterr().err
+
+
+def test_ray_address_without_ray_names_the_package(tmp_path):
+    try:
+        import ray  # noqa: F401
+
+        pytest.skip("ray is installed")
+    except ImportError:
+        pass
+    from fixture_bench.outer.driver import _RayPool
+
+    with pytest.raises(RuntimeError, match="'ray' package"):
+        _RayPool("auto")
