@@ -159,12 +159,12 @@ def test_bad_cli_values_give_clear_errors(tmp_path, args, needle):
     assert not (tmp_path / "r" / "rounds.jsonl").exists()
 
 
-def test_unknown_inner_loop_is_refused(tmp_path, capsys):
-    from fixture_bench import cli
-
-    with pytest.raises(SystemExit):
-        cli.main(["outer", "--inner", "dqn", "--leaderboards-dir", str(tmp_path)])
-    assert "dqn" in capsys.readouterr().err
+def test_unknown_inner_loop_is_refused(tmp_path):
+    # a subprocess: tyro's error console can keep the stderr of an earlier test's capture in this process
+    exe = Path(sys.executable).with_name("fixture-bench")
+    out = subprocess.run([str(exe), "outer", "--inner", "dqn", "--leaderboards-dir", str(tmp_path)],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode != 0 and "dqn" in out.stderr, (out.returncode, out.stderr[-2000:])
 
 
 def test_ray_address_without_ray_names_the_package(tmp_path):
