@@ -227,8 +227,11 @@ def as_pose_batch(poses, n: int, space: PoseSpace, device, what: str = "fixture_
     if not bool(finite.all()):
         bad = t[~finite.all(dim=1)][0].tolist()
         raise ValueError(f"{what} contains NaN or inf: {bad}")
-    low = torch.as_tensor(space.low, dtype=t.dtype)
-    high = torch.as_tensor(space.high, dtype=t.dtype)
+    # the bounds as given or as the float32 Box the env advertises rounds them (float32 pi/2 is 4e-8 above
+    # pi/2): a pose read from the env's own space is inside it
+    low64, high64 = torch.as_tensor(space.low, dtype=t.dtype), torch.as_tensor(space.high, dtype=t.dtype)
+    low = torch.minimum(low64, low64.float().to(t.dtype))
+    high = torch.maximum(high64, high64.float().to(t.dtype))
     out = (t < low - 1e-9) | (t > high + 1e-9)
     if bool(out.any()):
         row, col = [int(i) for i in torch.nonzero(out)[0]]

@@ -267,3 +267,15 @@ def test_stepwise_retreat_displacement():
 def test_stepwise_retreat_rejects_bad_parameters(kwargs, name):
     with pytest.raises(ValueError, match=f"StepwiseRetreat.{name}"):
         StepwiseRetreat(**kwargs)
+
+
+def test_a_pose_on_the_advertised_float32_bound_is_inside():
+    """The env's pose space is a float32 Box; float32(pi/2) is 4e-8 above pi/2 and must still be accepted,
+    while anything clearly beyond the bound is refused."""
+    space = PoseSpace(names=("x", "theta"), units=("m", "rad"), low=(-0.1, -math.pi / 2), high=(0.1, math.pi / 2))
+    box = space.box()
+    for corner in (box.low, box.high):
+        t = as_pose_batch(corner, 1, space, "cpu")
+        assert torch.equal(t, torch.as_tensor(corner)[None])
+    with pytest.raises(ValueError, match="theta=1.5708"):
+        as_pose_batch([0.0, math.pi / 2 + 1e-6], 1, space, "cpu")
