@@ -23,6 +23,7 @@ Both give the learners the same thing (:class:`TorchVecEnv`): torch tensors in a
 
 from __future__ import annotations
 
+import abc
 import functools
 import warnings
 from typing import Any, Optional
@@ -116,7 +117,7 @@ def obs_clone(obs: Obs) -> Obs:
     return {k: v.clone() for k, v in obs.items()} if isinstance(obs, dict) else obs.clone()
 
 
-class TorchVecEnv:
+class TorchVecEnv(abc.ABC):
     """The learners' view of a batch of envs (see the module docstring). Subclasses implement ``_reset`` and
     ``_step`` returning torch tensors on ``self.device`` plus the step's own success and final observation."""
 
@@ -169,8 +170,17 @@ class TorchVecEnv:
             self._ep_success = self._ep_success & ~done
         return obs, reward, terminated, truncated, info
 
+    @abc.abstractmethod
+    def _reset(self, seed, options):
+        """Reset every env; torch observation and info."""
+
+    @abc.abstractmethod
+    def _step(self, action):
+        """One batched step: obs, reward, terminated, truncated, the step's own success, the final obs."""
+
+    @abc.abstractmethod
     def close(self):
-        raise NotImplementedError
+        """Release the envs (worker processes, the GPU scene)."""
 
     def __enter__(self):
         return self

@@ -20,6 +20,7 @@ this module imports nothing from the simulator or torch.
 
 from __future__ import annotations
 
+import abc
 import math
 import numbers
 from typing import ClassVar, Optional
@@ -120,7 +121,7 @@ def uniform_in_ball_and_box(rng: np.random.Generator, centre: np.ndarray, radius
 # --------------------------------------------------------------------------------------------- #
 # The interface
 # --------------------------------------------------------------------------------------------- #
-class Bandit:
+class Bandit(abc.ABC):
     """The ask/tell interface (see the module docstring). Subclasses implement ``_select_u`` (a normalised
     action given the pending ones), ``_update_u`` (a told normalised action and reward), ``_params`` and
     ``_get_state`` / ``_set_state``."""
@@ -248,11 +249,13 @@ class Bandit:
         self.n_told = int(state["n_told"])
 
     # -- for subclasses ----------------------------------------------------------------------- #
+    @abc.abstractmethod
     def _select_u(self) -> np.ndarray:
-        raise NotImplementedError
+        """A normalised action in [0, 1]^d, given the pending ones."""
 
+    @abc.abstractmethod
     def _update_u(self, u: np.ndarray, y: float) -> None:
-        raise NotImplementedError
+        """Take a told normalised action and its normalised reward."""
 
     def _params(self) -> dict:
         return {}
@@ -351,8 +354,9 @@ class _ZoomingBase(Bandit):
     def _select_u(self) -> np.ndarray:
         return self._play(self._argmax_random_tie(self._index()))
 
+    @abc.abstractmethod
     def _play(self, ball: int) -> np.ndarray:
-        raise NotImplementedError
+        """The normalised action played for the selected ball (its centre, or a draw inside it)."""
 
     def _update_u(self, u: np.ndarray, y: float) -> None:
         t = self.n_told
