@@ -25,6 +25,7 @@ from mani_skill.envs.utils.randomization.batched_rng import BatchedRNG
 from mani_skill.sensors.camera import Camera, CameraConfig
 from mani_skill.utils import common
 from mani_skill.utils.structs.pose import Pose
+from mani_skill.utils.structs.types import SceneConfig, SimConfig
 
 from fixture_bench import agents  # noqa: F401  (registers the robot)
 from fixture_bench.agents import EE_DELTA_POS_LIMIT_M, PANDA_REST_TCP_OFFSET
@@ -118,6 +119,8 @@ class FixtureTaskEnv(BaseEnv):
     default_control_mode: ClassVar[str] = "pd_ee_delta_pos_held"
     default_uncertainty: ClassVar[UncertaintyConfig] = UncertaintyConfig()
     """The task's noise at its defaults (the ``uncertainty=`` kwarg as a dict overrides fields of it)."""
+    contact_offset_m: ClassVar[float]
+    """PhysX's contact offset of the scene, metres (contacts are generated within this distance)."""
 
     def __init__(
         self,
@@ -203,6 +206,17 @@ class FixtureTaskEnv(BaseEnv):
     def _sparse_shaping(self, info: dict) -> torch.Tensor:
         """The paper's 'otherwise' term of the sparse reward (0 for peg insertion)."""
         return torch.zeros(self.num_envs, device=self.device)
+
+    @property
+    def _default_sim_config(self):
+        """From the task config's ``sim_freq``, ``control_freq`` and ``solver_position_iterations`` (every task
+        config has them) and the task's ``contact_offset_m``."""
+        c = self.cfg
+        return SimConfig(
+            sim_freq=c.sim_freq,
+            control_freq=c.control_freq,
+            scene_config=SceneConfig(solver_position_iterations=c.solver_position_iterations, contact_offset=self.contact_offset_m),
+        )
 
     def tcp_workspace(self) -> tuple[torch.Tensor, torch.Tensor]:
         """World-frame corners ``(low, high)``, each ``(num_envs, 3)``, of the box the commanded TCP target is

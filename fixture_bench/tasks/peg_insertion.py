@@ -14,7 +14,6 @@ from mani_skill.utils import common, sapien_utils
 from mani_skill.utils.registration import register_env
 from mani_skill.utils.scene_builder.table import TableSceneBuilder
 from mani_skill.utils.structs.pose import Pose
-from mani_skill.utils.structs.types import SceneConfig, SimConfig
 
 from fixture_bench.agents import NOMINAL_BASE, PANDA_REST_QPOS, PANDA_REST_TCP_OFFSET
 from fixture_bench.fixtures import BoxGeometry, FixtureSpec, PlanarXYYaw, boxes_overlap_sat, footprint_inside_rect, quat_to_yaw
@@ -126,6 +125,7 @@ class FixturePegInsertionEnv(FixtureTaskEnv):
     _TASK_STATE = FixtureTaskEnv._TASK_STATE + ("_hole_xy",)
     # σ_along 2 cm (a depth camera's error at ~1 m): a blind search must drag the peg over ±2σ of box top
     default_uncertainty = UncertaintyConfig(sigma_along_m=0.02)
+    contact_offset_m = 0.005
     approach_dir_xy = (1.0, 0.0)
     context_camera = ContextCameraConfig(center_xy_m=(0.0, 0.0), height_m=0.6, coverage_x_m=0.2)
 
@@ -150,15 +150,6 @@ class FixturePegInsertionEnv(FixtureTaskEnv):
         super().__init__(*args, **kwargs)
 
     # ------------------------------------------------------------------------------------------ #
-    @property
-    def _default_sim_config(self):
-        c = self.cfg
-        return SimConfig(
-            sim_freq=c.sim_freq,
-            control_freq=c.control_freq,
-            scene_config=SceneConfig(solver_position_iterations=c.solver_position_iterations, contact_offset=0.005),
-        )
-
     @property
     def _default_sensor_configs(self):
         # The inner loop's camera, the paper's 120x160, looking at the box from the side of the approach.

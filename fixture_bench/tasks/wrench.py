@@ -29,7 +29,6 @@ from mani_skill.utils.geometry.rotation_conversions import quaternion_apply
 from mani_skill.utils.registration import register_env
 from mani_skill.utils.scene_builder.table import TableSceneBuilder
 from mani_skill.utils.structs.pose import Pose
-from mani_skill.utils.structs.types import SceneConfig, SimConfig
 
 from fixture_bench.agents import NOMINAL_BASE, PANDA_REST_QPOS, PANDA_REST_TCP_OFFSET
 from fixture_bench.fixtures import BoxGeometry, FixtureSpec, TranslationXYZ, boxes_overlap_sat, quat_to_yaw
@@ -209,6 +208,7 @@ class FixtureWrenchEnv(FixtureTaskEnv):
     approach_dir_xy = (1.0, 0.0)
     context_camera = ContextCameraConfig(center_xy_m=(-0.04, 0.0), height_m=0.6, coverage_x_m=0.2)
     default_control_mode = "pd_ee_delta_pose_held"
+    contact_offset_m = 0.002
     default_uncertainty = UncertaintyConfig(motor_noise=0.1)
     """The camera's estimate noise of the peg task, plus motor noise: σ 2 mm per translation component per step (0.1 of
     the ±2 cm action range)."""
@@ -241,15 +241,6 @@ class FixtureWrenchEnv(FixtureTaskEnv):
         super().__init__(*args, **kwargs)
 
     # ------------------------------------------------------------------------------------------ #
-    @property
-    def _default_sim_config(self):
-        c = self.cfg
-        return SimConfig(
-            sim_freq=c.sim_freq,
-            control_freq=c.control_freq,
-            scene_config=SceneConfig(solver_position_iterations=c.solver_position_iterations, contact_offset=0.002),
-        )
-
     @property
     def _default_sensor_configs(self):
         pose = sapien_utils.look_at([0.10, -0.30, 0.30], [-0.04, 0.0, 0.04])
