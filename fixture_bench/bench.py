@@ -1,13 +1,14 @@
-"""Throughput benchmark (not a test): control steps per second of FixturePegInsertion-v1 against ManiSkill's
-PegInsertionSide-v1, in the same run.
+"""Throughput benchmark (not a test): control steps per second of a fixture-bench task (FixturePegInsertion-v1 by
+default) against ManiSkill's PegInsertionSide-v1, in the same run.
 
     python -m fixture_bench.bench                                   # CPU: one env, physx_cpu
+    python -m fixture_bench.bench --env-id FixtureWrench-v1 --episode-steps 50
     python -m fixture_bench.bench --sim-backend physx_cuda --num-envs 1024 4096 --steps 200 --repeats 3
 
 What is compared
 ----------------
-- ``ours``: FixturePegInsertion-v1, ``obs_mode="state"``, its default control mode (``pd_ee_delta_pos_held``,
-  3-D), ``reward_mode`` from the config (default ``dense``: the shaped reward costs a little more than the
+- ``ours``: ``env_id`` (FixturePegInsertion-v1 by default), ``obs_mode="state"``, its default control mode (the peg's
+  ``pd_ee_delta_pos_held``, 3-D; the wrench's ``pd_ee_delta_pose_held``, 6-D), ``reward_mode`` from the config (default ``dense``: the shaped reward costs a little more than the
   paper's sparse one, so the number is the conservative one). Fixture: ``optimal`` on the CPU; on the GPU a
   different feasible pose per env, drawn uniformly from the pose space (``fixture_poses="random_feasible"``).
 - ``reference_default``: PegInsertionSide-v1 with ``control_mode="pd_ee_delta_pos"``, ``obs_mode="state"``, its
@@ -20,9 +21,9 @@ What is compared
 
 How
 ---
-Every measurement is ``steps`` control steps of random actions (uniform in [-1, 1], one seeded sequence per
-repeat, shared by all variants: ours takes the first three components, the reference also gets a random
-gripper command), either *with resets* (a reset before every ``episode_steps`` control steps, the first one
+Every measurement is ``steps`` control steps of random actions (uniform in [-1, 1], one seeded 6-D sequence per
+repeat, shared by all variants: each takes the first components it needs, the peg task three, the wrench six,
+the reference four, the fourth its gripper command), either *with resets* (a reset before every ``episode_steps`` control steps, the first one
 included, all inside the timed section) or *without resets* (one untimed reset, then ``steps`` steps).
 Terminations are ignored (random actions essentially never succeed; a raw ManiSkill env keeps stepping).
 On the CPU all envs live in one process and the variants are interleaved, the order rotating from repeat to
@@ -60,7 +61,8 @@ from fixture_bench.leaderboard_io import (
     write_result,
 )
 
-OURS_ID = "FixturePegInsertion-v1"
+ACTION_DIM_MAX = 6
+"""Components of the shared random action sequence (the widest action space measured)."""
 REFERENCE_ID = "PegInsertionSide-v1"
 VARIANT_NAMES = ("ours", "reference_default", "reference_no_reconfig")
 WARMUP_STREAM = 2**31 - 1
@@ -72,12 +74,15 @@ PROFILE_STREAM = 2**31 - 2
 class BenchConfig:
     """Settings of one throughput run."""
 
+    env_id: str = "FixturePegInsertion-v1"
+    """The fixture-bench task measured as ``ours``."""
     steps: int = 1000
     """Control steps per measurement (per variant, repeat and reset mode)."""
     repeats: int = 5
     """Measurements per variant and reset mode; medians are taken over them."""
     episode_steps: int = 100
-    """Control steps between two resets in the *with resets* measurements (both tasks' episode length)."""
+    """Control steps between two resets in the *with resets* measurements (the peg tasks' episode length; the
+    wrench's is 50)."""
     warmup_steps: int = 50
     """Untimed control steps (after one reset) per env before the first measurement."""
     seed: int = 0
@@ -106,6 +111,10 @@ class BenchConfig:
     """Write the result file and regenerate the table (False: print only)."""
 
     def __post_init__(self):
+        from fixture_bench.tasks import TASK_IDS
+
+        if self.env_id not in TASK_IDS:
+            raise ValueError(f"BenchConfig.env_id must be a fixture-bench task, one of {', '.join(TASK_IDS)}; got {self.env_id!r}")
         for k in ("steps", "repeats", "episode_steps"):
             v = getattr(self, k)
             if not isinstance(v, int) or v < 1:
@@ -151,7 +160,7 @@ class BenchConfig:
 def variant_kwargs(cfg: BenchConfig, name: str) -> tuple[str, dict]:
     """(env id, gym.make kwargs without num_envs / backends) of a variant."""
     if name == "ours":
-        return OURS_ID, dict(obs_mode="state", reward_mode=cfg.reward_mode, fixture="optimal")
+        return cfg.env_id, dict(obs_mode="state", reward_mode=cfg.reward_mode, fixture="optimal")
     if name == "reference_default":
         return REFERENCE_ID, dict(obs_mode="state", control_mode="pd_ee_delta_pos")
     if name == "reference_no_reconfig":
@@ -276,9 +285,9 @@ class Runner:
 
 
 def action_sequence(cfg: BenchConfig, repeat: int, steps: int, num_envs: int, device) -> torch.Tensor:
-    """``(steps, num_envs, 4)`` uniform in [-1, 1], seeded by ``[seed, repeat]``; generated before timing."""
+    """``(steps, num_envs, ACTION_DIM_MAX)`` uniform in [-1, 1], seeded by ``[seed, repeat]``; generated before timing."""
     rng = np.random.default_rng([cfg.seed, repeat])
-    a = rng.uniform(-1.0, 1.0, size=(steps, num_envs, 4)).astype(np.float32)
+    a = rng.uniform(-1.0, 1.0, size=(steps, num_envs, ACTION_DIM_MAX)).astype(np.float32)
     return torch.from_numpy(a).to(device)
 
 
@@ -287,7 +296,8 @@ def action_sequence(cfg: BenchConfig, repeat: int, steps: int, num_envs: int, de
 # --------------------------------------------------------------------------------------------- #
 def _bucket(filename: str) -> str:
     f = filename.replace("\\", "/")
-    for key in ("fixture_bench/tasks/base.py", "fixture_bench/tasks/peg_insertion.py", "fixture_bench/potential_field.py",
+    for key in ("fixture_bench/tasks/base.py", "fixture_bench/tasks/peg_insertion.py", "fixture_bench/tasks/wrench.py",
+                "fixture_bench/potential_field.py",
                 "fixture_bench/fixtures.py", "fixture_bench/agents.py"):
         if f.endswith(key):
             return key

@@ -54,9 +54,12 @@ _PROTOCOL_KEYS = ("training_steps", "checkpoint_interval_steps", "evaluation_ste
 _POSE_SPACE_KEYS = ("frame", "names", "units", "low", "high")
 _SEED_RANGE_KEYS = ("start", "count")
 _PROFILE_KEYS = ("checkpoint_stride", "evaluation_episodes", "cross_evaluation")
-METRICS = ("success_once",)
-"""Per-episode metrics the harness computes: ``success_once`` is the paper's "completing the task before the end of
-the episode". (The wrench's ``turning_rate`` needs the bolt angle, which ``fixture_bench.vec`` does not pass on yet.)"""
+METRICS = ("success_once", "turning_rate")
+"""Metrics the harness computes over evaluation episodes: ``success_once`` is the paper's "completing the task before
+the end of the episode"; ``turning_rate`` the paper's wrench metric (``fixture_bench.tasks.wrench.turning_rate`` of the
+bolt's angle at each episode's end, which the task reports as ``info["bolt_angle_deg"]``)."""
+METRIC_INFO_KEYS: Mapping[str, tuple[str, ...]] = types.MappingProxyType({"success_once": (), "turning_rate": ("bolt_angle_deg",)})
+"""The per-step info entries each metric needs at the evaluation episodes' last step."""
 CROSS_EVALUATION = ("all", "final")
 PAPER_PROFILE = "paper"
 """The profile every card has: the protocol as the paper runs it (derived from ``[protocol]``, not written in a card)."""
@@ -546,6 +549,10 @@ def check_card_against_env(card: TaskCard) -> None:
                        max_episode_steps=card.max_episode_steps, **card.condition_kwargs(cname))
         try:
             env.reset(seed=card.evaluation_seeds[0])
+            _, _, _, _, info = env.step(env.action_space.sample() * 0)
+            missing = [k for k in METRIC_INFO_KEYS[card.metric] if k not in info]
+            if missing:
+                raise ValueError(f"{w}: metric={card.metric!r} needs info {missing}, which {card.env_id} does not report")
             base = env.unwrapped
             got = base.fixture_spec.pose_space(card.fixture_pose_space.frame)
             want = card.fixture_pose_space

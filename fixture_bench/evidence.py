@@ -1,12 +1,16 @@
 """The funnel evidence: does the fixture actually funnel the uncertainty?
 
-Runs, over seeded episodes at the task's default noise, the scripted wall probe under no, suboptimal, optimal
-and blocking fixture, and every no-fixture search we wrote (press-and-slide, wiggle, spiral, a plain descent
-onto the estimate), plus the descent with the optimal wall (the wall must not obstruct it). Writes a result
-file to ``leaderboards/results/funnel/`` and regenerates ``leaderboards/funnel.md`` (and, with ``--readme``,
-the table in README.md between its ``funnel-table`` markers) from all result files.
+Runs, over seeded episodes at the task's default noise, the task's scripted fixture probe under no, suboptimal,
+optimal and blocking fixture, and every no-fixture strategy we wrote for it (its ``FunnelPlan``). Peg insertion:
+the wall probe against press-and-slide, wiggle, spiral and a plain descent onto the estimate, plus the descent with
+the optimal wall (the wall must not obstruct it). Wrench: the turn about the noisy bolt estimate, pressing onto
+the support, against turns about the jaw the hand holds (which proprioception knows), level or pressing; each
+condition's turning rate beside its success rate. Writes a result file to the plan's results folder and
+regenerates its leaderboard table (and, with ``--readme``, the table in README.md between the plan's markers)
+from all result files.
 
-    python -m fixture_bench.evidence                 # 40 seeds, ~4 min on 2 CPU cores
+    python -m fixture_bench.evidence                 # peg insertion, 40 seeds, ~6 min on 2 CPU cores
+    python -m fixture_bench.evidence --env-id FixtureWrench-v1
     python -m fixture_bench.evidence --seeds 20 --no-readme
 """
 
@@ -18,7 +22,7 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional
+from typing import Callable, Mapping, Optional
 
 import gymnasium as gym
 import tyro
@@ -26,56 +30,40 @@ from mani_skill.utils.registration import REGISTERED_ENVS
 
 import fixture_bench  # noqa: F401  (registers the tasks)
 from fixture_bench import leaderboard_io as lio
-from fixture_bench.scripted import PEG_POLICIES, run_scripted_episodes
+from fixture_bench.record import scripted_policies
+from fixture_bench.scripted import run_scripted_episodes
+from fixture_bench.tasks.wrench import turning_rate
 
 SCHEMA = "fixture_bench.funnel/1"
-PROBE = "wall_probe"
-SEARCHES = ("press_line", "press_line_jiggle", "press_wiggle", "press_spiral", "descend")
 PROBE_MODES = ("none", "suboptimal", "optimal", "blocking")
-README_BEGIN = "<!-- funnel-table -->"
-README_END = "<!-- /funnel-table -->"
-TARGETS = {"probe_optimal_min": 0.80, "probe_none_max": 0.15, "probe_blocking_max": 0.0, "best_search_none_max": 0.30,
-           "probe_minus_best_search_min": 0.40}
-"""The issue's targets for the peg task at its default noise."""
 
 
-@dataclass
-class EvidenceConfig:
-    """Funnel evidence for FixturePegInsertion-v1 (the scripted probes exist for the peg task)."""
+@dataclass(frozen=True)
+class FunnelPlan:
+    """What the funnel evidence of one task runs and how it is judged."""
 
-    env_id: str = "FixturePegInsertion-v1"
-    """Registered task ID."""
-    seeds: int = 40
-    """Episodes per condition (seeds first_seed, first_seed + 1, ...)."""
-    first_seed: int = 1000
-    """First episode seed."""
-    searches: tuple[str, ...] = SEARCHES
-    """No-fixture searches to run beside the probe (names in ``fixture_bench.scripted.PEG_POLICIES``)."""
-    results_dir: Path = lio.REPO_ROOT / "leaderboards" / "results" / "funnel"
-    """Where result files go (one new file per run; none is ever replaced)."""
-    leaderboard: Path = lio.REPO_ROOT / "leaderboards" / "funnel.md"
+    probe: str
+    """The fixture probe (a key of ``fixture_bench.record.scripted_policies()``), run under every ``PROBE_MODES``."""
+    searches: tuple[str, ...]
+    """The no-fixture strategies, run with no fixture; the best of them is the "none" the targets judge."""
+    extra_runs: tuple[tuple[str, str], ...]
+    """Further (policy, fixture) runs reported beside them."""
+    targets: Mapping[str, float]
+    """The issue's targets: ``probe_optimal_min``, ``probe_none_max``, ``probe_blocking_max``, ``best_search_none_max``,
+    ``probe_minus_best_search_min`` (a key left out is not judged)."""
+    parameters: Callable[[object], dict]
+    """The env's parameters that decide whether the fixture funnels (they go in the table)."""
+    results_dir: Path
+    """Where the task's funnel result files go."""
+    leaderboard: Path
     """The generated table."""
-    readme: bool = True
-    """Also regenerate the table in README.md between its funnel-table markers."""
-    render_only: bool = False
-    """Run nothing: regenerate the table(s) from the existing result files."""
-    env_kwargs_json: str = "{}"
-    """Extra ``gym.make`` kwargs as JSON, e.g. '{"task_config": {"clearance_m": 0.0005}}' (a physics variant)."""
+    readme_marker: str
+    """README.md holds the latest table between ``<!-- marker -->`` and ``<!-- /marker -->``."""
+    final_info: tuple[str, ...] = ()
+    """Per-step info read at each episode's end: ``bolt_angle_deg`` adds the turning rate."""
 
 
-def wilson_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """95% Wilson score interval of a success rate k/n."""
-    if n == 0:
-        return (0.0, 1.0)
-    p = k / n
-    den = 1 + z * z / n
-    mid = (p + z * z / (2 * n)) / den
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return (max(0.0, mid - half), min(1.0, mid + half))
-
-
-def physics_parameters(env) -> dict:
-    """The parameters that decide whether the wall funnels (they go in the table)."""
+def _peg_parameters(env) -> dict:
     base = env.unwrapped
     c, u = base.cfg, base.uncertainty
     return {
@@ -99,10 +87,115 @@ def physics_parameters(env) -> dict:
     }
 
 
+def _wrench_parameters(env) -> dict:
+    base = env.unwrapped
+    c, u = base.cfg, base.uncertainty
+    return {
+        "head_height_mm": c.head_height_m * 1000,
+        "wrench_thickness_mm": c.wrench_thickness_m * 1000,
+        "jaw_clearance_mm": c.jaw_clearance_m * 1000,
+        "bolt_damping_nms": c.bolt_damping_nms,
+        "grasp_distance_mm": c.grasp_distance_m * 1000,
+        "support_half_size_mm": [h * 1000 for h in c.support_half_size_m],
+        "sigma_along_mm": u.sigma_along_m * 1000,
+        "sigma_across_mm": u.sigma_across_m * 1000,
+        "sigma_vertical_mm": u.sigma_vertical_m * 1000,
+        "motor_noise": u.motor_noise,
+        "gripper_stiffness": base.agent.gripper_stiffness,
+        "ee_action_limit_mm": float(base.agent.controller.controllers["arm"].config.pos_upper) * 1000,
+        "wrench_friction": c.wrench_friction,
+        "bolt_friction": c.bolt_friction,
+        "sim_freq_hz": c.sim_freq,
+        "control_freq_hz": c.control_freq,
+        "max_episode_steps": REGISTERED_ENVS[env.unwrapped.spec.id].max_episode_steps,
+    }
+
+
+_BOARD = lio.REPO_ROOT / "leaderboards"
+FUNNEL_PLANS: Mapping[str, FunnelPlan] = {
+    "FixturePegInsertion-v1": FunnelPlan(
+        probe="wall_probe",
+        searches=("press_line", "press_line_jiggle", "press_wiggle", "press_spiral", "descend"),
+        extra_runs=(("descend", "optimal"),),
+        targets={"probe_optimal_min": 0.80, "probe_none_max": 0.15, "probe_blocking_max": 0.0,
+                 "best_search_none_max": 0.30, "probe_minus_best_search_min": 0.40},
+        parameters=_peg_parameters,
+        results_dir=_BOARD / "results" / "funnel",
+        leaderboard=_BOARD / "funnel.md",
+        readme_marker="funnel-table",
+    ),
+    "FixtureWrench-v1": FunnelPlan(
+        probe="turn_about_estimate",
+        searches=("turn_about_jaw", "turn_about_jaw_level"),
+        extra_runs=(("turn_about_jaw", "optimal"),),
+        targets={"probe_optimal_min": 0.80, "probe_blocking_max": 0.10, "best_search_none_max": 0.30,
+                 "probe_minus_best_search_min": 0.40},
+        parameters=_wrench_parameters,
+        results_dir=_BOARD / "results" / "funnel_wrench",
+        leaderboard=_BOARD / "funnel_wrench.md",
+        readme_marker="funnel-table-wrench",
+        final_info=("bolt_angle_deg",),
+    ),
+}
+"""The funnel evidence of each task with scripted probes."""
+TARGETS = FUNNEL_PLANS["FixturePegInsertion-v1"].targets
+"""The peg task's targets (tests/test_funnel.py)."""
+
+
+def funnel_plan(env_id: str) -> FunnelPlan:
+    if env_id not in FUNNEL_PLANS:
+        raise ValueError(f"no funnel evidence plan for {env_id!r}; tasks with one: {', '.join(FUNNEL_PLANS)}")
+    return FUNNEL_PLANS[env_id]
+
+
+@dataclass
+class EvidenceConfig:
+    """Funnel evidence of one task (one with a ``FunnelPlan``)."""
+
+    env_id: str = "FixturePegInsertion-v1"
+    """Registered task ID (one of ``FUNNEL_PLANS``)."""
+    seeds: int = 40
+    """Episodes per condition (seeds first_seed, first_seed + 1, ...)."""
+    first_seed: int = 1000
+    """First episode seed."""
+    searches: Optional[tuple[str, ...]] = None
+    """No-fixture strategies to run beside the probe (None: the plan's)."""
+    results_dir: Optional[Path] = None
+    """Where result files go (one new file per run; none is ever replaced). None: the plan's."""
+    leaderboard: Optional[Path] = None
+    """The generated table (None: the plan's)."""
+    readme: bool = True
+    """Also regenerate the table in README.md between its funnel-table markers."""
+    render_only: bool = False
+    """Run nothing: regenerate the table(s) from the existing result files."""
+    env_kwargs_json: str = "{}"
+    """Extra ``gym.make`` kwargs as JSON, e.g. '{"task_config": {"clearance_m": 0.0005}}' (a physics variant)."""
+
+
+def wilson_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95% Wilson score interval of a success rate k/n."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = k / n
+    den = 1 + z * z / n
+    mid = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return (max(0.0, mid - half), min(1.0, mid + half))
+
+
+def _resolved(cfg: EvidenceConfig) -> tuple[FunnelPlan, tuple[str, ...], Path, Path]:
+    plan = funnel_plan(cfg.env_id)
+    return (plan, plan.searches if cfg.searches is None else tuple(cfg.searches),
+            plan.results_dir if cfg.results_dir is None else Path(cfg.results_dir),
+            plan.leaderboard if cfg.leaderboard is None else Path(cfg.leaderboard))
+
+
 def run_conditions(cfg: EvidenceConfig) -> tuple[list[dict], dict]:
-    for name in cfg.searches:
-        if name not in PEG_POLICIES or name == PROBE:
-            raise ValueError(f"unknown no-fixture search {name!r}; allowed: {', '.join(k for k in PEG_POLICIES if k != PROBE)}")
+    plan, searches, _, _ = _resolved(cfg)
+    policies = scripted_policies()
+    for name in searches:
+        if name not in policies or name == plan.probe:
+            raise ValueError(f"unknown no-fixture search {name!r}; allowed: {', '.join(k for k in policies if k != plan.probe)}")
     if cfg.seeds < 1:
         raise ValueError(f"seeds must be >= 1, got {cfg.seeds}")
     try:
@@ -113,14 +206,13 @@ def run_conditions(cfg: EvidenceConfig) -> tuple[list[dict], dict]:
         raise ValueError(f"env_kwargs_json must be a JSON object, got {cfg.env_kwargs_json!r}")
     env = gym.make(cfg.env_id, fixture="optimal", obs_mode="state_dict", sim_backend="physx_cpu", render_backend="cpu", **extra)
     seeds = list(range(cfg.first_seed, cfg.first_seed + cfg.seeds))
-    plan = [(PROBE, m) for m in PROBE_MODES] + [(s, "none") for s in cfg.searches]
-    if "descend" in cfg.searches:
-        plan.append(("descend", "optimal"))
+    runs = [(plan.probe, m) for m in PROBE_MODES] + [(s, "none") for s in searches]
+    runs += [(p, m) for p, m in plan.extra_runs if p in searches]
     rows = []
-    for policy_name, mode in plan:
-        policy = PEG_POLICIES[policy_name](num_envs=1)
+    for policy_name, mode in runs:
+        policy = policies[policy_name](num_envs=1)
         t0 = time.perf_counter()
-        r = run_scripted_episodes(env, policy, seeds, fixture=mode)
+        r = run_scripted_episodes(env, policy, seeds, fixture=mode, info_keys=plan.final_info)
         k = int(r["success_once"].sum())
         lo, hi = wilson_interval(k, len(seeds))
         rows.append({
@@ -131,35 +223,43 @@ def run_conditions(cfg: EvidenceConfig) -> tuple[list[dict], dict]:
             "per_seed_success": r["success_once"].astype(int).tolist(),
             "wall_time_s": time.perf_counter() - t0,
         })
-        print(f"  {policy_name:13s} fixture={mode:10s} {k:3d}/{len(seeds)} = {k / len(seeds):.2f}  "
-              f"(95% CI {lo:.2f}-{hi:.2f}, {rows[-1]['wall_time_s']:.0f} s)", flush=True)
-    params = physics_parameters(env)
+        if "bolt_angle_deg" in plan.final_info:
+            angles = r["final_bolt_angle_deg"]
+            rows[-1]["turning_rate"] = turning_rate(angles)
+            rows[-1]["per_seed_final_bolt_angle_deg"] = [round(float(a), 2) for a in angles]
+        tr = f", turning rate {rows[-1]['turning_rate']:.2f}" if "turning_rate" in rows[-1] else ""
+        print(f"  {policy_name:20s} fixture={mode:10s} {k:3d}/{len(seeds)} = {k / len(seeds):.2f}  "
+              f"(95% CI {lo:.2f}-{hi:.2f}{tr}, {rows[-1]['wall_time_s']:.0f} s)", flush=True)
+    params = plan.parameters(env)
     env.close()
     return rows, params
 
 
-def summarize(rows: list[dict]) -> dict:
+def summarize(rows: list[dict], plan: FunnelPlan) -> dict:
     rate = {(r["policy"], r["fixture"]): r["success_rate"] for r in rows}
-    searches = {p: v for (p, f), v in rate.items() if f == "none" and p != PROBE}
+    probe = plan.probe
+    searches = {p: v for (p, f), v in rate.items() if f == "none" and p != probe}
     best = max(searches, key=searches.get) if searches else None
     s = {
-        "probe_optimal": rate.get((PROBE, "optimal")),
-        "probe_suboptimal": rate.get((PROBE, "suboptimal")),
-        "probe_none": rate.get((PROBE, "none")),
-        "probe_blocking": rate.get((PROBE, "blocking")),
+        "probe": probe,
+        "probe_optimal": rate.get((probe, "optimal")),
+        "probe_suboptimal": rate.get((probe, "suboptimal")),
+        "probe_none": rate.get((probe, "none")),
+        "probe_blocking": rate.get((probe, "blocking")),
         "best_search": best,
         "best_search_none": searches.get(best) if best else None,
     }
     s["probe_minus_best_search"] = (s["probe_optimal"] - s["best_search_none"]) if best else None
-    checks = {
-        "probe_optimal_min": s["probe_optimal"] >= TARGETS["probe_optimal_min"],
-        "probe_none_max": s["probe_none"] <= TARGETS["probe_none_max"],
-        "probe_blocking_max": s["probe_blocking"] <= TARGETS["probe_blocking_max"],
+    t = plan.targets
+    judged = {
+        "probe_optimal_min": lambda: s["probe_optimal"] >= t["probe_optimal_min"],
+        "probe_none_max": lambda: s["probe_none"] <= t["probe_none_max"],
+        "probe_blocking_max": lambda: s["probe_blocking"] <= t["probe_blocking_max"],
+        "best_search_none_max": lambda: s["best_search_none"] <= t["best_search_none_max"],
+        "probe_minus_best_search_min": lambda: s["probe_minus_best_search"] >= t["probe_minus_best_search_min"],
     }
-    if best:
-        checks["best_search_none_max"] = s["best_search_none"] <= TARGETS["best_search_none_max"]
-        checks["probe_minus_best_search_min"] = s["probe_minus_best_search"] >= TARGETS["probe_minus_best_search_min"]
-    s["targets"] = TARGETS
+    checks = {k: f() for k, f in judged.items() if k in t and (best or "search" not in k)}
+    s["targets"] = dict(t)
     s["meets_target"] = checks
     return s
 
@@ -177,11 +277,13 @@ def load_funnel_results(results_dir: Path) -> list[tuple[Path, dict]]:
 def render_table(result: dict, source: Path) -> str:
     """The README/leaderboard table of one result: success rates and the parameters that make the difference."""
     rows = []
+    turning = any("turning_rate" in r for r in result["conditions"])
     for r in result["conditions"]:
         lo, hi = r["ci95"]
         rows.append([f"`{r['policy']}`", r["fixture"], f"{r['successes']}/{r['episodes']}", f"{r['success_rate']:.2f}",
-                     f"{lo:.2f}–{hi:.2f}"])
-    table = lio.markdown_table(["policy", "fixture", "successes", "rate", "95% CI"], rows)
+                     f"{lo:.2f}–{hi:.2f}"] + ([f"{r['turning_rate']:.2f}"] if turning else []))
+    table = lio.markdown_table(["policy", "fixture", "successes", "rate", "95% CI"] + (["turning rate"] if turning else []),
+                               rows)
     p = result["physics"]
     params = ", ".join(f"{k} = {v}" for k, v in p.items())
     s = result["summary"]
@@ -200,9 +302,11 @@ def render_table(result: dict, source: Path) -> str:
 
 
 def regenerate(cfg: EvidenceConfig) -> str:
-    results = load_funnel_results(cfg.results_dir)
+    plan, _, results_dir, leaderboard = _resolved(cfg)
+    results = [(p, o) for p, o in load_funnel_results(results_dir) if o["env_id"] == cfg.env_id]
     if not results:
-        raise FileNotFoundError(f"no funnel results in {cfg.results_dir}; run python -m fixture_bench.evidence")
+        raise FileNotFoundError(f"no funnel results of {cfg.env_id} in {results_dir}; run python -m fixture_bench.evidence "
+                                f"--env-id {cfg.env_id}")
     path, latest = results[-1]
     body = render_table(latest, path)
     history = lio.markdown_table(
@@ -211,19 +315,21 @@ def regenerate(cfg: EvidenceConfig) -> str:
           f"{o['summary']['probe_none']:.2f}", f"{o['summary']['best_search']} {o['summary']['best_search_none']:.2f}",
           f"{o['summary']['probe_minus_best_search']:.2f}"] for p, o in results],
     )
-    md = ("<!-- generated by `python -m fixture_bench.evidence` from leaderboards/results/funnel/*.json; do not edit -->\n"
-          "# Funnel evidence: scripted probe vs the strongest no-fixture searches\n\n"
+    rel = results_dir.relative_to(lio.REPO_ROOT) if results_dir.is_relative_to(lio.REPO_ROOT) else results_dir
+    md = (f"<!-- generated by `python -m fixture_bench.evidence --env-id {cfg.env_id}` from {rel}/*.json; do not edit -->\n"
+          f"# Funnel evidence of {cfg.env_id}: scripted probe vs the strongest no-fixture strategies\n\n"
           f"## Latest run\n\n{body}\n## All runs\n\n{history}\n")
     # the markdown is a generated view of the result files: it is replaced; result files never are
-    lio.atomic_write_text(cfg.leaderboard, md, overwrite=True)
+    lio.atomic_write_text(leaderboard, md, overwrite=True)
     if cfg.readme:
+        begin, end = f"<!-- {plan.readme_marker} -->", f"<!-- /{plan.readme_marker} -->"
         readme = lio.REPO_ROOT / "README.md"
         text = readme.read_text()
-        if README_BEGIN not in text or README_END not in text:
-            raise ValueError(f"README.md lacks the markers {README_BEGIN} ... {README_END}")
-        head, rest = text.split(README_BEGIN, 1)
-        _, tail = rest.split(README_END, 1)
-        lio.atomic_write_text(readme, f"{head}{README_BEGIN}\n{body}{README_END}{tail}", overwrite=True)
+        if begin not in text or end not in text:
+            raise ValueError(f"README.md lacks the markers {begin} ... {end}")
+        head, rest = text.split(begin, 1)
+        _, tail = rest.split(end, 1)
+        lio.atomic_write_text(readme, f"{head}{begin}\n{body}{end}{tail}", overwrite=True)
     return md
 
 
@@ -234,17 +340,19 @@ def main(cfg: Optional[EvidenceConfig] = None) -> dict:
         return {}
     t0 = time.perf_counter()
     print(f"funnel evidence: {cfg.env_id}, {cfg.seeds} seeds from {cfg.first_seed}", flush=True)
+    plan, _, results_dir, _ = _resolved(cfg)
     rows, params = run_conditions(cfg)
     machine = lio.describe_machine()
     result = {
         "schema": SCHEMA, "kind": "funnel", "env_id": cfg.env_id, "date_utc": lio.utc_timestamp(),
         "wall_time_s": time.perf_counter() - t0,
         "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(cfg).items()},
-        "command": "python -m fixture_bench.evidence" + ("" if cfg.seeds == 40 else f" --seeds {cfg.seeds}")
+        "command": "python -m fixture_bench.evidence" + ("" if cfg.env_id == EvidenceConfig.env_id else f" --env-id {cfg.env_id}")
+        + ("" if cfg.seeds == 40 else f" --seeds {cfg.seeds}")
         + ("" if cfg.env_kwargs_json == "{}" else f" --env-kwargs-json '{cfg.env_kwargs_json}'"),
-        "machine": machine, "physics": params, "conditions": rows, "summary": summarize(rows),
+        "machine": machine, "physics": params, "conditions": rows, "summary": summarize(rows, plan),
     }
-    path = lio.write_result(cfg.results_dir, lio.host_kind(machine), result)
+    path = lio.write_result(results_dir, lio.host_kind(machine), result)
     regenerate(cfg)
     s = result["summary"]
     print(f"wrote {path}\nprobe optimal {s['probe_optimal']:.2f}, none {s['probe_none']:.2f}, blocking "

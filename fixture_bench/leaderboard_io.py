@@ -270,9 +270,9 @@ def _commit_cell(m: dict) -> str:
 
 
 def _throughput_rows(results: list[tuple[Path, dict]]) -> tuple[list[str], list[list[Any]], list[str], list[list[Any]]]:
-    h_resets = ["date (UTC)", "machine", "commit", "backend", "envs", "ours fixture", "ours steps/s", "PegInsertionSide default",
+    h_resets = ["date (UTC)", "machine", "commit", "backend", "envs", "ours", "ours fixture", "ours steps/s", "PegInsertionSide default",
                 "PegInsertionSide reconf=0", "ratio vs default", "ratio vs reconf=0", "meets target", "file"]
-    h_free = ["date (UTC)", "machine", "commit", "backend", "envs", "ours fixture", "ours steps/s", "PegInsertionSide",
+    h_free = ["date (UTC)", "machine", "commit", "backend", "envs", "ours", "ours fixture", "ours steps/s", "PegInsertionSide",
               "ratio", "file"]
     with_resets, without = [], []
     for path, r in results:
@@ -280,8 +280,9 @@ def _throughput_rows(results: list[tuple[Path, dict]]) -> tuple[list[str], list[
         backend = r["config"].get("sim_backend")
         for s in r["summary"]:
             med = s["median_steps_per_s"]
-            base = [r["date_utc"], _machine_cell(m), _commit_cell(m), backend, s["num_envs"], r["config"].get("fixture_poses"),
-                    med.get("ours")]
+            # results from before env_id was a setting measured the peg task
+            base = [r["date_utc"], _machine_cell(m), _commit_cell(m), backend, s["num_envs"],
+                    r["config"].get("env_id", "FixturePegInsertion-v1"), r["config"].get("fixture_poses"), med.get("ours")]
             if s["resets"]:
                 ratio_ref = s["ratios"].get(r["reference_for_ratio"])
                 with_resets.append(base + [med.get("reference_default"), med.get("reference_no_reconfig"),
@@ -297,7 +298,7 @@ def render_throughput(results: list[tuple[Path, dict]], command: str) -> str:
     ref_note = ""
     if results:
         last = results[-1][1]
-        ref_note = (f"Ratios are medians of FixturePegInsertion-v1's steps/s over PegInsertionSide-v1's (both measured in "
+        ref_note = (f"Ratios are medians of our task's (column *ours*) steps/s over PegInsertionSide-v1's (both measured in "
                     f"the same process, interleaved). The target ({last['target_ratio']}) is checked against "
                     f"`{last['reference_for_ratio']}`: PegInsertionSide-v1 as ManiSkill ships it, which on one CPU env "
                     "reconfigures (rebuilds) its scene on every reset; `reconf=0` is the same task with "

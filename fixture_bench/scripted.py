@@ -370,14 +370,19 @@ class WrenchTurn:
 WRENCH_POLICIES = {
     "turn_about_estimate": partial(WrenchTurn, center="estimate"),
     "turn_about_jaw": partial(WrenchTurn, center="jaw"),
+    # without a support, pressing down only pushes the jaw down the head: hold the hand level instead
+    "turn_about_jaw_level": partial(WrenchTurn, center="jaw", press_m=0.0),
 }
 
-def run_scripted_episodes(env, policy, seeds, fixture: str | None = None, fixture_pose=None, max_steps: int | None = None):
+def run_scripted_episodes(env, policy, seeds, fixture: str | None = None, fixture_pose=None, max_steps: int | None = None,
+                          info_keys: tuple[str, ...] = ()):
     """Run one episode per seed on a single (``num_envs=1``) unwrapped-able env; returns a dict of numpy arrays:
-    ``success_once``, ``success_at_end``, ``steps`` (first success step or episode length)."""
+    ``success_once``, ``success_at_end``, ``steps`` (first success step or episode length), and ``final_<key>``, the
+    last step's value, for each of ``info_keys`` (e.g. the wrench's ``bolt_angle_deg``)."""
     base = env.unwrapped
     horizon = max_steps or env.spec.max_episode_steps or 100
     succ_once, succ_end, steps = [], [], []
+    finals = {k: [] for k in info_keys}
     for seed in seeds:
         opts = {}
         if fixture is not None:
@@ -397,4 +402,7 @@ def run_scripted_episodes(env, policy, seeds, fixture: str | None = None, fixtur
         succ_once.append(once)
         succ_end.append(bool(np.asarray(info["success"]).reshape(-1)[0]))
         steps.append(first)
-    return {"success_once": np.array(succ_once), "success_at_end": np.array(succ_end), "steps": np.array(steps)}
+        for k in info_keys:
+            finals[k].append(float(np.asarray(info[k]).reshape(-1)[0]))
+    out = {"success_once": np.array(succ_once), "success_at_end": np.array(succ_end), "steps": np.array(steps)}
+    return out | {f"final_{k}": np.array(v) for k, v in finals.items()}

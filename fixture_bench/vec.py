@@ -17,6 +17,9 @@ Both give the learners the same thing (:class:`TorchVecEnv`): torch tensors in a
   last step, not the new episode's first state);
 - ``info["final_obs"]``: the true next observation of every env (the finished episode's last observation
   where ``terminated | truncated``, else the same as ``obs``), so a learner bootstraps from it without a mask;
+- ``info[key]`` ``(n,)`` float for each of the ``info_keys`` asked for at construction (a task's per-step
+  diagnostic, e.g. the wrench's ``bolt_angle_deg``): the step's own value (at an autoreset, the finished
+  episode's last value, as ``success``).
 - ``info["done"]`` ``(n,)`` bool, and ``info["episode"]`` (present when an episode ended this step):
   ``return``, ``length``, ``success_once`` ``(n,)`` tensors, meaningful where ``info["done"]``.
 """
@@ -117,6 +120,17 @@ def obs_clone(obs: Obs) -> Obs:
     return {k: v.clone() for k, v in obs.items()} if isinstance(obs, dict) else obs.clone()
 
 
+def _info_column(info: dict, key: str, n: int):
+    """``info[key]`` as one value per env (numpy on the CPU backend, a tensor on the GPU backend); a clear error
+    where the task does not report it."""
+    if key not in info:
+        raise KeyError(f"the env's info has no {key!r} (asked for in info_keys); it has: {', '.join(sorted(info))}")
+    v = info[key]
+    if isinstance(v, torch.Tensor):
+        return v.reshape(n)
+    return np.asarray(v, dtype=np.float64).reshape(n)
+
+
 class TorchVecEnv(abc.ABC):
     """The learners' view of a batch of envs (see the module docstring). Subclasses implement ``_reset`` and
     ``_step`` returning torch tensors on ``self.device`` plus the step's own success and final observation."""
@@ -127,6 +141,8 @@ class TorchVecEnv(abc.ABC):
     obs_mode: str
     single_observation_space: gym.Space
     single_action_space: gym.spaces.Box
+    info_keys: tuple[str, ...] = ()
+    """Per-step info entries passed on as ``(n,)`` float tensors (see the module docstring)."""
 
     def _init_episode_stats(self):
         n, dev = self.num_envs, self.device
@@ -156,12 +172,12 @@ class TorchVecEnv(abc.ABC):
         expected = (self.num_envs, *self.single_action_space.shape)
         if tuple(action.shape) != expected:
             raise ValueError(f"action must have shape {expected}, got {tuple(action.shape)}")
-        obs, reward, terminated, truncated, success, final_obs = self._step(action)
+        obs, reward, terminated, truncated, success, final_obs, extra = self._step(action)
         done = terminated | truncated
         self._ep_return += reward
         self._ep_length += 1
         self._ep_success |= success
-        info: dict[str, Any] = {"success": success, "final_obs": final_obs, "done": done}
+        info: dict[str, Any] = {"success": success, "final_obs": final_obs, "done": done, **extra}
         if bool(done.any()):
             info["episode"] = {"return": self._ep_return.clone(), "length": self._ep_length.clone(),
                                "success_once": self._ep_success.clone()}
@@ -176,7 +192,8 @@ class TorchVecEnv(abc.ABC):
 
     @abc.abstractmethod
     def _step(self, action):
-        """One batched step: obs, reward, terminated, truncated, the step's own success, the final obs."""
+        """One batched step: obs, reward, terminated, truncated, the step's own success, the final obs, and the
+        ``info_keys`` entries (a dict of ``(n,)`` float tensors, the step's own values)."""
 
     @abc.abstractmethod
     def close(self):
@@ -195,7 +212,8 @@ class CPUVecEnv(TorchVecEnv):
     backend = "cpu"
 
     def __init__(self, env_id: str, num_envs: int, obs_mode: str, reward_mode: str, ignore_terminations: bool,
-                 env_kwargs: dict, device: torch.device):
+                 env_kwargs: dict, device: torch.device, info_keys: tuple[str, ...]):
+        self.info_keys = info_keys
         fn = functools.partial(_make_cpu_env, env_id, obs_mode, reward_mode, ignore_terminations, dict(env_kwargs))
         self.env = gym.vector.AsyncVectorEnv([fn] * num_envs, context="spawn",
                                              autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
@@ -220,11 +238,14 @@ class CPUVecEnv(TorchVecEnv):
         obs_t = self._obs(obs)
         done = np.logical_or(terminated, truncated)
         success = np.asarray(info["success"], dtype=bool).copy()
+        extra = {k: _info_column(info, k, self.num_envs).copy() for k in self.info_keys}
         final_obs = obs_clone(obs_t)
         if done.any():
             # SAME_STEP: a done env's info is its reset info plus final_info / final_obs of the finished episode
             fi = info["final_info"]
             success[done] = np.asarray(fi["success"], dtype=bool)[done]
+            for k in self.info_keys:
+                extra[k][done] = _info_column(fi, k, self.num_envs)[done]
             rows = np.flatnonzero(done)
             last = [info["final_obs"][i] for i in rows]
             idx = torch.as_tensor(rows, device=self.device)
@@ -235,7 +256,7 @@ class CPUVecEnv(TorchVecEnv):
                 final_obs[idx] = torch.as_tensor(np.stack(last).astype(np.float32)).to(self.device)
         t = lambda x, dt: torch.as_tensor(np.asarray(x), dtype=dt).to(self.device)  # noqa: E731
         return (obs_t, t(reward, torch.float32), t(terminated, torch.bool), t(truncated, torch.bool),
-                t(success, torch.bool), final_obs)
+                t(success, torch.bool), final_obs, {k: t(v, torch.float32) for k, v in extra.items()})
 
     def close(self):
         self.env.close()
@@ -247,7 +268,8 @@ class GPUVecEnv(TorchVecEnv):
     backend = "gpu"
 
     def __init__(self, env_id: str, num_envs: int, obs_mode: str, reward_mode: str, ignore_terminations: bool,
-                 env_kwargs: dict):
+                 env_kwargs: dict, info_keys: tuple[str, ...]):
+        self.info_keys = info_keys
         import fixture_bench  # noqa: F401  (registers the tasks)
         from mani_skill.vector.wrappers.gymnasium import ManiSkillVectorEnv
 
@@ -286,10 +308,14 @@ class GPUVecEnv(TorchVecEnv):
             # ManiSkill replaces a done env's info with its reset info; the step's own lives in final_info
             success = torch.where(done, info["final_info"]["success"], info["success"])
             final_obs = obs_where(done, self._obs(info["final_observation"]), obs_t)
+            extra = {k: torch.where(done, _info_column(info["final_info"], k, self.num_envs).float(),
+                                    _info_column(info, k, self.num_envs).float()) for k in self.info_keys}
         else:
             success = info["success"].clone()
             final_obs = obs_clone(obs_t)
-        return obs_t, reward.float().reshape(self.num_envs), terminated, truncated, success.bool(), final_obs
+            extra = {k: _info_column(info, k, self.num_envs).float().clone() for k in self.info_keys}
+        return (obs_t, reward.float().reshape(self.num_envs), terminated, truncated, success.bool(), final_obs,
+                extra)
 
     def close(self):
         self.env.close()
@@ -305,11 +331,13 @@ def make_vec_env(
     ignore_terminations: bool = False,
     env_kwargs: Optional[dict] = None,
     device: Optional[str | torch.device] = None,
+    info_keys: tuple[str, ...] = (),
 ) -> TorchVecEnv:
     """A batch of ``num_envs`` envs of ``env_id`` (see the module docstring). ``env_kwargs`` go to ``gym.make``
     of every env (``fixture``, ``fixture_pose``, ``potential_field``, ``max_episode_steps``, ``sensor_configs``,
     ...). ``device``: where the CPU backend's tensors go (default CPU); the GPU backend's stay on its GPU.
-    ``ignore_terminations``: episodes run to the time limit (ManiSkill's fair evaluation)."""
+    ``ignore_terminations``: episodes run to the time limit (ManiSkill's fair evaluation). ``info_keys``: per-step
+    info entries to pass on (each must be a per-env scalar in the task's ``evaluate()``)."""
     import fixture_bench  # noqa: F401  (registers the tasks)
 
     if backend not in BACKENDS:
@@ -321,6 +349,12 @@ def make_vec_env(
     if env_id not in gym.registry:
         raise ValueError(f"unknown env_id {env_id!r}: not registered (fixture-bench tasks: "
                          f"{', '.join(fixture_bench.TASK_IDS)})")
+    if isinstance(info_keys, str) or not all(isinstance(k, str) and k for k in info_keys):
+        raise ValueError(f"info_keys must be a tuple of info names, got {info_keys!r}")
+    info_keys = tuple(info_keys)
+    reserved = [k for k in info_keys if k in ("success", "final_obs", "done", "episode")]
+    if reserved:
+        raise ValueError(f"info_keys {reserved} clash with the entries every step returns")
     env_kwargs = dict(env_kwargs or {})
     clash = [k for k in _OWN_KWARGS if k in env_kwargs]
     if clash:
@@ -328,6 +362,6 @@ def make_vec_env(
     if backend == "gpu":
         if device is not None and torch.device(device).type != "cuda":
             raise ValueError(f"backend='gpu' keeps tensors on its GPU; device={device!r} is not a CUDA device")
-        return GPUVecEnv(env_id, int(num_envs), obs_mode, reward_mode, ignore_terminations, env_kwargs)
+        return GPUVecEnv(env_id, int(num_envs), obs_mode, reward_mode, ignore_terminations, env_kwargs, info_keys)
     return CPUVecEnv(env_id, int(num_envs), obs_mode, reward_mode, ignore_terminations, env_kwargs,
-                     torch.device(device or "cpu"))
+                     torch.device(device or "cpu"), info_keys)

@@ -20,7 +20,7 @@ from fixture_bench.cards import (
     load_card,
     load_card_file,
 )
-from fixture_bench.scripted import PEG_POLICIES
+from fixture_bench.scripted import PEG_POLICIES, WRENCH_POLICIES
 
 REPO = Path(__file__).resolve().parents[1]
 PEG_CARD = REPO / "tasks" / "peg_insertion.toml"
@@ -91,8 +91,32 @@ def test_peg_pose_space_equals_the_envs():
     assert space.high[2] == pytest.approx(math.pi / 2)
 
 
-def test_check_card_against_env_builds_every_condition():
-    check_card_against_env(load_card("peg_insertion"))
+def test_wrench_card_fields():
+    card = load_card("wrench")
+    assert card.env_id == "FixtureWrench-v1"
+    # the paper's wrench protocol (Section V-A) and its metric
+    assert (card.protocol.training_steps, card.protocol.checkpoint_interval_steps,
+            card.protocol.evaluation_steps_per_checkpoint) == (17500, 100, 5000)
+    assert len(card.protocol.checkpoint_steps) == 175
+    assert card.metric == "turning_rate"
+    assert card.max_episode_steps == REGISTERED_ENVS[card.env_id].max_episode_steps == 50
+    assert card.scripted_probe in WRENCH_POLICIES
+    # the public code ends an episode in the -1 region: every condition sets the shared switch, no special case
+    assert all(card.condition_kwargs(c)["terminate_when_far"] is True for c in REQUIRED_CONDITIONS)
+    assert len(card.evaluation_seeds) * card.max_episode_steps >= card.protocol.evaluation_steps_per_checkpoint
+    assert card.profile("quick").evaluated_steps(card.protocol.checkpoint_steps) == tuple(range(2500, 17501, 2500))
+
+
+@pytest.mark.parametrize("name", [c.name for c in list_cards()])
+def test_check_card_against_env_builds_every_condition(name):
+    check_card_against_env(load_card(name))
+
+
+def test_check_card_against_env_catches_a_metric_the_task_does_not_report(tmp_path):
+    text = PEG_CARD.read_text().replace('metric = "success_once"', 'metric = "turning_rate"')
+    card = load_card_file(_write(tmp_path, text))
+    with pytest.raises(ValueError, match=r"metric='turning_rate' needs info \['bolt_angle_deg'\], which FixturePegInsertion-v1"):
+        check_card_against_env(card)
 
 
 def test_check_card_against_env_catches_a_wrong_pose_space(tmp_path):

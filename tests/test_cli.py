@@ -79,8 +79,10 @@ def test_cards_show_and_unknown(capsys):
     out = capsys.readouterr().out
     assert "protocol: 40000 training steps, a checkpoint every 500, 5000 evaluation steps per checkpoint" in out
     assert "optimal: fixture='optimal'" in out
-    assert cli.main(["cards", "show", "wrench"]) == 2
-    assert "no task card named 'wrench'" in capsys.readouterr().err
+    assert cli.main(["cards", "show", "wrench"]) == 0
+    assert "metric: turning_rate" in capsys.readouterr().out
+    assert cli.main(["cards", "show", "spanner"]) == 2
+    assert "no task card named 'spanner'" in capsys.readouterr().err
 
 
 def test_demo_end_to_end(tmp_path, capsys):

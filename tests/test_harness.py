@@ -143,25 +143,39 @@ def test_evaluate_policy_on_a_trivial_policy_writes_a_valid_result(tmp_path):
         evaluate_policy(still, card, "optimum", learner="still", seed=0, profile="tiny", num_envs=1)
 
 
-def test_probe_through_the_harness_matches_its_own_episode_runner(tmp_path):
-    """The probe reading the flat state vector acts as it does reading the env's named extras."""
+@pytest.mark.parametrize("card_name", ["peg_insertion", "wrench"])
+def test_probe_through_the_harness_matches_its_own_episode_runner(card_name, tmp_path):
+    """The probe reading the flat state vector acts as it does reading the env's named extras; a card whose metric
+    needs an info entry (the wrench's turning rate: the bolt's angle at the end) gets it from the last step."""
     import gymnasium as gym
 
     from fixture_bench.harness import Evaluator, ProbePolicy
-    from fixture_bench.scripted import PEG_POLICIES, run_scripted_episodes
+    from fixture_bench.record import scripted_policies
+    from fixture_bench.scripted import run_scripted_episodes
+    from fixture_bench.tasks.wrench import SUCCESS_ANGLE_DEG, turning_rate
 
-    card = load_card("peg_insertion")
+    card = load_card(card_name)
     with Evaluator(card, "optimal", num_envs=2) as ev:
         got = ev.run(ProbePolicy(card, "optimal", 2), 2)
     env = gym.make(card.env_id, num_envs=1, obs_mode="state", sim_backend="physx_cpu", render_backend="cpu",
                    max_episode_steps=card.max_episode_steps, **card.condition_kwargs("optimal"))
     try:
-        ref = run_scripted_episodes(env, PEG_POLICIES[card.scripted_probe](num_envs=1), card.evaluation_seeds[:2])
+        ref = run_scripted_episodes(env, scripted_policies()[card.scripted_probe](num_envs=1), card.evaluation_seeds[:2])
     finally:
         env.close()
     assert got.seeds == card.evaluation_seeds[:2]
     assert list(got.success_once) == ref["success_once"].tolist()
     assert list(got.success_at_end) == ref["success_at_end"].tolist()
+    row = got.summary(0)
+    assert 0.0 <= row[card.metric] <= 1.0
+    if card.metric == "turning_rate":
+        angles = got.final_info["bolt_angle_deg"]
+        assert len(angles) == 2 and row["episode_final_bolt_angle_deg"] == [round(a, 4) for a in angles]
+        assert row["turning_rate"] == turning_rate(angles)
+        # the last step's angle is the one its success was judged on
+        assert [a >= SUCCESS_ANGLE_DEG for a in angles] == list(got.success_at_end)
+    else:
+        assert got.final_info == {} and "turning_rate" not in row
 
 
 # --------------------------------------------------------------------------------------------- #

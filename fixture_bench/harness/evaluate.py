@@ -21,16 +21,21 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Optional
+from typing import Any, Callable, Mapping, Optional
 
 import numpy as np
 import torch
 
-from fixture_bench.cards import TaskCard, load_card
+from fixture_bench.cards import METRIC_INFO_KEYS, TaskCard, load_card
 
 Policy = Callable[[Any], torch.Tensor]
+
+def _turning_rate(final_angles_deg) -> float:
+    from fixture_bench.tasks.wrench import turning_rate
+
+    return turning_rate(final_angles_deg)
 
 
 @dataclass(frozen=True)
@@ -47,6 +52,9 @@ class EpisodeStats:
     """Undiscounted return under the evaluation's reward mode."""
     wall_time_s: float
     """Seconds the evaluation took (resets and steps)."""
+    final_info: Mapping[str, tuple[float, ...]] = field(default_factory=dict)
+    """Each info entry the card's metric needs (``fixture_bench.cards.METRIC_INFO_KEYS``) at each episode's last
+    step."""
 
     @property
     def episodes(self) -> int:
@@ -64,7 +72,15 @@ class EpisodeStats:
             "episode_success_once": [int(s) for s in self.success_once],
             "episode_success_at_end": [int(s) for s in self.success_at_end],
             "wall_time_s": round(self.wall_time_s, 3),
-        }
+        } | self._info_summary()
+
+    def _info_summary(self) -> dict:
+        out = {}
+        for k, v in self.final_info.items():
+            out[f"episode_final_{k}"] = [round(float(x), 4) for x in v]
+        if "bolt_angle_deg" in self.final_info:
+            out["turning_rate"] = _turning_rate(self.final_info["bolt_angle_deg"])
+        return out
 
 
 def _batches(seeds: tuple[int, ...], num_envs: int) -> list[tuple[int, ...]]:
@@ -95,8 +111,9 @@ class Evaluator:
         self.env_kwargs = kwargs
         # The CPU backend: there env i of a reset with seed s gets exactly seed s + i (ManiSkill's GPU vector env
         # derives its envs' seeds from s instead), so every episode is the card's evaluation seed it claims to be.
+        self.info_keys = METRIC_INFO_KEYS[card.metric]
         self.envs = make_vec_env(card.env_id, num_envs, backend="cpu", obs_mode="state", reward_mode=reward_mode,
-                                 ignore_terminations=True, env_kwargs=kwargs)
+                                 ignore_terminations=True, env_kwargs=kwargs, info_keys=self.info_keys)
         self.num_envs = self.envs.num_envs
 
     def run(self, policy: Policy, episodes: int) -> EpisodeStats:
@@ -114,6 +131,7 @@ class Evaluator:
         padded = card.evaluation_seeds[: math.ceil(episodes / self.num_envs) * self.num_envs]
         t0 = time.perf_counter()
         once, end, rets = [], [], []
+        last = {k: [] for k in self.info_keys}
         horizon = card.max_episode_steps
         for chunk in _batches(padded, self.num_envs):
             obs, _ = self.envs.reset(seed=chunk[0])
@@ -139,8 +157,10 @@ class Evaluator:
             once += ep_once.tolist()
             end += success.tolist()
             rets += ep_ret.tolist()
+            for k in self.info_keys:
+                last[k] += info[k].cpu().tolist()
         return EpisodeStats(tuple(seeds), tuple(once[:episodes]), tuple(end[:episodes]), tuple(rets[:episodes]),
-                            time.perf_counter() - t0)
+                            time.perf_counter() - t0, {k: tuple(v[:episodes]) for k, v in last.items()})
 
     def close(self) -> None:
         self.envs.close()

@@ -76,7 +76,9 @@ class WrenchConfig:
     bolt_damping_nms: float = 2.0
     """Turning resistance of the bolt, N·m per rad/s: a torque T (below ``bolt_torque_limit_nm``) turns it at
     T / this rad/s, and it stops when the torque stops (a drive with no stiffness; the head's own inertia is
-    negligible)."""
+    negligible). Measured (tests/test_wrench.py): 0.95 of T / damping from 0.2 to 0.9 N·m; above ~1 N·m the head
+    turns no faster than 0.48 rad/s (27 degrees/s) whatever the torque or ``bolt_torque_limit_nm`` (5 or 50 N·m:
+    the same; a PhysX limit whose cause we have not found), so a turn faster than that only loads the jaw."""
     bolt_inertia_kgm2: float = 1e-4
     """Moment of inertia of the head, kg·m² (a steel head's own is ~3e-7; see ``_build_bolt``): it reaches the rate
     law within inertia / damping (5e-5 s)."""
