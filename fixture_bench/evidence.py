@@ -4,7 +4,7 @@ Runs, over seeded episodes at the task's default noise, the task's scripted fixt
 optimal and blocking fixture, and every no-fixture strategy we wrote for it (its ``FunnelPlan``). Peg insertion:
 the wall probe against press-and-slide, wiggle, spiral and a plain descent onto the estimate, plus the descent with
 the optimal wall (the wall must not obstruct it). Wrench: the turn about the noisy bolt estimate, pressing onto
-the support, against turns about the jaw the hand holds (which proprioception knows), level or pressing; each
+the support, against turns about the jaw where the hand's pose and the nominal grasp put it, level or pressing; each
 condition's turning rate beside its success rate. Writes a result file to the plan's results folder and
 regenerates its leaderboard table (and, with ``--readme``, the table in README.md between the plan's markers)
 from all result files.
@@ -111,6 +111,27 @@ def _wrench_parameters(env) -> dict:
     }
 
 
+def _shallow_parameters(env) -> dict:
+    base = env.unwrapped
+    c, u = base.cfg, base.uncertainty
+    return {
+        "battery_mm": [c.battery_length_m * 1000, c.battery_width_m * 1000, c.battery_thickness_m * 1000],
+        "slot_depth_mm": c.slot_depth_m * 1000,
+        "slot_clearance_mm": c.slot_clearance_m * 1000,
+        "stop_mm": [c.stop_thickness_m * 1000, c.stop_width_m * 1000, c.stop_height_m * 1000],
+        "tilt_deg": list(c.tilt_deg),
+        "sigma_along_mm": u.sigma_along_m * 1000,
+        "sigma_across_mm": u.sigma_across_m * 1000,
+        "sigma_vertical_mm": u.sigma_vertical_m * 1000,
+        "motor_noise": u.motor_noise,
+        "battery_friction": c.battery_friction,
+        "phone_friction": c.phone_friction,
+        "sim_freq_hz": c.sim_freq,
+        "control_freq_hz": c.control_freq,
+        "max_episode_steps": REGISTERED_ENVS[env.unwrapped.spec.id].max_episode_steps,
+    }
+
+
 _BOARD = lio.REPO_ROOT / "leaderboards"
 FUNNEL_PLANS: Mapping[str, FunnelPlan] = {
     "FixturePegInsertion-v1": FunnelPlan(
@@ -126,8 +147,8 @@ FUNNEL_PLANS: Mapping[str, FunnelPlan] = {
     ),
     "FixtureWrench-v1": FunnelPlan(
         probe="turn_about_estimate",
-        searches=("turn_about_jaw", "turn_about_jaw_level"),
-        extra_runs=(("turn_about_jaw", "optimal"),),
+        searches=("turn_about_grasp", "turn_about_grasp_level"),
+        extra_runs=(("turn_about_grasp", "optimal"),),
         targets={"probe_optimal_min": 0.80, "probe_blocking_max": 0.10, "best_search_none_max": 0.30,
                  "probe_minus_best_search_min": 0.40},
         parameters=_wrench_parameters,
@@ -135,6 +156,17 @@ FUNNEL_PLANS: Mapping[str, FunnelPlan] = {
         leaderboard=_BOARD / "funnel_wrench.md",
         readme_marker="funnel-table-wrench",
         final_info=("bolt_angle_deg",),
+    ),
+    "FixtureShallowInsertion-v1": FunnelPlan(
+        probe="stop_probe",
+        searches=("wall_search", "drop_search"),
+        extra_runs=(),
+        targets={"probe_optimal_min": 0.80, "probe_blocking_max": 0.0, "best_search_none_max": 0.30,
+                 "probe_minus_best_search_min": 0.40},
+        parameters=_shallow_parameters,
+        results_dir=_BOARD / "results" / "funnel_shallow_insertion",
+        leaderboard=_BOARD / "funnel_shallow_insertion.md",
+        readme_marker="funnel-table-shallow-insertion",
     ),
 }
 """The funnel evidence of each task with scripted probes."""
@@ -238,7 +270,8 @@ def run_conditions(cfg: EvidenceConfig) -> tuple[list[dict], dict]:
 def summarize(rows: list[dict], plan: FunnelPlan) -> dict:
     rate = {(r["policy"], r["fixture"]): r["success_rate"] for r in rows}
     probe = plan.probe
-    searches = {p: v for (p, f), v in rate.items() if f == "none" and p != probe}
+    # the strongest no-fixture strategy: every run without a fixture, the probe's own included
+    searches = {p: v for (p, f), v in rate.items() if f == "none"}
     best = max(searches, key=searches.get) if searches else None
     s = {
         "probe": probe,
@@ -296,7 +329,7 @@ def render_table(result: dict, source: Path) -> str:
         f"{result['env_id']}, commit {git.get('commit', '?')[:10]}{' (dirty)' if git.get('dirty') else ''}, "
         f"{m.get('cpu_model')}, {result['wall_time_s']:.0f} s; file `{source.relative_to(lio.REPO_ROOT) if source.is_relative_to(lio.REPO_ROOT) else source}`.\n\n"
         f"Parameters: {params}.\n\n"
-        f"Probe (optimal) − best no-fixture search (`{s['best_search']}`) = {s['probe_minus_best_search']:.2f}. "
+        f"Probe (optimal) − best no-fixture strategy (`{s['best_search']}`) = {s['probe_minus_best_search']:.2f}. "
         f"Targets met: {met}.\n"
     )
 

@@ -301,7 +301,7 @@ PEG_POLICIES = {
 
 ROT_SCALE_RAD = 0.1
 """pd_ee_delta_pose_held: ±1 = ±0.1 rad of rotation per step (ManiSkill's range, unchanged)."""
-TURN_CENTERS = ("estimate", "jaw")
+TURN_CENTERS = ("estimate", "grasp")
 
 
 def _rot_z(theta: torch.Tensor) -> torch.Tensor:
@@ -315,9 +315,10 @@ class WrenchTurn:
     by the same angle (clockwise from above, tightening), ``rate_deg`` per step up to ``final_deg``, holding the
     hand ``press_m`` below where it started (a slight press onto the support). Uses only what a policy sees.
 
-    Centres: ``estimate`` (the noisy bolt estimate: the fixture probe) or ``jaw`` (the wrench's own jaw, which
-    the hand holds and proprioception knows: the strongest no-fixture turn we have, since a turn about the true
-    axis keeps the jaw on the head)."""
+    Centres: ``estimate`` (the noisy bolt estimate: the fixture probe) or ``grasp`` (the jaw where the hand's pose
+    and the nominal grasp put it, ``grasp_distance_m`` ahead of the TCP along the hand's x: within the grasp's
+    ±5 mm randomization of the truth along the handle, better than the estimate's 1 cm; the strongest no-fixture
+    turn we have)."""
 
     num_envs: int
     device: str | torch.device = "cpu"
@@ -331,6 +332,8 @@ class WrenchTurn:
     """Total commanded turn, degrees (past the 30-degree success, to make up for lag)."""
     max_step_m: float = 0.01
     """Largest commanded translation per step and axis, metres."""
+    grasp_distance_m: float = 0.13
+    """The task's nominal distance from the TCP to the jaw's centre (``WrenchConfig.grasp_distance_m``)."""
 
     def __post_init__(self):
         if self.center not in TURN_CENTERS:
@@ -351,7 +354,11 @@ class WrenchTurn:
         tcp = extra["tcp_pose"]
         p, r = tcp[:, :3], quaternion_to_matrix(tcp[:, 3:])
         start = self.t == 0
-        centre = extra["bolt_pos_estimate"] if self.center == "estimate" else extra["wrench_head_pos"]
+        if self.center == "estimate":
+            centre = extra["bolt_pos_estimate"]
+        else:
+            ahead = torch.tensor([self.grasp_distance_m, 0.0, 0.0], device=p.device)
+            centre = p + (r @ ahead[:, None])[..., 0]
         self.p0 = torch.where(start[:, None], p, self.p0)
         self.r0 = torch.where(start[:, None, None], r, self.r0)
         self.c = torch.where(start[:, None], centre, self.c)
@@ -369,10 +376,27 @@ class WrenchTurn:
 
 WRENCH_POLICIES = {
     "turn_about_estimate": partial(WrenchTurn, center="estimate"),
-    "turn_about_jaw": partial(WrenchTurn, center="jaw"),
+    "turn_about_grasp": partial(WrenchTurn, center="grasp"),
     # without a support, pressing down only pushes the jaw down the head: hold the hand level instead
-    "turn_about_jaw_level": partial(WrenchTurn, center="jaw", press_m=0.0),
+    "turn_about_grasp_level": partial(WrenchTurn, center="grasp", press_m=0.0),
 }
+
+def episode_limit(env) -> int:
+    """The control steps of ``env``'s episodes: its time limit (ManiSkill's ``TimeLimitWrapper``, which gymnasium's
+    ``spec.max_episode_steps`` does not show), or the registered length. Raises ``ValueError`` if it has neither."""
+    w = env
+    while w is not None:
+        limit = getattr(w, "_max_episode_steps", None)
+        if limit:
+            return int(limit)
+        w = getattr(w, "env", None)
+    from mani_skill.utils.registration import REGISTERED_ENVS
+
+    spec = REGISTERED_ENVS.get(env.unwrapped.spec.id) if env.unwrapped.spec is not None else None
+    if spec is None or not spec.max_episode_steps:
+        raise ValueError(f"{env!r} has no time limit and no registered episode length: pass max_steps")
+    return int(spec.max_episode_steps)
+
 
 def run_scripted_episodes(env, policy, seeds, fixture: str | None = None, fixture_pose=None, max_steps: int | None = None,
                           info_keys: tuple[str, ...] = ()):
@@ -380,7 +404,7 @@ def run_scripted_episodes(env, policy, seeds, fixture: str | None = None, fixtur
     ``success_once``, ``success_at_end``, ``steps`` (first success step or episode length), and ``final_<key>``, the
     last step's value, for each of ``info_keys`` (e.g. the wrench's ``bolt_angle_deg``)."""
     base = env.unwrapped
-    horizon = max_steps or env.spec.max_episode_steps or 100
+    horizon = max_steps or episode_limit(env)
     succ_once, succ_end, steps = [], [], []
     finals = {k: [] for k in info_keys}
     for seed in seeds:
@@ -406,3 +430,159 @@ def run_scripted_episodes(env, policy, seeds, fixture: str | None = None, fixtur
             finals[k].append(float(np.asarray(info[k]).reshape(-1)[0]))
     out = {"success_once": np.array(succ_once), "success_at_end": np.array(succ_end), "steps": np.array(steps)}
     return out | {f"final_{k}": np.array(v) for k, v in finals.items()}
+
+
+# --------------------------------------------------------------------------------------------- #
+# FixtureShallowInsertion-v1: action (dx, dz, dpitch, gripper), ±1 = ±2 cm, ±0.1 rad, > 0 opens
+# --------------------------------------------------------------------------------------------- #
+SHALLOW_STRATEGIES = ("stop", "wall", "drop")
+
+
+@dataclass
+class ShallowInsertProbe:
+    """Kim & Seo's skill on the noisy slot estimate: find the slot's +x end with the battery's lower edge, seat the
+    edge there, rotate the battery down about it to ``release_deg``, open the gripper, pull the hand straight up.
+    Uses only what a policy sees (the estimate, the TCP, the held battery's pose and lower edge).
+
+    How the end is found (``strategy``):
+
+    - ``stop``: the fixture probe: slide the edge toward +x ``hover_m`` above the estimated top until it stalls
+      against the stop block, then push it down into the slot;
+    - ``wall``: no fixture: lower the edge into the slot ``start_in_m`` before the estimated end, measure the floor
+      by proprioception, drag the edge toward +x pressed onto the floor until the slot's end wall stalls it;
+    - ``drop``: no fixture: set the edge down on the phone's top ``start_in_m`` beyond the estimated end, drag it
+      toward -x pressed onto the top until it drops into the slot, then push it back against the end wall.
+    """
+
+    num_envs: int
+    device: str | torch.device = "cpu"
+    strategy: str = "stop"
+    """One of ``SHALLOW_STRATEGIES``."""
+    slot_half_length_m: float = 0.0335
+    """Half the slot's length (the task's design, known to the probe as the peg probe knows its geometry)."""
+    slot_depth_m: float = 0.003
+    """The slot's depth (design)."""
+    start_in_m: float = 0.02
+    """How far from the estimated end (2 sigma of the estimate along the slot) the search starts."""
+    hover_m: float = 0.003
+    """Height of the edge above the estimated top while sliding onto the stop."""
+    slide_step_m: float = 0.004
+    """Slide or drag per control step."""
+    press_m: float = 0.002
+    """How far below the measured surface the edge's height target sits while dragging."""
+    stall_m: float = 0.0006
+    """An edge advancing less than this per step has stalled (two steps in a row)."""
+    max_past_m: float = 0.03
+    """Give up the search this far past the estimated end."""
+    seat_steps: int = 3
+    """Steps pushing the found edge down and into the end."""
+    rotate_rad: float = 0.08
+    """Commanded pitch toward flat per step while rotating about the edge."""
+    release_deg: float = 18.0
+    """Tilt at which the gripper opens, degrees. Measured over seeds 2000-2019 (stop probe at the optimal fixture /
+    wall search): 12: 0.55 / 0.45 (the last rotation steps lift the lower edge out of the corner and the battery is
+    thrown when let go); 16: 0.70 / 0.85; 18: 0.85 / 0.90; 20: 0.80 / 0.75; 24: 0.65 / 0.80 (the longer fall throws
+    it). One value for every strategy, the best for both."""
+    open_steps: int = 3
+    """Steps holding still with the gripper open before pulling away."""
+
+    def __post_init__(self):
+        if self.strategy not in SHALLOW_STRATEGIES:
+            raise ValueError(f"unknown strategy {self.strategy!r}; allowed: {', '.join(SHALLOW_STRATEGIES)}")
+        self.reset()
+
+    def reset(self, mask: torch.Tensor | None = None):
+        n, dev = self.num_envs, self.device
+        if mask is None:
+            mask = torch.ones(n, dtype=torch.bool, device=dev)
+            self.phase = torch.zeros(n, dtype=torch.long, device=dev)
+            self.phase_steps = torch.zeros(n, dtype=torch.long, device=dev)
+            self.stalls = torch.zeros(n, dtype=torch.long, device=dev)
+            self.prev_edge = torch.zeros(n, 3, device=dev)
+            self.surface_z = torch.zeros(n, device=dev)
+        self.phase[mask] = 0
+        self.phase_steps[mask] = 0
+        self.stalls[mask] = 0
+        self.prev_edge[mask] = 1e3
+
+    def __call__(self, extra: dict[str, torch.Tensor]) -> torch.Tensor:
+        edge = extra["battery_edge_pos"]
+        tcp = extra["tcp_pose"][:, :3]
+        est = extra["slot_pos_estimate"]
+        n, dev = edge.shape[0], edge.device
+        tilt = torch.acos(quaternion_to_matrix(extra["battery_pose"][:, 3:])[:, 2, 2].abs().clamp(max=1.0))
+        end_x = est[:, 0] + self.slot_half_length_m
+        top_z = est[:, 2] + self.slot_depth_m
+        # phase 0: bring the edge to the search's start (translation only)
+        if self.strategy == "drop":
+            start = torch.stack([end_x + self.start_in_m, edge[:, 1], top_z + self.hover_m], -1)
+        else:
+            start = torch.stack([end_x - self.start_in_m, edge[:, 1], top_z + self.hover_m], -1)
+        a = torch.zeros(n, 4, device=dev)
+        a[:, -1] = -1.0
+        d0 = _toward(edge[:, [0, 2]], start[:, [0, 2]], 0.01)
+        p = self.phase
+        a[:, :2] = torch.where((p == 0)[:, None], d0, a[:, :2])
+        at_start = (p == 0) & (torch.linalg.norm(edge[:, [0, 2]] - start[:, [0, 2]], dim=-1) < 0.002)
+        advance = edge[:, 0] - self.prev_edge[:, 0]
+        # phase 1: "stop" slides at the hover height; "wall" and "drop" set the edge down and measure the surface
+        p1 = p == 1
+        if self.strategy == "stop":
+            slide = torch.stack([torch.full((n,), self.slide_step_m / ACTION_SCALE_M, device=dev),
+                                 ((start[:, 2] - edge[:, 2]).clamp(-0.005, 0.005)) / ACTION_SCALE_M], -1)
+            a[:, :2] = torch.where(p1[:, None], slide, a[:, :2])
+            self.stalls = torch.where(p1 & (advance < self.stall_m), self.stalls + 1, torch.zeros_like(self.stalls))
+            done1 = p1 & ((self.stalls >= 2) | (edge[:, 0] > end_x + self.max_past_m))
+            done2 = torch.zeros_like(done1)
+        else:
+            down = torch.zeros(n, 2, device=dev)
+            down[:, 1] = -0.002 / ACTION_SCALE_M
+            a[:, :2] = torch.where(p1[:, None], down, a[:, :2])
+            done1 = p1 & (self.phase_steps >= 2) & (self.prev_edge[:, 2] - edge[:, 2] < 0.0003)
+            self.surface_z = torch.where(done1, edge[:, 2], self.surface_z)
+            # phase 2: drag pressed onto the surface, toward +x ("wall") or -x ("drop")
+            p2 = p == 2
+            sign = 1.0 if self.strategy == "wall" else -1.0
+            drag = torch.stack([torch.full((n,), sign * self.slide_step_m / ACTION_SCALE_M, device=dev),
+                                ((self.surface_z - self.press_m - edge[:, 2]).clamp(-0.005, 0.005)) / ACTION_SCALE_M], -1)
+            a[:, :2] = torch.where(p2[:, None], drag, a[:, :2])
+            if self.strategy == "wall":
+                self.stalls = torch.where(p2 & (advance < self.stall_m), self.stalls + 1, torch.zeros_like(self.stalls))
+                done2 = p2 & ((self.stalls >= 2) | (edge[:, 0] > end_x + self.max_past_m))
+            else:
+                done2 = p2 & ((edge[:, 2] < self.surface_z - 0.5 * self.slot_depth_m) | (edge[:, 0] < end_x - self.max_past_m))
+        # seat: push the edge down and toward +x (into the stop or the end wall)
+        seat_phase = 2 if self.strategy == "stop" else 3
+        ps = p == seat_phase
+        seat = torch.tensor([0.001 / ACTION_SCALE_M, -0.003 / ACTION_SCALE_M], device=dev).expand(n, 2)
+        a[:, :2] = torch.where(ps[:, None], seat, a[:, :2])
+        done_seat = ps & (self.phase_steps >= self.seat_steps - 1)
+        # rotate about the edge: the TCP on a circle about it, the hand pitched by as much (toward flat: -pitch)
+        pr = p == seat_phase + 1
+        v = tcp - edge
+        ang = torch.full((n,), -self.rotate_rad, device=dev)
+        c, s = torch.cos(ang), torch.sin(ang)
+        vx = c * v[:, 0] + s * v[:, 2]
+        vz = -s * v[:, 0] + c * v[:, 2]
+        rot = torch.stack([(vx - v[:, 0] + 0.0005) / ACTION_SCALE_M, (vz - v[:, 2] - 0.001) / ACTION_SCALE_M,
+                           ang / ROT_SCALE_RAD], -1)
+        a[:, :3] = torch.where(pr[:, None], rot, a[:, :3])
+        done_rot = pr & (tilt <= math.radians(self.release_deg))
+        # open, hold still; then pull straight up with the gripper open
+        po = p == seat_phase + 2
+        pu = p >= seat_phase + 3
+        a[:, -1] = torch.where(po | pu, torch.ones(n, device=dev), a[:, -1])
+        a[:, 1] = torch.where(pu, torch.full((n,), 0.01 / ACTION_SCALE_M, device=dev), a[:, 1])
+        done_open = po & (self.phase_steps >= self.open_steps - 1)
+        advanced = at_start | done1 | done2 | done_seat | done_rot | done_open
+        self.phase = self.phase + advanced.long()
+        self.phase_steps = torch.where(advanced, torch.zeros_like(self.phase_steps), self.phase_steps + 1)
+        self.prev_edge = edge.clone()
+        return a.clamp(-1, 1)
+
+
+SHALLOW_POLICIES = {
+    "stop_probe": partial(ShallowInsertProbe, strategy="stop"),
+    "wall_search": partial(ShallowInsertProbe, strategy="wall"),
+    "drop_search": partial(ShallowInsertProbe, strategy="drop"),
+}

@@ -10,6 +10,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from mani_skill.utils.geometry.rotation_conversions import quaternion_to_matrix
 from mani_skill.utils.structs.pose import Pose
 
 import fixture_bench  # noqa: F401  (registers the tasks)
@@ -42,10 +43,10 @@ def test_bolt_does_not_turn_without_torque(wrench_env):
     assert drift < 0.5, f"the bolt drifted {drift:.3f} degrees with no torque on it"
 
 
-@pytest.mark.parametrize("torque_nm", [0.2, 0.5])
+@pytest.mark.parametrize("torque_nm", [0.2, 1.0, 4.0])
 def test_a_known_torque_turns_the_bolt_at_the_configured_rate(wrench_env, torque_nm):
     """A tightening torque T on the head alone (the wrench moved away) turns it at T / bolt_damping_nms, within 10%
-    (measured 0.95 of it from 0.2 to 0.9 N·m; above ~1 N·m the rate stays at 0.48 rad/s, see WrenchConfig)."""
+    (measured: 0.95 of it), and the head stays upright on its stud."""
     env = wrench_env
     base = env.unwrapped
     env.reset(seed=4, options={"fixture": "none"})
@@ -57,6 +58,8 @@ def test_a_known_torque_turns_the_bolt_at_the_configured_rate(wrench_env, torque
         head.add_force_torque([0.0, 0.0, 0.0], [0.0, 0.0, -torque_nm])  # clockwise from above: tightening
         base.scene.px.step()
     rate = (float(base.bolt_angle[0]) - a0) / (sim_steps / base.sim_freq)
+    up = quaternion_to_matrix(base.head.pose.q)[0, :, 2]
+    assert float(up[2]) > math.cos(math.radians(0.1)), f"the head tilted by {math.degrees(math.acos(float(up[2]))):.2f} degrees"
     want = torque_nm / base.cfg.bolt_damping_nms
     assert rate == pytest.approx(want, rel=0.1), f"{torque_nm} N·m turned the bolt at {rate:.3f} rad/s, want {want:.3f}"
     # and it stops when the torque stops
@@ -91,3 +94,21 @@ def test_turning_rate_definition():
     with pytest.raises(ValueError, match="target_deg"):
         turning_rate([1.0], target_deg=0.0)
     assert np.isfinite(turning_rate(np.zeros(3)))
+
+
+def test_bolt_head_stays_upright_under_the_turning_jaw(wrench_env):
+    """The jaw's contact forces tilted the head by up to 125 degrees about its stud when only a zero cone limit
+    held it (seeds 1001-1004, no support); the swing drive keeps it upright."""
+    from fixture_bench.scripted import WRENCH_POLICIES, observation_extras
+
+    env = wrench_env
+    base = env.unwrapped
+    for seed in (1001, 1002):
+        env.reset(seed=seed, options={"fixture": "none"})
+        policy = WRENCH_POLICIES["turn_about_grasp_level"](num_envs=1)
+        worst = 0.0
+        for _ in range(50):
+            env.step(policy(observation_extras(base)))
+            up = float(quaternion_to_matrix(base.head.pose.q)[0, 2, 2])
+            worst = max(worst, math.degrees(math.acos(min(1.0, up))))
+        assert worst < 0.5, f"seed {seed}: the head tilted {worst:.2f} degrees"

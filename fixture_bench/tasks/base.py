@@ -121,6 +121,8 @@ class FixtureTaskEnv(BaseEnv):
     """The task's noise at its defaults (the ``uncertainty=`` kwarg as a dict overrides fields of it)."""
     contact_offset_m: ClassVar[float]
     """PhysX's contact offset of the scene, metres (contacts are generated within this distance)."""
+    persistent_contact_manifold: ClassVar[bool] = True
+    """PhysX's persistent contact manifold (PCM, ManiSkill's default) for the scene's contacts."""
 
     def __init__(
         self,
@@ -210,12 +212,13 @@ class FixtureTaskEnv(BaseEnv):
     @property
     def _default_sim_config(self):
         """From the task config's ``sim_freq``, ``control_freq`` and ``solver_position_iterations`` (every task
-        config has them) and the task's ``contact_offset_m``."""
+        config has them) and the task's ``contact_offset_m`` and ``persistent_contact_manifold``."""
         c = self.cfg
         return SimConfig(
             sim_freq=c.sim_freq,
             control_freq=c.control_freq,
-            scene_config=SceneConfig(solver_position_iterations=c.solver_position_iterations, contact_offset=self.contact_offset_m),
+            scene_config=SceneConfig(solver_position_iterations=c.solver_position_iterations, contact_offset=self.contact_offset_m,
+                                     enable_pcm=self.persistent_contact_manifold),
         )
 
     def tcp_workspace(self) -> tuple[torch.Tensor, torch.Tensor]:

@@ -1,10 +1,11 @@
 """FixtureWrench-v1: turn a bolt 30 degrees with a grasped open-end wrench, with a support block as the fixture.
 
-Status: registered, and the shared task tests run over it; the funnel is not there yet. Measured 2026-12-14, 20
-seeds (1000-1019), default noise (motor noise 2 mm per step): the fixture probe (``turn_about_estimate``) turns
-the bolt 30 degrees in 0.95 with the optimal support, and ``turn_about_jaw`` in 1.00 without any support (at 0.4
-mm motor noise: 0.90, and 0.95 without support for either turn): the grasp alone keeps the jaw level, so the
-support does not matter yet (issue 3's target: optimal >= 0.8, none <= 0.3).
+Status: registered, the shared task tests run over it, the card and the turning-rate metric exist; the support
+does not funnel. Measured 2026-12-15 (40 seeds, ``python -m fixture_bench.evidence --env-id FixtureWrench-v1``):
+the probe turns the bolt 30 degrees in 1.00 with the optimal support, 0.97 without any, 0.00 with the blocking
+one. With contacts that hold (no persistent contact manifold, below), the firm grasp keeps the wrench level and
+the flats' friction keeps the jaw on the head while it turns; ``scripts/wrench_grasp_study.py`` shows the support
+mattering only with a grasp that lets the wrench pitch and a friction below 0.1 (README, "FixtureWrench-v1").
 
 Determinism: without a scene rebuild at reset, a seed's rollout depends on the episodes the env ran before (up to
 5.5 in the state vector over 20 random steps). (Tried while the bolt head still fell off its stud, a bug since
@@ -37,6 +38,11 @@ from fixture_bench.tasks.base import ContextCameraConfig, FixtureTaskEnv, Uncert
 
 SUCCESS_ANGLE_DEG = 30.0
 """The paper's success: the bolt turned this far in the tightening direction."""
+BOLT_SWING_STIFFNESS_NM_PER_RAD = 1e5
+BOLT_SWING_DAMPING_NMS = 10.0
+"""The drive that holds the bolt's head upright on its stud (the joint's zero cone limit does not)."""
+BOLT_MAX_ANGULAR_VELOCITY = 1e4
+"""PhysX's angular-velocity clamp of the head (its default of 100 capped the joint-held head at 0.48 rad/s)."""
 
 
 def turning_rate(final_angles_deg, target_deg: float = SUCCESS_ANGLE_DEG) -> float:
@@ -64,10 +70,10 @@ class WrenchConfig:
     # --- the bolt
     head_across_flats_m: float = 0.013
     """Width of the hex head across its flats (an M8 bolt's 13 mm)."""
-    head_height_m: float = 0.008
-    """Height of the hex head (an M10 bolt's is 6.4 mm): 3 mm taller than the wrench, so a jaw within 1.5 mm of
-    its mid-plane grips the flats face to face; beyond that its edge meets the head's edge, the contact tilts and
-    the turning force cams the jaw off."""
+    head_height_m: float = 0.0053
+    """Height of the hex head (an M8 bolt's 5.3 mm), hardly taller than the wrench is thick: a jaw about 5 mm off
+    the head's mid-plane has left the flats. Measured 2026-12-15 (40 seeds, default noise): with an 8 mm head a
+    level turn without support succeeded in 0.80 of 20; with 5.3 mm in 0.25 of 40."""
     head_mid_height_m: float = 0.045
     """Nominal height of the head's mid-plane above the table (the task frame's origin)."""
     stud_radius_m: float = 0.004
@@ -76,9 +82,7 @@ class WrenchConfig:
     bolt_damping_nms: float = 2.0
     """Turning resistance of the bolt, N·m per rad/s: a torque T (below ``bolt_torque_limit_nm``) turns it at
     T / this rad/s, and it stops when the torque stops (a drive with no stiffness; the head's own inertia is
-    negligible). Measured (tests/test_wrench.py): 0.95 of T / damping from 0.2 to 0.9 N·m; above ~1 N·m the head
-    turns no faster than 0.48 rad/s (27 degrees/s) whatever the torque or ``bolt_torque_limit_nm`` (5 or 50 N·m:
-    the same; a PhysX limit whose cause we have not found), so a turn faster than that only loads the jaw."""
+    negligible). Measured (tests/test_wrench.py): 0.95 of T / damping (PhysX's implicit damping at 100 Hz)."""
     bolt_inertia_kgm2: float = 1e-4
     """Moment of inertia of the head, kg·m² (a steel head's own is ~3e-7; see ``_build_bolt``): it reaches the rate
     law within inertia / damping (5e-5 s)."""
@@ -175,10 +179,11 @@ class FixtureWrenchEnv(FixtureTaskEnv):
     must tighten the bolt by 30 degrees (the paper's wrench manipulation). The action is a 6-D end-effector
     delta pose (dx, dy, dz, droll, dpitch, dyaw) in the robot-base frame (±1 = ±2 cm / ±0.1 rad,
     ManiSkill's pd_ee_delta_pose), the gripper held closed. Turning the bolt takes a sustained torque (it
-    turns at T / ``bolt_damping_nms`` rad/s and stops when the torque stops). The head is 8 mm tall and the
-    wrench 5 mm thick: a jaw more than 1.5 mm off the head's mid-plane meets the head's edge and cams off. The policy
+    turns at T / ``bolt_damping_nms`` rad/s and stops when the torque stops). The head is as tall as the wrench is
+    thick (5 mm): a jaw that rises or sinks by a few millimetres while turning leaves the flats. The policy
     never sees the true bolt position: its state holds a per-episode noisy estimate (σ 1 cm along the camera's
-    viewing direction +x, 1 mm across and vertically).
+    viewing direction +x, 1 mm across and vertically), its hand's pose and the bolt's angle; the wrench's true pose
+    (which, engaged, would give the bolt away) is only in ``state_dict`` observations and info.
 
     Episode length 50 control steps (2.5 s): the public code's 20 steps of ±0.05 rad need ~11 steps of pure
     rotation for 30 degrees; ManiSkill's delta-pose controller covers only part of each commanded delta per
@@ -211,6 +216,10 @@ class FixtureWrenchEnv(FixtureTaskEnv):
     context_camera = ContextCameraConfig(center_xy_m=(-0.04, 0.0), height_m=0.6, coverage_x_m=0.2)
     default_control_mode = "pd_ee_delta_pose_held"
     contact_offset_m = 0.002
+    # With PhysX's persistent contact manifold the turning jaw passed through the hex head (the wrench turned 37
+    # degrees, the head 0, the jaw centred on it: 10 of 40 probe episodes with the support); without it all 10
+    # of those seeds turn the bolt (measured 2026-12-15).
+    persistent_contact_manifold = False
     default_uncertainty = UncertaintyConfig(motor_noise=0.1)
     """The camera's estimate noise of the peg task, plus motor noise: σ 2 mm per translation component per step (0.1 of
     the ±2 cm action range)."""
@@ -292,6 +301,10 @@ class FixtureWrenchEnv(FixtureTaskEnv):
         b.set_mass_and_inertia(c.bolt_mass_kg, sapien.Pose(), [inertia, inertia, inertia])
         b.initial_pose = sapien.Pose(p=[0, 0, c.head_mid_height_m])
         self.head = b.build("bolt_head")
+        for body in self.head._bodies:
+            # At PhysX's default (100) the head, held by its joint, turned no faster than 0.48 rad/s whatever the torque
+            # (measured at 1, 3 and 4 N·m); the rate law T / damping holds with this one
+            body.set_max_angular_velocity(BOLT_MAX_ANGULAR_VELOCITY)
         for actor, want in ((self.stud, 1), (self.head, 1)):
             for body in actor._bodies:
                 got = len(body.get_collision_shapes())
@@ -306,7 +319,10 @@ class FixtureWrenchEnv(FixtureTaskEnv):
             d.set_limit_x(0.0, 0.0)
             d.set_limit_y(0.0, 0.0)
             d.set_limit_z(0.0, 0.0)
+            # A zero cone limit does not lock the swing (measured: the head tilted up to 125 degrees under the jaw);
+            # a stiff swing drive does (< 0.01 degree).
             d.set_limit_cone(0.0, 0.0)
+            d.set_drive_property_swing(BOLT_SWING_STIFFNESS_NM_PER_RAD, BOLT_SWING_DAMPING_NMS)
             d.set_limit_twist(-math.pi, math.pi)
             # no stiffness: torque = -damping * twist velocity, up to the force limit (the turning law)
             d.set_drive_property_twist(0.0, c.bolt_damping_nms, c.bolt_torque_limit_nm, "force")
@@ -494,11 +510,12 @@ class FixtureWrenchEnv(FixtureTaskEnv):
         self._prev_angle = self.bolt_angle
 
     def _task_obs_extra(self, info):
-        return dict(
-            wrench_pose=self.wrench.pose.raw_pose,
-            wrench_head_pos=self.wrench_head_pos,
-            bolt_angle=self.bolt_angle[:, None],
-        )
+        return dict(bolt_angle=self.bolt_angle[:, None])
+
+    def _task_privileged_extra(self, info):
+        # The engaged jaw sits on the bolt: its true pose would give the bolt's position away. A policy knows its
+        # hand (tcp_pose) and the nominal grasp; where the jaw truly is stays privileged, like the bolt's truth.
+        return dict(wrench_pose=self.wrench.pose.raw_pose, wrench_head_pos=self.wrench_head_pos)
 
     def _context_hidden_actors(self):
         return [self.wrench]
