@@ -14,6 +14,8 @@ from gymnasium import spaces
 from mani_skill.agents.controllers import PDJointPosMimicControllerConfig
 from mani_skill.agents.controllers.pd_ee_pose import PDEEPoseController, PDEEPoseControllerConfig
 from mani_skill.agents.controllers.pd_joint_pos import PDJointPosMimicController
+from mani_skill.utils.geometry.rotation_conversions import matrix_to_quaternion, quaternion_to_matrix
+from mani_skill.utils.structs.pose import Pose
 from mani_skill.utils import gym_utils
 from mani_skill.agents.registration import register_agent
 from mani_skill.agents.robots.panda import Panda
@@ -59,10 +61,79 @@ class SignedPDEEPoseControllerConfig(PDEEPoseControllerConfig):
     controller_cls = SignedPDEEPoseController
 
 
+class BinaryGripperController(PDJointPosMimicController):
+    """A one-dimensional open/close command: an action > 0 opens the fingers fully (target ``upper``), any other
+    value closes them onto the held object (target ``lower``, below fully closed so the drive keeps squeezing).
+    A threshold, not ManiSkill's linear map: a half-open target would neither hold nor release a thin object."""
+
+    def _initialize_action_space(self):
+        self.single_action_space = spaces.Box(-np.ones(1, np.float32), np.ones(1, np.float32), dtype=np.float32)
+
+    def set_action(self, action):
+        action = self._preprocess_action(action)
+        self._step = 0
+        self._start_qpos = self.qpos
+        opened = (action[:, :1] > 0).expand_as(self.qpos)
+        self._target_qpos = torch.where(opened, torch.full_like(self.qpos, self.config.upper),
+                                        torch.full_like(self.qpos, self.config.lower))
+        self.set_drive_targets(self._target_qpos)
+
+
+@dataclass
+class BinaryGripperControllerConfig(PDJointPosMimicControllerConfig):
+    normalize_action: bool = False
+    controller_cls = BinaryGripperController
+
+
+class PlanarPitchEEController(SignedPDEEPoseController):
+    """End-effector motion in one vertical plane of the robot base: a 3-D action (dx, dz, dpitch), ±1 = ±``pos_upper``
+    metres and ±``rot_upper`` radians; pitch is a positive rotation about the base's y axis. The target keeps the
+    TCP at ``plane_y_m`` in the base frame and the hand's roll and yaw at those of ``reference_quat`` (the rest
+    orientation), so contact forces across the plane are resisted instead of accumulating as drift."""
+
+    config: "PlanarPitchEEControllerConfig"
+
+    def _initialize_action_space(self):
+        self.single_action_space = spaces.Box(-np.ones(3, np.float32), np.ones(3, np.float32), dtype=np.float32)
+
+    def _clip_and_scale_action(self, action):
+        # the 3-D action becomes ManiSkill's 6-D delta pose (dx, 0, dz, 0, dpitch, 0)
+        a = torch.clamp(action, -1.0, 1.0)
+        z = torch.zeros_like(a[:, :1])
+        pos = torch.cat([a[:, :1], z, a[:, 1:2]], -1) * float(self.config.pos_upper)
+        rot = torch.cat([z, a[:, 2:3] * float(self.config.rot_upper), z], -1)
+        return torch.hstack([pos, rot])
+
+    def compute_target_pose(self, prev_ee_pose_at_base, action):
+        ref = torch.as_tensor(self.config.reference_quat, dtype=action.dtype, device=action.device).expand(action.shape[0], 4)
+        r_ref = quaternion_to_matrix(ref)
+        rel = quaternion_to_matrix(prev_ee_pose_at_base.q) @ r_ref.transpose(-1, -2)
+        pitch = torch.atan2(rel[:, 0, 2], rel[:, 2, 2]) + action[:, 4]
+        c, s, zero, one = torch.cos(pitch), torch.sin(pitch), torch.zeros_like(pitch), torch.ones_like(pitch)
+        r_y = torch.stack([torch.stack([c, zero, s], -1), torch.stack([zero, one, zero], -1), torch.stack([-s, zero, c], -1)], -2)
+        q = matrix_to_quaternion(r_y @ r_ref)
+        p = prev_ee_pose_at_base.p + action[:, :3]
+        p = torch.cat([p[:, :1], torch.full_like(p[:, 1:2], float(self.config.plane_y_m)), p[:, 2:]], -1)
+        return Pose.create_from_pq(p, q)
+
+
+@dataclass
+class PlanarPitchEEControllerConfig(SignedPDEEPoseControllerConfig):
+    plane_y_m: float = 0.0
+    """The TCP's y in the robot-base frame that the target holds, metres."""
+    reference_quat: tuple[float, float, float, float] = (0.0, 1.0, 0.0, 0.0)
+    """The hand orientation (wxyz, base frame) whose roll and yaw the target keeps: pointing down, fingers
+    closing along the base's y axis (the TCP at ``PANDA_REST_QPOS``)."""
+    controller_cls = PlanarPitchEEController
+
+
 # Robot geometry, measured: with ManiSkill's Panda rest joint angles the TCP sits this far from the base,
 # pointing straight down, fingers closing along world y. Tasks place the base so the TCP starts where they want.
 PANDA_REST_QPOS = (0.0, math.pi / 8, 0.0, -math.pi * 5 / 8, 0.0, math.pi * 3 / 4, math.pi / 4)
 PANDA_REST_TCP_OFFSET = (0.615, 0.0, 0.1698)
+PANDA_REST_LINK6_OFFSET = (0.5270, 0.0, 0.3802)
+"""Where ``panda_link6`` (the origin of joint 6, whose axis is parallel to the base's y at rest) sits from the base
+at ``PANDA_REST_QPOS``, measured: adding d to joint 6 pitches the hand by -d about y around this point."""
 NOMINAL_BASE = (-0.615, 0.0, 0.0)
 """Where the base is built: the rest TCP then sits over the world origin."""
 
@@ -81,6 +152,9 @@ class PandaFixtureBench(Panda):
       delta (``EE_DELTA_POS_LIMIT_M``; ManiSkill's pd_ee_delta_pos with a smaller range), gripper held closed.
     - ``pd_ee_delta_pose_held``: 6-D delta pose (±2 cm, ±0.1 rad), gripper held closed; rotation about the
       base's axes with the sign ManiSkill 3.0.1's ``pd_ee_delta_pose`` inverts (``SignedPDEEPoseController``).
+    - ``pd_ee_planar_pitch_gripper``: 4-D (dx, dz, dpitch, gripper): translation in the base's x-z plane (±2 cm)
+      and pitch about its y axis (±0.1 rad) per step, the TCP held at y = 0 and the hand's roll and yaw at rest
+      (``PlanarPitchEEController``), plus a gripper command (> 0 opens, otherwise closed and squeezing).
 
     All of ManiSkill's Panda modes stay available.
     """
@@ -119,4 +193,12 @@ class PandaFixtureBench(Panda):
                                                       for f in dataclasses.fields(PDEEPoseControllerConfig)})
         pose_arm.pos_lower, pose_arm.pos_upper = -EE_DELTA_POS_LIMIT_M, EE_DELTA_POS_LIMIT_M
         configs["pd_ee_delta_pose_held"] = dict(arm=pose_arm, gripper=deepcopy(held))
+        planar_arm = PlanarPitchEEControllerConfig(**{f.name: getattr(pose_arm, f.name) for f in dataclasses.fields(PDEEPoseControllerConfig)})
+        planar_arm.rot_lower, planar_arm.rot_upper = -pose_arm.rot_upper, pose_arm.rot_upper
+        gripper = BinaryGripperControllerConfig(
+            self.gripper_joint_names, lower=GRIPPER_CLOSED_TARGET_M, upper=0.04, stiffness=self.gripper_stiffness,
+            damping=self.gripper_damping, force_limit=self.gripper_force_limit,
+            mimic={"panda_finger_joint2": {"joint": "panda_finger_joint1"}},
+        )
+        configs["pd_ee_planar_pitch_gripper"] = dict(arm=planar_arm, gripper=gripper)
         return configs

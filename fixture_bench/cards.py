@@ -32,7 +32,7 @@ import types
 import typing
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Optional
 
 import numpy as np
 
@@ -54,6 +54,8 @@ _PROTOCOL_KEYS = ("training_steps", "checkpoint_interval_steps", "evaluation_ste
 _POSE_SPACE_KEYS = ("frame", "names", "units", "low", "high")
 _SEED_RANGE_KEYS = ("start", "count")
 _PROFILE_KEYS = ("checkpoint_stride", "evaluation_episodes", "cross_evaluation")
+_REMOVAL_KEYS = ("step_m", "interval_steps", "distance_m", "after_steps", "fade_steps", "speed_m_per_s",
+                 "evaluation_condition", "evaluation_condition_field")
 METRICS = ("success_once", "turning_rate")
 """Metrics the harness computes over evaluation episodes: ``success_once`` is the paper's "completing the task before
 the end of the episode"; ``turning_rate`` the paper's wrench metric (``fixture_bench.tasks.wrench.turning_rate`` of the
@@ -134,6 +136,42 @@ class CardPoseSpace:
 
 
 @dataclass(frozen=True)
+class RemovalProtocol:
+    """The fixture-removal curriculum of a task (Section IV-C): the physical fixture retreats from the optimal pose,
+    then training goes on without it."""
+
+    step_m: float
+    """Distance of each retreat, metres (the paper: 1 cm)."""
+    interval_steps: int
+    """Training env steps between two retreats (the paper: 2k)."""
+    distance_m: float
+    """Retreat after which the fixture is out of the task's reach, metres."""
+    after_steps: int
+    """Training env steps after the last retreat."""
+    fade_steps: int
+    """``removal+pf-fade``: training env steps over which the field's gain falls to 0 after the last retreat."""
+    speed_m_per_s: float
+    """Speed of each smooth retreat (during the episode that reaches the step)."""
+    evaluation_condition: str
+    """The card's condition a policy is evaluated in after full removal: the fixture gone, no field."""
+    evaluation_condition_field: str
+    """The same with the field kept at the fixture's original pose (the ``removal+pf`` policies' world)."""
+
+    @property
+    def retreats(self) -> int:
+        return math.ceil(self.distance_m / self.step_m - 1e-9)
+
+    @property
+    def removal_steps(self) -> int:
+        """Training env steps until the last retreat."""
+        return self.retreats * self.interval_steps
+
+    @property
+    def total_steps(self) -> int:
+        return self.removal_steps + self.after_steps
+
+
+@dataclass(frozen=True)
 class TaskCard:
     """One validated task card. ``conditions`` is read-only; ``condition_kwargs`` returns a fresh copy."""
 
@@ -163,6 +201,8 @@ class TaskCard:
     """The fixture pose space, named, with units and bounds."""
     conditions: Mapping[str, Mapping[str, Any]]
     """Evaluation condition name -> gym.make kwargs (read-only)."""
+    removal: Optional[RemovalProtocol] = None
+    """The fixture-removal curriculum (a card's optional ``[removal]`` table)."""
 
     def condition_kwargs(self, condition: str) -> dict[str, Any]:
         """The gym.make kwargs of ``condition``, as a new dict the caller may change."""
@@ -252,7 +292,7 @@ def parse_card(data: Mapping[str, Any], name: str, source: str = "<memory>") -> 
     w = f"task card {source}"
     if not isinstance(data, Mapping):
         raise ValueError(f"{w}: a card is a TOML table, got {type(data).__name__}")
-    _check_keys(data, _TOP_KEYS, w)
+    _check_keys({k: v for k, v in data.items() if k != "removal"}, _TOP_KEYS, w)
 
     env_id = _string(data["env_id"], f"{w}: env_id")
     if env_id not in TASK_IDS:
@@ -298,12 +338,39 @@ def parse_card(data: Mapping[str, Any], name: str, source: str = "<memory>") -> 
         _check_env_kwargs(env_cls, env_id, dict(kwargs), space, where)
         conditions[cname] = types.MappingProxyType(copy.deepcopy(dict(kwargs)))
 
+    removal = _parse_removal(data["removal"], conditions, f"{w}: [removal]") if "removal" in data else None
     return TaskCard(
         name=name, source=source, env_id=env_id, description=description, max_episode_steps=max_steps,
         scripted_probe=probe, metric=metric, protocol=protocol, training_seeds=train_seeds, evaluation_seeds=seeds,
         profiles=types.MappingProxyType(profiles), fixture_pose_space=space,
-        conditions=types.MappingProxyType(conditions),
+        conditions=types.MappingProxyType(conditions), removal=removal,
     )
+
+
+def _parse_removal(t, conditions: Mapping[str, Mapping], where: str) -> RemovalProtocol:
+    if not isinstance(t, Mapping):
+        raise ValueError(f"{where} must be a table with {', '.join(_REMOVAL_KEYS)}, got {t!r}")
+    _check_keys(t, _REMOVAL_KEYS, where)
+    vals = {}
+    for k in ("step_m", "distance_m", "speed_m_per_s"):
+        v = t[k]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
+            raise ValueError(f"{where} {k} must be a positive number, got {v!r}")
+        vals[k] = float(v)
+    for k in ("interval_steps", "after_steps", "fade_steps"):
+        vals[k] = _positive_int(t[k], f"{where} {k}")
+    for k, field_on in (("evaluation_condition", False), ("evaluation_condition_field", True)):
+        c = t[k]
+        if c not in conditions:
+            raise ValueError(f"{where} {k}={c!r} is not one of the card's conditions ({', '.join(conditions)})")
+        kw = conditions[c]
+        if kw.get("physical_fixture", True) or bool(kw.get("potential_field", False)) != field_on:
+            raise ValueError(f"{where} {k}={c!r} must have physical_fixture = false and potential_field = "
+                             f"{str(field_on).lower()}")
+        vals[k] = c
+    if vals["fade_steps"] > vals["after_steps"]:
+        raise ValueError(f"{where} fade_steps={vals['fade_steps']} must not exceed after_steps={vals['after_steps']}")
+    return RemovalProtocol(**vals)
 
 
 def _check_keys(table: Mapping, required: tuple[str, ...], where: str) -> None:

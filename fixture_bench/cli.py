@@ -25,6 +25,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "evaluate": ("fixture_bench.harness.evaluate_cli", "evaluate a training run's checkpoints, or the scripted probe, into a result file"),
     "leaderboard": ("fixture_bench.harness.leaderboard", "regenerate leaderboards/README.md, <task>.json and the figures from the result files"),
     "demos": ("fixture_bench.harness.demos", "the scripted probe's successful episodes as ManiSkill trajectories (.h5 + .json)"),
+    "removal": ("fixture_bench.harness.removal", "the fixture-removal curriculum: continue a run trained with the optimal fixture while the fixture retreats"),
     "outer": ("fixture_bench.outer.driver", "the outer loop: fixture pose per context by Q-guided Smoothed Zooming, inner loop per round"),
 }
 PROG = "fixture-bench"

@@ -46,6 +46,28 @@ class PotentialFieldConfig:
             raise ValueError("PotentialFieldConfig.influence_m must be > 0 when gain_m > 0")
 
 
+@dataclass(frozen=True)
+class FieldFade:
+    """The removal curriculum's ``removal+pf-fade``: the field's gain (1 = full) stays 1 for the first
+    ``start_steps`` control steps of the fixture schedule (the env's ``schedule_steps``), then falls linearly to 0
+    over ``duration_steps`` and stays 0."""
+
+    start_steps: int
+    """Schedule steps at full gain (e.g. until the physical fixture is out of reach)."""
+    duration_steps: int
+    """Schedule steps over which the gain falls from 1 to 0."""
+
+    def __post_init__(self):
+        for k in ("start_steps", "duration_steps"):
+            v = getattr(self, k)
+            if isinstance(v, bool) or not isinstance(v, int) or v < (0 if k == "start_steps" else 1):
+                raise ValueError(f"FieldFade.{k} must be an int >= {0 if k == 'start_steps' else 1}, got {v!r}")
+
+    def gain(self, schedule_steps: torch.Tensor) -> torch.Tensor:
+        """``(n,)`` schedule steps -> ``(n,)`` gain in [0, 1]."""
+        return (1.0 - (schedule_steps.to(torch.float32) - self.start_steps) / self.duration_steps).clamp(0.0, 1.0)
+
+
 def field_displacement(
     spec: FixtureSpec,
     cfg: PotentialFieldConfig,

@@ -240,5 +240,5 @@ def test_seed_list_forms(tmp_path):
 def test_a_valid_extra_condition_is_kept(tmp_path):
     text = PEG_CARD.read_text() + "\n[conditions.blocking]\nfixture = 'blocking'\nuncertainty = {sigma_along_m = 0.0, sigma_across_m = 0.0}\n"
     card = load_card_file(_write(tmp_path, text, "with_blocking"))
-    assert list(card.conditions) == ["none", "suboptimal", "optimal", "blocking"]
+    assert list(card.conditions) == ["none", "suboptimal", "optimal", "removed", "removed_field", "blocking"]
     assert card.condition_kwargs("blocking")["uncertainty"] == {"sigma_along_m": 0.0, "sigma_across_m": 0.0}

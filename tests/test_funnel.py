@@ -4,7 +4,6 @@ over 20 seeded episodes at the default noise (the full 40-seed table: ``python -
 from __future__ import annotations
 
 import gymnasium as gym
-import numpy as np
 import pytest
 import torch
 

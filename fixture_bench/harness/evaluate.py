@@ -100,13 +100,20 @@ class Evaluator:
     """One batch of CPU envs (worker processes) of one card condition, kept open to evaluate many policies on the same
     held-out episodes. Use as a context manager, or call :meth:`close`."""
 
-    def __init__(self, card: TaskCard, condition: str, *, num_envs: int = 2, reward_mode: str = "sparse"):
+    def __init__(self, card: TaskCard, condition: str, *, num_envs: int = 2, reward_mode: str = "sparse",
+                 extra_env_kwargs: Optional[dict] = None):
+        """``extra_env_kwargs``: gym.make kwargs beyond the condition's that are not data a card can hold (the
+        removal curriculum's inferred field geometry)."""
         from fixture_bench.vec import make_vec_env
 
         if not (isinstance(num_envs, int) and not isinstance(num_envs, bool) and num_envs >= 1):
             raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
         self.card, self.condition, self.reward_mode = card, condition, reward_mode
         kwargs = card.condition_kwargs(condition)
+        clash = sorted(set(kwargs) & set(extra_env_kwargs or {}))
+        if clash:
+            raise ValueError(f"extra_env_kwargs {clash} would override condition {condition!r}'s own")
+        kwargs.update(extra_env_kwargs or {})
         kwargs["max_episode_steps"] = card.max_episode_steps
         self.env_kwargs = kwargs
         # The CPU backend: there env i of a reset with seed s gets exactly seed s + i (ManiSkill's GPU vector env

@@ -22,8 +22,9 @@ import tyro
 
 from fixture_bench.cards import REQUIRED_CONDITIONS, TaskCard, list_cards, load_card
 from fixture_bench.harness import stats
+from fixture_bench.harness.removal import CONTEXT_SUFFIX, distance_at, is_removal_condition
 from fixture_bench.harness.results import RESULTS_DIR, load_task_results
-from fixture_bench.leaderboard_io import REPO_ROOT, _fmt, atomic_write_json, markdown_table
+from fixture_bench.leaderboard_io import REPO_ROOT, atomic_write_json, markdown_table
 
 CONDITION_COLORS = {"none": "C3", "suboptimal": "C1", "optimal": "C2"}
 """One colour per condition in the figures (red, orange, green); a learner is told by its line style."""
@@ -102,6 +103,23 @@ def task_leaderboard(card: TaskCard, results: list[tuple[Path, dict]]) -> dict:
             "entries": [entry(card, k, groups[k]) for k in sorted(groups, key=_order)]}
 
 
+def _save_figure(fig, path: Path) -> Path:
+    """Write the figure atomically (a PNG beside the leaderboard is never half written) and close it."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
+    os.close(fd)
+    try:
+        fig.savefig(tmp, dpi=110)
+        os.replace(tmp, path)
+    finally:
+        plt.close(fig)
+        Path(tmp).unlink(missing_ok=True)
+    return path
+
+
 def plot_curves(card: TaskCard, groups: dict, path: Path) -> Path:
     """The learning curves of every (learner, condition, profile) on one axes: the seed mean, a band from the
     lowest to the highest seed; an untrained learner (the probe) as a dashed horizontal line."""
@@ -118,6 +136,8 @@ def plot_curves(card: TaskCard, groups: dict, path: Path) -> Path:
     styles = {lr: LEARNER_STYLES[i % len(LEARNER_STYLES)] for i, lr in enumerate(learners)}
     for key in sorted(groups, key=_order):
         learner, cond, profile = key
+        if is_removal_condition(cond):  # their steps count from the removal's start: plot_removal draws them
+            continue
         runs = groups[key]
         curve = stats.mean_curve([[(row["step"], row[card.metric]) for row in r["curve"]] for r in runs])
         label = f"{learner} / {cond} ({profile}, {len(runs)} seed{'s' if len(runs) > 1 else ''})"
@@ -136,14 +156,51 @@ def plot_curves(card: TaskCard, groups: dict, path: Path) -> Path:
     ax.set_title(f"{card.name} ({card.env_id}): learning curves, band = lowest to highest seed")
     if groups:
         ax.legend(fontsize=7, loc="center right")
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
-    os.close(fd)
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, path)
-    return path
+    return _save_figure(fig, path)
+
+
+REMOVAL_COLORS = {"removal": "C3", "removal+pf": "C2", "removal+pf-fade": "C0"}
+
+
+def plot_removal(card: TaskCard, groups: dict, path: Path) -> Path:
+    """The removal curriculum's runs: per variant, the seed mean of the held-out evaluation after each evaluated
+    checkpoint (markers; in the world the policy ends in) and of the training episodes' success (thin line), with
+    the fixture's scheduled distance on a second axis."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from fixture_bench.cards import RemovalProtocol
+
+    fig, ax = plt.subplots(figsize=(8, 5))
+    ax2 = ax.twinx()
+    end = 0
+    for key in sorted((k for k in groups if is_removal_condition(k[1])), key=_order):
+        learner, variant, profile = key
+        runs = groups[key]
+        color = REMOVAL_COLORS[variant.removesuffix(CONTEXT_SUFFIX)]
+        curve = stats.mean_curve([[(row["step"], row[card.metric]) for row in r["curve"]] for r in runs])
+        ax.plot([c[0] for c in curve], [c[1] for c in curve], marker="s" if variant.endswith(CONTEXT_SUFFIX) else "o", ms=4,
+                color=color, ls="--" if variant.endswith(CONTEXT_SUFFIX) else "-",
+                label=f"{learner} / {variant} ({profile}, {len(runs)} seeds): held-out, {runs[0]['training']['evaluated_in']}")
+        ax.fill_between([c[0] for c in curve], [c[2] for c in curve], [c[3] for c in curve], color=color, alpha=0.12)
+        train = stats.mean_curve([[(row["step"], row["success_rate"]) for row in r["training"]["training_curve"]] for r in runs])
+        if train:
+            ax.plot([c[0] for c in train], [c[1] for c in train], lw=0.8, color=color, alpha=0.7,
+                    label=f"{variant}: training episodes (last 20)")
+        protocol = RemovalProtocol(**runs[0]["training"]["removal"])
+        end = max(end, protocol.total_steps)
+        steps = list(range(0, protocol.total_steps + 1, max(1, protocol.interval_steps // 20)))
+        ax2.plot(steps, [distance_at(protocol, s) * 100 for s in steps], color="grey", lw=1, ls="--")
+    ax2.set_ylabel("fixture's retreat from its optimal pose (cm, dashed)")
+    ax.set_xlim(0, end)
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel("training env steps since the removal began")
+    ax.set_ylabel(f"{card.metric}")
+    ax.set_title(f"{card.name}: fixture removal (band = lowest to highest seed)")
+    ax.legend(fontsize=7, loc="upper right")
+    return _save_figure(fig, path)
 
 
 def _ci_cell(e: dict) -> str:
@@ -221,6 +278,24 @@ def render_task(card: TaskCard, board: dict, groups: dict, png_name: str) -> str
                "error), k/5 per training seed (the paper's simulation results table).\n")
     out.append(markdown_table(["learner", "condition", "profile", f"k/{TRIALS} per seed"], trials))
     out.append(f"\n![learning curves of {card.name}]({png_name})\n")
+    removal = [e for e in es if is_removal_condition(e["condition"])]
+    if removal:
+        rows = []
+        for e in removal:
+            runs = groups[(e["learner"], e["condition"], e["profile"])]
+            sched = runs[0]["training"]["removal"]
+            rows.append([e["learner"], e["condition"], e["profile"], _ci_cell(e), e["seeds"], runs[0]["training"]["evaluated_in"],
+                         f"{sched['step_m'] * 100:.0f} cm / {sched['interval_steps']} steps to {sched['distance_m'] * 100:.0f} cm, "
+                         f"then {sched['after_steps']}", e["finished"], e["commit"]])
+        out.append("\n### Fixture removal\n\nFrom the SAC policies trained with the optimal fixture (rows above), "
+                   "training went on while the physical fixture retreated (`fixture-bench removal`); the metric is the "
+                   "final checkpoint's on the held-out episodes with the fixture gone (`removed`; `removed_field`: the "
+                   "field kept at the fixture's original pose, the `removal+pf` policies' world). `@context`: the "
+                   "field's shape inferred from the context depth image with the fixture in place, not the spec's. "
+                   "*finished*: the card's own schedule (a compressed one is not).\n")
+        out.append(markdown_table(["learner", "variant", "profile", f"{card.metric} after removal [95% CI]", "seeds",
+                                   "evaluated in", "schedule", "finished", "commit"], rows))
+        out.append(f"\n![fixture removal of {card.name}]({png_name.replace('_curves.png', '_removal.png')})\n")
     return "\n".join(out)
 
 
@@ -236,6 +311,8 @@ def regenerate(results_dir: Path, out_dir: Path, cards: tuple[TaskCard, ...] = (
         png = out_dir / f"{card.name}_curves.png"
         if groups:
             written.append(plot_curves(card, groups, png))
+        if any(is_removal_condition(k[1]) for k in groups):
+            written.append(plot_removal(card, groups, out_dir / f"{card.name}_removal.png"))
         parts.append(render_task(card, board, groups, png.name))
     text = ("<!-- GENERATED by `fixture-bench leaderboard` from leaderboards/results/<task>/*.json. Do not edit by hand. -->\n"
             "# Leaderboards\n\nGenerated by `fixture-bench leaderboard` from the result files in "

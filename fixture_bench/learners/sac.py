@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Optional
 
 import torch
@@ -71,10 +72,21 @@ class SACConfig(RunConfig):
     clip_q_targets: bool = True
     """Clip the critics' bootstrap to the discounted-return range the observed rewards allow."""
     buffer_size: Optional[int] = None
-    """Replay buffer capacity in transitions; default total_timesteps (the whole run)."""
+    """Replay buffer capacity in transitions; default total_timesteps (the whole run), plus the transitions an
+    ``init_from`` run brings along."""
+    init_from: Optional[Path] = None
+    """Start a new run from another run's ``resume.pt`` (the removal curriculum continues a policy trained with the
+    optimal fixture): its actor, critics, temperature, optimizers, observation normalizer and replay buffer. The
+    old transitions stay in the buffer as they were recorded and leave it first-in first-out once it is full.
+    Its env and observation space must match this run's; its step count does not carry over."""
 
     def check(self) -> None:
         super().check()
+        if self.init_from is not None:
+            if self.resume:
+                raise ValueError("init_from starts a new run; resume continues an existing one: pass one of them")
+            if not Path(self.init_from).is_file():
+                raise ValueError(f"init_from={str(self.init_from)!r} is not a file (a run's resume.pt)")
         if not 0 < self.gamma < 1:
             raise ValueError(f"gamma must be in (0, 1), got {self.gamma!r}")
         if not 0 < self.tau <= 1:
@@ -267,6 +279,17 @@ class ReplayBuffer:
         self.reward_range = s["reward_range"].to(self.device)
         self.pos, self.full = s["pos"], s["full"]
 
+    def extend_from_state(self, s: dict) -> None:
+        """Fill an empty buffer with a saved one's transitions, oldest first (a saved ring that wrapped is unrolled),
+        so that they are the first to leave once this buffer is full."""
+        if len(self):
+            raise ValueError("extend_from_state fills an empty buffer")
+        n = s["actions"].shape[0]
+        order = torch.cat([torch.arange(s["pos"], n), torch.arange(0, s["pos"])]) if s["full"] else torch.arange(n)
+        pick = lambda v: {k: x[order] for k, x in v.items()} if isinstance(v, dict) else v[order]  # noqa: E731
+        self.load_state_dict({**{k: pick(s[k]) for k in ("obs", "next_obs", "actions", "rewards", "terminated")},
+                              "reward_range": s["reward_range"], "pos": n % self.capacity, "full": n == self.capacity})
+
 
 # --------------------------------------------------------------------------------------------- #
 # One gradient update
@@ -336,8 +359,17 @@ def train(cfg: SACConfig) -> dict:
         act_dim = envs.single_action_space.shape[0]
         low, high = envs.action_low.to(device), envs.action_high.to(device)
         agent, opts = _make_agent(shapes, act_dim, cfg, low, high, device)
-        rb = ReplayBuffer(cfg.buffer_size or cfg.total_timesteps, shapes, act_dim, device)
+        init = _load_init(cfg, shapes, act_dim) if cfg.init_from is not None and run.resume_state is None else None
+        brought = len(init["replay_buffer"]["obs"] if not isinstance(init["replay_buffer"]["obs"], dict)
+                      else next(iter(init["replay_buffer"]["obs"].values()))) if init is not None and "replay_buffer" in init else 0
+        rb = ReplayBuffer(cfg.buffer_size or (cfg.total_timesteps + brought), shapes, act_dim, device)
         global_step, updates, credit = 0, 0, 0.0
+        if init is not None:
+            agent.load_state_dict(init["agent"])
+            for k, o in opts.items():
+                o.load_state_dict(init["optimizers"][k])
+            if "replay_buffer" in init:
+                rb.extend_from_state(init["replay_buffer"])
         if run.resume_state is not None:
             s = run.resume_state
             agent.load_state_dict(s["agent"])
@@ -385,6 +417,17 @@ def train(cfg: SACConfig) -> dict:
     finally:
         envs.close()
         run.close()
+
+
+def _load_init(cfg: SACConfig, shapes: dict, act_dim: int) -> dict:
+    """The ``init_from`` state, checked against this run's spaces."""
+    state = torch.load(cfg.init_from, map_location="cpu", weights_only=False)
+    if state.get("algo") != "sac":
+        raise ValueError(f"init_from={str(cfg.init_from)!r} is a {state.get('algo')!r} state, not a SAC run's")
+    if state["shapes"] != shapes or state["act_dim"] != act_dim:
+        raise ValueError(f"init_from={str(cfg.init_from)!r} has observation shapes {state['shapes']} and {state['act_dim']}-D "
+                         f"actions; this run's env has {shapes} and {act_dim}-D")
+    return state
 
 
 # --------------------------------------------------------------------------------------------- #

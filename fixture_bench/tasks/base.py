@@ -23,21 +23,24 @@ import torch
 from mani_skill.envs.sapien_env import BaseEnv
 from mani_skill.envs.utils.randomization.batched_rng import BatchedRNG
 from mani_skill.sensors.camera import Camera, CameraConfig
-from mani_skill.utils import common
+from mani_skill.utils import common, sapien_utils
 from mani_skill.utils.structs.pose import Pose
 from mani_skill.utils.structs.types import SceneConfig, SimConfig
 
 from fixture_bench import agents  # noqa: F401  (registers the robot)
-from fixture_bench.agents import EE_DELTA_POS_LIMIT_M, PANDA_REST_TCP_OFFSET
+from fixture_bench.agents import EE_DELTA_POS_LIMIT_M, NOMINAL_BASE, PANDA_REST_TCP_OFFSET
 from fixture_bench.fixtures import (
     PARKED_POSITION,
+    BoxGeometry,
     FixtureSchedule,
     FixtureSpec,
     as_pose_batch,
     build_fixture,
     check_frame,
+    quat_to_yaw,
+    rotate_z,
 )
-from fixture_bench.potential_field import PotentialFieldConfig, field_displacement
+from fixture_bench.potential_field import FieldFade, PotentialFieldConfig, field_displacement
 
 FIXTURE_MODES = ("none", "optimal", "suboptimal", "blocking", "custom")
 FAR_DISTANCE_M = 0.04
@@ -121,6 +124,10 @@ class FixtureTaskEnv(BaseEnv):
     """The task's noise at its defaults (the ``uncertainty=`` kwarg as a dict overrides fields of it)."""
     contact_offset_m: ClassVar[float]
     """PhysX's contact offset of the scene, metres (contacts are generated within this distance)."""
+    camera_look_at: ClassVar[tuple[tuple[float, float, float], tuple[float, float, float]]]
+    """(eye, target), world metres, of the inner loop's camera ``base_camera`` (the paper's 120x160)."""
+    render_camera_look_at: ClassVar[tuple[tuple[float, float, float], tuple[float, float, float]]]
+    """(eye, target) of the 512x512 human-render camera."""
     persistent_contact_manifold: ClassVar[bool] = True
     """PhysX's persistent contact manifold (PCM, ManiSkill's default) for the scene's contacts."""
 
@@ -134,6 +141,8 @@ class FixtureTaskEnv(BaseEnv):
         potential_field: bool = False,
         field_config: Optional[PotentialFieldConfig | dict] = None,
         fixture_schedule: Optional[FixtureSchedule] = None,
+        field_fade: Optional[FieldFade] = None,
+        field_geometry: Optional[BoxGeometry] = None,
         layout_seed: Optional[int | list[int]] = None,
         uncertainty: Optional[UncertaintyConfig | dict] = None,
         terminate_when_far: bool = False,
@@ -156,6 +165,17 @@ class FixtureTaskEnv(BaseEnv):
         self.potential_field = bool(potential_field)
         self.field_config = _as_config(field_config, PotentialFieldConfig, "field_config")
         self.fixture_schedule = fixture_schedule
+        if field_fade is not None and not isinstance(field_fade, FieldFade):
+            raise ValueError(f"field_fade must be a fixture_bench.potential_field.FieldFade, got {field_fade!r}")
+        if field_fade is not None and (fixture_schedule is None or not potential_field):
+            raise ValueError("field_fade fades the potential field along the fixture schedule: it needs potential_field=True "
+                             "and a fixture_schedule")
+        self.field_fade = field_fade
+        if field_geometry is not None and not isinstance(field_geometry, BoxGeometry):
+            raise ValueError(f"field_geometry must be a fixture_bench.fixtures.BoxGeometry, got {field_geometry!r}")
+        if field_geometry is not None and not potential_field:
+            raise ValueError("field_geometry is the potential field's shape: it needs potential_field=True")
+        self._field_geometry = field_geometry
         self.uncertainty = _as_config(uncertainty, UncertaintyConfig, "uncertainty", self.default_uncertainty)
         self.terminate_when_far = bool(terminate_when_far)
         self._layout_seed = layout_seed
@@ -164,6 +184,20 @@ class FixtureTaskEnv(BaseEnv):
         if kwargs.get("control_mode") is None:
             kwargs["control_mode"] = self.default_control_mode
         super().__init__(*args, robot_uids=robot_uids, **kwargs)
+
+    @property
+    def _default_sensor_configs(self):
+        eye, target = self.camera_look_at
+        return [CameraConfig("base_camera", sapien_utils.look_at(list(eye), list(target)), 160, 120, np.deg2rad(55), 0.01, 10)]
+
+    @property
+    def _default_human_render_camera_configs(self):
+        eye, target = self.render_camera_look_at
+        return CameraConfig("render_camera", sapien_utils.look_at(list(eye), list(target)), 512, 512, 1.0, 0.01, 10)
+
+    def _load_agent(self, options: dict):
+        # the robot's base is placed per episode (_initialize_robot); it loads at the nominal one
+        super()._load_agent(options, sapien.Pose(p=list(NOMINAL_BASE)))
 
     # ------------------------------------------------------------------------------------------ #
     # Hooks a task implements
@@ -502,6 +536,14 @@ class FixtureTaskEnv(BaseEnv):
         self._fx_speed[:] = float(speed_m_per_s)
         self._fixture_moving = True
 
+    @property
+    def field_spec(self) -> FixtureSpec:
+        """The potential field's shape at the fixture's pose: the fixture's spec, or its geometry replaced by the
+        ``field_geometry`` kwarg (e.g. one inferred from the context image, :meth:`infer_fixture_geometry`)."""
+        if self._field_geometry is None:
+            return self.fixture_spec
+        return dataclasses.replace(self.fixture_spec, geometry=self._field_geometry)
+
     def set_field_gain_scale(self, scale) -> None:
         """Scale the potential field's gain per env (1 = full, 0 = off): the removal curriculum's fade."""
         s = torch.as_tensor(scale, dtype=torch.float32, device=self.device).expand(self.num_envs).clone()
@@ -559,7 +601,7 @@ class FixtureTaskEnv(BaseEnv):
         if bool(self._field_on.any()):
             pos, quat = self._fixture_world_pose(self._field_pose, slice(None))
             disp, mag = field_displacement(
-                self.fixture_spec, self.field_config, self.held_object_points(), pos, quat, self._field_on, self._field_gain_scale
+                self.field_spec, self.field_config, self.held_object_points(), pos, quat, self._field_on, self._field_gain_scale
             )
             self._field_magnitude = mag
             a = self._apply_command_displacement(a, disp)
@@ -574,6 +616,8 @@ class FixtureTaskEnv(BaseEnv):
                 self._fx_target = target
                 self._fx_speed[:] = getattr(self.fixture_schedule, "speed_m_per_s")
                 self._fixture_moving = True
+            if self.field_fade is not None:
+                self._field_gain_scale = self.field_fade.gain(self._schedule_steps)
 
     def _before_simulation_step(self):
         if not self._fixture_moving:
@@ -675,16 +719,19 @@ class FixtureTaskEnv(BaseEnv):
     def _context_hidden_actors(self) -> list:
         return []
 
-    def fixture_context(self) -> torch.Tensor:
-        """The outer loop's context: a top-down depth image of the scene without the fixture, the robot or the
-        held object, float32 metres, ``(num_envs, 60, 80)``, rendered now (the first render in a process
-        takes seconds; later ones tens of milliseconds on lavapipe)."""
+    def fixture_context(self, show_fixture: bool = False) -> torch.Tensor:
+        """The outer loop's context: a top-down depth image of the scene without the fixture (``show_fixture``:
+        with it), the robot or the held object, float32 metres, ``(num_envs, 60, 80)``, rendered now (the first
+        render in a process takes seconds; later ones tens of milliseconds on lavapipe)."""
         if self.gpu_sim_enabled:
             raise RuntimeError(
                 "fixture_context() renders with the CPU scene's visibility switches; on the GPU backend build a "
                 "physx_cpu env with the same layout_seed to render contexts"
             )
         entities = self._context_hidden_bodies()
+        if show_fixture:
+            shown = {id(e) for e in self.fixture._objs}
+            entities = [e for e in entities if id(e) not in shown]
         comps = [e.find_component_by_type(sapien.render.RenderBodyComponent) for e in entities]
         comps = [c for c in comps if c is not None]
         old = [c.visibility for c in comps]
@@ -699,3 +746,41 @@ class FixtureTaskEnv(BaseEnv):
                 c.visibility = v
         depth = obs["depth"][..., 0].to(torch.float32) / 1000.0  # int16 millimetres -> metres
         return depth
+
+    def infer_fixture_geometry(self, min_height_m: float = 0.002) -> torch.Tensor:
+        """The box fixture's half extents (local x, y, z; metres, ``(num_envs, 3)``) as the context camera sees
+        them: the pixels the placed fixture brings nearer the camera than the empty scene (by more than
+        ``min_height_m``), back-projected to the world; of those the top face (within ``min_height_m`` of the
+        highest), in the fixture's frame at its pose, gives x and y (plus half a pixel's footprint each side), and
+        its height over the surface beneath gives z. The paper infers the field's geometry so (Section IV-C). A
+        pixel covers ``coverage_x_m / 80`` (2.5 mm for the peg task): that is the accuracy to expect."""
+        if not bool(self._fx_present.all()):
+            raise ValueError("infer_fixture_geometry needs the physical fixture placed in every env")
+        with_fx, without = self.fixture_context(show_fixture=True), self.fixture_context()
+        params = self._context_cam.get_params()
+        K, ext = params["intrinsic_cv"].to(with_fx), params["extrinsic_cv"].to(with_fx)
+        n, h, w = with_fx.shape
+        v, u = torch.meshgrid(torch.arange(h, dtype=with_fx.dtype), torch.arange(w, dtype=with_fx.dtype), indexing="ij")
+        pix = torch.stack([u + 0.5, v + 0.5, torch.ones_like(u)], -1).reshape(1, -1, 3)  # pixel centres
+
+        def world(depth):  # (n, h*w, 3)
+            rays = pix @ torch.linalg.inv(K).transpose(1, 2)
+            cam = rays * depth.reshape(n, -1, 1)
+            R, t = ext[:, :, :3], ext[:, :, 3]
+            return (cam - t[:, None, :]) @ R  # R^T (p - t)
+
+        pw, pe = world(with_fx), world(without)
+        pos, quat = self._fixture_world_pose(self._fx_current, slice(None))
+        yaw = quat_to_yaw(quat)
+        out = torch.zeros(n, 3, dtype=with_fx.dtype)
+        for i in range(n):  # a per-env mask of different sizes; a perception step run once, not per control step
+            on = (pw[i, :, 2] - pe[i, :, 2]) > min_height_m
+            if int(on.sum()) < 3:
+                raise RuntimeError(f"env {i}: the context camera does not see the fixture ({int(on.sum())} pixels)")
+            top = on & (pw[i, :, 2] > pw[i, on, 2].max() - min_height_m)
+            local = rotate_z((pw[i, top] - pos[i].to(pw)).unsqueeze(0), -yaw[i : i + 1].to(pw))[0]
+            pixel = float(without[i].max()) / float(K[i, 0, 0])  # the footprint of one pixel on the table
+            out[i, 0] = (local[:, 0].max() - local[:, 0].min() + pixel) / 2
+            out[i, 1] = (local[:, 1].max() - local[:, 1].min() + pixel) / 2
+            out[i, 2] = (pw[i, top, 2].mean() - pe[i, top, 2].mean()) / 2
+        return out.to(self.device)

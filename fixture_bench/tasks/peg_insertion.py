@@ -6,16 +6,14 @@ import math
 from dataclasses import dataclass
 from typing import Any, Optional
 
-import numpy as np
 import sapien
 import torch
-from mani_skill.sensors.camera import CameraConfig
-from mani_skill.utils import common, sapien_utils
+from mani_skill.utils import common
 from mani_skill.utils.registration import register_env
 from mani_skill.utils.scene_builder.table import TableSceneBuilder
 from mani_skill.utils.structs.pose import Pose
 
-from fixture_bench.agents import NOMINAL_BASE, PANDA_REST_QPOS, PANDA_REST_TCP_OFFSET
+from fixture_bench.agents import PANDA_REST_QPOS, PANDA_REST_TCP_OFFSET
 from fixture_bench.fixtures import BoxGeometry, FixtureSpec, PlanarXYYaw, boxes_overlap_sat, footprint_inside_rect, quat_to_yaw
 from fixture_bench.tasks.base import ContextCameraConfig, FixtureTaskEnv, UncertaintyConfig, _as_config
 
@@ -126,6 +124,9 @@ class FixturePegInsertionEnv(FixtureTaskEnv):
     # σ_along 2 cm (a depth camera's error at ~1 m): a blind search must drag the peg over ±2σ of box top
     default_uncertainty = UncertaintyConfig(sigma_along_m=0.02)
     contact_offset_m = 0.005
+    # The inner loop's camera, the paper's 120x160, looking at the box from the side of the approach.
+    camera_look_at = ((0.05, -0.40, 0.30), (0.0, 0.0, 0.06))
+    render_camera_look_at = ((0.30, -0.30, 0.30), (0.0, 0.0, 0.07))
     approach_dir_xy = (1.0, 0.0)
     context_camera = ContextCameraConfig(center_xy_m=(0.0, 0.0), height_m=0.6, coverage_x_m=0.2)
 
@@ -150,20 +151,6 @@ class FixturePegInsertionEnv(FixtureTaskEnv):
         super().__init__(*args, **kwargs)
 
     # ------------------------------------------------------------------------------------------ #
-    @property
-    def _default_sensor_configs(self):
-        # The inner loop's camera, the paper's 120x160, looking at the box from the side of the approach.
-        pose = sapien_utils.look_at([0.05, -0.40, 0.30], [0.0, 0.0, 0.06])
-        return [CameraConfig("base_camera", pose, 160, 120, np.deg2rad(55), 0.01, 10)]
-
-    @property
-    def _default_human_render_camera_configs(self):
-        pose = sapien_utils.look_at([0.30, -0.30, 0.30], [0.0, 0.0, 0.07])
-        return CameraConfig("render_camera", pose, 512, 512, 1.0, 0.01, 10)
-
-    def _load_agent(self, options: dict):
-        super()._load_agent(options, sapien.Pose(p=list(NOMINAL_BASE)))
-
     def _load_task_scene(self, options: dict):
         c = self.cfg
         self.table_scene = TableSceneBuilder(self)

@@ -24,14 +24,13 @@ from typing import Any, Optional
 import numpy as np
 import sapien
 import torch
-from mani_skill.sensors.camera import CameraConfig
-from mani_skill.utils import common, sapien_utils
+from mani_skill.utils import common
 from mani_skill.utils.geometry.rotation_conversions import quaternion_apply
 from mani_skill.utils.registration import register_env
 from mani_skill.utils.scene_builder.table import TableSceneBuilder
 from mani_skill.utils.structs.pose import Pose
 
-from fixture_bench.agents import NOMINAL_BASE, PANDA_REST_QPOS, PANDA_REST_TCP_OFFSET
+from fixture_bench.agents import PANDA_REST_QPOS, PANDA_REST_TCP_OFFSET
 from fixture_bench.fixtures import BoxGeometry, FixtureSpec, TranslationXYZ, boxes_overlap_sat, quat_to_yaw
 from fixture_bench.meshes import CoacdParams, HexPrismGeometry, OpenJawGeometry, convex_decomposition, convex_mesh_file
 from fixture_bench.tasks.base import ContextCameraConfig, FixtureTaskEnv, UncertaintyConfig, _as_config
@@ -216,6 +215,8 @@ class FixtureWrenchEnv(FixtureTaskEnv):
     context_camera = ContextCameraConfig(center_xy_m=(-0.04, 0.0), height_m=0.6, coverage_x_m=0.2)
     default_control_mode = "pd_ee_delta_pose_held"
     contact_offset_m = 0.002
+    camera_look_at = ((0.10, -0.30, 0.30), (-0.04, 0.0, 0.04))
+    render_camera_look_at = ((0.25, -0.30, 0.30), (-0.04, 0.0, 0.04))
     # With PhysX's persistent contact manifold the turning jaw passed through the hex head (the wrench turned 37
     # degrees, the head 0, the jaw centred on it: 10 of 40 probe episodes with the support); without it all 10
     # of those seeds turn the bolt (measured 2026-12-15).
@@ -252,19 +253,6 @@ class FixtureWrenchEnv(FixtureTaskEnv):
         super().__init__(*args, **kwargs)
 
     # ------------------------------------------------------------------------------------------ #
-    @property
-    def _default_sensor_configs(self):
-        pose = sapien_utils.look_at([0.10, -0.30, 0.30], [-0.04, 0.0, 0.04])
-        return [CameraConfig("base_camera", pose, 160, 120, np.deg2rad(55), 0.01, 10)]
-
-    @property
-    def _default_human_render_camera_configs(self):
-        pose = sapien_utils.look_at([0.25, -0.30, 0.30], [-0.04, 0.0, 0.04])
-        return CameraConfig("render_camera", pose, 512, 512, 1.0, 0.01, 10)
-
-    def _load_agent(self, options: dict):
-        super()._load_agent(options, sapien.Pose(p=list(NOMINAL_BASE)))
-
     def _load_task_scene(self, options: dict):
         self.table_scene = TableSceneBuilder(self)
         self.table_scene.build()

@@ -1,0 +1,398 @@
+"""FixtureShallowInsertion-v1: rotate a grasped thin cuboid (a phone battery) down into a shallow slot, with a stop
+block as the fixture (the paper's SD insertion, after Kim & Seo 2019)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Optional
+
+import sapien
+import torch
+from mani_skill.utils import common
+from mani_skill.utils.geometry.rotation_conversions import quaternion_apply
+from mani_skill.utils.registration import register_env
+from mani_skill.utils.scene_builder.table import TableSceneBuilder
+from mani_skill.utils.structs.pose import Pose
+
+from fixture_bench.agents import EE_DELTA_POS_LIMIT_M, PANDA_REST_LINK6_OFFSET, PANDA_REST_QPOS, PANDA_REST_TCP_OFFSET
+from fixture_bench.fixtures import BoxGeometry, FixtureSpec, PlanarXYYaw, boxes_overlap_sat, footprint_inside_rect, quat_to_yaw
+from fixture_bench.tasks.base import ContextCameraConfig, FixtureTaskEnv, UncertaintyConfig, _as_config
+
+CONTROL_MODE = "pd_ee_planar_pitch_gripper"
+
+
+@dataclass(frozen=True)
+class ShallowInsertionConfig:
+    """Geometry, randomization and simulation settings of FixtureShallowInsertion-v1 (metres, degrees, kg/m³)."""
+
+    battery_length_m: float = 0.065
+    """Length of the battery (along the slot, world x): a phone battery's 6-7 cm."""
+    battery_width_m: float = 0.040
+    """Width of the battery (across the slot, world y; the fingers close across it)."""
+    battery_thickness_m: float = 0.005
+    """Thickness of the battery."""
+    battery_density_kg_m3: float = 2500.0
+    """Density of the battery (a Li-ion pouch cell: ~2.5 g/cm³; 33 g here)."""
+    battery_friction: float = 0.5
+    """Static and dynamic friction coefficient of the battery."""
+    phone_friction: float = 0.5
+    """Static and dynamic friction coefficient of the phone's top face, slot walls and floor."""
+    slot_clearance_m: float = 0.001
+    """Gap between the battery and the slot's walls on each side, when centred."""
+    slot_depth_m: float = 0.003
+    """Depth of the slot: shallower than the battery is thick, so a seated battery stands 2 mm proud."""
+    phone_half_x_m: float = 0.07
+    """Half length of the phone's top face (along the slot): room for the stop block behind the slot's end."""
+    phone_half_y_m: float = 0.04
+    """Half width of the phone's top face."""
+    phone_height_m: float = 0.015
+    """Height of the phone's top face above the table."""
+    stop_thickness_m: float = 0.01
+    """Thickness of the stop-block fixture (along the slot at yaw 0)."""
+    stop_width_m: float = 0.06
+    """Width of the stop block (across the slot at yaw 0): wider than the battery."""
+    stop_height_m: float = 0.008
+    """Height of the stop block above the phone's top face: above the sliding edge (3 mm over the top), below the
+    battery's lower edge at reset (>= 12 mm over the top)."""
+    phone_xy_range_m: float = 0.04
+    """The slot's centre is uniform in ±this around its nominal position, per axis (the paper's public code)."""
+    tilt_deg: tuple[float, float] = (20.0, 40.0)
+    """Range of the battery's tilt from horizontal at reset (its lower edge toward +x, away from the robot), degrees."""
+    start_along_m: tuple[float, float] = (0.005, 0.02)
+    """Range of the lower edge's start offset from the slot's +x end wall, toward -x (over the slot)."""
+    start_across_m: tuple[float, float] = (-0.0005, 0.0005)
+    """Range of the battery's start offset across the slot (the hand's plane of motion holds it)."""
+    start_height_m: tuple[float, float] = (0.012, 0.025)
+    """Range of the lower edge's start height above the phone's top face."""
+    grasp_from_end_m: float = 0.012
+    """Distance from the battery's upper short end to the TCP, along the battery."""
+    success_tilt_deg: float = 5.0
+    """Success: the battery within this many degrees of horizontal (the public code's pi/36)."""
+    success_height_m: float = 0.01
+    """Success: the battery's lowest point within this of the slot floor's height (the public code's 1 cm)."""
+    success_lateral_m: float = 0.005
+    """Success: the battery's centre horizontally within this of the slot's centre (the public code's 5 mm)."""
+    sim_freq: int = 100
+    """Physics steps per second."""
+    control_freq: int = 20
+    """Control steps per second."""
+    solver_position_iterations: int = 50
+    """PhysX position iterations (as the peg task: fewer let the fingers sink into the held object)."""
+    tcp_workspace_low_m: tuple[float, float, float] = (-0.20, -0.02, -0.15)
+    """Lower corner of the box the commanded TCP target is clamped to, relative to the TCP's rest position over the
+    robot's base (the base moves with the start pose; the pitched start sits up to 11 cm behind it and 2 cm below)."""
+    tcp_workspace_high_m: tuple[float, float, float] = (0.10, 0.02, 0.10)
+    """Upper corner of that box."""
+
+    def __post_init__(self):
+        for k in ("battery_length_m", "battery_width_m", "battery_thickness_m", "battery_density_kg_m3", "slot_clearance_m",
+                  "slot_depth_m", "phone_half_x_m", "phone_half_y_m", "phone_height_m", "stop_thickness_m", "stop_width_m",
+                  "stop_height_m", "grasp_from_end_m"):
+            v = getattr(self, k)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"ShallowInsertionConfig.{k} must be a finite number > 0, got {v!r}")
+        if self.slot_depth_m >= min(self.battery_thickness_m, self.phone_height_m):
+            raise ValueError(f"slot_depth_m must be < the battery's thickness and the phone's height, got {self.slot_depth_m}")
+        lo, hi = self.tilt_deg
+        if not 0 < lo <= hi < 90:
+            raise ValueError(f"tilt_deg must be (low, high) with 0 < low <= high < 90, got {self.tilt_deg!r}")
+        if self.battery_width_m / 2 > 0.04:
+            raise ValueError(f"battery_width_m must fit the Panda's 8 cm opening, got {self.battery_width_m}")
+
+
+@register_env("FixtureShallowInsertion-v1", max_episode_steps=50)
+class FixtureShallowInsertionEnv(FixtureTaskEnv):
+    """
+    **Task Description:**
+    A Panda holds a thin battery (6.5 x 4 x 0.5 cm) by its long sides near one short end, tilted down toward +x,
+    and must lay it flat into a 3 mm deep slot in a phone (1 mm clearance each side): put the lower edge into the
+    slot against its +x end wall (away from the robot), rotate the battery down about that edge, open the gripper and pull away (Kim &
+    Seo's skill). The fingers cannot follow the battery all the way down (they would hit the phone's top beside the
+    slot), so the battery is let go tilted and falls the rest of the way. The action is 4-D
+    (``pd_ee_planar_pitch_gripper``): the end-effector's translation along the slot (world x) and vertically,
+    ±1 = ±2 cm per step, its pitch about the slot's short axis (world y), ±1 = ±0.1 rad, and a gripper command
+    (> 0 opens, otherwise it holds). The hand stays in the vertical plane through the battery. The policy never
+    sees the true slot: its state holds a per-episode noisy estimate, σ 1 cm along the slot (the camera's depth
+    axis) and 1 mm across it and in height; motor noise of 0.05 action units (1 mm, 0.3°) per step.
+
+    **Randomizations:**
+    - the slot's centre (and the phone): uniform in ±4 cm around (0, 0) in x and y
+    - the battery's tilt: 20-40° from horizontal
+    - the lower edge's start: 0.5-2 cm over the slot from its +x end wall, 1.2-2.5 cm above the phone's top, ±0.5 mm
+      across; the robot base moves with it
+    - the slot estimate's error, per episode
+
+    **Success Conditions:**
+    - the battery within 5° of horizontal, its lowest point within 1 cm of the slot floor's height, its centre
+      within 5 mm of the slot's centre horizontally, and no longer grasped
+
+    **Fixture:**
+    A stop block (1 cm along the slot, 6 cm across, 8 mm tall) standing on the phone's top face; pose (x, y, θ) in
+    the task frame (origin at the slot's centre on its floor, axes along the world's): the block centre's offset and
+    its yaw. Only its planar pose matters, since it stands on the phone's top: a block on the top face is the
+    public code's fixture ("top base", against which the battery's head is placed). ``optimal``: its -x face flush
+    with the slot's +x end wall, so a lower edge slid toward +x just above the top stops over the slot's end,
+    drops in against the wall and is held there while the battery falls flat; ``suboptimal``: 1 cm further out
+    (+x; the edge stops 1 cm beyond the slot, over the rim); ``blocking``: 1.5 cm toward the slot's centre, over the slot 0.5-1.5
+    cm from its end (the battery can no longer lie in the slot). Poses whose block would not stand on the phone's top face, or
+    would overlap the battery at reset, are infeasible.
+    """
+
+    reference_name = "slot"
+    _TASK_STATE = FixtureTaskEnv._TASK_STATE + ("_slot_xy",)
+    default_control_mode = CONTROL_MODE
+    default_uncertainty = UncertaintyConfig(sigma_along_m=0.01, motor_noise=0.05)
+    contact_offset_m = 0.002
+    # the inner loop's camera, the paper's 120x160, looking along the slot's short axis at the phone
+    camera_look_at = ((0.0, -0.35, 0.25), (0.0, 0.0, 0.03))
+    render_camera_look_at = ((0.25, -0.30, 0.25), (0.0, 0.0, 0.03))
+    # the edge slides toward +x (away from the robot) onto the stop; the camera's depth error lies along the slot
+    approach_dir_xy = (1.0, 0.0)
+    context_camera = ContextCameraConfig(center_xy_m=(0.0, 0.0), height_m=0.6, coverage_x_m=0.2)
+
+    def __init__(self, *args, task_config: Optional[ShallowInsertionConfig | dict] = None, reconfiguration_freq: Optional[int] = None,
+                 **kwargs):
+        # One CPU env rebuilds its scene at every reset (as the wrench task does): the squeezed two-pad grasp of a flat
+        # box amplifies PhysX's contact caches from the previous episode, and one seed gave another episode after any
+        # earlier one (0.5 degrees of yaw after one step, measured).
+        if reconfiguration_freq is None:
+            reconfiguration_freq = 1 if kwargs.get("num_envs", 1) == 1 else 0
+        kwargs["reconfiguration_freq"] = reconfiguration_freq
+        self.cfg = _as_config(task_config, ShallowInsertionConfig, "task_config")
+        c = self.cfg
+        if kwargs.get("control_mode") not in (None, CONTROL_MODE):
+            raise ValueError(f"control_mode must be {CONTROL_MODE!r} (the task's 4-D action), got {kwargs['control_mode']!r}")
+        self.slot_half_m = (c.battery_length_m / 2 + c.slot_clearance_m, c.battery_width_m / 2 + c.slot_clearance_m)
+        if self.slot_half_m[0] + c.stop_thickness_m + 0.015 > c.phone_half_x_m or self.slot_half_m[1] + 0.005 > c.phone_half_y_m:
+            raise ValueError(f"the phone ({c.phone_half_x_m}, {c.phone_half_y_m}) m half size leaves no rim around the slot and the stop")
+        self.fixture_spec = FixtureSpec(
+            geometry=BoxGeometry((c.stop_thickness_m / 2, c.stop_width_m / 2, c.stop_height_m / 2)),
+            parameterization=PlanarXYYaw(),
+            task_low=(-c.phone_half_x_m, -c.phone_half_y_m, -math.pi / 2),
+            task_high=(c.phone_half_x_m, c.phone_half_y_m, math.pi / 2),
+            table_margin_m=(c.phone_xy_range_m, c.phone_xy_range_m),
+            z_rest_m=c.slot_depth_m + c.stop_height_m / 2,
+        )
+        super().__init__(*args, **kwargs)
+
+    # ------------------------------------------------------------------------------------------ #
+    def _load_task_scene(self, options: dict):
+        c = self.cfg
+        self.table_scene = TableSceneBuilder(self)
+        self.table_scene.build()
+        self.phone = self._build_phone()
+        builder = self.scene.create_actor_builder()
+        half = [c.battery_length_m / 2, c.battery_width_m / 2, c.battery_thickness_m / 2]
+        mat = sapien.physx.PhysxMaterial(static_friction=c.battery_friction, dynamic_friction=c.battery_friction, restitution=0.0)
+        builder.add_box_collision(half_size=half, material=mat, density=c.battery_density_kg_m3)
+        builder.add_box_visual(half_size=half, material=sapien.render.RenderMaterial(base_color=[0.95, 0.88, 0.04, 1]))
+        builder.initial_pose = sapien.Pose(p=[0, 0, 0.3])
+        self.battery = builder.build("battery")
+        self._slot_xy = torch.zeros(self.num_envs, 2, device=self.device)
+
+    def _build_phone(self):
+        """The phone from boxes (the slot is non-convex): a floor slab under the whole top face and four rim boxes
+        around the slot's opening, as tall as the slot is deep. Its origin is the slot's centre on the table."""
+        c = self.cfg
+        sx, sy = self.slot_half_m
+        px, py = c.phone_half_x_m, c.phone_half_y_m
+        d, h = c.slot_depth_m, c.phone_height_m
+        builder = self.scene.create_actor_builder()
+        vis = sapien.render.RenderMaterial(base_color=[0.12, 0.38, 0.75, 1.0], roughness=0.6)
+        phys = sapien.physx.PhysxMaterial(static_friction=c.phone_friction, dynamic_friction=c.phone_friction, restitution=0.0)
+        floor_h = h - d
+        boxes = [((0.0, 0.0, floor_h / 2), (px, py, floor_h / 2))]
+        zc = floor_h + d / 2
+        # the two end rims span the full width; the side rims fill between them
+        boxes += [(((sx + px) / 2, 0.0, zc), ((px - sx) / 2, py, d / 2)), ((-(sx + px) / 2, 0.0, zc), ((px - sx) / 2, py, d / 2))]
+        boxes += [((0.0, (sy + py) / 2, zc), (sx, (py - sy) / 2, d / 2)), ((0.0, -(sy + py) / 2, zc), (sx, (py - sy) / 2, d / 2))]
+        for p, half in boxes:
+            builder.add_box_collision(sapien.Pose(p=list(p)), list(half), material=phys)
+            builder.add_box_visual(sapien.Pose(p=list(p)), list(half), material=vis)
+        builder.initial_pose = sapien.Pose(p=[0, 0, 0])
+        return builder.build_kinematic(name="phone")
+
+    # ------------------------------------------------------------------------------------------ #
+    def _initialize_layout(self, env_idx, layout_rng, options):
+        c = self.cfg
+        b = len(env_idx)
+        xy = torch.as_tensor(layout_rng.uniform(-c.phone_xy_range_m, c.phone_xy_range_m, size=(2,)), dtype=torch.float32)
+        self.table_scene.initialize(env_idx)
+        pos = torch.zeros(b, 3)
+        pos[:, :2] = xy
+        self.phone.set_pose(Pose.create_from_pq(pos, torch.tensor([1.0, 0, 0, 0]).expand(b, 4)))
+        self._slot_xy[env_idx] = xy.to(self.device)
+
+    def _initialize_robot(self, env_idx, options):
+        c = self.cfg
+        b = len(env_idx)
+        rng = self._batched_episode_rng[common.to_numpy(env_idx)]
+        u = lambda lo, hi: torch.as_tensor(rng.uniform(lo, hi, size=(1,)), dtype=torch.float32)[:, 0]  # noqa: E731
+        tilt = torch.deg2rad(u(*c.tilt_deg))
+        along, across, height = u(*c.start_along_m), u(*c.start_across_m), u(*c.start_height_m)
+        slot = self.reference_pos_true()[env_idx].cpu()
+        top = slot[:, 2] + c.slot_depth_m
+        cos, sin = torch.cos(tilt), torch.sin(tilt)
+        e_len = torch.stack([-cos, torch.zeros(b), sin], -1)  # from the lower (+x) edge up along the battery
+        normal = torch.stack([sin, torch.zeros(b), cos], -1)
+        edge = torch.stack([slot[:, 0] + self.slot_half_m[0] - along, slot[:, 1] + across, top + height], -1)
+        centre = edge + c.battery_length_m / 2 * e_len + c.battery_thickness_m / 2 * normal
+        tcp = centre + (c.battery_length_m / 2 - c.grasp_from_end_m) * e_len
+        # The hand pitches by +tilt about y (its fingertips toward -normal): joint 6 turns by -tilt about link 6,
+        # whose axis is parallel to y in the rest posture; the base goes where that puts the TCP.
+        l6 = torch.tensor(PANDA_REST_LINK6_OFFSET)
+        arm = torch.tensor(PANDA_REST_TCP_OFFSET) - l6
+        rx = cos * arm[0] + sin * arm[2]
+        rz = -sin * arm[0] + cos * arm[2]
+        base = tcp - (l6 + torch.stack([rx, torch.zeros(b), rz], -1))
+        qpos = torch.tensor([*PANDA_REST_QPOS, c.battery_width_m / 2, c.battery_width_m / 2]).repeat(b, 1)
+        qpos[:, 5] -= tilt
+        self.agent.robot.set_qpos(qpos)
+        # the previous episode's joint velocities would otherwise carry over and make outcomes depend on history
+        self.agent.robot.set_qvel(torch.zeros(b, 9))
+        self.agent.robot.set_pose(Pose.create_from_pq(base, torch.tensor([1.0, 0, 0, 0]).expand(b, 4)))
+        half = tilt / 2  # the battery: pitched by +tilt about y, its local +x end lowered
+        quat = torch.stack([torch.cos(half), torch.zeros(b), torch.sin(half), torch.zeros(b)], -1)
+        self.battery.set_pose(Pose.create_from_pq(centre, quat))
+        self.battery.set_linear_velocity(torch.zeros(b, 3))
+        self.battery.set_angular_velocity(torch.zeros(b, 3))
+
+    # ------------------------------------------------------------------------------------------ #
+    def reference_pos_true(self):
+        z = torch.full((self.num_envs, 1), self.cfg.phone_height_m - self.cfg.slot_depth_m, device=self.device)
+        return torch.cat([self._slot_xy, z], dim=-1)
+
+    def nominal_reference_pos(self):
+        return torch.tensor([0.0, 0.0, self.cfg.phone_height_m - self.cfg.slot_depth_m], device=self.device)
+
+    def _reference_fixture_poses_task(self):
+        c = self.cfg
+        x_opt = self.slot_half_m[0] + c.stop_thickness_m / 2
+        out = {}
+        for name, dx in (("optimal", 0.0), ("suboptimal", 0.01), ("blocking", -0.015)):
+            p = torch.zeros(self.num_envs, 3, device=self.device)
+            p[:, 0] = x_opt + dx
+            out[name] = p
+        return out
+
+    def _fixture_feasible_world(self, pos, quat):
+        c = self.cfg
+        yaw = quat_to_yaw(quat)
+        n = pos.shape[0]
+        slot = self.reference_pos_true()[:n]
+        on_top = footprint_inside_rect(
+            self.fixture_spec, pos[:, :2], yaw, slot[:, :2], torch.tensor([[c.phone_half_x_m, c.phone_half_y_m]], device=self.device).expand(n, 2)
+        )
+        # clear of the battery where it starts: its world-axis bounding box (it is pitched, the check takes yaw boxes)
+        corners = self._battery_corners()[:n]
+        lo, hi = corners.amin(1), corners.amax(1)
+        half_fx = torch.tensor(self.fixture_spec.geometry.half_size_m, device=self.device)
+        clear = ~boxes_overlap_sat(pos, yaw, half_fx, (lo + hi) / 2, torch.zeros(n, device=self.device), (hi - lo) / 2)
+        return on_top & clear
+
+    # ------------------------------------------------------------------------------------------ #
+    def _battery_local(self, points: torch.Tensor) -> torch.Tensor:
+        """Battery-frame points ``(p, 3)`` -> world ``(n, p, 3)``."""
+        p = self.battery.pose
+        local = points[None].expand(self.num_envs, -1, 3)
+        q = p.q[:, None, :].expand(-1, local.shape[1], 4)
+        return p.p[:, None, :] + quaternion_apply(q.reshape(-1, 4), local.reshape(-1, 3)).view(self.num_envs, -1, 3)
+
+    def _battery_corners(self) -> torch.Tensor:
+        c = self.cfg
+        s = torch.tensor([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=torch.float32, device=self.device)
+        return self._battery_local(s * torch.tensor([c.battery_length_m, c.battery_width_m, c.battery_thickness_m], device=self.device) / 2)
+
+    @property
+    def battery_edge_pos(self) -> torch.Tensor:
+        """World position of the middle of the battery's lower short edge (its local +x end's bottom edge, toward +x),
+        ``(n, 3)``."""
+        c = self.cfg
+        return self._battery_local(torch.tensor([[c.battery_length_m / 2, 0.0, -c.battery_thickness_m / 2]], device=self.device))[:, 0]
+
+    def battery_tilt(self) -> torch.Tensor:
+        """Angle between the battery's face and the horizontal, radians ``(n,)`` (either face up)."""
+        normal = quaternion_apply(self.battery.pose.q, torch.tensor([[0.0, 0.0, 1.0]], device=self.device).expand(self.num_envs, 3))
+        return torch.acos(normal[:, 2].abs().clamp(max=1.0))
+
+    def held_object_points(self):
+        """The battery's eight corners and the middles of its two short bottom edges."""
+        c = self.cfg
+        ends = torch.tensor([[-c.battery_length_m / 2, 0.0, -c.battery_thickness_m / 2], [c.battery_length_m / 2, 0.0, -c.battery_thickness_m / 2]],
+                            device=self.device)
+        return torch.cat([self._battery_corners(), self._battery_local(ends)], 1)
+
+    def _evaluate_task(self):
+        c = self.cfg
+        slot = self._ref_origin
+        tilt = self.battery_tilt()
+        bottom = self._battery_corners()[..., 2].amin(1)
+        offset = torch.linalg.norm(self.battery.pose.p[:, :2] - slot[:, :2], dim=-1)
+        released = ~self.agent.is_grasping(self.battery)
+        success = (tilt <= math.radians(c.success_tilt_deg)) & ((bottom - slot[:, 2]).abs() <= c.success_height_m) \
+            & (offset <= c.success_lateral_m) & released
+        # where the lower edge lies in a battery centred in the slot
+        goal = slot + torch.tensor([c.battery_length_m / 2, 0.0, 0.0], device=self.device)
+        dist = torch.linalg.norm(self.battery_edge_pos - goal, dim=-1)
+        return dict(
+            success=success,
+            battery_tilt_deg=torch.rad2deg(tilt),
+            battery_slot_offset=offset,
+            battery_bottom_height=bottom - slot[:, 2],
+            battery_released=released,
+            battery_edge_distance=dist,
+            reference_distance=dist,
+        )
+
+    def _sparse_shaping(self, info: dict) -> torch.Tensor:
+        """The paper's 0.1·exp(-dist) + ζ: dist is the lower edge's distance to where it lies in a seated battery, in
+        centimetres (the public code's exp(-100 d), d in metres); ζ = 0.1·(1 - tilt / 90°), 0 upright to 0.1 flat."""
+        return 0.1 * torch.exp(-100.0 * info["battery_edge_distance"]) + 0.1 * (1.0 - info["battery_tilt_deg"] / 90.0).clamp(min=0.0)
+
+    def _task_obs_extra(self, info):
+        est = self._ref_estimate
+        ident = torch.tensor([1.0, 0.0, 0.0, 0.0], device=self.device).expand(self.num_envs, 4)
+        return dict(battery_pose=self.battery.pose.raw_pose, battery_edge_pos=self.battery_edge_pos,
+                    slot_pose_estimate=torch.cat([est, ident], -1))
+
+    def _task_privileged_extra(self, info):
+        ident = torch.tensor([1.0, 0.0, 0.0, 0.0], device=self.device).expand(self.num_envs, 4)
+        return dict(slot_pose_true=torch.cat([self._ref_origin, ident], -1))
+
+    def _context_hidden_actors(self):
+        return [self.battery]
+
+    # ------------------------------------------------------------------------------------------ #
+    # The action is (dx, dz, dpitch, gripper): the base's translation hooks assume (dx, dy, dz)
+    # ------------------------------------------------------------------------------------------ #
+    def _clamp_to_workspace(self, action: torch.Tensor) -> torch.Tensor:
+        """Shorten the x and z translation so that the TCP target stays inside ``tcp_workspace()``."""
+        low, high = self.tcp_workspace()
+        tcp = self.agent.tcp.pose.p
+        out = action.clone()
+        for k, axis in ((0, 0), (1, 2)):
+            target = torch.clamp(tcp[:, axis] + action[:, k] * EE_DELTA_POS_LIMIT_M, low[:, axis], high[:, axis])
+            out[:, k] = (target - tcp[:, axis]) / EE_DELTA_POS_LIMIT_M
+        return out
+
+    def _apply_command_displacement(self, action: torch.Tensor, displacement_m: torch.Tensor) -> torch.Tensor:
+        """The potential field's world displacement, in the hand's plane (its y part cannot be commanded)."""
+        out = action.clone()
+        out[:, 0] = out[:, 0] + displacement_m[:, 0] / EE_DELTA_POS_LIMIT_M
+        out[:, 1] = out[:, 1] + displacement_m[:, 2] / EE_DELTA_POS_LIMIT_M
+        return out
+
+    # ------------------------------------------------------------------------------------------ #
+    def compute_dense_reward(self, obs: Any, action: torch.Tensor, info: dict):
+        """Bring the lower edge to where it lies in a seated battery, lay the battery flat there, let go; 5 on
+        success. (The policy never sees the truth; the reward may, as the paper's does.)"""
+        reach = 1 - torch.tanh(50 * info["battery_edge_distance"])
+        flat = (1.0 - info["battery_tilt_deg"] / 45.0).clamp(0.0, 1.0) * reach
+        let_go = (info["battery_tilt_deg"] <= 15.0) & (info["battery_edge_distance"] <= 0.005) & info["battery_released"]
+        reward = reach + 2 * flat + let_go.float()
+        return torch.where(info["success"], torch.full_like(reward, 5.0), reward)
+
+    def compute_normalized_dense_reward(self, obs: Any, action: torch.Tensor, info: dict):
+        return self.compute_dense_reward(obs=obs, action=action, info=info) / 5.0
+

@@ -1,0 +1,57 @@
+"""FixtureShallowInsertion-v1's own physics: a seated battery stays put, and the gripper command lets go of it.
+(The shared task contract runs over this task from tests/test_tasks.py.)"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from mani_skill.utils.structs.pose import Pose
+
+ENV_ID = "FixtureShallowInsertion-v1"
+pytestmark = pytest.mark.timeout(120)
+
+HOLD, OPEN = -1.0, 1.0
+
+
+def _step(env, dx=0.0, dz=0.0, dpitch=0.0, grip=HOLD):
+    return env.step(torch.tensor([[dx, dz, dpitch, grip]], dtype=torch.float32))
+
+
+def test_battery_at_rest_in_the_slot_stays_put(make_env):
+    env = make_env(ENV_ID, obs_mode="state_dict", fixture="optimal", uncertainty=dict(motor_noise=0.0))
+    u = env.unwrapped
+    c = u.cfg
+    _, info = env.reset(seed=0)
+    slot = info["slot_pos_true"]
+    # lay the battery flat in the slot, centred, and take the open hand up and away from it
+    u.battery.set_pose(Pose.create_from_pq(slot + torch.tensor([0.0, 0.0, c.battery_thickness_m / 2 + 1e-4]), torch.tensor([[1.0, 0, 0, 0]])))
+    for _ in range(8):
+        _step(env, dz=0.5, grip=OPEN)
+    for _ in range(10):  # settle the 0.1 mm drop
+        _step(env, grip=OPEN)
+    p0 = u.battery.pose.p.clone()
+    for _ in range(100):
+        *_, info = _step(env, grip=OPEN)
+    drift = float(torch.linalg.norm(u.battery.pose.p - p0))
+    assert drift < 1e-3, f"a battery at rest in the slot drifted {drift * 1000:.2f} mm in 100 steps"
+    assert float(info["battery_tilt_deg"][0]) < 0.5
+    assert info["battery_released"].tolist() == [True] and info["success"].tolist() == [True]
+
+
+def test_releasing_in_the_air_drops_the_battery_and_holding_keeps_it(make_env):
+    env = make_env(ENV_ID, obs_mode="state_dict", fixture="none", uncertainty=dict(motor_noise=0.0))
+    u = env.unwrapped
+    for grip, dropped in ((HOLD, False), (OPEN, True)):
+        env.reset(seed=1)
+        for _ in range(5):  # lift it well clear of the phone
+            _step(env, dz=0.5)
+        z0 = float(u.battery.pose.p[0, 2])
+        for _ in range(15):
+            *_, info = _step(env, grip=grip)
+        fall = z0 - float(u.battery.pose.p[0, 2])
+        if dropped:
+            assert fall > 0.03, f"the open gripper kept the battery: it fell {fall * 1000:.1f} mm"
+            assert info["battery_released"].tolist() == [True]
+        else:
+            assert abs(fall) < 0.002, f"the closed gripper let the battery move {fall * 1000:.1f} mm"
+            assert info["battery_released"].tolist() == [False]
