@@ -54,6 +54,9 @@ def test_variant_env_kwargs_and_per_env_schedule():
     # two envs, each counting its own control steps: a retreat every 1000 steps of each = every 2000 training steps
     assert kw == {"fixture_schedule": StepwiseRetreat(0.01, 1000, 0.05, 0.02), "potential_field": False}
     assert variant_env_kwargs("removal+pf", r, 2)["potential_field"] is True
+    # the field trained with is the card's evaluation field's; "removal" has none
+    assert variant_env_kwargs("removal+pf", r, 2, {"influence_m": 0.003})["field_config"] == {"influence_m": 0.003}
+    assert "field_config" not in variant_env_kwargs("removal", r, 2, {"influence_m": 0.003})
     fade = variant_env_kwargs("removal+pf-fade", r, 2)["field_fade"]
     assert fade == FieldFade(start_steps=5000, duration_steps=2500)
     assert set(VARIANTS) == {"removal", "removal+pf", "removal+pf-fade"}
@@ -131,6 +134,7 @@ def test_tiny_removal_run_through_the_harness(tmp_path):
     assert r["training"]["evaluated_in"] == "removed_field" and r["training"]["removal"]["interval_steps"] == 40
     cfg = json.loads((runs / "peg_insertion__sac__removal+pf__seed1" / "config.json").read_text())
     assert cfg["init_from"] == str(src / "resume.pt") and cfg["env_kwargs"]["potential_field"] is True
+    assert cfg["env_kwargs"]["field_config"] == {"influence_m": 0.003}  # the card's removed_field condition's
     assert "StepwiseRetreat(step_m=0.01, interval_steps=20" in cfg["env_kwargs"]["fixture_schedule"]
     # the first run's 200 transitions came along: the new run's buffer holds them and its own 260
     resume = torch.load(runs / "peg_insertion__sac__removal+pf__seed1" / "resume.pt", map_location="cpu", weights_only=False)

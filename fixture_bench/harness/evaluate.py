@@ -257,6 +257,8 @@ def evaluate_policy(
     results_dir: Optional[str | Path] = None,
     overwrite: bool = False,
     cross_evaluate: bool = True,
+    training: Optional[dict] = None,
+    training_wall_time_s: float = 0.0,
 ) -> tuple[dict, Optional[Path]]:
     """Evaluate ``policy`` (batched state obs -> batched actions) on ``task``'s ``condition`` for the profile's
     episodes; a policy trained with the ``optimal`` fixture is also evaluated in the card's other required
@@ -265,7 +267,9 @@ def evaluate_policy(
     there (``<learner>__<condition>__<profile>__seed<seed>.json``; an existing one raises unless ``overwrite``).
 
     ``learner``: the method's name on the leaderboard; ``seed``: the training seed of this policy (one of the
-    card's ``training_seeds``); ``env_steps``: the environment steps it was trained for (0 for a scripted one)."""
+    card's ``training_seeds``); ``env_steps``: the environment steps it was trained for (0 for a scripted one; the
+    result is marked finished when that is 0 or the card's whole budget); ``training``: what to record of its
+    training (a dict), and ``training_wall_time_s`` its duration."""
     from fixture_bench.harness.results import build_result, check_result_free, result_path, write_result_file
 
     card = task if isinstance(task, TaskCard) else load_card(task)
@@ -281,8 +285,9 @@ def evaluate_policy(
         with Evaluator(card, cond, num_envs=num_envs, reward_mode=reward_mode) as ev:
             curves[cond] = [ev.run(policy, prof.evaluation_episodes).summary(env_steps)]
     result = build_result(card, learner=learner, condition=condition, profile=prof, seed=seed, reward_mode=reward_mode,
-                          env_steps=env_steps, finished=True, curves=curves, training=None,
-                          evaluation_wall_time_s=time.perf_counter() - t0, training_wall_time_s=0.0,
+                          env_steps=env_steps, finished=env_steps in (0, card.protocol.training_steps), curves=curves,
+                          training=training, evaluation_wall_time_s=time.perf_counter() - t0,
+                          training_wall_time_s=training_wall_time_s,
                           evaluation_num_envs=num_envs)
     if path is not None:
         write_result_file(path, result, overwrite)

@@ -290,7 +290,7 @@ def render_task(card: TaskCard, board: dict, groups: dict, png_name: str) -> str
         out.append("\n### Fixture removal\n\nFrom the SAC policies trained with the optimal fixture (rows above), "
                    "training went on while the physical fixture retreated (`fixture-bench removal`); the metric is the "
                    "final checkpoint's on the held-out episodes with the fixture gone (`removed`; `removed_field`: the "
-                   "field kept at the fixture's original pose, the `removal+pf` policies' world). `@context`: the "
+                   "field kept at the fixture's original pose, the `removal+pf` policies' world). `-context`: the "
                    "field's shape inferred from the context depth image with the fixture in place, not the spec's. "
                    "*finished*: the card's own schedule (a compressed one is not).\n")
         out.append(markdown_table(["learner", "variant", "profile", f"{card.metric} after removal [95% CI]", "seeds",

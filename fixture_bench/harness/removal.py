@@ -45,7 +45,7 @@ from fixture_bench.potential_field import FieldFade
 
 VARIANTS = ("removal", "removal+pf", "removal+pf-fade")
 FIELD_GEOMETRIES = ("spec", "context")
-CONTEXT_SUFFIX = "@context"
+CONTEXT_SUFFIX = "-context"
 """Appended to a field variant's name when its field's shape was inferred from the context image."""
 
 
@@ -69,7 +69,7 @@ class RemovalConfig:
     field_geometry: Literal["spec", "context"] = "spec"
     """The field's shape: the fixture's spec, or inferred from the context depth image taken with the fixture in
     place (``FixtureTaskEnv.infer_fixture_geometry``; the paper infers it so). The result's condition then carries
-    ``@context``."""
+    ``-context``."""
     interval_steps: Optional[int] = None
     """Override the card's training steps between two retreats (a compressed schedule; the result records it)."""
     after_steps: Optional[int] = None
@@ -101,11 +101,14 @@ def schedule_for(protocol: RemovalProtocol, num_envs: int) -> StepwiseRetreat:
                            max_distance_m=protocol.retreats * protocol.step_m, speed_m_per_s=protocol.speed_m_per_s)
 
 
-def variant_env_kwargs(variant: str, protocol: RemovalProtocol, num_envs: int) -> dict:
-    """gym.make kwargs of the removal run's training envs."""
+def variant_env_kwargs(variant: str, protocol: RemovalProtocol, num_envs: int, field_config: Optional[dict] = None) -> dict:
+    """gym.make kwargs of the removal run's training envs; ``field_config``: the field's (that of the card's
+    ``evaluation_condition_field``, so training and evaluation meet the same field)."""
     if variant not in VARIANTS:
         raise ValueError(f"unknown removal variant {variant!r}; allowed: {', '.join(VARIANTS)}")
     kw: dict = {"fixture_schedule": schedule_for(protocol, num_envs), "potential_field": variant != "removal"}
+    if variant != "removal" and field_config is not None:
+        kw["field_config"] = dict(field_config)
     if variant == "removal+pf-fade":
         kw["field_fade"] = FieldFade(start_steps=protocol.removal_steps // num_envs,
                                      duration_steps=max(1, protocol.fade_steps // num_envs))
@@ -151,7 +154,8 @@ def removal_main(cfg: RemovalConfig) -> dict:
     check_result_free(path, cfg.overwrite)
 
     env_kwargs = {k: v for k, v in stored["env_kwargs"].items()}
-    env_kwargs.update(variant_env_kwargs(cfg.variant, protocol, cfg.num_envs))
+    field_config = card.condition_kwargs(card.removal.evaluation_condition_field).get("field_config")
+    env_kwargs.update(variant_env_kwargs(cfg.variant, protocol, cfg.num_envs, field_config))
     inferred = None
     if cfg.field_geometry == "context":
         inferred = context_field_geometry(card)
