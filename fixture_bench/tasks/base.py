@@ -360,6 +360,17 @@ class FixtureTaskEnv(BaseEnv):
                 self._motor_gen = torch.Generator(device=self.device)
             self._motor_gen.manual_seed(int(self._episode_seed[0]) if self._episode_seed is not None else 0)
 
+    def _episode_uniform(self, env_idx: torch.Tensor):
+        """``u(low, high)``: one draw per env of ``env_idx`` from its episode RNG, ``(len(env_idx),)`` float32 on
+        the CPU (the tasks' per-episode randomization of the start; the layout has its own RNG)."""
+        rng = self._batched_episode_rng[common.to_numpy(env_idx)]
+        return lambda lo, hi: torch.as_tensor(rng.uniform(lo, hi, size=(1,)), dtype=torch.float32)[:, 0]
+
+    @staticmethod
+    def _layout_offsets(layout_rng: BatchedRNG, range_m: float, dims: int = 2) -> torch.Tensor:
+        """The layout's offsets of the task object, uniform in ±``range_m`` per axis, ``(n, dims)`` float32 (CPU)."""
+        return torch.as_tensor(layout_rng.uniform(-range_m, range_m, size=(dims,)), dtype=torch.float32)
+
     def _sample_estimates(self, env_idx: torch.Tensor):
         u = self.uncertainty
         rng = self._batched_episode_rng[common.to_numpy(env_idx)]

@@ -8,7 +8,6 @@ from typing import Any, Optional
 
 import sapien
 import torch
-from mani_skill.utils import common
 from mani_skill.utils.registration import register_env
 from mani_skill.utils.scene_builder.table import TableSceneBuilder
 from mani_skill.utils.structs.pose import Pose
@@ -225,7 +224,7 @@ class FixturePegInsertionEnv(FixtureTaskEnv):
     def _initialize_layout(self, env_idx, layout_rng, options):
         c = self.cfg
         b = len(env_idx)
-        xy = torch.as_tensor(layout_rng.uniform(-c.hole_xy_range_m, c.hole_xy_range_m, size=(2,)), dtype=torch.float32)
+        xy = self._layout_offsets(layout_rng, c.hole_xy_range_m)
         self.table_scene.initialize(env_idx)
         pos = torch.zeros(b, 3)
         pos[:, :2] = xy
@@ -235,8 +234,7 @@ class FixturePegInsertionEnv(FixtureTaskEnv):
     def _initialize_robot(self, env_idx, options):
         c = self.cfg
         b = len(env_idx)
-        rng = self._batched_episode_rng[common.to_numpy(env_idx)]
-        u = lambda lo, hi: torch.as_tensor(rng.uniform(lo, hi, size=(1,)), dtype=torch.float32)[:, 0]  # noqa: E731
+        u = self._episode_uniform(env_idx)
         along, across, height = u(*c.start_along_m), u(*c.start_across_m), u(*c.start_height_m)
         g_axis, g_normal = u(-c.grasp_offset_m, c.grasp_offset_m), u(-c.grasp_offset_m, c.grasp_offset_m)
         ax, ay = self.approach_dir_xy

@@ -9,7 +9,6 @@ from typing import Any, Optional
 
 import sapien
 import torch
-from mani_skill.utils import common
 from mani_skill.utils.geometry.rotation_conversions import quaternion_apply
 from mani_skill.utils.registration import register_env
 from mani_skill.utils.scene_builder.table import TableSceneBuilder
@@ -217,7 +216,7 @@ class FixtureShallowInsertionEnv(FixtureTaskEnv):
     def _initialize_layout(self, env_idx, layout_rng, options):
         c = self.cfg
         b = len(env_idx)
-        xy = torch.as_tensor(layout_rng.uniform(-c.phone_xy_range_m, c.phone_xy_range_m, size=(2,)), dtype=torch.float32)
+        xy = self._layout_offsets(layout_rng, c.phone_xy_range_m)
         self.table_scene.initialize(env_idx)
         pos = torch.zeros(b, 3)
         pos[:, :2] = xy
@@ -227,8 +226,7 @@ class FixtureShallowInsertionEnv(FixtureTaskEnv):
     def _initialize_robot(self, env_idx, options):
         c = self.cfg
         b = len(env_idx)
-        rng = self._batched_episode_rng[common.to_numpy(env_idx)]
-        u = lambda lo, hi: torch.as_tensor(rng.uniform(lo, hi, size=(1,)), dtype=torch.float32)[:, 0]  # noqa: E731
+        u = self._episode_uniform(env_idx)
         tilt = torch.deg2rad(u(*c.tilt_deg))
         along, across, height = u(*c.start_along_m), u(*c.start_across_m), u(*c.start_height_m)
         slot = self.reference_pos_true()[env_idx].cpu()

@@ -24,7 +24,6 @@ from typing import Any, Optional
 import numpy as np
 import sapien
 import torch
-from mani_skill.utils import common
 from mani_skill.utils.geometry.rotation_conversions import quaternion_apply
 from mani_skill.utils.registration import register_env
 from mani_skill.utils.scene_builder.table import TableSceneBuilder
@@ -345,8 +344,8 @@ class FixtureWrenchEnv(FixtureTaskEnv):
     def _initialize_layout(self, env_idx, layout_rng, options):
         c = self.cfg
         b = len(env_idx)
-        xy = torch.as_tensor(layout_rng.uniform(-c.bolt_xy_range_m, c.bolt_xy_range_m, size=(2,)), dtype=torch.float32)
-        dz = torch.as_tensor(layout_rng.uniform(-c.bolt_height_range_m, c.bolt_height_range_m, size=(1,)), dtype=torch.float32)
+        xy = self._layout_offsets(layout_rng, c.bolt_xy_range_m)
+        dz = self._layout_offsets(layout_rng, c.bolt_height_range_m, dims=1)
         self.table_scene.initialize(env_idx)
         pos = torch.cat([xy, c.head_mid_height_m + dz], -1).to(self.device)
         ident = Pose.create_from_pq(pos, torch.tensor([1.0, 0, 0, 0], device=self.device).expand(b, 4))
@@ -361,8 +360,8 @@ class FixtureWrenchEnv(FixtureTaskEnv):
         c = self.cfg
         b = len(env_idx)
         dev = self.device
-        rng = self._batched_episode_rng[common.to_numpy(env_idx)]
-        u = lambda lo, hi: torch.as_tensor(rng.uniform(lo, hi, size=(1,)), dtype=torch.float32, device=dev)[:, 0]  # noqa: E731
+        episode_u = self._episode_uniform(env_idx)
+        u = lambda lo, hi: episode_u(lo, hi).to(dev)  # noqa: E731
         grasp = c.grasp_distance_m + u(-c.grasp_offset_m, c.grasp_offset_m)
         depth, lift = u(0.0, c.engage_depth_m), u(0.0, c.engage_lift_m)
         bolt = self._bolt_pos[env_idx]
