@@ -371,6 +371,15 @@ class FixtureTaskEnv(BaseEnv):
         """The layout's offsets of the task object, uniform in ±``range_m`` per axis, ``(n, dims)`` float32 (CPU)."""
         return torch.as_tensor(layout_rng.uniform(-range_m, range_m, size=(dims,)), dtype=torch.float32)
 
+    @staticmethod
+    def _place_upright_at_xy(actor, xy: torch.Tensor) -> None:
+        """Place ``actor`` (one pose per env being reset) unrotated, at height 0, at the horizontal offsets ``xy``
+        ``(b, 2)``: the tasks' kinematic base (box, phone) at its layout position."""
+        b = xy.shape[0]
+        pos = torch.zeros(b, 3)
+        pos[:, :2] = xy
+        actor.set_pose(Pose.create_from_pq(pos, torch.tensor([1.0, 0, 0, 0]).expand(b, 4)))
+
     def _sample_estimates(self, env_idx: torch.Tensor):
         u = self.uncertainty
         rng = self._batched_episode_rng[common.to_numpy(env_idx)]

@@ -223,12 +223,9 @@ class FixturePegInsertionEnv(FixtureTaskEnv):
     # ------------------------------------------------------------------------------------------ #
     def _initialize_layout(self, env_idx, layout_rng, options):
         c = self.cfg
-        b = len(env_idx)
         xy = self._layout_offsets(layout_rng, c.hole_xy_range_m)
         self.table_scene.initialize(env_idx)
-        pos = torch.zeros(b, 3)
-        pos[:, :2] = xy
-        self.box.set_pose(Pose.create_from_pq(pos, torch.tensor([1.0, 0, 0, 0]).expand(b, 4)))
+        self._place_upright_at_xy(self.box, xy)
         self._hole_xy[env_idx] = xy.to(self.device)
 
     def _initialize_robot(self, env_idx, options):
