@@ -32,12 +32,13 @@ import types
 import typing
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping, Optional
+from typing import Any, Callable, Mapping, Optional
 
 import numpy as np
 
 from fixture_bench.fixtures import FRAMES, PoseSpace, as_pose_batch
 from fixture_bench.tasks import FIXTURE_MODES, TASK_IDS
+from fixture_bench.tasks.wrench import turning_rate
 
 CARDS_PACKAGE = "fixture_bench.task_cards"
 REQUIRED_CONDITIONS = ("none", "suboptimal", "optimal")
@@ -56,12 +57,24 @@ _SEED_RANGE_KEYS = ("start", "count")
 _PROFILE_KEYS = ("checkpoint_stride", "evaluation_episodes", "cross_evaluation")
 _REMOVAL_KEYS = ("step_m", "interval_steps", "distance_m", "after_steps", "fade_steps", "speed_m_per_s",
                  "evaluation_condition", "evaluation_condition_field")
-METRICS = ("success_once", "turning_rate")
+END_OF_EPISODE_METRICS: Mapping[str, tuple[str, Callable[..., float]]] = types.MappingProxyType(
+    {"turning_rate": ("bolt_angle_deg", turning_rate)})
+"""Metrics of a per-step info entry's value at each episode's last step: metric -> (info key, reduction over the
+episodes' values)."""
+METRICS = ("success_once", *END_OF_EPISODE_METRICS)
 """Metrics the harness computes over evaluation episodes: ``success_once`` is the paper's "completing the task before
 the end of the episode"; ``turning_rate`` the paper's wrench metric (``fixture_bench.tasks.wrench.turning_rate`` of the
 bolt's angle at each episode's end, which the task reports as ``info["bolt_angle_deg"]``)."""
-METRIC_INFO_KEYS: Mapping[str, tuple[str, ...]] = types.MappingProxyType({"success_once": (), "turning_rate": ("bolt_angle_deg",)})
+METRIC_INFO_KEYS: Mapping[str, tuple[str, ...]] = types.MappingProxyType(
+    {"success_once": (), **{m: (key,) for m, (key, _) in END_OF_EPISODE_METRICS.items()}})
 """The per-step info entries each metric needs at the evaluation episodes' last step."""
+
+
+def end_of_episode_metrics(final_info: Mapping[str, Any]) -> dict[str, float]:
+    """Every ``END_OF_EPISODE_METRICS`` entry whose info key ``final_info`` holds (key -> the episodes' last values)."""
+    return {m: reduce(final_info[key]) for m, (key, reduce) in END_OF_EPISODE_METRICS.items() if key in final_info}
+
+
 CROSS_EVALUATION = ("all", "final")
 PAPER_PROFILE = "paper"
 """The profile every card has: the protocol as the paper runs it (derived from ``[protocol]``, not written in a card)."""

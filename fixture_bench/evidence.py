@@ -32,7 +32,7 @@ import fixture_bench  # noqa: F401  (registers the tasks)
 from fixture_bench import leaderboard_io as lio
 from fixture_bench.record import scripted_policies
 from fixture_bench.scripted import run_scripted_episodes
-from fixture_bench.tasks.wrench import turning_rate
+from fixture_bench.cards import METRIC_INFO_KEYS, end_of_episode_metrics, load_card
 
 SCHEMA = "fixture_bench.funnel/1"
 PROBE_MODES = ("none", "suboptimal", "optimal", "blocking")
@@ -59,8 +59,6 @@ class FunnelPlan:
     """The generated table."""
     readme_marker: str
     """README.md holds the latest table between ``<!-- marker -->`` and ``<!-- /marker -->``."""
-    final_info: tuple[str, ...] = ()
-    """Per-step info read at each episode's end: ``bolt_angle_deg`` adds the turning rate."""
 
 
 def _peg_parameters(env) -> dict:
@@ -155,7 +153,6 @@ FUNNEL_PLANS: Mapping[str, FunnelPlan] = {
         results_dir=_BOARD / "results" / "funnel_wrench",
         leaderboard=_BOARD / "funnel_wrench.md",
         readme_marker="funnel-table-wrench",
-        final_info=("bolt_angle_deg",),
     ),
     "FixtureShallowInsertion-v1": FunnelPlan(
         probe="stop_probe",
@@ -238,13 +235,15 @@ def run_conditions(cfg: EvidenceConfig) -> tuple[list[dict], dict]:
         raise ValueError(f"env_kwargs_json must be a JSON object, got {cfg.env_kwargs_json!r}")
     env = gym.make(cfg.env_id, fixture="optimal", obs_mode="state_dict", sim_backend="physx_cpu", render_backend="cpu", **extra)
     seeds = list(range(cfg.first_seed, cfg.first_seed + cfg.seeds))
+    # what the task card's metric reads at each episode's end (the wrench's bolt angle: its turning rate)
+    info_keys = METRIC_INFO_KEYS[load_card(cfg.env_id).metric]
     runs = [(plan.probe, m) for m in PROBE_MODES] + [(s, "none") for s in searches]
     runs += [(p, m) for p, m in plan.extra_runs if p in searches]
     rows = []
     for policy_name, mode in runs:
         policy = policies[policy_name](num_envs=1)
         t0 = time.perf_counter()
-        r = run_scripted_episodes(env, policy, seeds, fixture=mode, info_keys=plan.final_info)
+        r = run_scripted_episodes(env, policy, seeds, fixture=mode, info_keys=info_keys)
         k = int(r["success_once"].sum())
         lo, hi = wilson_interval(k, len(seeds))
         rows.append({
@@ -255,10 +254,9 @@ def run_conditions(cfg: EvidenceConfig) -> tuple[list[dict], dict]:
             "per_seed_success": r["success_once"].astype(int).tolist(),
             "wall_time_s": time.perf_counter() - t0,
         })
-        if "bolt_angle_deg" in plan.final_info:
-            angles = r["final_bolt_angle_deg"]
-            rows[-1]["turning_rate"] = turning_rate(angles)
-            rows[-1]["per_seed_final_bolt_angle_deg"] = [round(float(a), 2) for a in angles]
+        finals = {k: r[f"final_{k}"] for k in info_keys}
+        rows[-1].update(end_of_episode_metrics(finals))
+        rows[-1].update({f"per_seed_final_{k}": [round(float(a), 2) for a in v] for k, v in finals.items()})
         tr = f", turning rate {rows[-1]['turning_rate']:.2f}" if "turning_rate" in rows[-1] else ""
         print(f"  {policy_name:20s} fixture={mode:10s} {k:3d}/{len(seeds)} = {k / len(seeds):.2f}  "
               f"(95% CI {lo:.2f}-{hi:.2f}{tr}, {rows[-1]['wall_time_s']:.0f} s)", flush=True)

@@ -28,14 +28,9 @@ from typing import Any, Callable, Mapping, Optional
 import numpy as np
 import torch
 
-from fixture_bench.cards import METRIC_INFO_KEYS, TaskCard, load_card
+from fixture_bench.cards import METRIC_INFO_KEYS, TaskCard, end_of_episode_metrics, load_card
 
 Policy = Callable[[Any], torch.Tensor]
-
-def _turning_rate(final_angles_deg) -> float:
-    from fixture_bench.tasks.wrench import turning_rate
-
-    return turning_rate(final_angles_deg)
 
 
 @dataclass(frozen=True)
@@ -75,12 +70,8 @@ class EpisodeStats:
         } | self._info_summary()
 
     def _info_summary(self) -> dict:
-        out = {}
-        for k, v in self.final_info.items():
-            out[f"episode_final_{k}"] = [round(float(x), 4) for x in v]
-        if "bolt_angle_deg" in self.final_info:
-            out["turning_rate"] = _turning_rate(self.final_info["bolt_angle_deg"])
-        return out
+        out = {f"episode_final_{k}": [round(float(x), 4) for x in v] for k, v in self.final_info.items()}
+        return out | end_of_episode_metrics(self.final_info)
 
 
 def _batches(seeds: tuple[int, ...], num_envs: int) -> list[tuple[int, ...]]:

@@ -116,8 +116,9 @@ def variant_env_kwargs(variant: str, protocol: RemovalProtocol, num_envs: int, f
 
 
 def distance_at(protocol: RemovalProtocol, step: int) -> float:
-    """The fixture's scheduled retreat (metres) after ``step`` training steps."""
-    return min(step // protocol.interval_steps, protocol.retreats) * protocol.step_m
+    """The fixture's scheduled retreat (metres) after ``step`` training steps: the task's schedule, counted in
+    training steps (as one env would count them)."""
+    return float(schedule_for(protocol, 1).displacement_m(torch.tensor([step]))[0])
 
 
 def run_name(card: TaskCard, variant: str, seed: int) -> str:
@@ -153,7 +154,7 @@ def removal_main(cfg: RemovalConfig) -> dict:
     path = result_path(cfg.results_dir, card, "sac", label, cfg.profile, seed)
     check_result_free(path, cfg.overwrite)
 
-    env_kwargs = {k: v for k, v in stored["env_kwargs"].items()}
+    env_kwargs = dict(stored["env_kwargs"])
     field_config = card.condition_kwargs(card.removal.evaluation_condition_field).get("field_config")
     env_kwargs.update(variant_env_kwargs(cfg.variant, protocol, cfg.num_envs, field_config))
     inferred = None

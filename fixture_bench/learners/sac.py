@@ -360,8 +360,7 @@ def train(cfg: SACConfig) -> dict:
         low, high = envs.action_low.to(device), envs.action_high.to(device)
         agent, opts = _make_agent(shapes, act_dim, cfg, low, high, device)
         init = _load_init(cfg, shapes, act_dim) if cfg.init_from is not None and run.resume_state is None else None
-        brought = len(init["replay_buffer"]["obs"] if not isinstance(init["replay_buffer"]["obs"], dict)
-                      else next(iter(init["replay_buffer"]["obs"].values()))) if init is not None and "replay_buffer" in init else 0
+        brought = init["replay_buffer"]["actions"].shape[0] if init is not None and "replay_buffer" in init else 0
         rb = ReplayBuffer(cfg.buffer_size or (cfg.total_timesteps + brought), shapes, act_dim, device)
         global_step, updates, credit = 0, 0, 0.0
         if init is not None:

@@ -70,8 +70,9 @@ class WrenchConfig:
     """Width of the hex head across its flats (an M8 bolt's 13 mm)."""
     head_height_m: float = 0.0053
     """Height of the hex head (an M8 bolt's 5.3 mm), hardly taller than the wrench is thick: a jaw about 5 mm off
-    the head's mid-plane has left the flats. Measured 2026-12-15 (40 seeds, default noise): with an 8 mm head a
-    level turn without support succeeded in 0.80 of 20; with 5.3 mm in 0.25 of 40."""
+    the head's mid-plane has left the flats. (The 0.25 of 40 unsupported turns measured with it first came from the
+    jaw passing through the head, a PhysX contact bug since fixed: with contacts that hold the level unsupported turn
+    succeeds in 40 of 40, module docstring.)"""
     head_mid_height_m: float = 0.045
     """Nominal height of the head's mid-plane above the table (the task frame's origin)."""
     stud_radius_m: float = 0.004
@@ -177,8 +178,8 @@ class FixtureWrenchEnv(FixtureTaskEnv):
     must tighten the bolt by 30 degrees (the paper's wrench manipulation). The action is a 6-D end-effector
     delta pose (dx, dy, dz, droll, dpitch, dyaw) in the robot-base frame (±1 = ±2 cm / ±0.1 rad,
     ManiSkill's pd_ee_delta_pose), the gripper held closed. Turning the bolt takes a sustained torque (it
-    turns at T / ``bolt_damping_nms`` rad/s and stops when the torque stops). The head is as tall as the wrench is
-    thick (5 mm): a jaw that rises or sinks by a few millimetres while turning leaves the flats. The policy
+    turns at T / ``bolt_damping_nms`` rad/s and stops when the torque stops). The head (5.3 mm, an M8's) is hardly
+    taller than the wrench is thick (5 mm): a jaw that rises or sinks by about 5 mm while turning leaves the flats. The policy
     never sees the true bolt position: its state holds a per-episode noisy estimate (σ 1 cm along the camera's
     viewing direction +x, 1 mm across and vertically), its hand's pose and the bolt's angle; the wrench's true pose
     (which, engaged, would give the bolt away) is only in ``state_dict`` observations and info.
