@@ -61,33 +61,42 @@ class FunnelPlan:
     """README.md holds the latest table between ``<!-- marker -->`` and ``<!-- /marker -->``."""
 
 
-def _peg_parameters(env) -> dict:
+def _noise_and_timing(env) -> dict:
+    """The parameters every task's table shows: the estimate's noise, the motor noise and the simulation's timing."""
     base = env.unwrapped
     c, u = base.cfg, base.uncertainty
+    return {
+        "sigma_along_mm": u.sigma_along_m * 1000,
+        "sigma_across_mm": u.sigma_across_m * 1000,
+        "sigma_vertical_mm": u.sigma_vertical_m * 1000,
+        "motor_noise": u.motor_noise,
+        "sim_freq_hz": c.sim_freq,
+        "control_freq_hz": c.control_freq,
+        # ManiSkill applies its own time limit, so gymnasium's spec holds None; its registry has the length
+        "max_episode_steps": REGISTERED_ENVS[base.spec.id].max_episode_steps,
+    }
+
+
+def _peg_parameters(env) -> dict:
+    base = env.unwrapped
+    c = base.cfg
     return {
         "radial_clearance_mm": c.clearance_m * 1000,
         "chamfer_mm": c.chamfer_m * 1000,
         "wall_height_mm": c.wall_height_m * 1000,
-        "sigma_along_mm": u.sigma_along_m * 1000,
-        "sigma_across_mm": u.sigma_across_m * 1000,
-        "sigma_vertical_mm": u.sigma_vertical_m * 1000,
         "fingers_along_approach": c.fingers_along_approach,
         "gripper_stiffness": base.agent.gripper_stiffness,
         "ee_action_limit_mm": float(base.agent.controller.controllers["arm"].config.pos_upper) * 1000,
         "peg_friction": c.peg_friction,
         "top_friction": c.top_friction,
         "bore_friction": c.bore_friction,
-        "sim_freq_hz": c.sim_freq,
-        "control_freq_hz": c.control_freq,
         "solver_position_iterations": c.solver_position_iterations,
-        # ManiSkill applies its own time limit, so gymnasium's spec holds None; its registry has the length
-        "max_episode_steps": REGISTERED_ENVS[env.unwrapped.spec.id].max_episode_steps,
-    }
+    } | _noise_and_timing(env)
 
 
 def _wrench_parameters(env) -> dict:
     base = env.unwrapped
-    c, u = base.cfg, base.uncertainty
+    c = base.cfg
     return {
         "head_height_mm": c.head_height_m * 1000,
         "wrench_thickness_mm": c.wrench_thickness_m * 1000,
@@ -95,39 +104,25 @@ def _wrench_parameters(env) -> dict:
         "bolt_damping_nms": c.bolt_damping_nms,
         "grasp_distance_mm": c.grasp_distance_m * 1000,
         "support_half_size_mm": [h * 1000 for h in c.support_half_size_m],
-        "sigma_along_mm": u.sigma_along_m * 1000,
-        "sigma_across_mm": u.sigma_across_m * 1000,
-        "sigma_vertical_mm": u.sigma_vertical_m * 1000,
-        "motor_noise": u.motor_noise,
         "gripper_stiffness": base.agent.gripper_stiffness,
         "ee_action_limit_mm": float(base.agent.controller.controllers["arm"].config.pos_upper) * 1000,
         "wrench_friction": c.wrench_friction,
         "bolt_friction": c.bolt_friction,
-        "sim_freq_hz": c.sim_freq,
-        "control_freq_hz": c.control_freq,
-        "max_episode_steps": REGISTERED_ENVS[env.unwrapped.spec.id].max_episode_steps,
-    }
+    } | _noise_and_timing(env)
 
 
 def _shallow_parameters(env) -> dict:
     base = env.unwrapped
-    c, u = base.cfg, base.uncertainty
+    c = base.cfg
     return {
         "battery_mm": [c.battery_length_m * 1000, c.battery_width_m * 1000, c.battery_thickness_m * 1000],
         "slot_depth_mm": c.slot_depth_m * 1000,
         "slot_clearance_mm": c.slot_clearance_m * 1000,
         "stop_mm": [c.stop_thickness_m * 1000, c.stop_width_m * 1000, c.stop_height_m * 1000],
         "tilt_deg": list(c.tilt_deg),
-        "sigma_along_mm": u.sigma_along_m * 1000,
-        "sigma_across_mm": u.sigma_across_m * 1000,
-        "sigma_vertical_mm": u.sigma_vertical_m * 1000,
-        "motor_noise": u.motor_noise,
         "battery_friction": c.battery_friction,
         "phone_friction": c.phone_friction,
-        "sim_freq_hz": c.sim_freq,
-        "control_freq_hz": c.control_freq,
-        "max_episode_steps": REGISTERED_ENVS[env.unwrapped.spec.id].max_episode_steps,
-    }
+    } | _noise_and_timing(env)
 
 
 _BOARD = lio.REPO_ROOT / "leaderboards"
