@@ -43,6 +43,10 @@ from fixture_bench.tasks.wrench import turning_rate
 CARDS_PACKAGE = "fixture_bench.task_cards"
 REQUIRED_CONDITIONS = ("none", "suboptimal", "optimal")
 """The paper's three evaluation conditions (Section V-A); a card may add more (e.g. ``blocking``)."""
+LEARNED_CONDITION = "learned"
+"""The learned placement's condition (``fixture_bench.outer.placement``): not in a card, because its fixture pose is
+chosen per episode from the context by a fitted Q-network; its env is the card's ``none`` condition in the table
+frame, wrapped by the placement."""
 HARNESS_KWARGS = (
     "num_envs", "sim_backend", "render_backend", "render_mode", "obs_mode", "control_mode", "reward_mode",
     "max_episode_steps",

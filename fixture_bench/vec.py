@@ -29,7 +29,7 @@ from __future__ import annotations
 import abc
 import functools
 import warnings
-from typing import Any, Optional
+from typing import Any, Callable, Optional
 
 import gymnasium as gym
 import numpy as np
@@ -89,7 +89,8 @@ class _RGBStateObservation(gym.ObservationWrapper):
         return rgb_state_obs(observation, batched=False)
 
 
-def _make_cpu_env(env_id: str, obs_mode: str, reward_mode: str, ignore_terminations: bool, env_kwargs: dict):
+def _make_cpu_env(env_id: str, obs_mode: str, reward_mode: str, ignore_terminations: bool, env_kwargs: dict,
+                  env_wrapper: Optional[Callable[[gym.Env], gym.Env]] = None):
     """Runs in a spawned worker (module-level, so it pickles)."""
     import fixture_bench  # noqa: F401  (registers the tasks in the fresh process)
     from fixture_bench.single_env import make_single_env
@@ -99,6 +100,8 @@ def _make_cpu_env(env_id: str, obs_mode: str, reward_mode: str, ignore_terminati
         warnings.simplefilter("ignore")  # ManiSkill's notices about the CPU backend
         env = make_single_env(env_id, obs_mode=obs_mode, reward_mode=reward_mode,
                               ignore_terminations=ignore_terminations, **env_kwargs)
+    if env_wrapper is not None:
+        env = env_wrapper(env)
     return _RGBStateObservation(env) if obs_mode == "rgb" else env
 
 
@@ -212,9 +215,11 @@ class CPUVecEnv(TorchVecEnv):
     backend = "cpu"
 
     def __init__(self, env_id: str, num_envs: int, obs_mode: str, reward_mode: str, ignore_terminations: bool,
-                 env_kwargs: dict, device: torch.device, info_keys: tuple[str, ...]):
+                 env_kwargs: dict, device: torch.device, info_keys: tuple[str, ...],
+                 env_wrapper: Optional[Callable[[gym.Env], gym.Env]] = None):
         self.info_keys = info_keys
-        fn = functools.partial(_make_cpu_env, env_id, obs_mode, reward_mode, ignore_terminations, dict(env_kwargs))
+        fn = functools.partial(_make_cpu_env, env_id, obs_mode, reward_mode, ignore_terminations, dict(env_kwargs),
+                               env_wrapper)
         self.env = gym.vector.AsyncVectorEnv([fn] * num_envs, context="spawn",
                                              autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
         if self.env.metadata["autoreset_mode"] != gym.vector.AutoresetMode.SAME_STEP:
@@ -332,12 +337,15 @@ def make_vec_env(
     env_kwargs: Optional[dict] = None,
     device: Optional[str | torch.device] = None,
     info_keys: tuple[str, ...] = (),
+    env_wrapper: Optional[Callable[[gym.Env], gym.Env]] = None,
 ) -> TorchVecEnv:
     """A batch of ``num_envs`` envs of ``env_id`` (see the module docstring). ``env_kwargs`` go to ``gym.make``
     of every env (``fixture``, ``fixture_pose``, ``potential_field``, ``max_episode_steps``, ``sensor_configs``,
     ...). ``device``: where the CPU backend's tensors go (default CPU); the GPU backend's stay on its GPU.
     ``ignore_terminations``: episodes run to the time limit (ManiSkill's fair evaluation). ``info_keys``: per-step
-    info entries to pass on (each must be a per-env scalar in the task's ``evaluate()``)."""
+    info entries to pass on (each must be a per-env scalar in the task's ``evaluate()``, or added by the wrapper).
+    ``env_wrapper``: a picklable callable wrapping each CPU env in its worker (the learned fixture placement, which
+    chooses each episode's fixture pose from its context); CPU backend only."""
     import fixture_bench  # noqa: F401  (registers the tasks)
 
     if backend not in BACKENDS:
@@ -360,8 +368,10 @@ def make_vec_env(
     if clash:
         raise ValueError(f"env_kwargs must not set {clash}: make_vec_env sets them from its own arguments")
     if backend == "gpu":
+        if env_wrapper is not None:
+            raise ValueError("env_wrapper wraps single CPU envs; the GPU backend's batched env does not take one")
         if device is not None and torch.device(device).type != "cuda":
             raise ValueError(f"backend='gpu' keeps tensors on its GPU; device={device!r} is not a CUDA device")
         return GPUVecEnv(env_id, int(num_envs), obs_mode, reward_mode, ignore_terminations, env_kwargs, info_keys)
     return CPUVecEnv(env_id, int(num_envs), obs_mode, reward_mode, ignore_terminations, env_kwargs,
-                     torch.device(device or "cpu"), info_keys)
+                     torch.device(device or "cpu"), info_keys, env_wrapper)

@@ -28,7 +28,7 @@ from typing import Any, Callable, Mapping, Optional
 import numpy as np
 import torch
 
-from fixture_bench.cards import METRIC_INFO_KEYS, TaskCard, end_of_episode_metrics, load_card
+from fixture_bench.cards import LEARNED_CONDITION, METRIC_INFO_KEYS, TaskCard, end_of_episode_metrics, load_card
 
 Policy = Callable[[Any], torch.Tensor]
 
@@ -87,20 +87,35 @@ def _batches(seeds: tuple[int, ...], num_envs: int) -> list[tuple[int, ...]]:
     return out
 
 
+def condition_env_kwargs(card: TaskCard, condition: str, env_wrapper: Optional[Callable] = None) -> dict:
+    """The gym.make kwargs of ``condition``: the card's, or for ``learned`` (``LEARNED_CONDITION``, which needs the
+    placement's ``env_wrapper``) the card's ``none`` condition with poses in the table frame, the frame the
+    placement chooses in."""
+    if condition == LEARNED_CONDITION:
+        if env_wrapper is None:
+            raise ValueError(f"condition {LEARNED_CONDITION!r} needs the learned placement's env_wrapper "
+                             "(fixture_bench.outer.placement.wrap_learned)")
+        return {**card.condition_kwargs("none"), "fixture_frame": "table"}
+    return card.condition_kwargs(condition)
+
+
 class Evaluator:
     """One batch of CPU envs (worker processes) of one card condition, kept open to evaluate many policies on the same
     held-out episodes. Use as a context manager, or call :meth:`close`."""
 
     def __init__(self, card: TaskCard, condition: str, *, num_envs: int = 2, reward_mode: str = "sparse",
-                 extra_env_kwargs: Optional[dict] = None):
+                 extra_env_kwargs: Optional[dict] = None, env_wrapper: Optional[Callable] = None,
+                 extra_info_keys: tuple[str, ...] = ()):
         """``extra_env_kwargs``: gym.make kwargs beyond the condition's that are not data a card can hold (the
-        removal curriculum's inferred field geometry)."""
+        removal curriculum's inferred field geometry). ``env_wrapper``: wraps each env in its worker (the learned
+        placement of condition ``learned``, which needs one); ``extra_info_keys``: further per-step info entries
+        (the wrapper's) whose last values each episode records."""
         from fixture_bench.vec import make_vec_env
 
         if not (isinstance(num_envs, int) and not isinstance(num_envs, bool) and num_envs >= 1):
             raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
         self.card, self.condition, self.reward_mode = card, condition, reward_mode
-        kwargs = card.condition_kwargs(condition)
+        kwargs = condition_env_kwargs(card, condition, env_wrapper)
         clash = sorted(set(kwargs) & set(extra_env_kwargs or {}))
         if clash:
             raise ValueError(f"extra_env_kwargs {clash} would override condition {condition!r}'s own")
@@ -109,9 +124,10 @@ class Evaluator:
         self.env_kwargs = kwargs
         # The CPU backend: there env i of a reset with seed s gets exactly seed s + i (ManiSkill's GPU vector env
         # derives its envs' seeds from s instead), so every episode is the card's evaluation seed it claims to be.
-        self.info_keys = METRIC_INFO_KEYS[card.metric]
+        self.info_keys = tuple(dict.fromkeys(METRIC_INFO_KEYS[card.metric] + tuple(extra_info_keys)))
         self.envs = make_vec_env(card.env_id, num_envs, backend="cpu", obs_mode="state", reward_mode=reward_mode,
-                                 ignore_terminations=True, env_kwargs=kwargs, info_keys=self.info_keys)
+                                 ignore_terminations=True, env_kwargs=kwargs, info_keys=self.info_keys,
+                                 env_wrapper=env_wrapper)
         self.num_envs = self.envs.num_envs
 
     def run(self, policy: Policy, episodes: int) -> EpisodeStats:
@@ -250,6 +266,8 @@ def evaluate_policy(
     cross_evaluate: bool = True,
     training: Optional[dict] = None,
     training_wall_time_s: float = 0.0,
+    env_wrapper: Optional[Callable] = None,
+    extra_info_keys: tuple[str, ...] = (),
 ) -> tuple[dict, Optional[Path]]:
     """Evaluate ``policy`` (batched state obs -> batched actions) on ``task``'s ``condition`` for the profile's
     episodes; a policy trained with the ``optimal`` fixture is also evaluated in the card's other required
@@ -260,12 +278,13 @@ def evaluate_policy(
     ``learner``: the method's name on the leaderboard; ``seed``: the training seed of this policy (one of the
     card's ``training_seeds``); ``env_steps``: the environment steps it was trained for (0 for a scripted one; the
     result is marked finished when that is 0 or the card's whole budget); ``training``: what to record of its
-    training (a dict), and ``training_wall_time_s`` its duration."""
+    training (a dict), and ``training_wall_time_s`` its duration. ``env_wrapper`` / ``extra_info_keys``: as
+    :class:`Evaluator`'s (condition ``learned``)."""
     from fixture_bench.harness.results import build_result, check_result_free, result_path, write_result_file
 
     card = task if isinstance(task, TaskCard) else load_card(task)
     prof = card.profile(profile)
-    card.condition_kwargs(condition)  # a ValueError naming the allowed conditions
+    condition_env_kwargs(card, condition, env_wrapper)  # a ValueError naming the allowed conditions
     path = None
     if results_dir is not None:
         path = result_path(results_dir, card, learner, condition, profile, seed)
@@ -273,7 +292,8 @@ def evaluate_policy(
     t0 = time.perf_counter()
     curves = {}
     for cond in evaluation_conditions(card, condition) if cross_evaluate else [condition]:
-        with Evaluator(card, cond, num_envs=num_envs, reward_mode=reward_mode) as ev:
+        with Evaluator(card, cond, num_envs=num_envs, reward_mode=reward_mode, env_wrapper=env_wrapper,
+                       extra_info_keys=extra_info_keys) as ev:
             curves[cond] = [ev.run(policy, prof.evaluation_episodes).summary(env_steps)]
     result = build_result(card, learner=learner, condition=condition, profile=prof, seed=seed, reward_mode=reward_mode,
                           env_steps=env_steps, finished=env_steps in (0, card.protocol.training_steps), curves=curves,

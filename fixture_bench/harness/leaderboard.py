@@ -18,9 +18,10 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import tyro
 
-from fixture_bench.cards import REQUIRED_CONDITIONS, TaskCard, list_cards, load_card
+from fixture_bench.cards import LEARNED_CONDITION, REQUIRED_CONDITIONS, TaskCard, list_cards, load_card
 from fixture_bench.harness import stats
 from fixture_bench.harness.removal import CONTEXT_SUFFIX, distance_at, is_removal_condition
 from fixture_bench.harness.results import RESULTS_DIR, load_task_results
@@ -252,6 +253,28 @@ def render_task(card: TaskCard, board: dict, groups: dict, png_name: str) -> str
                    "(`>=`: no fixture never reached 20% within the budget).\n")
         out.append(markdown_table(["learner", "profile", "optimal", "none", "P(optimal > none) [95% CI]",
                                    "steps to 20% optimal", "steps to 20% none", "speed-up"], eff))
+    # the learned placement against the optimal fixture (issue target: >= 90% of the optimal fixture's metric)
+    learned = []
+    for (learner, cond, profile), e in by.items():
+        if cond != LEARNED_CONDITION or (learner, "optimal", profile) not in by:
+            continue
+        o = by[(learner, "optimal", profile)]
+        runs = groups[(learner, cond, profile)]
+        rows_ = [r["curve"][-1] for r in runs]
+        placed = [x for row in rows_ for x in row.get("episode_final_placement_feasible", [])]
+        err = [x for row in rows_ for x in row.get("episode_final_placement_error_xy_m", [])]
+        ratio = "–" if o["mean"] == 0 else f"{e['mean'] / o['mean']:.2f}"
+        learned.append([learner, profile, _ci_cell(e), _ci_cell(o), ratio,
+                        f"{int(sum(placed))}/{len(placed)}" if placed else "–",
+                        f"{1000 * float(np.median(err)):.1f}" if err else "–",
+                        runs[0].get("training", {}).get("placement", {}).get("qnet", "–")])
+    if learned:
+        out.append("\n### The learned placement against the optimal fixture\n\nCondition `learned`: for each held-out "
+                   "episode, the pose a fitted Q_w + CEM chose from that episode's context (`fixture-bench learned`). "
+                   "Placed: episodes whose chosen pose fitted the scene (the others ran without a fixture). Error: the "
+                   "chosen pose's (x, y) distance to the scene's optimal one, median over episodes.\n")
+        out.append(markdown_table(["learner", "profile", "learned", "optimal", "learned / optimal", "placed",
+                                   "median (x, y) error mm", "Q-network"], learned))
     # cross-evaluation of optimal-trained policies
     cross = []
     for (learner, cond, profile), runs in sorted(groups.items(), key=lambda kv: _order(kv[0])):

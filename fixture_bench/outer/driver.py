@@ -564,10 +564,29 @@ def _no_grad(fn, *args):
 # --------------------------------------------------------------------------------------------- #
 # Results and the Q-map
 # --------------------------------------------------------------------------------------------- #
-def qmap_figure(run_dir: Path, out_png: Path, layout_seed: Optional[int] = None, thetas_deg=(-15.0, 0.0, 15.0),
-                grid: int = 61) -> dict:
-    """The paper's Q-map: Q_w's predicted R^f over the table-frame (x, y) plane at each theta, for one context
-    of the run (the most used one by default), with the hole and the optimal pose marked. Returns what it drew."""
+QMAP_THETAS_DEG = (-15.0, 0.0, 15.0)
+"""The paper's Q-map slices of a yaw-valued third pose coordinate (its Fig. 5)."""
+QMAP_OFFSETS_M = (-0.01, 0.0, 0.01)
+"""Slices of a length-valued third coordinate (the wrench support's height): the optimal value and the paper's
+1 cm either side."""
+
+
+def qmap_slices(names: tuple[str, ...], optimal_third: float) -> list[tuple[float, str, float]]:
+    """(value, panel title, tolerance of the tried poses drawn on it) of each Q-map panel for a pose space whose
+    coordinates are ``names`` (x, y, then theta or z)."""
+    if len(names) != 3:
+        raise ValueError(f"the Q-map draws 3-D pose spaces (x, y, one more); got coordinates {names}")
+    if names[2] == "theta":
+        return [(math.radians(t), f"θ = {t:g}°", math.radians(10.0)) for t in QMAP_THETAS_DEG]
+    return [(optimal_third + d, f"{names[2]} = {optimal_third + d:+.3f} m (optimal {d * 100:+.0f} cm)", 0.005)
+            for d in QMAP_OFFSETS_M]
+
+
+def qmap_figure(run_dir: Path, out_png: Path, names: tuple[str, ...] = ("x", "y", "theta"),
+                layout_seed: Optional[int] = None, grid: int = 61) -> dict:
+    """The paper's Q-map: Q_w's predicted R^f over the table-frame (x, y) plane at three values of the pose's third
+    coordinate (``qmap_slices``), for one context of the run (the most used one by default), with the task's
+    reference (hole, bolt, slot) and the optimal pose marked. Returns what it drew."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -586,24 +605,25 @@ def qmap_figure(run_dir: Path, out_png: Path, layout_seed: Optional[int] = None,
     lo, hi = net.pose_low.numpy(), net.pose_high.numpy()
     xs, ys = np.linspace(lo[0], hi[0], grid), np.linspace(lo[1], hi[1], grid)
     X, Y = np.meshgrid(xs, ys, indexing="xy")
-    fig, axes = plt.subplots(1, len(thetas_deg), figsize=(4.2 * len(thetas_deg), 4.0), constrained_layout=True)
+    slices = qmap_slices(tuple(names), float(opt[2]))
+    fig, axes = plt.subplots(1, len(slices), figsize=(4.2 * len(slices), 4.0), constrained_layout=True)
     maps = {}
     with torch.no_grad():
         feats = net.encode(net.check_contexts(depth))
-        for ax, th in zip(np.atleast_1d(axes), thetas_deg):
-            P = np.stack([X.ravel(), Y.ravel(), np.full(X.size, math.radians(th))], axis=1)
+        for ax, (value, title, tol) in zip(np.atleast_1d(axes), slices):
+            P = np.stack([X.ravel(), Y.ravel(), np.full(X.size, value)], axis=1)
             q = net.q_from_features(feats.expand(len(P), -1), net.check_poses(P)).numpy().reshape(X.shape)
-            maps[th] = q
+            maps[title] = q
             im = ax.imshow(q, origin="lower", extent=(lo[0], hi[0], lo[1], hi[1]), cmap="Greys", vmin=0, vmax=1)
-            ax.plot(ref[0], ref[1], "o", mfc="none", mec="tab:blue", ms=8, label="hole (true)")
-            ax.plot(opt[0], opt[1], "x", color="tab:red", ms=8, label="optimal pose (θ=0)")
-            # the poses tried on this scene with theta within 10 degrees of the panel's
-            here = [r for r in recs if r["layout_seed"] == layout_seed and abs(math.degrees(r["pose"][2]) - th) <= 10.0]
+            ax.plot(ref[0], ref[1], "o", mfc="none", mec="tab:blue", ms=8, label="reference (true)")
+            ax.plot(opt[0], opt[1], "x", color="tab:red", ms=8, label=f"optimal pose ({names[2]} {opt[2]:+.3f})")
+            # the poses tried on this scene whose third coordinate lies near the panel's
+            here = [r for r in recs if r["layout_seed"] == layout_seed and abs(r["pose"][2] - value) <= tol]
             if here:
                 pp = np.array([r["pose"] for r in here])
                 ax.scatter(pp[:, 0], pp[:, 1], c=[r["reward"] for r in here], cmap="cool", vmin=0, vmax=1, s=14,
-                           edgecolors="k", linewidths=0.3, label="tried on this scene, |Δθ| ≤ 10° (colour: R^f)")
-            ax.set_title(f"θ = {th:g}°")
+                           edgecolors="k", linewidths=0.3, label="tried on this scene, near this slice (colour: R^f)")
+            ax.set_title(title)
             ax.set_xlabel("x, table frame (m)")
             ax.set_ylabel("y, table frame (m)")
         fig.colorbar(im, ax=axes, shrink=0.8, label="predicted R^f (darker = higher)")
@@ -615,10 +635,10 @@ def qmap_figure(run_dir: Path, out_png: Path, layout_seed: Optional[int] = None,
     fig.savefig(tmp, dpi=110)
     plt.close(fig)
     os.replace(tmp, out_png)  # a figure is derived from the run's files: the newest run's replaces it
-    best = {th: (float(q.max()), float(xs[np.unravel_index(q.argmax(), q.shape)[1]]),
-                 float(ys[np.unravel_index(q.argmax(), q.shape)[0]])) for th, q in maps.items()}
-    return {"layout_seed": int(layout_seed), "hole_xy_table": ref[:2].tolist(), "optimal_pose_table": opt.tolist(),
-            "argmax_per_theta": {str(k): {"q": v[0], "x": v[1], "y": v[2]} for k, v in best.items()}}
+    best = {t: (float(q.max()), float(xs[np.unravel_index(q.argmax(), q.shape)[1]]),
+                float(ys[np.unravel_index(q.argmax(), q.shape)[0]])) for t, q in maps.items()}
+    return {"layout_seed": int(layout_seed), "reference_xy_table": ref[:2].tolist(), "optimal_pose_table": opt.tolist(),
+            "argmax_per_slice": {k: {"q": v[0], "x": v[1], "y": v[2]} for k, v in best.items()}}
 
 
 def summarise(run: OuterRun) -> dict:
@@ -655,7 +675,7 @@ def main(cfg: OuterConfig) -> dict:
     qmap = None
     if cfg.qmap:
         png = Path(cfg.leaderboards_dir) / "outer" / f"qmap_{run.card.name}.png"
-        qmap = qmap_figure(run_dir, png)
+        qmap = qmap_figure(run_dir, png, names=tuple(run.card.fixture_pose_space.names))
         qmap["png"] = str(png)
     result = {
         "schema": SCHEMA, "kind": "outer", "date_utc": utc_timestamp(),

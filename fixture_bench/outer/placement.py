@@ -1,0 +1,188 @@
+"""The learned-fixture baseline (paper, Sections IV-A and V-B): for each episode's context, the fixture pose that
+Q_w + CEM chooses, placed before the episode starts; evaluated through the harness as condition ``learned``.
+
+- :class:`LearnedPlacement`: a fitted Q-network file (an outer run's ``qnet.pt``) and the CEM settings of its argmax.
+- :class:`LearnedPlacementEnv`: a gymnasium wrapper of one CPU env. Every reset first resets the scene without a
+  fixture, renders its context (``fixture_context()``, the depth image the outer loop saw), asks the placement
+  for a pose in the table frame, and resets the same scene again (same seed) with the fixture there. A pose that
+  does not fit the scene (``fixture_pose_feasible`` false) cannot be placed: that episode runs without a fixture,
+  and its info says so (``placement_feasible`` 0), as an outer-loop round scores such a pose 0 without a run.
+  Info entries every step: ``placement_feasible``, ``placement_error_xy_m`` (the chosen pose's (x, y) distance
+  to the scene's optimal pose, both in the table frame).
+- :func:`evaluate_learned`: the card's scripted probe (the cheap inner loop the Q-network was fitted with) in
+  those envs, on the card's held-out evaluation seeds, into the same result file as every other row
+  (``probe__learned__<profile>__seed0.json``), which also records the placement's file, hash and pose errors.
+
+Learned placement for the SAC / PPO learners (training with the learned pose) is not built: the wrapper would
+serve it, the learners' env factory does not take it yet.
+
+    fixture-bench learned --task peg_insertion --qnet leaderboards/outer/runs/<run>/qnet.pt
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional
+
+import gymnasium as gym
+import numpy as np
+
+from fixture_bench.cards import LEARNED_CONDITION
+from fixture_bench.outer.cem import CEMConfig
+PLACEMENT_INFO_KEYS = ("placement_feasible", "placement_error_xy_m")
+"""Per-step info entries :class:`LearnedPlacementEnv` adds."""
+
+
+def file_sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+@dataclass(frozen=True)
+class LearnedPlacement:
+    """A fitted Q_w and how its argmax is searched. Picklable: the network is loaded where it is first used (each
+    spawned env worker loads its own copy)."""
+
+    qnet_path: Path
+    """A Q-network file written by ``QNet.save`` (an outer run's ``qnet.pt``)."""
+    cem: CEMConfig = field(default_factory=CEMConfig)
+    """The CEM settings of the argmax (the paper's six iterations)."""
+    seed: int = 0
+    """Seed of the CEM samples (the same context and seed give the same pose)."""
+
+    def __post_init__(self):
+        if not Path(self.qnet_path).is_file():
+            raise ValueError(f"Q-network file {str(self.qnet_path)!r} does not exist (an outer run's qnet.pt)")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed must be an int >= 0, got {self.seed!r}")
+
+    def load(self):
+        from fixture_bench.outer.qnet import QNet
+
+        return QNet.load(self.qnet_path)
+
+    def describe(self) -> dict:
+        """What a result file records of the placement."""
+        net = self.load()
+        return {"qnet": str(self.qnet_path), "qnet_sha256": file_sha256(self.qnet_path), "cem_seed": self.seed,
+                "cem": {"num_samples": self.cem.num_samples, "num_elite": self.cem.num_elite,
+                        "iterations": self.cem.iterations},
+                "pose_box_low": net.pose_low.tolist(), "pose_box_high": net.pose_high.tolist(),
+                "final_fit_mse": net.fit_history[-1]["mse"] if net.fit_history else None}
+
+
+class LearnedPlacementEnv(gym.Wrapper):
+    """One CPU env of a fixture-bench task whose fixture is placed at every reset where the learned placement puts
+    it (see the module docstring). The env must be made with ``fixture="none"`` and ``fixture_frame="table"``."""
+
+    def __init__(self, env: gym.Env, placement: LearnedPlacement):
+        super().__init__(env)
+        base = env.unwrapped
+        if getattr(base, "num_envs", 1) != 1 or getattr(base, "gpu_sim_enabled", False):
+            raise ValueError("LearnedPlacementEnv wraps one CPU env (num_envs=1, physx_cpu): the context is rendered "
+                             "with the CPU scene")
+        if base.fixture_frame != "table":
+            raise ValueError(f"LearnedPlacementEnv needs fixture_frame='table' (the outer loop's frame), got "
+                             f"{base.fixture_frame!r}")
+        self.placement = placement
+        self.qnet = placement.load()
+        names = tuple(base.fixture_pose_names)
+        if len(names) != self.qnet.pose_low.numel():
+            raise ValueError(f"the Q-network chooses {self.qnet.pose_low.numel()}-D poses; {base.spec.id if base.spec else base}"
+                             f" has fixture poses {names}")
+        self._rng: Optional[np.random.Generator] = None
+        self._last = {"placement_feasible": 0.0, "placement_error_xy_m": float("nan")}
+        self.last_pose: Optional[np.ndarray] = None
+
+    def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
+        opts = dict(options or {})
+        owned = sorted(set(opts) & {"fixture", "fixture_pose"})
+        if owned:
+            raise ValueError(f"reset options {owned} are the learned placement's to set")
+        if seed is not None:
+            self._rng = np.random.default_rng(int(seed))
+        elif self._rng is None:
+            self._rng = np.random.default_rng()
+        else:
+            # the two resets below must build the same scene: an unseeded reset draws its seed here
+            seed = int(self._rng.integers(2**31 - 1))
+        base = self.env.unwrapped
+        obs, info = self.env.reset(seed=seed, options={**opts, "fixture": "none"})
+        depth = base.fixture_context()[0].cpu().numpy().astype(np.float32)
+        pose = np.asarray(self.qnet.best_pose(depth, self.placement.cem, self.placement.seed).x, dtype=np.float64)
+        optimal = base.optimal_fixture_pose[0].cpu().numpy().astype(np.float64)
+        feasible = bool(base.fixture_pose_feasible(pose[None])[0])
+        if feasible:
+            obs, info = self.env.reset(seed=seed, options={**opts, "fixture": "custom", "fixture_pose": pose})
+        self.last_pose = pose
+        self._last = {"placement_feasible": float(feasible),
+                      "placement_error_xy_m": float(np.linalg.norm(pose[:2] - optimal[:2]))}
+        return obs, {**info, **self._last}
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return obs, reward, terminated, truncated, {**info, **self._last}
+
+
+def wrap_learned(placement: LearnedPlacement):
+    """The ``env_wrapper`` the harness's envs take: module level and a plain partial, so it pickles to spawned
+    workers."""
+    import functools
+
+    return functools.partial(LearnedPlacementEnv, placement=placement)
+
+
+# --------------------------------------------------------------------------------------------- #
+# The baseline's result file
+# --------------------------------------------------------------------------------------------- #
+@dataclass
+class LearnedConfig:
+    """Evaluate the card's scripted probe with the fixture where a fitted Q_w + CEM places it, per episode."""
+
+    qnet: Path
+    """The Q-network file (an outer run's ``qnet.pt``), fitted on this task's rounds."""
+    task: str = "peg_insertion"
+    """Task card name, env ID or card path."""
+    profile: str = "quick"
+    """Evaluation profile (how many held-out episodes)."""
+    cem_seed: int = 0
+    """Seed of the CEM samples."""
+    eval_num_envs: int = 2
+    """Evaluation envs (CPU worker processes); each episode's context is its own."""
+    results_dir: Optional[Path] = None
+    """Folder of the task folders of result files; default ``leaderboards/results``."""
+    overwrite: bool = False
+    """Replace an existing result file (refused otherwise)."""
+
+
+def evaluate_learned(cfg: LearnedConfig) -> tuple[dict, Path]:
+    import torch
+
+    from fixture_bench.cards import load_card
+    from fixture_bench.harness.evaluate import ProbePolicy, evaluate_policy
+    from fixture_bench.harness.results import RESULTS_DIR
+
+    torch.set_num_threads(1)
+    card = load_card(cfg.task)
+    placement = LearnedPlacement(Path(cfg.qnet), seed=cfg.cem_seed)
+    t0 = time.perf_counter()
+    # the probe reads its extras from the flat state, laid out as in the no-fixture condition
+    policy = ProbePolicy(card, "none", cfg.eval_num_envs)
+    result, path = evaluate_policy(
+        policy, card, LEARNED_CONDITION, learner="probe", seed=card.training_seeds[0], profile=cfg.profile, env_steps=0,
+        num_envs=cfg.eval_num_envs, results_dir=cfg.results_dir or RESULTS_DIR, overwrite=cfg.overwrite,
+        cross_evaluate=False, env_wrapper=wrap_learned(placement), extra_info_keys=PLACEMENT_INFO_KEYS,
+        training={"placement": placement.describe()})
+    row = result["curve"][-1]
+    feas = row["episode_final_placement_feasible"]
+    err = row["episode_final_placement_error_xy_m"]
+    print(f"[learned {card.name}] {card.metric} {result['final'][card.metric]:.2f} over {row['episodes']} episodes; "
+          f"placed {int(sum(feas))}/{len(feas)}; median (x, y) error to the optimal pose {np.median(err) * 1000:.1f} mm; "
+          f"{time.perf_counter() - t0:.0f} s; wrote {path}", flush=True)
+    return result, path
+
+
+def main(cfg: LearnedConfig) -> dict:
+    return evaluate_learned(cfg)[0]

@@ -1,0 +1,111 @@
+"""The learned-fixture baseline's env wrapper: the context it renders is the episode's own scene without a fixture,
+the fixture goes where the placement chose, a pose that does not fit leaves the episode without a fixture and says
+so, and condition ``learned`` cannot be evaluated without a placement."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+from fixture_bench.cards import LEARNED_CONDITION, load_card
+from fixture_bench.outer.placement import LearnedPlacement, LearnedPlacementEnv
+from fixture_bench.single_env import make_single_env
+
+pytestmark = pytest.mark.timeout(180)
+
+
+class _FixedPoseNet:
+    """Stands in for a fitted Q_w: its CEM argmax is whatever ``choose`` returns for the context, and it keeps the
+    contexts it was shown."""
+
+    def __init__(self, choose, dim: int):
+        self.choose, self.contexts = choose, []
+        self.pose_low = torch.zeros(dim)
+
+    def best_pose(self, depth, cem, seed):
+        self.contexts.append(np.array(depth))
+        return SimpleNamespace(x=np.asarray(self.choose(depth), dtype=np.float64))
+
+
+@dataclass(frozen=True)
+class _Placement(LearnedPlacement):
+    net: object = None
+
+    def load(self):
+        return self.net
+
+
+@pytest.fixture(scope="module")
+def peg_env():
+    env = make_single_env("FixturePegInsertion-v1", obs_mode="state", fixture="none", fixture_frame="table",
+                          max_episode_steps=100)
+    yield env
+    env.close()
+
+
+def _wrap(env, choose, tmp_path):
+    qfile = tmp_path / "qnet.pt"
+    qfile.write_bytes(b"stand-in")
+    net = _FixedPoseNet(choose, 3)
+    return LearnedPlacementEnv(env, _Placement(qfile, net=net)), net
+
+
+def test_the_fixture_goes_where_the_placement_chose_on_the_contexts_scene(peg_env, tmp_path):
+    base = peg_env.unwrapped
+    peg_env.reset(seed=10003, options={"fixture": "none"})
+    optimal = base.optimal_fixture_pose[0].cpu().numpy().astype(np.float64)
+    hole = base.reference_pos_true()[0].cpu().numpy()
+    alone = base.fixture_context()[0].cpu().numpy()
+    env, net = _wrap(peg_env, lambda depth: optimal, tmp_path)
+    _, info = env.reset(seed=10003)
+    # the context is the episode's scene without the fixture, the same scene the episode then runs in
+    np.testing.assert_allclose(net.contexts[-1], alone, atol=1e-6)
+    np.testing.assert_allclose(base.reference_pos_true()[0].cpu().numpy(), hole, atol=1e-9)
+    assert bool(base.fixture_present[0])
+    np.testing.assert_allclose(base.fixture_pose[0].cpu().numpy(), optimal, atol=1e-5)
+    assert info["placement_feasible"] == 1.0 and info["placement_error_xy_m"] == pytest.approx(0.0, abs=1e-6)
+    _, _, _, _, info = env.step(np.zeros(env.action_space.shape, dtype=np.float32))
+    assert info["placement_feasible"] == 1.0  # every step says how the episode's fixture was placed
+
+    # unseeded resets draw their seed once, so both resets of one episode build the same scene: a pose chosen as
+    # the first reset's optimal one is the optimal one of the scene the episode runs in
+    env, _ = _wrap(peg_env, lambda depth: base.optimal_fixture_pose[0].cpu().numpy().astype(np.float64), tmp_path)
+    env.reset(seed=5)
+    env.reset()
+    np.testing.assert_allclose(base.fixture_pose[0].cpu().numpy(), base.optimal_fixture_pose[0].cpu().numpy(), atol=1e-5)
+
+
+def test_a_pose_that_does_not_fit_leaves_the_episode_without_a_fixture(peg_env, tmp_path):
+    base = peg_env.unwrapped
+    peg_env.reset(seed=10004, options={"fixture": "none"})
+    off_box = np.array([-0.15, -0.15, 0.0])  # inside the pose space, but the wall would stand beside the box
+    assert not bool(base.fixture_pose_feasible(off_box[None])[0])
+    env, _ = _wrap(peg_env, lambda depth: off_box, tmp_path)
+    _, info = env.reset(seed=10004)
+    assert not bool(base.fixture_present[0])
+    assert info["placement_feasible"] == 0.0 and info["placement_error_xy_m"] > 0.005
+    with pytest.raises(ValueError, match="learned placement's to set"):
+        env.reset(seed=10004, options={"fixture": "optimal"})
+
+
+def test_learned_needs_a_placement_and_the_table_frame(tmp_path):
+    from fixture_bench.harness.evaluate import Evaluator, condition_env_kwargs
+
+    card = load_card("peg_insertion")
+    with pytest.raises(ValueError, match="needs the learned placement's env_wrapper"):
+        Evaluator(card, LEARNED_CONDITION)
+    assert condition_env_kwargs(card, LEARNED_CONDITION, env_wrapper=object()) == {"fixture": "none", "fixture_frame": "table"}
+    with pytest.raises(ValueError, match="does not exist"):
+        LearnedPlacement(tmp_path / "missing.pt")
+    env = make_single_env("FixturePegInsertion-v1", obs_mode="state", fixture="none")
+    try:
+        qfile = tmp_path / "qnet.pt"
+        qfile.write_bytes(b"stand-in")
+        with pytest.raises(ValueError, match="fixture_frame='table'"):
+            LearnedPlacementEnv(env, _Placement(qfile, net=_FixedPoseNet(lambda d: np.zeros(3), 3)))
+    finally:
+        env.close()
