@@ -109,3 +109,18 @@ def test_learned_needs_a_placement_and_the_table_frame(tmp_path):
             LearnedPlacementEnv(env, _Placement(qfile, net=_FixedPoseNet(lambda d: np.zeros(3), 3)))
     finally:
         env.close()
+
+
+def test_infeasible_fixture_absent_runs_the_episode_without_it():
+    off_box = dict(fixture="custom", fixture_pose=(-0.15, -0.15, 0.0), fixture_frame="table")  # beside the box
+    with pytest.raises(ValueError, match="infeasible_fixture='absent'"):
+        make_single_env("FixturePegInsertion-v1", obs_mode="state", **off_box)  # ManiSkill resets in gym.make
+    env = make_single_env("FixturePegInsertion-v1", obs_mode="state", infeasible_fixture="absent", **off_box)
+    try:
+        _, info = env.reset(seed=1)
+        assert not bool(env.unwrapped.fixture_present[0])
+        assert not bool(np.asarray(info["fixture_present"]).reshape(-1)[0])
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="unknown infeasible_fixture 'skip'"):
+        make_single_env("FixturePegInsertion-v1", obs_mode="state", infeasible_fixture="skip")

@@ -178,3 +178,41 @@ def test_ray_address_without_ray_names_the_package(tmp_path):
 
     with pytest.raises(RuntimeError, match="'ray' package"):
         _RayPool("auto")
+
+
+def test_learner_inner_loop_trains_on_the_rounds_scene_with_the_fixture_placed(monkeypatch):
+    import fixture_bench.learners.sac as sac
+    from fixture_bench.cards import load_card
+    from fixture_bench.outer.inner import make_inner
+    from fixture_bench.single_env import make_single_env
+
+    card = load_card("peg_insertion")
+    probe = make_single_env(card.env_id, obs_mode="state", fixture="none", fixture_frame="table", layout_seed=7)
+    try:
+        probe.reset(seed=0)
+        pose = probe.unwrapped.optimal_fixture_pose[0].cpu().numpy().astype(np.float64)
+        hole = probe.unwrapped.reference_pos_true()[0].cpu().numpy()
+    finally:
+        probe.close()
+    seen = {}
+    real_train = sac.train
+
+    def spy(cfg):
+        seen["cfg"] = cfg
+        return real_train(cfg)
+
+    monkeypatch.setattr(sac, "train", spy)
+    res = make_inner("sac")(card, 7, pose, 120, 3)
+    assert 0.0 <= res.performance <= 1.0 and res.details["env_steps"] == 120 and res.episodes >= 1
+    # the learner's env: every episode is the round's scene, with the fixture at the round's pose
+    cfg = seen["cfg"]
+    assert cfg.fixture == "custom" and cfg.total_timesteps == 120 and cfg.seed == 3
+    env = make_single_env(cfg.env_id, obs_mode="state", fixture=cfg.fixture, **cfg.env_kwargs)
+    try:
+        for s in (11, 12):
+            env.reset(seed=s)
+            np.testing.assert_allclose(env.unwrapped.reference_pos_true()[0].cpu().numpy(), hole, atol=1e-9)
+            np.testing.assert_allclose(env.unwrapped.fixture_pose[0].cpu().numpy(), pose, atol=1e-5)
+            assert bool(env.unwrapped.fixture_present[0])
+    finally:
+        env.close()

@@ -216,7 +216,9 @@ def render_task(card: TaskCard, board: dict, groups: dict, png_name: str) -> str
            f"env steps, a checkpoint every {card.protocol.checkpoint_interval_steps}; each evaluated checkpoint runs "
            f"the profile's episodes on the card's held-out evaluation seeds, every episode the full "
            f"{card.max_episode_steps} steps (terminations ignored). Learner `probe` is the card's scripted probe "
-           f"(`{card.scripted_probe}`, no training; deterministic given the evaluation seeds, so one seed).\n"]
+           f"(`{card.scripted_probe}`, no training; deterministic given the evaluation seeds, so one seed); its "
+           f"`none` row is that fixture probe without its fixture, not the strongest no-fixture strategy, which the "
+           f"funnel tables ([funnel](funnel.md) and the per-task ones beside it) measure.\n"]
     if not es:
         out.append("No results yet.\n")
         return "\n".join(out)

@@ -58,12 +58,15 @@ class OuterConfig:
 
     task: str = "peg_insertion"
     """Task card name (``tasks/<name>.toml``) or env ID."""
-    inner: Literal["probe"] = "probe"
-    """Inner loop: ``probe`` (the card's scripted probe; R^f = success rate). SAC / PPO plug in later."""
+    inner: Literal["probe", "sac", "ppo"] = "probe"
+    """Inner loop: ``probe`` (the card's scripted probe; R^f = success rate over K episodes) or ``sac`` / ``ppo``
+    (trained from scratch for K env steps; R^f = the success rate of its last 20 training episodes)."""
     rounds: int = 48
     """Outer-loop rounds (the bandit's horizon T^f)."""
     episodes_per_round: int = 6
-    """K: inner-loop budget per round (episodes for the probe)."""
+    """K: the probe's budget per round, in episodes (also the spacing of the rounds' seeds)."""
+    inner_steps: int = 3000
+    """The SAC / PPO inner loop's budget per round, in environment steps."""
     refit_every: int = 8
     """N: refit Q_w on all triples after every N finished rounds (and after the last)."""
     workers: int = 2
@@ -104,6 +107,7 @@ class OuterConfig:
 
         _int("rounds", 1)
         _int("episodes_per_round", 1)
+        _int("inner_steps", 1)
         _int("refit_every", 1)
         _int("workers", 0)
         _int("seed", 0)
@@ -126,6 +130,11 @@ class OuterConfig:
             raise ValueError("training layout seeds must stay below 2**32")
         if self.episode_seed_start + self.rounds * self.episodes_per_round > 2**32:
             raise ValueError("episode seeds must stay below 2**32")
+
+    @property
+    def inner_budget(self) -> int:
+        """The inner loop's budget per round in its own unit: episodes for the probe, env steps for a learner."""
+        return self.episodes_per_round if self.inner == "probe" else self.inner_steps
 
     def run_signature(self) -> dict:
         """The fields that define the run's results (a resumed run must match them)."""
@@ -468,7 +477,7 @@ class OuterRun:
             rec.update({"ran": True, "reward": result["performance"], "episodes": result["episodes"],
                         "details": result["details"], "wall_s": result["wall_s"]})
         rec["inner"] = self.cfg.inner
-        rec["budget"] = self.cfg.episodes_per_round
+        rec["budget"] = self.cfg.inner_budget
         rec["context_file"] = f"contexts/{plan['layout_seed']}.npz"
         rec["finished_utc"] = utc_timestamp()
         _append_jsonl(self.rounds_path, rec)
@@ -530,9 +539,9 @@ class OuterRun:
                 self.finish(plan, None)
             elif pool is None:
                 self.finish(plan, run_round(self.card.name, self.card_text, cfg.inner, plan["layout_seed"], plan["pose"],
-                                            cfg.episodes_per_round, plan["episode_seed"]))
+                                            cfg.inner_budget, plan["episode_seed"]))
             else:
-                h = pool.submit(self.card.name, self.card_text, cfg.inner, plan["layout_seed"], plan["pose"], cfg.episodes_per_round,
+                h = pool.submit(self.card.name, self.card_text, cfg.inner, plan["layout_seed"], plan["pose"], cfg.inner_budget,
                                 plan["episode_seed"])
                 handles[h] = plan
 

@@ -8,6 +8,9 @@ context image is what says where the hole is); ``budget`` is the inner loop's ow
 scripted probe; the learners will read it as environment steps). It must be picklable (the driver sends it to
 spawned worker processes or Ray tasks) and deterministic for a given ``seed``.
 
+``LearnerInner``: SAC or PPO trained from scratch for ``budget`` env steps with the fixture placed; R^f = its
+last training episodes' success rate.
+
 ``ScriptedProbe``: the task card's scripted probe (``card.scripted_probe``) for ``budget`` episodes on the scene
 ``layout_seed``; R^f = the fraction of episodes that succeed at least once. An episode whose start makes the
 pose infeasible (the peg's start height varies with the episode seed, and the wall must clear it) is counted
@@ -135,8 +138,51 @@ class ScriptedProbe:
                                     "policy": card.scripted_probe})
 
 
-INNER_LOOPS: dict[str, type] = {"probe": ScriptedProbe}
-"""Inner loops by CLI name. The SAC / PPO learners plug in here once ``fixture_bench.learners`` is settled."""
+@dataclass(frozen=True)
+class LearnerInner:
+    """A learner (SAC or PPO, ``fixture_bench.learners``) as an inner loop, the paper's setting: train from scratch
+    for ``budget`` environment steps on the scene ``layout_seed`` (every episode of the run is that scene) with the
+    fixture at the pose; R^f = the success rate of its last ``window_episodes`` training episodes (the learning
+    performance after a fixed number of steps). An episode whose start the pose does not fit runs without the
+    fixture (``infeasible_fixture="absent"``: a learner's autoresets cannot skip one), and counts as the learner
+    met it. The run's folder is a temporary one: the round's record is what is kept."""
+
+    name: str = "sac"
+    """The learner: ``sac`` or ``ppo``."""
+    window_episodes: int = 20
+    """Training episodes at the end of the run whose success rate is R^f."""
+
+    def __call__(self, card: TaskCard, layout_seed: int, fixture_pose: np.ndarray, budget: int, seed: int) -> InnerResult:
+        import tempfile
+        from pathlib import Path
+
+        pose = _check_round_args(layout_seed, fixture_pose, budget, seed)
+        if self.name == "sac":
+            from fixture_bench.learners.sac import SACConfig as Config
+            from fixture_bench.learners.sac import train
+        elif self.name == "ppo":
+            from fixture_bench.learners.ppo import PPOConfig as Config
+            from fixture_bench.learners.ppo import train
+        else:
+            raise ValueError(f"unknown learner {self.name!r}; allowed: sac, ppo")
+        env_kwargs = {"fixture_pose": tuple(float(v) for v in pose), "fixture_frame": "table",
+                      "layout_seed": int(layout_seed), "infeasible_fixture": "absent",
+                      "max_episode_steps": card.max_episode_steps}
+        with tempfile.TemporaryDirectory(prefix="fixture_bench_round_") as tmp:
+            cfg = Config(env_id=card.env_id, fixture="custom", env_kwargs=env_kwargs, seed=int(seed),
+                         total_timesteps=int(budget), checkpoint_interval_steps=int(budget), num_envs=1,
+                         success_window_episodes=self.window_episodes, runs_dir=Path(tmp),
+                         run_name=f"round__{card.name}__layout{layout_seed}__seed{seed}")
+            summary = train(cfg)
+        rate = summary["success_rate_final_window"]
+        return InnerResult(performance=0.0 if rate is None else float(rate), episodes=int(summary["episodes"]),
+                           details={"learner": self.name, "env_steps": int(summary["env_steps"]),
+                                    "window_episodes": self.window_episodes,
+                                    "train_wall_s": float(summary["wall_time_s"])})
+
+
+INNER_LOOPS: dict[str, Any] = {"probe": ScriptedProbe, "sac": lambda: LearnerInner("sac"), "ppo": lambda: LearnerInner("ppo")}
+"""Inner loops by CLI name."""
 
 
 def make_inner(name: str) -> InnerLoop:

@@ -43,6 +43,8 @@ from fixture_bench.fixtures import (
 from fixture_bench.potential_field import FieldFade, PotentialFieldConfig, field_displacement
 
 FIXTURE_MODES = ("none", "optimal", "suboptimal", "blocking", "custom")
+INFEASIBLE_FIXTURE = ("raise", "absent")
+"""What a reset does with a custom fixture pose that does not fit the episode (the ``infeasible_fixture`` kwarg)."""
 FAR_DISTANCE_M = 0.04
 """The paper's sparse reward is -1 while the object is more than 4 cm from its target."""
 SUCCESS_REWARD = 5.0
@@ -146,6 +148,7 @@ class FixtureTaskEnv(BaseEnv):
         layout_seed: Optional[int | list[int]] = None,
         uncertainty: Optional[UncertaintyConfig | dict] = None,
         terminate_when_far: bool = False,
+        infeasible_fixture: str = "raise",
         robot_uids="panda_fixture_bench",
         **kwargs,
     ):
@@ -178,6 +181,12 @@ class FixtureTaskEnv(BaseEnv):
         self._field_geometry = field_geometry
         self.uncertainty = _as_config(uncertainty, UncertaintyConfig, "uncertainty", self.default_uncertainty)
         self.terminate_when_far = bool(terminate_when_far)
+        # A custom pose that does not fit an episode's start (the peg's start height varies): "raise" (the default),
+        # or "absent": that episode runs without the fixture and info["fixture_present"] says so (an outer-loop
+        # round's learner, whose autoresets cannot skip an episode).
+        if infeasible_fixture not in INFEASIBLE_FIXTURE:
+            raise ValueError(f"unknown infeasible_fixture {infeasible_fixture!r}; allowed: {', '.join(INFEASIBLE_FIXTURE)}")
+        self.infeasible_fixture = infeasible_fixture
         self._layout_seed = layout_seed
         self._motor_gen: Optional[torch.Generator] = None
         self._field_gain_scale: Optional[torch.Tensor] = None
@@ -420,22 +429,25 @@ class FixtureTaskEnv(BaseEnv):
         if mode != "custom" and custom is not None:
             raise ValueError(f"reset option fixture_pose is only used with fixture='custom', got fixture={mode!r}")
         poses = self._resolve_mode_poses(mode, custom, env_idx)
-        present = mode != "none"
-        if present and mode in ("custom",):
+        present = torch.full((len(env_idx),), mode != "none", dtype=torch.bool, device=self.device)
+        if mode == "custom":
             feasible = self._feasible_task(poses, env_idx)
             if not bool(feasible.all()):
-                bad = int(torch.nonzero(~feasible)[0])
-                raise ValueError(
-                    f"fixture_pose {poses[bad].tolist()} (task frame, env {int(env_idx[bad])}) is infeasible: the fixture "
-                    "would overlap the task's bodies at reset (check with env.unwrapped.fixture_pose_feasible(poses))"
-                )
-        self._fx_present[env_idx] = present and self.physical_fixture
+                if self.infeasible_fixture == "raise":
+                    bad = int(torch.nonzero(~feasible)[0])
+                    raise ValueError(
+                        f"fixture_pose {poses[bad].tolist()} (task frame, env {int(env_idx[bad])}) is infeasible: the "
+                        "fixture would overlap the task's bodies at reset (check with "
+                        "env.unwrapped.fixture_pose_feasible(poses), or make the env with infeasible_fixture='absent')"
+                    )
+                present = feasible
+        self._fx_present[env_idx] = present & self.physical_fixture
         self._fx_base[env_idx] = poses
         self._fx_mode[env_idx] = FIXTURE_MODES.index(mode)
         self._update_mode_label()
         self._fx_current[env_idx] = poses
         self._fx_target[env_idx] = poses
-        self._field_on[env_idx] = present and self.potential_field
+        self._field_on[env_idx] = present & self.potential_field
         self._field_pose[env_idx] = poses
         self._field_magnitude[env_idx] = 0.0
         self._schedule_steps[env_idx] = self._schedule_steps[env_idx]  # the schedule spans episodes
