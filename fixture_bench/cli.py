@@ -79,7 +79,13 @@ def _run(module, name: str, rest: list[str]) -> int:
         config_type = typing.get_type_hints(main_fn).get(required[0].name)
         if config_type is None:
             raise RuntimeError(f"{module.__name__}.main({required[0].name}) has no config type annotation for tyro")
-        code = main_fn(tyro.cli(config_type, args=rest, prog=prog))
+        cfg = tyro.cli(config_type, args=rest, prog=prog)
+        try:
+            code = main_fn(cfg)
+        except (ValueError, FileExistsError) as e:
+            # a bad input (or an existing result file) is one line naming it, not a traceback
+            print(f"{prog}: {e}", file=sys.stderr)
+            return 2
     elif not required:
         saved = sys.argv
         sys.argv = [prog, *rest]

@@ -103,3 +103,13 @@ def test_demo_end_to_end(tmp_path, capsys):
     # a second run into the same folder refuses instead of overwriting
     assert cli.main(["demo", "--episodes", "1", "--out-dir", str(out_dir), "--no-record"]) == 2
     assert "exists" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["learned", "--qnet", "/nonexistent/qnet.pt"], "Q-network file '/nonexistent/qnet.pt' does not exist"),
+    (["outer", "--leaderboards-dir", "/nonexistent"], "leaderboards folder /nonexistent does not exist"),
+], ids=["learned-missing-qnet", "outer-missing-folder"])
+def test_a_bad_value_is_one_line_naming_it(argv, needle, capsys):
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert needle in err and "Traceback" not in err
