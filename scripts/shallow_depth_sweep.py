@@ -1,0 +1,46 @@
+"""Does a shallower slot make FixtureShallowInsertion-v1's stop block matter? A study, not part of the benchmark.
+
+For each slot depth, runs the stop probe with the optimal stop block and the two no-fixture searches (drag the edge
+along the slot floor into the end wall; set it down beyond the end and drag it back until it drops in) over the same
+seeds, and prints each success rate and the final battery bottom height, tilt and offset per episode:
+
+    python scripts/shallow_depth_sweep.py --depths-mm 3 1.5 1 0.7 --seeds 10
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+import fixture_bench  # noqa: F401  (registers the tasks)
+from fixture_bench.scripted import ShallowInsertProbe, run_scripted_episodes
+from fixture_bench.single_env import make_single_env
+
+RUNS = (("stop", "optimal"), ("wall", "none"), ("drop", "none"))
+KEYS = ("battery_bottom_height", "battery_tilt_deg", "battery_slot_offset")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--depths-mm", type=float, nargs="+", default=[3.0, 1.5, 1.0, 0.7])
+    ap.add_argument("--seeds", type=int, default=10, help="episodes per run (reset seeds 2000, 2001, ...)")
+    args = ap.parse_args()
+    seeds = range(2000, 2000 + args.seeds)
+    for depth_mm in args.depths_mm:
+        d = depth_mm / 1000.0
+        env = make_single_env("FixtureShallowInsertion-v1", obs_mode="state_dict", task_config={"slot_depth_m": d})
+        try:
+            for strategy, fixture in RUNS:
+                policy = ShallowInsertProbe(num_envs=1, strategy=strategy, slot_depth_m=d)
+                r = run_scripted_episodes(env, policy, seeds, fixture=fixture, info_keys=KEYS)
+                print(f"slot {depth_mm:.1f} mm  {strategy:4s} {fixture:8s} success {r['success_once'].mean():.2f}", flush=True)
+                print(f"    bottom mm {np.round(r['final_battery_bottom_height'] * 1000, 1).tolist()}\n"
+                      f"    tilt deg  {np.round(r['final_battery_tilt_deg'], 1).tolist()}\n"
+                      f"    offset mm {np.round(r['final_battery_slot_offset'] * 1000, 1).tolist()}", flush=True)
+        finally:
+            env.close()
+
+
+if __name__ == "__main__":
+    main()
