@@ -79,9 +79,8 @@ def _run(module, name: str, rest: list[str]) -> int:
         config_type = typing.get_type_hints(main_fn).get(required[0].name)
         if config_type is None:
             raise RuntimeError(f"{module.__name__}.main({required[0].name}) has no config type annotation for tyro")
-        cfg = tyro.cli(config_type, args=rest, prog=prog)
         try:
-            code = main_fn(cfg)
+            code = main_fn(tyro.cli(config_type, args=rest, prog=prog))
         except (ValueError, FileExistsError) as e:
             # a bad input (or an existing result file) is one line naming it, not a traceback
             print(f"{prog}: {e}", file=sys.stderr)

@@ -151,11 +151,12 @@ def test_q_guided_bandit_follows_the_scorer_per_context():
     (["--pose-box-low", "0", "0", "0"], "--pose-box-high"),
     (["--pose-box-low", "0", "0", "0", "--pose-box-high", "0.5", "0.1", "0.1"], "inside the table-frame pose space"),
 ])
-def test_bad_cli_values_give_clear_errors(tmp_path, args, needle):
+def test_bad_cli_values_give_clear_errors(tmp_path, args, needle, capsys):
     from fixture_bench import cli
 
-    with pytest.raises(ValueError, match=needle):
-        cli.main(["outer", "--leaderboards-dir", str(tmp_path), "--run-dir", str(tmp_path / "r"), "--no-qmap", *args])
+    assert cli.main(["outer", "--leaderboards-dir", str(tmp_path), "--run-dir", str(tmp_path / "r"), "--no-qmap", *args]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("fixture-bench outer: ") and needle in err and "Traceback" not in err
     assert not (tmp_path / "r" / "rounds.jsonl").exists()
 
 
