@@ -317,7 +317,7 @@ def parse_card(data: Mapping[str, Any], name: str, source: str = "<memory>") -> 
     description = _string(data["description"], f"{w}: description")
     max_steps = _positive_int(data["max_episode_steps"], f"{w}: max_episode_steps")
     probe = _string(data["scripted_probe"], f"{w}: scripted_probe")
-    from fixture_bench.record import scripted_policies  # a policy-layer lookup (lazy: it imports rerun)
+    from fixture_bench.scripted import scripted_policies
 
     registry = scripted_policies()
     if probe not in registry:

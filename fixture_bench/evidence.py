@@ -30,7 +30,7 @@ from mani_skill.utils.registration import REGISTERED_ENVS
 
 import fixture_bench  # noqa: F401  (registers the tasks)
 from fixture_bench import leaderboard_io as lio
-from fixture_bench.record import scripted_policies
+from fixture_bench.scripted import scripted_policies
 from fixture_bench.scripted import run_scripted_episodes
 from fixture_bench.cards import METRIC_INFO_KEYS, end_of_episode_metrics, load_card
 
@@ -43,7 +43,7 @@ class FunnelPlan:
     """What the funnel evidence of one task runs and how it is judged."""
 
     probe: str
-    """The fixture probe (a key of ``fixture_bench.record.scripted_policies()``), run under every ``PROBE_MODES``."""
+    """The fixture probe (a key of ``fixture_bench.scripted.scripted_policies()``), run under every ``PROBE_MODES``."""
     searches: tuple[str, ...]
     """The no-fixture strategies, run with no fixture; the best of them is the "none" the targets judge."""
     extra_runs: tuple[tuple[str, str], ...]

@@ -26,7 +26,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Optional
+from typing import Any, Optional
 
 import gymnasium as gym
 import numpy as np
@@ -34,25 +34,11 @@ import torch
 
 import fixture_bench  # noqa: F401  (registers the tasks)
 from fixture_bench import scripted
+from fixture_bench.scripted import scripted_policies
 from fixture_bench.fixtures import BoxGeometry
 
 FORBIDDEN_ENV_KWARGS = ("num_envs", "sim_backend", "obs_mode", "render_mode", "fixture")
 """Set by ``record_episode`` itself (the fixture through its own argument)."""
-
-
-def scripted_policies() -> dict[str, Callable[..., Any]]:
-    """Every scripted policy by name, from the ``*_POLICIES`` registries of :mod:`fixture_bench.scripted`
-    (one per task): name -> constructor taking ``num_envs`` and ``device`` (a class or a ``partial``). A name
-    in two registries bound to different constructors raises ``ValueError``."""
-    out: dict[str, Callable[..., Any]] = {}
-    for attr, reg in vars(scripted).items():
-        if not (attr.endswith("_POLICIES") and isinstance(reg, dict)):
-            continue
-        for name, make in reg.items():
-            if name in out and out[name] is not make:
-                raise ValueError(f"scripted policy name {name!r} is bound to two constructors ({out[name]!r}, {make!r})")
-            out[name] = make
-    return out
 
 
 def make_scripted_policy(name: str, num_envs: int, device: str | torch.device = "cpu"):

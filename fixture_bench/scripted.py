@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import partial
+from typing import Any, Callable
 
 import numpy as np
 import torch
@@ -586,3 +587,18 @@ SHALLOW_POLICIES = {
     "wall_search": partial(ShallowInsertProbe, strategy="wall"),
     "drop_search": partial(ShallowInsertProbe, strategy="drop"),
 }
+
+
+def scripted_policies() -> dict[str, Callable[..., Any]]:
+    """Every scripted policy by name, from this module's ``*_POLICIES`` registries
+    (one per task): name -> constructor taking ``num_envs`` and ``device`` (a class or a ``partial``). A name
+    in two registries bound to different constructors raises ``ValueError``."""
+    out: dict[str, Callable[..., Any]] = {}
+    for attr, reg in globals().items():
+        if not (attr.endswith("_POLICIES") and isinstance(reg, dict)):
+            continue
+        for name, make in reg.items():
+            if name in out and out[name] is not make:
+                raise ValueError(f"scripted policy name {name!r} is bound to two constructors ({out[name]!r}, {make!r})")
+            out[name] = make
+    return out

@@ -150,7 +150,7 @@ def test_probe_through_the_harness_matches_its_own_episode_runner(card_name, tmp
     import gymnasium as gym
 
     from fixture_bench.harness import Evaluator, ProbePolicy
-    from fixture_bench.record import scripted_policies
+    from fixture_bench.scripted import scripted_policies
     from fixture_bench.scripted import run_scripted_episodes
     from fixture_bench.tasks.wrench import SUCCESS_ANGLE_DEG, turning_rate
 

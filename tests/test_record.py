@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 from rerun.chunk import RrdReader  # rerun-sdk 0.41 reads .rrd files here (rerun.dataframe is gone)
 
-from fixture_bench.record import make_scripted_policy, record_episode, scripted_policies
+from fixture_bench.record import make_scripted_policy, record_episode
+from fixture_bench.scripted import scripted_policies
 
 PEG_ID = "FixturePegInsertion-v1"
 STEPS = 10

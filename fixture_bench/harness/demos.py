@@ -52,7 +52,7 @@ def record_demos(cfg: DemosConfig) -> dict:
     import fixture_bench  # noqa: F401  (registers the tasks)
     from mani_skill.utils.wrappers.record import RecordEpisode
 
-    from fixture_bench.record import scripted_policies
+    from fixture_bench.scripted import scripted_policies
     from fixture_bench.scripted import observation_extras
 
     card = load_card(cfg.task)

@@ -232,7 +232,7 @@ class ProbePolicy:
     named extras it needs (the noisy estimate, the peg tip, the TCP) from the state vector."""
 
     def __init__(self, card: TaskCard, condition: str, num_envs: int):
-        from fixture_bench.record import scripted_policies
+        from fixture_bench.scripted import scripted_policies
 
         self.layout = state_layout(card, condition)
         self.policy = scripted_policies()[card.scripted_probe](num_envs=num_envs)
