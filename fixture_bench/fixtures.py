@@ -325,8 +325,14 @@ class StepwiseRetreat:
     """Total distance after which the fixture stops (out of the task's reach), metres."""
     speed_m_per_s: float = 0.02
     """Speed of the smooth motion toward each new distance, metres per second."""
+    remove_at_end: bool = False
+    """Take the fixture away at the first reset after it reached ``max_distance_m`` (parked, ``fixture_present``
+    False in the observation and info; a potential field stays): the removal curriculum's "then training goes on
+    without it", whose policies are evaluated with the fixture absent. False: it stays at ``max_distance_m``."""
 
     def __post_init__(self):
+        if not isinstance(self.remove_at_end, bool):
+            raise ValueError(f"StepwiseRetreat.remove_at_end must be a bool, got {self.remove_at_end!r}")
         for k in ("step_m", "max_distance_m", "speed_m_per_s"):
             v = getattr(self, k)
             if not (math.isfinite(v) and v > 0):
@@ -337,3 +343,8 @@ class StepwiseRetreat:
     def displacement_m(self, env_steps: torch.Tensor) -> torch.Tensor:
         k = torch.div(env_steps, self.interval_steps, rounding_mode="floor").to(torch.float32)
         return torch.clamp(k * self.step_m, max=self.max_distance_m)
+
+    def removed(self, env_steps: torch.Tensor) -> torch.Tensor:
+        """Per env: the fixture is taken away now (``remove_at_end`` and the last retreat reached)."""
+        k = torch.div(env_steps, self.interval_steps, rounding_mode="floor").to(torch.float32)
+        return (k * self.step_m >= self.max_distance_m - 1e-9) & torch.tensor(self.remove_at_end, device=env_steps.device)

@@ -322,3 +322,22 @@ def test_schedule_spans_episodes_and_moves_smoothly(task_id, make_env):
     env.reset(seed=1)
     torch.testing.assert_close(u.fixture_pose, expected(0.01), atol=1e-6, rtol=0)
     assert u.schedule_steps.tolist() == [7]
+
+
+def test_schedule_that_removes_the_fixture_at_its_end(make_env):
+    # the removal curriculum's schedule: once the last retreat is reached, the next reset takes the fixture away
+    # (what the removed conditions evaluate), the field stays at the original pose
+    schedule = StepwiseRetreat(step_m=0.01, interval_steps=5, max_distance_m=0.02, speed_m_per_s=0.05, remove_at_end=True)
+    env = make_env(PEG_ID, obs_mode="state_dict", fixture="optimal", potential_field=True, fixture_schedule=schedule)
+    u = env.unwrapped
+    env.reset(seed=0)
+    for _ in range(12):
+        _, _, _, _, info = env.step(torch.zeros(1, u.single_action_space.shape[0]))
+    assert bool(info["fixture_present"][0])  # at 2 cm, still there until the episode ends
+    obs, info = env.reset(seed=1)
+    assert not bool(u.fixture_present[0]) and not bool(info["fixture_present"][0])
+    assert float(obs["extra"]["fixture_present"][0, 0]) == 0.0
+    assert bool(info["field_active"][0])
+    u.set_schedule_steps(3)  # a resumed run from before the end: the fixture is back at its first distance
+    env.reset(seed=1)
+    assert bool(u.fixture_present[0])

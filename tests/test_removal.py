@@ -52,7 +52,7 @@ def test_variant_env_kwargs_and_per_env_schedule():
     r = load_card("peg_insertion").removal
     kw = variant_env_kwargs("removal", r, 2)
     # two envs, each counting its own control steps: a retreat every 1000 steps of each = every 2000 training steps
-    assert kw == {"fixture_schedule": StepwiseRetreat(0.01, 1000, 0.05, 0.02), "potential_field": False}
+    assert kw == {"fixture_schedule": StepwiseRetreat(0.01, 1000, 0.05, 0.02, remove_at_end=True), "potential_field": False}
     assert variant_env_kwargs("removal+pf", r, 2)["potential_field"] is True
     # the field trained with is the card's evaluation field's; "removal" has none
     assert variant_env_kwargs("removal+pf", r, 2, {"influence_m": 0.003})["field_config"] == {"influence_m": 0.003}

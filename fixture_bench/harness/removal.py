@@ -8,7 +8,10 @@ origin, by the card's ``[removal] step_m`` every ``interval_steps`` training ste
 The task applies the schedule (``fixture_bench.fixtures.StepwiseRetreat``): each env counts its own control
 steps, across episodes, so with ``n`` training envs a retreat comes every ``interval_steps / n`` steps of each;
 the fixture travels smoothly at ``speed_m_per_s`` during the episode that reaches the step and pushes what it
-meets. After the last retreat (``distance_m``: out of the task's reach) training goes on for ``after_steps``.
+meets. After the last retreat (``distance_m``: out of the task's reach) the fixture is taken away at the next reset
+(``StepwiseRetreat.remove_at_end``: the policy's state then says it is absent, as in the evaluation conditions;
+before this, a policy trained during removal had only ever seen the fixture present, and its evaluation with it
+absent met an observation it never saw) and training goes on without it for ``after_steps``.
 SAC keeps its replay buffer: the transitions gathered with the fixture in place stay as they were recorded and
 leave first-in first-out (the buffer holds the old run's transitions plus this run's).
 
@@ -98,7 +101,8 @@ def schedule_for(protocol: RemovalProtocol, num_envs: int) -> StepwiseRetreat:
         raise ValueError(f"interval_steps={protocol.interval_steps} must be a multiple of num_envs={num_envs} (each env "
                          "counts its own steps)")
     return StepwiseRetreat(step_m=protocol.step_m, interval_steps=protocol.interval_steps // num_envs,
-                           max_distance_m=protocol.retreats * protocol.step_m, speed_m_per_s=protocol.speed_m_per_s)
+                           max_distance_m=protocol.retreats * protocol.step_m, speed_m_per_s=protocol.speed_m_per_s,
+                           remove_at_end=True)
 
 
 def variant_env_kwargs(variant: str, protocol: RemovalProtocol, num_envs: int, field_config: Optional[dict] = None) -> dict:

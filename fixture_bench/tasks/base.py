@@ -462,6 +462,8 @@ class FixtureTaskEnv(BaseEnv):
             disp = self.fixture_schedule.displacement_m(self._schedule_steps[env_idx])
             self._fx_current[env_idx] = self._displaced(poses, self._fx_retreat_dir[env_idx], disp)
             self._fx_target[env_idx] = self._fx_current[env_idx]
+            # the curriculum's end: the physical fixture is gone (the field, if any, stays at the original pose)
+            self._fx_present[env_idx] = self._fx_present[env_idx] & ~self.fixture_schedule.removed(self._schedule_steps[env_idx])
         self._write_fixture_pose(env_idx, teleport=True)
 
     def _update_mode_label(self):
