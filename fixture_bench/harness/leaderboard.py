@@ -287,7 +287,9 @@ def render_task(card: TaskCard, board: dict, groups: dict, png_name: str) -> str
             cross.append([learner, cond, c, profile, f"{m:.2f} [{ci[0]:.2f}, {ci[1]:.2f}]", len(vals)])
     if cross:
         out.append("\n### Cross-evaluation\n\nPolicies trained with one fixture, evaluated (final checkpoint) in "
-                   "another version of the task (the paper's three versions).\n")
+                   "another version of the task (the paper's three versions). The policies' state holds the fixture's "
+                   "pose and presence: in `none` it says the fixture is absent, which a policy trained with it never "
+                   "saw, so a failure there is the observation's as much as the physics'.\n")
         out.append(markdown_table(["learner", "trained with", "evaluated in", "profile", f"{card.metric} [95% CI]",
                                    "seeds"], cross))
     # the paper's simulation table
