@@ -65,8 +65,12 @@ class LearnedPlacement:
 
     def describe(self) -> dict:
         """What a result file records of the placement."""
+        from fixture_bench.leaderboard_io import REPO_ROOT
+
         net = self.load()
-        return {"qnet": str(self.qnet_path), "qnet_sha256": file_sha256(self.qnet_path), "cem_seed": self.seed,
+        path = Path(self.qnet_path).resolve()
+        shown = path.relative_to(REPO_ROOT) if path.is_relative_to(REPO_ROOT) else path  # a checkout's path reads anywhere
+        return {"qnet": str(shown), "qnet_sha256": file_sha256(self.qnet_path), "cem_seed": self.seed,
                 "cem": {"num_samples": self.cem.num_samples, "num_elite": self.cem.num_elite,
                         "iterations": self.cem.iterations},
                 "pose_box_low": net.pose_low.tolist(), "pose_box_high": net.pose_high.tolist(),
