@@ -73,7 +73,10 @@ def test_the_fixture_goes_where_the_placement_chose_on_the_contexts_scene(peg_en
 
     # unseeded resets draw their seed once, so both resets of one episode build the same scene: a pose chosen as
     # the first reset's optimal one is the optimal one of the scene the episode runs in
-    env, _ = _wrap(peg_env, lambda depth: base.optimal_fixture_pose[0].cpu().numpy().astype(np.float64), tmp_path)
+    first_optimal = lambda depth: base.optimal_fixture_pose[0].cpu().numpy().astype(np.float64)  # noqa: E731
+    env, _ = _wrap(peg_env, first_optimal, tmp_path)
+    env.reset()  # unseeded before any seeded reset
+    np.testing.assert_allclose(base.fixture_pose[0].cpu().numpy(), base.optimal_fixture_pose[0].cpu().numpy(), atol=1e-5)
     env.reset(seed=5)
     env.reset()
     np.testing.assert_allclose(base.fixture_pose[0].cpu().numpy(), base.optimal_fixture_pose[0].cpu().numpy(), atol=1e-5)

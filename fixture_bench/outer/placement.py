@@ -107,10 +107,11 @@ class LearnedPlacementEnv(gym.Wrapper):
             raise ValueError(f"reset options {owned} are the learned placement's to set")
         if seed is not None:
             self._rng = np.random.default_rng(int(seed))
-        elif self._rng is None:
-            self._rng = np.random.default_rng()
         else:
-            # the two resets below must build the same scene: an unseeded reset draws its seed here
+            # the two resets below must build the same scene: an unseeded reset draws its seed here (from the last
+            # seeded reset's stream, or fresh entropy before any)
+            if self._rng is None:
+                self._rng = np.random.default_rng()
             seed = int(self._rng.integers(2**31 - 1))
         base = self.env.unwrapped
         obs, info = self.env.reset(seed=seed, options={**opts, "fixture": "none"})
