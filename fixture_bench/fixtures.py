@@ -346,5 +346,4 @@ class StepwiseRetreat:
 
     def removed(self, env_steps: torch.Tensor) -> torch.Tensor:
         """Per env: the fixture is taken away now (``remove_at_end`` and the last retreat reached)."""
-        k = torch.div(env_steps, self.interval_steps, rounding_mode="floor").to(torch.float32)
-        return (k * self.step_m >= self.max_distance_m - 1e-9) & torch.tensor(self.remove_at_end, device=env_steps.device)
+        return (self.displacement_m(env_steps) >= self.max_distance_m - 1e-9) & torch.tensor(self.remove_at_end, device=env_steps.device)
