@@ -55,6 +55,7 @@ HARNESS_KWARGS = (
 
 _TOP_KEYS = ("env_id", "description", "max_episode_steps", "scripted_probe", "metric", "protocol", "training_seeds",
              "evaluation_seeds", "profiles", "fixture_pose_space", "conditions")
+_OPTIONAL_TABLES = ("removal", "learners")
 _PROTOCOL_KEYS = ("training_steps", "checkpoint_interval_steps", "evaluation_steps_per_checkpoint")
 _POSE_SPACE_KEYS = ("frame", "names", "units", "low", "high")
 _SEED_RANGE_KEYS = ("start", "count")
@@ -220,6 +221,9 @@ class TaskCard:
     """Evaluation condition name -> gym.make kwargs (read-only)."""
     removal: Optional[RemovalProtocol] = None
     """The fixture-removal curriculum (a card's optional ``[removal]`` table)."""
+    learners: Mapping[str, Mapping[str, Any]] = dataclasses.field(default_factory=lambda: types.MappingProxyType({}))
+    """Learner name -> its config fields for this task's runs (a card's optional ``[learners.<name>]`` tables, read-only;
+    checked against the learner's config where a run is built: ``fixture_bench.learners.card_settings``)."""
 
     def condition_kwargs(self, condition: str) -> dict[str, Any]:
         """The gym.make kwargs of ``condition``, as a new dict the caller may change."""
@@ -309,7 +313,7 @@ def parse_card(data: Mapping[str, Any], name: str, source: str = "<memory>") -> 
     w = f"task card {source}"
     if not isinstance(data, Mapping):
         raise ValueError(f"{w}: a card is a TOML table, got {type(data).__name__}")
-    _check_keys({k: v for k, v in data.items() if k != "removal"}, _TOP_KEYS, w)
+    _check_keys({k: v for k, v in data.items() if k not in _OPTIONAL_TABLES}, _TOP_KEYS, w)
 
     env_id = _string(data["env_id"], f"{w}: env_id")
     if env_id not in TASK_IDS:
@@ -356,11 +360,13 @@ def parse_card(data: Mapping[str, Any], name: str, source: str = "<memory>") -> 
         conditions[cname] = types.MappingProxyType(copy.deepcopy(dict(kwargs)))
 
     removal = _parse_removal(data["removal"], conditions, f"{w}: [removal]") if "removal" in data else None
+    learners = _parse_learners(data["learners"], f"{w}: [learners]") if "learners" in data else {}
     return TaskCard(
         name=name, source=source, env_id=env_id, description=description, max_episode_steps=max_steps,
         scripted_probe=probe, metric=metric, protocol=protocol, training_seeds=train_seeds, evaluation_seeds=seeds,
         profiles=types.MappingProxyType(profiles), fixture_pose_space=space,
         conditions=types.MappingProxyType(conditions), removal=removal,
+        learners=types.MappingProxyType({k: types.MappingProxyType(v) for k, v in learners.items()}),
     )
 
 
@@ -388,6 +394,23 @@ def _parse_removal(t, conditions: Mapping[str, Mapping], where: str) -> RemovalP
     if vals["fade_steps"] > vals["after_steps"]:
         raise ValueError(f"{where} fade_steps={vals['fade_steps']} must not exceed after_steps={vals['after_steps']}")
     return RemovalProtocol(**vals)
+
+
+def _parse_learners(t, where: str) -> dict[str, dict[str, Any]]:
+    """Structure only (this layer does not import the learners): learner name -> {config field: TOML value}."""
+    if not isinstance(t, Mapping):
+        raise ValueError(f"{where} must hold one table per learner (e.g. [learners.sac]), got {t!r}")
+    out = {}
+    for learner, fields in t.items():
+        if not isinstance(fields, Mapping):
+            raise ValueError(f"{where}: learners.{learner} must be a table of the learner's config fields, got {fields!r}")
+        for k, v in fields.items():
+            if not k.isidentifier():
+                raise ValueError(f"{where}: learners.{learner}.{k} is not a config field name")
+            if isinstance(v, Mapping):
+                raise ValueError(f"{where}: learners.{learner}.{k} must be a number, string, boolean or array, got a table")
+        out[str(learner)] = copy.deepcopy(dict(fields))
+    return out
 
 
 def _check_keys(table: Mapping, required: tuple[str, ...], where: str) -> None:
@@ -679,6 +702,8 @@ def format_card(card: TaskCard) -> str:
     ]
     for cname, kw in card.conditions.items():
         lines.append(f"    {cname}: " + ", ".join(f"{k}={v!r}" for k, v in kw.items()))
+    for learner, fields in card.learners.items():
+        lines.append(f"  learner {learner}: " + ", ".join(f"{k}={v!r}" for k, v in fields.items()))
     return "\n".join(lines)
 
 

@@ -106,6 +106,45 @@ def test_malformed_protocol_fields_name_the_card_and_field(tmp_path, edit, messa
     assert str(path) in str(err.value)
 
 
+def test_card_learner_settings_reach_the_learner_config_and_learner_args_go_over_them():
+    from fixture_bench.harness.train import TrainConfig, learner_config
+    from fixture_bench.learners import card_settings
+
+    peg, wrench = load_card("peg_insertion"), load_card("wrench")
+    assert card_settings(peg, "sac") == {"utd_ratio": 2.0} and card_settings(peg, "ppo") == {}
+    assert learner_config(TrainConfig(task="peg_insertion"), peg).utd_ratio == 2.0
+    over = learner_config(TrainConfig(task="peg_insertion", learner_args="--utd-ratio 1.0 --batch-size 128"), peg)
+    assert (over.utd_ratio, over.batch_size) == (1.0, 128)
+    assert learner_config(TrainConfig(task="wrench"), wrench).utd_ratio == 0.5  # no [learners.sac]: the default
+
+
+@pytest.mark.parametrize("settings, message", [
+    ("[learners.sac]\nutd_ratioo = 2.0\n", r"\[learners.sac\] utd_ratioo is not a setting of SACConfig"),
+    ("[learners.sac]\nutd_ratio = \"fast\"\n", r"\[learners.sac\] utd_ratio='fast': expected a value like the default 0.5"),
+    ("[learners.sac]\nutd_ratio = -1.0\n", r"\[learners.sac\]: utd_ratio must be > 0, got -1.0"),
+    ("[learners.sac]\ntotal_timesteps = 10\n", r"\[learners.sac\] total_timesteps is not a setting of SACConfig"),
+    ("[learners.dqn]\nlr = 1.0\n", r"\[learners\] names unknown learner\(s\) \['dqn'\]"),
+])
+def test_malformed_learner_settings_name_the_card_and_field(tmp_path, settings, message):
+    from fixture_bench.learners import card_settings
+
+    text = PEG_CARD.read_text()
+    assert "[learners.sac]\nutd_ratio = 2.0\n" in text, "the peg card no longer sets SAC's utd_ratio; update this test"
+    path = tmp_path / "bad_card.toml"
+    path.write_text(text.replace("[learners.sac]\nutd_ratio = 2.0\n", settings))
+    card = load_card_file(path)  # the card layer checks structure only; the learner's fields are checked here:
+    with pytest.raises(ValueError, match=message) as err:
+        card_settings(card, "sac")
+    assert str(path) in str(err.value)
+
+
+def test_learner_settings_must_be_tables_of_values(tmp_path):
+    path = tmp_path / "bad_card.toml"
+    path.write_text(PEG_CARD.read_text().replace("[learners.sac]\nutd_ratio = 2.0\n", "[learners]\nsac = 2.0\n"))
+    with pytest.raises(ValueError, match=r"learners.sac must be a table of the learner's config fields, got 2.0"):
+        load_card_file(path)
+
+
 # --------------------------------------------------------------------------------------------- #
 # evaluate_policy and the probe (simulator, CPU)
 # --------------------------------------------------------------------------------------------- #

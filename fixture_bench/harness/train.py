@@ -107,13 +107,13 @@ def _check_seed(card: TaskCard, seed: int) -> None:
 
 
 def learner_config(cfg: TrainConfig, card: TaskCard):
-    """The learner's config: the card's env, condition, budget and interval, plus ``learner_args``."""
-    if cfg.learner == "sac":
-        from fixture_bench.learners.sac import SACConfig as C
-    else:
-        from fixture_bench.learners.ppo import PPOConfig as C
-    extra = tyro.cli(C, args=shlex.split(cfg.learner_args), prog=f"--learner-args of {cfg.learner}")
-    default = C()
+    """The learner's config: the card's env, condition, budget and interval, the card's settings of the learner
+    (``[learners.<learner>]``), then ``learner_args`` over them."""
+    from fixture_bench.learners import card_settings, config_class
+
+    C = config_class(cfg.learner)
+    default = C(**card_settings(card, cfg.learner))
+    extra = tyro.cli(C, args=shlex.split(cfg.learner_args), default=default, prog=f"--learner-args of {cfg.learner}")
     clash = [f for f in HARNESS_FIELDS if getattr(extra, f) != getattr(default, f)]
     if clash:
         raise ValueError(f"--learner-args must not set {clash}: the harness sets them from the task card and the run")

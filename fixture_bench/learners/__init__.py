@@ -8,12 +8,64 @@ policy for evaluation with :func:`load_policy`.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
-from typing import Callable
+from typing import TYPE_CHECKING, Any, Callable
 
 import torch
 
+if TYPE_CHECKING:
+    from fixture_bench.cards import TaskCard
+
 LEARNERS = ("ppo", "sac")
+NOT_CARD_SETTINGS = ("exp_name", "init_from")
+"""Learner fields a task card's ``[learners.<name>]`` must not set (besides the shared ``RunConfig`` fields, which the
+harness sets from the card and the run)."""
+
+
+def config_class(learner: str) -> type:
+    """The config dataclass of ``learner`` (``sac`` or ``ppo``)."""
+    if learner == "sac":
+        from fixture_bench.learners.sac import SACConfig
+
+        return SACConfig
+    if learner == "ppo":
+        from fixture_bench.learners.ppo import PPOConfig
+
+        return PPOConfig
+    raise ValueError(f"unknown learner {learner!r}; allowed: {', '.join(LEARNERS)}")
+
+
+def card_settings(card: TaskCard, learner: str) -> dict[str, Any]:
+    """The task card's settings for ``learner`` (its ``[learners.<learner>]`` table; empty if none) as config keyword
+    arguments, checked against the learner's config: a ``ValueError`` names the card, the field and the value."""
+    from fixture_bench.learners.runlog import RunConfig
+
+    cls = config_class(learner)
+    where = f"task card {card.source}: [learners.{learner}]"
+    unknown = sorted(set(card.learners) - set(LEARNERS))
+    if unknown:
+        raise ValueError(f"task card {card.source}: [learners] names unknown learner(s) {unknown}; allowed: {', '.join(LEARNERS)}")
+    shared = {f.name for f in dataclasses.fields(RunConfig)} | set(NOT_CARD_SETTINGS)
+    defaults = {f.name: getattr(cls(), f.name) for f in dataclasses.fields(cls) if f.name not in shared}
+    out: dict[str, Any] = {}
+    for k, v in card.learners.get(learner, {}).items():
+        if k not in defaults:
+            raise ValueError(f"{where} {k} is not a setting of {cls.__name__} a card may choose; allowed: {', '.join(defaults)}")
+        d = defaults[k]
+        if isinstance(d, tuple) and isinstance(v, list):
+            v = tuple(v)
+        ok = (isinstance(v, bool) if isinstance(d, bool) else
+              isinstance(v, (int, float)) and not isinstance(v, bool) if isinstance(d, float) else
+              isinstance(v, type(d)) and not isinstance(v, bool) if d is not None else not isinstance(v, (list, dict)))
+        if not ok:
+            raise ValueError(f"{where} {k}={v!r}: expected a value like the default {d!r}")
+        out[k] = float(v) if isinstance(d, float) else v
+    try:
+        cls(**out).check()
+    except ValueError as e:
+        raise ValueError(f"{where}: {e}") from e
+    return out
 
 
 def load_policy(checkpoint_path: str | Path, device: str | torch.device = "cpu") -> Callable[[object], torch.Tensor]:
@@ -34,4 +86,4 @@ def load_policy(checkpoint_path: str | Path, device: str | torch.device = "cpu")
     return policy_from_checkpoint(ckpt, torch.device(device))
 
 
-__all__ = ["LEARNERS", "load_policy"]
+__all__ = ["LEARNERS", "card_settings", "config_class", "load_policy"]

@@ -141,7 +141,7 @@ class ScriptedProbe:
 @dataclass(frozen=True)
 class LearnerInner:
     """A learner (SAC or PPO, ``fixture_bench.learners``) as an inner loop, the paper's setting: train from scratch
-    for ``budget`` environment steps on the scene ``layout_seed`` (every episode of the run is that scene) with the
+    for ``budget`` environment steps (with the card's settings of the learner) on the scene ``layout_seed`` (every episode of the run is that scene) with the
     fixture at the pose; R^f = the success rate of its last ``window_episodes`` training episodes (the learning
     performance after a fixed number of steps). An episode whose start the pose does not fit runs without the
     fixture (``infeasible_fixture="absent"``: a learner's autoresets cannot skip one), and counts as the learner
@@ -157,19 +157,18 @@ class LearnerInner:
         from pathlib import Path
 
         pose = _check_round_args(layout_seed, fixture_pose, budget, seed)
+        from fixture_bench.learners import card_settings, config_class
+
+        Config = config_class(self.name)
         if self.name == "sac":
-            from fixture_bench.learners.sac import SACConfig as Config
             from fixture_bench.learners.sac import train
-        elif self.name == "ppo":
-            from fixture_bench.learners.ppo import PPOConfig as Config
-            from fixture_bench.learners.ppo import train
         else:
-            raise ValueError(f"unknown learner {self.name!r}; allowed: sac, ppo")
+            from fixture_bench.learners.ppo import train
         env_kwargs = {"fixture_pose": tuple(float(v) for v in pose), "fixture_frame": "table",
                       "layout_seed": int(layout_seed), "infeasible_fixture": "absent",
                       "max_episode_steps": card.max_episode_steps}
         with tempfile.TemporaryDirectory(prefix="fixture_bench_round_") as tmp:
-            cfg = Config(env_id=card.env_id, fixture="custom", env_kwargs=env_kwargs, seed=int(seed),
+            cfg = Config(**card_settings(card, self.name), env_id=card.env_id, fixture="custom", env_kwargs=env_kwargs, seed=int(seed),
                          total_timesteps=int(budget), checkpoint_interval_steps=int(budget), num_envs=1,
                          success_window_episodes=self.window_episodes, runs_dir=Path(tmp),
                          run_name=f"round__{card.name}__layout{layout_seed}__seed{seed}")
