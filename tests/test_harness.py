@@ -273,7 +273,11 @@ def test_tiny_run_through_train_evaluate_leaderboard(learner, condition, tmp_pat
     assert set(board) == {"task", "env_id", "entries"} and board["env_id"] == "FixturePegInsertion-v1"
     (e,) = board["entries"]
     assert set(e) == {"learner", "condition", "profile", "metric", "mean", "ci95", "seeds", "finished", "env_steps",
-                      "steps_to_20pct", "wall_time_s", "commit", "hardware"}
+                      "steps_to_20pct", "wall_time_s", "commit", "hardware", "learner_settings"}
+    # the run's settings that differ from the learner's defaults: --learner-args, and the card's utd_ratio for SAC
+    want = {"sac": {"batch_size=64", "learning_starts=100", "utd_ratio=2.0"},
+            "ppo": {"num_steps=100", "num_minibatches=2", "update_epochs=2"}}[learner]
+    assert set(e["learner_settings"].split(", ")) == want
     assert (e["learner"], e["condition"], e["profile"], e["metric"], e["seeds"], e["finished"], e["env_steps"]) == \
         (learner, condition, "tiny", "success_once", 1, False, 400)
     assert e["mean"] == pytest.approx(r["final"]["success_once"]) and e["ci95"] == pytest.approx([e["mean"]] * 2)

@@ -4,14 +4,16 @@ them by hand: they are derived data, replaced on every run.
 
 Each ``<task>.json`` is ``{"task", "env_id", "entries": [...]}``, one entry per (learner, condition, profile):
 ``learner, condition, profile, metric, mean, ci95, seeds, finished, env_steps, steps_to_20pct, wall_time_s,
-commit, hardware``: ``mean`` is the final metric's mean over seeds, ``ci95`` its 95% stratified-bootstrap CI
+commit, hardware, learner_settings``: ``mean`` is the final metric's mean over seeds, ``ci95`` its 95% stratified-bootstrap CI
 (rliable), ``steps_to_20pct`` the first evaluated step at which the seed-mean learning curve reaches 20%,
 ``wall_time_s`` the summed wall time of the entry's runs (training and evaluation), ``env_steps`` the fewest
-training steps among its seeds, ``finished`` whether every seed trained for the card's whole budget.
+training steps among its seeds, ``finished`` whether every seed trained for the card's whole budget, ``learner_settings`` the runs' learner
+hyperparameters that differ from the learner's defaults (the card's ``[learners.<name>]`` and ``--learner-args``).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import sys
 import tempfile
@@ -75,6 +77,27 @@ def _commit(r: dict) -> str:
     return "unknown" if not c else c[:12] + ("+dirty" if r["provenance"]["dirty"] else "")
 
 
+def learner_settings(r: dict) -> str:
+    """The run's learner settings that differ from the learner's defaults (``utd_ratio=2.0``), from the training
+    config the result file keeps; ``default`` if none, ``-`` for a result without a training run of ours."""
+    from fixture_bench.learners import LEARNERS, NOT_CARD_SETTINGS, config_class
+    from fixture_bench.learners.runlog import RunConfig
+
+    config = (r.get("training") or {}).get("config")
+    if not config or config.get("algo") not in LEARNERS:
+        return "-"
+    cls = config_class(config["algo"])
+    shared = {f.name for f in dataclasses.fields(RunConfig)} | set(NOT_CARD_SETTINGS)
+    default = cls()
+    diff = []
+    for f in dataclasses.fields(cls):
+        d = getattr(default, f.name)
+        d = list(d) if isinstance(d, tuple) else d
+        if f.name not in shared and f.name in config and config[f.name] != d:
+            diff.append(f"{f.name}={config[f.name]!r}")
+    return ", ".join(diff) or "default"
+
+
 def _order(key: tuple[str, str, str]) -> tuple:
     learner, cond, profile = key
     ci = REQUIRED_CONDITIONS.index(cond) if cond in REQUIRED_CONDITIONS else len(REQUIRED_CONDITIONS)
@@ -95,6 +118,7 @@ def entry(card: TaskCard, key: tuple[str, str, str], runs: list[dict]) -> dict:
         "wall_time_s": round(sum(r["wall_time_s"] for r in runs), 1),
         "commit": _joined(_commit(r) for r in runs),
         "hardware": _joined(r["provenance"]["hardware"] for r in runs),
+        "learner_settings": _joined(learner_settings(r) for r in runs),
     }
 
 
@@ -230,10 +254,10 @@ def render_task(card: TaskCard, board: dict, groups: dict, png_name: str) -> str
         rows.append([e["learner"], e["condition"], e["profile"], _ci_cell(e),
                      None if iqm is None else f"{iqm[0]:.2f} [{iqm[1][0]:.2f}, {iqm[1][1]:.2f}]", round(at_end, 3),
                      e["seeds"], runs[0]["final"]["episodes"], e["finished"], e["env_steps"], e["steps_to_20pct"], round(e["wall_time_s"]),
-                     e["commit"], e["hardware"]])
+                     e["learner_settings"], e["commit"], e["hardware"]])
     out.append(markdown_table(["learner", "condition", "profile", f"{card.metric} [95% CI]", "IQM [95% CI]",
                                "success_at_end", "seeds", "episodes per seed", "finished", "env steps", "steps to 20%", "wall time s",
-                               "commit", "hardware"], rows))
+                               "learner settings", "commit", "hardware"], rows))
     # the fixture's effect: optimal against none, per learner and profile
     eff = []
     by = {(e["learner"], e["condition"], e["profile"]): e for e in es}
