@@ -150,6 +150,8 @@ def test_q_guided_bandit_follows_the_scorer_per_context():
     (["--train-layout-start", "9990", "--train-layout-count", "20"], "evaluation seeds"),
     (["--pose-box-low", "0", "0", "0"], "--pose-box-high"),
     (["--pose-box-low", "0", "0", "0", "--pose-box-high", "0.5", "0.1", "0.1"], "inside the table-frame pose space"),
+    (["--probe-near-credit", "1.5"], "--probe-near-credit must be a number in [0, 1), got 1.5"),
+    (["--inner", "sac", "--probe-near-credit", "0.5"], "--probe-near-credit=0.5 applies to --inner probe, not 'sac'"),
 ])
 def test_bad_cli_values_give_clear_errors(tmp_path, args, needle, capsys):
     from fixture_bench import cli
@@ -208,6 +210,7 @@ def test_learner_inner_loop_trains_on_the_rounds_scene_with_the_fixture_placed(m
     # the learner's env: every episode is the round's scene, with the fixture at the round's pose
     cfg = seen["cfg"]
     assert cfg.fixture == "custom" and cfg.total_timesteps == 120 and cfg.seed == 3
+    assert cfg.utd_ratio == 2.0  # the card's [learners.sac] settings, as in the harness's runs
     env = make_single_env(cfg.env_id, obs_mode="state", fixture=cfg.fixture, **cfg.env_kwargs)
     try:
         for s in (11, 12):
@@ -217,3 +220,30 @@ def test_learner_inner_loop_trains_on_the_rounds_scene_with_the_fixture_placed(m
             assert bool(env.unwrapped.fixture_present[0])
     finally:
         env.close()
+
+
+def test_probe_near_credit_slopes_toward_the_good_wall_and_is_zero_without_it():
+    """A wall 1 cm too far stops the peg 1 cm past the hole (failure, credit ~0.5 * 0.75); one 3 cm too far lets it
+    slide further (less credit); with near_credit 0 both score their success rate, 0."""
+    from fixture_bench.cards import load_card
+    from fixture_bench.outer.inner import ScriptedProbe, make_inner
+    from fixture_bench.tasks.base import FAR_DISTANCE_M
+
+    card = load_card("peg_insertion")
+    from fixture_bench.outer.inner import reset_scene, task_env
+
+    env = task_env(card)
+    reset_scene(env, 7, 0)
+    best = env.unwrapped.optimal_fixture_pose[0].cpu().numpy().astype(np.float64)
+    rates = {}
+    for off in (0.01, 0.03):
+        pose = best + np.array([off, 0.0, 0.0])
+        res = ScriptedProbe(near_credit=0.5)(card, 7, pose, 2, 100)
+        assert res.details["successes"] == 0 and res.details["infeasible_episodes"] == 0
+        d = res.details["end_distances_m"]
+        assert res.performance == pytest.approx(sum(0.5 * max(0.0, 1 - x / FAR_DISTANCE_M) for x in d) / 2)
+        assert make_inner("probe", 0.0)(card, 7, pose, 2, 100).performance == 0.0
+        rates[off] = res.performance
+    assert rates[0.01] > rates[0.03] > 0.0
+    with pytest.raises(ValueError, match="near_credit must be a number in \\[0, 1\\), got 1.0"):
+        ScriptedProbe(near_credit=1.0)

@@ -65,6 +65,9 @@ class OuterConfig:
     """Outer-loop rounds (the bandit's horizon T^f)."""
     episodes_per_round: int = 6
     """K: the probe's budget per round, in episodes (also the spacing of the rounds' seeds)."""
+    probe_near_credit: float = 0.0
+    """The probe inner loop's partial credit, in [0, 1): a failed episode scores this times max(0, 1 - d / 4 cm), d the
+    task's reference distance at its end (``ScriptedProbe.near_credit``); 0: R^f is the probe's success rate."""
     inner_steps: int = 3000
     """The SAC / PPO inner loop's budget per round, in environment steps."""
     refit_every: int = 8
@@ -122,6 +125,11 @@ class OuterConfig:
             raise ValueError(f"--ray-address must be a non-empty address, got {self.ray_address!r}")
         if self.ray_address is not None and self.workers < 1:
             raise ValueError("--ray-address needs --workers >= 1 (the number of rounds in flight on the cluster)")
+        v = self.probe_near_credit
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v < 1.0:
+            raise ValueError(f"--probe-near-credit must be a number in [0, 1), got {v!r}")
+        if v and self.inner != "probe":
+            raise ValueError(f"--probe-near-credit={v!r} applies to --inner probe, not {self.inner!r}")
         if (self.pose_box_low is None) != (self.pose_box_high is None):
             raise ValueError("--pose-box-low and --pose-box-high go together (or neither: the whole pose space)")
         if not (isinstance(self.bandit_h, (int, float)) and 0 < self.bandit_h <= 1):
@@ -256,12 +264,13 @@ def _card_from_text(name: str, text: str):
 
 
 def run_round(card_name: str, card_text: str, inner_name: str, layout_seed: int, pose: list[float], budget: int,
-              seed: int) -> dict:
+              seed: int, probe_near_credit: float = 0.0) -> dict:
     """One inner-loop run (in a worker process, a Ray task or here): the inner loop's result as a dict."""
     from fixture_bench.outer.inner import make_inner
 
     t0 = time.perf_counter()
-    res = make_inner(inner_name)(_card_from_text(card_name, card_text), layout_seed, np.asarray(pose), budget, seed)
+    inner = make_inner(inner_name, probe_near_credit)
+    res = inner(_card_from_text(card_name, card_text), layout_seed, np.asarray(pose), budget, seed)
     return {"performance": float(res.performance), "episodes": res.episodes, "details": res.details,
             "wall_s": time.perf_counter() - t0}
 
@@ -539,10 +548,10 @@ class OuterRun:
                 self.finish(plan, None)
             elif pool is None:
                 self.finish(plan, run_round(self.card.name, self.card_text, cfg.inner, plan["layout_seed"], plan["pose"],
-                                            cfg.inner_budget, plan["episode_seed"]))
+                                            cfg.inner_budget, plan["episode_seed"], cfg.probe_near_credit))
             else:
                 h = pool.submit(self.card.name, self.card_text, cfg.inner, plan["layout_seed"], plan["pose"], cfg.inner_budget,
-                                plan["episode_seed"])
+                                plan["episode_seed"], cfg.probe_near_credit)
                 handles[h] = plan
 
         try:

@@ -102,10 +102,22 @@ def _check_round_args(layout_seed, fixture_pose, budget, seed) -> np.ndarray:
 @dataclass(frozen=True)
 class ScriptedProbe:
     """The card's scripted probe as an inner loop: ``budget`` episodes (reset seeds ``seed``, ``seed + 1``, ...)
-    on the scene ``layout_seed``; R^f = success rate (success at any step of an episode)."""
+    on the scene ``layout_seed``; R^f = the mean over episodes of 1 for a success (at any step) and, for a failure,
+    ``near_credit * max(0, 1 - d / 4 cm)``, ``d`` the task's ``reference_distance`` (peg tip to hole, ...) at the
+    episode's end and 4 cm the sparse reward's far radius. With ``near_credit = 0`` R^f is the success rate: on the
+    peg task that is a needle in the pose space (about 4 mm of wall offset succeed), which 160 rounds never found; the
+    credit makes a wall that stops the peg near the hole score more than one it slides past, so the landscape
+    slopes toward the good band and stays discontinuous at it (a wall over the hole stops the peg short of it)."""
 
     name: str = "probe"
     """Name recorded with each round."""
+    near_credit: float = 0.0
+    """The most a failed episode earns for ending near its target, in [0, 1)."""
+
+    def __post_init__(self):
+        v = self.near_credit
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 <= v < 1.0):
+            raise ValueError(f"near_credit must be a number in [0, 1), got {v!r}")
 
     def __call__(self, card: TaskCard, layout_seed: int, fixture_pose: np.ndarray, budget: int, seed: int) -> InnerResult:
         from fixture_bench.record import make_scripted_policy
@@ -115,12 +127,16 @@ class ScriptedProbe:
         env = task_env(card)
         base = env.unwrapped
         policy = make_scripted_policy(card.scripted_probe, num_envs=1, device=base.device)
+        from fixture_bench.tasks.base import FAR_DISTANCE_M
+
         outcomes: list[Any] = []  # True / False per run episode, None where the pose was infeasible
+        end_distances: list[Any] = []  # reference_distance (m) at a failed episode's end; None otherwise
         for k in range(budget):
             s = seed + k
             reset_scene(env, layout_seed, s)
             if not pose_feasible(env, pose):
                 outcomes.append(None)
+                end_distances.append(None)
                 continue
             reset_scene(env, layout_seed, s, pose)
             policy.reset()
@@ -131,10 +147,13 @@ class ScriptedProbe:
                     once = True
                     break  # success at any step is what counts; the rest of the episode cannot change it
             outcomes.append(once)
+            end_distances.append(None if once else float(np.asarray(info["reference_distance"]).reshape(-1)[0]))
         successes = sum(1 for o in outcomes if o)
         ran = sum(1 for o in outcomes if o is not None)
-        return InnerResult(performance=successes / budget, episodes=ran,
+        credit = sum(self.near_credit * max(0.0, 1.0 - d / FAR_DISTANCE_M) for d in end_distances if d is not None)
+        return InnerResult(performance=(successes + credit) / budget, episodes=ran,
                            details={"successes": successes, "infeasible_episodes": budget - ran, "outcomes": outcomes,
+                                    "end_distances_m": end_distances, "near_credit": self.near_credit,
                                     "policy": card.scripted_probe})
 
 
@@ -184,7 +203,12 @@ INNER_LOOPS: dict[str, Any] = {"probe": ScriptedProbe, "sac": lambda: LearnerInn
 """Inner loops by CLI name."""
 
 
-def make_inner(name: str) -> InnerLoop:
+def make_inner(name: str, probe_near_credit: float = 0.0) -> InnerLoop:
+    """The inner loop ``name``; ``probe_near_credit`` is the probe's ``near_credit`` (the learners have none)."""
     if name not in INNER_LOOPS:
         raise ValueError(f"unknown inner loop {name!r}; allowed: {', '.join(INNER_LOOPS)}")
+    if name == "probe":
+        return ScriptedProbe(near_credit=probe_near_credit)
+    if probe_near_credit:
+        raise ValueError(f"probe_near_credit={probe_near_credit!r} applies to the probe inner loop, not {name!r}")
     return INNER_LOOPS[name]()
