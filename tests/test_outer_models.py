@@ -138,6 +138,25 @@ def test_qnet_choice_tracks_the_target_in_the_image(tmp_path):
     assert list(tmp_path.iterdir()) == [path]  # no temporary file left behind
 
 
+def test_qnet_fit_does_not_collapse_on_mostly_zero_rewards():
+    """Most rounds of an outer loop score 0 (the peg's: mean R^f 0.07): squared error through the sigmoid fitted
+    those to ~1e-9 everywhere, a dead network. The cross-entropy fit must still rank the rounds."""
+    rng = np.random.default_rng(2)
+    n_ctx, per_ctx = 32, 12
+    ctx, best = synthetic_contexts(rng, n_ctx)
+    idx = np.repeat(np.arange(n_ctx), per_ctx)
+    poses = POSE_LOW + rng.random((n_ctx * per_ctx, 3)) * (POSE_HIGH - POSE_LOW)
+    rf = 0.5 * true_rf(poses, best[idx])  # uniform poses: mostly ~0 (mean 0.056), a few near 0.5
+    assert rf.mean() < 0.1
+    net = QNet(POSE_LOW, POSE_HIGH, QNetConfig(), seed=0)
+    hist = net.fit(ctx, idx, poses, rf, FitConfig(epochs=150, seed=0))
+    with torch.no_grad():
+        pred = net(ctx[idx], poses).numpy()
+    # the squared-error fit on these triples: correlation 0.14, every prediction below 1e-9 (2026-12-15)
+    assert np.corrcoef(pred, rf)[0, 1] > 0.8 and pred.max() > 0.2
+    assert hist[-1]["mse"] < 0.5 * float(np.mean(rf ** 2))  # predicting 0 everywhere scores mean(rf^2)
+
+
 def test_qnet_rejects_bad_inputs():
     net = QNet(POSE_LOW, POSE_HIGH, QNetConfig(channels=(4, 4, 4), hidden=8))
     ctx, best = synthetic_contexts(np.random.default_rng(0), 2)

@@ -527,7 +527,7 @@ class OuterRun:
         self.qnet = net
         self.qnet_fitted_at = len(rew)
         self._save_state()
-        print(f"outer: Q_w refitted on {len(rew)} triples ({len(ctx)} contexts), final mse {hist[-1]['mse']:.4f}",
+        print(f"outer: Q_w refitted on {len(rew)} triples ({len(ctx)} contexts), final cross-entropy {hist[-1]['bce']:.4f}, mse {hist[-1]['mse']:.4f}",
               file=sys.stderr)
 
     # -- the loop ----------------------------------------------------------------------------- #

@@ -12,8 +12,13 @@ and the channels' mean activation; an MLP takes those features with the pose (no
 pose box) and ends in a sigmoid. The image is encoded once per context, so scoring many poses of one scene
 (CEM) costs one convolution pass.
 
-Training (``fit``): regression, mean squared error between Q_w and the observed R^f of (context, pose, R^f)
-triples (the paper's loss), Adam. ``best_pose``: the argmax over poses by CEM (``fixture_bench.outer.cem``).
+Training (``fit``): regression of Q_w on the observed R^f of (context, pose, R^f) triples, Adam. The paper says
+regression; we minimise the cross-entropy between Q_w and R^f (R^f as a soft target in [0, 1]), whose minimiser
+is the same conditional mean as squared error's. Squared error through the sigmoid collapsed: on the peg's 200
+rounds with partial credit (mean R^f 0.07, most rounds 0) every fit ended predicting ~1e-9 everywhere (its mse
+equal to the mean of R^f squared, correlation with R^f 0.02), a saturated sigmoid passing no gradient back;
+cross-entropy's gradient is Q_w - R^f at the logit, and the same data fit to a correlation of 0.86
+(2026-12-15). The history keeps both losses per epoch. ``best_pose``: the argmax over poses by CEM (``fixture_bench.outer.cem``).
 Torch on the CPU (or wherever the module is moved); no simulator import.
 """
 
@@ -28,6 +33,7 @@ from typing import Optional
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from fixture_bench.bandits.algorithms import _check_box
@@ -180,9 +186,13 @@ class QNet(nn.Module):
         feats = torch.cat([self.keypoints(f), f.mean(dim=(2, 3))], dim=1)
         return self.image_fc(feats)
 
+    def logit_from_features(self, feats: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
+        """Image features ``(n, hidden)`` and checked poses ``(n, d)`` -> the logit of the predicted R^f ``(n,)``."""
+        return self.head(torch.cat([feats, self.normalise_poses(poses)], dim=1))[:, 0]
+
     def q_from_features(self, feats: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
         """Image features ``(n, hidden)`` and checked poses ``(n, d)`` -> predicted R^f ``(n,)``."""
-        return torch.sigmoid(self.head(torch.cat([feats, self.normalise_poses(poses)], dim=1))[:, 0])
+        return torch.sigmoid(self.logit_from_features(feats, poses))
 
     def forward(self, depth, poses) -> torch.Tensor:
         """Q_w for ``n`` (context, pose) pairs: depth ``(n, 60, 80)`` metres, poses ``(n, d)`` -> ``(n,)``."""
@@ -221,17 +231,18 @@ class QNet(nn.Module):
             ctx_rank = torch.randperm(n_ctx, generator=gen).to(self._device())[idx]
             jitter = torch.rand(n, generator=gen).to(self._device())
             perm = torch.argsort(ctx_rank.double() + jitter.double())
-            total = 0.0
+            total, sq = 0.0, 0.0
             for s in range(0, n, cfg.batch):
                 b = perm[s:s + cfg.batch]
                 uniq, inv = torch.unique(idx[b], return_inverse=True)
-                q = self.q_from_features(self.encode(ctx[uniq])[inv], p[b])
-                loss = torch.mean((q - r[b]) ** 2)
+                logit = self.logit_from_features(self.encode(ctx[uniq])[inv], p[b])
+                loss = F.binary_cross_entropy_with_logits(logit, r[b])
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 opt.step()
                 total += float(loss.detach()) * len(b)
-            history.append({"epoch": len(self.fit_history) + epoch, "mse": total / n})
+                sq += float(((torch.sigmoid(logit.detach()) - r[b]) ** 2).sum())
+            history.append({"epoch": len(self.fit_history) + epoch, "bce": total / n, "mse": sq / n})
         self.eval()
         self.fit_history.extend(history)
         return history
