@@ -312,3 +312,16 @@ def test_demos_are_maniskill_trajectories_that_replay(tmp_path):
     assert "Replayed 1 episodes, 1/1=100.00% demos saved" in replay.stdout + replay.stderr
     again = _fb("demos", "--out-dir", str(out), "--episodes", "1")
     assert again.returncode == 2 and "refusing to overwrite the existing trajectory" in again.stderr
+
+
+def test_learner_settings_of_a_result():
+    from fixture_bench.harness.leaderboard import learner_settings
+
+    base = {"algo": "sac", "utd_ratio": 0.5, "hidden": [256, 256], "seed": 3, "runs_dir": "runs"}
+    assert learner_settings({"training": {"config": base}}) == "default"  # run fields (seed, runs_dir) do not count
+    assert learner_settings({"training": {"config": {**base, "utd_ratio": 2.0, "hidden": [64]}}}) == \
+        "utd_ratio=2.0, hidden=[64]"
+    # a removal result keeps its source run's config, which it continued with
+    assert learner_settings({"training": {"from_config": {**base, "gamma": 0.9}}}) == "gamma=0.9"
+    assert learner_settings({"learner": "probe", "training": None}) == "-"
+    assert learner_settings({"training": {"config": {"algo": "sb3-sac"}}}) == "-"

@@ -79,11 +79,13 @@ def _commit(r: dict) -> str:
 
 def learner_settings(r: dict) -> str:
     """The run's learner settings that differ from the learner's defaults (``utd_ratio=2.0``), from the training
-    config the result file keeps; ``default`` if none, ``-`` for a result without a training run of ours."""
+    config the result file keeps (a removal run's: its source run's, which it continues with); ``default`` if none,
+    ``-`` for a result without a training run of ours."""
     from fixture_bench.learners import LEARNERS, NOT_CARD_SETTINGS, config_class
     from fixture_bench.learners.runlog import RunConfig
 
-    config = (r.get("training") or {}).get("config")
+    training = r.get("training") or {}
+    config = training.get("config") or training.get("from_config")  # a removal run inherits its source run's settings
     if not config or config.get("algo") not in LEARNERS:
         return "-"
     cls = config_class(config["algo"])
