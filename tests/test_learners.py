@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -137,7 +138,11 @@ def test_tiny_run_killed_then_resumed_completes(algo, tmp_path):
     assert 200 <= killed_at < TOTAL[algo]
     rows_before = [json.loads(ln) for ln in (run_dir / "log.jsonl").read_text().splitlines() if ln.strip()]
 
-    out = subprocess.run(_cmd(algo, tmp_path, "--resume"), capture_output=True, text=True, timeout=180)
+    # the killed run's folder moves to another runs folder (a user tidying up) and resumes there
+    moved = tmp_path / "moved"
+    moved.mkdir()
+    run_dir = Path(shutil.move(str(run_dir), str(moved / "t")))
+    out = subprocess.run(_cmd(algo, moved, "--resume"), capture_output=True, text=True, timeout=180)
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
     assert "steps/s" in out.stdout and "success" in out.stdout  # the progress line
 

@@ -37,8 +37,9 @@ import tyro
 
 from fixture_bench.leaderboard_io import _json_default, atomic_write_bytes, atomic_write_json, atomic_write_text, utc_timestamp
 
-RESUME_MAY_DIFFER = ("resume", "run_name", "device")
-"""Config fields a resumed run may change; any other difference from the stored config is an error."""
+RESUME_MAY_DIFFER = ("resume", "run_name", "device", "runs_dir")
+"""Config fields a resumed run may change (where it lives and runs: a run folder moved elsewhere resumes there);
+any other difference from the stored config is an error."""
 _RUN_NAME_OK = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_.-+")
 
 
