@@ -13,7 +13,6 @@ hyperparameters that differ from the learner's defaults (the card's ``[learners.
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import sys
 import tempfile
@@ -81,22 +80,17 @@ def learner_settings(r: dict) -> str:
     """The run's learner settings that differ from the learner's defaults (``utd_ratio=2.0``), from the training
     config the result file keeps (a removal run's: its source run's, which it continues with); ``default`` if none,
     ``-`` for a result without a training run of ours."""
-    from fixture_bench.learners import LEARNERS, NOT_CARD_SETTINGS, config_class
-    from fixture_bench.learners.runlog import RunConfig
+    from fixture_bench.learners import LEARNERS, hyperparameter_defaults
 
     training = r.get("training") or {}
     config = training.get("config") or training.get("from_config")  # a removal run inherits its source run's settings
     if not config or config.get("algo") not in LEARNERS:
         return "-"
-    cls = config_class(config["algo"])
-    shared = {f.name for f in dataclasses.fields(RunConfig)} | set(NOT_CARD_SETTINGS)
-    default = cls()
     diff = []
-    for f in dataclasses.fields(cls):
-        d = getattr(default, f.name)
-        d = list(d) if isinstance(d, tuple) else d
-        if f.name not in shared and f.name in config and config[f.name] != d:
-            diff.append(f"{f.name}={config[f.name]!r}")
+    for name, d in hyperparameter_defaults(config["algo"]).items():
+        d = list(d) if isinstance(d, tuple) else d  # as the JSON config stores it
+        if name in config and config[name] != d:
+            diff.append(f"{name}={config[name]!r}")
     return ", ".join(diff) or "default"
 
 

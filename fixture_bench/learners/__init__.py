@@ -36,18 +36,26 @@ def config_class(learner: str) -> type:
     raise ValueError(f"unknown learner {learner!r}; allowed: {', '.join(LEARNERS)}")
 
 
+def hyperparameter_defaults(learner: str) -> dict[str, Any]:
+    """The learner's own config fields (not the shared ``RunConfig`` ones, nor ``NOT_CARD_SETTINGS``) with their
+    defaults: what a card may set and what the leaderboard reports when it differs."""
+    from fixture_bench.learners.runlog import RunConfig
+
+    cls = config_class(learner)
+    shared = {f.name for f in dataclasses.fields(RunConfig)} | set(NOT_CARD_SETTINGS)
+    default = cls()
+    return {f.name: getattr(default, f.name) for f in dataclasses.fields(cls) if f.name not in shared}
+
+
 def card_settings(card: TaskCard, learner: str) -> dict[str, Any]:
     """The task card's settings for ``learner`` (its ``[learners.<learner>]`` table; empty if none) as config keyword
     arguments, checked against the learner's config: a ``ValueError`` names the card, the field and the value."""
-    from fixture_bench.learners.runlog import RunConfig
-
     cls = config_class(learner)
     where = f"task card {card.source}: [learners.{learner}]"
     unknown = sorted(set(card.learners) - set(LEARNERS))
     if unknown:
         raise ValueError(f"task card {card.source}: [learners] names unknown learner(s) {unknown}; allowed: {', '.join(LEARNERS)}")
-    shared = {f.name for f in dataclasses.fields(RunConfig)} | set(NOT_CARD_SETTINGS)
-    defaults = {f.name: getattr(cls(), f.name) for f in dataclasses.fields(cls) if f.name not in shared}
+    defaults = hyperparameter_defaults(learner)
     out: dict[str, Any] = {}
     for k, v in card.learners.get(learner, {}).items():
         if k not in defaults:
@@ -86,4 +94,4 @@ def load_policy(checkpoint_path: str | Path, device: str | torch.device = "cpu")
     return policy_from_checkpoint(ckpt, torch.device(device))
 
 
-__all__ = ["LEARNERS", "card_settings", "config_class", "load_policy"]
+__all__ = ["LEARNERS", "card_settings", "config_class", "hyperparameter_defaults", "load_policy"]
