@@ -211,6 +211,43 @@ def test_field_stays_where_the_fixture_was_placed(task_id, make_env):
     assert torch.equal(u.field_pose, placed), "the field moved with the physical fixture"
 
 
+def test_state_reports_the_scaffold(task_id, make_env):
+    # fixture_pose / fixture_present in the state: the field's pose where it acts (it stays while the wall
+    # moves), the physical fixture's where there is no field, absent where neither; a faded-out field is absent
+    env = make_env(task_id, obs_mode="state_dict", fixture="optimal", potential_field=True)
+    u = env.unwrapped
+    obs, _ = env.reset(seed=0)
+    placed = u.fixture_pose.clone()
+    target = placed.clone()
+    target[:, u.fixture_spec.parameterization.translation_dims[0]] += 0.01
+    u.move_fixture(target, 0.05)
+    zero = torch.zeros(1, u.single_action_space.shape[0])
+    for _ in range(6):
+        obs, *_ = env.step(zero)
+    torch.testing.assert_close(u.fixture_pose, target, atol=1e-6, rtol=0)
+    torch.testing.assert_close(obs["extra"]["fixture_pose"], placed)
+    assert obs["extra"]["fixture_present"].tolist() == [[1.0]]
+    u.set_field_gain_scale(0.0)
+    obs, *_ = env.step(zero)
+    torch.testing.assert_close(obs["extra"]["fixture_pose"], u.fixture_pose)  # the physical one again
+    env_nf = make_env(task_id, obs_mode="state_dict", fixture="optimal")
+    obs_nf, _ = env_nf.reset(seed=0)
+    env_nf.unwrapped.move_fixture(target, 0.05)
+    for _ in range(6):
+        obs_nf, *_ = env_nf.step(zero)
+    torch.testing.assert_close(obs_nf["extra"]["fixture_pose"], target, atol=1e-6, rtol=0)
+    # the field alone (the removed_field condition): the state the policy had with the wall
+    env_f = make_env(task_id, obs_mode="state_dict", fixture="optimal", physical_fixture=False, potential_field=True)
+    obs_f, _ = env_f.reset(seed=0)
+    assert not bool(env_f.unwrapped.fixture_present[0])
+    torch.testing.assert_close(obs_f["extra"]["fixture_pose"], placed)
+    assert obs_f["extra"]["fixture_present"].tolist() == [[1.0]]
+    env_f.unwrapped.set_field_gain_scale(0.0)
+    obs_f, *_ = env_f.step(zero)
+    assert obs_f["extra"]["fixture_present"].tolist() == [[0.0]]
+    assert obs_f["extra"]["fixture_pose"].abs().sum() == 0
+
+
 # --------------------------------------------------------------------------------------------- #
 # moving fixtures
 # --------------------------------------------------------------------------------------------- #
@@ -336,8 +373,10 @@ def test_schedule_that_removes_the_fixture_at_its_end(make_env):
     assert bool(info["fixture_present"][0])  # at 2 cm, still there until the episode ends
     obs, info = env.reset(seed=1)
     assert not bool(u.fixture_present[0]) and not bool(info["fixture_present"][0])
-    assert float(obs["extra"]["fixture_present"][0, 0]) == 0.0
     assert bool(info["field_active"][0])
+    # the state reports the scaffold the policy is given: the field, at the wall's original pose
+    assert float(obs["extra"]["fixture_present"][0, 0]) == 1.0
+    torch.testing.assert_close(obs["extra"]["fixture_pose"], u.field_pose)
     u.set_schedule_steps(3)  # a resumed run from before the end: the fixture is back at its first distance
     env.reset(seed=1)
     assert bool(u.fixture_present[0])

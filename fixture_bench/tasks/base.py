@@ -695,12 +695,27 @@ class FixtureTaskEnv(BaseEnv):
         r = torch.where(info["far"], torch.full_like(info["reference_distance"], FAR_REWARD), self._sparse_shaping(info))
         return torch.where(info["success"], torch.full_like(r, SUCCESS_REWARD), r)
 
+    def _observed_scaffold(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """What the state's ``fixture_pose`` / ``fixture_present`` report: the constraint the task gives the policy.
+        Where the potential field acts (gain > 0) it is the field's pose, the virtual fixture standing in for the
+        physical one (the removal curriculum's ``+pf``: the state stays as it was while the wall retreats, as
+        the field stays); else the physical fixture's pose where it is present; else absent (pose zeros).
+        Why: a state policy trained with one placement saw these entries constant, so any change is far outside
+        what it was trained on (its observation normalizer scales a 1 cm move to its clip value); reporting the
+        scaffold keeps the comparison the paper makes, of the physics with and without the field."""
+        field = self._field_on
+        if self._field_gain_scale is not None:
+            field = field & (self._field_gain_scale > 0)
+        physical = torch.where(self._fx_present[:, None], self._fx_current, torch.zeros_like(self._fx_current))
+        return torch.where(field[:, None], self._field_pose, physical), field | self._fx_present
+
     def _get_obs_extra(self, info: dict):
+        scaffold_pose, scaffold_present = self._observed_scaffold()
         obs = dict(
             tcp_pose=self.agent.tcp.pose.raw_pose,
             **{f"{self.reference_name}_pos_estimate": self._ref_estimate.clone()},
-            fixture_pose=torch.where(self._fx_present[:, None], self._fx_current, torch.zeros_like(self._fx_current)),
-            fixture_present=self._fx_present.float()[:, None],
+            fixture_pose=scaffold_pose,
+            fixture_present=scaffold_present.float()[:, None],
         )
         obs.update(self._task_obs_extra(info))
         if self.obs_mode == "state_dict":
