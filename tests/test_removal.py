@@ -176,3 +176,28 @@ def test_peg_wall_inferred_from_the_context_image_matches_its_spec():
     with pytest.raises(ValueError, match="field_geometry is the potential field's shape: it needs potential_field=True"):
         gym.make("FixturePegInsertion-v1", num_envs=1, sim_backend="physx_cpu", render_backend="cpu",
                  field_geometry=BoxGeometry((0.006, 0.039, 0.0075)))
+
+
+REMOVAL_CARDS = [c for c in ("peg_insertion", "wrench", "shallow_insertion") if load_card(c).removal is not None]
+
+
+@pytest.mark.parametrize("card_name", REMOVAL_CARDS)
+def test_card_retreat_ends_where_the_fixture_still_fits(card_name):
+    """At the card's last retreat (before it is taken away) the fixture still stands where the task allows one
+    (on its support surface, clear of the task's bodies), for a few layouts."""
+    card = load_card(card_name)
+    r = card.removal
+    schedule = StepwiseRetreat(step_m=r.step_m, interval_steps=r.interval_steps, max_distance_m=r.retreats * r.step_m,
+                               speed_m_per_s=r.speed_m_per_s)
+    env = gym.make(card.env_id, num_envs=1, obs_mode="state", sim_backend="physx_cpu", render_backend="cpu",
+                   fixture="optimal", fixture_schedule=schedule)
+    try:
+        u = env.unwrapped
+        for seed in (0, 1, 2):
+            u.set_schedule_steps(r.removal_steps)
+            env.reset(seed=seed)
+            moved = torch.linalg.norm((u.fixture_pose - u.optimal_fixture_pose)[:, :2], dim=-1)
+            assert float(moved[0]) == pytest.approx(r.distance_m, abs=1e-6)
+            assert bool(u.fixture_pose_feasible(u.fixture_pose)[0]), f"{card_name} seed {seed}: {u.fixture_pose.tolist()}"
+    finally:
+        env.close()
