@@ -308,8 +308,10 @@ def render_task(card: TaskCard, board: dict, groups: dict, png_name: str) -> str
     if cross:
         out.append("\n### Cross-evaluation\n\nPolicies trained with one fixture, evaluated (final checkpoint) in "
                    "another version of the task (the paper's three versions). The policies' state holds the fixture's "
-                   "pose and presence: in `none` it says the fixture is absent, which a policy trained with it never "
-                   "saw, so a failure there is the observation's as much as the physics'.\n")
+                   "pose and presence, which were constant in training: in `none` it says the fixture is absent and in "
+                   "`suboptimal` its pose moves 1 cm, inputs the policy never saw (its observation normalizer, having "
+                   "seen them constant, takes them to its clip value), so a failure there is the observation's as much "
+                   "as the physics'.\n")
         out.append(markdown_table(["learner", "trained with", "evaluated in", "profile", f"{card.metric} [95% CI]",
                                    "seeds"], cross))
     # the paper's simulation table
