@@ -3,6 +3,7 @@ them, and a tiny removal run through the harness (train with the optimal fixture
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -13,7 +14,7 @@ import pytest
 import torch
 
 import fixture_bench  # noqa: F401  (registers the tasks)
-from fixture_bench.cards import load_card, load_card_file
+from fixture_bench.cards import list_cards, load_card, load_card_file
 from fixture_bench.fixtures import StepwiseRetreat
 from fixture_bench.harness.removal import VARIANTS, distance_at, schedule_for, variant_env_kwargs
 from fixture_bench.harness.results import validate_result
@@ -178,7 +179,7 @@ def test_peg_wall_inferred_from_the_context_image_matches_its_spec():
                  field_geometry=BoxGeometry((0.006, 0.039, 0.0075)))
 
 
-REMOVAL_CARDS = [c for c in ("peg_insertion", "wrench", "shallow_insertion") if load_card(c).removal is not None]
+REMOVAL_CARDS = [c.name for c in list_cards() if c.removal is not None]
 
 
 @pytest.mark.parametrize("card_name", REMOVAL_CARDS)
@@ -187,8 +188,7 @@ def test_card_retreat_ends_where_the_fixture_still_fits(card_name):
     (on its support surface, clear of the task's bodies), for a few layouts."""
     card = load_card(card_name)
     r = card.removal
-    schedule = StepwiseRetreat(step_m=r.step_m, interval_steps=r.interval_steps, max_distance_m=r.retreats * r.step_m,
-                               speed_m_per_s=r.speed_m_per_s)
+    schedule = dataclasses.replace(schedule_for(r, num_envs=1), remove_at_end=False)  # the pose before it goes
     env = gym.make(card.env_id, num_envs=1, obs_mode="state", sim_backend="physx_cpu", render_backend="cpu",
                    fixture="optimal", fixture_schedule=schedule)
     try:
