@@ -27,7 +27,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "demos": ("fixture_bench.harness.demos", "the scripted probe's successful episodes as ManiSkill trajectories (.h5 + .json)"),
     "removal": ("fixture_bench.harness.removal", "the fixture-removal curriculum: continue a run trained with the optimal fixture while the fixture retreats"),
     "outer": ("fixture_bench.outer.driver", "the outer loop: fixture pose per context by Q-guided Smoothed Zooming, inner loop per round"),
-    "learned": ("fixture_bench.outer.placement", "the learned-fixture baseline: the probe with the fixture where a fitted Q_w + CEM places it, per episode"),
+    "learned": ("fixture_bench.outer.placement", "the learned-fixture baseline: the probe, or SAC / PPO trained, with the fixture where a fitted Q_w + CEM places it, per episode"),
 }
 PROG = "fixture-bench"
 

@@ -5,6 +5,7 @@ so, and condition ``learned`` cannot be evaluated without a placement."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -127,3 +128,50 @@ def test_infeasible_fixture_absent_runs_the_episode_without_it():
         env.close()
     with pytest.raises(ValueError, match="unknown infeasible_fixture 'skip'"):
         make_single_env("FixturePegInsertion-v1", obs_mode="state", infeasible_fixture="skip")
+
+
+def test_sac_trains_and_is_evaluated_with_the_learned_placement(tmp_path):
+    """A tiny SAC run of condition ``learned``: every training and evaluation episode's fixture is placed by the
+    Q-network (an unfitted one here: the mechanics, not the pose), the run folder pins the placement, ``--resume``
+    with another Q-network is refused, and the result records the placement and each episode's placement info."""
+    import json
+
+    from fixture_bench.harness.results import validate_result
+    from fixture_bench.outer.placement import LearnedConfig, run_learned
+    from fixture_bench.outer.qnet import QNet
+
+    card_path = tmp_path / "cards" / "peg_insertion.toml"
+    card_path.parent.mkdir()
+    card_path.write_text(Path(load_card("peg_insertion").source).read_text()
+                         + "\n[profiles.tiny]\ncheckpoint_stride = 1\nevaluation_episodes = 2\ncross_evaluation = \"final\"\n")
+    env = make_single_env("FixturePegInsertion-v1", obs_mode="state", fixture="none", fixture_frame="table")
+    space = env.unwrapped.fixture_spec.pose_space("table")
+    env.close()
+    qnets = [QNet(np.asarray(space.low), np.asarray(space.high), seed=s).save(tmp_path / f"qnet{s}.pt") for s in (0, 1)]
+    res, runs = tmp_path / "results", tmp_path / "runs"
+    cfg = LearnedConfig(qnet=qnets[0], task=str(card_path), learner="sac", seed=1, profile="tiny", eval_num_envs=1,
+                        training_steps=200, checkpoint_interval_steps=100, runs_dir=runs, results_dir=res,
+                        learner_args="--learning-starts 50 --batch-size 32")
+    result = run_learned(cfg)
+    run_dir = runs / "peg_insertion__sac__learned__seed1"
+    pinned = json.loads((run_dir / "env_wrapper.json").read_text())
+    assert pinned["wrapper"] == "learned_placement" and pinned["cem_seed"] == 0
+    assert pinned["qnet_sha256"] == result["training"]["placement"]["qnet_sha256"]
+    path = res / "peg_insertion" / "sac__learned__tiny__seed1.json"
+    on_disk = json.loads(path.read_text())
+    validate_result(on_disk, str(path))
+    assert (on_disk["learner"], on_disk["condition"], on_disk["env_steps"]) == ("sac", "learned", 200)
+    assert on_disk["training"]["config"]["fixture"] == "none"
+    assert on_disk["training"]["config"]["env_kwargs"]["fixture_frame"] == "table"
+    rows = on_disk["curve"]
+    assert [r["step"] for r in rows] == [100, 200]
+    assert all(len(r["episode_final_placement_feasible"]) == 2 for r in rows)
+    assert all(np.isfinite(r["episode_final_placement_error_xy_m"]).all() for r in rows)
+    assert on_disk["cross_evaluation"] == {}
+
+    from dataclasses import replace
+
+    with pytest.raises(ValueError, match="was trained with env wrapper"):
+        run_learned(replace(cfg, qnet=qnets[1], resume=True, overwrite=True))
+    with pytest.raises(ValueError, match="options of a trained learner"):
+        run_learned(replace(cfg, learner="probe"))

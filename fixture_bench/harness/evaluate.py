@@ -93,8 +93,8 @@ def condition_env_kwargs(card: TaskCard, condition: str, env_wrapper: Optional[C
     placement chooses in."""
     if condition == LEARNED_CONDITION:
         if env_wrapper is None:
-            raise ValueError(f"condition {LEARNED_CONDITION!r} needs the learned placement's env_wrapper "
-                             "(fixture_bench.outer.placement.wrap_learned)")
+            raise ValueError(f"condition {LEARNED_CONDITION!r} needs the learned placement's env_wrapper: run it with "
+                             "'fixture-bench learned --qnet QNET' (fixture_bench.outer.placement)")
         return {**card.condition_kwargs("none"), "fixture_frame": "table"}
     return card.condition_kwargs(condition)
 

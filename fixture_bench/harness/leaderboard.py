@@ -291,8 +291,9 @@ def render_task(card: TaskCard, board: dict, groups: dict, png_name: str) -> str
                         f"{1000 * float(np.median(err)):.1f}" if err else "–",
                         runs[0].get("training", {}).get("placement", {}).get("qnet", "–")])
     if learned:
-        out.append("\n### The learned placement against the optimal fixture\n\nCondition `learned`: for each held-out "
-                   "episode, the pose a fitted Q_w + CEM chose from that episode's context (`fixture-bench learned`). "
+        out.append("\n### The learned placement against the optimal fixture\n\nCondition `learned`: for each episode "
+                   "(a trained learner's training episodes too), the pose a fitted Q_w + CEM chose from that episode's "
+                   "context (`fixture-bench learned`). "
                    "Placed: episodes whose chosen pose fitted the scene (the others ran without a fixture). Error: the "
                    "chosen pose's (x, y) distance to the scene's optimal one, median over episodes.\n")
         out.append(markdown_table(["learner", "profile", "learned", "optimal", "learned / optimal", "placed",

@@ -22,13 +22,14 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal, Optional
+from typing import Callable, Literal, Optional
 
 import torch
 import tyro
 
 from fixture_bench.cards import TaskCard, load_card
-from fixture_bench.harness.evaluate import Evaluator, ProbePolicy, evaluate_policy, evaluation_conditions
+from fixture_bench.harness.evaluate import (Evaluator, ProbePolicy, condition_env_kwargs, evaluate_policy,
+                                            evaluation_conditions)
 from fixture_bench.harness.results import RESULTS_DIR, build_result, check_result_free, result_path, write_result_file
 from fixture_bench.leaderboard_io import REPO_ROOT
 
@@ -106,9 +107,10 @@ def _check_seed(card: TaskCard, seed: int) -> None:
                          f"{list(card.training_seeds)}")
 
 
-def learner_config(cfg: TrainConfig, card: TaskCard):
+def learner_config(cfg: TrainConfig, card: TaskCard, env_wrapper: Optional[Callable] = None):
     """The learner's config: the card's env, condition, budget and interval, the card's settings of the learner
-    (``[learners.<learner>]``), then ``learner_args`` over them."""
+    (``[learners.<learner>]``), then ``learner_args`` over them. ``env_wrapper``: the learned placement's, which
+    condition ``learned`` needs (``fixture_bench.harness.evaluate.condition_env_kwargs``)."""
     from fixture_bench.learners import card_settings, config_class
 
     C = config_class(cfg.learner)
@@ -117,7 +119,7 @@ def learner_config(cfg: TrainConfig, card: TaskCard):
     clash = [f for f in HARNESS_FIELDS if getattr(extra, f) != getattr(default, f)]
     if clash:
         raise ValueError(f"--learner-args must not set {clash}: the harness sets them from the task card and the run")
-    kwargs = card.condition_kwargs(cfg.condition)
+    kwargs = condition_env_kwargs(card, cfg.condition, env_wrapper)
     fixture = kwargs.pop("fixture")
     kwargs["max_episode_steps"] = card.max_episode_steps
     return dataclasses.replace(
@@ -128,8 +130,12 @@ def learner_config(cfg: TrainConfig, card: TaskCard):
         resume=cfg.resume, exp_name=cfg.learner)
 
 
-def evaluate_run(card: TaskCard, cfg: HarnessConfig, run_dir: Path, training_wall_time_s: Optional[float] = None) -> tuple[dict, Path]:
-    """Evaluate the profile's checkpoints of a run folder and write the result file."""
+def evaluate_run(card: TaskCard, cfg: HarnessConfig, run_dir: Path, training_wall_time_s: Optional[float] = None, *,
+                 env_wrapper: Optional[Callable] = None, extra_info_keys: tuple[str, ...] = (),
+                 training_extra: Optional[dict] = None) -> tuple[dict, Path]:
+    """Evaluate the profile's checkpoints of a run folder and write the result file. ``env_wrapper`` /
+    ``extra_info_keys``: as :class:`~fixture_bench.harness.evaluate.Evaluator`'s (condition ``learned``);
+    ``training_extra``: further entries of the result's ``training`` record (the learned placement's file)."""
     from fixture_bench.learners import load_policy
     from fixture_bench.learners.runlog import list_checkpoints
 
@@ -143,7 +149,7 @@ def evaluate_run(card: TaskCard, cfg: HarnessConfig, run_dir: Path, training_wal
     if stored["algo"] != cfg.learner or stored["env_id"] != card.env_id or stored["seed"] != cfg.seed:
         raise ValueError(f"{run_dir} is a {stored['algo']} run of {stored['env_id']} seed {stored['seed']}, not "
                          f"{cfg.learner} of {card.env_id} seed {cfg.seed}")
-    want_fixture = card.condition_kwargs(cfg.condition)["fixture"]
+    want_fixture = condition_env_kwargs(card, cfg.condition, env_wrapper)["fixture"]
     if stored["fixture"] != want_fixture or stored["reward_mode"] != cfg.reward_mode:
         raise ValueError(f"{run_dir} trained with fixture={stored['fixture']!r}, reward_mode={stored['reward_mode']!r}; "
                          f"condition {cfg.condition!r} needs fixture={want_fixture!r}, reward_mode={cfg.reward_mode!r}")
@@ -162,7 +168,8 @@ def evaluate_run(card: TaskCard, cfg: HarnessConfig, run_dir: Path, training_wal
     for cond in evaluation_conditions(card, cfg.condition):
         cond_steps = steps if cond == cfg.condition else prof.cross_steps(steps)
         rows = []
-        with Evaluator(card, cond, num_envs=cfg.eval_num_envs, reward_mode=cfg.reward_mode) as ev:
+        with Evaluator(card, cond, num_envs=cfg.eval_num_envs, reward_mode=cfg.reward_mode, env_wrapper=env_wrapper,
+                       extra_info_keys=extra_info_keys) as ev:
             for s in cond_steps:
                 stats = ev.run(load_policy(ckpts[s]), prof.evaluation_episodes)
                 row = stats.summary(s)
@@ -172,7 +179,7 @@ def evaluate_run(card: TaskCard, cfg: HarnessConfig, run_dir: Path, training_wal
                       flush=True)
         curves[cond] = rows
     training = {"run_dir": str(run_dir), "config": stored, "summary": summary,
-                "checkpoints_saved": sorted(ckpts), "budget_steps": card.protocol.training_steps}
+                "checkpoints_saved": sorted(ckpts), "budget_steps": card.protocol.training_steps, **(training_extra or {})}
     finished = (summary is not None and env_steps >= card.protocol.training_steps
                 and stored["checkpoint_interval_steps"] == card.protocol.checkpoint_interval_steps)
     result = build_result(card, learner=learner, condition=cfg.condition, profile=prof, seed=cfg.seed,
@@ -196,8 +203,11 @@ def evaluate_probe(card: TaskCard, cfg: HarnessConfig) -> tuple[dict, Path]:
     return result, path
 
 
-def train_main(cfg: TrainConfig) -> dict:
-    """Train, then (``evaluate``) evaluate and write the result."""
+def train_main(cfg: TrainConfig, *, env_wrapper: Optional[Callable] = None, extra_info_keys: tuple[str, ...] = (),
+               training_extra: Optional[dict] = None) -> dict:
+    """Train, then (``evaluate``) evaluate and write the result. ``env_wrapper``, ``extra_info_keys``,
+    ``training_extra``: the learned placement's (``fixture_bench.outer.placement.train_learned``), as
+    :func:`evaluate_run`'s; the wrapper wraps the training envs too."""
     card = load_card(cfg.task)
     _check_seed(card, cfg.seed)
     card.profile(cfg.profile)
@@ -207,15 +217,16 @@ def train_main(cfg: TrainConfig) -> dict:
     if cfg.evaluate:
         check_result_free(result_path(cfg.results_dir, card, _track_learner(cfg.learner, cfg.reward_mode),
                                       cfg.condition, cfg.profile, cfg.seed), cfg.overwrite)
-    lcfg = learner_config(cfg, card)
+    lcfg = learner_config(cfg, card, env_wrapper)
     if cfg.learner == "sac":
         from fixture_bench.learners.sac import train
     else:
         from fixture_bench.learners.ppo import train
-    summary = train(lcfg)
+    summary = train(lcfg, env_wrapper=env_wrapper)
     if not cfg.evaluate:
         return summary
-    result, _ = evaluate_run(card, cfg, Path(summary["run_dir"]), float(summary["wall_time_s"]))
+    result, _ = evaluate_run(card, cfg, Path(summary["run_dir"]), float(summary["wall_time_s"]), env_wrapper=env_wrapper,
+                             extra_info_keys=extra_info_keys, training_extra=training_extra)
     return result
 
 

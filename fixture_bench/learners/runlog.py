@@ -203,14 +203,20 @@ class Run:
 
     # ---------------------------------------------------------------- opening
     @classmethod
-    def open(cls, cfg: RunConfig, algo: str) -> "Run":
+    def open(cls, cfg: RunConfig, algo: str, env_wrapper: Optional[Any] = None) -> "Run":
+        """``env_wrapper``: the envs' wrapper (see :func:`wrapper_identity`), recorded in ``env_wrapper.json`` when the
+        run starts and checked on ``--resume``: a run continues only in the world it began in."""
         cfg.check()
+        wrapper = wrapper_identity(env_wrapper)
         runs_dir = Path(cfg.runs_dir)
         if cfg.resume:
             run_dir = runs_dir / cfg.run_name if cfg.run_name else _newest_unfinished(runs_dir, cfg)
             if not (run_dir / "config.json").is_file():
                 raise ValueError(f"--resume: {run_dir} is not a run folder (no config.json)")
             _check_same_config(json.loads((run_dir / "config.json").read_text()), config_to_dict(cfg), run_dir)
+            stored = json.loads((run_dir / WRAPPER_FILE).read_text()) if (run_dir / WRAPPER_FILE).is_file() else None
+            if stored != wrapper:
+                raise ValueError(f"--resume: {run_dir} was trained with env wrapper {stored}; this run is given {wrapper}")
             if (run_dir / "summary.json").is_file():
                 return cls(cfg, algo, run_dir, None, json.loads((run_dir / "summary.json").read_text()))
             state = None
@@ -224,6 +230,8 @@ class Run:
         if run_dir.exists():
             raise ValueError(f"run folder {run_dir} already exists; pass --resume to continue it or another --run-name")
         run_dir.mkdir(parents=True)
+        if wrapper is not None:
+            atomic_write_json(run_dir / WRAPPER_FILE, wrapper)
         atomic_write_json(run_dir / "config.json", {"algo": algo, **config_to_dict(cfg)})
         return cls(cfg, algo, run_dir, None, None)
 
@@ -322,6 +330,23 @@ class Run:
             "success_rate_final_window": (sum(e[0] for e in eps) / len(eps)) if eps else None,
             "checkpoints": [str(p) for p in list_checkpoints(self.dir)], **extra,
         }
+
+
+WRAPPER_FILE = "env_wrapper.json"
+
+
+def wrapper_identity(env_wrapper: Optional[Any]) -> Optional[dict]:
+    """What identifies an env wrapper across sessions: its ``identity()`` dict (JSON data). A wrapper changes the
+    world the run trains in (the learned placement chooses each episode's fixture pose), so it must say what it is."""
+    if env_wrapper is None:
+        return None
+    ident = getattr(env_wrapper, "identity", None)
+    if not callable(ident):
+        raise ValueError(f"env_wrapper {env_wrapper!r} has no identity() method: a training run records what wraps its "
+                         "envs, to resume in the same world")
+    out = ident()
+    json.dumps(out)  # must be JSON data
+    return out
 
 
 def _parses(line: str) -> bool:

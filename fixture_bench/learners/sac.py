@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional
+from typing import Callable, Optional
 
 import torch
 import torch.nn as nn
@@ -342,17 +342,21 @@ def _make_agent(shapes: dict, act_dim: int, cfg: SACConfig, low, high, device) -
 # --------------------------------------------------------------------------------------------- #
 # Training
 # --------------------------------------------------------------------------------------------- #
-def train(cfg: SACConfig) -> dict:
-    """Train (or, with ``cfg.resume``, continue) one SAC run; returns its summary (also ``summary.json``)."""
+def train(cfg: SACConfig, env_wrapper: Optional[Callable] = None) -> dict:
+    """Train (or, with ``cfg.resume``, continue) one SAC run; returns its summary (also ``summary.json``).
+    ``env_wrapper``: wraps each CPU env in its worker (``fixture_bench.vec.make_vec_env``'s; the learned fixture
+    placement). Not part of the config: its ``identity()`` is recorded in the run folder, and ``--resume`` must be
+    given the same one."""
     torch.set_num_threads(cfg.torch_threads)
-    run = Run.open(cfg, "sac")
+    run = Run.open(cfg, "sac", env_wrapper)
     if run.finished_summary is not None:
         print(f"[{run.name}] already finished at step {run.finished_summary['env_steps']}; nothing to do", flush=True)
         return run.finished_summary
     device = cfg.torch_device
     seed_everything(cfg.seed)
     envs = make_vec_env(cfg.env_id, cfg.num_envs, backend=cfg.backend, obs_mode=cfg.obs_mode, reward_mode=cfg.reward_mode,
-                        env_kwargs={"fixture": cfg.fixture, **cfg.env_kwargs}, device=device)
+                        env_kwargs={"fixture": cfg.fixture, **cfg.env_kwargs}, device=device,
+                        env_wrapper=env_wrapper)
     try:
         n = envs.num_envs
         shapes = obs_shapes(envs.single_observation_space)

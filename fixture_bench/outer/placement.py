@@ -12,11 +12,13 @@ Q_w + CEM chooses, placed before the episode starts; evaluated through the harne
 - :func:`evaluate_learned`: the card's scripted probe (the cheap inner loop the Q-network was fitted with) in
   those envs, on the card's held-out evaluation seeds, into the same result file as every other row
   (``probe__learned__<profile>__seed0.json``), which also records the placement's file, hash and pose errors.
-
-Learned placement for the SAC / PPO learners (training with the learned pose) is not built: the wrapper would
-serve it, the learners' env factory does not take it yet.
+- :func:`train_learned`: SAC or PPO trained for the card's budget with every training episode's fixture placed so
+  (the paper's learned-fixture row: the skill learnt with the fixture the outer loop chose), then evaluated with
+  it like every trained row (``sac__learned__<profile>__seed<k>.json``). The run folder records the placement's
+  identity (``env_wrapper.json``); ``--resume`` continues only with the same Q-network file and CEM seed.
 
     fixture-bench learned --task peg_insertion --qnet leaderboards/outer/runs/<run>/qnet.pt
+    fixture-bench learned --task peg_insertion --qnet ... --learner sac --seed 0
 """
 
 from __future__ import annotations
@@ -25,12 +27,13 @@ import hashlib
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Optional
+from typing import Literal, Optional
 
 import gymnasium as gym
 import numpy as np
 
 from fixture_bench.cards import LEARNED_CONDITION
+from fixture_bench.harness.baseline import BaselineConfig
 from fixture_bench.outer.cem import CEMConfig
 PLACEMENT_INFO_KEYS = ("placement_feasible", "placement_error_xy_m")
 """Per-step info entries :class:`LearnedPlacementEnv` adds."""
@@ -131,12 +134,26 @@ class LearnedPlacementEnv(gym.Wrapper):
         return obs, reward, terminated, truncated, {**info, **self._last}
 
 
-def wrap_learned(placement: LearnedPlacement):
-    """The ``env_wrapper`` the harness's envs take: module level and a plain partial, so it pickles to spawned
-    workers."""
-    import functools
+@dataclass(frozen=True)
+class LearnedPlacementWrapper:
+    """The ``env_wrapper`` the harness's and the learners' envs take (picklable: each spawned worker wraps its env)."""
 
-    return functools.partial(LearnedPlacementEnv, placement=placement)
+    placement: LearnedPlacement
+
+    def __call__(self, env: gym.Env) -> LearnedPlacementEnv:
+        return LearnedPlacementEnv(env, self.placement)
+
+    def identity(self) -> dict:
+        """What a training run records and checks on resume: the Q-network's content and the CEM's settings, not
+        the file's path (a checkout may move)."""
+        cem = self.placement.cem
+        return {"wrapper": "learned_placement", "qnet_sha256": file_sha256(self.placement.qnet_path),
+                "cem_seed": self.placement.seed,
+                "cem": {"num_samples": cem.num_samples, "num_elite": cem.num_elite, "iterations": cem.iterations}}
+
+
+def wrap_learned(placement: LearnedPlacement) -> LearnedPlacementWrapper:
+    return LearnedPlacementWrapper(placement)
 
 
 # --------------------------------------------------------------------------------------------- #
@@ -144,18 +161,35 @@ def wrap_learned(placement: LearnedPlacement):
 # --------------------------------------------------------------------------------------------- #
 @dataclass
 class LearnedConfig:
-    """Evaluate the card's scripted probe with the fixture where a fitted Q_w + CEM places it, per episode."""
+    """The learned-fixture baseline: the fixture where a fitted Q_w + CEM places it, per episode, for the card's
+    scripted probe (evaluated only) or for SAC / PPO (trained with it for the card's budget, then evaluated)."""
 
     qnet: Path
     """The Q-network file (an outer run's ``qnet.pt``), fitted on this task's rounds."""
     task: str = "peg_insertion"
     """Task card name, env ID or card path."""
+    learner: Literal["probe", "sac", "ppo"] = "probe"
+    """``probe`` (the card's scripted probe, no training) or ``sac`` / ``ppo`` (trained with the placement)."""
+    seed: Optional[int] = None
+    """Training seed (one of the card's ``training_seeds``); default the card's first."""
     profile: str = "quick"
-    """Evaluation profile (how many held-out episodes)."""
+    """Evaluation profile (how many held-out episodes, which checkpoints)."""
     cem_seed: int = 0
     """Seed of the CEM samples."""
     eval_num_envs: int = 2
     """Evaluation envs (CPU worker processes); each episode's context is its own."""
+    num_envs: int = 1
+    """Training envs (CPU worker processes) of ``sac`` / ``ppo``."""
+    training_steps: Optional[int] = None
+    """Training budget of ``sac`` / ``ppo`` in env steps; default the card's (a smaller one: a result marked unfinished)."""
+    checkpoint_interval_steps: Optional[int] = None
+    """Checkpoint interval of ``sac`` / ``ppo`` in env steps; default the card's."""
+    learner_args: str = ""
+    """Further options of ``sac`` / ``ppo`` as on its command line (as ``fixture-bench train --learner-args``)."""
+    runs_dir: Optional[Path] = None
+    """Folder of the training run folders; default ``runs/``."""
+    resume: bool = False
+    """Continue the killed ``sac`` / ``ppo`` run of this task and seed (with the same Q-network and CEM seed)."""
     results_dir: Optional[Path] = None
     """Folder of the task folders of result files; default ``leaderboards/results``."""
     overwrite: bool = False
@@ -176,7 +210,7 @@ def evaluate_learned(cfg: LearnedConfig) -> tuple[dict, Path]:
     # the probe reads its extras from the flat state, laid out as in the no-fixture condition
     policy = ProbePolicy(card, "none", cfg.eval_num_envs)
     result, path = evaluate_policy(
-        policy, card, LEARNED_CONDITION, learner="probe", seed=card.training_seeds[0], profile=cfg.profile, env_steps=0,
+        policy, card, LEARNED_CONDITION, learner="probe", seed=_seed(cfg, card), profile=cfg.profile, env_steps=0,
         num_envs=cfg.eval_num_envs, results_dir=cfg.results_dir or RESULTS_DIR, overwrite=cfg.overwrite,
         cross_evaluate=False, env_wrapper=wrap_learned(placement), extra_info_keys=PLACEMENT_INFO_KEYS,
         training={"placement": placement.describe()})
@@ -189,5 +223,92 @@ def evaluate_learned(cfg: LearnedConfig) -> tuple[dict, Path]:
     return result, path
 
 
+def _seed(cfg: LearnedConfig, card) -> int:
+    seed = card.training_seeds[0] if cfg.seed is None else cfg.seed
+    if seed not in card.training_seeds:
+        raise ValueError(f"seed={seed!r} is not one of task card {card.name!r}'s training_seeds {list(card.training_seeds)}")
+    return seed
+
+
+def train_learned(cfg: LearnedConfig) -> dict:
+    """SAC / PPO trained and evaluated with the learned placement (see the module docstring); returns the result."""
+    from fixture_bench.cards import load_card
+    from fixture_bench.harness.results import RESULTS_DIR
+    from fixture_bench.harness.train import TrainConfig, train_main
+    from fixture_bench.leaderboard_io import REPO_ROOT
+
+    card = load_card(cfg.task)
+    placement = LearnedPlacement(Path(cfg.qnet), seed=cfg.cem_seed)
+    wrapper = wrap_learned(placement)
+    tcfg = TrainConfig(task=cfg.task, learner=cfg.learner, condition=LEARNED_CONDITION, seed=_seed(cfg, card),
+                       profile=cfg.profile, eval_num_envs=cfg.eval_num_envs, results_dir=cfg.results_dir or RESULTS_DIR,
+                       overwrite=cfg.overwrite, num_envs=cfg.num_envs, training_steps=cfg.training_steps,
+                       checkpoint_interval_steps=cfg.checkpoint_interval_steps,
+                       learner_args=cfg.learner_args, runs_dir=cfg.runs_dir or REPO_ROOT / "runs", resume=cfg.resume)
+    return train_main(tcfg, env_wrapper=wrapper, extra_info_keys=PLACEMENT_INFO_KEYS,
+                      training_extra={"placement": placement.describe()})
+
+
+def run_learned(cfg: LearnedConfig) -> dict:
+    if cfg.learner == "probe":
+        trained_only = [k for k, v in (("training_steps", cfg.training_steps), ("learner_args", cfg.learner_args),
+                                       ("checkpoint_interval_steps", cfg.checkpoint_interval_steps),
+                                       ("runs_dir", cfg.runs_dir), ("resume", cfg.resume)) if v]
+        if cfg.num_envs != 1:
+            trained_only.append("num_envs")
+        if trained_only:
+            raise ValueError(f"{trained_only} are options of a trained learner (sac / ppo); the probe is not trained")
+        return evaluate_learned(cfg)[0]
+    if cfg.learner not in ("sac", "ppo"):
+        raise ValueError(f"unknown learner {cfg.learner!r}; allowed: probe, sac, ppo")
+    return train_learned(cfg)
+
+
 def main(cfg: LearnedConfig) -> dict:
-    return evaluate_learned(cfg)[0]
+    return run_learned(cfg)
+
+
+# --------------------------------------------------------------------------------------------- #
+# The baseline as users run it (baselines/learned.py)
+# --------------------------------------------------------------------------------------------- #
+@dataclass(kw_only=True)
+class LearnedBaselineConfig(BaselineConfig):
+    """The ``learned`` condition of a task card: every learner and training seed with the fixture where a fitted
+    Q_w + CEM places it."""
+
+    qnet: Path
+    """The Q-network file (an outer run's ``qnet.pt``), fitted on this task's rounds."""
+    cem_seed: int = 0
+    """Seed of the CEM samples."""
+
+
+def run_learned_baseline(cfg: LearnedBaselineConfig) -> list[Path]:
+    """Run what is missing of the ``learned`` condition (as ``harness.baseline.run_baseline`` does for the others):
+    a result that exists is skipped, a killed training run resumes, a finished one without a result is evaluated."""
+    from fixture_bench.cards import load_card
+    from fixture_bench.harness.results import result_path
+    from fixture_bench.harness.train import PROBE, run_name
+
+    if cfg.reward_mode != "sparse":
+        raise ValueError(f"reward_mode={cfg.reward_mode!r}: the learned placement runs the sparse track (the one its "
+                         "Q-network was fitted on)")
+    card = load_card(cfg.task)
+    out = []
+    for learner in cfg.learners:
+        for seed in card.training_seeds[:1] if learner == PROBE else card.training_seeds:
+            path = result_path(cfg.results_dir, card, learner, LEARNED_CONDITION, cfg.profile, seed)
+            if path.exists():
+                print(f"[baseline {card.name} learned] {path.name} exists; skipped", flush=True)
+                out.append(path)
+                continue
+            t0 = time.perf_counter()
+            common = dict(qnet=cfg.qnet, task=cfg.task, learner=learner, seed=seed, profile=cfg.profile,
+                          cem_seed=cfg.cem_seed, eval_num_envs=cfg.eval_num_envs, results_dir=cfg.results_dir)
+            if learner == PROBE:
+                run_learned(LearnedConfig(**common))
+            else:
+                run_dir = Path(cfg.runs_dir) / run_name(card, learner, LEARNED_CONDITION, seed, "sparse")
+                run_learned(LearnedConfig(**common, num_envs=cfg.num_envs, runs_dir=cfg.runs_dir, resume=run_dir.is_dir()))
+            print(f"[baseline {card.name} learned] {path.name} in {time.perf_counter() - t0:.0f} s", flush=True)
+            out.append(path)
+    return out
