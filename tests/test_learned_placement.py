@@ -27,8 +27,9 @@ class _FixedPoseNet:
         self.choose, self.contexts = choose, []
         self.pose_low = torch.zeros(dim)
 
-    def best_pose(self, depth, cem, seed):
+    def best_pose(self, depth, cem, seed, feasible=None):
         self.contexts.append(np.array(depth))
+        self.feasible = feasible
         return SimpleNamespace(x=np.asarray(self.choose(depth), dtype=np.float64))
 
 
@@ -48,11 +49,11 @@ def peg_env():
     env.close()
 
 
-def _wrap(env, choose, tmp_path):
+def _wrap(env, choose, tmp_path, feasible_only=False):
     qfile = tmp_path / "qnet.pt"
     qfile.write_bytes(b"stand-in")
     net = _FixedPoseNet(choose, 3)
-    return LearnedPlacementEnv(env, _Placement(qfile, net=net)), net
+    return LearnedPlacementEnv(env, _Placement(qfile, net=net, feasible_only=feasible_only)), net
 
 
 def test_the_fixture_goes_where_the_placement_chose_on_the_contexts_scene(peg_env, tmp_path):
@@ -88,12 +89,24 @@ def test_a_pose_that_does_not_fit_leaves_the_episode_without_a_fixture(peg_env, 
     peg_env.reset(seed=10004, options={"fixture": "none"})
     off_box = np.array([-0.15, -0.15, 0.0])  # inside the pose space, but the wall would stand beside the box
     assert not bool(base.fixture_pose_feasible(off_box[None])[0])
-    env, _ = _wrap(peg_env, lambda depth: off_box, tmp_path)
+    env, net = _wrap(peg_env, lambda depth: off_box, tmp_path)
     _, info = env.reset(seed=10004)
     assert not bool(base.fixture_present[0])
     assert info["placement_feasible"] == 0.0 and info["placement_error_xy_m"] > 0.005
     with pytest.raises(ValueError, match="learned placement's to set"):
         env.reset(seed=10004, options={"fixture": "optimal"})
+    assert net.feasible is None  # the paper's plain argmax: no mask unless asked
+
+
+def test_feasible_only_searches_the_poses_that_fit_the_episodes_scene(peg_env, tmp_path):
+    base = peg_env.unwrapped
+    peg_env.reset(seed=10004, options={"fixture": "none"})
+    optimal = base.optimal_fixture_pose[0].cpu().numpy().astype(np.float64)
+    off_box = np.array([-0.15, -0.15, 0.0])
+    env, net = _wrap(peg_env, lambda depth: optimal, tmp_path, feasible_only=True)
+    env.reset(seed=10004)
+    # the mask the CEM got is the scene's own check, for many candidate poses at once
+    np.testing.assert_array_equal(net.feasible(np.stack([optimal, off_box, optimal])), [True, False, True])
 
 
 def test_learned_needs_a_placement_and_the_table_frame(tmp_path):

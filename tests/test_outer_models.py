@@ -138,6 +138,27 @@ def test_qnet_choice_tracks_the_target_in_the_image(tmp_path):
     assert list(tmp_path.iterdir()) == [path]  # no temporary file left behind
 
 
+def test_best_pose_with_a_feasibility_mask_searches_only_feasible_poses():
+    ctx = synthetic_contexts(np.random.default_rng(4), 1)[0][0]
+    net = QNet(POSE_LOW, POSE_HIGH, QNetConfig(), seed=3)
+    free = net.best_pose(ctx, CEMConfig(), seed=0)
+    # forbid the half of the box (in x) that holds the unmasked argmax, and a margin beyond it
+    mid = 0.5 * (POSE_LOW[0] + POSE_HIGH[0])
+    if free.x[0] > mid:
+        feasible = lambda x: x[:, 0] < mid  # noqa: E731
+    else:
+        feasible = lambda x: x[:, 0] > mid  # noqa: E731
+    masked = net.best_pose(ctx, CEMConfig(), seed=0, feasible=feasible)
+    assert feasible(masked.x[None])[0]
+    # as good as the best of many uniform feasible poses (the CEM's job within the mask)
+    samples = POSE_LOW + np.random.default_rng(5).random((4000, 3)) * (POSE_HIGH - POSE_LOW)
+    samples = samples[feasible(samples)]
+    q = net(np.repeat(ctx[None], len(samples), 0), samples).detach().numpy()
+    assert masked.value >= np.quantile(q, 0.99)
+    with pytest.raises(ValueError, match="feasible returned shape"):
+        net.best_pose(ctx, CEMConfig(), seed=0, feasible=lambda x: np.ones(3, dtype=bool))
+
+
 def test_qnet_fit_does_not_collapse_on_mostly_zero_rewards():
     """Most rounds of an outer loop score 0 (the peg's: mean R^f 0.07): squared error through the sigmoid fitted
     those to ~1e-9 everywhere, a dead network. The cross-entropy fit must still rank the rounds."""

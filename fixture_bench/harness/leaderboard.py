@@ -224,6 +224,11 @@ def plot_removal(card: TaskCard, groups: dict, path: Path) -> Path:
     return _save_figure(fig, path)
 
 
+def _placement_cell(placement: dict) -> str:
+    cell = placement.get("qnet", "–")
+    return f"{cell} (feasible poses only)" if placement.get("feasible_only") else cell
+
+
 def _ci_cell(e: dict) -> str:
     return f"{e['mean']:.2f} [{e['ci95'][0]:.2f}, {e['ci95'][1]:.2f}]"
 
@@ -289,11 +294,12 @@ def render_task(card: TaskCard, board: dict, groups: dict, png_name: str) -> str
         learned.append([learner, profile, _ci_cell(e), _ci_cell(o), ratio,
                         f"{int(sum(placed))}/{len(placed)}" if placed else "–",
                         f"{1000 * float(np.median(err)):.1f}" if err else "–",
-                        runs[0].get("training", {}).get("placement", {}).get("qnet", "–")])
+                        _placement_cell(runs[0].get("training", {}).get("placement", {}))])
     if learned:
         out.append("\n### The learned placement against the optimal fixture\n\nCondition `learned`: for each episode "
                    "(a trained learner's training episodes too), the pose a fitted Q_w + CEM chose from that episode's "
-                   "context (`fixture-bench learned`). "
+                   "context (`fixture-bench learned`; *feasible poses only*: the CEM searched only poses that fit the "
+                   "scene, `--feasible-only`). "
                    "Placed: episodes whose chosen pose fitted the scene (the others ran without a fixture). Error: the "
                    "chosen pose's (x, y) distance to the scene's optimal one, median over episodes.\n")
         out.append(markdown_table(["learner", "profile", "learned", "optimal", "learned / optimal", "placed",

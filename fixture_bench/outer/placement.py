@@ -54,6 +54,10 @@ class LearnedPlacement:
     """The CEM settings of the argmax (the paper's six iterations)."""
     seed: int = 0
     """Seed of the CEM samples (the same context and seed give the same pose)."""
+    feasible_only: bool = False
+    """Search only the poses that can be placed in the episode's scene (``fixture_pose_feasible``): the outer loop
+    scores an infeasible pose R^f = 0 before any run, so Q_w's argmax over the feasible poses is the argmax of the
+    reward it was fitted to. Off: the paper's plain argmax of Q_w (a pose that does not fit runs without a fixture)."""
 
     def __post_init__(self):
         if not Path(self.qnet_path).is_file():
@@ -74,6 +78,7 @@ class LearnedPlacement:
         path = Path(self.qnet_path).resolve()
         shown = path.relative_to(REPO_ROOT) if path.is_relative_to(REPO_ROOT) else path  # a checkout's path reads anywhere
         return {"qnet": str(shown), "qnet_sha256": file_sha256(self.qnet_path), "cem_seed": self.seed,
+                "feasible_only": self.feasible_only,
                 "cem": {"num_samples": self.cem.num_samples, "num_elite": self.cem.num_elite,
                         "iterations": self.cem.iterations},
                 "pose_box_low": net.pose_low.tolist(), "pose_box_high": net.pose_high.tolist(),
@@ -119,7 +124,9 @@ class LearnedPlacementEnv(gym.Wrapper):
         base = self.env.unwrapped
         obs, info = self.env.reset(seed=seed, options={**opts, "fixture": "none"})
         depth = base.fixture_context()[0].cpu().numpy().astype(np.float32)
-        pose = np.asarray(self.qnet.best_pose(depth, self.placement.cem, self.placement.seed).x, dtype=np.float64)
+        mask = self._feasible if self.placement.feasible_only else None
+        pose = np.asarray(self.qnet.best_pose(depth, self.placement.cem, self.placement.seed, mask).x,
+                          dtype=np.float64)
         optimal = base.optimal_fixture_pose[0].cpu().numpy().astype(np.float64)
         feasible = bool(base.fixture_pose_feasible(pose[None])[0])
         if feasible:
@@ -132,6 +139,12 @@ class LearnedPlacementEnv(gym.Wrapper):
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
         return obs, reward, terminated, truncated, {**info, **self._last}
+
+    def _feasible(self, poses: np.ndarray) -> np.ndarray:
+        # one env, M candidate poses: the task's check is per env (row i against env i's bodies), so one call each;
+        # a few hundred per reset on the CPU, small beside the episode
+        base = self.env.unwrapped
+        return np.array([bool(base.fixture_pose_feasible(p[None])[0]) for p in np.asarray(poses, dtype=np.float64)])
 
 
 @dataclass(frozen=True)
@@ -148,7 +161,7 @@ class LearnedPlacementWrapper:
         the file's path (a checkout may move)."""
         cem = self.placement.cem
         return {"wrapper": "learned_placement", "qnet_sha256": file_sha256(self.placement.qnet_path),
-                "cem_seed": self.placement.seed,
+                "cem_seed": self.placement.seed, "feasible_only": self.placement.feasible_only,
                 "cem": {"num_samples": cem.num_samples, "num_elite": cem.num_elite, "iterations": cem.iterations}}
 
 
@@ -176,6 +189,8 @@ class LearnedConfig:
     """Evaluation profile (how many held-out episodes, which checkpoints)."""
     cem_seed: int = 0
     """Seed of the CEM samples."""
+    feasible_only: bool = False
+    """Search only poses that fit the episode's scene (``LearnedPlacement.feasible_only``)."""
     eval_num_envs: int = 2
     """Evaluation envs (CPU worker processes); each episode's context is its own."""
     num_envs: int = 1
@@ -205,7 +220,7 @@ def evaluate_learned(cfg: LearnedConfig) -> tuple[dict, Path]:
 
     torch.set_num_threads(1)
     card = load_card(cfg.task)
-    placement = LearnedPlacement(Path(cfg.qnet), seed=cfg.cem_seed)
+    placement = LearnedPlacement(Path(cfg.qnet), seed=cfg.cem_seed, feasible_only=cfg.feasible_only)
     t0 = time.perf_counter()
     # the probe reads its extras from the flat state, laid out as in the no-fixture condition
     policy = ProbePolicy(card, "none", cfg.eval_num_envs)
@@ -238,7 +253,7 @@ def train_learned(cfg: LearnedConfig) -> dict:
     from fixture_bench.leaderboard_io import REPO_ROOT
 
     card = load_card(cfg.task)
-    placement = LearnedPlacement(Path(cfg.qnet), seed=cfg.cem_seed)
+    placement = LearnedPlacement(Path(cfg.qnet), seed=cfg.cem_seed, feasible_only=cfg.feasible_only)
     wrapper = wrap_learned(placement)
     tcfg = TrainConfig(task=cfg.task, learner=cfg.learner, condition=LEARNED_CONDITION, seed=_seed(cfg, card),
                        profile=cfg.profile, eval_num_envs=cfg.eval_num_envs, results_dir=cfg.results_dir or RESULTS_DIR,
@@ -280,6 +295,8 @@ class LearnedBaselineConfig(BaselineConfig):
     """The Q-network file (an outer run's ``qnet.pt``), fitted on this task's rounds."""
     cem_seed: int = 0
     """Seed of the CEM samples."""
+    feasible_only: bool = False
+    """Search only poses that fit the episode's scene (``LearnedPlacement.feasible_only``)."""
 
 
 def run_learned_baseline(cfg: LearnedBaselineConfig) -> list[Path]:
@@ -303,7 +320,8 @@ def run_learned_baseline(cfg: LearnedBaselineConfig) -> list[Path]:
                 continue
             t0 = time.perf_counter()
             common = dict(qnet=cfg.qnet, task=cfg.task, learner=learner, seed=seed, profile=cfg.profile,
-                          cem_seed=cfg.cem_seed, eval_num_envs=cfg.eval_num_envs, results_dir=cfg.results_dir)
+                          cem_seed=cfg.cem_seed, feasible_only=cfg.feasible_only, eval_num_envs=cfg.eval_num_envs,
+                          results_dir=cfg.results_dir)
             if learner == PROBE:
                 run_learned(LearnedConfig(**common))
             else:

@@ -29,7 +29,7 @@ import io
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional
+from typing import Callable, Optional
 
 import numpy as np
 import torch
@@ -249,8 +249,12 @@ class QNet(nn.Module):
 
     # -- the argmax --------------------------------------------------------------------------- #
     @torch.no_grad()
-    def best_pose(self, context, cem_cfg: CEMConfig = CEMConfig(), seed: int = 0) -> CEMResult:
-        """The pose maximising Q_w for one context ``(60, 80)``, by CEM over the pose box."""
+    def best_pose(self, context, cem_cfg: CEMConfig = CEMConfig(), seed: int = 0,
+                  feasible: Optional[Callable[[np.ndarray], np.ndarray]] = None) -> CEMResult:
+        """The pose maximising Q_w for one context ``(60, 80)``, by CEM over the pose box. ``feasible``: poses
+        ``(M, d)`` -> ``(M,)`` bool, the scene's ``fixture_pose_feasible``; given, the argmax is over the poses that
+        can be placed (an infeasible pose scores R^f = 0 in the outer loop before any run): each infeasible sample
+        scores Q - 1, below every feasible one."""
         d = self.check_contexts(context)
         if len(d) != 1:
             raise ValueError(f"best_pose takes one context, got {len(d)}")
@@ -258,7 +262,13 @@ class QNet(nn.Module):
 
         def objective(x: np.ndarray) -> np.ndarray:
             poses = torch.as_tensor(x, dtype=torch.float32, device=self._device())
-            return self.q_from_features(feats.expand(len(poses), -1), poses).double().cpu().numpy()
+            q = self.q_from_features(feats.expand(len(poses), -1), poses).double().cpu().numpy()
+            if feasible is None:
+                return q
+            ok = np.asarray(feasible(x), dtype=bool).reshape(-1)
+            if ok.shape != q.shape:
+                raise ValueError(f"feasible returned shape {ok.shape} for {len(q)} poses")
+            return np.where(ok, q, q - 1.0)
 
         return cem_maximize(objective, self.pose_low.cpu().numpy(), self.pose_high.cpu().numpy(), cem_cfg, seed)
 
