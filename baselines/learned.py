@@ -11,9 +11,8 @@ task's outer-loop rounds (`fixture-bench outer ...` writes `qnet.pt`):
 Then `fixture-bench leaderboard` regenerates the tables.
 """
 
-import tyro
-
+from fixture_bench.harness.baseline import script_main
 from fixture_bench.outer.placement import LearnedBaselineConfig, run_learned_baseline
 
 if __name__ == "__main__":
-    run_learned_baseline(tyro.cli(LearnedBaselineConfig))
+    raise SystemExit(script_main(LearnedBaselineConfig, run_learned_baseline))

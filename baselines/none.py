@@ -9,9 +9,9 @@ in the card's `none` condition, skipping runs whose result exists and resuming k
 Then `fixture-bench leaderboard` regenerates the tables.
 """
 
-import tyro
+from functools import partial
 
-from fixture_bench.harness.baseline import BaselineConfig, run_baseline
+from fixture_bench.harness.baseline import BaselineConfig, run_baseline, script_main
 
 if __name__ == "__main__":
-    run_baseline("none", tyro.cli(BaselineConfig))
+    raise SystemExit(script_main(BaselineConfig, partial(run_baseline, "none")))

@@ -12,18 +12,19 @@ It prints the wall time of this sitting; each result file records its own.
 import time
 from dataclasses import replace
 
-import tyro
-
 from fixture_bench.cards import REQUIRED_CONDITIONS, list_cards
-from fixture_bench.harness.baseline import BaselineConfig, run_baseline
+from fixture_bench.harness.baseline import BaselineConfig, run_baseline, script_main
 from fixture_bench.harness.leaderboard import LeaderboardConfig
 from fixture_bench.harness.leaderboard import main as leaderboard
 
-if __name__ == "__main__":
-    cfg = tyro.cli(BaselineConfig)
+def reproduce(cfg: BaselineConfig) -> None:
     t0 = time.perf_counter()
     for card in list_cards():
         for condition in REQUIRED_CONDITIONS:
             run_baseline(condition, replace(cfg, task=card.name))
     leaderboard(LeaderboardConfig(results_dir=cfg.results_dir))
     print(f"reproduce: this sitting took {time.perf_counter() - t0:.0f} s")
+
+
+if __name__ == "__main__":
+    raise SystemExit(script_main(BaselineConfig, reproduce))

@@ -9,9 +9,9 @@ in the card's `suboptimal` condition, skipping runs whose result exists and resu
 Then `fixture-bench leaderboard` regenerates the tables.
 """
 
-import tyro
+from functools import partial
 
-from fixture_bench.harness.baseline import BaselineConfig, run_baseline
+from fixture_bench.harness.baseline import BaselineConfig, run_baseline, script_main
 
 if __name__ == "__main__":
-    run_baseline("suboptimal", tyro.cli(BaselineConfig))
+    raise SystemExit(script_main(BaselineConfig, partial(run_baseline, "suboptimal")))

@@ -10,7 +10,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Callable, Literal, Optional
 
 from fixture_bench.cards import load_card
 from fixture_bench.harness.results import RESULTS_DIR, result_path
@@ -32,6 +32,11 @@ class BaselineConfig:
     """Reward track."""
     num_envs: int = 1
     """Training envs (CPU worker processes)."""
+    training_steps: Optional[int] = None
+    """Training budget of SAC / PPO in env steps; default the card's (a smaller one, for smoke runs, gives results
+    marked unfinished)."""
+    checkpoint_interval_steps: Optional[int] = None
+    """Checkpoint interval of SAC / PPO in env steps; default the card's."""
     eval_num_envs: int = 2
     """Evaluation envs (CPU worker processes)."""
     results_dir: Path = RESULTS_DIR
@@ -40,10 +45,14 @@ class BaselineConfig:
     """Folder of the training run folders."""
 
 
-def run_baseline(condition: str, cfg: BaselineConfig) -> list[Path]:
-    """Run what is missing of ``condition``; returns the result files (existing and new)."""
+def run_baseline(condition: str, cfg: BaselineConfig,
+                 run_one: Optional[Callable[[str, int, Path], object]] = None) -> list[Path]:
+    """Run what is missing of ``condition``; returns the result files (existing and new). ``run_one(learner, seed,
+    run_dir)`` makes one missing result (default: ``train`` / ``evaluate`` of the card's condition; the learned
+    placement, which needs its Q-network, passes its own)."""
     card = load_card(cfg.task)
-    card.condition_kwargs(condition)
+    if run_one is None:
+        card.condition_kwargs(condition)  # a ValueError naming the card's conditions
     out = []
     for learner in cfg.learners:
         seeds = card.training_seeds[:1] if learner == PROBE else card.training_seeds
@@ -55,13 +64,34 @@ def run_baseline(condition: str, cfg: BaselineConfig) -> list[Path]:
                 out.append(path)
                 continue
             t0 = time.perf_counter()
-            common = dict(task=cfg.task, learner=learner, condition=condition, seed=seed, profile=cfg.profile,
-                          reward_mode=cfg.reward_mode, eval_num_envs=cfg.eval_num_envs, results_dir=cfg.results_dir)
             run_dir = Path(cfg.runs_dir) / run_name(card, learner, condition, seed, cfg.reward_mode)
-            if learner == PROBE or (run_dir / "summary.json").is_file():
-                evaluate_main(EvaluateConfig(**common, run_dir=None if learner == PROBE else run_dir))
+            if run_one is not None:
+                run_one(learner, seed, run_dir)
             else:
-                train_main(TrainConfig(**common, num_envs=cfg.num_envs, runs_dir=cfg.runs_dir, resume=run_dir.is_dir()))
+                common = dict(task=cfg.task, learner=learner, condition=condition, seed=seed, profile=cfg.profile,
+                              reward_mode=cfg.reward_mode, eval_num_envs=cfg.eval_num_envs, results_dir=cfg.results_dir)
+                if learner == PROBE or (run_dir / "summary.json").is_file():
+                    evaluate_main(EvaluateConfig(**common, run_dir=None if learner == PROBE else run_dir))
+                else:
+                    train_main(TrainConfig(**common, num_envs=cfg.num_envs, runs_dir=cfg.runs_dir, resume=run_dir.is_dir(),
+                                           training_steps=cfg.training_steps,
+                                           checkpoint_interval_steps=cfg.checkpoint_interval_steps))
             print(f"[baseline {card.name} {condition}] {path.name} in {time.perf_counter() - t0:.0f} s", flush=True)
             out.append(path)
     return out
+
+
+def script_main(config_type: type, run: Callable[[object], object]) -> int:
+    """A baseline script's entry point: parse ``config_type`` from the command line, call ``run(cfg)``, and turn a bad
+    input (``ValueError``) into one line on stderr and exit status 2 instead of a traceback."""
+    import sys
+
+    import tyro
+
+    cfg = tyro.cli(config_type)
+    try:
+        run(cfg)
+    except (ValueError, FileExistsError) as e:
+        print(f"{Path(sys.argv[0]).name}: {e}", file=sys.stderr)
+        return 2
+    return 0

@@ -300,33 +300,23 @@ class LearnedBaselineConfig(BaselineConfig):
 
 
 def run_learned_baseline(cfg: LearnedBaselineConfig) -> list[Path]:
-    """Run what is missing of the ``learned`` condition (as ``harness.baseline.run_baseline`` does for the others):
-    a result that exists is skipped, a killed training run resumes, a finished one without a result is evaluated."""
-    from fixture_bench.cards import load_card
-    from fixture_bench.harness.results import result_path
-    from fixture_bench.harness.train import PROBE, run_name
+    """Run what is missing of the ``learned`` condition (``harness.baseline.run_baseline``'s loop): a result that
+    exists is skipped, a killed training run resumes, a finished one without a result is evaluated."""
+    from fixture_bench.harness.baseline import run_baseline
+    from fixture_bench.harness.train import PROBE
 
     if cfg.reward_mode != "sparse":
         raise ValueError(f"reward_mode={cfg.reward_mode!r}: the learned placement runs the sparse track (the one its "
                          "Q-network was fitted on)")
-    card = load_card(cfg.task)
-    out = []
-    for learner in cfg.learners:
-        for seed in card.training_seeds[:1] if learner == PROBE else card.training_seeds:
-            path = result_path(cfg.results_dir, card, learner, LEARNED_CONDITION, cfg.profile, seed)
-            if path.exists():
-                print(f"[baseline {card.name} learned] {path.name} exists; skipped", flush=True)
-                out.append(path)
-                continue
-            t0 = time.perf_counter()
-            common = dict(qnet=cfg.qnet, task=cfg.task, learner=learner, seed=seed, profile=cfg.profile,
-                          cem_seed=cfg.cem_seed, feasible_only=cfg.feasible_only, eval_num_envs=cfg.eval_num_envs,
-                          results_dir=cfg.results_dir)
-            if learner == PROBE:
-                run_learned(LearnedConfig(**common))
-            else:
-                run_dir = Path(cfg.runs_dir) / run_name(card, learner, LEARNED_CONDITION, seed, "sparse")
-                run_learned(LearnedConfig(**common, num_envs=cfg.num_envs, runs_dir=cfg.runs_dir, resume=run_dir.is_dir()))
-            print(f"[baseline {card.name} learned] {path.name} in {time.perf_counter() - t0:.0f} s", flush=True)
-            out.append(path)
-    return out
+
+    def run_one(learner: str, seed: int, run_dir: Path) -> dict:
+        common = dict(qnet=cfg.qnet, task=cfg.task, learner=learner, seed=seed, profile=cfg.profile,
+                      cem_seed=cfg.cem_seed, feasible_only=cfg.feasible_only, eval_num_envs=cfg.eval_num_envs,
+                      results_dir=cfg.results_dir)
+        if learner == PROBE:
+            return run_learned(LearnedConfig(**common))
+        return run_learned(LearnedConfig(**common, num_envs=cfg.num_envs, runs_dir=cfg.runs_dir, resume=run_dir.is_dir(),
+                                         training_steps=cfg.training_steps,
+                                         checkpoint_interval_steps=cfg.checkpoint_interval_steps))
+
+    return run_baseline(LEARNED_CONDITION, cfg, run_one)
