@@ -195,13 +195,14 @@ def run_demo(cfg: DemoConfig) -> dict:
 def main(argv: list[str] | None = None) -> int:
     import tyro
 
-    cfg = tyro.cli(DemoConfig, args=argv, prog=Path(sys.argv[0]).name)
-    try:
+    from fixture_bench.harness.train import report_errors
+
+    def run_to_exit_status(cfg: DemoConfig) -> int:
         run_demo(cfg)
-    except (ValueError, FileExistsError) as e:
-        print(f"fixture-bench demo: {e}", file=sys.stderr)
-        return 2
-    return 0
+        return 0
+
+    cfg = tyro.cli(DemoConfig, args=argv, prog=Path(sys.argv[0]).name)
+    return report_errors("fixture-bench demo", run_to_exit_status, cfg)
 
 
 if __name__ == "__main__":

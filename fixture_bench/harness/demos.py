@@ -103,7 +103,7 @@ def record_demos(cfg: DemosConfig) -> dict:
 def main(cfg: DemosConfig) -> dict | int:
     from fixture_bench.harness.train import report_errors
 
-    return report_errors("demos", record_demos, cfg)
+    return report_errors("fixture-bench demos", record_demos, cfg)
 
 
 if __name__ == "__main__":

@@ -8,7 +8,7 @@ from fixture_bench.harness.train import EvaluateConfig, evaluate_main, report_er
 
 
 def main(cfg: EvaluateConfig) -> dict | int:
-    return report_errors("evaluate", evaluate_main, cfg)
+    return report_errors("fixture-bench evaluate", evaluate_main, cfg)
 
 
 if __name__ == "__main__":

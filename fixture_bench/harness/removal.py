@@ -237,7 +237,7 @@ def _training_curve(run_dir: Path) -> list[dict]:
 
 
 def main(cfg: RemovalConfig) -> dict | int:
-    return report_errors("removal", removal_main, cfg)
+    return report_errors("fixture-bench removal", removal_main, cfg)
 
 
 if __name__ == "__main__":

@@ -245,18 +245,18 @@ def evaluate_main(cfg: EvaluateConfig) -> dict:
     return evaluate_run(card, cfg, run_dir)[0]
 
 
-def report_errors(name: str, fn, cfg):
+def report_errors(prog: str, fn, cfg):
     """Run ``fn(cfg)``; a bad input (``ValueError``) or an existing result (``FileExistsError``) is one line on
-    stderr and exit status 2, not a traceback."""
+    stderr, prefixed ``prog`` (e.g. ``fixture-bench train``), and exit status 2, not a traceback."""
     try:
         return fn(cfg)
     except (ValueError, FileExistsError) as e:
-        print(f"fixture-bench {name}: {e}", file=sys.stderr)
+        print(f"{prog}: {e}", file=sys.stderr)
         return 2
 
 
 def main(cfg: TrainConfig) -> dict | int:
-    return report_errors("train", train_main, cfg)
+    return report_errors("fixture-bench train", train_main, cfg)
 
 
 if __name__ == "__main__":
