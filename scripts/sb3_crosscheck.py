@@ -5,7 +5,9 @@ condition, budget and hyperparameters; the SB3 policy is evaluated by the harnes
     python scripts/sb3_crosscheck.py --task peg_insertion --condition optimal --seed 0        # the card's 40k steps
 
 Matched to our SACConfig defaults: discount 0.8, Adam 3e-4, batch 256, 1000 random steps first, one gradient
-update every 2 env steps (our utd_ratio 0.5), two 256-unit hidden layers, automatic entropy tuning, soft target
+update every 2 env steps (our utd_ratio 0.5), two 256-unit hidden layers, automatic entropy tuning from our
+initial temperature (``ent_coef="auto_0.2"``: SB3's ``"auto"`` starts at 1.0, and with it SB3 fell far below ours;
+README, "the SB3 cross-check"), soft target
 updates 0.005, a buffer as large as the budget, observations normalized by running statistics (VecNormalize;
 ours: the same idea in ``nets.Preprocess``), truncation bootstrapped (SB3's ``handle_timeout_termination``). Not
 matched: our critics' layer norm and return-range clipping (SB3 has neither). Needs ``stable-baselines3`` (the
@@ -29,11 +31,12 @@ from fixture_bench.harness.evaluate import evaluate_policy
 from fixture_bench.harness.results import RESULTS_DIR, check_result_free, result_path
 from fixture_bench.leaderboard_io import REPO_ROOT
 from fixture_bench.learners.runlog import env_reset_seed
+from fixture_bench.learners.sac import SACConfig
 from fixture_bench.single_env import make_single_env
 
 LEARNER = "sb3-sac"
 HYPER = dict(gamma=0.8, learning_rate=3e-4, batch_size=256, learning_starts=1000, train_freq=2, gradient_steps=1, tau=0.005,
-             ent_coef="auto", policy_kwargs={"net_arch": [256, 256]})
+             ent_coef=f"auto_{SACConfig.init_alpha}", policy_kwargs={"net_arch": [256, 256]})
 """SB3 SAC's settings, matched to our SACConfig defaults (module docstring)."""
 
 

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from fixture_bench.harness.results import validate_result
+from fixture_bench.learners.sac import SACConfig
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = "\n[profiles.tiny]\ncheckpoint_stride = 1\nevaluation_episodes = 2\ncross_evaluation = \"final\"\n"
@@ -27,6 +28,9 @@ def test_sb3_sac_tiny_run_writes_a_harness_result(tmp_path):
     path = res / "peg_insertion" / "sb3-sac__optimal__tiny__seed1.json"
     r = validate_result(json.loads(path.read_text()), str(path))
     assert (r["learner"], r["condition"], r["env_steps"], r["finished"]) == ("sb3-sac", "optimal", 1100, False)
-    assert r["training"]["library"] == "stable-baselines3" and r["training"]["hyperparameters"]["gamma"] == 0.8
+    hyper = r["training"]["hyperparameters"]
+    assert r["training"]["library"] == "stable-baselines3" and hyper["gamma"] == 0.8
+    # SB3's "auto" would start the temperature at 1.0; ours starts at SACConfig.init_alpha
+    assert hyper["ent_coef"] == f"auto_{SACConfig.init_alpha}"
     assert r["training_wall_time_s"] > 0 and r["curve"][0]["episodes"] == 2
     assert (tmp_path / "models" / "peg_insertion__sb3-sac__optimal__seed1" / "model.zip").is_file()
