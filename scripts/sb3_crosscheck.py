@@ -70,7 +70,7 @@ def main(cfg: CrossCheckConfig) -> dict:
     card = load_card(cfg.task)
     if cfg.seed not in card.training_seeds:
         raise ValueError(f"seed={cfg.seed} is not one of the card's training_seeds {list(card.training_seeds)}")
-    prof = card.profile(cfg.profile)
+    card.profile(cfg.profile)  # an unknown profile fails here, before the training
     budget = cfg.total_timesteps or card.protocol.training_steps
     path = result_path(cfg.results_dir, card, LEARNER, cfg.condition, cfg.profile, cfg.seed)
     check_result_free(path, cfg.overwrite)

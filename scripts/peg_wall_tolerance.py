@@ -1,0 +1,57 @@
+"""How far from the optimal pose the peg task's wall may stand: the scripted wall probe's success with the wall at
+the optimal pose plus offsets in y (along the wall) and theta (about the wall's centre), on the card's first
+held-out evaluation seeds. The learned placement's errors (``scripts/learned_placement_errors.py``) read against it.
+
+    python scripts/peg_wall_tolerance.py --dy-mm 0 15 -15 --dtheta-deg 0 5 -5 10 -10 --seeds 20
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import tyro
+
+import fixture_bench  # noqa: F401  (registers the tasks)
+from fixture_bench.cards import load_card
+from fixture_bench.scripted import PegWallProbe, run_scripted_episodes
+from fixture_bench.single_env import make_single_env
+
+
+@dataclass
+class ToleranceConfig:
+    dy_mm: tuple[float, ...] = (0.0, 15.0, -15.0)
+    """Offsets of the wall along y (its length), millimetres."""
+    dtheta_deg: tuple[float, ...] = (0.0, 5.0, -5.0, 10.0, -10.0)
+    """Offsets of the wall's yaw about its centre, degrees."""
+    seeds: int = 20
+    """Held-out evaluation seeds per offset (the card's first)."""
+
+
+def main(cfg: ToleranceConfig) -> dict:
+    if cfg.seeds < 1:
+        raise ValueError(f"seeds must be >= 1, got {cfg.seeds}")
+    torch.set_num_threads(1)
+    card = load_card("peg_insertion")
+    # the task frame: the optimal pose is the same for every scene (the wall at a fixed offset from the hole)
+    env = make_single_env(card.env_id, obs_mode="state", reward_mode="sparse", fixture="optimal",
+                          max_episode_steps=card.max_episode_steps)
+    env.reset(seed=int(card.evaluation_seeds[0]))
+    optimal = env.unwrapped.optimal_fixture_pose[0].cpu().numpy().astype(np.float64)
+    seeds = card.evaluation_seeds[:cfg.seeds]
+    rates = {}
+    for dy in cfg.dy_mm:
+        for dth in cfg.dtheta_deg:
+            pose = optimal + np.array([0.0, dy / 1000.0, math.radians(dth)])
+            r = run_scripted_episodes(env, PegWallProbe(1), seeds, fixture="custom", fixture_pose=pose)
+            rates[(dy, dth)] = float(r["success_once"].mean())
+            print(f"dy {dy:+5.1f} mm, dtheta {dth:+5.1f} deg: success {rates[(dy, dth)]:.2f} over {len(seeds)} episodes",
+                  flush=True)
+    env.close()
+    return rates
+
+
+if __name__ == "__main__":
+    main(tyro.cli(ToleranceConfig))
