@@ -195,14 +195,10 @@ def run_demo(cfg: DemoConfig) -> dict:
 def main(argv: list[str] | None = None) -> int:
     import tyro
 
-    from fixture_bench.harness.train import report_errors
-
-    def run_to_exit_status(cfg: DemoConfig) -> int:
-        run_demo(cfg)
-        return 0
+    from fixture_bench.harness.train import exit_status
 
     cfg = tyro.cli(DemoConfig, args=argv, prog=Path(sys.argv[0]).name)
-    return report_errors("fixture-bench demo", run_to_exit_status, cfg)
+    return exit_status("fixture-bench demo", run_demo, cfg)
 
 
 if __name__ == "__main__":

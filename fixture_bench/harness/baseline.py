@@ -14,7 +14,7 @@ from typing import Callable, Literal, Optional
 
 from fixture_bench.cards import load_card
 from fixture_bench.harness.results import RESULTS_DIR, result_path
-from fixture_bench.harness.train import (PROBE, EvaluateConfig, TrainConfig, evaluate_main, report_errors, run_name,
+from fixture_bench.harness.train import (PROBE, EvaluateConfig, TrainConfig, evaluate_main, exit_status, run_name,
                                          train_main)
 from fixture_bench.leaderboard_io import REPO_ROOT
 
@@ -84,13 +84,9 @@ def run_baseline(condition: str, cfg: BaselineConfig,
 
 def script_main(config_type: type, run: Callable[[object], object]) -> int:
     """A baseline script's entry point: parse ``config_type`` from the command line, call ``run(cfg)``, and turn a bad
-    input into one line on stderr and exit status 2 (``harness.train.report_errors``) instead of a traceback."""
+    input into one line on stderr and exit status 2 (``harness.train.exit_status``) instead of a traceback."""
     import sys
 
     import tyro
 
-    def run_to_exit_status(cfg) -> int:
-        run(cfg)
-        return 0
-
-    return report_errors(Path(sys.argv[0]).name, run_to_exit_status, tyro.cli(config_type))
+    return exit_status(Path(sys.argv[0]).name, run, tyro.cli(config_type))

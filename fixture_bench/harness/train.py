@@ -255,6 +255,16 @@ def report_errors(prog: str, fn, cfg):
         return 2
 
 
+def exit_status(prog: str, fn, cfg) -> int:
+    """``report_errors`` for an entry point whose only result is its exit status: 0 once ``fn(cfg)`` returns."""
+
+    def run(c) -> int:
+        fn(c)
+        return 0
+
+    return report_errors(prog, run, cfg)
+
+
 def main(cfg: TrainConfig) -> dict | int:
     return report_errors("fixture-bench train", train_main, cfg)
 
