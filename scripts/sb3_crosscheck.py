@@ -3,12 +3,14 @@ condition, budget and hyperparameters; the SB3 policy is evaluated by the harnes
 ``sb3-sac``), so it sits on the leaderboard beside ours.
 
     python scripts/sb3_crosscheck.py --task peg_insertion --condition optimal --seed 0        # the card's 40k steps
+    python scripts/sb3_crosscheck.py --task peg_insertion --seed 0 --utd-ratio 0.5          # one update per 2 steps
 
-Matched to our SACConfig defaults: discount 0.8, Adam 3e-4, batch 256, 1000 random steps first, one gradient
-update every 2 env steps (our utd_ratio 0.5), two 256-unit hidden layers, automatic entropy tuning from our
-initial temperature (``ent_coef="auto_0.2"``: SB3's ``"auto"`` starts at 1.0, and with it SB3 fell far below ours;
-README, "the SB3 cross-check"), soft target
-updates 0.005, a buffer as large as the budget, observations normalized by running statistics (VecNormalize;
+Matched to our SAC's settings for the card (``SACConfig`` with the card's ``[learners.sac]``; ``sb3_hyperparameters``):
+discount, Adam's learning rate, batch, random steps first, the update-to-data ratio (SB3's ``train_freq`` and
+``gradient_steps``: 0.5 -> one update every 2 env steps, 2 -> two updates every step), hidden layers, automatic
+entropy tuning from our initial temperature (``ent_coef="auto_0.2"``: SB3's ``"auto"`` starts at 1.0, and with it
+SB3 fell far below ours; README, "the SB3 cross-check"), soft target
+updates, a buffer as large as the budget, observations normalized by running statistics (VecNormalize;
 ours: the same idea in ``nets.Preprocess``), truncation bootstrapped (SB3's ``handle_timeout_termination``). Not
 matched: our critics' layer norm and return-range clipping (SB3 has neither). Needs ``stable-baselines3`` (the
 ``dev`` extra pins it).
@@ -16,6 +18,7 @@ matched: our critics' layer norm and return-range clipping (SB3 has neither). Ne
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,14 +33,35 @@ from fixture_bench.cards import load_card
 from fixture_bench.harness.evaluate import evaluate_policy
 from fixture_bench.harness.results import RESULTS_DIR, check_result_free, result_path
 from fixture_bench.leaderboard_io import REPO_ROOT
+from fixture_bench.learners import card_settings
 from fixture_bench.learners.runlog import env_reset_seed
 from fixture_bench.learners.sac import SACConfig
 from fixture_bench.single_env import make_single_env
 
 LEARNER = "sb3-sac"
-HYPER = dict(gamma=0.8, learning_rate=3e-4, batch_size=256, learning_starts=1000, train_freq=2, gradient_steps=1, tau=0.005,
-             ent_coef=f"auto_{SACConfig.init_alpha}", policy_kwargs={"net_arch": [256, 256]})
-"""SB3 SAC's settings, matched to our SACConfig defaults (module docstring)."""
+
+
+def sb3_hyperparameters(card, utd_ratio: Optional[float] = None) -> dict:
+    """SB3 SAC's keyword arguments matching our SAC on ``card`` (``SACConfig`` with the card's ``[learners.sac]``);
+    ``utd_ratio`` overrides the card's update-to-data ratio. A setting SB3 cannot express is a ``ValueError``."""
+    sac = SACConfig(**card_settings(card, "sac"))
+    utd = sac.utd_ratio if utd_ratio is None else utd_ratio
+    if not (isinstance(utd, (int, float)) and math.isfinite(utd) and utd > 0):
+        raise ValueError(f"utd_ratio must be a finite number > 0, got {utd!r}")
+    # SB3 updates gradient_steps times every train_freq env steps: a whole number of either
+    if utd >= 1 and float(utd).is_integer():
+        train_freq, gradient_steps = 1, int(utd)
+    elif utd < 1 and float(1 / utd).is_integer():
+        train_freq, gradient_steps = int(1 / utd), 1
+    else:
+        raise ValueError(f"utd_ratio={utd!r} has no SB3 equivalent: allowed a whole number of updates per step, or one "
+                         f"update every whole number of steps (e.g. 2, 1, 0.5, 0.25)")
+    if not sac.policy_lr == sac.q_lr == sac.alpha_lr:
+        raise ValueError(f"SB3 uses one learning rate; the card's SAC has policy_lr={sac.policy_lr}, q_lr={sac.q_lr}, "
+                         f"alpha_lr={sac.alpha_lr}")
+    return dict(gamma=sac.gamma, learning_rate=sac.policy_lr, batch_size=sac.batch_size,
+                learning_starts=sac.learning_starts, train_freq=train_freq, gradient_steps=gradient_steps, tau=sac.tau,
+                ent_coef=f"auto_{sac.init_alpha}", policy_kwargs={"net_arch": list(sac.hidden)})
 
 
 @dataclass
@@ -52,6 +76,8 @@ class CrossCheckConfig:
     """Training budget; default the card's (a smaller one is for smoke tests: its result is marked unfinished)."""
     profile: str = "quick"
     """Evaluation profile (its episodes; the final policy only)."""
+    utd_ratio: Optional[float] = None
+    """Gradient updates per env step; default the card's SAC setting (ours for this task)."""
     eval_num_envs: int = 2
     """Envs of the evaluation."""
     results_dir: Path = RESULTS_DIR
@@ -72,6 +98,7 @@ def main(cfg: CrossCheckConfig) -> dict:
         raise ValueError(f"seed={cfg.seed} is not one of the card's training_seeds {list(card.training_seeds)}")
     card.profile(cfg.profile)  # an unknown profile fails here, before the training
     budget = cfg.total_timesteps or card.protocol.training_steps
+    hyper = sb3_hyperparameters(card, cfg.utd_ratio)
     path = result_path(cfg.results_dir, card, LEARNER, cfg.condition, cfg.profile, cfg.seed)
     check_result_free(path, cfg.overwrite)
     torch.set_num_threads(1)
@@ -80,7 +107,7 @@ def main(cfg: CrossCheckConfig) -> dict:
     venv = VecNormalize(DummyVecEnv([lambda: make_single_env(card.env_id, obs_mode="state", reward_mode="sparse", **kwargs)]),
                         norm_obs=True, norm_reward=False)
     venv.seed(env_reset_seed(cfg.seed, 0))
-    model = SAC("MlpPolicy", venv, buffer_size=budget, seed=cfg.seed, device="cpu", verbose=0, **HYPER)
+    model = SAC("MlpPolicy", venv, buffer_size=budget, seed=cfg.seed, device="cpu", verbose=0, **hyper)
     t0 = time.perf_counter()
     model.learn(total_timesteps=budget, log_interval=10_000)
     train_s = time.perf_counter() - t0
@@ -99,7 +126,7 @@ def main(cfg: CrossCheckConfig) -> dict:
                                       env_steps=budget, num_envs=cfg.eval_num_envs, results_dir=cfg.results_dir,
                                       overwrite=cfg.overwrite, cross_evaluate=False, training_wall_time_s=train_s,
                                       training={"library": "stable-baselines3", "version": sb3_version, "budget_steps": budget,
-                                                "model": str(out / "model.zip"), "hyperparameters": HYPER})
+                                                "model": str(out / "model.zip"), "hyperparameters": hyper})
     print(f"[{LEARNER} {card.name} {cfg.condition} seed {cfg.seed}] {budget} steps in {train_s:.0f} s; {card.metric} "
           f"{result['final'][card.metric]:.2f} over {result['final']['episodes']} episodes; wrote {written}", flush=True)
     venv.close()

@@ -3,11 +3,15 @@ evaluates it into a result file beside ours (the 40k-step runs are on the leader
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
+from fixture_bench.cards import load_card
 from fixture_bench.harness.results import validate_result
 from fixture_bench.learners.sac import SACConfig
 
@@ -32,5 +36,31 @@ def test_sb3_sac_tiny_run_writes_a_harness_result(tmp_path):
     assert r["training"]["library"] == "stable-baselines3" and hyper["gamma"] == 0.8
     # SB3's "auto" would start the temperature at 1.0; ours starts at SACConfig.init_alpha
     assert hyper["ent_coef"] == f"auto_{SACConfig.init_alpha}"
+    # the peg card's SAC runs two updates per env step, and so does SB3's here
+    assert (hyper["train_freq"], hyper["gradient_steps"]) == (1, 2)
     assert r["training_wall_time_s"] > 0 and r["curve"][0]["episodes"] == 2
     assert (tmp_path / "models" / "peg_insertion__sb3-sac__optimal__seed1" / "model.zip").is_file()
+
+
+def _script():
+    spec = importlib.util.spec_from_file_location("sb3_crosscheck", REPO / "scripts" / "sb3_crosscheck.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault(spec.name, mod)  # its dataclasses look their module up there
+    spec.loader.exec_module(sys.modules[spec.name])
+    return sys.modules[spec.name]
+
+
+def test_sb3_hyperparameters_follow_the_card_and_the_utd_override():
+    mod = _script()
+    peg, shallow = load_card("peg_insertion"), load_card("shallow_insertion")
+    h = mod.sb3_hyperparameters(peg)
+    assert (h["train_freq"], h["gradient_steps"]) == (1, int(peg.learners["sac"]["utd_ratio"]))
+    assert (h["gamma"], h["batch_size"], h["policy_kwargs"]) == (SACConfig.gamma, SACConfig.batch_size, {"net_arch": [256, 256]})
+    # shallow insertion's card keeps SACConfig's 0.5: one update every 2 env steps (its committed SB3 runs)
+    h = mod.sb3_hyperparameters(shallow)
+    assert (h["train_freq"], h["gradient_steps"]) == (2, 1)
+    h = mod.sb3_hyperparameters(peg, utd_ratio=0.5)
+    assert (h["train_freq"], h["gradient_steps"]) == (2, 1)
+    for bad in (0.3, 1.5, 0.0, float("nan")):
+        with pytest.raises(ValueError, match="utd_ratio"):
+            mod.sb3_hyperparameters(peg, utd_ratio=bad)
