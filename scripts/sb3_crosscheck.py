@@ -18,7 +18,6 @@ matched: our critics' layer norm and return-range clipping (SB3 has neither). Ne
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,10 +43,10 @@ LEARNER = "sb3-sac"
 def sb3_hyperparameters(card, utd_ratio: Optional[float] = None) -> dict:
     """SB3 SAC's keyword arguments matching our SAC on ``card`` (``SACConfig`` with the card's ``[learners.sac]``);
     ``utd_ratio`` overrides the card's update-to-data ratio. A setting SB3 cannot express is a ``ValueError``."""
-    sac = SACConfig(**card_settings(card, "sac"))
-    utd = sac.utd_ratio if utd_ratio is None else utd_ratio
-    if not (isinstance(utd, (int, float)) and math.isfinite(utd) and utd > 0):
-        raise ValueError(f"utd_ratio must be a finite number > 0, got {utd!r}")
+    settings = card_settings(card, "sac") | ({} if utd_ratio is None else {"utd_ratio": float(utd_ratio)})
+    sac = SACConfig(**settings)
+    sac.check()  # our SAC's own bounds (utd_ratio finite and > 0) before SB3's
+    utd = sac.utd_ratio
     # SB3 updates gradient_steps times every train_freq env steps: a whole number of either
     if utd >= 1 and float(utd).is_integer():
         train_freq, gradient_steps = 1, int(utd)

@@ -45,9 +45,9 @@ def test_sb3_sac_tiny_run_writes_a_harness_result(tmp_path):
 def _script():
     spec = importlib.util.spec_from_file_location("sb3_crosscheck", REPO / "scripts" / "sb3_crosscheck.py")
     mod = importlib.util.module_from_spec(spec)
-    sys.modules.setdefault(spec.name, mod)  # its dataclasses look their module up there
-    spec.loader.exec_module(sys.modules[spec.name])
-    return sys.modules[spec.name]
+    sys.modules[spec.name] = mod  # its dataclasses look their module up there
+    spec.loader.exec_module(mod)
+    return mod
 
 
 def test_sb3_hyperparameters_follow_the_card_and_the_utd_override():
