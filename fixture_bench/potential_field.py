@@ -3,11 +3,19 @@ physical fixture is removed (paper, Section IV-C).
 
 How it acts, and why
 --------------------
-The field is a displacement added to the end-effector's commanded position at every control step: for each
-env, the held object's sample points are tested against the fixture box by signed distance; where the
-nearest point is within ``influence_m`` of the box surface, the command is pushed along the box's outward
-normal at that point by ``gain_m * (1 - d / influence_m)`` (metres per control step, zero at the edge of
-the influence region, largest at contact).
+The field changes the end-effector's commanded translation at every control step, from the held object's
+sample points and the fixture box's signed distance. Two models (``PotentialFieldConfig.model``):
+
+- ``"displacement"``: where the nearest point is within ``influence_m`` of the box surface, the command is
+  pushed along the box's outward normal at that point by ``gain_m * (1 - d / influence_m)`` (metres per
+  control step, zero at the edge of the influence region, largest at contact). A spring-like field: it holds
+  the object off the face where the push balances the command, so it cannot be leaned on.
+- ``"barrier"``: the infinitely stiff limit of that potential, applied to the motion rather than the
+  position: the commanded translation is swept from the points' current positions (``BARRIER_SUBSTEPS``
+  samples) and stopped where the first point would reach the box's surface; the rest of the command keeps its
+  part along the face (the object slides, as along a wall), and a point already inside is moved back out to
+  the surface. The object can rest against the field's face and be guided by it, which is what the physical
+  fixture does (peg insertion, the field alone: see the card's ``removed_field`` comment for what each gives).
 
 We push the *command*, not the held body, because (1) the grasp is the weakest link: an external force on
 the peg is resisted by the fingers and pivots the peg in the grasp, which the physical fixture never does,
@@ -22,22 +30,36 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal, Optional
 
 import torch
 
 from fixture_bench.fixtures import FixtureSpec
 
 
+FIELD_MODELS = ("displacement", "barrier")
+BARRIER_SUBSTEPS = 16
+"""Samples of the commanded translation the barrier sweeps (at most 2 cm per axis: ~2 mm apart, finer than
+any fixture's thickness, so a command cannot carry a point through a wall between two samples)."""
+
+
 @dataclass(frozen=True)
 class PotentialFieldConfig:
     """Parameters of the repulsive field."""
 
+    model: Literal["displacement", "barrier"] = "displacement"
+    """How the field acts on the command (module docstring): a push that falls off over ``influence_m``, or a
+    barrier at the box's surface that stops the commanded motion there and lets it slide along the face."""
     gain_m: float = 0.02
-    """Largest displacement of the end-effector command per control step (at the surface), metres."""
+    """``displacement``: largest displacement of the end-effector command per control step (at the surface),
+    metres. ``barrier``: unused (its stiffness is unbounded)."""
     influence_m: float = 0.01
-    """Distance from the fixture's surface beyond which the field is zero, metres."""
+    """``displacement``: distance from the fixture's surface beyond which the field is zero, metres.
+    ``barrier``: unused (it acts at the surface)."""
 
     def __post_init__(self):
+        if self.model not in FIELD_MODELS:
+            raise ValueError(f"PotentialFieldConfig.model must be one of {', '.join(FIELD_MODELS)}, got {self.model!r}")
         for k in ("gain_m", "influence_m"):
             v = getattr(self, k)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
@@ -75,25 +97,42 @@ def field_displacement(
     field_pos: torch.Tensor,
     field_quat: torch.Tensor,
     active: torch.Tensor,
-    gain_scale: torch.Tensor | None = None,
+    gain_scale: Optional[torch.Tensor] = None,
+    command_m: Optional[torch.Tensor] = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Displacement (metres) to add to each env's end-effector command, ``(n, 3)``, and its magnitude ``(n,)``.
 
     ``points_world`` ``(n, p, 3)``: sample points on the held object. ``field_pos`` / ``field_quat``: the
-    field's box pose per env. ``active`` ``(n,)`` bool. ``gain_scale`` ``(n,)`` multiplies the gain (fading).
+    field's box pose per env. ``active`` ``(n,)`` bool. ``gain_scale`` ``(n,)`` multiplies the field (fading:
+    the barrier's change of the command is scaled by it). ``command_m`` ``(n, 3)``: the commanded translation
+    of this control step, world frame, metres (the barrier needs it).
     """
     n = points_world.shape[0]
-    if cfg.gain_m == 0 or not bool(active.any()):
+    if (cfg.model == "displacement" and cfg.gain_m == 0) or not bool(active.any()):
         z = torch.zeros(n, 3, device=points_world.device)
         return z, z[:, 0]
-    # Gradient of the signed distance by central differences on the analytic SDF: exact normals on faces,
-    # blended at edges and corners, and no special cases. Four evaluations of a few points: cheap.
     sdf = lambda p: spec.signed_distance_world(p, field_pos, field_quat)  # noqa: E731
-    d = sdf(points_world)  # (n, p)
+    if cfg.model == "barrier":
+        if command_m is None:
+            raise ValueError("the barrier field needs the commanded translation (command_m)")
+        disp = _barrier(sdf, points_world, command_m)
+    else:
+        disp = _displacement(sdf, cfg, points_world)
+    if gain_scale is not None:
+        disp = disp * gain_scale[:, None]
+    disp = disp * active.to(disp.dtype)[:, None]
+    return disp, torch.linalg.norm(disp, dim=-1)
+
+
+def _nearest_and_normal(sdf, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """For each env, the signed distance of its nearest point ``(n,)``, that point ``(n, 3)`` and the box's
+    outward normal there ``(n, 3)``. The normal is the gradient of the signed distance by central differences
+    on the analytic SDF: exact on faces, blended at edges and corners, and no special cases."""
+    n = points.shape[0]
+    d = sdf(points)  # (n, p)
     nearest = d.argmin(dim=1)
-    idx = torch.arange(n, device=points_world.device)
-    p0 = points_world[idx, nearest]  # (n, 3)
-    dmin = d[idx, nearest]
+    idx = torch.arange(n, device=points.device)
+    p0 = points[idx, nearest]  # (n, 3)
     eps = 1e-4
     grads = []
     for axis in range(3):
@@ -101,10 +140,49 @@ def field_displacement(
         e[axis] = eps
         grads.append((sdf((p0 + e)[:, None]) - sdf((p0 - e)[:, None]))[:, 0] / (2 * eps))
     normal = torch.stack(grads, dim=-1)
-    normal = normal / torch.linalg.norm(normal, dim=-1, keepdim=True).clamp(min=1e-9)
+    return d[idx, nearest], p0, normal / torch.linalg.norm(normal, dim=-1, keepdim=True).clamp(min=1e-9)
+
+
+def _displacement(sdf, cfg: PotentialFieldConfig, points: torch.Tensor) -> torch.Tensor:
+    dmin, _, normal = _nearest_and_normal(sdf, points)
     strength = cfg.gain_m * (1.0 - dmin / cfg.influence_m).clamp(min=0.0, max=1.0)
     strength = torch.where(dmin < cfg.influence_m, strength, torch.zeros_like(strength))
-    if gain_scale is not None:
-        strength = strength * gain_scale
-    strength = strength * active.to(strength.dtype)
-    return normal * strength[:, None], strength
+    return normal * strength[:, None]
+
+
+def _first_contact(sdf, points: torch.Tensor, command: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Sweep ``points`` ``(n, p, 3)`` (outside the box or on its surface) along ``command`` ``(n, 3)``: the fraction
+    ``t`` in [0, 1] of it at which the first point reaches the surface (1: none does), and the outward normal at
+    the point that does."""
+    n, p, _ = points.shape
+    k_all = BARRIER_SUBSTEPS + 1
+    ts = torch.linspace(0.0, 1.0, k_all, device=points.device)
+    swept = points[:, None] + ts[None, :, None, None] * command[:, None, None, :]  # (n, k, p, 3)
+    d = sdf(swept.reshape(n, -1, 3)).view(n, k_all, p).amin(dim=2)  # (n, k)
+    # a sample past the surface (10 um of slack: a point resting on the face, sliding along it, stays free)
+    hit = d[:, 1:] < -1e-5
+    any_hit = hit.any(dim=1)
+    k = 1 + hit.to(torch.int64).argmax(dim=1)  # the first sample past it (1 where none is: unused then)
+    idx = torch.arange(n, device=points.device)
+    d_out, d_in = d[idx, k - 1].clamp(min=0.0), d[idx, k]
+    t = ts[k - 1] + (d_out / (d_out - d_in).clamp(min=1e-12)).clamp(0.0, 1.0) * (ts[1] - ts[0])
+    t = torch.where(any_hit, t, torch.ones_like(t))
+    _, _, normal = _nearest_and_normal(sdf, swept[idx, k])
+    return t, normal
+
+
+def _barrier(sdf, points: torch.Tensor, command: torch.Tensor) -> torch.Tensor:
+    # A point already inside (the controller's lag, contacts turning the object in the grasp) goes back out
+    # to the surface first; the command is then swept from there.
+    d0, _, n0 = _nearest_and_normal(sdf, points)
+    out = n0 * (-d0).clamp(min=0.0)[:, None]
+    start = points + out[:, None]
+    t, normal = _first_contact(sdf, start, command)
+    rest = (1.0 - t)[:, None] * command
+    # what is left of the command after the contact keeps its part along the face (a slide), loses the part
+    # into it; a second sweep stops the slide where it would meet another face (an edge, a corner)
+    rest = rest - (rest * normal).sum(-1, keepdim=True).clamp(max=0.0) * normal
+    reached = start + t[:, None, None] * command[:, None]
+    t2, _ = _first_contact(sdf, reached, rest)
+    new_command = out + t[:, None] * command + t2[:, None] * rest
+    return new_command - command

@@ -82,6 +82,58 @@ def test_field_config_validation(kwargs, name):
         PotentialFieldConfig(gain_m=0.01, influence_m=0.0)
 
 
+def _barrier(points, command, yaw=0.0, scale=None):
+    """The barrier's new command (metres) and the change's magnitude, for one env."""
+    pts = torch.as_tensor(points, dtype=torch.float32)[None]
+    c = torch.as_tensor(command, dtype=torch.float32)[None]
+    s = None if scale is None else torch.tensor([scale])
+    disp, mag = field_displacement(SPEC, PotentialFieldConfig(model="barrier"), pts, torch.tensor([[0.0, 0.0, HALF[2]]]),
+                                   yaw_to_quat(torch.tensor([yaw])), torch.tensor([True]), s, command_m=c)
+    return (c + disp)[0], float(mag[0])
+
+
+def test_barrier_stops_the_command_at_the_face_and_keeps_the_slide():
+    z = HALF[2]
+    new, mag = _barrier([[-0.009, 0.0, z]], [0.02, 0.0, 0.0])  # 4 mm from the thin face, 2 cm into it
+    torch.testing.assert_close(new, torch.tensor([0.004, 0.0, 0.0]), atol=1e-5, rtol=0)
+    assert mag == pytest.approx(0.016, abs=1e-5)
+    # diagonal: in to the face (20% of the command), then the rest's part along the face
+    new, _ = _barrier([[-0.009, 0.0, z]], [0.02, 0.01, 0.0])
+    torch.testing.assert_close(new, torch.tensor([0.004, 0.01, 0.0]), atol=1e-5, rtol=0)
+    # resting on the face: a push into it is cancelled, the slide kept, a pull away is free
+    new, _ = _barrier([[-0.005, 0.0, z]], [0.01, 0.01, 0.0])
+    torch.testing.assert_close(new, torch.tensor([0.0, 0.01, 0.0]), atol=1e-5, rtol=0)
+    for c in ([-0.02, 0.0, 0.0], [-0.01, 0.005, 0.003]):
+        new, mag = _barrier([[-0.005, 0.0, z]], c)
+        torch.testing.assert_close(new, torch.tensor(c), atol=1e-6, rtol=0)
+        assert mag == 0.0
+    # from above, onto the top face; and a far point does not meet the box at all
+    new, _ = _barrier([[0.0, 0.0, 2 * z + 0.005]], [0.0, 0.0, -0.02])
+    torch.testing.assert_close(new, torch.tensor([0.0, 0.0, -0.005]), atol=1e-5, rtol=0)
+    new, mag = _barrier([[-0.05, 0.0, z]], [0.02, 0.0, 0.0])
+    assert mag == 0.0
+    # the first of several points to reach the face decides
+    new, _ = _barrier([[-0.012, 0.0, z], [-0.007, 0.0, z]], [0.02, 0.0, 0.0])
+    torch.testing.assert_close(new, torch.tensor([0.002, 0.0, 0.0]), atol=1e-5, rtol=0)
+
+
+def test_barrier_follows_the_yaw_pushes_out_of_the_box_and_fades():
+    z = HALF[2]
+    new, _ = _barrier([[0.0, -0.009, z]], [0.0, 0.02, 0.0], yaw=math.pi / 2)  # the thin face now looks along -y
+    torch.testing.assert_close(new, torch.tensor([0.0, 0.004, 0.0]), atol=1e-5, rtol=0)
+    new, mag = _barrier([[-0.003, 0.0, z]], [0.0, 0.0, 0.0])  # 2 mm inside: back out to the face
+    torch.testing.assert_close(new, torch.tensor([-0.002, 0.0, 0.0]), atol=1e-5, rtol=0)
+    _, half = _barrier([[-0.009, 0.0, z]], [0.02, 0.0, 0.0], scale=0.5)
+    assert half == pytest.approx(0.008, abs=1e-5)
+    _, off = _barrier([[-0.009, 0.0, z]], [0.02, 0.0, 0.0], scale=0.0)
+    assert off == 0.0
+    with pytest.raises(ValueError, match="PotentialFieldConfig.model must be one of displacement, barrier, got 'spring'"):
+        PotentialFieldConfig(model="spring")
+    with pytest.raises(ValueError, match="needs the commanded translation"):
+        field_displacement(SPEC, PotentialFieldConfig(model="barrier"), torch.zeros(1, 1, 3), torch.zeros(1, 3),
+                           yaw_to_quat(torch.zeros(1)), torch.tensor([True]))
+
+
 # --------------------------------------------------------------------------------------------- #
 # peg helpers
 # --------------------------------------------------------------------------------------------- #
@@ -194,6 +246,34 @@ def test_peg_field_pushes_the_peg_away_from_the_fixture_pose(shared_env, make_en
         behind = float(plain_tips[-1][0] - tips[-1][0])
         need = u.cfg.wall_thickness_m / 2 + u.cfg.peg_radius_m + 0.005
         assert behind > need, f"the field moved the peg only {behind * 1000:.1f} mm (need > {need * 1000:.1f})"
+
+
+def test_peg_barrier_field_stops_the_peg_at_the_face_and_lets_it_rest_there(shared_env, make_env):
+    # The same drive into the wall's place as above, against the barrier model: the peg's sample points stop
+    # at the field box's face (not short of it, as the displacement field holds them) and never go through.
+    kw = dict(obs_mode="state_dict", fixture="optimal", physical_fixture=False)
+    plain = shared_env(PEG_ID, **kw)
+    fielded = make_env(PEG_ID, potential_field=True, field_config=dict(model="barrier"), **kw)
+    u = fielded.unwrapped
+    seed = 1
+    obs, info = plain.reset(seed=seed)
+    hole = info["hole_pos_true"][0]
+    wall_x = float(plain.unwrapped._reference_fixture_poses_task()["optimal"][0, 0])
+    obs_f, _ = fielded.reset(seed=seed)
+    closest, touching_steps = math.inf, 0
+    for t in range(55):
+        a = lower_to_hover(obs_f, hole, 0.007)
+        if t >= 12:  # the full 2 cm per step toward the middle of the wall's place: the hardest push
+            a[0] = (hole[0] + wall_x - obs_f["extra"]["peg_tip_pos"][0, 0]).clamp(0.0, 0.02) / EE_DELTA_POS_LIMIT_M
+        obs_f, _, _, _, info = fielded.step(a[None])
+        d = field_sdf(u, u.held_object_points())
+        closest = min(closest, d)
+        # the controller follows a command only in part, and contact forces at the hole's rim tilt the peg in
+        # the fingers: 1 mm inside is the bound, against the 1.75 cm the field-free peg goes in
+        assert d > -1e-3, f"step {t}: the peg's points are {-d * 1000:.2f} mm inside the field's box"
+        touching_steps += int(d < 1e-3)
+    assert float(info["field_magnitude"][0]) > 0, "the field did not act on the last push"
+    assert touching_steps >= 10, f"the peg rested against the field's face for {touching_steps} steps only"
 
 
 def test_field_stays_where_the_fixture_was_placed(task_id, make_env):

@@ -135,7 +135,7 @@ def test_tiny_removal_run_through_the_harness(tmp_path):
     assert r["training"]["evaluated_in"] == "removed_field" and r["training"]["removal"]["interval_steps"] == 40
     cfg = json.loads((runs / "peg_insertion__sac__removal+pf__seed1" / "config.json").read_text())
     assert cfg["init_from"] == str(src / "resume.pt") and cfg["env_kwargs"]["potential_field"] is True
-    assert cfg["env_kwargs"]["field_config"] == {"influence_m": 0.003}  # the card's removed_field condition's
+    assert cfg["env_kwargs"]["field_config"] == {"model": "barrier"}  # the card's removed_field condition's
     assert "StepwiseRetreat(step_m=0.01, interval_steps=20" in cfg["env_kwargs"]["fixture_schedule"]
     # the first run's 200 transitions came along: the new run's buffer holds them and its own 260
     resume = torch.load(runs / "peg_insertion__sac__removal+pf__seed1" / "resume.pt", map_location="cpu", weights_only=False)

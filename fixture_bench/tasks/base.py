@@ -287,6 +287,10 @@ class FixtureTaskEnv(BaseEnv):
         out[:, :3] = (target - tcp) / EE_DELTA_POS_LIMIT_M
         return out
 
+    def _command_translation_m(self, action: torch.Tensor) -> torch.Tensor:
+        """The end-effector translation an action commands this control step, world frame, metres ``(n, 3)``."""
+        return action[:, :3] * EE_DELTA_POS_LIMIT_M
+
     def _apply_command_displacement(self, action: torch.Tensor, displacement_m: torch.Tensor) -> torch.Tensor:
         """Add a world-frame displacement (metres) to the end-effector translation part of the action."""
         out = action.clone()
@@ -635,7 +639,8 @@ class FixtureTaskEnv(BaseEnv):
         if bool(self._field_on.any()):
             pos, quat = self._fixture_world_pose(self._field_pose, slice(None))
             disp, mag = field_displacement(
-                self.field_spec, self.field_config, self.held_object_points(), pos, quat, self._field_on, self._field_gain_scale
+                self.field_spec, self.field_config, self.held_object_points(), pos, quat, self._field_on, self._field_gain_scale,
+                command_m=self._command_translation_m(a),
             )
             self._field_magnitude = mag
             a = self._apply_command_displacement(a, disp)

@@ -371,6 +371,11 @@ class FixtureShallowInsertionEnv(FixtureTaskEnv):
             out[:, k] = (target - tcp[:, axis]) / EE_DELTA_POS_LIMIT_M
         return out
 
+    def _command_translation_m(self, action: torch.Tensor) -> torch.Tensor:
+        """The hand's commanded translation: along the slot (x) and vertical (z); none across it."""
+        a = action * EE_DELTA_POS_LIMIT_M
+        return torch.stack([a[:, 0], torch.zeros_like(a[:, 0]), a[:, 1]], dim=-1)
+
     def _apply_command_displacement(self, action: torch.Tensor, displacement_m: torch.Tensor) -> torch.Tensor:
         """The potential field's world displacement, in the hand's plane (its y part cannot be commanded)."""
         out = action.clone()
