@@ -11,10 +11,10 @@ sample points and the fixture box's signed distance. Two models (``PotentialFiel
   control step, zero at the edge of the influence region, largest at contact). A spring-like field: it holds
   the object off the face where the push balances the command, so it cannot be leaned on.
 - ``"barrier"``: the infinitely stiff limit of that potential, applied to the motion rather than the
-  position: the commanded translation is swept from the points' current positions (``BARRIER_SUBSTEPS``
-  samples) and stopped where the first point would reach the box's surface; the rest of the command keeps its
-  part along the face (the object slides, as along a wall), and a point already inside is moved back out to
-  the surface. The object can rest against the field's face and be guided by it, which is what the physical
+  position: the translation the command achieves this step (``command_coverage`` of it) is swept from the
+  points' current positions (``BARRIER_SUBSTEPS`` samples) and stopped where the first point would reach the
+  box's surface; the rest of the command keeps its part along the face (the object slides, as along a wall),
+  and a point already inside is moved back out to the surface. The object can rest against the field's face and be guided by it, which is what the physical
   fixture does (peg insertion, the field alone: see the card's ``removed_field`` comment for what each gives).
 
 We push the *command*, not the held body, because (1) the grasp is the weakest link: an external force on
@@ -56,10 +56,17 @@ class PotentialFieldConfig:
     influence_m: float = 0.01
     """``displacement``: distance from the fixture's surface beyond which the field is zero, metres.
     ``barrier``: unused (it acts at the surface)."""
+    command_coverage: float = 0.39
+    """``barrier``: the fraction of a commanded end-effector translation the arm covers in one control step (it
+    stops when the command stops). Measured for the peg task's pd_ee_delta_pos: 0.37-0.40 for commands of 2 to
+    20 mm, none carried into the next step (tests/test_field_and_schedule.py checks it)."""
 
     def __post_init__(self):
         if self.model not in FIELD_MODELS:
             raise ValueError(f"PotentialFieldConfig.model must be one of {', '.join(FIELD_MODELS)}, got {self.model!r}")
+        c = self.command_coverage
+        if not (isinstance(c, (int, float)) and math.isfinite(c) and 0 < c <= 1):
+            raise ValueError(f"PotentialFieldConfig.command_coverage must be in (0, 1], got {c!r}")
         for k in ("gain_m", "influence_m"):
             v = getattr(self, k)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
@@ -115,7 +122,7 @@ def field_displacement(
     if cfg.model == "barrier":
         if command_m is None:
             raise ValueError("the barrier field needs the commanded translation (command_m)")
-        disp = _barrier(sdf, points_world, command_m)
+        disp = _barrier(cfg, sdf, points_world, command_m)
     else:
         disp = _displacement(sdf, cfg, points_world)
     if gain_scale is not None:
@@ -171,18 +178,22 @@ def _first_contact(sdf, points: torch.Tensor, command: torch.Tensor) -> tuple[to
     return t, normal
 
 
-def _barrier(sdf, points: torch.Tensor, command: torch.Tensor) -> torch.Tensor:
-    # A point already inside (the controller's lag, contacts turning the object in the grasp) goes back out
-    # to the surface first; the command is then swept from there.
+def _barrier(cfg: PotentialFieldConfig, sdf, points: torch.Tensor, command: torch.Tensor) -> torch.Tensor:
+    # The arm covers a fraction (cfg.command_coverage) of a commanded translation per control step and stops
+    # when the command stops, so a command that ends at the face would leave a gap that only shrinks by that
+    # fraction a step, and the object would never rest against the face as it does at a wall. The barrier
+    # therefore sets the command for the motion it wants *achieved*: to the face, in one step.
+    f = cfg.command_coverage
+    # a point already inside (contacts turning the object in the grasp) goes back out to the face first
     d0, _, n0 = _nearest_and_normal(sdf, points)
     out = n0 * (-d0).clamp(min=0.0)[:, None]
     start = points + out[:, None]
-    t, normal = _first_contact(sdf, start, command)
-    rest = (1.0 - t)[:, None] * command
-    # what is left of the command after the contact keeps its part along the face (a slide), loses the part
-    # into it; a second sweep stops the slide where it would meet another face (an edge, a corner)
-    rest = rest - (rest * normal).sum(-1, keepdim=True).clamp(max=0.0) * normal
-    reached = start + t[:, None, None] * command[:, None]
-    t2, _ = _first_contact(sdf, reached, rest)
-    new_command = out + t[:, None] * command + t2[:, None] * rest
+    t, normal = _first_contact(sdf, start, command * f)  # where the achieved motion would meet the face
+    into = (command * normal).sum(-1, keepdim=True).clamp(max=0.0) * normal
+    along = command - into
+    # the part into the face stops there; the part along it is kept (a slide); a second sweep stops the slide
+    # where it would meet another face (an edge, a corner)
+    reached = start + (t[:, None] * f * command)[:, None]
+    t2, _ = _first_contact(sdf, reached, (1.0 - t)[:, None] * f * along)
+    new_command = out / f + t[:, None] * command + (1.0 - t)[:, None] * t2[:, None] * along
     return new_command - command

@@ -82,6 +82,9 @@ def test_field_config_validation(kwargs, name):
         PotentialFieldConfig(gain_m=0.01, influence_m=0.0)
 
 
+COVERAGE = PotentialFieldConfig().command_coverage
+
+
 def _barrier(points, command, yaw=0.0, scale=None):
     """The barrier's new command (metres) and the change's magnitude, for one env."""
     pts = torch.as_tensor(points, dtype=torch.float32)[None]
@@ -92,14 +95,18 @@ def _barrier(points, command, yaw=0.0, scale=None):
     return (c + disp)[0], float(mag[0])
 
 
-def test_barrier_stops_the_command_at_the_face_and_keeps_the_slide():
+def test_barrier_commands_the_motion_to_the_face_and_keeps_the_slide():
+    # The arm covers COVERAGE of a command per step: to end a step at the face g away, the command is g / COVERAGE.
     z = HALF[2]
     new, mag = _barrier([[-0.009, 0.0, z]], [0.02, 0.0, 0.0])  # 4 mm from the thin face, 2 cm into it
-    torch.testing.assert_close(new, torch.tensor([0.004, 0.0, 0.0]), atol=1e-5, rtol=0)
-    assert mag == pytest.approx(0.016, abs=1e-5)
-    # diagonal: in to the face (20% of the command), then the rest's part along the face
+    torch.testing.assert_close(new, torch.tensor([0.004 / COVERAGE, 0.0, 0.0]), atol=1e-5, rtol=0)
+    assert mag == pytest.approx(0.02 - 0.004 / COVERAGE, abs=1e-5)
+    # a command whose achieved part stops short of the face is left alone (6 mm commanded: ~2.3 mm covered)
+    new, mag = _barrier([[-0.009, 0.0, z]], [0.006, 0.0, 0.0])
+    assert mag == 0.0
+    # diagonal: the part into the face stops there, the part along it is kept
     new, _ = _barrier([[-0.009, 0.0, z]], [0.02, 0.01, 0.0])
-    torch.testing.assert_close(new, torch.tensor([0.004, 0.01, 0.0]), atol=1e-5, rtol=0)
+    torch.testing.assert_close(new, torch.tensor([0.004 / COVERAGE, 0.01, 0.0]), atol=1e-5, rtol=0)
     # resting on the face: a push into it is cancelled, the slide kept, a pull away is free
     new, _ = _barrier([[-0.005, 0.0, z]], [0.01, 0.01, 0.0])
     torch.testing.assert_close(new, torch.tensor([0.0, 0.01, 0.0]), atol=1e-5, rtol=0)
@@ -109,26 +116,28 @@ def test_barrier_stops_the_command_at_the_face_and_keeps_the_slide():
         assert mag == 0.0
     # from above, onto the top face; and a far point does not meet the box at all
     new, _ = _barrier([[0.0, 0.0, 2 * z + 0.005]], [0.0, 0.0, -0.02])
-    torch.testing.assert_close(new, torch.tensor([0.0, 0.0, -0.005]), atol=1e-5, rtol=0)
+    torch.testing.assert_close(new, torch.tensor([0.0, 0.0, -0.005 / COVERAGE]), atol=1e-5, rtol=0)
     new, mag = _barrier([[-0.05, 0.0, z]], [0.02, 0.0, 0.0])
     assert mag == 0.0
     # the first of several points to reach the face decides
     new, _ = _barrier([[-0.012, 0.0, z], [-0.007, 0.0, z]], [0.02, 0.0, 0.0])
-    torch.testing.assert_close(new, torch.tensor([0.002, 0.0, 0.0]), atol=1e-5, rtol=0)
+    torch.testing.assert_close(new, torch.tensor([0.002 / COVERAGE, 0.0, 0.0]), atol=1e-5, rtol=0)
 
 
 def test_barrier_follows_the_yaw_pushes_out_of_the_box_and_fades():
     z = HALF[2]
     new, _ = _barrier([[0.0, -0.009, z]], [0.0, 0.02, 0.0], yaw=math.pi / 2)  # the thin face now looks along -y
-    torch.testing.assert_close(new, torch.tensor([0.0, 0.004, 0.0]), atol=1e-5, rtol=0)
-    new, mag = _barrier([[-0.003, 0.0, z]], [0.0, 0.0, 0.0])  # 2 mm inside: back out to the face
-    torch.testing.assert_close(new, torch.tensor([-0.002, 0.0, 0.0]), atol=1e-5, rtol=0)
+    torch.testing.assert_close(new, torch.tensor([0.0, 0.004 / COVERAGE, 0.0]), atol=1e-5, rtol=0)
+    new, mag = _barrier([[-0.003, 0.0, z]], [0.0, 0.0, 0.0])  # 2 mm inside: back out to the face in one step
+    torch.testing.assert_close(new, torch.tensor([-0.002 / COVERAGE, 0.0, 0.0]), atol=1e-5, rtol=0)
     _, half = _barrier([[-0.009, 0.0, z]], [0.02, 0.0, 0.0], scale=0.5)
-    assert half == pytest.approx(0.008, abs=1e-5)
+    assert half == pytest.approx(0.5 * (0.02 - 0.004 / COVERAGE), abs=1e-5)
     _, off = _barrier([[-0.009, 0.0, z]], [0.02, 0.0, 0.0], scale=0.0)
     assert off == 0.0
     with pytest.raises(ValueError, match="PotentialFieldConfig.model must be one of displacement, barrier, got 'spring'"):
         PotentialFieldConfig(model="spring")
+    with pytest.raises(ValueError, match=r"PotentialFieldConfig.command_coverage must be in \(0, 1\], got 0"):
+        PotentialFieldConfig(model="barrier", command_coverage=0)
     with pytest.raises(ValueError, match="needs the commanded translation"):
         field_displacement(SPEC, PotentialFieldConfig(model="barrier"), torch.zeros(1, 1, 3), torch.zeros(1, 3),
                            yaw_to_quat(torch.zeros(1)), torch.tensor([True]))
@@ -246,6 +255,26 @@ def test_peg_field_pushes_the_peg_away_from_the_fixture_pose(shared_env, make_en
         behind = float(plain_tips[-1][0] - tips[-1][0])
         need = u.cfg.wall_thickness_m / 2 + u.cfg.peg_radius_m + 0.005
         assert behind > need, f"the field moved the peg only {behind * 1000:.1f} mm (need > {need * 1000:.1f})"
+
+
+def test_peg_arm_covers_the_barriers_command_coverage_per_step(shared_env):
+    # The barrier's command_coverage is a property of the arm's controller: measure it. From rest, four steps of
+    # the same command, then zero: each commanded step moves the hand COVERAGE of the command, a zero step none.
+    env = shared_env(PEG_ID, obs_mode="state_dict", fixture="none")
+    u = env.unwrapped
+    for cmd_m in (0.002, 0.02):
+        env.reset(seed=3)
+        zero = torch.zeros(1, u.single_action_space.shape[0])
+        for _ in range(5):
+            env.step(zero)
+        a = zero.clone()
+        a[0, 0] = cmd_m / EE_DELTA_POS_LIMIT_M
+        for k in range(5):
+            x0 = float(u.agent.tcp.pose.p[0, 0])
+            env.step(a if k < 4 else zero)
+            frac = (float(u.agent.tcp.pose.p[0, 0]) - x0) / cmd_m
+            want = COVERAGE if k < 4 else 0.0
+            assert abs(frac - want) < 0.03, f"command {cmd_m * 1000:.0f} mm, step {k}: covered {frac:.3f} (want {want})"
 
 
 def test_peg_barrier_field_stops_the_peg_at_the_face_and_lets_it_rest_there(shared_env, make_env):
