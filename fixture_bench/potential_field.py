@@ -106,37 +106,40 @@ def field_displacement(
     active: torch.Tensor,
     gain_scale: Optional[torch.Tensor] = None,
     command_m: Optional[torch.Tensor] = None,
+    radii_m: Optional[torch.Tensor] = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Displacement (metres) to add to each env's end-effector command, ``(n, 3)``, and its magnitude ``(n,)``.
 
     ``points_world`` ``(n, p, 3)``: sample points on the held object. ``field_pos`` / ``field_quat``: the
     field's box pose per env. ``active`` ``(n,)`` bool. ``gain_scale`` ``(n,)`` multiplies the field (fading:
     the barrier's change of the command is scaled by it). ``command_m`` ``(n, 3)``: the commanded translation
-    of this control step, world frame, metres (the barrier needs it).
+    of this control step, world frame, metres (the barrier needs it). ``radii_m`` ``(p,)``: each point is the
+    centre of a sphere of that radius on the held object (a thick object's axis; default 0: surface points).
     """
     n = points_world.shape[0]
     if (cfg.model == "displacement" and cfg.gain_m == 0) or not bool(active.any()):
         z = torch.zeros(n, 3, device=points_world.device)
         return z, z[:, 0]
     sdf = lambda p: spec.signed_distance_world(p, field_pos, field_quat)  # noqa: E731
+    radii = torch.zeros(points_world.shape[1], device=points_world.device) if radii_m is None else radii_m
     if cfg.model == "barrier":
         if command_m is None:
             raise ValueError("the barrier field needs the commanded translation (command_m)")
-        disp = _barrier(cfg, sdf, points_world, command_m)
+        disp = _barrier(cfg, sdf, points_world, radii, command_m)
     else:
-        disp = _displacement(sdf, cfg, points_world)
+        disp = _displacement(sdf, cfg, points_world, radii)
     if gain_scale is not None:
         disp = disp * gain_scale[:, None]
     disp = disp * active.to(disp.dtype)[:, None]
     return disp, torch.linalg.norm(disp, dim=-1)
 
 
-def _nearest_and_normal(sdf, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """For each env, the signed distance of its nearest point ``(n,)``, that point ``(n, 3)`` and the box's
-    outward normal there ``(n, 3)``. The normal is the gradient of the signed distance by central differences
+def _nearest_and_normal(sdf, points: torch.Tensor, radii: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """For each env, the signed distance of its nearest sphere's surface ``(n,)`` (of the sphere of ``radii`` ``(p,)``
+    about each point), that sphere's centre ``(n, 3)`` and the box's outward normal there ``(n, 3)``. The normal is the gradient of the signed distance by central differences
     on the analytic SDF: exact on faces, blended at edges and corners, and no special cases."""
     n = points.shape[0]
-    d = sdf(points)  # (n, p)
+    d = sdf(points) - radii  # (n, p)
     nearest = d.argmin(dim=1)
     idx = torch.arange(n, device=points.device)
     p0 = points[idx, nearest]  # (n, 3)
@@ -150,22 +153,22 @@ def _nearest_and_normal(sdf, points: torch.Tensor) -> tuple[torch.Tensor, torch.
     return d[idx, nearest], p0, normal / torch.linalg.norm(normal, dim=-1, keepdim=True).clamp(min=1e-9)
 
 
-def _displacement(sdf, cfg: PotentialFieldConfig, points: torch.Tensor) -> torch.Tensor:
-    dmin, _, normal = _nearest_and_normal(sdf, points)
+def _displacement(sdf, cfg: PotentialFieldConfig, points: torch.Tensor, radii: torch.Tensor) -> torch.Tensor:
+    dmin, _, normal = _nearest_and_normal(sdf, points, radii)
     strength = cfg.gain_m * (1.0 - dmin / cfg.influence_m).clamp(min=0.0, max=1.0)
     strength = torch.where(dmin < cfg.influence_m, strength, torch.zeros_like(strength))
     return normal * strength[:, None]
 
 
-def _first_contact(sdf, points: torch.Tensor, command: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Sweep ``points`` ``(n, p, 3)`` (outside the box or on its surface) along ``command`` ``(n, 3)``: the fraction
-    ``t`` in [0, 1] of it at which the first point reaches the surface (1: none does), and the outward normal at
-    the point that does."""
+def _first_contact(sdf, points: torch.Tensor, radii: torch.Tensor, command: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Sweep the spheres about ``points`` ``(n, p, 3)`` (outside the box or touching it) along ``command``
+    ``(n, 3)``: the fraction ``t`` in [0, 1] of it at which the first reaches the box's surface (1: none does), and
+    the outward normal where it does."""
     n, p, _ = points.shape
     k_all = BARRIER_SUBSTEPS + 1
     ts = torch.linspace(0.0, 1.0, k_all, device=points.device)
     swept = points[:, None] + ts[None, :, None, None] * command[:, None, None, :]  # (n, k, p, 3)
-    d = sdf(swept.reshape(n, -1, 3)).view(n, k_all, p).amin(dim=2)  # (n, k)
+    d = (sdf(swept.reshape(n, -1, 3)).view(n, k_all, p) - radii).amin(dim=2)  # (n, k)
     # a sample past the surface (10 um of slack: a point resting on the face, sliding along it, stays free)
     hit = d[:, 1:] < -1e-5
     any_hit = hit.any(dim=1)
@@ -174,26 +177,26 @@ def _first_contact(sdf, points: torch.Tensor, command: torch.Tensor) -> tuple[to
     d_out, d_in = d[idx, k - 1].clamp(min=0.0), d[idx, k]
     t = ts[k - 1] + (d_out / (d_out - d_in).clamp(min=1e-12)).clamp(0.0, 1.0) * (ts[1] - ts[0])
     t = torch.where(any_hit, t, torch.ones_like(t))
-    _, _, normal = _nearest_and_normal(sdf, swept[idx, k])
+    _, _, normal = _nearest_and_normal(sdf, swept[idx, k], radii)
     return t, normal
 
 
-def _barrier(cfg: PotentialFieldConfig, sdf, points: torch.Tensor, command: torch.Tensor) -> torch.Tensor:
+def _barrier(cfg: PotentialFieldConfig, sdf, points: torch.Tensor, radii: torch.Tensor, command: torch.Tensor) -> torch.Tensor:
     # The arm covers a fraction (cfg.command_coverage) of a commanded translation per control step and stops
     # when the command stops, so a command that ends at the face would leave a gap that only shrinks by that
     # fraction a step, and the object would never rest against the face as it does at a wall. The barrier
     # therefore sets the command for the motion it wants *achieved*: to the face, in one step.
     f = cfg.command_coverage
     # a point already inside (contacts turning the object in the grasp) goes back out to the face first
-    d0, _, n0 = _nearest_and_normal(sdf, points)
+    d0, _, n0 = _nearest_and_normal(sdf, points, radii)
     out = n0 * (-d0).clamp(min=0.0)[:, None]
     start = points + out[:, None]
-    t, normal = _first_contact(sdf, start, command * f)  # where the achieved motion would meet the face
+    t, normal = _first_contact(sdf, start, radii, command * f)  # where the achieved motion would meet the face
     into = (command * normal).sum(-1, keepdim=True).clamp(max=0.0) * normal
     along = command - into
     # the part into the face stops there; the part along it is kept (a slide); a second sweep stops the slide
     # where it would meet another face (an edge, a corner)
     reached = start + (t[:, None] * f * command)[:, None]
-    t2, _ = _first_contact(sdf, reached, (1.0 - t)[:, None] * f * along)
+    t2, _ = _first_contact(sdf, reached, radii, (1.0 - t)[:, None] * f * along)
     new_command = out / f + t[:, None] * command + (1.0 - t)[:, None] * t2[:, None] * along
     return new_command - command

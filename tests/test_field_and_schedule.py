@@ -85,14 +85,33 @@ def test_field_config_validation(kwargs, name):
 COVERAGE = PotentialFieldConfig().command_coverage
 
 
-def _barrier(points, command, yaw=0.0, scale=None):
+def _barrier(points, command, yaw=0.0, scale=None, radii=None):
     """The barrier's new command (metres) and the change's magnitude, for one env."""
     pts = torch.as_tensor(points, dtype=torch.float32)[None]
     c = torch.as_tensor(command, dtype=torch.float32)[None]
     s = None if scale is None else torch.tensor([scale])
+    r = None if radii is None else torch.as_tensor(radii, dtype=torch.float32)
     disp, mag = field_displacement(SPEC, PotentialFieldConfig(model="barrier"), pts, torch.tensor([[0.0, 0.0, HALF[2]]]),
-                                   yaw_to_quat(torch.tensor([yaw])), torch.tensor([True]), s, command_m=c)
+                                   yaw_to_quat(torch.tensor([yaw])), torch.tensor([True]), s, command_m=c, radii_m=r)
     return (c + disp)[0], float(mag[0])
+
+
+def test_the_field_keeps_spheres_out_of_the_box_a_thick_object_cannot_straddle_it():
+    z = HALF[2]
+    # a 1 cm sphere's centre 14 mm from the thin face: its surface is 4 mm away, as the point's above
+    new, _ = _barrier([[-0.019, 0.0, z]], [0.02, 0.0, 0.0], radii=[0.01])
+    torch.testing.assert_close(new, torch.tensor([0.004 / COVERAGE, 0.0, 0.0]), atol=1e-5, rtol=0)
+    # a peg-like pair: an axis point (1 cm sphere) and a rim point 1 cm from it, either side of the 1 cm box: as bare
+    # points both are outside (neither inside the box), as the object it is deep in it and is moved out
+    pts, radii = [[-0.0105, 0.0, z], [0.0055, 0.0, z]], [0.01, 0.0]
+    d = SPEC.signed_distance_world(torch.tensor([pts]), torch.tensor([[0.0, 0.0, z]]), yaw_to_quat(torch.zeros(1)))
+    assert bool((d > 0).all())
+    new, mag = _barrier(pts, [0.0, 0.0, 0.0], radii=radii)
+    assert mag > 0.004
+    disp, _ = field_displacement(SPEC, PotentialFieldConfig(gain_m=0.02, influence_m=0.01), torch.tensor([pts]),
+                                 torch.tensor([[0.0, 0.0, z]]), yaw_to_quat(torch.zeros(1)), torch.tensor([True]),
+                                 radii_m=torch.tensor(radii))
+    assert float(disp[0].norm()) == pytest.approx(0.02, abs=1e-6)  # the displacement model: inside, full gain
 
 
 def test_barrier_commands_the_motion_to_the_face_and_keeps_the_slide():
@@ -176,10 +195,13 @@ def fixture_sdf(u, points) -> float:
     return float(u.fixture_spec.signed_distance_world(points, pose.p, pose.q).min())
 
 
-def field_sdf(u, points) -> float:
-    """Smallest signed distance of ``points`` to the potential field's box."""
+def held_sdf(u) -> float:
+    """Smallest signed distance of the held object, as the field samples it (its points, less their spheres'
+    radii), to the potential field's box."""
     pos, quat = u.fixture_spec.to_world(u._field_pose, u._ref_origin)
-    return float(u.fixture_spec.signed_distance_world(points, pos, quat).min())
+    d = u.fixture_spec.signed_distance_world(u.held_object_points(), pos, quat)
+    radii = u.held_object_radii_m()
+    return float((d if radii is None else d - radii).min())
 
 
 def lower_to_hover(obs, hole, hover_m):
@@ -217,7 +239,7 @@ def test_peg_field_pushes_the_peg_away_from_the_fixture_pose(shared_env, make_en
         actions.append(a)
         obs, *_ = plain.step(a[None])
         plain_tips.append(obs["extra"]["peg_tip_pos"][0].clone())
-    assert field_sdf(u_plain, u_plain.held_object_points()) < 0, "the field-free peg never entered the fixture's place"
+    assert held_sdf(u_plain) < 0, "the field-free peg never entered the fixture's place"
     assert abs(float(plain_tips[-1][0] - hole[0]) - wall_x) < 0.003
     # The same seed and actions with the field on, and with the field faded to zero.
     for scale in (None, 0.0):
@@ -228,7 +250,7 @@ def test_peg_field_pushes_the_peg_away_from_the_fixture_pose(shared_env, make_en
         assert float(u.fixture.pose.p[0, 2]) < -1.0  # no physical wall
         tips, far_steps, first_active = [], 0, None
         for t, a in enumerate(actions):
-            d_before = field_sdf(u, u.held_object_points())
+            d_before = held_sdf(u)
             obs, _, _, _, info = fielded.step(a[None])
             tips.append(obs["extra"]["peg_tip_pos"][0].clone())
             if d_before > INFLUENCE:
@@ -247,7 +269,7 @@ def test_peg_field_pushes_the_peg_away_from_the_fixture_pose(shared_env, make_en
             torch.testing.assert_close(tips[t], plain_tips[t], atol=1e-6, rtol=0)
         # near it, it holds the peg off: at most a slide command of SLIDE meets it, which balances at D_STAR;
         # 2.5 mm allow for the controller covering ~40% of a command per step
-        d_end = field_sdf(u, u.held_object_points())
+        d_end = held_sdf(u)
         assert d_end > D_STAR - 0.0025, f"the field let the peg within {d_end * 1000:.1f} mm of the fixture"
         assert float(info["field_magnitude"][0]) > 0
         # measured displacement along the approach against the field-free run: the field-free tip reached the
@@ -295,7 +317,7 @@ def test_peg_barrier_field_stops_the_peg_at_the_face_and_lets_it_rest_there(shar
         if t >= 12:  # the full 2 cm per step toward the middle of the wall's place: the hardest push
             a[0] = (hole[0] + wall_x - obs_f["extra"]["peg_tip_pos"][0, 0]).clamp(0.0, 0.02) / EE_DELTA_POS_LIMIT_M
         obs_f, _, _, _, info = fielded.step(a[None])
-        d = field_sdf(u, u.held_object_points())
+        d = held_sdf(u)
         closest = min(closest, d)
         # the controller follows a command only in part, and contact forces at the hole's rim tilt the peg in
         # the fingers: 1 mm inside is the bound, against the 1.75 cm the field-free peg goes in

@@ -243,6 +243,11 @@ class FixtureTaskEnv(BaseEnv):
         """Sample points on the held object (world, ``(n, p, 3)``) that the potential field acts on."""
         raise NotImplementedError
 
+    def held_object_radii_m(self) -> Optional[torch.Tensor]:
+        """Radii ``(p,)`` of spheres about :meth:`held_object_points` that the field keeps out of its box (a thick
+        object's axis), or None: the points are on the object's surface."""
+        return None
+
     def _evaluate_task(self) -> dict:
         """Batched ``success`` plus continuous diagnostics, and ``reference_distance`` (metres) for the
         sparse reward's far region."""
@@ -640,7 +645,7 @@ class FixtureTaskEnv(BaseEnv):
             pos, quat = self._fixture_world_pose(self._field_pose, slice(None))
             disp, mag = field_displacement(
                 self.field_spec, self.field_config, self.held_object_points(), pos, quat, self._field_on, self._field_gain_scale,
-                command_m=self._command_translation_m(a),
+                command_m=self._command_translation_m(a), radii_m=self.held_object_radii_m(),
             )
             self._field_magnitude = mag
             a = self._apply_command_displacement(a, disp)

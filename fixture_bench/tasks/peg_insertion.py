@@ -298,16 +298,26 @@ class FixturePegInsertionEnv(FixtureTaskEnv):
         return p.p + _quat_apply(p.q, down)
 
     def held_object_points(self):
-        """The peg's axis (five points from tip to top) and the rim of its bottom face (eight points)."""
+        """Spheres of the peg's radius along its axis, from one radius above the tip to one below the top, 2.5 mm
+        apart (the side's surface between two is < 0.1 mm inside them), then the rim of its bottom face (eight
+        points) and its centre. Why spheres: the wall (1 cm) is thinner than the peg (2 cm), so between the axis and
+        a rim point it fits with neither inside it; the field would let the peg straddle it."""
         c = self.cfg
-        p = self.peg.pose
-        zs = torch.linspace(-c.peg_length_m / 2, c.peg_length_m / 2, 5, device=self.device)
+        r, half = c.peg_radius_m, c.peg_length_m / 2
+        zs = torch.arange(-half + r, half - r + 1e-9, 0.0025, device=self.device)
         axis = torch.stack([torch.zeros_like(zs), torch.zeros_like(zs), zs], -1)
         ang = torch.arange(8, device=self.device) * (math.pi / 4)
-        rim = torch.stack([c.peg_radius_m * torch.cos(ang), c.peg_radius_m * torch.sin(ang), torch.full_like(ang, -c.peg_length_m / 2)], -1)
-        local = torch.cat([axis, rim], 0)[None].expand(self.num_envs, -1, 3)
+        rim = torch.stack([r * torch.cos(ang), r * torch.sin(ang), torch.full_like(ang, -half)], -1)
+        centre = torch.tensor([[0.0, 0.0, -half]], device=self.device)
+        local = torch.cat([axis, rim, centre], 0)[None].expand(self.num_envs, -1, 3)
+        p = self.peg.pose
         q = p.q[:, None, :].expand(-1, local.shape[1], 4)
         return p.p[:, None, :] + _quat_apply(q.reshape(-1, 4), local.reshape(-1, 3)).view(self.num_envs, -1, 3)
+
+    def held_object_radii_m(self):
+        c = self.cfg
+        n_axis = torch.arange(-c.peg_length_m / 2 + c.peg_radius_m, c.peg_length_m / 2 - c.peg_radius_m + 1e-9, 0.0025).numel()
+        return torch.cat([torch.full((n_axis,), c.peg_radius_m, device=self.device), torch.zeros(9, device=self.device)])
 
     def _evaluate_task(self):
         tip = self.peg_tip_pos
