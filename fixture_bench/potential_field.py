@@ -12,10 +12,13 @@ sample points and the fixture box's signed distance. Two models (``PotentialFiel
   the object off the face where the push balances the command, so it cannot be leaned on.
 - ``"barrier"``: the infinitely stiff limit of that potential, applied to the motion rather than the
   position: the translation the command achieves this step (``command_coverage`` of it) is swept from the
-  points' current positions (``BARRIER_SUBSTEPS`` samples) and stopped where the first point would reach the
-  box's surface; the rest of the command keeps its part along the face (the object slides, as along a wall),
-  and a point already inside is moved back out to the surface. The object can rest against the field's face and be guided by it, which is what the physical
-  fixture does (peg insertion, the field alone: see the card's ``removed_field`` comment for what each gives).
+  object's current pose (``BARRIER_SUBSTEPS`` samples) and stopped where it would first reach the box's
+  surface; the rest of the command keeps its part along the face (the object slides, as along a wall), and an
+  object already inside is moved back out to the surface. The object can rest against the field's face and be
+  guided by it, as by the physical fixture (peg insertion: the card's ``removed_field`` comment, README).
+
+The held object is sample points, or spheres about them (``radii_m``: a thick object's axis, which a thin fixture
+could otherwise pass between).
 
 We push the *command*, not the held body, because (1) the grasp is the weakest link: an external force on
 the peg is resisted by the fingers and pivots the peg in the grasp, which the physical fixture never does,
@@ -135,9 +138,10 @@ def field_displacement(
 
 
 def _nearest_and_normal(sdf, points: torch.Tensor, radii: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """For each env, the signed distance of its nearest sphere's surface ``(n,)`` (of the sphere of ``radii`` ``(p,)``
-    about each point), that sphere's centre ``(n, 3)`` and the box's outward normal there ``(n, 3)``. The normal is the gradient of the signed distance by central differences
-    on the analytic SDF: exact on faces, blended at edges and corners, and no special cases."""
+    """For each env, the signed distance of the nearest sphere's surface ``(n,)`` (spheres of ``radii`` ``(p,)`` about
+    the points), that sphere's centre ``(n, 3)`` and the box's outward normal there ``(n, 3)``. The normal is the
+    gradient of the signed distance by central differences on the analytic SDF: exact on faces, blended at edges
+    and corners, and no special cases."""
     n = points.shape[0]
     d = sdf(points) - radii  # (n, p)
     nearest = d.argmin(dim=1)

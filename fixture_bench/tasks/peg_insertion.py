@@ -16,6 +16,8 @@ from fixture_bench.agents import PANDA_REST_QPOS, PANDA_REST_TCP_OFFSET
 from fixture_bench.fixtures import BoxGeometry, FixtureSpec, PlanarXYYaw, boxes_overlap_sat, footprint_inside_rect, quat_to_yaw
 from fixture_bench.tasks.base import ContextCameraConfig, FixtureTaskEnv, UncertaintyConfig, _as_config
 
+AXIS_SPHERE_SPACING_M = 0.0025
+"""Spacing of the potential field's spheres along the peg's axis (metres)."""
 
 
 @dataclass(frozen=True)
@@ -297,14 +299,19 @@ class FixturePegInsertionEnv(FixtureTaskEnv):
         down = torch.tensor([0.0, 0.0, -self.cfg.peg_length_m / 2], device=self.device).expand(self.num_envs, 3)
         return p.p + _quat_apply(p.q, down)
 
+    def _axis_sample_z(self) -> torch.Tensor:
+        """Heights (peg frame) of the spheres along the peg's axis: one radius above the tip to one below the top."""
+        r, half = self.cfg.peg_radius_m, self.cfg.peg_length_m / 2
+        return torch.arange(-half + r, half - r + 1e-9, AXIS_SPHERE_SPACING_M, device=self.device)
+
     def held_object_points(self):
-        """Spheres of the peg's radius along its axis, from one radius above the tip to one below the top, 2.5 mm
-        apart (the side's surface between two is < 0.1 mm inside them), then the rim of its bottom face (eight
-        points) and its centre. Why spheres: the wall (1 cm) is thinner than the peg (2 cm), so between the axis and
-        a rim point it fits with neither inside it; the field would let the peg straddle it."""
+        """Spheres of the peg's radius along its axis (``_axis_sample_z``; the side's surface between two is < 0.1
+        mm inside them), then the rim of its bottom face (eight points) and its centre. Why spheres: the wall (1 cm)
+        is thinner than the peg (2 cm), so it fits between the axis and a rim point with neither inside it: the
+        field would let the peg straddle it."""
         c = self.cfg
         r, half = c.peg_radius_m, c.peg_length_m / 2
-        zs = torch.arange(-half + r, half - r + 1e-9, 0.0025, device=self.device)
+        zs = self._axis_sample_z()
         axis = torch.stack([torch.zeros_like(zs), torch.zeros_like(zs), zs], -1)
         ang = torch.arange(8, device=self.device) * (math.pi / 4)
         rim = torch.stack([r * torch.cos(ang), r * torch.sin(ang), torch.full_like(ang, -half)], -1)
@@ -315,9 +322,8 @@ class FixturePegInsertionEnv(FixtureTaskEnv):
         return p.p[:, None, :] + _quat_apply(q.reshape(-1, 4), local.reshape(-1, 3)).view(self.num_envs, -1, 3)
 
     def held_object_radii_m(self):
-        c = self.cfg
-        n_axis = torch.arange(-c.peg_length_m / 2 + c.peg_radius_m, c.peg_length_m / 2 - c.peg_radius_m + 1e-9, 0.0025).numel()
-        return torch.cat([torch.full((n_axis,), c.peg_radius_m, device=self.device), torch.zeros(9, device=self.device)])
+        n_axis = self._axis_sample_z().numel()
+        return torch.cat([torch.full((n_axis,), self.cfg.peg_radius_m, device=self.device), torch.zeros(9, device=self.device)])
 
     def _evaluate_task(self):
         tip = self.peg_tip_pos
