@@ -137,9 +137,9 @@ def field_displacement(
     return disp, torch.linalg.norm(disp, dim=-1)
 
 
-def _nearest_and_normal(sdf, points: torch.Tensor, radii: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def _nearest_and_normal(sdf, points: torch.Tensor, radii: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """For each env, the signed distance of the nearest sphere's surface ``(n,)`` (spheres of ``radii`` ``(p,)`` about
-    the points), that sphere's centre ``(n, 3)`` and the box's outward normal there ``(n, 3)``. The normal is the
+    the points) and the box's outward normal at that sphere's centre ``(n, 3)``. The normal is the
     gradient of the signed distance by central differences on the analytic SDF: exact on faces, blended at edges
     and corners, and no special cases."""
     n = points.shape[0]
@@ -154,11 +154,11 @@ def _nearest_and_normal(sdf, points: torch.Tensor, radii: torch.Tensor) -> tuple
         e[axis] = eps
         grads.append((sdf((p0 + e)[:, None]) - sdf((p0 - e)[:, None]))[:, 0] / (2 * eps))
     normal = torch.stack(grads, dim=-1)
-    return d[idx, nearest], p0, normal / torch.linalg.norm(normal, dim=-1, keepdim=True).clamp(min=1e-9)
+    return d[idx, nearest], normal / torch.linalg.norm(normal, dim=-1, keepdim=True).clamp(min=1e-9)
 
 
 def _displacement(sdf, cfg: PotentialFieldConfig, points: torch.Tensor, radii: torch.Tensor) -> torch.Tensor:
-    dmin, _, normal = _nearest_and_normal(sdf, points, radii)
+    dmin, normal = _nearest_and_normal(sdf, points, radii)
     strength = cfg.gain_m * (1.0 - dmin / cfg.influence_m).clamp(min=0.0, max=1.0)
     strength = torch.where(dmin < cfg.influence_m, strength, torch.zeros_like(strength))
     return normal * strength[:, None]
@@ -181,7 +181,7 @@ def _first_contact(sdf, points: torch.Tensor, radii: torch.Tensor, command: torc
     d_out, d_in = d[idx, k - 1].clamp(min=0.0), d[idx, k]
     t = ts[k - 1] + (d_out / (d_out - d_in).clamp(min=1e-12)).clamp(0.0, 1.0) * (ts[1] - ts[0])
     t = torch.where(any_hit, t, torch.ones_like(t))
-    _, _, normal = _nearest_and_normal(sdf, swept[idx, k], radii)
+    _, normal = _nearest_and_normal(sdf, swept[idx, k], radii)
     return t, normal
 
 
@@ -192,7 +192,7 @@ def _barrier(cfg: PotentialFieldConfig, sdf, points: torch.Tensor, radii: torch.
     # therefore sets the command for the motion it wants *achieved*: to the face, in one step.
     f = cfg.command_coverage
     # a point already inside (contacts turning the object in the grasp) goes back out to the face first
-    d0, _, n0 = _nearest_and_normal(sdf, points, radii)
+    d0, n0 = _nearest_and_normal(sdf, points, radii)
     out = n0 * (-d0).clamp(min=0.0)[:, None]
     start = points + out[:, None]
     t, normal = _first_contact(sdf, start, radii, command * f)  # where the achieved motion would meet the face
