@@ -1,7 +1,8 @@
 """One place that makes a batch of envs for any registered task, CPU or GPU, behind one torch interface.
 
 - ``backend="cpu"``: gymnasium's ``AsyncVectorEnv`` over ``fixture_bench.single_env.make_single_env``, one
-  worker process per env, ``context="spawn"`` (the fork context hung with SAPIEN), autoreset mode
+  worker process per env, ``context="spawn"`` (the fork context hung with SAPIEN); one env runs in this
+  process (``SyncVectorEnv``: same interface and autoreset, no worker to start); autoreset mode
   ``SAME_STEP`` set explicitly (gymnasium 1.x defaults to ``NEXT_STEP``, whose extra reset step silently
   breaks CleanRL-style loops: the step after a done would be a reset with reward 0).
 - ``backend="gpu"``: ManiSkill's ``ManiSkillVectorEnv`` over one ``physx_cuda`` scene; tensors stay on the GPU.
@@ -91,11 +92,10 @@ class _RGBStateObservation(gym.ObservationWrapper):
 
 def _make_cpu_env(env_id: str, obs_mode: str, reward_mode: str, ignore_terminations: bool, env_kwargs: dict,
                   env_wrapper: Optional[Callable[[gym.Env], gym.Env]] = None):
-    """Runs in a spawned worker (module-level, so it pickles)."""
-    import fixture_bench  # noqa: F401  (registers the tasks in the fresh process)
+    """One CPU env, in a spawned worker or in this process (module-level, so it pickles)."""
+    import fixture_bench  # noqa: F401  (registers the tasks in a fresh worker)
     from fixture_bench.single_env import make_single_env
 
-    torch.set_num_threads(1)  # one core per worker: the workers already use every core between them
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # ManiSkill's notices about the CPU backend
         env = make_single_env(env_id, obs_mode=obs_mode, reward_mode=reward_mode,
@@ -103,6 +103,12 @@ def _make_cpu_env(env_id: str, obs_mode: str, reward_mode: str, ignore_terminati
     if env_wrapper is not None:
         env = env_wrapper(env)
     return _RGBStateObservation(env) if obs_mode == "rgb" else env
+
+
+def _make_worker_env(*args):
+    """:func:`_make_cpu_env` in a spawned worker, on one core: the workers already use every core between them."""
+    torch.set_num_threads(1)
+    return _make_cpu_env(*args)
 
 
 # --------------------------------------------------------------------------------------------- #
@@ -210,7 +216,8 @@ class TorchVecEnv(abc.ABC):
 
 
 class CPUVecEnv(TorchVecEnv):
-    """``AsyncVectorEnv`` (spawn, SAME_STEP autoreset) over ``make_single_env``; numpy converted to torch."""
+    """``AsyncVectorEnv`` (spawn, SAME_STEP autoreset) over ``make_single_env``, or ``SyncVectorEnv`` for one env;
+    numpy converted to torch."""
 
     backend = "cpu"
 
@@ -218,10 +225,14 @@ class CPUVecEnv(TorchVecEnv):
                  env_kwargs: dict, device: torch.device, info_keys: tuple[str, ...],
                  env_wrapper: Optional[Callable[[gym.Env], gym.Env]] = None):
         self.info_keys = info_keys
-        fn = functools.partial(_make_cpu_env, env_id, obs_mode, reward_mode, ignore_terminations, dict(env_kwargs),
-                               env_wrapper)
-        self.env = gym.vector.AsyncVectorEnv([fn] * num_envs, context="spawn",
-                                             autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+        args = (env_id, obs_mode, reward_mode, ignore_terminations, dict(env_kwargs), env_wrapper)
+        if num_envs == 1:
+            # a worker would cost a spawn and a second import of torch and SAPIEN (~5 s) for no parallelism
+            self.env = gym.vector.SyncVectorEnv([functools.partial(_make_cpu_env, *args)],
+                                                autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+        else:
+            self.env = gym.vector.AsyncVectorEnv([functools.partial(_make_worker_env, *args)] * num_envs,
+                                                 context="spawn", autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
         if self.env.metadata["autoreset_mode"] != gym.vector.AutoresetMode.SAME_STEP:
             raise RuntimeError(f"AsyncVectorEnv ignored autoreset_mode=SAME_STEP: {self.env.metadata['autoreset_mode']}")
         self.num_envs, self.device, self.obs_mode = num_envs, torch.device(device), obs_mode

@@ -58,6 +58,33 @@ def test_cpu_state_shapes_seeding_and_autoreset(cpu_vec):
     assert not bool(info["done"].any())
 
 
+def test_one_env_runs_in_this_process_and_matches_a_worker(cpu_vec):
+    """One CPU env is a SyncVectorEnv in this process (no worker to spawn); it steps, autoresets and reports exactly
+    as env 0 of the two workers does."""
+    import gymnasium as gym
+
+    one = make_vec_env("FixturePegInsertion-v1", 1, env_kwargs=dict(fixture="optimal", max_episode_steps=EPISODE))
+    try:
+        assert isinstance(one.env, gym.vector.SyncVectorEnv) and isinstance(cpu_vec.env, gym.vector.AsyncVectorEnv)
+        a, _ = one.reset(seed=7)
+        b, _ = cpu_vec.reset(seed=7)
+        assert torch.equal(a[0], b[0])
+        actions = torch.tensor([[0.5, -0.3, -1.0]] * EPISODE + [[-0.2, 0.4, 0.1]], dtype=torch.float32)
+        for act in actions:
+            ra = one.step(act[None])
+            rb = cpu_vec.step(act[None].expand(2, 3))
+            for x, y in zip(ra[:4], rb[:4]):
+                assert torch.equal(x[0], y[0])
+            for key in ("success", "final_obs", "done"):
+                assert torch.equal(ra[4][key][0], rb[4][key][0]), key
+            assert ("episode" in ra[4]) == ("episode" in rb[4])
+            if "episode" in ra[4]:
+                assert all(torch.equal(ra[4]["episode"][k][0], rb[4]["episode"][k][0]) for k in ("return", "length"))
+        assert bool(ra[4]["done"].any()) is False and one.num_envs == 1
+    finally:
+        one.close()
+
+
 def test_bad_arguments_raise():
     with pytest.raises(ValueError, match="backend"):
         make_vec_env("FixturePegInsertion-v1", 1, backend="tpu")
