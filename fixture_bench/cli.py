@@ -61,6 +61,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{PROG} {name}: the module {module_name} is not part of this installation", file=sys.stderr)
         return 2
     module = importlib.import_module(module_name)
+    from fixture_bench.vec import freeze_imports_out_of_gc
+
+    freeze_imports_out_of_gc()
     return _run(module, name, rest)
 
 

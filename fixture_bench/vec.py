@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import abc
 import functools
+import gc
 import warnings
 from typing import Any, Callable, Optional
 
@@ -107,8 +108,20 @@ def _make_cpu_env(env_id: str, obs_mode: str, reward_mode: str, ignore_terminati
 
 def _make_worker_env(*args):
     """:func:`_make_cpu_env` in a spawned worker, on one core: the workers already use every core between them."""
+    import fixture_bench  # noqa: F401
+
     torch.set_num_threads(1)
+    freeze_imports_out_of_gc()
     return _make_cpu_env(*args)
+
+
+def freeze_imports_out_of_gc() -> None:
+    """Move every object alive now (the imports of torch, SAPIEN and ManiSkill: ~300k) out of the cyclic garbage
+    collector's reach. ManiSkill runs a full ``gc.collect()`` at every scene rebuild, which the wrench and
+    shallow tasks do at each CPU reset for determinism; scanning the imports made that 0.33 s of a 0.42 s
+    reset (0.09 s after; measured beside two training runs). Call it in a process of ours, after its imports
+    and before its envs (objects frozen are never collected)."""
+    gc.freeze()
 
 
 # --------------------------------------------------------------------------------------------- #

@@ -21,6 +21,7 @@ import torch
 
 import fixture_bench  # noqa: F401  (registers the tasks)
 from fixture_bench.tasks import FIXTURE_MODES, TASK_IDS
+from fixture_bench.vec import freeze_imports_out_of_gc
 
 CPU = dict(sim_backend="physx_cpu", render_backend="cpu")
 """The only backend this machine (and CI) has: one env per process."""
@@ -33,9 +34,20 @@ some modules build minutes-long evidence fixtures on a busy 2-core machine; the 
 def pytest_configure(config):
     # mani_skill 3.0.1 calls np.isnan on torch tensors every step: thousands of numpy 2 deprecation notices
     config.addinivalue_line("filterwarnings", "ignore:__array_wrap__ must accept context:DeprecationWarning")
+    freeze_imports_out_of_gc()  # the wrench's and the shallow task's resets: 4x faster (fixture_bench.vec)
 
 
 def pytest_collection_modifyitems(config, items):
+    # scripts/test hands whole files to two xdist workers in this order (--dist loadscope --no-loadscope-reorder):
+    # the slow-marked evidence files first, so neither is left for the end while the other worker idles; then
+    # the files with the most tests, as xdist orders them by default
+    files = {}
+    for i, item in enumerate(items):
+        f = files.setdefault(item.nodeid.split("::")[0], {"first": i, "n": 0, "slow": False})
+        f["n"] += 1
+        f["slow"] = f["slow"] or item.get_closest_marker("slow") is not None
+    rank = {k: (not f["slow"], -f["n"], f["first"]) for k, f in files.items()}
+    items.sort(key=lambda item: rank[item.nodeid.split("::")[0]])  # stable: a file keeps its own order
     has_cuda = torch.cuda.is_available()
     skip_gpu = pytest.mark.skip(reason="needs a CUDA GPU for physx_cuda (torch.cuda.is_available() is False)")
     for item in items:
