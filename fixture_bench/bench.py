@@ -60,6 +60,7 @@ from fixture_bench.leaderboard_io import (
     regenerate_leaderboard,
     write_result,
 )
+from fixture_bench.vec import freeze_imports_out_of_gc
 
 ACTION_DIM_MAX = 6
 """Components of the shared random action sequence (the widest action space measured)."""
@@ -379,6 +380,9 @@ def run(cfg: BenchConfig) -> dict:
         check_leaderboards_dir(cfg.leaderboards_dir)
     if cfg.sim_backend == "physx_cuda" and not torch.cuda.is_available():
         raise RuntimeError("--sim-backend physx_cuda needs a CUDA GPU and a CUDA build of torch; none is visible")
+    # as `fixture-bench bench` does (the CLI freezes its imports): both entry points time the same resets, which
+    # for PegInsertionSide-v1, rebuilding its scene each CPU reset, include ManiSkill's full gc.collect
+    freeze_imports_out_of_gc()
     t_start = time.time()
     date = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     machine = describe_machine()

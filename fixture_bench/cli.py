@@ -3,7 +3,8 @@
 Each subcommand is a module of the package with a ``main``: either ``main()``, which parses ``sys.argv``
 itself (tyro or argparse), or ``main(cfg)`` taking one dataclass config, which this parses with tyro. Either
 way ``fixture-bench bench --help`` and ``python -m fixture_bench.bench --help`` show the same options. The
-module is imported only when its subcommand runs: ``fixture-bench --help`` does not load the simulator.
+module is imported only when its subcommand runs (the package's own import, which registers the tasks, loads
+ManiSkill and torch for every subcommand: ~5 s).
 """
 
 from __future__ import annotations
