@@ -108,7 +108,7 @@ def _make_cpu_env(env_id: str, obs_mode: str, reward_mode: str, ignore_terminati
 
 def _make_worker_env(*args):
     """:func:`_make_cpu_env` in a spawned worker, on one core: the workers already use every core between them."""
-    import fixture_bench  # noqa: F401
+    import fixture_bench  # noqa: F401  (imported before the freeze, so frozen with the rest)
 
     torch.set_num_threads(1)
     freeze_imports_out_of_gc()
@@ -119,7 +119,7 @@ def freeze_imports_out_of_gc() -> None:
     """Move every object alive now (the imports of torch, SAPIEN and ManiSkill: ~300k) out of the cyclic garbage
     collector's reach. ManiSkill runs a full ``gc.collect()`` at every scene rebuild, which the wrench and
     shallow tasks do at each CPU reset for determinism; scanning the imports made that 0.33 s of a 0.42 s
-    reset (0.09 s after; measured beside two training runs). Call it in a process of ours, after its imports
+    reset (0.08-0.09 s after; measured beside two training runs). Call it in a process of ours, after its imports
     and before its envs (objects frozen are never collected)."""
     gc.freeze()
 
@@ -247,7 +247,7 @@ class CPUVecEnv(TorchVecEnv):
             self.env = gym.vector.AsyncVectorEnv([functools.partial(_make_worker_env, *args)] * num_envs,
                                                  context="spawn", autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
         if self.env.metadata["autoreset_mode"] != gym.vector.AutoresetMode.SAME_STEP:
-            raise RuntimeError(f"AsyncVectorEnv ignored autoreset_mode=SAME_STEP: {self.env.metadata['autoreset_mode']}")
+            raise RuntimeError(f"{type(self.env).__name__} ignored autoreset_mode=SAME_STEP: {self.env.metadata['autoreset_mode']}")
         self.num_envs, self.device, self.obs_mode = num_envs, torch.device(device), obs_mode
         self.single_observation_space = self.env.single_observation_space
         self.single_action_space = self.env.single_action_space
