@@ -35,6 +35,23 @@ def _tiny_card(tmp_path: Path) -> Path:
 # --------------------------------------------------------------------------------------------- #
 # Statistics (no simulator)
 # --------------------------------------------------------------------------------------------- #
+def test_bootstrap_cis_do_not_depend_on_the_global_rng():
+    """rliable's bootstrap also draws from numpy's global RNG: each statistic seeds it for itself and restores it, so a
+    table is the same whatever ran before it (these scores gave a lower bound of 0.11 or 0.22 before)."""
+    import numpy as np
+
+    x, y = [0.8, 0.7, 0.45], [0.65, 0.2, 0.75]
+    got = set()
+    for s in range(6):
+        np.random.seed(s)
+        got.add((stats.probability_of_improvement(x, y), stats.mean_ci(x), stats.iqm_ci(x + y)))
+    assert len(got) == 1, got
+    np.random.seed(7)
+    before = np.random.get_state()[1].copy()
+    stats.mean_ci(x)
+    assert (np.random.get_state()[1] == before).all(), "the global RNG must be restored"
+
+
 def test_stats_against_hand_computed_values():
     # mean of three seeds; the percentile bootstrap's extremes: all three draws the lowest (or highest) seed has
     # probability 1/27 = 3.7% > 2.5%, so the 95% CI is exactly [min, max]

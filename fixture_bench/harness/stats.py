@@ -9,6 +9,7 @@ resamples seeds with replacement.
 
 from __future__ import annotations
 
+import contextlib
 import warnings
 from typing import Optional, Sequence
 
@@ -24,6 +25,21 @@ IQM_MIN_SEEDS = 5
 """The interquartile mean trims a quarter of the runs at each end: below 5 seeds it trims nothing meaningful."""
 THRESHOLD = 0.2
 """The learning-speed threshold: the paper reports the steps to 20% success (5k with the optimal fixture, 40k without)."""
+
+
+@contextlib.contextmanager
+def _bootstrap_rng(seed: int):
+    """Seed numpy's global RNG for one rliable bootstrap, then restore it: the bootstrap draws from the global RNG
+    besides the ``random_state`` it is given (measured: the same scores gave a P(X > Y) CI lower bound of 0.11 or
+    0.22 after ``np.random.seed(3)`` or ``(4)``), so a table depended on what ran before it."""
+    state = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FutureWarning)  # arch 7 deprecates the RandomState that rliable passes
+            yield
+    finally:
+        np.random.set_state(state)
 
 
 def _matrix(scores: Sequence[float]) -> np.ndarray:
@@ -42,8 +58,7 @@ def mean_ci(scores: Sequence[float], seed: int = 0, reps: int = BOOTSTRAP_REPS) 
     from rliable import metrics
 
     m = _matrix(scores)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", FutureWarning)  # arch 7 deprecates the RandomState that rliable passes
+    with _bootstrap_rng(seed):
         point, ci = rly.get_interval_estimates({"x": m}, lambda x: np.array([metrics.aggregate_mean(x)]), reps=reps,
                                                random_state=np.random.RandomState(seed))
     return float(point["x"][0]), (float(ci["x"][0, 0]), float(ci["x"][1, 0]))
@@ -57,8 +72,7 @@ def iqm_ci(scores: Sequence[float], seed: int = 0, reps: int = BOOTSTRAP_REPS) -
     m = _matrix(scores)
     if m.shape[0] < IQM_MIN_SEEDS:
         return None
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", FutureWarning)  # arch 7 deprecates the RandomState that rliable passes
+    with _bootstrap_rng(seed):
         point, ci = rly.get_interval_estimates({"x": m}, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps,
                                                random_state=np.random.RandomState(seed))
     return float(point["x"][0]), (float(ci["x"][0, 0]), float(ci["x"][1, 0]))
@@ -72,8 +86,7 @@ def probability_of_improvement(x: Sequence[float], y: Sequence[float], seed: int
     from rliable import metrics
 
     mx, my = _matrix(x), _matrix(y)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", FutureWarning)  # arch 7 deprecates the RandomState that rliable passes
+    with _bootstrap_rng(seed):
         point, ci = rly.get_interval_estimates({"p": [mx, my]}, lambda a, b: np.array([metrics.probability_of_improvement(a, b)]),
                                                reps=reps, random_state=np.random.RandomState(seed))
     return float(point["p"][0]), (float(ci["p"][0, 0]), float(ci["p"][1, 0]))
