@@ -9,7 +9,6 @@ resamples seeds with replacement.
 
 from __future__ import annotations
 
-import contextlib
 import warnings
 from typing import Optional, Sequence
 
@@ -27,19 +26,24 @@ THRESHOLD = 0.2
 """The learning-speed threshold: the paper reports the steps to 20% success (5k with the optimal fixture, 40k without)."""
 
 
-@contextlib.contextmanager
-def _bootstrap_rng(seed: int):
-    """Seed numpy's global RNG for one rliable bootstrap, then restore it: the bootstrap draws from the global RNG
-    besides the ``random_state`` it is given (measured: the same scores gave a P(X > Y) CI lower bound of 0.11 or
-    0.22 after ``np.random.seed(3)`` or ``(4)``), so a table depended on what ran before it."""
+def _interval_estimate(data, aggregate, seed: int, reps: int) -> tuple[float, tuple[float, float]]:
+    """rliable's point estimate of ``aggregate`` over ``data`` (a score matrix; a list of them for a statistic of
+    several, bootstrapped independently) and its 95% percentile stratified-bootstrap CI, seeded by ``seed``. The
+    bootstrap draws from numpy's global RNG besides the ``random_state`` it is given (measured: the same scores gave a
+    P(X > Y) CI lower bound of 0.11 or 0.22 after ``np.random.seed(3)`` or ``(4)``), so the global RNG is seeded for it
+    and restored after: a table does not depend on what ran before it."""
+    from rliable import library as rly
+
     state = np.random.get_state()
     np.random.seed(seed)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", FutureWarning)  # arch 7 deprecates the RandomState that rliable passes
-            yield
+            point, ci = rly.get_interval_estimates({"s": data}, lambda *a: np.array([aggregate(*a)]), reps=reps,
+                                                   random_state=np.random.RandomState(seed))
     finally:
         np.random.set_state(state)
+    return float(point["s"][0]), (float(ci["s"][0, 0]), float(ci["s"][1, 0]))
 
 
 def _matrix(scores: Sequence[float]) -> np.ndarray:
@@ -54,42 +58,28 @@ def _matrix(scores: Sequence[float]) -> np.ndarray:
 def mean_ci(scores: Sequence[float], seed: int = 0, reps: int = BOOTSTRAP_REPS) -> tuple[float, tuple[float, float]]:
     """Mean over seeds and its 95% percentile stratified-bootstrap CI. One seed gives a zero-width CI (there is no
     spread over seeds to resample)."""
-    from rliable import library as rly
     from rliable import metrics
 
-    m = _matrix(scores)
-    with _bootstrap_rng(seed):
-        point, ci = rly.get_interval_estimates({"x": m}, lambda x: np.array([metrics.aggregate_mean(x)]), reps=reps,
-                                               random_state=np.random.RandomState(seed))
-    return float(point["x"][0]), (float(ci["x"][0, 0]), float(ci["x"][1, 0]))
+    return _interval_estimate(_matrix(scores), metrics.aggregate_mean, seed, reps)
 
 
 def iqm_ci(scores: Sequence[float], seed: int = 0, reps: int = BOOTSTRAP_REPS) -> Optional[tuple[float, tuple[float, float]]]:
     """Interquartile mean and its 95% CI, or None with fewer than ``IQM_MIN_SEEDS`` seeds."""
-    from rliable import library as rly
     from rliable import metrics
 
     m = _matrix(scores)
     if m.shape[0] < IQM_MIN_SEEDS:
         return None
-    with _bootstrap_rng(seed):
-        point, ci = rly.get_interval_estimates({"x": m}, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps,
-                                               random_state=np.random.RandomState(seed))
-    return float(point["x"][0]), (float(ci["x"][0, 0]), float(ci["x"][1, 0]))
+    return _interval_estimate(m, metrics.aggregate_iqm, seed, reps)
 
 
 def probability_of_improvement(x: Sequence[float], y: Sequence[float], seed: int = 0,
                                reps: int = PROBABILITY_REPS) -> tuple[float, tuple[float, float]]:
     """P(X > Y) over seeds (Mann-Whitney: ties count one half) and its 95% CI (rliable's stratified independent
     bootstrap of both sets of runs)."""
-    from rliable import library as rly
     from rliable import metrics
 
-    mx, my = _matrix(x), _matrix(y)
-    with _bootstrap_rng(seed):
-        point, ci = rly.get_interval_estimates({"p": [mx, my]}, lambda a, b: np.array([metrics.probability_of_improvement(a, b)]),
-                                               reps=reps, random_state=np.random.RandomState(seed))
-    return float(point["p"][0]), (float(ci["p"][0, 0]), float(ci["p"][1, 0]))
+    return _interval_estimate([_matrix(x), _matrix(y)], metrics.probability_of_improvement, seed, reps)
 
 
 def mean_curve(curves: Sequence[Sequence[tuple[int, float]]]) -> list[tuple[int, float, float, float]]:
