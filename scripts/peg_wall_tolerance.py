@@ -1,8 +1,10 @@
 """How far from the optimal pose the peg task's wall may stand: the scripted wall probe's success with the wall at
-the optimal pose plus offsets in y (along the wall) and theta (about the wall's centre), on the card's first
-held-out evaluation seeds. The learned placement's errors (``scripts/learned_placement_errors.py``) read against it.
+the optimal pose plus offsets in x (negative: toward the hole), y (along the wall) and theta (about the wall's
+centre), on the card's first held-out evaluation seeds. The learned placement's errors
+(``scripts/learned_placement_errors.py``) read against it.
 
     python scripts/peg_wall_tolerance.py --dy-mm 0 15 -15 --dtheta-deg 0 5 -5 10 -10 --seeds 20
+    python scripts/peg_wall_tolerance.py --dx-mm -2 -1 -0.5 0 0.5 1 2 --dy-mm 0 --dtheta-deg 0
 """
 
 from __future__ import annotations
@@ -22,6 +24,8 @@ from fixture_bench.single_env import make_single_env
 
 @dataclass
 class ToleranceConfig:
+    dx_mm: tuple[float, ...] = (0.0,)
+    """Offsets of the wall along x (across it; negative is toward the hole), millimetres."""
     dy_mm: tuple[float, ...] = (0.0, 15.0, -15.0)
     """Offsets of the wall along y (its length), millimetres."""
     dtheta_deg: tuple[float, ...] = (0.0, 5.0, -5.0, 10.0, -10.0)
@@ -42,13 +46,14 @@ def main(cfg: ToleranceConfig) -> dict:
     optimal = env.unwrapped.optimal_fixture_pose[0].cpu().numpy().astype(np.float64)
     seeds = card.evaluation_seeds[:cfg.seeds]
     rates = {}
-    for dy in cfg.dy_mm:
-        for dth in cfg.dtheta_deg:
-            pose = optimal + np.array([0.0, dy / 1000.0, math.radians(dth)])
-            r = run_scripted_episodes(env, PegWallProbe(1), seeds, fixture="custom", fixture_pose=pose)
-            rates[(dy, dth)] = float(r["success_once"].mean())
-            print(f"dy {dy:+5.1f} mm, dtheta {dth:+5.1f} deg: success {rates[(dy, dth)]:.2f} over {len(seeds)} episodes",
-                  flush=True)
+    for dx in cfg.dx_mm:
+        for dy in cfg.dy_mm:
+            for dth in cfg.dtheta_deg:
+                pose = optimal + np.array([dx / 1000.0, dy / 1000.0, math.radians(dth)])
+                r = run_scripted_episodes(env, PegWallProbe(1), seeds, fixture="custom", fixture_pose=pose)
+                rates[(dx, dy, dth)] = float(r["success_once"].mean())
+                print(f"dx {dx:+5.1f} mm, dy {dy:+5.1f} mm, dtheta {dth:+5.1f} deg: success {rates[(dx, dy, dth)]:.2f} "
+                      f"over {len(seeds)} episodes", flush=True)
     env.close()
     return rates
 

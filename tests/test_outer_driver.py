@@ -90,6 +90,10 @@ def test_resume_after_kill(tmp_path):
         OuterRun(OuterConfig(rounds=3, episodes_per_round=2, refit_every=2, fit_epochs=5, train_layout_count=3, workers=0),
                  run, "test")
     assert len(read_rounds(run / "rounds.jsonl")) == n_before
+    # a state saved before the Q-network's fields existed resumes as their defaults
+    state = json.loads((run / "state.json").read_text())
+    del state["config"]["qnet_strides"], state["config"]["qnet_relative_pose"]
+    (run / "state.json").write_text(json.dumps(state))
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=_env(), cwd=REPO)
     assert out.returncode == 0, out.stderr[-3000:]
     assert "resuming" in out.stderr
@@ -152,6 +156,7 @@ def test_q_guided_bandit_follows_the_scorer_per_context():
     (["--pose-box-low", "0", "0", "0", "--pose-box-high", "0.5", "0.1", "0.1"], "inside the table-frame pose space"),
     (["--probe-near-credit", "1.5"], "--probe-near-credit must be a number in [0, 1), got 1.5"),
     (["--inner", "sac", "--probe-near-credit", "0.5"], "--probe-near-credit=0.5 applies to --inner probe, not 'sac'"),
+    (["--qnet-strides", "3", "1", "1"], "QNetConfig.strides must be three ints, each 1 or 2, got (3, 1, 1)"),
 ])
 def test_bad_cli_values_give_clear_errors(tmp_path, args, needle, capsys):
     from fixture_bench import cli
@@ -247,3 +252,56 @@ def test_probe_near_credit_slopes_toward_the_good_wall_and_is_zero_without_it():
     assert rates[0.01] > rates[0.03] > 0.0
     with pytest.raises(ValueError, match="near_credit must be a number in \\[0, 1\\), got 1.0"):
         ScriptedProbe(near_credit=1.0)
+
+
+def _fake_run(run: Path, layouts: dict, rounds: list, low, high) -> Path:
+    """A finished outer-loop run folder as far as pooling reads it: rounds, contexts and a Q-network (its box)."""
+    from fixture_bench.outer.qnet import QNet, QNetConfig
+
+    (run / "contexts").mkdir(parents=True)
+    for s, depth in layouts.items():
+        np.savez(run / "contexts" / f"{s}.npz", depth_m=depth)
+    (run / "rounds.jsonl").write_text("".join(json.dumps({"round": i, "layout_seed": s, "pose": p, "reward": r}) + "\n"
+                                              for i, (s, p, r) in enumerate(rounds)))
+    QNet(low, high, QNetConfig(channels=(2, 2, 2), hidden=4)).save(run / "qnet.pt")
+    return run
+
+
+def test_refit_pools_the_rounds_of_several_runs_into_a_new_network(tmp_path):
+    from fixture_bench.outer.driver import pooled_triples
+    from fixture_bench.outer.qnet import QNet
+
+    low, high = np.array([-0.05, -0.05, -0.3]), np.array([0.05, 0.05, 0.3])
+    rng = np.random.default_rng(0)
+    img = {s: (0.54 + 0.01 * rng.random((60, 80))).astype(np.float32) for s in (3, 5, 8)}
+    a = _fake_run(tmp_path / "a", {3: img[3], 5: img[5]}, [(5, [0.0, 0.01, 0.1], 0.5), (3, [0.01, 0.0, 0.0], 1.0)], low, high)
+    b = _fake_run(tmp_path / "b", {5: img[5], 8: img[8]}, [(8, [0.02, 0.0, 0.0], 0.0), (5, [0.0, 0.0, 0.2], 0.25)], low, high)
+    ctx, idx, poses, rew, seeds, box = pooled_triples((a, b))
+    assert seeds == [3, 5, 8] and ctx.shape == (3, 60, 80)  # layout 5, in both runs, once
+    np.testing.assert_array_equal(ctx[idx], np.stack([img[5], img[3], img[8], img[5]]))
+    np.testing.assert_allclose(rew, [0.5, 1.0, 0.0, 0.25])
+    np.testing.assert_allclose(poses[1], [0.01, 0.0, 0.0])
+    np.testing.assert_allclose(box[0], low, rtol=1e-6)
+
+    out = tmp_path / "pooled" / "qnet.pt"
+    cmd = [PY, str(REPO / "scripts" / "refit_qnet.py"), "--runs", str(a), str(b), "--out", str(out), "--epochs", "2",
+           "--channels", "2", "2", "2", "--strides", "1", "1", "1", "--relative-pose"]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=_env(), cwd=REPO)
+    assert done.returncode == 0, done.stderr[-3000:]
+    net = QNet.load(out)
+    assert net.cfg.relative_pose and net.cfg.strides == (1, 1, 1) and len(net.fit_history) == 2
+    info = json.loads((out.parent / "refit.json").read_text())
+    assert info["triples"] == 4 and info["layouts"] == 3 and info["runs"] == [str(a), str(b)]
+    # never over an existing network
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=_env(), cwd=REPO)
+    assert again.returncode != 0 and "exists" in again.stderr and "Traceback" not in again.stderr
+
+    # runs of different tasks are refused: another image for the same layout seed, or another pose box
+    c = _fake_run(tmp_path / "c", {5: img[3]}, [(5, [0.0, 0.0, 0.0], 0.0)], low, high)
+    with pytest.raises(ValueError, match="layout seed 5 has different context images"):
+        pooled_triples((a, c))
+    d = _fake_run(tmp_path / "d", {3: img[3]}, [(3, [0.0, 0.0, 0.0], 0.0)], low, high * 2)
+    with pytest.raises(ValueError, match="pose box .* differs"):
+        pooled_triples((a, d))
+    with pytest.raises(ValueError, match="not a finished outer-loop run folder"):
+        pooled_triples((tmp_path / "nowhere",))

@@ -205,3 +205,39 @@ def test_qnet_rejects_bad_inputs():
             FitConfig(**kw)
     with pytest.raises(ValueError, match="depth_scale_m"):
         QNetConfig(depth_scale_m=0.0)
+
+
+def test_qnet_strides_and_relative_pose_build_save_and_load(tmp_path):
+    ctx, best = synthetic_contexts(np.random.default_rng(6), 3)
+    for bad, match in [(dict(strides=(2, 2)), "strides"), (dict(strides=(3, 1, 1)), "strides"),
+                       (dict(relative_pose=1), "relative_pose")]:
+        with pytest.raises(ValueError, match=match):
+            QNetConfig(**bad)
+    cfg = QNetConfig(channels=(4, 4, 4), hidden=8, strides=(1, 1, 1), relative_pose=True)
+    net = QNet(POSE_LOW, POSE_HIGH, cfg, seed=1)
+    assert net.keypoints.xs.numel() == 60 * 80  # the keypoints at the image's resolution
+    feats = net.encode(net.check_contexts(ctx))
+    assert feats.shape == (3, 3)  # the image enters only as the anchor, one value per pose dimension
+    q = net(ctx, best)
+    assert q.shape == (3,) and torch.all((q > 0) & (q < 1))
+    # the head reads pose - anchor: moving the anchor and the pose by the same step gives the same Q_w
+    with torch.no_grad():
+        p = net.check_poses(best)
+        step = 0.1 * (net.pose_high - net.pose_low) / 2  # 0.1 in normalised units
+        shifted = feats + 0.1
+        np.testing.assert_allclose(net.q_from_features(shifted, p + step).numpy(), net.q_from_features(feats, p).numpy(),
+                                   rtol=1e-5, atol=1e-6)
+    path = net.save(tmp_path / "rel.pt")
+    net2 = QNet.load(path)
+    assert net2.cfg == cfg
+    np.testing.assert_array_equal(net2(ctx, best).detach().numpy(), q.detach().numpy())
+
+    # a file written before the two fields existed loads as the default network it was
+    old = QNet(POSE_LOW, POSE_HIGH, QNetConfig(channels=(4, 4, 4), hidden=8), seed=2)
+    payload_path = old.save(tmp_path / "old.pt")
+    payload = torch.load(payload_path, weights_only=True)
+    del payload["config"]["strides"], payload["config"]["relative_pose"]
+    torch.save(payload, tmp_path / "old_format.pt")
+    loaded = QNet.load(tmp_path / "old_format.pt")
+    assert loaded.cfg == old.cfg and loaded.anchor is None
+    np.testing.assert_array_equal(loaded(ctx, best).detach().numpy(), old(ctx, best).detach().numpy())

@@ -94,6 +94,10 @@ class OuterConfig:
     """Initial covering-ball radius h in the normalised pose box."""
     fit_epochs: int = 150
     """Adam epochs per Q_w fit (from fresh weights each time, so a resumed run fits the same network)."""
+    qnet_strides: tuple[int, int, int] = (2, 2, 1)
+    """Q_w's convolution strides (``QNetConfig.strides``; ``1 1 1``: keypoints at the image's resolution)."""
+    qnet_relative_pose: bool = False
+    """Q_w = head(pose - anchor(image)) (``QNetConfig.relative_pose``); off: head(image features, pose)."""
     qmap: bool = True
     """Draw the Q-map figure (predicted R^f over x, y at theta = -15, 0, 15 degrees) when the run finishes."""
     run_dir: Optional[Path] = None
@@ -118,6 +122,7 @@ class OuterConfig:
         _int("train_layout_count", 1)
         _int("episode_seed_start", 0)
         _int("fit_epochs", 1)
+        self.qnet_config()  # its own checks, before any round runs
         if self.ray_address is None and self.workers > MAX_LOCAL_WORKERS:
             raise ValueError(f"--workers={self.workers}: at most {MAX_LOCAL_WORKERS} local worker processes on this machine "
                              "(0 runs rounds in this process)")
@@ -138,6 +143,11 @@ class OuterConfig:
             raise ValueError("training layout seeds must stay below 2**32")
         if self.episode_seed_start + self.rounds * self.episodes_per_round > 2**32:
             raise ValueError("episode seeds must stay below 2**32")
+
+    def qnet_config(self):
+        from fixture_bench.outer.qnet import QNetConfig
+
+        return QNetConfig(strides=tuple(self.qnet_strides), relative_pose=self.qnet_relative_pose)
 
     @property
     def inner_budget(self) -> int:
@@ -222,6 +232,46 @@ def read_rounds(path: Path) -> list[dict]:
     if len(set(rounds)) != len(rounds):
         raise ValueError(f"{path}: duplicated rounds {sorted(r for r in set(rounds) if rounds.count(r) > 1)}")
     return out
+
+
+def pooled_triples(runs: tuple[Path, ...]):
+    """The (context, pose, R^f) triples of finished outer-loop runs pooled, for a Q_w fitted on them all
+    (``scripts/refit_qnet.py``): contexts ``(C, 60, 80)``, each round's context index, poses, R^f, the layout seeds
+    of the contexts, and the pose box of the runs' Q-networks (which must be the same in every run; a layout seed
+    rendered by two runs must have the same image in both)."""
+    from fixture_bench.outer.qnet import QNet
+
+    if not runs:
+        raise ValueError("--runs needs at least one outer-loop run folder")
+    box = None
+    contexts: dict[int, np.ndarray] = {}
+    idx, poses, rewards = [], [], []
+    for run in runs:
+        run = Path(run)
+        if not (run / "rounds.jsonl").is_file() or not (run / "qnet.pt").is_file():
+            raise ValueError(f"{run} is not a finished outer-loop run folder (rounds.jsonl and qnet.pt expected)")
+        net = QNet.load(run / "qnet.pt")
+        run_box = (net.pose_low.numpy(), net.pose_high.numpy())
+        if box is None:
+            box = run_box
+        elif not (np.array_equal(box[0], run_box[0]) and np.array_equal(box[1], run_box[1])):
+            raise ValueError(f"{run}'s pose box {run_box[0].tolist()} .. {run_box[1].tolist()} differs from the first "
+                             f"run's {box[0].tolist()} .. {box[1].tolist()}: pool runs of one box only")
+        for r in sorted(read_rounds(run / "rounds.jsonl"), key=lambda r: r["round"]):
+            s = int(r["layout_seed"])
+            with np.load(run / "contexts" / f"{s}.npz") as z:
+                depth = z["depth_m"]
+            if s in contexts and not np.array_equal(contexts[s], depth):
+                raise ValueError(f"layout seed {s} has different context images in two runs (last seen in {run}): "
+                                 "they are not the same task")
+            contexts.setdefault(s, depth)
+            idx.append(s)
+            poses.append(r["pose"])
+            rewards.append(r["reward"])
+    seeds = sorted(contexts)
+    pos = {s: i for i, s in enumerate(seeds)}
+    return (np.stack([contexts[s] for s in seeds]), np.array([pos[s] for s in idx], dtype=np.int64),
+            np.array(poses, dtype=np.float64), np.array(rewards, dtype=np.float64), seeds, box)
 
 
 def _atomic_npz(path: Path, **arrays) -> None:
@@ -374,7 +424,10 @@ class OuterRun:
             st = json.loads(state_path.read_text())
             if st.get("format") != STATE_FORMAT:
                 raise ValueError(f"{state_path}: not an outer-loop state (format {st.get('format')!r})")
-            mine, theirs = self.cfg.run_signature(), st["config"]
+            mine, theirs = self.cfg.run_signature(), dict(st["config"])
+            # a run saved before a field existed ran with that field's default
+            defaults = OuterConfig(task=self.cfg.task).run_signature()
+            theirs.update({k: defaults[k] for k in mine if k not in theirs})
             diff = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
             if diff:
                 raise ValueError(f"run {self.dir} was started with a different config; resume it with the same values: "
@@ -521,7 +574,7 @@ class OuterRun:
         from fixture_bench.outer.qnet import FitConfig, QNet
 
         ctx, idx, poses, rew, _ = self.triples()
-        net = QNet(self.low, self.high, seed=self.cfg.seed)
+        net = QNet(self.low, self.high, self.cfg.qnet_config(), seed=self.cfg.seed)
         hist = net.fit(ctx, idx, poses, rew, FitConfig(epochs=self.cfg.fit_epochs, seed=self.cfg.seed))
         net.save(self.qnet_path, overwrite=True)  # a checkpoint of the loop, derived from the triples
         self.qnet = net

@@ -12,6 +12,21 @@ and the channels' mean activation; an MLP takes those features with the pose (no
 pose box) and ends in a sigmoid. The image is encoded once per context, so scoring many poses of one scene
 (CEM) costs one convolution pass.
 
+Two options (``QNetConfig``), both off by default (the paper's network), for fixtures that must stand within
+less than a pixel of where they funnel to. The peg's wall succeeds (scripted probe) from 0 to +1 mm off the
+optimal pose in x and fails 0.5 mm nearer the hole or 2 mm farther (``scripts/peg_wall_tolerance.py``), while a
+context pixel covers 2.3 mm at the box's top; the hole's pixel centroid still locates it to 0.4 mm at worst (a
+linear fit over 64 layouts, 20 held-out), so the information is in the image. The default network fitted on
+2400 probe rounds chose x a median 0.9 mm off even on the contexts it was fitted on; the outer runs' own
+default Q-networks placed the wall for 0.30 and 0.40 of the held-out episodes against the optimal wall's 0.90,
+the pooled fit with both options for 0.80 (0.84 against 0.82 over 50 episodes). ``relative_pose``: the head sees
+only ``pose - anchor(keypoints)``, one learned linear map of the keypoints; the reward's landscape is then one
+function of the offset shared by every context, and the image's only job is to say where it is centred (the same
+anchor with the image features beside it in the head: x 0.6 mm off, 0.50; the head can then model each context on
+its own, from ~37 noisy rounds per image). ``strides
+(1, 1, 1)`` computes the keypoints at the image's resolution, which is what a centroid over a few pixels needs.
+Measured on the peg's pooled rounds (``leaderboards/outer/README.md``).
+
 Training (``fit``): regression of Q_w on the observed R^f of (context, pose, R^f) triples, Adam. The paper says
 regression; we minimise the cross-entropy between Q_w and R^f (R^f as a soft target in [0, 1]), whose minimiser
 is the same conditional mean as squared error's. Squared error through the sigmoid collapsed: on the peg's 200
@@ -55,10 +70,23 @@ class QNetConfig:
     """Width of the MLP's two hidden layers."""
     depth_scale_m: float = 0.05
     """Metres of height above the table that map to 1.0 at the input."""
+    strides: tuple[int, int, int] = (2, 2, 1)
+    """Strides of the three convolutions. ``(1, 1, 1)`` keeps the keypoints' feature maps at the image's 60 x 80:
+    the peg's wall must stand within a band ~1.5 mm wide at the hole, less than a pixel (2.3 mm at the box's top),
+    which only a centroid over the hole's pixels resolves (see the module docstring)."""
+    relative_pose: bool = False
+    """Q_w = head(pose - anchor(image)): the image enters only through an anchor, a learned linear map of the
+    keypoints (normalised pose units), so the reward's landscape over poses has the same shape in every context,
+    shifted with the hole (the fixture's good pose moves with what it funnels toward). Off: the paper's
+    head(image features, pose) (see the module docstring)."""
 
     def __post_init__(self):
         if len(self.channels) != 3 or any(isinstance(c, bool) or not isinstance(c, int) or c < 1 for c in self.channels):
             raise ValueError(f"QNetConfig.channels must be three ints >= 1, got {self.channels!r}")
+        if len(self.strides) != 3 or any(isinstance(c, bool) or not isinstance(c, int) or c not in (1, 2) for c in self.strides):
+            raise ValueError(f"QNetConfig.strides must be three ints, each 1 or 2, got {self.strides!r}")
+        if not isinstance(self.relative_pose, bool):
+            raise ValueError(f"QNetConfig.relative_pose must be a bool, got {self.relative_pose!r}")
         if isinstance(self.hidden, bool) or not isinstance(self.hidden, int) or self.hidden < 1:
             raise ValueError(f"QNetConfig.hidden must be an int >= 1, got {self.hidden!r}")
         if not (isinstance(self.depth_scale_m, (int, float)) and math.isfinite(self.depth_scale_m) and self.depth_scale_m > 0):
@@ -122,18 +150,24 @@ class QNet(nn.Module):
         self.register_buffer("pose_low", torch.as_tensor(lo, dtype=torch.float32))
         self.register_buffer("pose_high", torch.as_tensor(hi, dtype=torch.float32))
         c1, c2, c3 = cfg.channels
+        s1, s2, s3 = cfg.strides
         with torch.random.fork_rng(devices=[]):  # seeded initial weights without touching the global generator
             torch.manual_seed(seed)
             self.conv = nn.Sequential(
-                nn.Conv2d(1, c1, 5, stride=2, padding=2), nn.ReLU(),
-                nn.Conv2d(c1, c2, 3, stride=2, padding=1), nn.ReLU(),
-                nn.Conv2d(c2, c3, 3, stride=1, padding=1),
+                nn.Conv2d(1, c1, 5, stride=s1, padding=2), nn.ReLU(),
+                nn.Conv2d(c1, c2, 3, stride=s2, padding=1), nn.ReLU(),
+                nn.Conv2d(c2, c3, 3, stride=s3, padding=1),
             )
-            h, w = (IMAGE_HW[0] + 3) // 4, (IMAGE_HW[1] + 3) // 4
+            h, w = IMAGE_HW
+            for st in cfg.strides:  # each convolution's output size, ceil(n / stride) with these paddings
+                h, w = -(-h // st), -(-w // st)
             self.keypoints = SpatialSoftArgmax(h, w)
-            self.image_fc = nn.Sequential(nn.Linear(3 * c3, cfg.hidden), nn.ReLU())
+            if cfg.relative_pose:
+                self.image_fc, self.anchor = None, nn.Linear(2 * c3, self.dim)
+            else:
+                self.image_fc, self.anchor = nn.Sequential(nn.Linear(3 * c3, cfg.hidden), nn.ReLU()), None
             self.head = nn.Sequential(
-                nn.Linear(cfg.hidden + self.dim, cfg.hidden), nn.ReLU(),
+                nn.Linear(self.dim if cfg.relative_pose else cfg.hidden + self.dim, cfg.hidden), nn.ReLU(),
                 nn.Linear(cfg.hidden, cfg.hidden), nn.ReLU(),
                 nn.Linear(cfg.hidden, 1),
             )
@@ -179,16 +213,22 @@ class QNet(nn.Module):
 
     # -- the network -------------------------------------------------------------------------- #
     def encode(self, depth: torch.Tensor) -> torch.Tensor:
-        """Checked depth ``(n, 60, 80)`` -> image features ``(n, hidden)``."""
+        """Checked depth ``(n, 60, 80)`` -> image features: ``(n, hidden)``, or with ``relative_pose`` the anchor
+        ``(n, d)`` in normalised pose units."""
         table = depth.flatten(1).median(dim=1).values
         height = (table[:, None, None] - depth) / self.cfg.depth_scale_m
         f = self.conv(height[:, None])
-        feats = torch.cat([self.keypoints(f), f.mean(dim=(2, 3))], dim=1)
-        return self.image_fc(feats)
+        kp = self.keypoints(f)
+        if self.anchor is not None:
+            return self.anchor(kp)
+        return self.image_fc(torch.cat([kp, f.mean(dim=(2, 3))], dim=1))
 
     def logit_from_features(self, feats: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
-        """Image features ``(n, hidden)`` and checked poses ``(n, d)`` -> the logit of the predicted R^f ``(n,)``."""
-        return self.head(torch.cat([feats, self.normalise_poses(poses)], dim=1))[:, 0]
+        """Image features (``encode``'s) and checked poses ``(n, d)`` -> the logit of the predicted R^f ``(n,)``."""
+        pose = self.normalise_poses(poses)
+        if self.anchor is not None:
+            return self.head(pose - feats)[:, 0]
+        return self.head(torch.cat([feats, pose], dim=1))[:, 0]
 
     def q_from_features(self, feats: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
         """Image features ``(n, hidden)`` and checked poses ``(n, d)`` -> predicted R^f ``(n,)``."""
@@ -295,7 +335,9 @@ class QNet(nn.Module):
             raise ValueError(f"{path}: not a Q-network file (format {payload.get('format') if isinstance(payload, dict) else None!r}, "
                              f"expected {FORMAT!r})")
         c = payload["config"]
-        cfg = QNetConfig(channels=tuple(c["channels"]), hidden=c["hidden"], depth_scale_m=c["depth_scale_m"])
+        # files written before ``strides`` / ``relative_pose`` existed hold the defaults' network
+        cfg = QNetConfig(channels=tuple(c["channels"]), hidden=c["hidden"], depth_scale_m=c["depth_scale_m"],
+                         strides=tuple(c.get("strides", (2, 2, 1))), relative_pose=c.get("relative_pose", False))
         net = cls(payload["pose_low"], payload["pose_high"], cfg, seed=payload["seed"])
         net.load_state_dict(payload["state_dict"])
         net.fit_history = list(payload["fit_history"])
