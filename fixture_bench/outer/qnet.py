@@ -231,7 +231,7 @@ class QNet(nn.Module):
         return self.head(torch.cat([feats, pose], dim=1))[:, 0]
 
     def q_from_features(self, feats: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
-        """Image features ``(n, hidden)`` and checked poses ``(n, d)`` -> predicted R^f ``(n,)``."""
+        """Image features (``encode``'s) and checked poses ``(n, d)`` -> predicted R^f ``(n,)``."""
         return torch.sigmoid(self.logit_from_features(feats, poses))
 
     def forward(self, depth, poses) -> torch.Tensor:
@@ -334,10 +334,8 @@ class QNet(nn.Module):
         if not isinstance(payload, dict) or payload.get("format") != FORMAT:
             raise ValueError(f"{path}: not a Q-network file (format {payload.get('format') if isinstance(payload, dict) else None!r}, "
                              f"expected {FORMAT!r})")
-        c = payload["config"]
-        # files written before ``strides`` / ``relative_pose`` existed hold the defaults' network
-        cfg = QNetConfig(channels=tuple(c["channels"]), hidden=c["hidden"], depth_scale_m=c["depth_scale_m"],
-                         strides=tuple(c.get("strides", (2, 2, 1))), relative_pose=c.get("relative_pose", False))
+        # a field missing from the file (written before the field existed) takes its default, the network it was
+        cfg = QNetConfig(**{k: tuple(v) if isinstance(v, (list, tuple)) else v for k, v in payload["config"].items()})
         net = cls(payload["pose_low"], payload["pose_high"], cfg, seed=payload["seed"])
         net.load_state_dict(payload["state_dict"])
         net.fit_history = list(payload["fit_history"])
