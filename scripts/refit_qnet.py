@@ -25,7 +25,7 @@ import torch
 import tyro
 
 from fixture_bench.leaderboard_io import atomic_write_text, utc_timestamp
-from fixture_bench.outer.driver import pooled_triples
+from fixture_bench.outer.driver import OuterConfig, pooled_triples
 from fixture_bench.outer.qnet import FitConfig, QNet, QNetConfig
 
 
@@ -35,22 +35,25 @@ class RefitConfig:
     """Outer-loop run folders (each with ``rounds.jsonl``, ``contexts/`` and ``qnet.pt``), same task and pose box."""
     out: Path
     """The new Q-network file (its folder also gets ``refit.json``); must not exist."""
-    channels: tuple[int, int, int] = (16, 32, 32)
+    channels: tuple[int, int, int] = QNetConfig.channels
     """``QNetConfig.channels`` (the last is the number of keypoints)."""
-    strides: tuple[int, int, int] = (2, 2, 1)
+    strides: tuple[int, int, int] = QNetConfig.strides
     """``QNetConfig.strides``."""
-    relative_pose: bool = False
+    relative_pose: bool = QNetConfig.relative_pose
     """``QNetConfig.relative_pose``."""
-    epochs: int = 150
-    """Adam epochs (the driver's ``fit_epochs`` default)."""
+    epochs: int = OuterConfig.fit_epochs
+    """Adam epochs (the outer loop's ``fit_epochs`` default)."""
     seed: int = 0
     """Seed of the initial weights and the fit's shuffling."""
 
 
 def main(cfg: RefitConfig) -> Path:
     out = Path(cfg.out)
-    if out.exists():
-        raise ValueError(f"{out} exists; choose another --out (a refit never replaces a network)")
+    record = out.parent / "refit.json"
+    # both checked before the fit: a record left by another refit must not fail us after the network is written
+    for path in (out, record):
+        if path.exists():
+            raise ValueError(f"{path} exists; choose another --out folder (a refit never replaces a network or its record)")
     torch.set_num_threads(1)
     ctx, idx, poses, rewards, seeds, (low, high) = pooled_triples(tuple(cfg.runs))
     qcfg = QNetConfig(channels=tuple(cfg.channels), strides=tuple(cfg.strides), relative_pose=cfg.relative_pose)
@@ -65,7 +68,7 @@ def main(cfg: RefitConfig) -> Path:
             "fit_config": dataclasses.asdict(fcfg), "final_bce": hist[-1]["bce"], "final_mse": hist[-1]["mse"],
             "fit_wall_time_s": round(wall, 1), "finished_utc": utc_timestamp(),
             "command": " ".join(shlex.quote(a) for a in ["python", *sys.argv])}
-    atomic_write_text(out.parent / "refit.json", json.dumps(info, indent=2) + "\n", overwrite=False, what="refit record")
+    atomic_write_text(record, json.dumps(info, indent=2) + "\n", overwrite=False, what="refit record")
     print(f"refit: {len(rewards)} triples on {len(seeds)} layouts, final cross-entropy {hist[-1]['bce']:.4f}, "
           f"{wall:.0f} s -> {out}")
     return out

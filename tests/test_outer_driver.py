@@ -103,6 +103,13 @@ def test_resume_after_kill(tmp_path):
     assert state["bandit"]["n_told"] == 3 and len(state["sessions"]) == 2
 
 
+def test_outer_config_defaults_build_the_default_q_network_config():
+    # the driver restates QNetConfig's defaults to keep torch out of its import; they must agree
+    from fixture_bench.outer.qnet import QNetConfig
+
+    assert OuterConfig().qnet_config() == QNetConfig()
+
+
 def test_infeasible_pose_scores_zero_without_a_run(tmp_path, monkeypatch):
     import fixture_bench.outer.driver as drv
 
@@ -295,6 +302,13 @@ def test_refit_pools_the_rounds_of_several_runs_into_a_new_network(tmp_path):
     # never over an existing network
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=_env(), cwd=REPO)
     assert again.returncode != 0 and "exists" in again.stderr and "Traceback" not in again.stderr
+    # nor beside another refit's record: refused before the fit, so no network is written
+    lone = tmp_path / "lone" / "qnet.pt"
+    lone.parent.mkdir()
+    (lone.parent / "refit.json").write_text("{}")
+    cmd_lone = cmd[:cmd.index("--out") + 1] + [str(lone)] + cmd[cmd.index("--out") + 2:]
+    refused = subprocess.run(cmd_lone, capture_output=True, text=True, timeout=120, env=_env(), cwd=REPO)
+    assert refused.returncode != 0 and "refit.json exists" in refused.stderr and not lone.exists()
 
     # runs of different tasks are refused: another image for the same layout seed, or another pose box
     c = _fake_run(tmp_path / "c", {5: img[3]}, [(5, [0.0, 0.0, 0.0], 0.0)], low, high)
