@@ -67,6 +67,53 @@ def test_sac_target_against_hand_computed_value():
     assert torch.allclose(sac_target(r, term, next_q, logp, alpha, gamma, bounds=(-2.0, 1.0)), clipped)
 
 
+def test_sac_update_matches_the_textbook_update_bit_for_bit():
+    """The update's two shortcuts change no number: the actor's loss through critics with detached weights (their
+    weight gradients, computed and discarded before, are skipped) and foreach Adam."""
+    import torch.nn.functional as F
+
+    cfg = SACConfig(batch_size=16)
+
+    def textbook(agent, opts, batch):
+        obs, actions, rewards, next_obs, terminated = batch
+        obs, next_obs = agent.pre(obs), agent.pre(next_obs)
+        alpha = agent.log_alpha.exp().detach()
+        with torch.no_grad():
+            next_a, next_logp = agent.actor.sample(next_obs)
+            target = sac_target(rewards, terminated, agent.critic_target(next_obs, next_a), next_logp, alpha, cfg.gamma,
+                                (-5.0, 5.0))
+        q = agent.critic(obs, actions)
+        opts["critic"].zero_grad(set_to_none=True)
+        F.mse_loss(q, target.expand_as(q), reduction="none").mean(1).sum().backward()
+        opts["critic"].step()
+        a, logp = agent.actor.sample(obs)
+        opts["actor"].zero_grad(set_to_none=True)
+        (alpha * logp - agent.critic(obs, a).min(dim=0).values).mean().backward()
+        opts["actor"].step()
+        opts["alpha"].zero_grad(set_to_none=True)
+        (-(agent.log_alpha * (logp.detach() + agent.target_entropy)).mean()).backward()
+        opts["alpha"].step()
+        with torch.no_grad():
+            for p, tp in zip(agent.critic.parameters(), agent.critic_target.parameters()):
+                tp.lerp_(p, cfg.tau)
+
+    states = []
+    for step in (textbook, lambda agent, opts, batch: sac_update(agent, opts, batch, cfg, (-5.0, 5.0))):
+        torch.manual_seed(0)
+        agent, opts = _make_agent({"state": (7,)}, 3, cfg, -torch.ones(3), torch.ones(3), torch.device("cpu"))
+        if step is textbook:
+            opts = {k: torch.optim.Adam(o.param_groups[0]["params"], lr=o.param_groups[0]["lr"]) for k, o in opts.items()}
+        g = torch.Generator().manual_seed(1)
+        for _ in range(5):
+            batch = (torch.randn(16, 7, generator=g), 2 * torch.rand(16, 3, generator=g) - 1, -torch.rand(16, generator=g),
+                     torch.randn(16, 7, generator=g), torch.rand(16, generator=g) < 0.2)
+            step(agent, opts, batch)
+        states.append(agent.state_dict())
+    assert states[0].keys() == states[1].keys()
+    for k in states[0]:
+        assert torch.equal(states[0][k], states[1][k]), k
+
+
 def test_return_bounds_of_the_sparse_reward():
     # the paper's sparse reward: -1 / 0 while running, +5 at the (terminal) success
     assert return_bounds((-1.0, 0.0), (5.0, 5.0), 0.99) == pytest.approx((-100.0, 5.0))

@@ -221,7 +221,7 @@ def update(agent: PPOAgent, opt: torch.optim.Optimizer, ro: Rollout, n_envs: int
 
 def _make_agent(shapes, act_dim, cfg, low, high, device):
     agent = PPOAgent(shapes, act_dim, cfg, low.cpu(), high.cpu()).to(device)
-    return agent, torch.optim.Adam(agent.parameters(), lr=cfg.learning_rate, eps=1e-5)
+    return agent, torch.optim.Adam(agent.parameters(), lr=cfg.learning_rate, eps=1e-5, foreach=True)  # see sac._make_agent
 
 
 def train(cfg: PPOConfig, env_wrapper: Optional[Callable] = None) -> dict:

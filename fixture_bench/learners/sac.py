@@ -310,7 +310,10 @@ def update(agent: SACAgent, opts: dict, batch, cfg: SACConfig, bounds: Optional[
     opts["critic"].step()
 
     a, logp = agent.actor.sample(obs)
-    q_pi = agent.critic(obs, a).min(dim=0).values
+    # the critics with detached weights: the actor's loss needs the gradient through the action only, and the
+    # critics' weight gradients it would also compute (one matmul per layer) would be thrown away
+    frozen = {name: p.detach() for name, p in agent.critic.named_parameters()}
+    q_pi = torch.func.functional_call(agent.critic, frozen, (obs, a)).min(dim=0).values
     actor_loss = (alpha * logp - q_pi).mean()
     opts["actor"].zero_grad(set_to_none=True)
     actor_loss.backward()
@@ -331,10 +334,12 @@ def update(agent: SACAgent, opts: dict, batch, cfg: SACConfig, bounds: Optional[
 
 def _make_agent(shapes: dict, act_dim: int, cfg: SACConfig, low, high, device) -> tuple[SACAgent, dict]:
     agent = SACAgent(shapes, act_dim, cfg, low.cpu(), high.cpu()).to(device)
+    # foreach: one kernel per operation over all parameters instead of a Python loop over them (torch's default
+    # on CUDA only); the same arithmetic, bit for bit, ~10% of an update's time on the 2-core CPU
     opts = {
-        "actor": torch.optim.Adam(agent.actor.parameters(), lr=cfg.policy_lr),
-        "critic": torch.optim.Adam(agent.critic.parameters(), lr=cfg.q_lr),
-        "alpha": torch.optim.Adam([agent.log_alpha], lr=cfg.alpha_lr),
+        "actor": torch.optim.Adam(agent.actor.parameters(), lr=cfg.policy_lr, foreach=True),
+        "critic": torch.optim.Adam(agent.critic.parameters(), lr=cfg.q_lr, foreach=True),
+        "alpha": torch.optim.Adam([agent.log_alpha], lr=cfg.alpha_lr, foreach=True),
     }
     return agent, opts
 
