@@ -273,3 +273,26 @@ def test_sac_rgb_real_env_tiny_run(tmp_path):
     policy = load_policy(tmp_path / "rgb" / "checkpoints" / "step_00000040.pt")
     a = policy(_rgb_obs(3))
     assert a.shape == (3, 3) and bool(torch.isfinite(a).all())
+
+
+def test_sac_update_cost_counts_each_cards_updates(capsys, monkeypatch):
+    import importlib.util
+
+    from fixture_bench.cards import list_cards
+    from fixture_bench.learners import card_settings
+
+    spec = importlib.util.spec_from_file_location("sac_update_cost", Path(__file__).parents[1] / "scripts" / "sac_update_cost.py")
+    mod = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, "sac_update_cost", mod)  # dataclasses look their module up there
+    spec.loader.exec_module(mod)
+    total_s = mod.main(mod.CostConfig(updates=2))
+    rows = {line.split()[0]: line.split() for line in capsys.readouterr().out.splitlines()[1:-1]}
+    assert set(rows) == {c.name for c in list_cards()}
+    hours = 0.0
+    for card in list_cards():
+        cfg = SACConfig(**card_settings(card, "sac"))
+        *_, ms, n_updates, runs, h = rows[card.name]
+        assert float(n_updates) == (card.protocol.training_steps - cfg.learning_starts) * cfg.utd_ratio
+        assert int(runs) == 3 * len(card.training_seeds) and float(ms) > 0
+        hours += float(h)
+    assert abs(total_s / 3600 - hours) < 0.01 * len(rows)
