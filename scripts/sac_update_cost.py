@@ -18,14 +18,11 @@ import torch
 import tyro
 
 import fixture_bench  # noqa: F401  (registers the tasks)
-from fixture_bench.cards import list_cards
+from fixture_bench.cards import REQUIRED_CONDITIONS, list_cards
 from fixture_bench.learners import card_settings
 from fixture_bench.learners.nets import obs_shapes
 from fixture_bench.learners.sac import SACConfig, _make_agent, update
 from fixture_bench.single_env import make_single_env
-
-CONDITIONS = ("none", "suboptimal", "optimal")
-
 
 @dataclass
 class CostConfig:
@@ -64,7 +61,7 @@ def main(cfg: CostConfig) -> float:
             update(agent, opts, batch, sac_cfg, (-5.0, 5.0))
         per_update = (time.perf_counter() - t0) / cfg.updates
         n_updates = max(0, card.protocol.training_steps - sac_cfg.learning_starts) * sac_cfg.utd_ratio
-        runs = len(CONDITIONS) * len(card.training_seeds)
+        runs = len(REQUIRED_CONDITIONS) * len(card.training_seeds)
         task_s = per_update * n_updates * runs
         total_s += task_s
         print(f"{card.name:<18} {str(sac_cfg.hidden):<11} {b:>5} {sac_cfg.utd_ratio:>5g} {per_update * 1e3:>9.1f} "
