@@ -53,7 +53,8 @@ def main(cfg: CostConfig) -> float:
         g = torch.Generator().manual_seed(0)
         b = sac_cfg.batch_size
         batch = (torch.randn(b, *shapes["state"], generator=g), 2 * torch.rand(b, act_dim, generator=g) - 1,
-                 torch.randn(b, generator=g), torch.randn(b, *shapes["state"], generator=g), torch.zeros(b))
+                 torch.randn(b, generator=g), torch.randn(b, *shapes["state"], generator=g), torch.zeros(b),
+                 torch.full((b,), sac_cfg.gamma))
         for _ in range(20):
             update(agent, opts, batch, sac_cfg, (-5.0, 5.0))
         t0 = time.perf_counter()

@@ -19,7 +19,7 @@ from fixture_bench.learners import load_policy
 from fixture_bench.learners.ppo import PPOAgent, PPOConfig, Rollout, gae
 from fixture_bench.learners.ppo import update as ppo_update
 from fixture_bench.learners.runlog import Run
-from fixture_bench.learners.sac import ReplayBuffer, SACConfig, _make_agent, return_bounds, sac_target
+from fixture_bench.learners.sac import NStepWindow, ReplayBuffer, SACConfig, _make_agent, return_bounds, sac_target
 from fixture_bench.learners.sac import train as sac_train
 from fixture_bench.learners.sac import update as sac_update
 
@@ -65,6 +65,10 @@ def test_sac_target_against_hand_computed_value():
     # clipped: min Q' into [-2, 1] before the entropy term
     clipped = torch.tensor([1.0 + 0.9 * (1.0 + 0.2), -1.0 + 0.9 * (-2.0 - 0.1), 5.0])
     assert torch.allclose(sac_target(r, term, next_q, logp, alpha, gamma, bounds=(-2.0, 1.0)), clipped)
+    # an n-step transition bootstraps at its own discount gamma^k
+    disc = torch.tensor([0.9, 0.729, 0.81])
+    multi = torch.tensor([1.0 + 0.9 * (1.5 + 0.2), -1.0 + 0.729 * (-3.0 - 0.1), 5.0])
+    assert torch.allclose(sac_target(r, term, next_q, logp, alpha, disc), multi)
 
 
 def test_sac_update_matches_the_textbook_update_bit_for_bit():
@@ -75,7 +79,7 @@ def test_sac_update_matches_the_textbook_update_bit_for_bit():
     cfg = SACConfig(batch_size=16)
 
     def textbook(agent, opts, batch):
-        obs, actions, rewards, next_obs, terminated = batch
+        obs, actions, rewards, next_obs, terminated, _ = batch
         obs, next_obs = agent.pre(obs), agent.pre(next_obs)
         alpha = agent.log_alpha.exp().detach()
         with torch.no_grad():
@@ -106,7 +110,7 @@ def test_sac_update_matches_the_textbook_update_bit_for_bit():
         g = torch.Generator().manual_seed(1)
         for _ in range(5):
             batch = (torch.randn(16, 7, generator=g), 2 * torch.rand(16, 3, generator=g) - 1, -torch.rand(16, generator=g),
-                     torch.randn(16, 7, generator=g), torch.rand(16, generator=g) < 0.2)
+                     torch.randn(16, 7, generator=g), torch.rand(16, generator=g) < 0.2, torch.full((16,), cfg.gamma))
             step(agent, opts, batch)
         states.append(agent.state_dict())
     assert states[0].keys() == states[1].keys()
@@ -121,9 +125,62 @@ def test_return_bounds_of_the_sparse_reward():
     with pytest.raises(ValueError):
         return_bounds(None, None, 0.9)
     rb = ReplayBuffer(8, {"state": (2,)}, 1, torch.device("cpu"))
-    rb.add(torch.zeros(3, 2), torch.zeros(3, 1), torch.tensor([-1.0, 0.0, 5.0]), torch.zeros(3, 2),
-           torch.tensor([False, False, True]))
+    rb.note_rewards(torch.tensor([-1.0, 0.0, 5.0]), torch.tensor([False, False, True]))
     assert rb.bounds(0.99) == pytest.approx((-100.0, 5.0))
+
+
+def _window_steps(window):
+    """Five steps of two envs through ``window``: env 0's episode terminates at step 1, env 1's is truncated at
+    step 3. Observation ids 10 t + e, final observations 100 + 10 t + e, rewards t + 1 + 10 e."""
+    out = []
+    for t in range(5):
+        e = torch.arange(2.0)
+        emitted = window.push((10 * t + e)[:, None], torch.zeros(2, 1), t + 1 + 10 * e, (100 + 10 * t + e)[:, None],
+                              torch.tensor([t == 1, False]), torch.tensor([False, t == 3]))
+        out.append(emitted)
+    return out
+
+
+def _rows(emitted):
+    obs, _, ret, next_obs, term, disc = emitted
+    return sorted(zip(obs[:, 0].tolist(), ret.tolist(), next_obs[:, 0].tolist(), term.tolist(), disc.tolist()))
+
+
+def test_nstep_window_against_hand_computed_returns():
+    """n = 3, gamma = 0.5: (obs id, return, bootstrap obs id, terminated, discount) of what each step completes."""
+    window = NStepWindow(3, 0.5)
+    out = _window_steps(window)
+    assert out[0] is None
+    # env 0 terminates: both its pending steps, the older with 1 + 0.5 * 2
+    assert _rows(out[1]) == [(0, 2.0, 110, True, 0.25), (10, 2.0, 110, True, 0.5)]
+    # env 1's first step is 3 steps old: 11 + 0.5 * 12 + 0.25 * 13, bootstrapping at discount 0.5^3
+    assert _rows(out[2]) == [(1, 20.25, 121, False, 0.125)]
+    # env 1 truncated: its three pending steps, not terminal, from its final observation
+    assert _rows(out[3]) == [(11, 12 + 6.5 + 3.5, 131, False, 0.125), (21, 13 + 7.0, 131, False, 0.25),
+                             (31, 14.0, 131, False, 0.5)]
+    # env 0's second episode: its first step is 3 steps old
+    assert _rows(out[4]) == [(20, 3 + 2.0 + 1.25, 140, False, 0.125)]
+    # cut: what is left, each from its env's newest observation, not terminal
+    assert _rows(window.flush()) == [(30, 4 + 2.5, 140, False, 0.25), (40, 5.0, 140, False, 0.5), (41, 15.0, 141, False, 0.5)]
+    assert window.flush() is None
+
+
+def test_nstep_window_of_one_step_passes_every_step_through():
+    window = NStepWindow(1, 0.5)
+    for t, emitted in enumerate(_window_steps(window)):
+        assert _rows(emitted) == [(10 * t + e, t + 1 + 10 * e, 100 + 10 * t + e, t == 1 and e == 0, 0.5) for e in (0, 1)]
+    assert window.flush() is None
+
+
+def test_nstep_window_state_round_trip():
+    """A window saved mid-run and loaded into a fresh one completes the same transitions."""
+    a = NStepWindow(3, 0.5)
+    _window_steps(a)
+    b = NStepWindow(3, 0.5)
+    b.load_state_dict(a.state_dict())
+    assert _rows(b.flush()) == _rows(a.flush())
+    with pytest.raises(ValueError, match="n=2"):
+        NStepWindow(2, 0.5).load_state_dict(a.state_dict())
 
 
 # --------------------------------------------------------------------------------------------- #
@@ -150,8 +207,10 @@ def test_bad_config_and_run_folder_errors(tmp_path):
 # Real runs as subprocesses: files, and resume after a kill
 # --------------------------------------------------------------------------------------------- #
 ARGS = {
-    # SAC on one env, PPO on two: both paths of the CPU vec helper
-    "sac": ["--num-envs", "1", "--learning-starts", "100", "--batch-size", "64", "--total-timesteps", "600"],
+    # SAC on one env, PPO on two: both paths of the CPU vec helper; SAC with 3-step returns, whose window of pending
+    # transitions must survive the kill
+    "sac": ["--num-envs", "1", "--learning-starts", "100", "--batch-size", "64", "--total-timesteps", "600",
+            "--n-step", "3"],
     "ppo": ["--num-envs", "2", "--num-steps", "50", "--num-minibatches", "2", "--update-epochs", "2",
             "--total-timesteps", "1000"],
 }
@@ -207,6 +266,12 @@ def test_tiny_run_killed_then_resumed_completes(algo, tmp_path):
     ckpts = sorted(p.name for p in (run_dir / "checkpoints").glob("step_*.pt"))
     expected = [f"step_{s:08d}.pt" for s in range(200, TOTAL[algo] + 1, 200)]
     assert ckpts == expected
+    if algo == "sac":
+        # every env step is in the replay buffer or still in the n-step window: the kill lost none, the resume
+        # flushed the cut episode's pending steps into the buffer
+        final = torch.load(run_dir / "resume.pt", weights_only=False)
+        assert final["global_step"] == TOTAL[algo]
+        assert final["replay_buffer"]["actions"].shape[0] + int(final["nstep_window"]["pending"].sum()) == TOTAL[algo]
 
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
@@ -254,7 +319,8 @@ def test_sac_rgb_update_on_synthetic_batch():
     cfg = SACConfig(obs_mode="rgb", batch_size=8)
     agent, opts = _make_agent(RGB_SHAPES, 3, cfg, -torch.ones(3), torch.ones(3), torch.device("cpu"))
     rb = ReplayBuffer(32, RGB_SHAPES, 3, torch.device("cpu"))
-    rb.add(_rgb_obs(16), torch.rand(16, 3) * 2 - 1, -torch.ones(16), _rgb_obs(16), torch.zeros(16, dtype=torch.bool))
+    rb.add(_rgb_obs(16), torch.rand(16, 3) * 2 - 1, -torch.ones(16), _rgb_obs(16), torch.zeros(16, dtype=torch.bool), cfg.gamma)
+    rb.note_rewards(-torch.ones(16), torch.zeros(16, dtype=torch.bool))
     before = [p.clone() for p in agent.critic.encoder.parameters()]
     stats = sac_update(agent, opts, rb.sample(8), cfg, rb.bounds(cfg.gamma))
     assert all(torch.isfinite(torch.as_tensor(v)) for v in stats.values())

@@ -12,6 +12,7 @@ What it does, beyond textbook SAC (Haarnoja et al. 2018, automatic entropy tunin
   the networks' device;
 - ``utd_ratio`` gradient updates per env step (fractional credit carries over), below 1 by default: on a
   2-core CPU the updates, not the physics, bound the speed;
+- ``n_step`` returns (:class:`NStepWindow`), batched over envs, cut at each env's episode end;
 - the two critics are one batched ensemble (one matmul per layer) with layer norm;
 - stability: the critics' bootstrap is clipped to the range of discounted returns that the rewards seen so
   far allow (:func:`return_bounds`). With the paper's sparse reward (+5 terminal, -1 / 0 otherwise) no value can
@@ -49,6 +50,9 @@ class SACConfig(RunConfig):
     is within 4 cm, then 0) at 0.99 the critic's values creep toward -100 alike for every action and the actor
     stays uniform (peg, optimal fixture, 10k steps: entropy 2.04 of 2.08, no success); at 0.8 and 0.9 the
     approach is learnt and the first insertions come at 5-7k steps (2 of 2 seeds at 0.8)."""
+    n_step: int = 1
+    """Steps of observed reward summed in each critic target before it bootstraps (n-step returns; an episode's
+    end cuts the sum short). 1 is textbook SAC."""
     tau: float = 0.005
     """Soft update rate of the target critics per gradient update."""
     batch_size: int = 256
@@ -89,6 +93,8 @@ class SACConfig(RunConfig):
                 raise ValueError(f"init_from={str(self.init_from)!r} is not a file (a run's resume.pt)")
         if not 0 < self.gamma < 1:
             raise ValueError(f"gamma must be in (0, 1), got {self.gamma!r}")
+        if self.n_step < 1:
+            raise ValueError(f"n_step must be >= 1, got {self.n_step!r}")
         if not 0 < self.tau <= 1:
             raise ValueError(f"tau must be in (0, 1], got {self.tau!r}")
         if not (math.isfinite(self.utd_ratio) and self.utd_ratio > 0):
@@ -185,14 +191,106 @@ def return_bounds(nonterminal: Optional[tuple[float, float]], terminal: Optional
 
 
 def sac_target(reward: torch.Tensor, terminated: torch.Tensor, next_q: torch.Tensor, next_logp: torch.Tensor,
-               alpha: float | torch.Tensor, gamma: float, bounds: Optional[tuple[float, float]] = None) -> torch.Tensor:
-    """``r + gamma (1 - terminated) (min_k Q'_k(s', a') - alpha log pi(a'|s'))``. With ``bounds``, the critics'
-    estimate ``min_k Q'_k`` is clipped to them before the entropy term is added (the bounds are of returns of
-    rewards; the entropy bonus is not a reward the env gives). ``next_q``: ``(k, B)``; the others ``(B,)``."""
+               alpha: float | torch.Tensor, discount: float | torch.Tensor,
+               bounds: Optional[tuple[float, float]] = None) -> torch.Tensor:
+    """``r + discount (1 - terminated) (min_k Q'_k(s', a') - alpha log pi(a'|s'))``: ``discount`` is gamma, or per
+    transition gamma^k for a k-step return ``r``. With ``bounds``, the critics' estimate ``min_k Q'_k`` is clipped to
+    them before the entropy term is added (the bounds are of returns of rewards; the entropy bonus is not a reward
+    the env gives). ``next_q``: ``(k, B)``; the others ``(B,)``."""
     q = next_q.min(dim=0).values
     if bounds is not None:
         q = q.clamp(bounds[0], bounds[1])
-    return reward + gamma * (1.0 - terminated.float()) * (q - alpha * next_logp)
+    return reward + discount * (1.0 - terminated.float()) * (q - alpha * next_logp)
+
+
+# --------------------------------------------------------------------------------------------- #
+# n-step returns
+# --------------------------------------------------------------------------------------------- #
+def _take(x: Obs, idx) -> Obs:
+    return {k: v[idx] for k, v in x.items()} if isinstance(x, dict) else x[idx]
+
+
+def _cat(xs: list) -> Obs:
+    return {k: torch.cat([x[k] for x in xs]) for k in xs[0]} if isinstance(xs[0], dict) else torch.cat(xs)
+
+
+class NStepWindow:
+    """Each env's last ``n`` one-step transitions, turned into n-step ones for the replay buffer.
+
+    ``push`` takes one batched env step and returns the transitions it completes: the one that started ``n - 1``
+    steps before, with the discounted sum of its ``n`` rewards, bootstrapping from this step's next observation at
+    discount ``gamma^n``; and where this step ended an env's episode (terminated or truncated), every transition of
+    that episode still pending, each with the shorter sum up to the end and ``gamma^k``. All envs step together, so
+    one ring slot per step serves every env; the loops run over the ``n`` ages, never over envs. With ``n = 1``
+    every step passes through unchanged (discount gamma)."""
+
+    def __init__(self, n: int, gamma: float):
+        self.n, self.gamma = n, gamma
+        self.t = 0  # steps pushed; the newest sits in slot (t - 1) % n
+        self.obs = self.next_obs = self.actions = self.rewards = self.pending = None
+
+    @staticmethod
+    def _ring(x, n: int):
+        if isinstance(x, dict):
+            return {k: torch.zeros(n, *v.shape, dtype=v.dtype, device=v.device) for k, v in x.items()}
+        return torch.zeros(n, *x.shape, dtype=x.dtype, device=x.device)
+
+    def push(self, obs: Obs, action, reward, next_obs: Obs, terminated, truncated) -> Optional[tuple]:
+        """One env step (``next_obs`` the final observation where the episode ended) -> ``(obs, action, n-step
+        reward, next_obs, terminated, discount)`` of the transitions it completes, or None."""
+        if self.obs is None:
+            n_env = action.shape[0]
+            self.obs, self.next_obs = self._ring(obs, self.n), self._ring(next_obs, self.n)
+            self.actions, self.rewards = self._ring(action, self.n), self._ring(reward.float(), self.n)
+            self.pending = torch.zeros(n_env, dtype=torch.long, device=action.device)
+        slot = self.t % self.n
+        for ring, x in ((self.obs, obs), (self.next_obs, next_obs)):
+            if isinstance(ring, dict):
+                for k in ring:
+                    ring[k][slot] = x[k]
+            else:
+                ring[slot] = x
+        self.actions[slot], self.rewards[slot] = action, reward.float()
+        self.t += 1
+        self.pending = torch.clamp(self.pending + 1, max=self.n)
+        done = terminated | truncated
+        return self._emit(done, terminated, next_obs)
+
+    def _emit(self, done, terminated, next_obs) -> Optional[tuple]:
+        """Emit the pending transitions of the envs in ``done`` and every env's oldest one once it is ``n`` steps
+        old, bootstrapping from ``next_obs``; then forget them."""
+        parts = []
+        ret = torch.zeros_like(self.rewards[0])
+        for age in range(self.n):  # age 0: the newest step; each older age puts its reward in front of the sum
+            slot = (self.t - 1 - age) % self.n
+            ret = self.rewards[slot] + self.gamma * ret
+            emit = (age < self.pending) & (done | (age == self.n - 1))
+            if bool(emit.any()):
+                parts.append((_take(_take(self.obs, slot), emit), self.actions[slot][emit], ret[emit], _take(next_obs, emit),
+                              terminated[emit], torch.full((int(emit.sum()),), self.gamma ** (age + 1), device=ret.device)))
+        self.pending = torch.where(done, torch.zeros_like(self.pending), torch.clamp(self.pending, max=self.n - 1))
+        if not parts:
+            return None
+        return tuple(_cat([p[i] for p in parts]) for i in range(6))
+
+    def flush(self) -> Optional[tuple]:
+        """Every pending transition, each bootstrapping from its env's newest next observation, not terminal: the
+        episodes were cut (a resumed run starts new ones)."""
+        if self.obs is None or not bool((self.pending > 0).any()):
+            return None
+        last = _take(self.next_obs, (self.t - 1) % self.n)
+        done = torch.ones_like(self.pending, dtype=torch.bool)
+        return self._emit(done, torch.zeros_like(done), last)
+
+    def state_dict(self) -> dict:
+        return {"n": self.n, "gamma": self.gamma, "t": self.t, "obs": self.obs, "next_obs": self.next_obs,
+                "actions": self.actions, "rewards": self.rewards, "pending": self.pending}
+
+    def load_state_dict(self, s: dict) -> None:
+        if (s["n"], s["gamma"]) != (self.n, self.gamma):
+            raise ValueError(f"saved n-step window has n={s['n']}, gamma={s['gamma']}; this run has n={self.n}, gamma={self.gamma}")
+        self.t, self.obs, self.next_obs = s["t"], s["obs"], s["next_obs"]
+        self.actions, self.rewards, self.pending = s["actions"], s["rewards"], s["pending"]
 
 
 # --------------------------------------------------------------------------------------------- #
@@ -200,8 +298,9 @@ def sac_target(reward: torch.Tensor, terminated: torch.Tensor, next_q: torch.Ten
 # --------------------------------------------------------------------------------------------- #
 class ReplayBuffer:
     """A ring of transitions in torch tensors on the networks' device; observations stored raw (the normaliser
-    is applied when sampling). It also keeps the observed reward range, split by whether the transition was
-    terminal, for :func:`return_bounds`."""
+    is applied when sampling), each transition with the discount of its bootstrap (gamma^k after a k-step reward).
+    It also keeps the range of the one-step rewards seen, split by whether the step was terminal, for
+    :func:`return_bounds` (``note_rewards``)."""
 
     def __init__(self, capacity: int, shapes: dict, act_dim: int, device: torch.device):
         self.capacity, self.device = capacity, device
@@ -217,13 +316,14 @@ class ReplayBuffer:
         self.actions = torch.zeros(capacity, act_dim, device=device)
         self.rewards = torch.zeros(capacity, device=device)
         self.terminated = torch.zeros(capacity, device=device)
+        self.discounts = torch.zeros(capacity, device=device)
         inf = float("inf")
         self.reward_range = torch.tensor([[inf, -inf], [inf, -inf]], device=device)  # rows: non-terminal, terminal
 
     def __len__(self) -> int:
         return self.capacity if self.full else self.pos
 
-    def add(self, obs: Obs, action, reward, next_obs: Obs, terminated) -> None:
+    def add(self, obs: Obs, action, reward, next_obs: Obs, terminated, discount) -> None:
         n = action.shape[0]
         idx = (self.pos + torch.arange(n, device=self.device)) % self.capacity
         for store, x in ((self.obs, obs), (self.next_obs, next_obs)):
@@ -234,15 +334,18 @@ class ReplayBuffer:
                 store[idx] = x.to(self.device)
         self.actions[idx] = action.to(self.device)
         self.rewards[idx] = reward.to(self.device)
-        term = terminated.to(self.device)
-        self.terminated[idx] = term.float()
-        r = reward.to(self.device)
+        self.terminated[idx] = terminated.to(self.device).float()
+        self.discounts[idx] = torch.as_tensor(discount, dtype=torch.float32).to(self.device).expand(n)
+        self.full = self.full or self.pos + n >= self.capacity
+        self.pos = (self.pos + n) % self.capacity
+
+    def note_rewards(self, reward, terminated) -> None:
+        """Widen the seen range of one-step rewards (the env's, before any n-step sum)."""
+        r, term = reward.to(self.device), terminated.to(self.device)
         for row, mask in ((0, ~term), (1, term)):
             if bool(mask.any()):
                 self.reward_range[row, 0] = torch.minimum(self.reward_range[row, 0], r[mask].min())
                 self.reward_range[row, 1] = torch.maximum(self.reward_range[row, 1], r[mask].max())
-        self.full = self.full or self.pos + n >= self.capacity
-        self.pos = (self.pos + n) % self.capacity
 
     def bounds(self, gamma: float) -> tuple[float, float]:
         rr = self.reward_range.tolist()
@@ -252,7 +355,8 @@ class ReplayBuffer:
     def sample(self, batch: int):
         idx = torch.randint(0, len(self), (batch,), device=self.device)
         take = lambda s: {k: v[idx] for k, v in s.items()} if isinstance(s, dict) else s[idx]  # noqa: E731
-        return take(self.obs), self.actions[idx], self.rewards[idx], take(self.next_obs), self.terminated[idx]
+        return (take(self.obs), self.actions[idx], self.rewards[idx], take(self.next_obs), self.terminated[idx],
+                self.discounts[idx])
 
     def state_dict(self) -> dict:
         """The filled part only (a run saved early does not write a 40k-row buffer of zeros)."""
@@ -260,9 +364,11 @@ class ReplayBuffer:
         cut = lambda s: {k: v[:n].cpu() for k, v in s.items()} if isinstance(s, dict) else s[:n].cpu()  # noqa: E731
         return {"pos": self.pos, "full": self.full, "obs": cut(self.obs), "next_obs": cut(self.next_obs),
                 "actions": self.actions[:n].cpu(), "rewards": self.rewards[:n].cpu(),
-                "terminated": self.terminated[:n].cpu(), "reward_range": self.reward_range.cpu()}
+                "terminated": self.terminated[:n].cpu(), "discounts": self.discounts[:n].cpu(),
+                "reward_range": self.reward_range.cpu()}
 
-    def load_state_dict(self, s: dict) -> None:
+    def load_state_dict(self, s: dict, gamma: float) -> None:
+        """``gamma``: the discount of buffers saved before the discounts were stored (all one-step transitions)."""
         n = s["actions"].shape[0]
         if n > self.capacity:
             raise ValueError(f"saved replay buffer holds {n} transitions, more than the capacity {self.capacity}")
@@ -276,10 +382,11 @@ class ReplayBuffer:
         self.actions[:n] = s["actions"].to(self.device)
         self.rewards[:n] = s["rewards"].to(self.device)
         self.terminated[:n] = s["terminated"].to(self.device)
+        self.discounts[:n] = s["discounts"].to(self.device) if "discounts" in s else gamma
         self.reward_range = s["reward_range"].to(self.device)
         self.pos, self.full = s["pos"], s["full"]
 
-    def extend_from_state(self, s: dict) -> None:
+    def extend_from_state(self, s: dict, gamma: float) -> None:
         """Fill an empty buffer with a saved one's transitions, oldest first (a saved ring that wrapped is unrolled),
         so that they are the first to leave once this buffer is full."""
         if len(self):
@@ -287,22 +394,23 @@ class ReplayBuffer:
         n = s["actions"].shape[0]
         order = torch.cat([torch.arange(s["pos"], n), torch.arange(0, s["pos"])]) if s["full"] else torch.arange(n)
         pick = lambda v: {k: x[order] for k, x in v.items()} if isinstance(v, dict) else v[order]  # noqa: E731
-        self.load_state_dict({**{k: pick(s[k]) for k in ("obs", "next_obs", "actions", "rewards", "terminated")},
-                              "reward_range": s["reward_range"], "pos": n % self.capacity, "full": n == self.capacity})
+        keys = ("obs", "next_obs", "actions", "rewards", "terminated") + (("discounts",) if "discounts" in s else ())
+        self.load_state_dict({**{k: pick(s[k]) for k in keys}, "reward_range": s["reward_range"], "pos": n % self.capacity,
+                              "full": n == self.capacity}, gamma)
 
 
 # --------------------------------------------------------------------------------------------- #
 # One gradient update
 # --------------------------------------------------------------------------------------------- #
 def update(agent: SACAgent, opts: dict, batch, cfg: SACConfig, bounds: Optional[tuple[float, float]]) -> dict:
-    obs, actions, rewards, next_obs, terminated = batch
+    obs, actions, rewards, next_obs, terminated, discounts = batch
     obs, next_obs = agent.pre(obs), agent.pre(next_obs)
     alpha = agent.log_alpha.exp().detach()
     with torch.no_grad():
         next_a, next_logp = agent.actor.sample(next_obs)
         next_q = agent.critic_target(next_obs, next_a)
-        target = sac_target(rewards, terminated, next_q, next_logp, alpha, cfg.gamma, bounds)
-        unclipped = sac_target(rewards, terminated, next_q, next_logp, alpha, cfg.gamma)
+        target = sac_target(rewards, terminated, next_q, next_logp, alpha, discounts, bounds)
+        unclipped = sac_target(rewards, terminated, next_q, next_logp, alpha, discounts)
     q = agent.critic(obs, actions)
     critic_loss = F.mse_loss(q, target.expand_as(q), reduction="none").mean(1).sum()
     opts["critic"].zero_grad(set_to_none=True)
@@ -371,19 +479,22 @@ def train(cfg: SACConfig, env_wrapper: Optional[Callable] = None) -> dict:
         init = _load_init(cfg, shapes, act_dim) if cfg.init_from is not None and run.resume_state is None else None
         brought = init["replay_buffer"]["actions"].shape[0] if init is not None and "replay_buffer" in init else 0
         rb = ReplayBuffer(cfg.buffer_size or (cfg.total_timesteps + brought), shapes, act_dim, device)
+        window = NStepWindow(cfg.n_step, cfg.gamma)
         global_step, updates, credit = 0, 0, 0.0
         if init is not None:
             agent.load_state_dict(init["agent"])
             for k, o in opts.items():
                 o.load_state_dict(init["optimizers"][k])
             if "replay_buffer" in init:
-                rb.extend_from_state(init["replay_buffer"])
+                rb.extend_from_state(init["replay_buffer"], cfg.gamma)
+                _flush_saved_window(init, rb)
         if run.resume_state is not None:
             s = run.resume_state
             agent.load_state_dict(s["agent"])
             for k, o in opts.items():
                 o.load_state_dict(s["optimizers"][k])
-            rb.load_state_dict(s["replay_buffer"])
+            rb.load_state_dict(s["replay_buffer"], cfg.gamma)
+            _flush_saved_window(s, rb)
             global_step, updates, credit = s["global_step"], s["updates"], s["update_credit"]
             set_rng_state(s["rng"])
         obs, _ = envs.reset(seed=env_reset_seed(cfg.seed, run.session))
@@ -403,7 +514,10 @@ def train(cfg: SACConfig, env_wrapper: Optional[Callable] = None) -> dict:
                     action, _ = agent.actor.sample(agent.pre(obs))
             next_obs, reward, terminated, truncated, info = envs.step(action)
             # truncation is not an end of the MDP: the target bootstraps from the final observation
-            rb.add(obs, action, reward, info["final_obs"], terminated)
+            done = window.push(obs, action, reward, info["final_obs"], terminated, truncated)
+            if done is not None:
+                rb.add(*done)
+            rb.note_rewards(reward, terminated)
             run.record_episodes(info)
             obs = next_obs
             prev, global_step = global_step, global_step + n
@@ -420,11 +534,26 @@ def train(cfg: SACConfig, env_wrapper: Optional[Callable] = None) -> dict:
             if crossed(prev, global_step, cfg.log_interval_steps) or final:
                 run.log(global_step, {"updates": updates, **{k: float(v) for k, v in stats.items()}})
             if crossed(prev, global_step, cfg.checkpoint_interval_steps) or final:
-                run.save_checkpoint(global_step, agent_state(), {"replay_buffer": rb.state_dict()})
+                run.save_checkpoint(global_step, agent_state(), {"replay_buffer": rb.state_dict(),
+                                                                 "nstep_window": window.state_dict()})
         return run.finish(run.summary(global_step, updates=updates))
     finally:
         envs.close()
         run.close()
+
+
+def _flush_saved_window(state: dict, rb: ReplayBuffer) -> None:
+    """Into ``rb``: the transitions a saved run's n-step window still held. Its episodes were cut (this run starts
+    new ones), so each bootstraps from the last observation its env reached. (States saved before the window
+    existed have none.)"""
+    if "nstep_window" not in state:
+        return
+    saved = state["nstep_window"]
+    window = NStepWindow(saved["n"], saved["gamma"])
+    window.load_state_dict(saved)
+    pending = window.flush()
+    if pending is not None:
+        rb.add(*pending)
 
 
 def _load_init(cfg: SACConfig, shapes: dict, act_dim: int) -> dict:
