@@ -227,7 +227,8 @@ class NStepWindow:
     def __init__(self, n: int, gamma: float):
         self.n, self.gamma = n, gamma
         self.t = 0  # steps pushed; the newest sits in slot (t - 1) % n
-        self.obs = self.next_obs = self.actions = self.rewards = self.pending = None
+        self.obs = self.actions = self.rewards = self.pending = None
+        self.last_next_obs = None  # the newest step's next observation, where a flush bootstraps
 
     @staticmethod
     def _ring(x, n: int):
@@ -240,17 +241,17 @@ class NStepWindow:
         reward, next_obs, terminated, discount)`` of the transitions it completes, or None."""
         if self.obs is None:
             n_env = action.shape[0]
-            self.obs, self.next_obs = self._ring(obs, self.n), self._ring(next_obs, self.n)
+            self.obs = self._ring(obs, self.n)
             self.actions, self.rewards = self._ring(action, self.n), self._ring(reward.float(), self.n)
             self.pending = torch.zeros(n_env, dtype=torch.long, device=action.device)
         slot = self.t % self.n
-        for ring, x in ((self.obs, obs), (self.next_obs, next_obs)):
-            if isinstance(ring, dict):
-                for k in ring:
-                    ring[k][slot] = x[k]
-            else:
-                ring[slot] = x
+        if isinstance(self.obs, dict):
+            for k in self.obs:
+                self.obs[k][slot] = obs[k]
+        else:
+            self.obs[slot] = obs
         self.actions[slot], self.rewards[slot] = action, reward.float()
+        self.last_next_obs = next_obs
         self.t += 1
         self.pending = torch.clamp(self.pending + 1, max=self.n)
         done = terminated | truncated
@@ -278,18 +279,17 @@ class NStepWindow:
         episodes were cut (a resumed run starts new ones)."""
         if self.obs is None or not bool((self.pending > 0).any()):
             return None
-        last = _take(self.next_obs, (self.t - 1) % self.n)
         done = torch.ones_like(self.pending, dtype=torch.bool)
-        return self._emit(done, torch.zeros_like(done), last)
+        return self._emit(done, torch.zeros_like(done), self.last_next_obs)
 
     def state_dict(self) -> dict:
-        return {"n": self.n, "gamma": self.gamma, "t": self.t, "obs": self.obs, "next_obs": self.next_obs,
+        return {"n": self.n, "gamma": self.gamma, "t": self.t, "obs": self.obs, "last_next_obs": self.last_next_obs,
                 "actions": self.actions, "rewards": self.rewards, "pending": self.pending}
 
     def load_state_dict(self, s: dict) -> None:
         if (s["n"], s["gamma"]) != (self.n, self.gamma):
             raise ValueError(f"saved n-step window has n={s['n']}, gamma={s['gamma']}; this run has n={self.n}, gamma={self.gamma}")
-        self.t, self.obs, self.next_obs = s["t"], s["obs"], s["next_obs"]
+        self.t, self.obs, self.last_next_obs = s["t"], s["obs"], s["last_next_obs"]
         self.actions, self.rewards, self.pending = s["actions"], s["rewards"], s["pending"]
 
 
