@@ -60,6 +60,7 @@ def sb3_hyperparameters(card, utd_ratio: Optional[float] = None) -> dict:
                          f"alpha_lr={sac.alpha_lr}")
     return dict(gamma=sac.gamma, learning_rate=sac.policy_lr, batch_size=sac.batch_size,
                 learning_starts=sac.learning_starts, train_freq=train_freq, gradient_steps=gradient_steps, tau=sac.tau,
+                n_steps=sac.n_step,
                 ent_coef=f"auto_{sac.init_alpha}", policy_kwargs={"net_arch": list(sac.hidden)})
 
 

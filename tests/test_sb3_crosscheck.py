@@ -56,6 +56,7 @@ def test_sb3_hyperparameters_follow_the_card_and_the_utd_override():
     h = mod.sb3_hyperparameters(peg)
     assert (h["train_freq"], h["gradient_steps"]) == (1, int(peg.learners["sac"]["utd_ratio"]))
     assert (h["gamma"], h["batch_size"], h["policy_kwargs"]) == (SACConfig.gamma, SACConfig.batch_size, {"net_arch": [256, 256]})
+    assert h["n_steps"] == SACConfig.n_step  # SB3's n-step returns (NStepReplayBuffer), as ours
     # shallow insertion's card keeps SACConfig's 0.5: one update every 2 env steps (its committed SB3 runs)
     h = mod.sb3_hyperparameters(shallow)
     assert (h["train_freq"], h["gradient_steps"]) == (2, 1)
