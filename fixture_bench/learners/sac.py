@@ -210,6 +210,15 @@ def _take(x: Obs, idx) -> Obs:
     return {k: v[idx] for k, v in x.items()} if isinstance(x, dict) else x[idx]
 
 
+def _put(store: Obs, idx, x: Obs) -> None:
+    """``store[idx] = x``, key by key for dict observations, moved to the store's device."""
+    if isinstance(store, dict):
+        for k in store:
+            store[k][idx] = x[k].to(store[k].device)
+    else:
+        store[idx] = x.to(store.device)
+
+
 def _cat(xs: list) -> Obs:
     return {k: torch.cat([x[k] for x in xs]) for k in xs[0]} if isinstance(xs[0], dict) else torch.cat(xs)
 
@@ -245,11 +254,7 @@ class NStepWindow:
             self.actions, self.rewards = self._ring(action, self.n), self._ring(reward.float(), self.n)
             self.pending = torch.zeros(n_env, dtype=torch.long, device=action.device)
         slot = self.t % self.n
-        if isinstance(self.obs, dict):
-            for k in self.obs:
-                self.obs[k][slot] = obs[k]
-        else:
-            self.obs[slot] = obs
+        _put(self.obs, slot, obs)
         self.actions[slot], self.rewards[slot] = action, reward.float()
         self.last_next_obs = next_obs
         self.t += 1
@@ -326,12 +331,8 @@ class ReplayBuffer:
     def add(self, obs: Obs, action, reward, next_obs: Obs, terminated, discount) -> None:
         n = action.shape[0]
         idx = (self.pos + torch.arange(n, device=self.device)) % self.capacity
-        for store, x in ((self.obs, obs), (self.next_obs, next_obs)):
-            if isinstance(store, dict):
-                for k in store:
-                    store[k][idx] = x[k].to(self.device)
-            else:
-                store[idx] = x.to(self.device)
+        _put(self.obs, idx, obs)
+        _put(self.next_obs, idx, next_obs)
         self.actions[idx] = action.to(self.device)
         self.rewards[idx] = reward.to(self.device)
         self.terminated[idx] = terminated.to(self.device).float()
@@ -354,8 +355,7 @@ class ReplayBuffer:
 
     def sample(self, batch: int):
         idx = torch.randint(0, len(self), (batch,), device=self.device)
-        take = lambda s: {k: v[idx] for k, v in s.items()} if isinstance(s, dict) else s[idx]  # noqa: E731
-        return (take(self.obs), self.actions[idx], self.rewards[idx], take(self.next_obs), self.terminated[idx],
+        return (_take(self.obs, idx), self.actions[idx], self.rewards[idx], _take(self.next_obs, idx), self.terminated[idx],
                 self.discounts[idx])
 
     def state_dict(self) -> dict:
@@ -372,13 +372,8 @@ class ReplayBuffer:
         n = s["actions"].shape[0]
         if n > self.capacity:
             raise ValueError(f"saved replay buffer holds {n} transitions, more than the capacity {self.capacity}")
-        for name in ("obs", "next_obs"):
-            store, saved = getattr(self, name), s[name]
-            if isinstance(store, dict):
-                for k in store:
-                    store[k][:n] = saved[k].to(self.device)
-            else:
-                store[:n] = saved.to(self.device)
+        _put(self.obs, slice(0, n), s["obs"])
+        _put(self.next_obs, slice(0, n), s["next_obs"])
         self.actions[:n] = s["actions"].to(self.device)
         self.rewards[:n] = s["rewards"].to(self.device)
         self.terminated[:n] = s["terminated"].to(self.device)
@@ -393,9 +388,8 @@ class ReplayBuffer:
             raise ValueError("extend_from_state fills an empty buffer")
         n = s["actions"].shape[0]
         order = torch.cat([torch.arange(s["pos"], n), torch.arange(0, s["pos"])]) if s["full"] else torch.arange(n)
-        pick = lambda v: {k: x[order] for k, x in v.items()} if isinstance(v, dict) else v[order]  # noqa: E731
         keys = ("obs", "next_obs", "actions", "rewards", "terminated") + (("discounts",) if "discounts" in s else ())
-        self.load_state_dict({**{k: pick(s[k]) for k in keys}, "reward_range": s["reward_range"], "pos": n % self.capacity,
+        self.load_state_dict({**{k: _take(s[k], order) for k in keys}, "reward_range": s["reward_range"], "pos": n % self.capacity,
                               "full": n == self.capacity}, gamma)
 
 
@@ -514,9 +508,9 @@ def train(cfg: SACConfig, env_wrapper: Optional[Callable] = None) -> dict:
                     action, _ = agent.actor.sample(agent.pre(obs))
             next_obs, reward, terminated, truncated, info = envs.step(action)
             # truncation is not an end of the MDP: the target bootstraps from the final observation
-            done = window.push(obs, action, reward, info["final_obs"], terminated, truncated)
-            if done is not None:
-                rb.add(*done)
+            completed = window.push(obs, action, reward, info["final_obs"], terminated, truncated)
+            if completed is not None:
+                rb.add(*completed)
             rb.note_rewards(reward, terminated)
             run.record_episodes(info)
             obs = next_obs
