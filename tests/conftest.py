@@ -12,7 +12,10 @@ field gain scale, a ``move_fixture`` in flight): such tests build their own env 
 
 from __future__ import annotations
 
+import importlib.util
+import sys
 import warnings
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -106,6 +109,21 @@ def shared_env():
     cache = _EnvCache()
     yield cache
     cache.close()
+
+
+@pytest.fixture
+def load_script(monkeypatch):
+    """``load_script(name)``: ``scripts/<name>.py`` imported as module ``name`` (registered in ``sys.modules`` for
+    the test only: a script's dataclasses look their module up there)."""
+
+    def load(name: str):
+        spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parents[1] / "scripts" / f"{name}.py")
+        mod = importlib.util.module_from_spec(spec)
+        monkeypatch.setitem(sys.modules, name, mod)
+        spec.loader.exec_module(mod)
+        return mod
+
+    return load
 
 
 @pytest.fixture

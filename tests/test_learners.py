@@ -341,16 +341,11 @@ def test_sac_rgb_real_env_tiny_run(tmp_path):
     assert a.shape == (3, 3) and bool(torch.isfinite(a).all())
 
 
-def test_sac_update_cost_counts_each_cards_updates(capsys, monkeypatch):
-    import importlib.util
-
+def test_sac_update_cost_counts_each_cards_updates(capsys, load_script):
     from fixture_bench.cards import list_cards
     from fixture_bench.learners import card_settings
 
-    spec = importlib.util.spec_from_file_location("sac_update_cost", Path(__file__).parents[1] / "scripts" / "sac_update_cost.py")
-    mod = importlib.util.module_from_spec(spec)
-    monkeypatch.setitem(sys.modules, "sac_update_cost", mod)  # dataclasses look their module up there
-    spec.loader.exec_module(mod)
+    mod = load_script("sac_update_cost")
     total_s = mod.main(mod.CostConfig(updates=2))
     rows = {line.split()[0]: line.split() for line in capsys.readouterr().out.splitlines()[1:-1]}
     assert set(rows) == {c.name for c in list_cards()}

@@ -3,7 +3,6 @@ evaluates it into a result file beside ours (the 40k-step runs are on the leader
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import subprocess
 import sys
@@ -42,16 +41,8 @@ def test_sb3_sac_tiny_run_writes_a_harness_result(tmp_path):
     assert (tmp_path / "models" / "peg_insertion__sb3-sac__optimal__seed1" / "model.zip").is_file()
 
 
-def _script():
-    spec = importlib.util.spec_from_file_location("sb3_crosscheck", REPO / "scripts" / "sb3_crosscheck.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod  # its dataclasses look their module up there
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def test_sb3_hyperparameters_follow_the_card_and_the_utd_override():
-    mod = _script()
+def test_sb3_hyperparameters_follow_the_card_and_the_utd_override(load_script):
+    mod = load_script("sb3_crosscheck")
     peg, shallow = load_card("peg_insertion"), load_card("shallow_insertion")
     h = mod.sb3_hyperparameters(peg)
     assert (h["train_freq"], h["gradient_steps"]) == (1, int(peg.learners["sac"]["utd_ratio"]))
