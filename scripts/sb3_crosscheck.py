@@ -58,9 +58,12 @@ def sb3_hyperparameters(card, utd_ratio: Optional[float] = None) -> dict:
     if not sac.policy_lr == sac.q_lr == sac.alpha_lr:
         raise ValueError(f"SB3 uses one learning rate; the card's SAC has policy_lr={sac.policy_lr}, q_lr={sac.q_lr}, "
                          f"alpha_lr={sac.alpha_lr}")
+    if sac.target_entropy_per_dim != -1.0:  # SB3's "auto" is -|A|; another target needs the task's action size here
+        raise ValueError(f"target_entropy_per_dim={sac.target_entropy_per_dim!r} is not mapped to SB3: only -1 (SB3's "
+                         f"target_entropy='auto')")
     return dict(gamma=sac.gamma, learning_rate=sac.policy_lr, batch_size=sac.batch_size,
                 learning_starts=sac.learning_starts, train_freq=train_freq, gradient_steps=gradient_steps, tau=sac.tau,
-                n_steps=sac.n_step,
+                n_steps=sac.n_step, target_entropy="auto",
                 ent_coef=f"auto_{sac.init_alpha}", policy_kwargs={"net_arch": list(sac.hidden)})
 
 

@@ -118,6 +118,29 @@ def test_sac_update_matches_the_textbook_update_bit_for_bit():
         assert torch.equal(states[0][k], states[1][k]), k
 
 
+@pytest.mark.parametrize("per_dim", [-1.0, -2.0, 0.5])
+def test_sac_temperature_tunes_toward_the_configured_entropy(per_dim):
+    """The temperature's target is target_entropy_per_dim x |A| (-|A| by default, Haarnoja et al.'s), and its
+    update lowers the temperature where the policy's entropy is above that target and raises it below."""
+    cfg = SACConfig(target_entropy_per_dim=per_dim)
+    agent, opts = _make_agent({"state": (7,)}, 3, cfg, -torch.ones(3), torch.ones(3), torch.device("cpu"))
+    assert agent.target_entropy == per_dim * 3
+    for entropy, direction in ((per_dim * 3 + 1.0, -1), (per_dim * 3 - 1.0, 1)):
+        before = agent.log_alpha.item()
+        logp = torch.full((8,), -entropy)
+        opts["alpha"].zero_grad(set_to_none=True)
+        (-(agent.log_alpha * (logp + agent.target_entropy)).mean()).backward()
+        opts["alpha"].step()
+        assert (agent.log_alpha.item() - before) * direction > 0
+    assert SACConfig().target_entropy_per_dim == -1.0
+
+
+def test_sac_target_entropy_must_be_finite():
+    for bad in (float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="target_entropy_per_dim must be a finite number"):
+            SACConfig(env_id="FixturePegInsertion-v1", target_entropy_per_dim=bad).check()
+
+
 def test_return_bounds_of_the_sparse_reward():
     # the paper's sparse reward: -1 / 0 while running, +5 at the (terminal) success
     assert return_bounds((-1.0, 0.0), (5.0, 5.0), 0.99) == pytest.approx((-100.0, 5.0))

@@ -48,6 +48,7 @@ def test_sb3_hyperparameters_follow_the_card_and_the_utd_override(load_script):
     assert (h["train_freq"], h["gradient_steps"]) == (1, int(peg.learners["sac"]["utd_ratio"]))
     assert (h["gamma"], h["batch_size"], h["policy_kwargs"]) == (SACConfig.gamma, SACConfig.batch_size, {"net_arch": [256, 256]})
     assert h["n_steps"] == SACConfig.n_step  # SB3's n-step returns (NStepReplayBuffer), as ours
+    assert h["target_entropy"] == "auto" and SACConfig.target_entropy_per_dim == -1.0  # SB3's auto is -|A|, as ours
     # shallow insertion's card keeps SACConfig's 0.5: one update every 2 env steps (its committed SB3 runs)
     h = mod.sb3_hyperparameters(shallow)
     assert (h["train_freq"], h["gradient_steps"]) == (2, 1)

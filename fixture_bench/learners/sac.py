@@ -68,7 +68,11 @@ class SACConfig(RunConfig):
     alpha_lr: float = 3e-4
     """Adam learning rate of the entropy temperature's log."""
     init_alpha: float = 0.2
-    """Initial entropy temperature (then tuned toward an entropy of -action_dim)."""
+    """Initial entropy temperature (then tuned toward ``target_entropy_per_dim`` x the action's dimension)."""
+    target_entropy_per_dim: float = -1.0
+    """The entropy the temperature is tuned toward, per action dimension (nats). -1 is Haarnoja et al.'s -|A|. At
+    the target a dimension's (pre-tanh) std is about exp(t - 1.42) action units: 0.09 at -1, 0.033 at -2 (a
+    Gaussian's entropy is 1.42 + ln std)."""
     hidden: tuple[int, ...] = (256, 256)
     """Hidden layer widths of the actor and of each critic."""
     critic_layer_norm: bool = True
@@ -107,6 +111,8 @@ class SACConfig(RunConfig):
         for name in ("policy_lr", "q_lr", "alpha_lr", "init_alpha"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        if not math.isfinite(self.target_entropy_per_dim):
+            raise ValueError(f"target_entropy_per_dim must be a finite number (nats), got {self.target_entropy_per_dim!r}")
         if not self.hidden or min(self.hidden) < 1:
             raise ValueError(f"hidden must be a non-empty tuple of widths >= 1, got {self.hidden!r}")
 
@@ -166,7 +172,7 @@ class SACAgent(nn.Module):
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.critic_target.requires_grad_(False)
         self.log_alpha = nn.Parameter(torch.tensor(math.log(cfg.init_alpha)))
-        self.target_entropy = -float(act_dim)
+        self.target_entropy = cfg.target_entropy_per_dim * act_dim
 
 
 # --------------------------------------------------------------------------------------------- #
