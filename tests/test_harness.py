@@ -81,6 +81,40 @@ def test_stats_against_hand_computed_values():
         stats.mean_ci([float("nan")])
 
 
+def _curve_result(seed: int, condition: str, values: list[float], step: int = 2000, **over) -> dict:
+    return {"task": "peg_insertion", "env_id": "FixturePegInsertion-v1", "learner": "sac", "profile": "quick",
+            "metric": "success_once", "reward_mode": "sparse", "seed": seed, "condition": condition,
+            "curve": [{"step": step * (i + 1), "success_once": v} for i, v in enumerate(values)], **over}
+
+
+def test_fixture_speedup_over_longer_runs_without_the_fixture(load_script):
+    mod = load_script("fixture_speedup")
+    # with the fixture the seed mean first reaches 0.2 at 6k; without, the seeds ran to 10k and 8k: the bound is
+    # over the steps both evaluated (8k), not over the longer one
+    fx = [_curve_result(0, "optimal", [0.0, 0.1, 0.3, 0.5]), _curve_result(1, "optimal", [0.0, 0.2, 0.1, 0.6])]
+    no = [_curve_result(0, "none", [0.0, 0.1, 0.0, 0.15, 0.1]), _curve_result(1, "none", [0.0, 0.2, 0.0, 0.2])]
+    out = mod.fixture_speedup(fx, no)
+    assert (out["steps_with"], out["steps_without"], out["horizon_without"]) == (6000, None, 8000)
+    assert out["max_mean_without"] == pytest.approx(0.175) and out["text"] == f">= {8000 / 6000:.3g}"
+    # without the fixture reaching it too: a plain ratio
+    no[1]["curve"][3]["success_once"] = 0.3
+    assert mod.fixture_speedup(fx, no)["text"] == f"{8000 / 6000:.3g}"
+    with pytest.raises(ValueError, match="learner"):
+        mod.fixture_speedup(fx, [_curve_result(0, "none", [0.0], learner="ppo")])
+    with pytest.raises(ValueError, match=r"seed\(s\) \[0\] more than once"):
+        mod.fixture_speedup(fx, [no[0], no[0]])
+    with pytest.raises(ValueError, match="mixes conditions"):
+        mod.fixture_speedup(fx, [no[0], _curve_result(1, "suboptimal", [0.0])])
+    # on the committed 40k peg runs it gives the leaderboard's bound
+    res = Path(__file__).resolve().parents[1] / "leaderboards" / "results" / "peg_insertion"
+    load = lambda cond: [json.loads((res / f"sac__{cond}__quick__seed{k}.json").read_text()) for k in (0, 1, 2)]  # noqa: E731
+    board = json.loads((res.parents[1] / "peg_insertion.json").read_text())
+    entry = {e["condition"]: e for e in board["entries"] if (e["learner"], e["profile"]) == ("sac", "quick")}
+    out = mod.fixture_speedup(load("optimal"), load("none"))
+    assert (out["steps_with"], out["steps_without"]) == (entry["optimal"]["steps_to_20pct"], entry["none"]["steps_to_20pct"])
+    assert out["horizon_without"] == 40000
+
+
 def test_profiles_pick_checkpoints():
     steps = tuple(range(500, 40001, 500))
     quick = load_card("peg_insertion").profile("quick")
