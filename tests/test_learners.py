@@ -224,6 +224,14 @@ def test_bad_config_and_run_folder_errors(tmp_path):
         Run.open(SACConfig(run_name="r1", runs_dir=tmp_path, resume=True, gamma=0.9), "sac")
     with pytest.raises(ValueError, match="no unfinished run"):
         Run.open(SACConfig(seed=5, runs_dir=tmp_path, resume=True), "sac")
+    # a run folder from before a field existed resumes at that field's default, and only there
+    cfg_file = tmp_path / "r1" / "config.json"
+    old = json.loads(cfg_file.read_text())
+    del old["target_entropy_per_dim"], old["n_step"]
+    cfg_file.write_text(json.dumps(old))
+    Run.open(SACConfig(run_name="r1", runs_dir=tmp_path, resume=True, gamma=0.99), "sac").close()
+    with pytest.raises(ValueError, match="n_step: stored 1, given 3"):
+        Run.open(SACConfig(run_name="r1", runs_dir=tmp_path, resume=True, gamma=0.99, n_step=3), "sac")
 
 
 # --------------------------------------------------------------------------------------------- #

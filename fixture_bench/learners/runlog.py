@@ -213,7 +213,8 @@ class Run:
             run_dir = runs_dir / cfg.run_name if cfg.run_name else _newest_unfinished(runs_dir, cfg)
             if not (run_dir / "config.json").is_file():
                 raise ValueError(f"--resume: {run_dir} is not a run folder (no config.json)")
-            _check_same_config(json.loads((run_dir / "config.json").read_text()), config_to_dict(cfg), run_dir)
+            _check_same_config(json.loads((run_dir / "config.json").read_text()), config_to_dict(cfg), run_dir,
+                               config_to_dict(type(cfg)()))
             stored = json.loads((run_dir / WRAPPER_FILE).read_text()) if (run_dir / WRAPPER_FILE).is_file() else None
             if stored != wrapper:
                 raise ValueError(f"--resume: {run_dir} was trained with env wrapper {stored}; this run is given {wrapper}")
@@ -365,7 +366,10 @@ def _newest_unfinished(runs_dir: Path, cfg: RunConfig) -> Path:
     return cands[-1]  # the UTC timestamp in the name sorts by start time
 
 
-def _check_same_config(stored: dict, given: dict, run_dir: Path) -> None:
+def _check_same_config(stored: dict, given: dict, run_dir: Path, defaults: dict) -> None:
+    """A field the stored config lacks was added to the config after the run began: the code then behaved as that
+    field's default does (each new field's default keeps the old numbers), so the run resumes only at the default."""
+    stored = {**defaults, **stored}
     diff = {k: (stored.get(k), v) for k, v in given.items() if k not in RESUME_MAY_DIFFER and stored.get(k) != v}
     if diff:
         lines = "; ".join(f"{k}: stored {a!r}, given {b!r}" for k, (a, b) in diff.items())
