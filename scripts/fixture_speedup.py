@@ -18,13 +18,10 @@ from pathlib import Path
 import tyro
 
 from fixture_bench.harness import stats
+from fixture_bench.harness.leaderboard import seed_mean_curve, steps_to_20pct
 
 SAME = ("task", "env_id", "learner", "profile", "metric", "reward_mode")
 """What both sets of result files must share for their curves to be compared."""
-
-
-def seed_mean_curve(results: list[dict]) -> list[tuple[int, float, float, float]]:
-    return stats.mean_curve([[(row["step"], row[r["metric"]]) for row in r["curve"]] for r in results])
 
 
 def fixture_speedup(with_fixture: list[dict], without: list[dict]) -> dict:
@@ -46,14 +43,13 @@ def fixture_speedup(with_fixture: list[dict], without: list[dict]) -> dict:
         conds = {r["condition"] for r in results}
         if len(conds) != 1:
             raise ValueError(f"{name} mixes conditions {sorted(conds)}")
-    curve_with, curve_without = seed_mean_curve(with_fixture), seed_mean_curve(without)
+    curve_with, curve_without = seed_mean_curve(with_fixture, ref["metric"]), seed_mean_curve(without, ref["metric"])
     if not curve_without:
         raise ValueError("the runs without the fixture share no evaluated step")
-    steps_with = stats.steps_to_threshold([(s, m) for s, m, _, _ in curve_with])
-    steps_without = stats.steps_to_threshold([(s, m) for s, m, _, _ in curve_without])
+    steps_with, steps_without = steps_to_20pct(curve_with), steps_to_20pct(curve_without)
     horizon = curve_without[-1][0]
     ratio, text = stats.speedup(steps_with, steps_without, horizon)
-    return {"condition_with": with_fixture[0]["condition"], "condition_without": without[0]["condition"],
+    return {"condition_with": ref["condition"], "condition_without": without[0]["condition"],
             "seeds_with": sorted(r["seed"] for r in with_fixture), "seeds_without": sorted(r["seed"] for r in without),
             "steps_with": steps_with, "steps_without": steps_without, "horizon_without": horizon,
             "max_mean_without": max(m for _, m, _, _ in curve_without), "ratio": ratio, "text": text}

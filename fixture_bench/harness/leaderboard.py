@@ -18,6 +18,7 @@ import sys
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 import tyro
@@ -100,17 +101,28 @@ def _order(key: tuple[str, str, str]) -> tuple:
     return (learner, profile, ci, cond)
 
 
+def seed_mean_curve(runs: list[dict], metric: str) -> list[tuple[int, float, float, float]]:
+    """The result files' held-out learning curves of ``metric`` over seeds: ``(step, mean, min, max)`` at the steps
+    every seed evaluated (``stats.mean_curve``)."""
+    return stats.mean_curve([[(row["step"], row[metric]) for row in r["curve"]] for r in runs])
+
+
+def steps_to_20pct(curve: list[tuple[int, float, float, float]]) -> Optional[int]:
+    """The first step at which a ``seed_mean_curve``'s mean reaches ``stats.THRESHOLD``; None if it never does."""
+    return stats.steps_to_threshold([(s, m) for s, m, _, _ in curve])
+
+
 def entry(card: TaskCard, key: tuple[str, str, str], runs: list[dict]) -> dict:
     learner, cond, profile = key
     finals = [r["final"][card.metric] for r in runs]
     mean, ci = stats.mean_ci(finals)
-    curve = stats.mean_curve([[(row["step"], row[card.metric]) for row in r["curve"]] for r in runs])
+    curve = seed_mean_curve(runs, card.metric)
     return {
         "learner": learner, "condition": cond, "profile": profile, "metric": card.metric,
         "mean": mean, "ci95": [ci[0], ci[1]], "seeds": len(runs),
         "finished": all(r["finished"] for r in runs),
         "env_steps": min(r["env_steps"] for r in runs),
-        "steps_to_20pct": stats.steps_to_threshold([(s, m) for s, m, _, _ in curve]),
+        "steps_to_20pct": steps_to_20pct(curve),
         "wall_time_s": round(sum(r["wall_time_s"] for r in runs), 1),
         "commit": _joined(_commit(r) for r in runs),
         "hardware": _joined(r["provenance"]["hardware"] for r in runs),
@@ -160,7 +172,7 @@ def plot_curves(card: TaskCard, groups: dict, path: Path) -> Path:
         if is_removal_condition(cond):  # their steps count from the removal's start: plot_removal draws them
             continue
         runs = groups[key]
-        curve = stats.mean_curve([[(row["step"], row[card.metric]) for row in r["curve"]] for r in runs])
+        curve = seed_mean_curve(runs, card.metric)
         label = f"{learner} / {cond} ({profile}, {len(runs)} seed{'s' if len(runs) > 1 else ''})"
         if all(r["env_steps"] == 0 for r in runs):  # untrained: one value for the whole budget
             ax.hlines(curve[0][1], 0, budget, linestyles=(0, (1, 1.5)), lw=2, colors=colors[cond], label=label)
@@ -201,7 +213,7 @@ def plot_removal(card: TaskCard, groups: dict, path: Path) -> Path:
         learner, variant, profile = key
         runs = groups[key]
         color = REMOVAL_COLORS[variant.removesuffix(CONTEXT_SUFFIX)]
-        curve = stats.mean_curve([[(row["step"], row[card.metric]) for row in r["curve"]] for r in runs])
+        curve = seed_mean_curve(runs, card.metric)
         ax.plot([c[0] for c in curve], [c[1] for c in curve], marker="s" if variant.endswith(CONTEXT_SUFFIX) else "o", ms=4,
                 color=color, ls="--" if variant.endswith(CONTEXT_SUFFIX) else "-",
                 label=f"{learner} / {variant} ({profile}, {len(runs)} seeds): held-out, {runs[0]['training']['evaluated_in']}")
