@@ -119,20 +119,28 @@ def test_sac_update_matches_the_textbook_update_bit_for_bit():
 
 
 @pytest.mark.parametrize("per_dim", [-1.0, -2.0, 0.5])
-def test_sac_temperature_tunes_toward_the_configured_entropy(per_dim):
-    """The temperature's target is target_entropy_per_dim x |A| (-|A| by default, Haarnoja et al.'s), and its
-    update lowers the temperature where the policy's entropy is above that target and raises it below."""
-    cfg = SACConfig(target_entropy_per_dim=per_dim)
-    agent, opts = _make_agent({"state": (7,)}, 3, cfg, -torch.ones(3), torch.ones(3), torch.device("cpu"))
+def test_sac_temperature_target_is_the_configured_entropy(per_dim):
+    """target_entropy_per_dim x |A|; -|A| by default (Haarnoja et al.'s)."""
+    agent, _ = _make_agent({"state": (7,)}, 3, SACConfig(target_entropy_per_dim=per_dim), -torch.ones(3), torch.ones(3),
+                           torch.device("cpu"))
     assert agent.target_entropy == per_dim * 3
-    for entropy, direction in ((per_dim * 3 + 1.0, -1), (per_dim * 3 - 1.0, 1)):
-        before = agent.log_alpha.item()
-        logp = torch.full((8,), -entropy)
-        opts["alpha"].zero_grad(set_to_none=True)
-        (-(agent.log_alpha * (logp + agent.target_entropy)).mean()).backward()
-        opts["alpha"].step()
-        assert (agent.log_alpha.item() - before) * direction > 0
     assert SACConfig().target_entropy_per_dim == -1.0
+
+
+def test_sac_update_moves_the_temperature_toward_the_target_entropy():
+    """The real update lowers the temperature where the policy's entropy is above the target and raises it below:
+    the same fresh policy (its entropy between -5 and 5 nats over 3 dimensions), a target of -15 and of +15 nats."""
+    g = torch.Generator().manual_seed(1)
+    batch = (torch.randn(16, 7, generator=g), 2 * torch.rand(16, 3, generator=g) - 1, -torch.rand(16, generator=g),
+             torch.randn(16, 7, generator=g), torch.zeros(16, dtype=torch.bool), torch.full((16,), 0.8))
+    for per_dim, direction in ((-5.0, -1), (5.0, 1)):
+        cfg = SACConfig(target_entropy_per_dim=per_dim, batch_size=16)
+        torch.manual_seed(0)
+        agent, opts = _make_agent({"state": (7,)}, 3, cfg, -torch.ones(3), torch.ones(3), torch.device("cpu"))
+        before = agent.log_alpha.item()
+        out = sac_update(agent, opts, batch, cfg, (-5.0, 5.0))
+        assert -5.0 < float(out["entropy"]) < 5.0
+        assert (agent.log_alpha.item() - before) * direction > 0
 
 
 def test_sac_target_entropy_must_be_finite():
