@@ -55,3 +55,25 @@ def test_releasing_in_the_air_drops_the_battery_and_holding_keeps_it(make_env):
         else:
             assert abs(fall) < 0.002, f"the closed gripper let the battery move {fall * 1000:.1f} mm"
             assert info["battery_released"].tolist() == [False]
+
+
+@pytest.mark.parametrize("approach", ["along", "side"])
+def test_a_face_pinch_puts_the_panda_hand_into_the_table(make_env, approach):
+    """The README's reason the task keeps the side grasp: pinched by its faces (Kim & Seo's grasp), the battery at any
+    of the task's start tilts (20-40 degrees) and flatter would need the hand's body below the phone's top."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "shallow_face_pinch_clearance.py"
+    spec = importlib.util.spec_from_file_location("shallow_face_pinch_clearance", path)
+    study = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(study)
+    env = make_env(ENV_ID, obs_mode="state_dict")
+    env.reset(seed=0)
+    c = env.unwrapped.cfg
+    lowest = [study.face_pinch_lowest_point_m(env, t, approach) for t in (0.0, 10.0, 20.0, 30.0, c.tilt_deg[1])]
+    assert max(lowest) < c.phone_height_m, f"lowest hand points {lowest} m; the phone's top is at {c.phone_height_m} m"
+    # the same computation clears the table once the battery stands steep enough (it is not always negative)
+    assert study.face_pinch_lowest_point_m(env, 60.0, "along") > c.phone_height_m
+    with pytest.raises(ValueError, match="unknown approach 'above'"):
+        study.face_pinch_lowest_point_m(env, 20.0, "above")
