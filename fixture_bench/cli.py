@@ -18,7 +18,7 @@ import typing
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("fixture_bench.demo", "run the scripted probe without, with a suboptimal and with an optimal fixture; record one episode"),
     "bench": ("fixture_bench.bench", "control steps per second against ManiSkill's PegInsertionSide-v1"),
-    "record": ("fixture_bench.record", "record one scripted episode to a rerun recording (.rrd) and an mp4"),
+    "record": ("fixture_bench.record", "record evaluation episodes (scripted or a checkpoint) to rerun recordings (.rrd) and mp4s"),
     "evidence": ("fixture_bench.evidence", "the funnel-effect evidence: fixture probe against the best no-fixture searches"),
     "robustness": ("fixture_bench.robustness", "random-action episodes across fixture modes: NaNs, escapes, errors, memory"),
     "cards": ("fixture_bench.cards", "list, show and check the task cards (tasks/*.toml)"),

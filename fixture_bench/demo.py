@@ -167,11 +167,11 @@ def run_demo(cfg: DemoConfig) -> dict:
         paths = record_episode(card.env_id, card.scripted_probe, fixture, seed, out_dir, env_kwargs=kwargs,
                                max_steps=card.max_episode_steps, render_backend=cfg.render_backend)
         expected = bool(won)
-        agree = "as in the evaluation" if paths.success == expected else "UNLIKE the evaluation run of the same seed"
-        print(f"  {'success' if paths.success else 'no success'} after {paths.steps} steps ({agree}; "
+        agree = "as in the evaluation" if paths.success_once == expected else "UNLIKE the evaluation run of the same seed"
+        print(f"  {'success' if paths.success_once else 'no success'} within {paths.steps} steps ({agree}; "
               f"{time.perf_counter() - t0:.1f} s)")
         summary["recording"] = {"seed": seed, "rrd": str(paths.rrd), "mp4": str(paths.mp4), "steps": paths.steps,
-                                "success": paths.success}
+                                "success_once": paths.success_once, "success_at_end": paths.success_at_end}
     summary["seconds_total"] = time.perf_counter() - t_start
     results_path = out_dir / "results.json"
     _write_json_atomic(results_path, summary)
@@ -180,8 +180,8 @@ def run_demo(cfg: DemoConfig) -> dict:
     print(f"Wrote to {out_dir}/:")
     print("  results.json: the table above, with each episode's seed and outcome")
     if cfg.record:
-        print(f"  {paths.rrd.name}: rerun recording (camera image, peg tip, TCP, hole estimate, true hole,")
-        print("    fixture pose, action, reward and success on a 'step' timeline)")
+        print(f"  {paths.rrd.name}: rerun recording (camera image, object, TCP and fixture poses, peg tip, hole")
+        print("    estimate, true hole, field, action, reward and success on a 'step' timeline)")
         print(f"  {paths.mp4.name}: video of the same episode (512x512, {paths.steps + 1} frames)")
         print()
         rerun = rerun_command()

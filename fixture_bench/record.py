@@ -1,20 +1,29 @@
-"""Record one episode of a scripted policy: a rerun recording (``.rrd``) and an mp4 video.
+"""Record evaluation episodes of a policy, scripted or trained: a rerun recording (``.rrd``) and an mp4 video.
 
-The rerun recording has a ``step`` timeline (0 = the state after reset, k = after the k-th action) with, per
-step:
+An episode runs as the harness evaluates it (``fixture_bench.harness.evaluate``): the card's full episode length,
+terminations ignored, the card's reward track, and reports ``success_once`` and ``success_at_end``. The policy is a
+scripted one (by name) or a learner checkpoint (``checkpoints/step_*.pt`` of a run, state observations).
 
-- ``camera/<name>/rgb``: each RGB camera of the observation (the inner-loop camera, 120x160 for the peg task);
-- ``world/<key>``: every 3-D point the policy may see in ``obs["extra"]`` (``peg_tip_pos``,
-  ``hole_pos_estimate``, ...) and the TCP (``world/tcp``); the truth it may not see, from ``info``, under
-  its own name (``world/hole_pos_true``); the fixture as a box (``world/fixture``) while one is present;
-- ``fixture/pose/<dim>`` (the fixture pose in the env's fixture frame, one series per named dimension) and
-  ``fixture/present``; ``action/<i>``, ``reward`` and ``success`` as scalars (from step 1 on).
+The rerun recording has a ``step`` timeline (0 = the state after reset, k = after the k-th action) with, per step:
 
-The mp4 is the env's human render camera (``render_mode="rgb_array"``, 512x512), one frame per step including
-the state after reset, at the control frequency. Rendering happens only here: evaluation envs never render.
+- ``camera/<name>/rgb``: each camera of the task (the inner-loop camera, 120x160);
+- ``world/actors/<name>``: every object of the scene but the table and the ground (the held object, the box, phone
+  or bolt, the fixture) as a transform (its pose), the fixture's box as ``world/actors/fixture/box`` while one is
+  present;
+- ``world/<key>``: what the policy sees in ``obs["extra"]``: each ``*_pose`` as a transform (``tcp_pose``,
+  ``peg_pose``, ...), each 3-D ``*_pos`` as a point (``hole_pos_estimate``, ``peg_tip_pos``, ...); the truth it may
+  not see, from ``info``, under its own name in green (``world/hole_pos_true``);
+- ``world/field`` (a transform) and ``world/field/box`` (the field's shape) while the potential field is on;
+- scalars: ``fixture/pose/<dim>`` (the fixture frame; NaN while absent), ``fixture/present``, ``field/active``,
+  ``field/magnitude_m`` (the field's displacement of the last step), and from step 1 on ``action/<i>``, ``reward``
+  and ``success``.
+
+The mp4 is ManiSkill's ``RecordEpisode`` video of the env's human render camera (512x512), one frame per step
+including the state after reset, at the control frequency. Rendering happens only here: evaluation envs never render.
 Files are written under a temporary name and renamed when complete; an existing file is never overwritten.
 
-    fixture-bench record --card peg_insertion --condition optimal --seed 10000
+    fixture-bench record --card peg_insertion --condition optimal --episodes 3
+    fixture-bench record --card peg_insertion --condition none --checkpoint runs/<run>/checkpoints/step_00040000.pt
     rerun outputs/record/<time>/FixturePegInsertion-v1_wall_probe_optimal_seed10000.rrd
 """
 
@@ -26,7 +35,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, Callable, Optional
 
 import gymnasium as gym
 import numpy as np
@@ -34,11 +43,13 @@ import torch
 
 import fixture_bench  # noqa: F401  (registers the tasks)
 from fixture_bench import scripted
-from fixture_bench.scripted import scripted_policies
 from fixture_bench.fixtures import BoxGeometry
+from fixture_bench.learners import load_policy
+from fixture_bench.scripted import scripted_policies
 
-FORBIDDEN_ENV_KWARGS = ("num_envs", "sim_backend", "obs_mode", "render_mode", "fixture")
-"""Set by ``record_episode`` itself (the fixture through its own argument)."""
+FORBIDDEN_ENV_KWARGS = ("num_envs", "sim_backend", "obs_mode", "render_mode", "fixture", "reward_mode")
+"""Set by ``record_episode`` itself (the fixture and the reward track through its own arguments)."""
+REWARD_MODES = ("sparse", "dense", "normalized_dense")
 
 
 def make_scripted_policy(name: str, num_envs: int, device: str | torch.device = "cpu"):
@@ -58,9 +69,11 @@ class RecordingPaths:
     mp4: Path
     """The video of the human render camera."""
     steps: int
-    """Actions taken (the episode ended on success or at the step limit)."""
-    success: bool
-    """Whether the episode ended in success."""
+    """Actions taken: the episode's full length (terminations are ignored, as in evaluation)."""
+    success_once: bool
+    """Whether the episode succeeded at any step (the harness's ``success_once``)."""
+    success_at_end: bool
+    """Whether it was in success at its last step."""
     seed: int
     """The reset seed."""
 
@@ -80,6 +93,12 @@ def _is_position(key: str) -> bool:
     return key.endswith("_pos") or "_pos_" in key
 
 
+def _is_pose(key: str) -> bool:
+    """World poses (position and wxyz quaternion) are named ``*_pose`` or ``*_pose_<qualifier>``
+    (``slot_pose_estimate``); ``fixture_pose`` is the fixture's pose parameters, not a world pose."""
+    return (key.endswith("_pose") or "_pose_" in key) and not key.startswith("fixture_pose")
+
+
 class _EpisodeLogger:
     """Logs one step of a num_envs=1 env into a rerun recording stream."""
 
@@ -91,35 +110,57 @@ class _EpisodeLogger:
         self.base = env.unwrapped
         spec = self.base.fixture_spec
         self.names = tuple(spec.parameterization.names)
-        self.half = spec.geometry.half_size_m if isinstance(spec.geometry, BoxGeometry) else None
+        geometry = spec.geometry
+        if not isinstance(geometry, BoxGeometry) or not isinstance(self.base.field_spec.geometry, BoxGeometry):
+            raise ValueError(f"the recorder draws box fixtures and fields only, got {type(geometry).__name__}")
+        self.half = geometry.half_size_m
+        self.field_half = self.base.field_spec.geometry.half_size_m
+        table = getattr(self.base, "table_scene", None)
+        scenery = {a.name for a in (getattr(table, "table", None), getattr(table, "ground", None)) if a is not None}
+        self.actors = {name: a for name, a in self.base.scene.actors.items() if name not in scenery}
 
-    def log(self, step: int, obs: dict, info: dict, action=None, reward=None):
+    def _transform(self, path: str, raw_pose) -> None:
+        rr = self.rr
+        p = _first(raw_pose)
+        w, x, y, z = p[3:7]
+        self.rec.log(path, rr.Transform3D(translation=p[:3], quaternion=rr.Quaternion(xyzw=[x, y, z, w])),
+                     rr.TransformAxes3D(0.03))
+
+    def log(self, step: int, info: dict, action=None, reward=None):
         rr, rec, base = self.rr, self.rec, self.base
         rec.set_time("step", sequence=step)
-        for cam, data in obs.get("sensor_data", {}).items():
+        for cam, data in base.get_sensor_images().items():
             if "rgb" in data:
                 rec.log(f"camera/{cam}/rgb", rr.Image(_first(data["rgb"])))
-        extra = scripted.observation_extras(base)
-        for key, v in extra.items():
+        for name, actor in self.actors.items():
+            self._transform(f"world/actors/{name}", actor.pose.raw_pose)
+        present = bool(_first(base.fixture_present))
+        if present:
+            rec.log("world/actors/fixture/box", rr.Boxes3D(half_sizes=[self.half], colors=[[217, 38, 38]]))
+        else:
+            rec.log("world/actors/fixture/box", rr.Clear(recursive=False))
+        for key, v in scripted.observation_extras(base).items():
             a = _first(v)
             if _is_position(key) and a.shape == (3,):
                 rec.log(f"world/{key}", rr.Points3D([a], radii=0.002))
-        rec.log("world/tcp", rr.Points3D([_first(extra["tcp_pose"])[:3]], radii=0.003))
+            elif _is_pose(key) and a.shape == (7,):
+                self._transform(f"world/{key}", a)
         for key, v in info.items():
             if key.endswith("_true") and _is_position(key) and _first(v).shape == (3,):
                 rec.log(f"world/{key}", rr.Points3D([_first(v)], radii=0.002, colors=[[40, 200, 40]]))
-        present = bool(_first(base.fixture_present))
         pose = _first(base.fixture_pose)
         for name, value in zip(self.names, pose):
             rec.log(f"fixture/pose/{name}", rr.Scalars(float(value) if present else float("nan")))
         rec.log("fixture/present", rr.Scalars(float(present)))
-        if present and self.half is not None:
-            raw = _first(base.fixture.pose.raw_pose)  # world centre and wxyz quaternion
-            w, x, y, z = raw[3:]
-            rec.log("world/fixture", rr.Boxes3D(centers=[raw[:3]], half_sizes=[self.half],
-                                               quaternions=[rr.Quaternion(xyzw=[x, y, z, w])], colors=[[217, 38, 38]]))
-        elif self.half is not None:
-            rec.log("world/fixture", rr.Clear(recursive=False))
+        active = bool(_first(base.field_active))
+        rec.log("field/active", rr.Scalars(float(active)))
+        rec.log("field/magnitude_m", rr.Scalars(float(_first(base.field_magnitude_m))))
+        if active:
+            pos, quat = base.field_world_pose
+            self._transform("world/field", torch.cat([pos, quat], -1))
+            rec.log("world/field/box", rr.Boxes3D(half_sizes=[self.field_half], colors=[[60, 120, 230, 90]]))
+        else:
+            rec.log("world/field", rr.Clear(recursive=True))
         if action is not None:
             for i, a in enumerate(_first(action).reshape(-1)):
                 rec.log(f"action/{i}", rr.Scalars(float(a)))
@@ -154,94 +195,119 @@ def _unused(path: Path) -> Path:
     return path
 
 
+def _checkpoint_policy(checkpoint: Path, env_id: str) -> tuple[Callable, str]:
+    """A learner checkpoint of ``env_id`` with state observations as a policy of the flat state, and its label
+    (``<algo>-step<N>``)."""
+    path = Path(checkpoint)
+    if not path.is_file():
+        raise ValueError(f"checkpoint {path} does not exist")
+    ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    config = ckpt.get("config", {}) if isinstance(ckpt, dict) else {}
+    if config.get("env_id") != env_id:
+        raise ValueError(f"checkpoint {path} was trained on {config.get('env_id')!r}, not {env_id!r}")
+    if config.get("obs_mode", "state") != "state":
+        raise ValueError(f"checkpoint {path} takes {config['obs_mode']!r} observations; the recorder runs state policies")
+    step = ckpt.get("global_step", ckpt.get("step"))
+    return load_policy(path), f"{ckpt['algo']}-step{step}" if step is not None else str(ckpt["algo"])
+
+
 def record_episode(
     env_id: str,
-    policy_name: str,
+    policy_name: Optional[str],
     fixture: str,
     seed: int,
     out_dir: str | Path,
     *,
+    checkpoint: Optional[str | Path] = None,
     env_kwargs: Optional[dict[str, Any]] = None,
     max_steps: Optional[int] = None,
     name: Optional[str] = None,
     render_backend: str = "cpu",
+    reward_mode: str = "sparse",
 ) -> RecordingPaths:
-    """Run the scripted policy ``policy_name`` for one episode of ``env_id`` with fixture mode ``fixture``,
-    reset with ``seed``, and write ``<name>.rrd`` and ``<name>.mp4`` into ``out_dir`` (created if needed).
+    """Run one evaluation episode of ``env_id`` with fixture mode ``fixture``, reset with ``seed``, and write
+    ``<name>.rrd`` and ``<name>.mp4`` into ``out_dir`` (created if needed). The policy is the scripted policy
+    ``policy_name`` or, with ``policy_name=None``, the learner ``checkpoint``.
 
-    ``env_kwargs`` go to gym.make (not ``num_envs``, ``sim_backend``, ``obs_mode``, ``render_mode`` or
-    ``fixture``, which this function sets); ``max_steps`` (control steps) defaults to the env's episode
-    length; ``name`` defaults to ``<env_id>_<policy>_<fixture>_seed<seed>``. Either file existing already
-    raises ``FileExistsError``. The episode stops at termination (success) or truncation.
+    ``env_kwargs`` go to gym.make (not ``num_envs``, ``sim_backend``, ``obs_mode``, ``render_mode``, ``fixture`` or
+    ``reward_mode``, which this function sets); ``max_steps`` (control steps) defaults to the env's episode length;
+    ``name`` defaults to ``<env_id>_<policy>_<fixture>_seed<seed>``. Either file existing already raises
+    ``FileExistsError``. The episode runs its full length: terminations are ignored, as the harness evaluates.
     """
-    import imageio.v2 as imageio
     import rerun as rr
+    from mani_skill.utils.wrappers import RecordEpisode
 
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
     if max_steps is not None and (isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps <= 0):
         raise ValueError(f"max_steps must be a positive integer or None, got {max_steps!r}")
+    if reward_mode not in REWARD_MODES:
+        raise ValueError(f"unknown reward_mode {reward_mode!r}; allowed: {', '.join(REWARD_MODES)}")
+    if (policy_name is None) == (checkpoint is None):
+        raise ValueError(f"give exactly one of policy_name and checkpoint, got {policy_name!r} and {checkpoint!r}")
     env_kwargs = dict(env_kwargs or {})
     bad = [k for k in FORBIDDEN_ENV_KWARGS if k in env_kwargs]
     if bad:
         raise ValueError(f"env_kwargs must not set {bad}: record_episode sets them (the fixture through fixture=)")
-    policy = make_scripted_policy(policy_name, num_envs=1)
-    stem = name or f"{env_id}_{policy_name}_{fixture}_seed{int(seed)}"
+    if checkpoint is None:
+        scripted_policy = make_scripted_policy(policy_name, num_envs=1)
+        label = policy_name
+    else:
+        scripted_policy = None
+        learned, label = _checkpoint_policy(Path(checkpoint), env_id)
+    stem = name or f"{env_id}_{label}_{fixture}_seed{int(seed)}"
     if not stem or "/" in stem or stem.startswith("."):
         raise ValueError(f"name must be a plain file name without extension, got {stem!r}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     rrd, mp4 = _unused(out / f"{stem}.rrd"), _unused(out / f"{stem}.mp4")
-    rrd_tmp, mp4_tmp = out / f".{stem}.partial.rrd", out / f".{stem}.partial.mp4"
+    rrd_tmp, video_tmp = out / f".{stem}.partial.rrd", out / f".{stem}.partial-video"
 
     if max_steps is not None:
         env_kwargs["max_episode_steps"] = max_steps
-    # obs_mode "rgb" carries the inner-loop camera; the scripted policy reads the state extras itself.
-    env = gym.make(env_id, num_envs=1, obs_mode="rgb", render_mode="rgb_array", sim_backend="physx_cpu",
-                   render_backend=render_backend, fixture=fixture, **env_kwargs)
+    env = gym.make(env_id, num_envs=1, obs_mode="state", render_mode="rgb_array", sim_backend="physx_cpu",
+                   render_backend=render_backend, fixture=fixture, reward_mode=reward_mode, **env_kwargs)
+    base = env.unwrapped
+    env = RecordEpisode(env, str(video_tmp), save_trajectory=False, save_video=True, save_on_reset=False,
+                        video_fps=base.control_freq)
     rec = rr.RecordingStream("fixture-bench", recording_id=f"{stem}-{time.time_ns()}")
-    writer = None
     try:
-        base = env.unwrapped
         horizon = max_steps or _registered_episode_length(env_id)
         rec.save(str(rrd_tmp))
         rec.send_recording_name(stem)
         rec.log("description", rr.TextDocument(
-            f"{env_id}, policy {policy_name}, fixture {fixture}, seed {int(seed)}, env kwargs {env_kwargs}"), static=True)
+            f"{env_id}, policy {label}, fixture {fixture}, seed {int(seed)}, reward {reward_mode}, env kwargs {env_kwargs}"),
+            static=True)
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         logger = _EpisodeLogger(rec, env)
-        writer = imageio.get_writer(str(mp4_tmp), fps=base.control_freq, codec="libx264", quality=7,
-                                    macro_block_size=16)
         obs, info = env.reset(seed=int(seed))
-        policy.reset()
-        logger.log(0, obs, info)
-        writer.append_data(_first(env.render()).astype(np.uint8))
-        steps, success = 0, False
+        if scripted_policy is not None:
+            scripted_policy.reset()
+        logger.log(0, info)
+        success_once = success = False
         for t in range(1, horizon + 1):
-            action = policy(scripted.observation_extras(base))
+            if scripted_policy is not None:
+                action = scripted_policy(scripted.observation_extras(base))
+            else:
+                action = learned(obs)
             obs, reward, terminated, truncated, info = env.step(action)
-            steps = t
             success = bool(_first(info["success"]))
-            logger.log(t, obs, info, action=action, reward=reward)
-            writer.append_data(_first(env.render()).astype(np.uint8))
-            if bool(_first(terminated)) or bool(_first(truncated)):
-                break
-        writer.close()
-        writer = None
+            success_once |= success
+            logger.log(t, info, action=action, reward=reward)
+        env.flush_video(name=stem)
         rec.flush()
         rec.disconnect()
-        for tmp, final in ((mp4_tmp, mp4), (rrd_tmp, rrd)):
+        for tmp, final in ((video_tmp / f"{stem}.mp4", mp4), (rrd_tmp, rrd)):
             _unused(final)  # checked again: another run may have written it meanwhile
             os.replace(tmp, final)
     finally:
-        if writer is not None:
-            writer.close()
         rec.disconnect()  # stop writing before a partial file is removed (a no-op after a clean finish)
         env.close()
-        for p in (rrd_tmp, mp4_tmp):
-            if p.exists():
-                p.unlink()
-    return RecordingPaths(rrd=rrd, mp4=mp4, steps=steps, success=success, seed=int(seed))
+        if rrd_tmp.exists():
+            rrd_tmp.unlink()
+        shutil.rmtree(video_tmp, ignore_errors=True)
+    return RecordingPaths(rrd=rrd, mp4=mp4, steps=horizon, success_once=success_once, success_at_end=success,
+                          seed=int(seed))
 
 
 # --------------------------------------------------------------------------------------------- #
@@ -249,18 +315,25 @@ def record_episode(
 # --------------------------------------------------------------------------------------------- #
 @dataclass(frozen=True)
 class RecordConfig:
-    """Record one scripted episode of a task card's condition to a rerun recording and an mp4."""
+    """Record evaluation episodes of a task card's condition, scripted or from a learner checkpoint, to rerun
+    recordings and mp4s."""
 
     card: str = "peg_insertion"
     """Task card: name, env ID or .toml path."""
     condition: str = "optimal"
     """Evaluation condition of the card (its gym.make kwargs)."""
     seed: Optional[int] = None
-    """Reset seed; default: the card's first evaluation seed."""
+    """Reset seed of the first episode; default: the card's first evaluation seed. Episode k uses seed + k."""
+    episodes: int = 1
+    """How many episodes to record (one .rrd and one .mp4 each)."""
     policy: Optional[str] = None
-    """Scripted policy name; default: the card's scripted probe."""
+    """Scripted policy name; default: the card's scripted probe (unless --checkpoint is given)."""
+    checkpoint: Optional[Path] = None
+    """A learner checkpoint (a run's checkpoints/step_*.pt) to record instead of a scripted policy."""
+    reward_mode: str = "sparse"
+    """The reward track recorded as ``reward`` (the card's headline track is the paper's sparse one)."""
     max_steps: Optional[int] = None
-    """Control steps at most; default: the card's max episode steps."""
+    """Control steps per episode; default: the card's max episode steps."""
     out_dir: Optional[Path] = None
     """Output folder; default: outputs/record/<local time>/ under the current directory."""
     render_backend: str = "cpu"
@@ -275,19 +348,26 @@ def main(argv: list[str] | None = None) -> int:
     cfg = tyro.cli(RecordConfig, args=argv, prog=Path(sys.argv[0]).name)
     out = cfg.out_dir or Path("outputs") / "record" / time.strftime("%Y%m%d-%H%M%S")
     try:
+        if isinstance(cfg.episodes, bool) or not isinstance(cfg.episodes, int) or cfg.episodes < 1:
+            raise ValueError(f"--episodes must be an integer >= 1, got {cfg.episodes!r}")
+        if cfg.policy is not None and cfg.checkpoint is not None:
+            raise ValueError(f"give --policy or --checkpoint, not both (got {cfg.policy!r} and {str(cfg.checkpoint)!r})")
         card = load_card(cfg.card)
         kwargs = card.condition_kwargs(cfg.condition)
         fixture = kwargs.pop("fixture")  # every card condition names its fixture mode
-        seed = card.evaluation_seeds[0] if cfg.seed is None else cfg.seed
-        paths = record_episode(card.env_id, cfg.policy or card.scripted_probe, fixture, seed, out, env_kwargs=kwargs,
-                               max_steps=cfg.max_steps or card.max_episode_steps, render_backend=cfg.render_backend)
+        first = card.evaluation_seeds[0] if cfg.seed is None else cfg.seed
+        policy = None if cfg.checkpoint is not None else (cfg.policy or card.scripted_probe)
+        for k in range(cfg.episodes):
+            paths = record_episode(card.env_id, policy, fixture, first + k, out, checkpoint=cfg.checkpoint,
+                                   env_kwargs=kwargs, max_steps=cfg.max_steps or card.max_episode_steps,
+                                   render_backend=cfg.render_backend, reward_mode=cfg.reward_mode)
+            outcome = f"success_once {int(paths.success_once)}, success_at_end {int(paths.success_at_end)}"
+            print(f"{card.env_id}, {cfg.condition}, seed {paths.seed}: {outcome} over {paths.steps} steps")
+            print(f"  rerun recording: {paths.rrd}   (open: {rerun_command()} {paths.rrd})")
+            print(f"  video:           {paths.mp4}", flush=True)
     except (ValueError, FileExistsError) as e:
         print(f"fixture-bench record: {e}", file=sys.stderr)
         return 2
-    outcome = "success" if paths.success else "no success"
-    print(f"{card.env_id}, {cfg.condition}, seed {seed}: {outcome} after {paths.steps} steps")
-    print(f"  rerun recording: {paths.rrd}   (open: {rerun_command()} {paths.rrd})")
-    print(f"  video:           {paths.mp4}")
     return 0
 
 

@@ -1,4 +1,5 @@
-"""Recording: a short scripted episode written to .rrd and .mp4, read back with rerun and imageio."""
+"""Recording: short evaluation episodes (scripted, and from a learner checkpoint) written to .rrd and .mp4, read back
+with rerun and imageio."""
 
 from __future__ import annotations
 
@@ -7,16 +8,20 @@ import collections
 import imageio.v2 as imageio
 import numpy as np
 import pytest
+import torch
 from rerun.chunk import RrdReader  # rerun-sdk 0.41 reads .rrd files here (rerun.dataframe is gone)
 
-from fixture_bench.record import make_scripted_policy, record_episode
+from fixture_bench.learners.sac import SACConfig, train as sac_train
+from fixture_bench.record import main as record_main, make_scripted_policy, record_episode
 from fixture_bench.scripted import scripted_policies
 
 PEG_ID = "FixturePegInsertion-v1"
 STEPS = 10
 SEED = 10000
-PER_STEP = ("camera/base_camera/rgb", "world/peg_tip_pos", "world/tcp", "world/hole_pos_estimate", "world/hole_pos_true",
-            "world/fixture", "fixture/pose/x", "fixture/pose/y", "fixture/pose/theta", "fixture/present")
+TRANSFORMS = ("world/actors/peg", "world/actors/box_with_hole", "world/actors/fixture", "world/tcp_pose", "world/peg_pose")
+PER_STEP = ("camera/base_camera/rgb", "world/peg_tip_pos", "world/hole_pos_estimate", "world/hole_pos_true",
+            "world/actors/fixture/box", "fixture/pose/x", "fixture/pose/y", "fixture/pose/theta", "fixture/present",
+            "field/active", "field/magnitude_m", "world/field") + TRANSFORMS
 PER_ACTION = ("action/0", "action/1", "action/2", "reward", "success")
 
 
@@ -29,7 +34,7 @@ def recording(tmp_path_factory):
 
 def _read_rrd(path):
     """entity path -> {step: record-batch row data} from the rrd's chunks."""
-    steps = collections.defaultdict(dict)
+    steps = collections.defaultdict(lambda: collections.defaultdict(dict))
     static = set()
     for chunk in RrdReader(path).stream().to_chunks():
         batch = chunk.to_record_batch()
@@ -40,8 +45,12 @@ def _read_rrd(path):
         # rerun's own columns (row ids, the wall-clock log_time) are not ours to check
         cols = {n: batch.column(n).to_pylist() for n in batch.schema.names if n not in ("log_time", "rerun.controls.RowId")}
         for i, s in enumerate(cols["step"]):
-            steps[entity][s] = {n: v[i] for n, v in cols.items()}
+            steps[entity][s].update({n: v[i] for n, v in cols.items() if v[i] is not None})
     return steps, static
+
+
+def _translation(row) -> np.ndarray:
+    return np.asarray(row["Transform3D:translation"])
 
 
 def test_files_are_written(recording):
@@ -49,8 +58,8 @@ def test_files_are_written(recording):
     assert paths.rrd == out / f"{PEG_ID}_wall_probe_optimal_seed{SEED}.rrd" and paths.rrd.stat().st_size > 0
     assert paths.mp4 == out / f"{PEG_ID}_wall_probe_optimal_seed{SEED}.mp4" and paths.mp4.stat().st_size > 0
     assert paths.seed == SEED
-    # 10 steps are too few for the probe to insert the peg, so the episode runs to max_steps
-    assert paths.steps == STEPS and paths.success is False
+    # 10 steps are too few for the probe to insert the peg; the episode runs its full length, as in evaluation
+    assert paths.steps == STEPS and paths.success_once is False and paths.success_at_end is False
     assert sorted(p.name for p in out.iterdir()) == sorted([paths.rrd.name, paths.mp4.name]), "temporary files left behind"
 
 
@@ -62,8 +71,9 @@ def test_rrd_has_every_entity_on_the_step_timeline(recording):
     for entity in PER_ACTION:
         assert sorted(steps[entity]) == list(range(1, STEPS + 1)), entity
     assert "description" in static
-    # the policy-visible fixture_pose is not a world point
+    # the fixture pose parameters are scalars, not a world pose; the table and the ground are not recorded
     assert "world/fixture_pose" not in steps
+    assert not any(e.startswith(("world/actors/table", "world/actors/ground")) for e in steps)
 
 
 def test_rrd_values_are_the_episodes(recording):
@@ -77,9 +87,35 @@ def test_rrd_values_are_the_episodes(recording):
     assert np.linalg.norm(tip[-1] - tip[0]) > 0.005, "the peg tip did not move over the recorded steps"
     assert np.allclose(true[0], true[-1]), "the true hole moved during the episode"
     assert 0 < np.linalg.norm(est - true[0]) < 0.1, "the estimate should be noisy but near the true hole"
+    # the peg actor's transform is the peg pose the policy sees, and it moves with the hand
+    for s in (0, STEPS):
+        assert np.allclose(_translation(steps["world/actors/peg"][s]), _translation(steps["world/peg_pose"][s]), atol=1e-5)
+        q = np.asarray(steps["world/actors/peg"][s]["Transform3D:quaternion"])
+        assert abs(np.linalg.norm(q) - 1) < 1e-4
+    moved = _translation(steps["world/tcp_pose"][STEPS]) - _translation(steps["world/tcp_pose"][0])
+    assert np.linalg.norm(moved) > 0.005
+    # the wall stands still at its pose; its box is the fixture's size; no field in this condition
+    assert np.allclose(_translation(steps["world/actors/fixture"][0]), _translation(steps["world/actors/fixture"][STEPS]))
+    half = np.asarray(steps["world/actors/fixture/box"][0]["Boxes3D:half_sizes"][0])
+    assert np.all(half > 0) and half.max() < 0.2
     assert all(steps["fixture/present"][s]["Scalars:scalars"] == [1.0] for s in range(STEPS + 1))
+    assert all(steps["field/active"][s]["Scalars:scalars"] == [0.0] for s in range(STEPS + 1))
     actions = np.array([[steps[f"action/{i}"][s]["Scalars:scalars"][0] for i in range(3)] for s in range(1, STEPS + 1)])
     assert np.all(np.abs(actions) <= 1.0) and np.abs(actions).sum() > 0
+
+
+def test_the_potential_field_is_recorded_where_it_is_on(tmp_path):
+    """The removed_field condition: no wall, the field at the wall's pose; its shape and magnitude are logged."""
+    paths = record_episode(PEG_ID, "wall_probe", "optimal", SEED, tmp_path, max_steps=STEPS,
+                           env_kwargs={"physical_fixture": False, "potential_field": True, "field_config": {"model": "barrier"}})
+    steps, _ = _read_rrd(paths.rrd)
+    assert all(steps["fixture/present"][s]["Scalars:scalars"] == [0.0] for s in range(STEPS + 1))
+    assert all(steps["field/active"][s]["Scalars:scalars"] == [1.0] for s in range(STEPS + 1))
+    box = steps["world/field/box"]
+    assert sorted(box) == list(range(STEPS + 1)) and np.all(np.asarray(box[0]["Boxes3D:half_sizes"][0]) > 0)
+    assert "Transform3D:translation" in steps["world/field"][0]
+    mags = [steps["field/magnitude_m"][s]["Scalars:scalars"][0] for s in range(STEPS + 1)]
+    assert all(m >= 0 for m in mags) and np.isfinite(mags).all()
 
 
 def test_mp4_reads_back(recording):
@@ -95,6 +131,39 @@ def test_mp4_reads_back(recording):
     assert frames[0].shape == (512, 512, 3) and frames[0].dtype == np.uint8
     assert fps == pytest.approx(20.0)
     assert np.abs(frames[-1].astype(int) - frames[0].astype(int)).mean() > 0.1, "the video does not change"
+
+
+def test_a_learner_checkpoint_is_recorded_through_the_cli(tmp_path):
+    """A tiny SAC run's checkpoint as the policy: two episodes, each its own .rrd and .mp4, actions from the network."""
+    cfg = SACConfig(num_envs=1, total_timesteps=40, learning_starts=30, batch_size=8, utd_ratio=1.0,
+                    checkpoint_interval_steps=40, log_interval_steps=20, runs_dir=tmp_path / "runs", run_name="tiny",
+                    env_kwargs={"max_episode_steps": 20})
+    sac_train(cfg)
+    ckpt = tmp_path / "runs" / "tiny" / "checkpoints" / "step_00000040.pt"
+    out = tmp_path / "rec"
+    code = record_main(["--card", "peg_insertion", "--condition", "none", "--checkpoint", str(ckpt), "--episodes", "2",
+                        "--max-steps", str(STEPS), "--out-dir", str(out)])
+    assert code == 0
+    names = sorted(p.name for p in out.iterdir())
+    assert names == sorted(f"{PEG_ID}_sac-step40_none_seed{s}.{ext}" for s in (SEED, SEED + 1) for ext in ("rrd", "mp4"))
+    steps, static = _read_rrd(out / f"{PEG_ID}_sac-step40_none_seed{SEED}.rrd")
+    assert all(steps["fixture/present"][s]["Scalars:scalars"] == [0.0] for s in range(STEPS + 1))
+    actions = np.array([[steps[f"action/{i}"][s]["Scalars:scalars"][0] for i in range(3)] for s in range(1, STEPS + 1)])
+    assert np.all(np.abs(actions) <= 1.0) and np.abs(actions).std() > 0
+    # the recorded actions are the checkpoint's: its deterministic policy on the episode's first state
+    from fixture_bench.cards import load_card
+    from fixture_bench.learners import load_policy
+    from fixture_bench.single_env import make_single_env
+
+    card = load_card("peg_insertion")
+    env = make_single_env(PEG_ID, obs_mode="state", reward_mode="sparse", max_episode_steps=STEPS, **card.condition_kwargs("none"))
+    try:
+        obs, _ = env.reset(seed=SEED)
+        first = load_policy(ckpt)(torch.as_tensor(obs).reshape(1, -1))[0].numpy()
+    finally:
+        env.close()
+    assert np.allclose(actions[0], first, atol=1e-5), f"recorded {actions[0]}, the checkpoint gives {first}"
+    assert "description" in static
 
 
 def test_existing_files_are_never_overwritten(recording):
@@ -114,6 +183,10 @@ def test_existing_files_are_never_overwritten(recording):
         (dict(env_kwargs={"num_envs": 2}), r"env_kwargs must not set \['num_envs'\]"),
         (dict(env_kwargs={"fixture": "none"}), r"env_kwargs must not set \['fixture'\]"),
         (dict(name="../escape"), r"name must be a plain file name"),
+        (dict(reward_mode="shaped"), r"unknown reward_mode 'shaped'; allowed: sparse, dense, normalized_dense"),
+        (dict(checkpoint="ckpt.pt"), r"give exactly one of policy_name and checkpoint"),
+        (dict(policy_name=None), r"give exactly one of policy_name and checkpoint"),
+        (dict(policy_name=None, checkpoint="missing.pt"), r"checkpoint missing.pt does not exist"),
     ],
 )
 def test_bad_arguments(tmp_path, kwargs, message):
@@ -121,6 +194,13 @@ def test_bad_arguments(tmp_path, kwargs, message):
     with pytest.raises(ValueError, match=message):
         record_episode(**args)
     assert not any(tmp_path.iterdir())
+
+
+def test_a_checkpoint_of_another_task_is_refused(tmp_path):
+    ckpt = tmp_path / "other.pt"
+    torch.save({"algo": "sac", "config": {"env_id": "FixtureWrench-v1", "obs_mode": "state"}, "global_step": 5}, ckpt)
+    with pytest.raises(ValueError, match=r"trained on 'FixtureWrench-v1', not 'FixturePegInsertion-v1'"):
+        record_episode(PEG_ID, None, "optimal", 0, tmp_path / "out", checkpoint=ckpt)
 
 
 def test_policy_registry():
@@ -131,3 +211,15 @@ def test_policy_registry():
     # every registered constructor (classes and partials) takes num_envs and device
     for name in reg:
         assert make_scripted_policy(name, num_envs=2, device="cpu").num_envs == 2, name
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--episodes", "0"], "--episodes must be an integer >= 1, got 0"),
+    (["--policy", "wall_probe", "--checkpoint", "x.pt"], "give --policy or --checkpoint, not both"),
+    (["--condition", "sideways"], "sideways"),
+], ids=["no-episodes", "policy-and-checkpoint", "unknown-condition"])
+def test_cli_bad_input_is_one_clear_line(tmp_path, capsys, argv, message):
+    assert record_main(argv + ["--out-dir", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("fixture-bench record: ") and message in err and "Traceback" not in err
+    assert not (tmp_path / "out").exists()

@@ -603,6 +603,12 @@ class FixtureTaskEnv(BaseEnv):
         return self._field_on.clone()
 
     @property
+    def field_world_pose(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """World position ``(n, 3)`` and wxyz quaternion ``(n, 4)`` of the potential field's shape (where it stands
+        while ``field_active``)."""
+        return self._fixture_world_pose(self._field_pose, slice(None))
+
+    @property
     def field_magnitude_m(self) -> torch.Tensor:
         """The field's displacement of the last control step, metres."""
         return self._field_magnitude.clone()
