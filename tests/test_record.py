@@ -11,6 +11,7 @@ import pytest
 import torch
 from rerun.chunk import RrdReader  # rerun-sdk 0.41 reads .rrd files here (rerun.dataframe is gone)
 
+from fixture_bench.cards import list_cards, load_card
 from fixture_bench.learners.sac import SACConfig, train as sac_train
 from fixture_bench.record import main as record_main, make_scripted_policy, record_episode
 from fixture_bench.scripted import scripted_policies
@@ -151,7 +152,6 @@ def test_a_learner_checkpoint_is_recorded_through_the_cli(tmp_path):
     actions = np.array([[steps[f"action/{i}"][s]["Scalars:scalars"][0] for i in range(3)] for s in range(1, STEPS + 1)])
     assert np.all(np.abs(actions) <= 1.0) and np.abs(actions).std() > 0
     # the recorded actions are the checkpoint's: its deterministic policy on the episode's first state
-    from fixture_bench.cards import load_card
     from fixture_bench.learners import load_policy
     from fixture_bench.single_env import make_single_env
 
@@ -223,3 +223,22 @@ def test_cli_bad_input_is_one_clear_line(tmp_path, capsys, argv, message):
     err = capsys.readouterr().err
     assert err.startswith("fixture-bench record: ") and message in err and "Traceback" not in err
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("card_name", sorted(c.name for c in list_cards()))
+def test_every_task_records_its_objects_as_transforms(tmp_path, card_name):
+    """A three-step recording of each task's card probe holds every scene object but the table and the ground, the
+    fixture's box, the policy-visible poses and the field's scalars."""
+    card = load_card(card_name)
+    kwargs = card.condition_kwargs("optimal")
+    paths = record_episode(card.env_id, card.scripted_probe, kwargs.pop("fixture"), SEED, tmp_path, env_kwargs=kwargs, max_steps=3)
+    steps, _ = _read_rrd(paths.rrd)
+    actors = sorted(e.split("/")[2] for e in steps if e.startswith("world/actors/") and e.count("/") == 2)
+    expected = {"peg_insertion": ["box_with_hole", "fixture", "peg"], "wrench": ["bolt_head", "bolt_stud", "fixture", "wrench"],
+                "shallow_insertion": ["battery", "fixture", "phone"]}  # a new task adds its objects here
+    assert card_name in expected, f"add {card_name}'s scene objects to this test"
+    expected = expected[card_name]
+    assert actors == expected
+    for entity in [f"world/actors/{a}" for a in actors] + ["world/tcp_pose", "world/actors/fixture/box", "field/active"]:
+        assert sorted(steps[entity]) == [0, 1, 2, 3], entity
+    assert all("Transform3D:translation" in steps[f"world/actors/{a}"][0] for a in actors)
