@@ -44,7 +44,7 @@ import torch
 import fixture_bench  # noqa: F401  (registers the tasks)
 from fixture_bench import scripted
 from fixture_bench.fixtures import BoxGeometry
-from fixture_bench.learners import load_policy
+from fixture_bench.learners import checkpoint_policy, load_checkpoint
 from fixture_bench.scripted import scripted_policies
 
 FORBIDDEN_ENV_KWARGS = ("num_envs", "sim_backend", "obs_mode", "render_mode", "fixture", "reward_mode")
@@ -126,7 +126,7 @@ class _EpisodeLogger:
         self.rec.log(path, rr.Transform3D(translation=p[:3], quaternion=rr.Quaternion(xyzw=[x, y, z, w])),
                      rr.TransformAxes3D(0.03))
 
-    def log(self, step: int, info: dict, action=None, reward=None):
+    def log(self, step: int, extras: dict, info: dict, action=None, reward=None):
         rr, rec, base = self.rr, self.rec, self.base
         rec.set_time("step", sequence=step)
         for cam, data in base.get_sensor_images().items():
@@ -139,7 +139,7 @@ class _EpisodeLogger:
             rec.log("world/actors/fixture/box", rr.Boxes3D(half_sizes=[self.half], colors=[[217, 38, 38]]))
         else:
             rec.log("world/actors/fixture/box", rr.Clear(recursive=False))
-        for key, v in scripted.observation_extras(base).items():
+        for key, v in extras.items():
             a = _first(v)
             if _is_position(key) and a.shape == (3,):
                 rec.log(f"world/{key}", rr.Points3D([a], radii=0.002))
@@ -198,17 +198,13 @@ def _unused(path: Path) -> Path:
 def _checkpoint_policy(checkpoint: Path, env_id: str) -> tuple[Callable, str]:
     """A learner checkpoint of ``env_id`` with state observations as a policy of the flat state, and its label
     (``<algo>-step<N>``)."""
-    path = Path(checkpoint)
-    if not path.is_file():
-        raise ValueError(f"checkpoint {path} does not exist")
-    ckpt = torch.load(path, map_location="cpu", weights_only=False)
-    config = ckpt.get("config", {}) if isinstance(ckpt, dict) else {}
-    if config.get("env_id") != env_id:
-        raise ValueError(f"checkpoint {path} was trained on {config.get('env_id')!r}, not {env_id!r}")
-    if config.get("obs_mode", "state") != "state":
-        raise ValueError(f"checkpoint {path} takes {config['obs_mode']!r} observations; the recorder runs state policies")
-    step = ckpt.get("global_step", ckpt.get("step"))
-    return load_policy(path), f"{ckpt['algo']}-step{step}" if step is not None else str(ckpt["algo"])
+    ckpt = load_checkpoint(checkpoint)
+    config = ckpt["config"]
+    if config["env_id"] != env_id:
+        raise ValueError(f"checkpoint {checkpoint} was trained on {config['env_id']!r}, not {env_id!r}")
+    if config["obs_mode"] != "state":
+        raise ValueError(f"checkpoint {checkpoint} takes {config['obs_mode']!r} observations; the recorder runs state policies")
+    return checkpoint_policy(ckpt), f"{ckpt['algo']}-step{ckpt['global_step']}"
 
 
 def record_episode(
@@ -283,17 +279,16 @@ def record_episode(
         obs, info = env.reset(seed=int(seed))
         if scripted_policy is not None:
             scripted_policy.reset()
-        logger.log(0, info)
+        extras = scripted.observation_extras(base)  # what the policy sees: logged, and the scripted policy's input
+        logger.log(0, extras, info)
         success_once = success = False
         for t in range(1, horizon + 1):
-            if scripted_policy is not None:
-                action = scripted_policy(scripted.observation_extras(base))
-            else:
-                action = learned(obs)
+            action = scripted_policy(extras) if scripted_policy is not None else learned(obs)
             obs, reward, terminated, truncated, info = env.step(action)
+            extras = scripted.observation_extras(base)
             success = bool(_first(info["success"]))
             success_once |= success
-            logger.log(t, info, action=action, reward=reward)
+            logger.log(t, extras, info, action=action, reward=reward)
         env.flush_video(name=stem)
         rec.flush()
         rec.disconnect()

@@ -76,10 +76,9 @@ def card_settings(card: TaskCard, learner: str) -> dict[str, Any]:
     return out
 
 
-def load_policy(checkpoint_path: str | Path, device: str | torch.device = "cpu") -> Callable[[object], torch.Tensor]:
-    """A checkpoint (``checkpoints/step_*.pt`` or ``resume.pt`` of a run) as a deterministic policy: a callable
-    from a batched observation (a ``(n, d)`` tensor, or the RGB dict of ``fixture_bench.vec``) to a batched
-    action tensor ``(n, action_dim)`` on ``device``, without gradients."""
+def load_checkpoint(checkpoint_path: str | Path) -> dict:
+    """A learner checkpoint file (``checkpoints/step_*.pt`` or ``resume.pt`` of a run) read onto the CPU; a missing
+    file or one that is not a fixture-bench learner checkpoint raises ``ValueError``."""
     path = Path(checkpoint_path)
     if not path.is_file():
         raise ValueError(f"checkpoint {path} does not exist")
@@ -87,11 +86,24 @@ def load_policy(checkpoint_path: str | Path, device: str | torch.device = "cpu")
     algo = ckpt.get("algo") if isinstance(ckpt, dict) else None
     if algo not in LEARNERS:
         raise ValueError(f"{path} is not a fixture-bench learner checkpoint (algo {algo!r}; allowed: {', '.join(LEARNERS)})")
-    if algo == "sac":
+    return ckpt
+
+
+def checkpoint_policy(ckpt: dict, device: str | torch.device = "cpu") -> Callable[[object], torch.Tensor]:
+    """A loaded checkpoint (:func:`load_checkpoint`) as a deterministic policy: a callable from a batched
+    observation (a ``(n, d)`` tensor, or the RGB dict of ``fixture_bench.vec``) to a batched action tensor
+    ``(n, action_dim)`` on ``device``, without gradients."""
+    if ckpt["algo"] == "sac":
         from fixture_bench.learners.sac import policy_from_checkpoint
     else:
         from fixture_bench.learners.ppo import policy_from_checkpoint
     return policy_from_checkpoint(ckpt, torch.device(device))
 
 
-__all__ = ["LEARNERS", "card_settings", "config_class", "hyperparameter_defaults", "load_policy"]
+def load_policy(checkpoint_path: str | Path, device: str | torch.device = "cpu") -> Callable[[object], torch.Tensor]:
+    """:func:`load_checkpoint` then :func:`checkpoint_policy`."""
+    return checkpoint_policy(load_checkpoint(checkpoint_path), device)
+
+
+__all__ = ["LEARNERS", "card_settings", "checkpoint_policy", "config_class", "hyperparameter_defaults", "load_checkpoint",
+           "load_policy"]
