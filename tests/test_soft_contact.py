@@ -5,9 +5,6 @@ offset): the effective stiffness depends on them (at the tasks' 50 iterations a 
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import pytest
 import sapien
 
@@ -59,11 +56,8 @@ def test_negative_restitution_is_a_contact_spring(default_solver, ground, box, p
         assert abs(sink - expected) < 0.15 * expected, f"sank {sink * 1000:.2f} mm, four springs of {pair_stiffness} N/m give {expected * 1000:.2f}"
 
 
-def test_soften_sets_every_shape_and_refuses_a_bad_stiffness():
-    path = Path(__file__).resolve().parents[1] / "scripts" / "soft_contact_study.py"
-    spec = importlib.util.spec_from_file_location("soft_contact_study", path)
-    study = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(study)
+def test_soften_sets_every_shape_and_refuses_a_bad_stiffness(load_script):
+    study = load_script("soft_contact_study")
     scene = sapien.Scene()
     b = scene.create_actor_builder()
     b.add_box_collision(half_size=[0.1, 0.1, 0.1], material=sapien.physx.PhysxMaterial(0.7, 0.6, 0.0))
