@@ -51,12 +51,13 @@ def hand_points_in_tcp_frame(env) -> np.ndarray:
     return np.concatenate(pts)
 
 
-def face_pinch_lowest_point_m(env, tilt_deg: float, approach: str) -> float:
-    """Height above the table top of the hand's lowest point in a face pinch at ``tilt_deg``, metres (negative: the
+def face_pinch_lowest_point_m(cfg, hand_points: np.ndarray, tilt_deg: float, approach: str) -> float:
+    """Height above the table top of the hand's lowest point (``hand_points``, from :func:`hand_points_in_tcp_frame`)
+    in a face pinch at ``tilt_deg`` of the battery of ``cfg`` (a ``ShallowInsertionConfig``), metres (negative: the
     pose is impossible, the hand would be inside the table)."""
     if approach not in APPROACHES:
         raise ValueError(f"unknown approach {approach!r}; allowed: {', '.join(APPROACHES)}")
-    c = env.unwrapped.cfg
+    c = cfg
     t = math.radians(tilt_deg)
     e_len = np.array([-math.cos(t), 0.0, math.sin(t)])  # from the lower edge up along the battery
     normal = np.array([math.sin(t), 0.0, math.cos(t)])
@@ -68,7 +69,7 @@ def face_pinch_lowest_point_m(env, tilt_deg: float, approach: str) -> float:
         z_axis = np.array([0.0, 1.0, 0.0])  # fingertips across the battery's width
         tcp = tcp + np.array([0.0, -c.battery_width_m / 2, 0.0])
     rot = np.stack([np.cross(normal, z_axis), normal, z_axis], 1)  # TCP axes: closing axis (y) along the normal
-    world = hand_points_in_tcp_frame(env) @ rot.T + tcp
+    world = hand_points @ rot.T + tcp
     return float(world[:, 2].min())
 
 
@@ -84,7 +85,7 @@ def main() -> None:
               f"along the fingers: {pts[:, 2].min() * 100:.1f} .. {pts[:, 2].max() * 100:.1f} cm from the TCP; "
               f"the phone's top stands {env.unwrapped.cfg.phone_height_m * 100:.1f} cm above the table")
         for tilt in args.tilts_deg:
-            row = "  ".join(f"{a}: {face_pinch_lowest_point_m(env, tilt, a) * 100:6.1f} cm" for a in APPROACHES)
+            row = "  ".join(f"{a}: {face_pinch_lowest_point_m(env.unwrapped.cfg, pts, tilt, a) * 100:6.1f} cm" for a in APPROACHES)
             print(f"tilt {tilt:4.1f} deg  lowest point of the hand above the table top  {row}", flush=True)
     finally:
         env.close()

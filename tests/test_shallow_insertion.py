@@ -65,9 +65,10 @@ def test_a_face_pinch_puts_the_panda_hand_into_the_table(make_env, load_script, 
     env = make_env(ENV_ID, obs_mode="state_dict")
     env.reset(seed=0)
     c = env.unwrapped.cfg
-    lowest = [study.face_pinch_lowest_point_m(env, t, approach) for t in (0.0, 10.0, 20.0, 30.0, c.tilt_deg[1])]
+    hand = study.hand_points_in_tcp_frame(env)
+    lowest = [study.face_pinch_lowest_point_m(c, hand, t, approach) for t in (0.0, 10.0, 20.0, 30.0, c.tilt_deg[1])]
     assert max(lowest) < c.phone_height_m, f"lowest hand points {lowest} m; the phone's top is at {c.phone_height_m} m"
     # the same computation clears the table once the battery stands steep enough (it is not always negative)
-    assert study.face_pinch_lowest_point_m(env, 60.0, "along") > c.phone_height_m
+    assert study.face_pinch_lowest_point_m(c, hand, 60.0, "along") > c.phone_height_m
     with pytest.raises(ValueError, match="unknown approach 'above'"):
-        study.face_pinch_lowest_point_m(env, 20.0, "above")
+        study.face_pinch_lowest_point_m(c, hand, 20.0, "above")
