@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from fixture_bench.cards import load_card
 from fixture_bench.learners import load_policy
 from fixture_bench.learners.ppo import PPOAgent, PPOConfig, Rollout, gae
 from fixture_bench.learners.ppo import update as ppo_update
@@ -378,6 +379,37 @@ def test_sac_rgb_real_env_tiny_run(tmp_path):
     policy = load_policy(tmp_path / "rgb" / "checkpoints" / "step_00000040.pt")
     a = policy(_rgb_obs(3))
     assert a.shape == (3, 3) and bool(torch.isfinite(a).all())
+
+
+@pytest.mark.parametrize("algo", ["sac", "ppo"])
+@pytest.mark.parametrize("ignore", [False, True], ids=["terminations", "ignore_terminations"])
+def test_ignore_terminations_runs_each_episode_to_the_time_limit(algo, ignore, tmp_path):
+    """With ``terminate_when_far`` the peg's start (further than 4 cm from the hole) ends an episode at its first
+    step; with ``ignore_terminations`` (the dense track's training) every episode runs its 10 steps."""
+    common = dict(num_envs=1, total_timesteps=30, checkpoint_interval_steps=30, log_interval_steps=30,
+                  runs_dir=tmp_path, run_name="t", ignore_terminations=ignore,
+                  env_kwargs={"terminate_when_far": True, "max_episode_steps": 10})
+    if algo == "sac":
+        from fixture_bench.learners.sac import train
+        cfg = SACConfig(learning_starts=30, **common)
+    else:
+        from fixture_bench.learners.ppo import train
+        cfg = PPOConfig(num_steps=10, num_minibatches=1, update_epochs=1, **common)
+    summary = train(cfg)
+    row = json.loads((tmp_path / "t" / "log.jsonl").read_text().splitlines()[-1])
+    assert summary["episodes"] == (3 if ignore else 30)
+    assert row["episode_length_mean"] == (10 if ignore else 1)
+
+
+def test_the_dense_track_trains_with_terminations_ignored_and_the_sparse_track_does_not():
+    from fixture_bench.harness.train import TrainConfig, learner_config
+
+    peg = load_card("peg_insertion")
+    for learner in ("sac", "ppo"):
+        assert learner_config(TrainConfig(task="peg_insertion", learner=learner, reward_mode="dense"), peg).ignore_terminations
+        assert not learner_config(TrainConfig(task="peg_insertion", learner=learner), peg).ignore_terminations
+    with pytest.raises(ValueError, match=r"must not set \['ignore_terminations'\]"):
+        learner_config(TrainConfig(task="peg_insertion", learner_args="--ignore-terminations"), peg)
 
 
 def test_sac_update_cost_counts_each_cards_updates(capsys, load_script):

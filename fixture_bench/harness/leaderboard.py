@@ -387,7 +387,8 @@ def regenerate(results_dir: Path, out_dir: Path, cards: tuple[TaskCard, ...] = (
             "`leaderboards/results/<task>/` (one per run: `<learner>__<condition>__<profile>__seed<k>.json`); do not "
             "edit by hand. Add a row with `fixture-bench train` (SAC, PPO), `fixture-bench evaluate --learner probe`, "
             "or `fixture_bench.harness.evaluate_policy` for your own policy; `baselines/reproduce.py` reruns them all. "
-            "Rows are the sparse-reward track unless the learner carries `+dense`. Other tables in this folder: "
+            "Rows are the sparse-reward track unless the learner carries `+dense` (the task's shaped reward, trained "
+            "with terminations ignored: a success pays its reward every step it holds). Other tables in this folder: "
             "[funnel](funnel.md), [throughput](throughput.md), [robustness](robustness.md), [bandits](bandits.md).\n\n"
             + "\n".join(parts))
     readme = out_dir / "README.md"

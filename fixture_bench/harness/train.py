@@ -36,7 +36,7 @@ from fixture_bench.leaderboard_io import REPO_ROOT
 TRAINED_LEARNERS = ("sac", "ppo")
 PROBE = "probe"
 HARNESS_FIELDS = ("env_id", "fixture", "env_kwargs", "seed", "total_timesteps", "checkpoint_interval_steps", "runs_dir",
-                  "run_name", "resume", "reward_mode", "exp_name", "num_envs")
+                  "run_name", "resume", "reward_mode", "ignore_terminations", "exp_name", "num_envs")
 """Learner config fields the harness sets from the card and the run's identity; ``--learner-args`` must not set them."""
 
 
@@ -56,7 +56,9 @@ class HarnessConfig:
     """Evaluation profile: ``paper`` (every checkpoint, the protocol's evaluation steps) or one of the card's."""
     reward_mode: Literal["sparse", "dense"] = "sparse"
     """Reward track: ``sparse`` (the paper's, the headline) or ``dense``. Result files of the dense track carry
-    the learner name with a ``+dense`` suffix (e.g. ``sac+dense``), so the two tracks never share a row."""
+    the learner name with a ``+dense`` suffix (e.g. ``sac+dense``), so the two tracks never share a row. The
+    dense track trains with terminations ignored (the learners' ``ignore_terminations``: a success pays its reward
+    every step it holds, so no shaped state short of it is worth more); the sparse track ends an episode at success."""
     eval_num_envs: int = 2
     """Envs (CPU worker processes) of the evaluation."""
     results_dir: Path = RESULTS_DIR
@@ -124,7 +126,7 @@ def learner_config(cfg: TrainConfig, card: TaskCard, env_wrapper: Optional[Calla
     kwargs["max_episode_steps"] = card.max_episode_steps
     return dataclasses.replace(
         extra, env_id=card.env_id, fixture=fixture, env_kwargs=kwargs, seed=cfg.seed, reward_mode=cfg.reward_mode,
-        total_timesteps=cfg.training_steps or card.protocol.training_steps, num_envs=cfg.num_envs,
+        ignore_terminations=cfg.reward_mode != "sparse", total_timesteps=cfg.training_steps or card.protocol.training_steps, num_envs=cfg.num_envs,
         checkpoint_interval_steps=cfg.checkpoint_interval_steps or card.protocol.checkpoint_interval_steps,
         runs_dir=cfg.runs_dir, run_name=run_name(card, cfg.learner, cfg.condition, cfg.seed, cfg.reward_mode),
         resume=cfg.resume, exp_name=cfg.learner)

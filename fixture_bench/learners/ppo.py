@@ -237,6 +237,7 @@ def train(cfg: PPOConfig, env_wrapper: Optional[Callable] = None) -> dict:
     device = cfg.torch_device
     seed_everything(cfg.seed)
     envs = make_vec_env(cfg.env_id, cfg.num_envs, backend=cfg.backend, obs_mode=cfg.obs_mode, reward_mode=cfg.reward_mode,
+                        ignore_terminations=cfg.ignore_terminations,
                         env_kwargs={"fixture": cfg.fixture, **cfg.env_kwargs}, device=device,
                         env_wrapper=env_wrapper)
     try:
