@@ -1,0 +1,65 @@
+"""Where a peg-insertion policy puts the peg's tip relative to the true hole: a look at a learner checkpoint, not
+part of the benchmark. For each held-out episode it prints, at a few steps, the tip's offset from the hole's entrance
+(x, y, z in mm), its distance from the hole's axis, its depth below the entrance and the step's dense reward:
+
+    python scripts/peg_policy_tip_offsets.py RUN/checkpoints/step_00040000.pt --fixture optimal --episodes 4
+
+A policy that hovers above the entrance (negative depth, small axis distance) found the hole and did not go in.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import torch
+
+import fixture_bench  # noqa: F401  (registers the tasks)
+from fixture_bench.learners import load_policy
+from fixture_bench.single_env import make_single_env
+
+PEG_ID = "FixturePegInsertion-v1"
+
+
+def tip_offsets(checkpoint: str, fixture: str, first_seed: int, episodes: int, steps: tuple[int, ...]) -> list[dict]:
+    """One row per (episode, step in ``steps``): ``seed, step, offset_mm (x, y, z), axis_mm, depth_mm, reward``."""
+    policy = load_policy(checkpoint)
+    env = make_single_env(PEG_ID, fixture=fixture, obs_mode="state", reward_mode="dense", ignore_terminations=True)
+    u = env.unwrapped
+    rows = []
+    try:
+        for seed in range(first_seed, first_seed + episodes):
+            obs, _ = env.reset(seed=seed)
+            for t in range(1, max(steps) + 1):
+                with torch.no_grad():
+                    action = policy(torch.as_tensor(obs)[None])[0]
+                obs, reward, _, _, info = env.step(action.numpy())
+                if t in steps:
+                    offset = (u.peg_tip_pos - u._ref_origin)[0] * 1000
+                    rows.append(dict(seed=seed, step=t, offset_mm=[round(float(v), 1) for v in offset],
+                                     axis_mm=round(float(info["peg_hole_radial_distance"]) * 1000, 1),
+                                     depth_mm=round(float(info["insertion_depth"]) * 1000, 1),
+                                     reward=round(float(reward), 2)))
+    finally:
+        env.close()
+    return rows
+
+
+def main(argv=None) -> list[dict]:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("checkpoint", help="a SAC or PPO checkpoint of FixturePegInsertion-v1 (state observations)")
+    ap.add_argument("--fixture", default="optimal", help="the fixture mode to run it with")
+    ap.add_argument("--first-seed", type=int, default=10000, help="the first held-out evaluation seed")
+    ap.add_argument("--episodes", type=int, default=4)
+    ap.add_argument("--steps", type=int, nargs="+", default=[5, 20, 50, 100], help="the steps to print (1-based)")
+    a = ap.parse_args(argv)
+    if a.episodes < 1 or min(a.steps) < 1:
+        ap.error(f"--episodes and --steps must be >= 1, got {a.episodes} and {a.steps}")
+    rows = tip_offsets(a.checkpoint, a.fixture, a.first_seed, a.episodes, tuple(a.steps))
+    print("seed  step  tip - entrance (x, y, z) mm   axis mm  depth mm  reward")
+    for r in rows:
+        print(f"{r['seed']:5d} {r['step']:5d}  {str(r['offset_mm']):28s} {r['axis_mm']:7.1f} {r['depth_mm']:9.1f} {r['reward']:7.2f}")
+    return rows
+
+
+if __name__ == "__main__":
+    main()
