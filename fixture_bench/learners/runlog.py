@@ -66,7 +66,7 @@ class RunConfig:
     reward each step it holds, and the critics bootstrap through it (ManiSkill's SAC default, an infinite-horizon
     task). The dense track needs this: when a success ends the episode its 5 is paid once, while hovering just short
     of success pays the shaping every step, up to 3 / (1 - gamma) = 15 at gamma 0.8, so the optimal policy under the
-    dense reward is not to succeed. The sparse track (0 short of success) keeps the paper's episode end at success."""
+    dense reward is not to succeed. The sparse track (at most 0 short of success) keeps the paper's episode end at success."""
     obs_mode: Literal["state", "rgb"] = "state"
     """``state``: the task's flat state with its noisy estimates (never the truth); ``rgb``: the cameras' images
     plus the same state, through a small CNN (meant for GPU users: rendering on CPU costs ~10x)."""
