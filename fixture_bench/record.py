@@ -195,7 +195,7 @@ def _unused(path: Path) -> Path:
     return path
 
 
-def _checkpoint_policy(checkpoint: Path, env_id: str) -> tuple[Callable, str]:
+def state_checkpoint_policy(checkpoint: Path, env_id: str) -> tuple[Callable, str]:
     """A learner checkpoint of ``env_id`` with state observations as a policy of the flat state, and its label
     (``<algo>-step<N>``)."""
     ckpt = load_checkpoint(checkpoint)
@@ -250,7 +250,7 @@ def record_episode(
         label = policy_name
     else:
         scripted_policy = None
-        learned, label = _checkpoint_policy(Path(checkpoint), env_id)
+        learned, label = state_checkpoint_policy(Path(checkpoint), env_id)
     stem = name or f"{env_id}_{label}_{fixture}_seed{int(seed)}"
     if not stem or "/" in stem or stem.startswith("."):
         raise ValueError(f"name must be a plain file name without extension, got {stem!r}")

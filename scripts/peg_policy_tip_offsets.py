@@ -10,11 +10,12 @@ A policy that hovers above the entrance (negative depth, small axis distance) fo
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import torch
 
 import fixture_bench  # noqa: F401  (registers the tasks)
-from fixture_bench.learners import load_policy
+from fixture_bench.record import state_checkpoint_policy
 from fixture_bench.single_env import make_single_env
 
 PEG_ID = "FixturePegInsertion-v1"
@@ -22,7 +23,7 @@ PEG_ID = "FixturePegInsertion-v1"
 
 def tip_offsets(checkpoint: str, fixture: str, first_seed: int, episodes: int, steps: tuple[int, ...]) -> list[dict]:
     """One row per (episode, step in ``steps``): ``seed, step, offset_mm (x, y, z), axis_mm, depth_mm, reward``."""
-    policy = load_policy(checkpoint)
+    policy, _ = state_checkpoint_policy(Path(checkpoint), PEG_ID)  # refuses another task's or an RGB checkpoint
     env = make_single_env(PEG_ID, fixture=fixture, obs_mode="state", reward_mode="dense", ignore_terminations=True)
     u = env.unwrapped
     rows = []
