@@ -1,6 +1,6 @@
 """fixture-bench: fixture-scaffolded robot skill learning on ManiSkill3 (Shao, Migimatsu, Bohg, ICRA 2020).
 
-``import fixture_bench`` registers the tasks, so ``gym.make("FixturePegInsertion-v1", fixture="optimal")``
+``import fixture_bench`` registers the tasks, so ``gym.make("FixturePegInsertion-v2", fixture="optimal")``
 works. ``make_single_env`` gives one CPU env with numpy in and out that passes gymnasium's ``check_env``.
 """
 

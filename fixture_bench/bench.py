@@ -1,4 +1,4 @@
-"""Throughput benchmark (not a test): control steps per second of a fixture-bench task (FixturePegInsertion-v1 by
+"""Throughput benchmark (not a test): control steps per second of a fixture-bench task (FixturePegInsertion-v2 by
 default) against ManiSkill's PegInsertionSide-v1, in the same run.
 
     python -m fixture_bench.bench                                   # CPU: one env, physx_cpu
@@ -7,7 +7,7 @@ default) against ManiSkill's PegInsertionSide-v1, in the same run.
 
 What is compared
 ----------------
-- ``ours``: ``env_id`` (FixturePegInsertion-v1 by default), ``obs_mode="state"``, its default control mode (the peg's
+- ``ours``: ``env_id`` (FixturePegInsertion-v2 by default), ``obs_mode="state"``, its default control mode (the peg's
   ``pd_ee_delta_pos_held``, 3-D; the wrench's ``pd_ee_delta_pose_held``, 6-D), ``reward_mode`` from the config (default ``dense``: the shaped reward costs a little more than the
   paper's sparse one, so the number is the conservative one). Fixture: ``optimal`` on the CPU; on the GPU a
   different feasible pose per env, drawn uniformly from the pose space (``fixture_poses="random_feasible"``).
@@ -75,7 +75,7 @@ PROFILE_STREAM = 2**31 - 2
 class BenchConfig:
     """Settings of one throughput run."""
 
-    env_id: str = "FixturePegInsertion-v1"
+    env_id: str = "FixturePegInsertion-v2"
     """The fixture-bench task measured as ``ours``."""
     steps: int = 1000
     """Control steps per measurement (per variant, repeat and reset mode)."""
@@ -192,7 +192,7 @@ def random_feasible_poses(env, generator: torch.Generator, max_rounds: int = 200
     """One fixture pose per env, uniform over the pose space (this env's fixture frame), rejection-sampled until
     ``fixture_pose_feasible`` accepts every env's in the current layout. ``(num_envs, d)`` on the CPU.
 
-    For FixturePegInsertion-v1 in the task frame feasibility does not depend on the layout (the wall must stand
+    For FixturePegInsertion-v2 in the task frame feasibility does not depend on the layout (the wall must stand
     on the box's top face, which moves with the hole; the peg starts 5-10 cm above that face, higher than the
     1.5 cm wall), so poses drawn once stay valid at every later reset; a reset that finds one infeasible raises.
     """

@@ -198,7 +198,7 @@ class TaskCard:
     source: str
     """Where the card was read from."""
     env_id: str
-    """The registered env ID, e.g. ``FixturePegInsertion-v1``."""
+    """The registered env ID, e.g. ``FixturePegInsertion-v2``."""
     description: str
     """One sentence on the task."""
     max_episode_steps: int
@@ -270,7 +270,7 @@ def list_cards() -> tuple[TaskCard, ...]:
 
 
 def load_card(name_or_env_id: str | Path) -> TaskCard:
-    """Load one card by its name (``peg_insertion``), its env ID (``FixturePegInsertion-v1``) or the path of a
+    """Load one card by its name (``peg_insertion``), its env ID (``FixturePegInsertion-v2``) or the path of a
     ``.toml`` file. An unknown name raises ``ValueError`` listing the installed cards."""
     if isinstance(name_or_env_id, Path) or str(name_or_env_id).endswith(".toml"):
         return load_card_file(name_or_env_id)

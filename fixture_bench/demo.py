@@ -1,6 +1,6 @@
 """The demo: the funnel effect of a fixture, measured, in about a minute on a CPU.
 
-It builds a task from its card (default ``peg_insertion``: FixturePegInsertion-v1), runs the card's scripted
+It builds a task from its card (default ``peg_insertion``: FixturePegInsertion-v2), runs the card's scripted
 probe (``wall_probe``: slide toward the noisy hole estimate just above the box top, stop when the peg stops
 advancing, push down; see ``fixture_bench.scripted.PegWallProbe``) under the card's ``none``, ``suboptimal`` and ``optimal`` conditions over the first
 ``episodes`` evaluation seeds, and prints the three success rates with 95% Wilson intervals. Then it records

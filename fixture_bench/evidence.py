@@ -127,7 +127,7 @@ def _shallow_parameters(env) -> dict:
 
 _BOARD = lio.REPO_ROOT / "leaderboards"
 FUNNEL_PLANS: Mapping[str, FunnelPlan] = {
-    "FixturePegInsertion-v1": FunnelPlan(
+    "FixturePegInsertion-v2": FunnelPlan(
         probe="wall_probe",
         searches=("press_line", "press_line_jiggle", "press_wiggle", "press_spiral", "descend"),
         extra_runs=(("descend", "optimal"),),
@@ -162,7 +162,7 @@ FUNNEL_PLANS: Mapping[str, FunnelPlan] = {
     ),
 }
 """The funnel evidence of each task with scripted probes."""
-TARGETS = FUNNEL_PLANS["FixturePegInsertion-v1"].targets
+TARGETS = FUNNEL_PLANS["FixturePegInsertion-v2"].targets
 """The peg task's targets (tests/test_funnel.py)."""
 
 
@@ -176,7 +176,7 @@ def funnel_plan(env_id: str) -> FunnelPlan:
 class EvidenceConfig:
     """Funnel evidence of one task (one with a ``FunnelPlan``)."""
 
-    env_id: str = "FixturePegInsertion-v1"
+    env_id: str = "FixturePegInsertion-v2"
     """Registered task ID (one of ``FUNNEL_PLANS``)."""
     seeds: int = 40
     """Episodes per condition (seeds first_seed, first_seed + 1, ...)."""

@@ -24,7 +24,7 @@ Files are written under a temporary name and renamed when complete; an existing 
 
     fixture-bench record --card peg_insertion --condition optimal --episodes 3
     fixture-bench record --card peg_insertion --condition none --checkpoint runs/<run>/checkpoints/step_00040000.pt
-    rerun outputs/record/<time>/FixturePegInsertion-v1_wall_probe_optimal_seed10000.rrd
+    rerun outputs/record/<time>/FixturePegInsertion-v2_wall_probe_optimal_seed10000.rrd
 """
 
 from __future__ import annotations

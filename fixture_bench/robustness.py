@@ -81,7 +81,7 @@ class RobustnessConfig:
 
     episodes: int = 1000
     """Random-action episodes in total (over all conditions)."""
-    env_id: str = "FixturePegInsertion-v1"
+    env_id: str = "FixturePegInsertion-v2"
     """Task to check."""
     held_actor: str = "peg"
     """Attribute of the unwrapped env holding the free object that is tracked (position and velocity)."""

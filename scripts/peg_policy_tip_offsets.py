@@ -18,7 +18,7 @@ import fixture_bench  # noqa: F401  (registers the tasks)
 from fixture_bench.record import state_checkpoint_policy
 from fixture_bench.single_env import make_single_env
 
-PEG_ID = "FixturePegInsertion-v1"
+PEG_ID = "FixturePegInsertion-v2"
 
 
 def tip_offsets(checkpoint: str, fixture: str, first_seed: int, episodes: int, steps: tuple[int, ...]) -> list[dict]:
@@ -47,7 +47,7 @@ def tip_offsets(checkpoint: str, fixture: str, first_seed: int, episodes: int, s
 
 def main(argv=None) -> list[dict]:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("checkpoint", help="a SAC or PPO checkpoint of FixturePegInsertion-v1 (state observations)")
+    ap.add_argument("checkpoint", help="a SAC or PPO checkpoint of FixturePegInsertion-v2 (state observations)")
     ap.add_argument("--fixture", default="optimal", help="the fixture mode to run it with")
     ap.add_argument("--first-seed", type=int, default=10000, help="the first held-out evaluation seed")
     ap.add_argument("--episodes", type=int, default=4)

@@ -66,7 +66,7 @@ def test_learned_baseline_needs_a_qnet_and_writes_the_learned_condition(tmp_path
     from fixture_bench.outer.qnet import QNet
     from fixture_bench.single_env import make_single_env
 
-    env = make_single_env("FixturePegInsertion-v1", obs_mode="state", fixture="none", fixture_frame="table")
+    env = make_single_env("FixturePegInsertion-v2", obs_mode="state", fixture="none", fixture_frame="table")
     space = env.unwrapped.fixture_spec.pose_space("table")
     env.close()
     qnet = QNet(np.asarray(space.low), np.asarray(space.high), seed=0).save(tmp_path / "qnet.pt")

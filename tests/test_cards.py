@@ -24,7 +24,7 @@ from fixture_bench.scripted import PEG_POLICIES, WRENCH_POLICIES
 
 REPO = Path(__file__).resolve().parents[1]
 PEG_CARD = REPO / "tasks" / "peg_insertion.toml"
-PEG_ID = "FixturePegInsertion-v1"
+PEG_ID = "FixturePegInsertion-v2"
 
 
 def test_installed_cards_are_the_checkouts_tasks_folder():
@@ -70,7 +70,7 @@ def test_condition_kwargs_are_copies():
 
 
 def test_unknown_card_lists_the_installed_ones():
-    with pytest.raises(ValueError, match=r"no task card named 'peg'.*peg_insertion \(FixturePegInsertion-v1\)"):
+    with pytest.raises(ValueError, match=r"no task card named 'peg'.*peg_insertion \(FixturePegInsertion-v2\)"):
         load_card("peg")
 
 
@@ -115,7 +115,7 @@ def test_check_card_against_env_builds_every_condition(name):
 def test_check_card_against_env_catches_a_metric_the_task_does_not_report(tmp_path):
     text = PEG_CARD.read_text().replace('metric = "success_once"', 'metric = "turning_rate"')
     card = load_card_file(_write(tmp_path, text))
-    with pytest.raises(ValueError, match=r"metric='turning_rate' needs info \['bolt_angle_deg'\], which FixturePegInsertion-v1"):
+    with pytest.raises(ValueError, match=r"metric='turning_rate' needs info \['bolt_angle_deg'\], which FixturePegInsertion-v2"):
         check_card_against_env(card)
 
 
@@ -156,7 +156,7 @@ BAD_CARDS = {
     "max steps a string": (_replace("max_episode_steps = 100", 'max_episode_steps = "100"'),
                            r"max_episode_steps must be an integer, got '100'"),
     "max steps zero": (_replace("max_episode_steps = 100", "max_episode_steps = 0"), r"max_episode_steps must be positive, got 0"),
-    "unknown env id": (_replace('env_id = "FixturePegInsertion-v1"', 'env_id = "PegInsertionSide-v1"'),
+    "unknown env id": (_replace('env_id = "FixturePegInsertion-v2"', 'env_id = "PegInsertionSide-v1"'),
                        r"env_id='PegInsertionSide-v1' is not a fixture-bench task"),
     "unknown probe": (_replace('scripted_probe = "wall_probe"', 'scripted_probe = "wall_prob"'),
                       r"scripted_probe='wall_prob' is not a scripted policy; known: .*wall_probe"),
@@ -181,9 +181,9 @@ BAD_CARDS = {
     "condition without fixture": (_replace('[conditions.none]\nfixture = "none"', "[conditions.none]\nphysical_fixture = false"),
                                   r"\[conditions.none\]: missing key 'fixture'"),
     "unknown env kwarg": (_append("[conditions.extra]\nfixture = 'optimal'\nfixtur_frame = 'task'"),
-                          r"\[conditions.extra\]: FixturePegInsertion-v1 takes no keyword 'fixtur_frame'; accepted: .*fixture_frame"),
+                          r"\[conditions.extra\]: FixturePegInsertion-v2 takes no keyword 'fixtur_frame'; accepted: .*fixture_frame"),
     "kwarg of wrong type": (_append("[conditions.extra]\nfixture = 'optimal'\nphysical_fixture = 'yes'"),
-                            r"physical_fixture='yes' has the wrong type; FixturePegInsertion-v1 expects bool"),
+                            r"physical_fixture='yes' has the wrong type; FixturePegInsertion-v2 expects bool"),
     "harness kwarg": (_append("[conditions.extra]\nfixture = 'optimal'\nnum_envs = 4"),
                       r"num_envs=4 is chosen by the harness or the learner"),
     "bad uncertainty value": (_append("[conditions.extra]\nfixture = 'optimal'\nuncertainty = {sigma_along_m = -1.0}"),

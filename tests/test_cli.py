@@ -71,11 +71,11 @@ def test_subcommand_rejects_an_unknown_option(capsys):
 def test_cards_lists_peg_insertion(capsys):
     assert cli.main(["cards"]) == 0
     out = capsys.readouterr().out
-    assert "peg_insertion" in out and "FixturePegInsertion-v1" in out and "wall_probe" in out
+    assert "peg_insertion" in out and "FixturePegInsertion-v2" in out and "wall_probe" in out
 
 
 def test_cards_show_and_unknown(capsys):
-    assert cli.main(["cards", "show", "FixturePegInsertion-v1"]) == 0
+    assert cli.main(["cards", "show", "FixturePegInsertion-v2"]) == 0
     out = capsys.readouterr().out
     assert "protocol: 40000 training steps, a checkpoint every 500, 5000 evaluation steps per checkpoint" in out
     assert "optimal: fixture='optimal'" in out
@@ -92,7 +92,7 @@ def test_demo_end_to_end(tmp_path, capsys):
     for cond in ("none", "suboptimal", "optimal"):
         assert f"\n{cond:<12} {cond:<11}" in printed
     results = json.loads((out_dir / "results.json").read_text())
-    assert results["env_id"] == "FixturePegInsertion-v1"
+    assert results["env_id"] == "FixturePegInsertion-v2"
     assert set(results["conditions"]) == {"none", "suboptimal", "optimal"}
     for cond, r in results["conditions"].items():
         assert r["episodes"] == 2 and r["seeds"] == [10000, 10001] and r["kwargs"] == {"fixture": cond}

@@ -16,7 +16,7 @@ from fixture_bench.tasks import TASK_IDS
 
 pytestmark = pytest.mark.timeout(120)  # a hang fails instead of blocking (the slowest test takes ~15 s)
 
-PEG_ID = "FixturePegInsertion-v1"
+PEG_ID = "FixturePegInsertion-v2"
 assert PEG_ID in TASK_IDS
 
 HALF = (0.005, 0.04, 0.0075)

@@ -20,7 +20,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
 
 @pytest.fixture(scope="module")
 def env():
-    e = gym.make("FixturePegInsertion-v1", fixture="optimal", obs_mode="state_dict", sim_backend="physx_cpu",
+    e = gym.make("FixturePegInsertion-v2", fixture="optimal", obs_mode="state_dict", sim_backend="physx_cpu",
                  render_backend="cpu")
     yield e
     e.close()
@@ -62,7 +62,7 @@ def test_wall_beats_the_best_no_fixture_search(rates):
 def test_wall_leaves_the_hole_open_to_a_straight_descent():
     """With no noise (the oracle estimate), a straight descent onto the hole inserts every time, with the optimal
     wall as without: the wall covers none of the hole's mouth."""
-    oracle = gym.make("FixturePegInsertion-v1", fixture="optimal", obs_mode="state_dict", sim_backend="physx_cpu",
+    oracle = gym.make("FixturePegInsertion-v2", fixture="optimal", obs_mode="state_dict", sim_backend="physx_cpu",
                       render_backend="cpu", uncertainty=UncertaintyConfig.oracle())
     try:
         for mode in ("optimal", "none"):

@@ -82,7 +82,7 @@ def test_stats_against_hand_computed_values():
 
 
 def _curve_result(seed: int, condition: str, values: list[float], step: int = 2000, **over) -> dict:
-    return {"task": "peg_insertion", "env_id": "FixturePegInsertion-v1", "learner": "sac", "profile": "quick",
+    return {"task": "peg_insertion", "env_id": "FixturePegInsertion-v2", "learner": "sac", "profile": "quick",
             "metric": "success_once", "reward_mode": "sparse", "seed": seed, "condition": condition,
             "curve": [{"step": step * (i + 1), "success_once": v} for i, v in enumerate(values)], **over}
 
@@ -321,7 +321,7 @@ def test_tiny_run_through_train_evaluate_leaderboard(learner, condition, tmp_pat
     lb = _fb("leaderboard", "--results-dir", str(res), "--out-dir", str(out), "--cards", str(card_path))
     assert lb.returncode == 0, lb.stderr[-3000:]
     board = json.loads((out / "peg_insertion.json").read_text())
-    assert set(board) == {"task", "env_id", "entries"} and board["env_id"] == "FixturePegInsertion-v1"
+    assert set(board) == {"task", "env_id", "entries"} and board["env_id"] == "FixturePegInsertion-v2"
     (e,) = board["entries"]
     assert set(e) == {"learner", "condition", "profile", "metric", "mean", "ci95", "seeds", "finished", "env_steps",
                       "steps_to_20pct", "wall_time_s", "commit", "hardware", "learner_settings"}
@@ -344,7 +344,7 @@ def test_demos_are_maniskill_trajectories_that_replay(tmp_path):
     rec = _fb("demos", "--out-dir", str(out), "--episodes", "2", "--condition", "optimal", timeout=180)
     assert rec.returncode == 0, rec.stderr[-3000:]
     meta = json.loads((out / "probe.json").read_text())
-    assert meta["env_info"]["env_id"] == "FixturePegInsertion-v1" and meta["env_info"]["env_kwargs"]["fixture"] == "optimal"
+    assert meta["env_info"]["env_id"] == "FixturePegInsertion-v2" and meta["env_info"]["env_kwargs"]["fixture"] == "optimal"
     assert meta["episodes"] and all(ep["success"] for ep in meta["episodes"])  # only successful episodes are kept
     assert all(ep["reset_kwargs"]["seed"] >= 20000 for ep in meta["episodes"])  # not the held-out evaluation seeds
     import h5py

@@ -43,7 +43,7 @@ class _Placement(LearnedPlacement):
 
 @pytest.fixture(scope="module")
 def peg_env():
-    env = make_single_env("FixturePegInsertion-v1", obs_mode="state", fixture="none", fixture_frame="table",
+    env = make_single_env("FixturePegInsertion-v2", obs_mode="state", fixture="none", fixture_frame="table",
                           max_episode_steps=100)
     yield env
     env.close()
@@ -118,7 +118,7 @@ def test_learned_needs_a_placement_and_the_table_frame(tmp_path):
     assert condition_env_kwargs(card, LEARNED_CONDITION, env_wrapper=object()) == {"fixture": "none", "fixture_frame": "table"}
     with pytest.raises(ValueError, match="does not exist"):
         LearnedPlacement(tmp_path / "missing.pt")
-    env = make_single_env("FixturePegInsertion-v1", obs_mode="state", fixture="none")
+    env = make_single_env("FixturePegInsertion-v2", obs_mode="state", fixture="none")
     try:
         qfile = tmp_path / "qnet.pt"
         qfile.write_bytes(b"stand-in")
@@ -131,8 +131,8 @@ def test_learned_needs_a_placement_and_the_table_frame(tmp_path):
 def test_infeasible_fixture_absent_runs_the_episode_without_it():
     off_box = dict(fixture="custom", fixture_pose=(-0.15, -0.15, 0.0), fixture_frame="table")  # beside the box
     with pytest.raises(ValueError, match="infeasible_fixture='absent'"):
-        make_single_env("FixturePegInsertion-v1", obs_mode="state", **off_box)  # ManiSkill resets in gym.make
-    env = make_single_env("FixturePegInsertion-v1", obs_mode="state", infeasible_fixture="absent", **off_box)
+        make_single_env("FixturePegInsertion-v2", obs_mode="state", **off_box)  # ManiSkill resets in gym.make
+    env = make_single_env("FixturePegInsertion-v2", obs_mode="state", infeasible_fixture="absent", **off_box)
     try:
         _, info = env.reset(seed=1)
         assert not bool(env.unwrapped.fixture_present[0])
@@ -140,7 +140,7 @@ def test_infeasible_fixture_absent_runs_the_episode_without_it():
     finally:
         env.close()
     with pytest.raises(ValueError, match="unknown infeasible_fixture 'skip'"):
-        make_single_env("FixturePegInsertion-v1", obs_mode="state", infeasible_fixture="skip")
+        make_single_env("FixturePegInsertion-v2", obs_mode="state", infeasible_fixture="skip")
 
 
 def test_sac_trains_and_is_evaluated_with_the_learned_placement(tmp_path):
@@ -157,7 +157,7 @@ def test_sac_trains_and_is_evaluated_with_the_learned_placement(tmp_path):
     card_path.parent.mkdir()
     card_path.write_text(Path(load_card("peg_insertion").source).read_text()
                          + "\n[profiles.tiny]\ncheckpoint_stride = 1\nevaluation_episodes = 2\ncross_evaluation = \"final\"\n")
-    env = make_single_env("FixturePegInsertion-v1", obs_mode="state", fixture="none", fixture_frame="table")
+    env = make_single_env("FixturePegInsertion-v2", obs_mode="state", fixture="none", fixture_frame="table")
     space = env.unwrapped.fixture_spec.pose_space("table")
     env.close()
     qnets = [QNet(np.asarray(space.low), np.asarray(space.high), seed=s).save(tmp_path / f"qnet{s}.pt") for s in (0, 1)]

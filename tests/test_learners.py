@@ -25,7 +25,7 @@ from fixture_bench.learners.sac import train as sac_train
 from fixture_bench.learners.sac import update as sac_update
 
 pytestmark = pytest.mark.timeout(240)
-ENV = "FixturePegInsertion-v1"
+ENV = "FixturePegInsertion-v2"
 
 
 # --------------------------------------------------------------------------------------------- #
@@ -147,7 +147,7 @@ def test_sac_update_moves_the_temperature_toward_the_target_entropy():
 def test_sac_target_entropy_must_be_finite():
     for bad in (float("nan"), float("inf")):
         with pytest.raises(ValueError, match="target_entropy_per_dim must be a finite number"):
-            SACConfig(env_id="FixturePegInsertion-v1", target_entropy_per_dim=bad).check()
+            SACConfig(env_id="FixturePegInsertion-v2", target_entropy_per_dim=bad).check()
 
 
 def test_return_bounds_of_the_sparse_reward():

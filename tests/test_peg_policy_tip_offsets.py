@@ -1,5 +1,5 @@
 """scripts/peg_policy_tip_offsets.py on a tiny SAC run's checkpoint: its numbers agree with each other and with the
-peg's dense reward (1 - tanh(20 |tip - (entrance + 1 cm up)|) above the hole, where the insertion term is 0)."""
+peg's dense reward (1 - tanh(20 |tip - entrance|) above the hole, where the insertion term is 0)."""
 
 from __future__ import annotations
 
@@ -27,7 +27,6 @@ def test_tip_offsets_of_a_checkpoint_match_the_dense_reward(tmp_path, load_scrip
         x, y, z = r["offset_mm"]
         assert r["axis_mm"] == pytest.approx(math.hypot(x, y), abs=0.11) and r["depth_mm"] == pytest.approx(-z, abs=0.11)
         assert r["depth_mm"] < 0, "an untrained policy's peg does not start in the hole"
-        above_mm = math.dist((x, y, z), (0.0, 0.0, 10.0))
-        assert r["reward"] == pytest.approx(1 - math.tanh(20 * above_mm / 1000), abs=0.01)
+        assert r["reward"] == pytest.approx(1 - math.tanh(20 * math.dist((x, y, z), (0.0, 0.0, 0.0)) / 1000), abs=0.01)
     with pytest.raises(SystemExit):
         mod.main([str(tmp_path / "tiny" / "checkpoints" / "step_00000040.pt"), "--episodes", "0"])

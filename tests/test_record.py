@@ -16,7 +16,7 @@ from fixture_bench.learners.sac import SACConfig, train as sac_train
 from fixture_bench.record import main as record_main, make_scripted_policy, record_episode
 from fixture_bench.scripted import scripted_policies
 
-PEG_ID = "FixturePegInsertion-v1"
+PEG_ID = "FixturePegInsertion-v2"
 STEPS = 10
 SEED = 10000
 TRANSFORMS = ("world/actors/peg", "world/actors/box_with_hole", "world/actors/fixture", "world/tcp_pose", "world/peg_pose")
@@ -199,7 +199,7 @@ def test_bad_arguments(tmp_path, kwargs, message):
 def test_a_checkpoint_of_another_task_is_refused(tmp_path):
     ckpt = tmp_path / "other.pt"
     torch.save({"algo": "sac", "config": {"env_id": "FixtureWrench-v1", "obs_mode": "state"}, "global_step": 5}, ckpt)
-    with pytest.raises(ValueError, match=r"trained on 'FixtureWrench-v1', not 'FixturePegInsertion-v1'"):
+    with pytest.raises(ValueError, match=r"trained on 'FixtureWrench-v1', not 'FixturePegInsertion-v2'"):
         record_episode(PEG_ID, None, "optimal", 0, tmp_path / "out", checkpoint=ckpt)
 
 

@@ -77,7 +77,7 @@ def test_field_fade_gain():
 
 
 def test_the_task_fades_the_field_along_its_schedule():
-    env = gym.make("FixturePegInsertion-v1", num_envs=1, obs_mode="state", sim_backend="physx_cpu", render_backend="cpu",
+    env = gym.make("FixturePegInsertion-v2", num_envs=1, obs_mode="state", sim_backend="physx_cpu", render_backend="cpu",
                    fixture="optimal", potential_field=True, fixture_schedule=StepwiseRetreat(0.01, 3, 0.02, 0.2),
                    field_fade=FieldFade(start_steps=6, duration_steps=4))
     try:
@@ -98,7 +98,7 @@ def test_the_task_fades_the_field_along_its_schedule():
     finally:
         env.close()
     with pytest.raises(ValueError, match="field_fade fades the potential field along the fixture schedule"):
-        gym.make("FixturePegInsertion-v1", num_envs=1, sim_backend="physx_cpu", render_backend="cpu", potential_field=True,
+        gym.make("FixturePegInsertion-v2", num_envs=1, sim_backend="physx_cpu", render_backend="cpu", potential_field=True,
                  field_fade=FieldFade(1, 1))
 
 
@@ -153,7 +153,7 @@ def test_peg_wall_inferred_from_the_context_image_matches_its_spec():
     (a pixel covers 2.5 mm; measured: within 0.7 mm). A field given that shape uses it."""
     from fixture_bench.fixtures import BoxGeometry
 
-    env = gym.make("FixturePegInsertion-v1", num_envs=1, obs_mode="state", sim_backend="physx_cpu", render_backend="cpu",
+    env = gym.make("FixturePegInsertion-v2", num_envs=1, obs_mode="state", sim_backend="physx_cpu", render_backend="cpu",
                    fixture="optimal")
     try:
         u = env.unwrapped
@@ -167,7 +167,7 @@ def test_peg_wall_inferred_from_the_context_image_matches_its_spec():
             u.infer_fixture_geometry()
     finally:
         env.close()
-    shaped = gym.make("FixturePegInsertion-v1", num_envs=1, sim_backend="physx_cpu", render_backend="cpu", potential_field=True,
+    shaped = gym.make("FixturePegInsertion-v2", num_envs=1, sim_backend="physx_cpu", render_backend="cpu", potential_field=True,
                       field_geometry=BoxGeometry((0.006, 0.039, 0.0075)))
     try:
         assert shaped.unwrapped.field_spec.geometry.half_size_m == (0.006, 0.039, 0.0075)
@@ -175,7 +175,7 @@ def test_peg_wall_inferred_from_the_context_image_matches_its_spec():
     finally:
         shaped.close()
     with pytest.raises(ValueError, match="field_geometry is the potential field's shape: it needs potential_field=True"):
-        gym.make("FixturePegInsertion-v1", num_envs=1, sim_backend="physx_cpu", render_backend="cpu",
+        gym.make("FixturePegInsertion-v2", num_envs=1, sim_backend="physx_cpu", render_backend="cpu",
                  field_geometry=BoxGeometry((0.006, 0.039, 0.0075)))
 
 

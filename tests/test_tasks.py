@@ -23,7 +23,7 @@ from fixture_bench.tasks.base import FAR_DISTANCE_M, FAR_REWARD, SUCCESS_REWARD
 
 pytestmark = pytest.mark.timeout(120)  # a hang fails instead of blocking (the slowest test takes ~15 s)
 
-PEG_ID = "FixturePegInsertion-v1"
+PEG_ID = "FixturePegInsertion-v2"
 """Tests that drive the peg (its geometry, its scripted motions) name it; the rest run on every task."""
 assert PEG_ID in TASK_IDS
 
@@ -777,6 +777,15 @@ def test_peg_dense_reward_is_bounded_and_terminate_when_far(make_env, shared_env
     rewards = [float(r[0]) for r, _, _ in _oracle_insert(env, 0)]
     assert all(0.0 <= r <= 1.0 for r in rewards) and rewards[-1] == 1.0  # 5 / 5 on success
     assert rewards[-2] > rewards[0]  # the shaping rises toward the hole
+    # v2: no valley at the entrance (v1 paid 0.97 at 1 cm above it and 0.81 at it): on the oracle's descent along the
+    # axis the reward never falls, and every step in the hole pays more than every step above it
+    steps = [(float(r[0]), float(i["insertion_depth"][0]), float(i["peg_hole_radial_distance"][0]))
+             for r, _, i in _oracle_insert(env, 3)]
+    descent = [r for r, _, radial in steps if radial < 0.002]
+    assert len(descent) >= 8 and descent == sorted(descent), descent
+    above = [r for r, depth, _ in steps if depth <= 0]
+    in_hole = [r for r, depth, radial in steps[:-1] if depth > 0 and radial <= env.unwrapped.hole_radius_m]
+    assert above and in_hole and min(in_hole) > max(above), (max(above), in_hole)
     far_env = make_env(PEG_ID, obs_mode="state", fixture="optimal", terminate_when_far=True)
     far_env.reset(seed=0)
     _, reward, terminated, _, info = far_env.step(torch.zeros(1, 3))

@@ -16,7 +16,7 @@ EPISODE = 4
 
 @pytest.fixture(scope="module")
 def cpu_vec():
-    env = make_vec_env("FixturePegInsertion-v1", 2, env_kwargs=dict(fixture="optimal", max_episode_steps=EPISODE))
+    env = make_vec_env("FixturePegInsertion-v2", 2, env_kwargs=dict(fixture="optimal", max_episode_steps=EPISODE))
     yield env
     env.close()
 
@@ -63,7 +63,7 @@ def test_one_env_runs_in_this_process_and_matches_a_worker(cpu_vec):
     as env 0 of the two workers does."""
     import gymnasium as gym
 
-    one = make_vec_env("FixturePegInsertion-v1", 1, env_kwargs=dict(fixture="optimal", max_episode_steps=EPISODE))
+    one = make_vec_env("FixturePegInsertion-v2", 1, env_kwargs=dict(fixture="optimal", max_episode_steps=EPISODE))
     try:
         assert isinstance(one.env, gym.vector.SyncVectorEnv) and isinstance(cpu_vec.env, gym.vector.AsyncVectorEnv)
         a, _ = one.reset(seed=7)
@@ -87,15 +87,15 @@ def test_one_env_runs_in_this_process_and_matches_a_worker(cpu_vec):
 
 def test_bad_arguments_raise():
     with pytest.raises(ValueError, match="backend"):
-        make_vec_env("FixturePegInsertion-v1", 1, backend="tpu")
+        make_vec_env("FixturePegInsertion-v2", 1, backend="tpu")
     with pytest.raises(ValueError, match="obs_mode"):
-        make_vec_env("FixturePegInsertion-v1", 1, obs_mode="depth")
+        make_vec_env("FixturePegInsertion-v2", 1, obs_mode="depth")
     with pytest.raises(ValueError, match="num_envs"):
-        make_vec_env("FixturePegInsertion-v1", 0)
+        make_vec_env("FixturePegInsertion-v2", 0)
     with pytest.raises(ValueError, match="NoSuchTask-v0"):
         make_vec_env("NoSuchTask-v0", 1)
     with pytest.raises(ValueError, match="reward_mode"):
-        make_vec_env("FixturePegInsertion-v1", 1, env_kwargs=dict(reward_mode="dense"))
+        make_vec_env("FixturePegInsertion-v2", 1, env_kwargs=dict(reward_mode="dense"))
 
 
 def _fake_rgb_obs(n: int, batched: bool, lib):
@@ -130,7 +130,7 @@ def test_cnn_encoder_on_paper_sized_images():
 
 @pytest.mark.gpu
 def test_gpu_vec_shapes_and_autoreset():
-    env = make_vec_env("FixturePegInsertion-v1", 256, backend="gpu", env_kwargs=dict(fixture="optimal", max_episode_steps=EPISODE))
+    env = make_vec_env("FixturePegInsertion-v2", 256, backend="gpu", env_kwargs=dict(fixture="optimal", max_episode_steps=EPISODE))
     try:
         obs, _ = env.reset(seed=3)
         assert obs.shape == (256, 42) and obs.device.type == "cuda"

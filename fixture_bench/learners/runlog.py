@@ -47,7 +47,7 @@ _RUN_NAME_OK = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ01234567
 class RunConfig:
     """Fields every learner shares (the environment, the budget, the run's folder and logs)."""
 
-    env_id: str = "FixturePegInsertion-v1"
+    env_id: str = "FixturePegInsertion-v2"
     """Registered task id."""
     exp_name: str = "run"
     """Experiment name, the second part of the run name."""

@@ -5,7 +5,7 @@ from fixture_bench.tasks.peg_insertion import FixturePegInsertionEnv, PegInserti
 from fixture_bench.tasks.shallow_insertion import FixtureShallowInsertionEnv, ShallowInsertionConfig
 from fixture_bench.tasks.wrench import FixtureWrenchEnv, WrenchConfig
 
-TASK_IDS = ("FixturePegInsertion-v1", "FixtureWrench-v1", "FixtureShallowInsertion-v1")
+TASK_IDS = ("FixturePegInsertion-v2", "FixtureWrench-v1", "FixtureShallowInsertion-v1")
 
 __all__ = [
     "FIXTURE_MODES",

@@ -1,4 +1,8 @@
-"""FixturePegInsertion-v1: insert a grasped round peg into a vertical round hole, with a wall as the fixture."""
+"""FixturePegInsertion-v2: insert a grasped round peg into a vertical round hole, with a wall as the fixture.
+
+Versions: v2 changed the dense reward only (it reaches the hole's entrance, not a point 1 cm above it; see
+``compute_dense_reward``); physics, observations, success and the sparse reward are v1's, so v1's sparse results
+stand (the card's ``[carried_results]``)."""
 
 from __future__ import annotations
 
@@ -22,7 +26,7 @@ AXIS_SPHERE_SPACING_M = 0.0025
 
 @dataclass(frozen=True)
 class PegInsertionConfig:
-    """Geometry, randomization and simulation settings of FixturePegInsertion-v1 (metres, radians)."""
+    """Geometry, randomization and simulation settings of FixturePegInsertion-v2 (metres, radians)."""
 
     peg_radius_m: float = 0.010
     """Radius of the round peg."""
@@ -89,7 +93,7 @@ class PegInsertionConfig:
     """Upper corner of that box."""
 
 
-@register_env("FixturePegInsertion-v1", max_episode_steps=100)
+@register_env("FixturePegInsertion-v2", max_episode_steps=100)
 class FixturePegInsertionEnv(FixtureTaskEnv):
     """
     **Task Description:**
@@ -349,14 +353,17 @@ class FixturePegInsertionEnv(FixtureTaskEnv):
 
     # ------------------------------------------------------------------------------------------ #
     def compute_dense_reward(self, obs: Any, action: torch.Tensor, info: dict):
-        """Reach a point 1 cm above the true hole, then descend inside it; 5 on success. (The policy never
-        sees the truth; the reward may, as the paper's does.)"""
+        """Reach the true hole's entrance (full reach once the tip is in the hole), then go down it; 5 on success.
+        (The policy never sees the truth; the reward may, as the paper's does.)
+
+        v1 reached a point 1 cm above the entrance, so the reward fell from 1 there to 0.80 at the entrance before
+        the insertion term paid: SAC's policies hovered 7-15 mm above the hole (scripts/peg_policy_tip_offsets.py).
+        Here the reward never falls along the way in."""
         tip = self.peg_tip_pos
         hole = self._ref_origin
-        above = hole + torch.tensor([0.0, 0.0, 0.01], device=self.device)
-        reach = 1 - torch.tanh(20 * torch.linalg.norm(tip - above, dim=-1))
-        inside = info["peg_hole_radial_distance"] <= self.hole_radius_m
-        insert = (info["insertion_depth"] / self.cfg.success_depth_m).clamp(0, 1) * inside
+        in_hole = (info["peg_hole_radial_distance"] <= self.hole_radius_m) & (info["insertion_depth"] > 0)
+        reach = torch.where(in_hole, torch.ones_like(tip[:, 0]), 1 - torch.tanh(20 * torch.linalg.norm(tip - hole, dim=-1)))
+        insert = (info["insertion_depth"] / self.cfg.success_depth_m).clamp(0, 1) * in_hole
         reward = reach + 2 * insert
         return torch.where(info["success"], torch.full_like(reward, 5.0), reward)
 
