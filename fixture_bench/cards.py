@@ -55,7 +55,9 @@ HARNESS_KWARGS = (
 
 _TOP_KEYS = ("env_id", "description", "max_episode_steps", "scripted_probe", "metric", "protocol", "training_seeds",
              "evaluation_seeds", "profiles", "fixture_pose_space", "conditions")
-_OPTIONAL_TABLES = ("removal", "learners")
+_OPTIONAL_TABLES = ("removal", "learners", "carried_results")
+CARRIED_REWARD_MODES = ("sparse", "dense")
+"""The reward tracks a card's ``[carried_results]`` may carry from an earlier env ID (the harness's reward modes)."""
 _PROTOCOL_KEYS = ("training_steps", "checkpoint_interval_steps", "evaluation_steps_per_checkpoint")
 _POSE_SPACE_KEYS = ("frame", "names", "units", "low", "high")
 _SEED_RANGE_KEYS = ("start", "count")
@@ -224,6 +226,18 @@ class TaskCard:
     learners: Mapping[str, Mapping[str, Any]] = dataclasses.field(default_factory=lambda: types.MappingProxyType({}))
     """Learner name -> its config fields for this task's runs (a card's optional ``[learners.<name>]`` tables, read-only;
     checked against the learner's config where a run is built: ``fixture_bench.learners.card_settings``)."""
+    carried_results: Mapping[str, tuple[str, ...]] = dataclasses.field(default_factory=lambda: types.MappingProxyType({}))
+    """Earlier env IDs of this task whose physics, observations and success ``env_id`` keeps -> the reward modes
+    (of ``CARRIED_REWARD_MODES``) whose learning results stand for ``env_id`` too (a card's optional
+    ``[carried_results]`` table): a version bump that changed one reward need not rerun the other track."""
+
+    def result_stands(self, env_id: str, reward_mode: Optional[str]) -> bool:
+        """Whether a result measured on ``env_id`` counts for this card's ``env_id``: the same ID, or an ID of
+        ``carried_results`` with a reward mode it carries. ``reward_mode=None`` is a reward-free measurement (the
+        funnel's success rates), which stands for every carried ID."""
+        if env_id == self.env_id:
+            return True
+        return env_id in self.carried_results and (reward_mode is None or reward_mode in self.carried_results[env_id])
 
     def condition_kwargs(self, condition: str) -> dict[str, Any]:
         """The gym.make kwargs of ``condition``, as a new dict the caller may change."""
@@ -361,13 +375,33 @@ def parse_card(data: Mapping[str, Any], name: str, source: str = "<memory>") -> 
 
     removal = _parse_removal(data["removal"], conditions, f"{w}: [removal]") if "removal" in data else None
     learners = _parse_learners(data["learners"], f"{w}: [learners]") if "learners" in data else {}
+    carried = _parse_carried(data["carried_results"], env_id, f"{w}: [carried_results]") if "carried_results" in data else {}
     return TaskCard(
         name=name, source=source, env_id=env_id, description=description, max_episode_steps=max_steps,
         scripted_probe=probe, metric=metric, protocol=protocol, training_seeds=train_seeds, evaluation_seeds=seeds,
         profiles=types.MappingProxyType(profiles), fixture_pose_space=space,
         conditions=types.MappingProxyType(conditions), removal=removal,
         learners=types.MappingProxyType({k: types.MappingProxyType(v) for k, v in learners.items()}),
+        carried_results=types.MappingProxyType(carried),
     )
+
+
+def _parse_carried(t, env_id: str, where: str) -> dict[str, tuple[str, ...]]:
+    """Earlier env ID (same name, a lower version) -> a non-empty list of ``CARRIED_REWARD_MODES``."""
+    if not isinstance(t, Mapping):
+        raise ValueError(f"{where} must map earlier env IDs to reward modes (\"{env_id[:-1]}1\" = [\"sparse\"]), got {t!r}")
+    name, _, version = env_id.rpartition("-v")
+    out = {}
+    for old, modes in t.items():
+        o_name, _, o_version = old.rpartition("-v")
+        if o_name != name or not o_version.isdigit() or int(o_version) >= int(version):
+            raise ValueError(f"{where}: {old!r} is not an earlier version of {env_id} ({name}-v1 .. {name}-v{int(version) - 1})")
+        if (not isinstance(modes, list) or not modes or len(set(modes)) != len(modes)
+                or any(m not in CARRIED_REWARD_MODES for m in modes)):
+            raise ValueError(f"{where}: {old} = {modes!r} must be a non-empty list of distinct reward modes of "
+                             f"{', '.join(CARRIED_REWARD_MODES)}")
+        out[old] = tuple(modes)
+    return out
 
 
 def _parse_removal(t, conditions: Mapping[str, Mapping], where: str) -> RemovalProtocol:
@@ -704,6 +738,8 @@ def format_card(card: TaskCard) -> str:
         lines.append(f"    {cname}: " + ", ".join(f"{k}={v!r}" for k, v in kw.items()))
     for learner, fields in card.learners.items():
         lines.append(f"  learner {learner}: " + ", ".join(f"{k}={v!r}" for k, v in fields.items()))
+    for old, modes in card.carried_results.items():
+        lines.append(f"  results of {old} that stand: {', '.join(modes)} reward")
     return "\n".join(lines)
 
 

@@ -329,7 +329,8 @@ def render_table(result: dict, source: Path) -> str:
 
 def regenerate(cfg: EvidenceConfig) -> str:
     plan, _, results_dir, leaderboard = _resolved(cfg)
-    results = [(p, o) for p, o in load_funnel_results(results_dir) if o["env_id"] == cfg.env_id]
+    card = load_card(cfg.env_id)  # the funnel measures success, not reward: an earlier version the card carries counts
+    results = [(p, o) for p, o in load_funnel_results(results_dir) if card.result_stands(o["env_id"], None)]
     if not results:
         raise FileNotFoundError(f"no funnel results of {cfg.env_id} in {results_dir}; run python -m fixture_bench.evidence "
                                 f"--env-id {cfg.env_id}")

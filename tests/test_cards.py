@@ -151,6 +151,18 @@ def _insert_top(line: str):
 
 
 BAD_CARDS = {
+    "carried results not a table": (lambda text: _insert_top('carried_results = "FixturePegInsertion-v1"')(
+                                        _replace('[carried_results]\n"FixturePegInsertion-v1" = ["sparse"]', "")(text)),
+                                    r"\[carried_results\] must map earlier env IDs to reward modes"),
+    "carried results of its own version": (_replace('"FixturePegInsertion-v1" = ["sparse"]', '"FixturePegInsertion-v2" = ["sparse"]'),
+                                           r"'FixturePegInsertion-v2' is not an earlier version of FixturePegInsertion-v2 "
+                                           r"\(FixturePegInsertion-v1 .. FixturePegInsertion-v1\)"),
+    "carried results of another task": (_replace('"FixturePegInsertion-v1" = ["sparse"]', '"FixtureWrench-v1" = ["sparse"]'),
+                                        r"'FixtureWrench-v1' is not an earlier version of FixturePegInsertion-v2"),
+    "carried unknown reward mode": (_replace('"FixturePegInsertion-v1" = ["sparse"]', '"FixturePegInsertion-v1" = ["spares"]'),
+                                    r"FixturePegInsertion-v1 = \['spares'\] must be a non-empty list of distinct reward modes of sparse, dense"),
+    "carried nothing": (_replace('"FixturePegInsertion-v1" = ["sparse"]', '"FixturePegInsertion-v1" = []'),
+                        r"FixturePegInsertion-v1 = \[\] must be a non-empty list"),
     "unknown top key": (_insert_top("colour = 'red'"), r"unknown key\(s\) \['colour'\]; allowed: env_id"),
     "missing key": (_replace('scripted_probe = "wall_probe"', ""), r"missing key\(s\) \['scripted_probe'\]"),
     "max steps a string": (_replace("max_episode_steps = 100", 'max_episode_steps = "100"'),

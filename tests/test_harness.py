@@ -324,7 +324,8 @@ def test_tiny_run_through_train_evaluate_leaderboard(learner, condition, tmp_pat
     assert set(board) == {"task", "env_id", "entries"} and board["env_id"] == "FixturePegInsertion-v2"
     (e,) = board["entries"]
     assert set(e) == {"learner", "condition", "profile", "metric", "mean", "ci95", "seeds", "finished", "env_steps",
-                      "steps_to_20pct", "wall_time_s", "commit", "hardware", "learner_settings"}
+                      "steps_to_20pct", "wall_time_s", "commit", "hardware", "learner_settings", "env_id"}
+    assert e["env_id"] == "FixturePegInsertion-v2"
     # the run's settings that differ from the learner's defaults: --learner-args, and the card's utd_ratio for SAC
     want = {"sac": {"batch_size=64", "learning_starts=100", "utd_ratio=2.0"},
             "ppo": {"num_steps=100", "num_minibatches=2", "update_epochs=2"}}[learner]
@@ -337,6 +338,26 @@ def test_tiny_run_through_train_evaluate_leaderboard(learner, condition, tmp_pat
     assert f"| {learner} | {condition} | tiny | {e['mean']:.2f} [" in readme
     assert ("Cross-evaluation" in readme) == (condition == "optimal")
     assert (out / "peg_insertion_curves.png").stat().st_size > 5000
+
+
+def test_leaderboard_takes_carried_results_and_refuses_other_versions(tmp_path):
+    """The peg card carries v1's sparse results (v2 changed the dense reward only): a v1 sparse result joins the v2
+    board, a v1 dense one or another task's is refused with the file named."""
+    from fixture_bench.harness.leaderboard import standing_results
+
+    card = load_card("peg_insertion")
+    ok = [(tmp_path / "v2_dense.json", {"env_id": "FixturePegInsertion-v2", "reward_mode": "dense"}),
+          (tmp_path / "v1_sparse.json", {"env_id": "FixturePegInsertion-v1", "reward_mode": "sparse"})]
+    assert standing_results(card, ok) == ok
+    with pytest.raises(ValueError, match=r"v1_dense.json: a result of FixturePegInsertion-v1 with reward_mode='dense'; "
+                                         r"card 'peg_insertion' is FixturePegInsertion-v2 and carries results of earlier "
+                                         r"versions for: FixturePegInsertion-v1: sparse"):
+        standing_results(card, [(tmp_path / "v1_dense.json", {"env_id": "FixturePegInsertion-v1", "reward_mode": "dense"})])
+    with pytest.raises(ValueError, match=r"wrench.json: a result of FixtureWrench-v1"):
+        standing_results(card, [(tmp_path / "wrench.json", {"env_id": "FixtureWrench-v1", "reward_mode": "sparse"})])
+    # reward-free measurements (the funnel's) stand for every carried version
+    assert card.result_stands("FixturePegInsertion-v1", None) and not card.result_stands("FixtureWrench-v1", None)
+    assert not load_card("wrench").result_stands("FixtureWrench-v0", "sparse")
 
 
 def test_demos_are_maniskill_trajectories_that_replay(tmp_path):

@@ -4,11 +4,12 @@ them by hand: they are derived data, replaced on every run.
 
 Each ``<task>.json`` is ``{"task", "env_id", "entries": [...]}``, one entry per (learner, condition, profile):
 ``learner, condition, profile, metric, mean, ci95, seeds, finished, env_steps, steps_to_20pct, wall_time_s,
-commit, hardware, learner_settings``: ``mean`` is the final metric's mean over seeds, ``ci95`` its 95% stratified-bootstrap CI
+commit, hardware, learner_settings, env_id``: ``mean`` is the final metric's mean over seeds, ``ci95`` its 95% stratified-bootstrap CI
 (rliable), ``steps_to_20pct`` the first evaluated step at which the seed-mean learning curve reaches 20%,
 ``wall_time_s`` the summed wall time of the entry's runs (training and evaluation), ``env_steps`` the fewest
 training steps among its seeds, ``finished`` whether every seed trained for the card's whole budget, ``learner_settings`` the runs' learner
-hyperparameters that differ from the learner's defaults (the card's ``[learners.<name>]`` and ``--learner-args``).
+hyperparameters that differ from the learner's defaults (the card's ``[learners.<name>]`` and ``--learner-args``),
+``env_id`` the env ID(s) its runs measured (the card's, or an earlier version its ``[carried_results]`` carries).
 """
 
 from __future__ import annotations
@@ -126,6 +127,7 @@ def entry(card: TaskCard, key: tuple[str, str, str], runs: list[dict]) -> dict:
         "wall_time_s": round(sum(r["wall_time_s"] for r in runs), 1),
         "commit": _joined(_commit(r) for r in runs),
         "hardware": _joined(r["provenance"]["hardware"] for r in runs),
+        "env_id": _joined(r["env_id"] for r in runs),
         "learner_settings": _joined(learner_settings(r) for r in runs),
     }
 
@@ -267,10 +269,13 @@ def render_task(card: TaskCard, board: dict, groups: dict, png_name: str) -> str
         rows.append([e["learner"], e["condition"], e["profile"], _ci_cell(e),
                      None if iqm is None else f"{iqm[0]:.2f} [{iqm[1][0]:.2f}, {iqm[1][1]:.2f}]", round(at_end, 3),
                      e["seeds"], runs[0]["final"]["episodes"], e["finished"], e["env_steps"], e["steps_to_20pct"], round(e["wall_time_s"]),
-                     e["learner_settings"], e["commit"], e["hardware"]])
+                     e["learner_settings"], e["commit"], e["hardware"], e["env_id"]])
     out.append(markdown_table(["learner", "condition", "profile", f"{card.metric} [95% CI]", "IQM [95% CI]",
                                "success_at_end", "seeds", "episodes per seed", "finished", "env steps", "steps to 20%", "wall time s",
-                               "learner settings", "commit", "hardware"], rows))
+                               "learner settings", "commit", "hardware", "env ID"], rows))
+    for old, modes in card.carried_results.items():
+        out.append(f"\nRows of {old} stand for {card.env_id} in the {' and '.join(modes)} track (the card's "
+                   f"`[carried_results]`: same physics, observations and success, and that reward unchanged).\n")
     # the fixture's effect: optimal against none, per learner and profile
     eff = []
     by = {(e["learner"], e["condition"], e["profile"]): e for e in es}
@@ -367,12 +372,25 @@ def render_task(card: TaskCard, board: dict, groups: dict, png_name: str) -> str
     return "\n".join(out)
 
 
+def standing_results(card: TaskCard, results: list[tuple[Path, dict]]) -> list[tuple[Path, dict]]:
+    """The results unchanged if each was measured on the card's env ID or on one its ``[carried_results]`` carries
+    for that reward mode; otherwise ``ValueError`` naming the file: a result of a task version whose physics or
+    reward differ must not join the board silently."""
+    for path, r in results:
+        if not card.result_stands(r["env_id"], r["reward_mode"]):
+            carried = "; ".join(f"{k}: {', '.join(v)}" for k, v in card.carried_results.items()) or "none"
+            raise ValueError(f"{path}: a result of {r['env_id']} with reward_mode={r['reward_mode']!r}; card {card.name!r} "
+                             f"is {card.env_id} and carries results of earlier versions for: {carried} "
+                             f"(move the file to leaderboards/experiments/ or rerun it)")
+    return results
+
+
 def regenerate(results_dir: Path, out_dir: Path, cards: tuple[TaskCard, ...] = ()) -> list[Path]:
     """Write each card's ``<task>.json`` and figure (default: every installed card), and the README; returns the
     paths written."""
     written, parts = [], []
     for card in cards or list_cards():
-        results = load_task_results(results_dir, card.name)
+        results = standing_results(card, load_task_results(results_dir, card.name))
         board = task_leaderboard(card, results)
         written.append(atomic_write_json(out_dir / f"{card.name}.json", board, overwrite=True))
         groups = _groups(results)
