@@ -20,8 +20,9 @@ def test_an_untrained_checkpoint_on_the_funnel_seeds(tmp_path, load_script, caps
     mod = load_script("policy_on_funnel_seeds")
     ckpt = str(tmp_path / "tiny" / "checkpoints" / "step_00000040.pt")
     out = mod.main([ckpt, "--fixture", "optimal", "--first-seed", "1000", "--seeds", "2"])
-    assert (out["k"], out["n"], out["success"]) == (0, 2, [False, False])  # 40 steps of training insert nothing
+    assert (out["k"], out["n"], out["first_success_step"]) == (0, 2, [None, None])  # 40 steps of training insert nothing
     assert out["ci95"][0] == 0.0 and 0.0 < out["ci95"][1] < 1.0
-    assert "seeds 1000..1001: success_once 0/2 = 0.00" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "seeds 1000..1001: success_once 0/2 = 0.00" in printed and "steps to success" not in printed
     with pytest.raises(SystemExit):
         mod.main([ckpt, "--seeds", "0"])
