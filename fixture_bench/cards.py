@@ -395,7 +395,8 @@ def _parse_carried(t, env_id: str, where: str) -> dict[str, tuple[str, ...]]:
     for old, modes in t.items():
         o_name, _, o_version = old.rpartition("-v")
         if o_name != name or not o_version.isdigit() or int(o_version) >= int(version):
-            raise ValueError(f"{where}: {old!r} is not an earlier version of {env_id} ({name}-v1 .. {name}-v{int(version) - 1})")
+            earlier = f"{name}-v0" if int(version) == 1 else f"{name}-v0 .. {name}-v{int(version) - 1}"
+            raise ValueError(f"{where}: {old!r} is not an earlier version of {env_id} (one of {earlier})")
         if (not isinstance(modes, list) or not modes or len(set(modes)) != len(modes)
                 or any(m not in CARRIED_REWARD_MODES for m in modes)):
             raise ValueError(f"{where}: {old} = {modes!r} must be a non-empty list of distinct reward modes of "

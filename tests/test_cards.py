@@ -156,7 +156,7 @@ BAD_CARDS = {
                                     r"\[carried_results\] must map earlier env IDs to reward modes"),
     "carried results of its own version": (_replace('"FixturePegInsertion-v1" = ["sparse"]', '"FixturePegInsertion-v2" = ["sparse"]'),
                                            r"'FixturePegInsertion-v2' is not an earlier version of FixturePegInsertion-v2 "
-                                           r"\(FixturePegInsertion-v1 .. FixturePegInsertion-v1\)"),
+                                           r"\(one of FixturePegInsertion-v0 .. FixturePegInsertion-v1\)"),
     "carried results of another task": (_replace('"FixturePegInsertion-v1" = ["sparse"]', '"FixtureWrench-v1" = ["sparse"]'),
                                         r"'FixtureWrench-v1' is not an earlier version of FixturePegInsertion-v2"),
     "carried unknown reward mode": (_replace('"FixturePegInsertion-v1" = ["sparse"]', '"FixturePegInsertion-v1" = ["spares"]'),
@@ -254,3 +254,9 @@ def test_a_valid_extra_condition_is_kept(tmp_path):
     card = load_card_file(_write(tmp_path, text, "with_blocking"))
     assert list(card.conditions) == ["none", "suboptimal", "optimal", "removed", "removed_field", "blocking"]
     assert card.condition_kwargs("blocking")["uncertainty"] == {"sigma_along_m": 0.0, "sigma_across_m": 0.0}
+
+
+def test_a_first_version_carries_only_v0(tmp_path):
+    text = (PEG_CARD.parent / "wrench.toml").read_text() + '\n[carried_results]\n"FixtureWrench-v1" = ["sparse"]\n'
+    with pytest.raises(ValueError, match=r"'FixtureWrench-v1' is not an earlier version of FixtureWrench-v1 \(one of FixtureWrench-v0\)"):
+        load_card_file(_write(tmp_path, text))

@@ -274,7 +274,7 @@ def render_task(card: TaskCard, board: dict, groups: dict, png_name: str) -> str
                                "success_at_end", "seeds", "episodes per seed", "finished", "env steps", "steps to 20%", "wall time s",
                                "learner settings", "commit", "hardware", "env ID"], rows))
     for old, modes in card.carried_results.items():
-        out.append(f"\nRows of {old} stand for {card.env_id} in the {' and '.join(modes)} track (the card's "
+        out.append(f"Rows of {old} stand for {card.env_id} in the {' and '.join(modes)} track (the card's "
                    f"`[carried_results]`: same physics, observations and success, and that reward unchanged).\n")
     # the fixture's effect: optimal against none, per learner and profile
     eff = []
