@@ -127,6 +127,20 @@ def load_script(monkeypatch):
 
 
 @pytest.fixture
+def tiny_sac_checkpoint(tmp_path, capsys) -> Path:
+    """The 40-step checkpoint of a 40-step SAC run on the peg task (state observations, 20-step episodes): an
+    untrained policy for the scripts that read checkpoints. The run's progress lines are swallowed."""
+    from fixture_bench.learners.sac import SACConfig
+    from fixture_bench.learners.sac import train as sac_train
+
+    sac_train(SACConfig(num_envs=1, total_timesteps=40, learning_starts=30, batch_size=8, utd_ratio=1.0,
+                        checkpoint_interval_steps=40, log_interval_steps=20, runs_dir=tmp_path, run_name="tiny",
+                        env_kwargs={"max_episode_steps": 20}))
+    capsys.readouterr()
+    return tmp_path / "tiny" / "checkpoints" / "step_00000040.pt"
+
+
+@pytest.fixture
 def make_env():
     """``make_env(env_id, **kwargs)``: a fresh CPU env, closed when the test ends."""
     made = []

@@ -7,20 +7,12 @@ import math
 
 import pytest
 
-from fixture_bench.learners.sac import SACConfig
-from fixture_bench.learners.sac import train as sac_train
-
 pytestmark = pytest.mark.timeout(240)
 
 
-def test_tip_offsets_of_a_checkpoint_match_the_dense_reward(tmp_path, load_script, capsys):
-    cfg = SACConfig(num_envs=1, total_timesteps=40, learning_starts=30, batch_size=8, utd_ratio=1.0,
-                    checkpoint_interval_steps=40, log_interval_steps=20, runs_dir=tmp_path, run_name="tiny",
-                    env_kwargs={"max_episode_steps": 20})
-    sac_train(cfg)
-    capsys.readouterr()  # the run's progress lines
+def test_tip_offsets_of_a_checkpoint_match_the_dense_reward(tiny_sac_checkpoint, load_script, capsys):
     mod = load_script("peg_policy_tip_offsets")
-    rows = mod.main([str(tmp_path / "tiny" / "checkpoints" / "step_00000040.pt"), "--episodes", "2", "--steps", "1", "3"])
+    rows = mod.main([str(tiny_sac_checkpoint), "--episodes", "2", "--steps", "1", "3"])
     assert [(r["seed"], r["step"]) for r in rows] == [(10000, 1), (10000, 3), (10001, 1), (10001, 3)]
     assert len(capsys.readouterr().out.splitlines()) == 1 + len(rows)
     for r in rows:
@@ -29,4 +21,4 @@ def test_tip_offsets_of_a_checkpoint_match_the_dense_reward(tmp_path, load_scrip
         assert r["depth_mm"] < 0, "an untrained policy's peg does not start in the hole"
         assert r["reward"] == pytest.approx(1 - math.tanh(20 * math.dist((x, y, z), (0.0, 0.0, 0.0)) / 1000), abs=0.01)
     with pytest.raises(SystemExit):
-        mod.main([str(tmp_path / "tiny" / "checkpoints" / "step_00000040.pt"), "--episodes", "0"])
+        mod.main([str(tiny_sac_checkpoint), "--episodes", "0"])
