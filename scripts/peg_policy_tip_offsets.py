@@ -1,18 +1,24 @@
 """Where a peg-insertion policy puts the peg's tip relative to the true hole: a look at a learner checkpoint, not
 part of the benchmark. For each held-out episode it prints, at a few steps, the tip's offset from the hole's entrance
-(x, y, z in mm), its distance from the hole's axis, its depth below the entrance and the step's dense reward:
+(x, y, z in mm), its distance from the hole's axis, its depth below the entrance, the step's dense reward, and how far
+the peg has moved in the gripper since the episode's first step (its centre's shift in mm and its axis's tilt in
+degrees, both in the TCP's frame; the fingers settle on the peg in the first two or three steps, about 1-1.5 mm and
+up to 2-3 degrees under a zero action):
 
     python scripts/peg_policy_tip_offsets.py RUN/checkpoints/step_00040000.pt --fixture optimal --episodes 4
 
-A policy that hovers above the entrance (negative depth, small axis distance) found the hole and did not go in.
+A policy that hovers above the entrance (negative depth, small axis distance) found the hole and did not go in. A
+grasp that gives way (the peg pivoting in the fingers as it is pushed or slid) shows as a growing shift and tilt.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 import torch
+from mani_skill.utils.structs.pose import Pose
 
 import fixture_bench  # noqa: F401  (registers the tasks)
 from fixture_bench.record import state_checkpoint_policy
@@ -21,8 +27,21 @@ from fixture_bench.single_env import make_single_env
 PEG_ID = "FixturePegInsertion-v2"
 
 
+def _peg_in_tcp(u) -> Pose:
+    return u.agent.tcp.pose.inv() * u.peg.pose
+
+
+def _grasp_change(start: Pose, now: Pose) -> tuple[float, float]:
+    """(shift of the peg's centre in mm, tilt of its axis in degrees) from ``start`` to ``now``, both peg-in-TCP."""
+    shift_mm = float(torch.linalg.norm(now.p - start.p, dim=-1)[0]) * 1000
+    a0, a1 = start.to_transformation_matrix()[0, :3, 2], now.to_transformation_matrix()[0, :3, 2]  # the peg's axis
+    tilt_deg = math.degrees(math.acos(max(-1.0, min(1.0, float(a0 @ a1)))))
+    return shift_mm, tilt_deg
+
+
 def tip_offsets(checkpoint: str, fixture: str, first_seed: int, episodes: int, steps: tuple[int, ...]) -> list[dict]:
-    """One row per (episode, step in ``steps``): ``seed, step, offset_mm (x, y, z), axis_mm, depth_mm, reward``."""
+    """One row per (episode, step in ``steps``): ``seed, step, offset_mm (x, y, z), axis_mm, depth_mm, reward,
+    grasp_shift_mm, grasp_tilt_deg`` (the grasp's change since the state after reset)."""
     policy, _ = state_checkpoint_policy(Path(checkpoint), PEG_ID)  # refuses another task's or an RGB checkpoint
     env = make_single_env(PEG_ID, fixture=fixture, obs_mode="state", reward_mode="dense", ignore_terminations=True)
     u = env.unwrapped
@@ -30,16 +49,19 @@ def tip_offsets(checkpoint: str, fixture: str, first_seed: int, episodes: int, s
     try:
         for seed in range(first_seed, first_seed + episodes):
             obs, _ = env.reset(seed=seed)
+            grasp_at_reset = _peg_in_tcp(u)
             for t in range(1, max(steps) + 1):
                 with torch.no_grad():
                     action = policy(torch.as_tensor(obs)[None])[0]
                 obs, reward, _, _, info = env.step(action.numpy())
                 if t in steps:
                     offset = (u.peg_tip_pos - u._ref_origin)[0] * 1000
+                    shift_mm, tilt_deg = _grasp_change(grasp_at_reset, _peg_in_tcp(u))
                     rows.append(dict(seed=seed, step=t, offset_mm=[round(float(v), 1) for v in offset],
                                      axis_mm=round(float(info["peg_hole_radial_distance"]) * 1000, 1),
                                      depth_mm=round(float(info["insertion_depth"]) * 1000, 1),
-                                     reward=round(float(reward), 2)))
+                                     reward=round(float(reward), 2),
+                                     grasp_shift_mm=round(shift_mm, 1), grasp_tilt_deg=round(tilt_deg, 1)))
     finally:
         env.close()
     return rows
@@ -56,9 +78,10 @@ def main(argv=None) -> list[dict]:
     if a.episodes < 1 or min(a.steps) < 1:
         ap.error(f"--episodes and --steps must be >= 1, got {a.episodes} and {a.steps}")
     rows = tip_offsets(a.checkpoint, a.fixture, a.first_seed, a.episodes, tuple(a.steps))
-    print("seed  step  tip - entrance (x, y, z) mm   axis mm  depth mm  reward")
+    print("seed  step  tip - entrance (x, y, z) mm   axis mm  depth mm  reward  grasp shift mm  tilt deg")
     for r in rows:
-        print(f"{r['seed']:5d} {r['step']:5d}  {str(r['offset_mm']):28s} {r['axis_mm']:7.1f} {r['depth_mm']:9.1f} {r['reward']:7.2f}")
+        print(f"{r['seed']:5d} {r['step']:5d}  {str(r['offset_mm']):28s} {r['axis_mm']:7.1f} {r['depth_mm']:9.1f} {r['reward']:7.2f}"
+              f" {r['grasp_shift_mm']:15.1f} {r['grasp_tilt_deg']:9.1f}")
     return rows
 
 
