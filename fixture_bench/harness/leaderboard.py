@@ -163,7 +163,7 @@ def plot_curves(card: TaskCard, groups: dict, path: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(8, 5))
+    fig, ax = plt.subplots(figsize=(11, 5))
     budget = card.protocol.training_steps
     extra_conds = sorted({k[1] for k in groups} - set(CONDITION_COLORS))
     colors = {**CONDITION_COLORS, **{c: f"C{4 + i}" for i, c in enumerate(extra_conds)}}
@@ -189,8 +189,8 @@ def plot_curves(card: TaskCard, groups: dict, path: Path) -> Path:
     ax.set_xlabel("training env steps")
     ax.set_ylabel(f"{card.metric} (held-out evaluation episodes)")
     ax.set_title(f"{card.name} ({card.env_id}): learning curves, band = lowest to highest seed")
-    if groups:
-        ax.legend(fontsize=7, loc="center right")
+    if groups:  # beside the axes: a legend inside them hid the curves' last quarter, where the runs end
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     return _save_figure(fig, path)
 
 
