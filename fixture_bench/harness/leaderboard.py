@@ -208,7 +208,7 @@ def plot_removal(card: TaskCard, groups: dict, path: Path) -> Path:
 
     from fixture_bench.cards import RemovalProtocol
 
-    fig, ax = plt.subplots(figsize=(8, 5))
+    fig, ax = plt.subplots(figsize=(9, 6))
     ax2 = ax.twinx()
     end = 0
     for key in sorted((k for k in groups if is_removal_condition(k[1])), key=_order):
@@ -234,7 +234,8 @@ def plot_removal(card: TaskCard, groups: dict, path: Path) -> Path:
     ax.set_xlabel("training env steps since the removal began")
     ax.set_ylabel(f"{card.metric}")
     ax.set_title(f"{card.name}: fixture removal (band = lowest to highest seed)")
-    ax.legend(fontsize=7, loc="upper right")
+    # below the axes: inside them it hid the schedule's last steps (the second axis takes the right side)
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=2)
     return _save_figure(fig, path)
 
 
