@@ -41,7 +41,8 @@ def _grasp_change(start: Pose, now: Pose) -> tuple[float, float]:
 
 def tip_offsets(checkpoint: str, fixture: str, first_seed: int, episodes: int, steps: tuple[int, ...]) -> list[dict]:
     """One row per (episode, step in ``steps``): ``seed, step, offset_mm (x, y, z), axis_mm, depth_mm, reward,
-    grasp_shift_mm, grasp_tilt_deg`` (the grasp's change since the state after reset)."""
+    grasp_shift_mm, grasp_tilt_deg`` (the grasp's change since the state after reset), ``grasp_max_shift_mm,
+    grasp_max_tilt_deg`` (their largest over every step so far, printed or not) and ``success_once`` (so far)."""
     policy, _ = state_checkpoint_policy(Path(checkpoint), PEG_ID)  # refuses another task's or an RGB checkpoint
     env = make_single_env(PEG_ID, fixture=fixture, obs_mode="state", reward_mode="dense", ignore_terminations=True)
     u = env.unwrapped
@@ -50,18 +51,24 @@ def tip_offsets(checkpoint: str, fixture: str, first_seed: int, episodes: int, s
         for seed in range(first_seed, first_seed + episodes):
             obs, _ = env.reset(seed=seed)
             grasp_at_reset = _peg_in_tcp(u)
+            max_shift_mm = max_tilt_deg = 0.0
+            success_once = False
             for t in range(1, max(steps) + 1):
                 with torch.no_grad():
                     action = policy(torch.as_tensor(obs)[None])[0]
                 obs, reward, _, _, info = env.step(action.numpy())
+                shift_mm, tilt_deg = _grasp_change(grasp_at_reset, _peg_in_tcp(u))
+                max_shift_mm, max_tilt_deg = max(max_shift_mm, shift_mm), max(max_tilt_deg, tilt_deg)
+                success_once = success_once or bool(info["success"])
                 if t in steps:
                     offset = (u.peg_tip_pos - u._ref_origin)[0] * 1000
-                    shift_mm, tilt_deg = _grasp_change(grasp_at_reset, _peg_in_tcp(u))
                     rows.append(dict(seed=seed, step=t, offset_mm=[round(float(v), 1) for v in offset],
                                      axis_mm=round(float(info["peg_hole_radial_distance"]) * 1000, 1),
                                      depth_mm=round(float(info["insertion_depth"]) * 1000, 1),
                                      reward=round(float(reward), 2),
-                                     grasp_shift_mm=round(shift_mm, 1), grasp_tilt_deg=round(tilt_deg, 1)))
+                                     grasp_shift_mm=round(shift_mm, 1), grasp_tilt_deg=round(tilt_deg, 1),
+                                     grasp_max_shift_mm=round(max_shift_mm, 1), grasp_max_tilt_deg=round(max_tilt_deg, 1),
+                                     success_once=success_once))
     finally:
         env.close()
     return rows
@@ -78,10 +85,12 @@ def main(argv=None) -> list[dict]:
     if a.episodes < 1 or min(a.steps) < 1:
         ap.error(f"--episodes and --steps must be >= 1, got {a.episodes} and {a.steps}")
     rows = tip_offsets(a.checkpoint, a.fixture, a.first_seed, a.episodes, tuple(a.steps))
-    print("seed  step  tip - entrance (x, y, z) mm   axis mm  depth mm  reward  grasp shift mm  tilt deg")
+    print("seed  step  tip - entrance (x, y, z) mm   axis mm  depth mm  reward  grasp shift mm  tilt deg"
+          "  (max so far: shift, tilt)  success so far")
     for r in rows:
         print(f"{r['seed']:5d} {r['step']:5d}  {str(r['offset_mm']):28s} {r['axis_mm']:7.1f} {r['depth_mm']:9.1f} {r['reward']:7.2f}"
-              f" {r['grasp_shift_mm']:15.1f} {r['grasp_tilt_deg']:9.1f}")
+              f" {r['grasp_shift_mm']:15.1f} {r['grasp_tilt_deg']:9.1f}  {r['grasp_max_shift_mm']:12.1f} {r['grasp_max_tilt_deg']:6.1f}"
+              f"  {'yes' if r['success_once'] else 'no':>17s}")
     return rows
 
 

@@ -24,6 +24,8 @@ def test_tip_offsets_of_a_checkpoint_match_the_dense_reward(tiny_sac_checkpoint,
         assert r["reward"] == pytest.approx(1 - math.tanh(20 * math.dist((x, y, z), (0.0, 0.0, 0.0)) / 1000), abs=0.01)
         # in free air the fingers only settle (about 1-1.5 mm and 2-3 degrees under a zero action)
         assert 0 <= r["grasp_shift_mm"] < 5 and 0 <= r["grasp_tilt_deg"] < 10, r
+        assert r["grasp_max_shift_mm"] >= r["grasp_shift_mm"] and r["grasp_max_tilt_deg"] >= r["grasp_tilt_deg"]
+        assert r["success_once"] is False
     with pytest.raises(SystemExit):
         mod.main([str(tiny_sac_checkpoint), "--episodes", "0"])
 
