@@ -6,6 +6,7 @@ that no change to the physics or the evaluation can remove; the env steps and th
 
     python scripts/sac_update_cost.py                              # the cards as they are
     python scripts/sac_update_cost.py --learner-args "--batch-size 128 --utd-ratio 4"   # the same for other settings
+    python scripts/sac_update_cost.py --compile                    # the update through torch.compile
 """
 
 from __future__ import annotations
@@ -34,6 +35,9 @@ class CostConfig:
     """SAC options applied over every card's, as on the learner's command line (``--batch-size 128``)."""
     workers: int = 2
     """Runs sharing the machine at once (the cores): the elapsed bound is the summed cost over this."""
+    compile: bool = False
+    """Time the update through ``torch.compile`` (inductor; compiled during the untimed warm-up, whose time is
+    printed). The learners do not compile: a lever measured here, not taken."""
 
 
 def main(cfg: CostConfig) -> float:
@@ -55,11 +59,17 @@ def main(cfg: CostConfig) -> float:
         batch = (torch.randn(b, *shapes["state"], generator=g), 2 * torch.rand(b, act_dim, generator=g) - 1,
                  torch.randn(b, generator=g), torch.randn(b, *shapes["state"], generator=g), torch.zeros(b),
                  torch.full((b,), sac_cfg.gamma))
+        if cfg.compile:
+            torch._dynamo.reset()  # each card compiles afresh: its optimizers would otherwise hit dynamo's recompile limit
+        step = torch.compile(update) if cfg.compile else update
+        t0 = time.perf_counter()
         for _ in range(20):
-            update(agent, opts, batch, sac_cfg, (-5.0, 5.0))
+            step(agent, opts, batch, sac_cfg, (-5.0, 5.0))
+        if cfg.compile:
+            print(f"{card.name}: compiled in {time.perf_counter() - t0:.0f} s (with 20 warm-up updates)")
         t0 = time.perf_counter()
         for _ in range(cfg.updates):
-            update(agent, opts, batch, sac_cfg, (-5.0, 5.0))
+            step(agent, opts, batch, sac_cfg, (-5.0, 5.0))
         per_update = (time.perf_counter() - t0) / cfg.updates
         n_updates = max(0, card.protocol.training_steps - sac_cfg.learning_starts) * sac_cfg.utd_ratio
         runs = len(REQUIRED_CONDITIONS) * len(card.training_seeds)
