@@ -1,7 +1,7 @@
 """Where a peg-insertion policy puts the peg's tip relative to the true hole: a look at a learner checkpoint, not
 part of the benchmark. For each held-out episode it prints, at a few steps, the tip's offset from the hole's entrance
 (x, y, z in mm), its distance from the hole's axis, its depth below the entrance, the step's dense reward, and how far
-the peg has moved in the gripper since the episode's first step (its centre's shift in mm and its axis's tilt in
+the peg has moved in the gripper since reset (its centre's shift in mm and its axis's tilt in
 degrees, both in the TCP's frame; the fingers settle on the peg in the first two or three steps, about 1-1.5 mm and
 up to 2-3 degrees under a zero action):
 
