@@ -6,8 +6,11 @@
   ``SAME_STEP`` set explicitly (gymnasium 1.x defaults to ``NEXT_STEP``, whose extra reset step silently
   breaks CleanRL-style loops: the step after a done would be a reset with reward 0).
 - ``backend="gpu"``: ManiSkill's ``ManiSkillVectorEnv`` over one ``physx_cuda`` scene; tensors stay on the GPU.
+- ``backend="batched-cpu"``: the GPU backend's code (``ManiSkillVectorEnv``, batched torch tensors, ManiSkill's
+  own autoreset) over one ``physx_cpu`` env, ``num_envs=1``: it runs that code path, the learners' on-device
+  loop included, on a machine without CUDA (the tests do). It checks the path; it is not a way to go fast.
 
-Both give the learners the same thing (:class:`TorchVecEnv`): torch tensors in and out, with
+All three give the learners the same thing (:class:`TorchVecEnv`): torch tensors in and out, with
 
 - ``obs``: ``(n, d)`` float32 for ``obs_mode="state"`` (the task's flat state: proprioception, the held
   object, the *noisy* reference estimate, the fixture pose; never the true positions), or a dict
@@ -37,7 +40,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-BACKENDS = ("cpu", "gpu")
+BACKENDS = ("cpu", "gpu", "batched-cpu")
 OBS_MODES = ("state", "rgb")
 _OWN_KWARGS = ("num_envs", "sim_backend", "obs_mode", "reward_mode")
 """gym.make kwargs this module sets itself: passing them in ``env_kwargs`` is an error, not an override."""
@@ -291,21 +294,31 @@ class CPUVecEnv(TorchVecEnv):
         self.env.close()
 
 
-class GPUVecEnv(TorchVecEnv):
-    """ManiSkill's ``ManiSkillVectorEnv`` over one ``physx_cuda`` scene of ``num_envs`` sub-scenes."""
-
-    backend = "gpu"
+class BatchedVecEnv(TorchVecEnv):
+    """ManiSkill's ``ManiSkillVectorEnv`` over one scene of ``num_envs`` sub-scenes: ``physx_cuda`` (the GPU
+    backend), or one ``physx_cpu`` env rendered on the CPU (``batched-cpu``: the same code without CUDA)."""
 
     def __init__(self, env_id: str, num_envs: int, obs_mode: str, reward_mode: str, ignore_terminations: bool,
-                 env_kwargs: dict, info_keys: tuple[str, ...]):
-        self.info_keys = info_keys
+                 env_kwargs: dict, info_keys: tuple[str, ...], backend: str):
+        self.info_keys, self.backend = info_keys, backend
         import fixture_bench  # noqa: F401  (registers the tasks)
         from mani_skill.vector.wrappers.gymnasium import ManiSkillVectorEnv
 
-        if not torch.cuda.is_available():
-            raise ValueError("backend='gpu' needs a CUDA GPU (torch.cuda.is_available() is False); use backend='cpu'")
-        env = gym.make(env_id, num_envs=num_envs, sim_backend="physx_cuda", obs_mode=obs_mode, reward_mode=reward_mode,
-                       **env_kwargs)
+        if backend == "gpu":
+            if not torch.cuda.is_available():
+                raise ValueError("backend='gpu' needs a CUDA GPU (torch.cuda.is_available() is False); use "
+                                 "backend='cpu' (or 'batched-cpu' to run the GPU backend's code on one CPU env)")
+            sim = dict(sim_backend="physx_cuda")
+        elif backend == "batched-cpu":
+            if num_envs != 1:
+                raise ValueError(f"backend='batched-cpu' runs one physx_cpu env (the CPU simulator holds one scene); "
+                                 f"num_envs={num_envs} is not allowed: use backend='cpu' for parallel CPU envs")
+            sim = dict(sim_backend="physx_cpu")
+            # the CPU envs' renderer unless the caller names one: ManiSkill's default asks for a GPU's Vulkan device
+            env_kwargs = {"render_backend": "cpu", **env_kwargs}
+        else:
+            raise ValueError(f"BatchedVecEnv serves backends 'gpu' and 'batched-cpu', not {backend!r}")
+        env = gym.make(env_id, num_envs=num_envs, obs_mode=obs_mode, reward_mode=reward_mode, **sim, **env_kwargs)
         self.env = ManiSkillVectorEnv(env, num_envs, ignore_terminations=ignore_terminations, record_metrics=False)
         self.num_envs, self.device, self.obs_mode = num_envs, self.env.device, obs_mode
         base = self.env.base_env
@@ -365,11 +378,12 @@ def make_vec_env(
 ) -> TorchVecEnv:
     """A batch of ``num_envs`` envs of ``env_id`` (see the module docstring). ``env_kwargs`` go to ``gym.make``
     of every env (``fixture``, ``fixture_pose``, ``potential_field``, ``max_episode_steps``, ``sensor_configs``,
-    ...). ``device``: where the CPU backend's tensors go (default CPU); the GPU backend's stay on its GPU.
+    ...). ``device``: where the CPU backend's tensors go (default CPU); the batched backends' stay where their
+    simulator puts them (``gpu``: its GPU; ``batched-cpu``: the CPU).
     ``ignore_terminations``: episodes run to the time limit (ManiSkill's fair evaluation). ``info_keys``: per-step
     info entries to pass on (each must be a per-env scalar in the task's ``evaluate()``, or added by the wrapper).
     ``env_wrapper``: a picklable callable wrapping each CPU env in its worker (the learned fixture placement, which
-    chooses each episode's fixture pose from its context); CPU backend only."""
+    chooses each episode's fixture pose from its context); ``cpu`` backend only."""
     import fixture_bench  # noqa: F401  (registers the tasks)
 
     if backend not in BACKENDS:
@@ -391,11 +405,14 @@ def make_vec_env(
     clash = [k for k in _OWN_KWARGS if k in env_kwargs]
     if clash:
         raise ValueError(f"env_kwargs must not set {clash}: make_vec_env sets them from its own arguments")
-    if backend == "gpu":
+    if backend in ("gpu", "batched-cpu"):
         if env_wrapper is not None:
-            raise ValueError("env_wrapper wraps single CPU envs; the GPU backend's batched env does not take one")
-        if device is not None and torch.device(device).type != "cuda":
-            raise ValueError(f"backend='gpu' keeps tensors on its GPU; device={device!r} is not a CUDA device")
-        return GPUVecEnv(env_id, int(num_envs), obs_mode, reward_mode, ignore_terminations, env_kwargs, info_keys)
+            raise ValueError(f"env_wrapper wraps single CPU envs; the {backend} backend's batched env does not take one")
+        # the batched env's tensors stay where its simulator puts them
+        where, name = ("cuda", "its GPU") if backend == "gpu" else ("cpu", "the CPU")
+        if device is not None and torch.device(device).type != where:
+            raise ValueError(f"backend={backend!r} keeps tensors on {name}; device={device!r} is not a {where} device")
+        return BatchedVecEnv(env_id, int(num_envs), obs_mode, reward_mode, ignore_terminations, env_kwargs, info_keys,
+                             backend)
     return CPUVecEnv(env_id, int(num_envs), obs_mode, reward_mode, ignore_terminations, env_kwargs,
                      torch.device(device or "cpu"), info_keys, env_wrapper)

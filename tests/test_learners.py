@@ -326,6 +326,45 @@ def test_tiny_run_killed_then_resumed_completes(algo, tmp_path):
     assert a1.shape == (5, 3) and torch.equal(a1, a2) and bool((a1.abs() <= 1).all())
 
 
+@pytest.mark.parametrize("algo", ["sac", "ppo"])
+def test_the_batched_backend_trains_bit_for_bit_as_the_cpu_backend(algo, tmp_path):
+    """The learner's loop on the GPU backend's code (``batched-cpu``: ManiSkillVectorEnv over one physx_cpu env, its
+    tensors in and out, ManiSkill's autoreset) ends with the same weights, optimizer state and log as on the CPU
+    backend: what a GPU run adds is physx_cuda's batching, not another learner."""
+    from fixture_bench.learners.ppo import train as ppo_train
+
+    def run(backend: str) -> tuple[dict, list]:
+        common = dict(backend=backend, num_envs=1, checkpoint_interval_steps=200, log_interval_steps=100,
+                      runs_dir=tmp_path / backend, run_name="t", env_kwargs={"max_episode_steps": 40})
+        if algo == "sac":
+            summary = sac_train(SACConfig(total_timesteps=200, learning_starts=100, batch_size=32, **common))
+        else:
+            summary = ppo_train(PPOConfig(total_timesteps=200, num_steps=50, num_minibatches=2, update_epochs=2,
+                                          **common))
+        assert summary["env_steps"] == 200 and summary["episodes"] >= 4  # 40-step episodes: autoresets happened
+        ckpt = torch.load(tmp_path / backend / "t" / "checkpoints" / "step_00000200.pt", weights_only=False)
+        rows = [json.loads(ln) for ln in (tmp_path / backend / "t" / "log.jsonl").read_text().splitlines()]
+        return ckpt, rows
+
+    (cpu, cpu_rows), (batched, batched_rows) = run("cpu"), run("batched-cpu")
+    assert cpu["agent"].keys() == batched["agent"].keys()
+    for name, w in cpu["agent"].items():
+        assert torch.equal(w, batched["agent"][name]), name
+    opt = "optimizers" if algo == "sac" else "optimizer"
+    assert repr(cpu[opt]) == repr(batched[opt])
+    assert cpu["updates"] == batched["updates"] > 0
+    drop = ("steps_per_s", "wall_time_s")  # the clock
+    strip = lambda rows: [{k: v for k, v in r.items() if k not in drop} for r in rows]  # noqa: E731
+    assert strip(cpu_rows) == strip(batched_rows)
+
+
+def test_batched_cpu_backend_config_errors(tmp_path):
+    with pytest.raises(ValueError, match=r"backend='batched-cpu' runs one physx_cpu env; num_envs=2"):
+        Run.open(SACConfig(backend="batched-cpu", num_envs=2, runs_dir=tmp_path), "sac")
+    with pytest.raises(ValueError, match=r"backend='batched-cpu' keeps observations on the CPU; device='cuda'"):
+        Run.open(PPOConfig(backend="batched-cpu", device="cuda", runs_dir=tmp_path), "ppo")
+
+
 # --------------------------------------------------------------------------------------------- #
 # The RGB variant
 # --------------------------------------------------------------------------------------------- #

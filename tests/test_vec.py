@@ -1,4 +1,5 @@
-"""fixture_bench.vec: the one batch-of-envs helper (CPU AsyncVectorEnv with spawn; GPU ManiSkillVectorEnv)."""
+"""fixture_bench.vec: the one batch-of-envs helper (CPU AsyncVectorEnv with spawn; GPU ManiSkillVectorEnv, whose
+code also runs here over one physx_cpu env as the ``batched-cpu`` backend)."""
 
 from __future__ import annotations
 
@@ -7,7 +8,8 @@ import pytest
 import torch
 
 from fixture_bench.learners.nets import Encoder
-from fixture_bench.vec import make_vec_env, rgb_state_obs
+from fixture_bench.tasks import TASK_IDS
+from fixture_bench.vec import BatchedVecEnv, make_vec_env, rgb_state_obs
 
 pytestmark = pytest.mark.timeout(180)
 EPISODE = 4
@@ -83,6 +85,88 @@ def test_one_env_runs_in_this_process_and_matches_a_worker(cpu_vec):
         assert bool(ra[4]["done"].any()) is False and one.num_envs == 1
     finally:
         one.close()
+
+
+def _rollout(env, steps: int, seed: int) -> dict:
+    """Random actions (seeded) from a seeded reset: every tensor the env gives, per step."""
+    g = torch.Generator().manual_seed(seed)
+    obs, _ = env.reset(seed=seed)
+    out = {"obs0": obs}
+    for t in range(steps):
+        act = torch.rand(env.num_envs, *env.single_action_space.shape, generator=g) * 2 - 1
+        obs, reward, term, trunc, info = env.step(act)
+        out[t] = (obs, reward, term, trunc, {k: v for k, v in info.items() if k != "episode"},
+                  info.get("episode"))
+    return out
+
+
+@pytest.mark.parametrize("env_id", TASK_IDS, ids=list(TASK_IDS))
+def test_batched_cpu_backend_steps_exactly_as_the_cpu_backend(env_id):
+    """The GPU backend's code (ManiSkillVectorEnv: batched tensors, ManiSkill's own autoreset, final_info /
+    final_observation) over one physx_cpu env gives, bit for bit, what the CPU backend gives, through an autoreset:
+    the GPU path's plumbing is checked here without CUDA; only physx_cuda's own batching is left to tests/test_gpu.py."""
+    kw = dict(env_kwargs=dict(fixture="optimal", max_episode_steps=EPISODE),
+              info_keys=("reference_distance", "field_magnitude"))
+    ref = make_vec_env(env_id, 1, backend="cpu", **kw)
+    batched = make_vec_env(env_id, 1, backend="batched-cpu", **kw)
+    try:
+        assert isinstance(batched, BatchedVecEnv) and batched.backend == "batched-cpu"
+        assert batched.device.type == "cpu" and batched.single_observation_space == ref.single_observation_space
+        assert batched.single_action_space == ref.single_action_space
+        a, b = _rollout(ref, 2 * EPISODE + 1, seed=11), _rollout(batched, 2 * EPISODE + 1, seed=11)
+    finally:
+        ref.close()
+        batched.close()
+    assert torch.equal(a["obs0"], b["obs0"])
+    for t in range(2 * EPISODE + 1):
+        for name, x, y in zip(("obs", "reward", "terminated", "truncated"), a[t][:4], b[t][:4]):
+            assert x.dtype == y.dtype and torch.equal(x, y), f"step {t}: {name}"
+        assert a[t][4].keys() == b[t][4].keys()
+        for k in a[t][4]:
+            assert a[t][4][k].dtype == b[t][4][k].dtype and torch.equal(a[t][4][k], b[t][4][k]), f"step {t}: info[{k!r}]"
+        assert (a[t][5] is None) == (b[t][5] is None), f"step {t}: episode stats"
+        if a[t][5] is not None:
+            assert all(torch.equal(a[t][5][k], b[t][5][k]) for k in a[t][5])
+    assert bool(a[EPISODE - 1][4]["done"].all()), "the rollout must pass through an autoreset"
+    assert not torch.equal(a[EPISODE - 1][4]["final_obs"], a[EPISODE - 1][0]), "final_obs is the finished episode's"
+
+
+def test_batched_cpu_backend_rgb_matches_the_cpu_backend():
+    kw = dict(obs_mode="rgb", env_kwargs=dict(fixture="optimal", max_episode_steps=3,
+                                              sensor_configs={"width": 32, "height": 24}))
+    ref = make_vec_env("FixturePegInsertion-v2", 1, backend="cpu", **kw)
+    batched = make_vec_env("FixturePegInsertion-v2", 1, backend="batched-cpu", **kw)
+    try:
+        assert batched.single_observation_space == ref.single_observation_space
+        a, b = _rollout(ref, 4, seed=5), _rollout(batched, 4, seed=5)
+    finally:
+        ref.close()
+        batched.close()
+    assert a["obs0"]["rgb"].shape == (1, 24, 32, 3) and a["obs0"]["rgb"].dtype == torch.uint8
+    for t in ["obs0", 0, 2, 3]:
+        x, y = (a[t], b[t]) if t == "obs0" else (a[t][0], b[t][0])
+        for k in ("rgb", "state"):
+            assert x[k].dtype == y[k].dtype and torch.equal(x[k], y[k]), f"step {t}: {k}"
+    assert bool(a[2][4]["done"].all())
+    for k in ("rgb", "state"):
+        assert torch.equal(a[2][4]["final_obs"][k], b[2][4]["final_obs"][k]), k
+
+
+def test_batched_cpu_backend_bad_arguments_raise():
+    with pytest.raises(ValueError, match=r"backend='batched-cpu' runs one physx_cpu env.*num_envs=2"):
+        make_vec_env("FixturePegInsertion-v2", 2, backend="batched-cpu")
+    with pytest.raises(ValueError, match=r"backend='batched-cpu' keeps tensors on the CPU; device='cuda'"):
+        make_vec_env("FixturePegInsertion-v2", 1, backend="batched-cpu", device="cuda")
+    with pytest.raises(ValueError, match="env_wrapper wraps single CPU envs; the batched-cpu backend"):
+        make_vec_env("FixturePegInsertion-v2", 1, backend="batched-cpu", env_wrapper=lambda e: e)
+    with pytest.raises(ValueError, match=r"backend='gpu' keeps tensors on its GPU; device='cpu' is not a cuda device"):
+        make_vec_env("FixturePegInsertion-v2", 1, backend="gpu", device="cpu")
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="the error of a machine without CUDA")
+def test_gpu_backend_without_cuda_names_the_alternatives():
+    with pytest.raises(ValueError, match=r"backend='gpu' needs a CUDA GPU.*'batched-cpu'"):
+        make_vec_env("FixturePegInsertion-v2", 1, backend="gpu")
 
 
 def test_bad_arguments_raise():

@@ -70,8 +70,9 @@ class RunConfig:
     obs_mode: Literal["state", "rgb"] = "state"
     """``state``: the task's flat state with its noisy estimates (never the truth); ``rgb``: the cameras' images
     plus the same state, through a small CNN (meant for GPU users: rendering on CPU costs ~10x)."""
-    backend: Literal["cpu", "gpu"] = "cpu"
-    """``cpu``: one spawned worker process per env (physx_cpu); ``gpu``: one physx_cuda scene of num_envs."""
+    backend: Literal["cpu", "gpu", "batched-cpu"] = "cpu"
+    """``cpu``: one spawned worker process per env (physx_cpu); ``gpu``: one physx_cuda scene of num_envs;
+    ``batched-cpu``: the GPU backend's code over one physx_cpu env (num_envs 1), to check that path without CUDA."""
     num_envs: int = 1
     """Parallel envs (on the CPU backend, worker processes: at most the cores you can spare)."""
     total_timesteps: int = 40_000
@@ -115,6 +116,12 @@ class RunConfig:
                 raise ValueError(f"{name}={v!r} must be non-empty letters, digits and _ . - + (it names a folder)")
         if self.backend == "gpu" and self.device is not None and not self.device.startswith("cuda"):
             raise ValueError(f"backend='gpu' keeps observations on the GPU; device={self.device!r} is not CUDA")
+        if self.backend == "batched-cpu":
+            if self.num_envs != 1:
+                raise ValueError(f"backend='batched-cpu' runs one physx_cpu env; num_envs={self.num_envs} is not "
+                                 "allowed (use backend='cpu' for parallel CPU envs)")
+            if self.device is not None and self.device != "cpu":
+                raise ValueError(f"backend='batched-cpu' keeps observations on the CPU; device={self.device!r} is not 'cpu'")
 
     @property
     def torch_device(self) -> torch.device:
