@@ -1,11 +1,14 @@
 #!/usr/bin/env python
-"""The GPU checks, as one script with one time budget (default 480 s, for an H100 machine):
+"""The GPU checks, as one script with one time budget (default 540 s, for an H100 machine):
 
   1. preflight: nvidia-smi, a CUDA build of torch, the PhysX GPU library SAPIEN loads, a Vulkan device;
   2. the GPU throughput bench at 1,024 envs (a different feasible fixture pose per env, against
      PegInsertionSide-v1 at the same count);
   3. ``pytest -m gpu tests/test_gpu.py``;
-  4. the GPU bench at 4,096 envs, with what is left of the budget.
+  4. a tiny SAC run and a tiny PPO run on the GPU backend (256 envs, 110 steps each: the learners' loop with its
+     tensors left on the GPU, checkpoints and summary; ``tests/test_gpu_check.py`` runs the same commands on the
+     ``batched-cpu`` backend);
+  5. the GPU bench at 4,096 envs, with what is left of the budget.
 
 Each step runs in its own process with its own time limit (a hung step cannot eat the next one's time, and a
 bench that dies at 4,096 envs keeps the 1,024 result). Everything goes under the output folder: one log per
@@ -67,6 +70,28 @@ def run_step(name: str, cmd: list[str], out: Path, limit_s: float, env: dict | N
     return dict(name=name, cmd=cmd, rc=rc, timed_out=timed_out, seconds=dt, log=log.name, tail=tail)
 
 
+LEARNER_STEPS_PER_ENV = 110
+"""Env steps per env of each tiny learner run: past the end of the peg's 100-step episodes (an autoreset)."""
+
+
+def learner_cmds(runs_dir: Path, backend: str, num_envs: int) -> dict[str, list[str]]:
+    """The tiny SAC and PPO runs of step 4: ``{name: command}``, on ``backend`` with ``num_envs`` envs (the GPU check's
+    256 on ``gpu``; the CPU test's 1 on ``batched-cpu``). Each run writes its folder ``runs_dir/<name>``. SAC at 0.05
+    updates per env step on batches of 32 (so that one env's 110 steps update too): ~1,000 updates at 256 envs, a
+    check of the loop, not of learning."""
+    n, per = int(num_envs), LEARNER_STEPS_PER_ENV
+    total = per * n
+    common = ["--backend", backend, "--num-envs", str(n), "--total-timesteps", str(total),
+              "--checkpoint-interval-steps", str(total // 2), "--log-interval-steps", str(total // 2),
+              "--runs-dir", str(runs_dir), "--fixture", "optimal"]
+    return {
+        "sac": [sys.executable, "-m", "fixture_bench.learners.sac", *common, "--run-name", "sac",
+                "--learning-starts", str(total // 4), "--utd-ratio", "0.05", "--batch-size", "32"],
+        "ppo": [sys.executable, "-m", "fixture_bench.learners.ppo", *common, "--run-name", "ppo",
+                "--num-steps", str(per // 2), "--num-minibatches", "4", "--update-epochs", "2"],
+    }
+
+
 def preflight(out: Path, physx_lib: str | None) -> dict:
     """What the GPU steps need; ``ok`` False with one sentence per missing piece."""
     info: dict = {"problems": []}
@@ -116,7 +141,7 @@ def preflight(out: Path, physx_lib: str | None) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", default=os.environ.get("OUT"), help="output folder (default: $OUT)")
-    ap.add_argument("--budget-s", type=float, default=480.0, help="time for everything, seconds (default 480)")
+    ap.add_argument("--budget-s", type=float, default=540.0, help="time for everything, seconds (default 540)")
     ap.add_argument("--steps", type=int, default=200, help="control steps per bench measurement (default 200)")
     ap.add_argument("--repeats", type=int, default=2, help="bench repeats per variant and reset mode (default 2)")
     ap.add_argument("--physx-gpu-lib", default=os.environ.get("FIXTURE_BENCH_PHYSX_GPU_LIB"),
@@ -144,16 +169,21 @@ def main() -> int:
     lb.mkdir(exist_ok=True)
     bench = [sys.executable, "-m", "fixture_bench.bench", "--sim-backend", "physx_cuda", "--steps", str(args.steps),
              "--repeats", str(args.repeats), "--warmup-steps", "20", "--leaderboards-dir", str(lb)]
-    # 1,024 envs, then the tests, then 4,096 envs with what is left (keeping 10 s to write the summary).
+    # 1,024 envs, then the tests, the learners, then 4,096 envs with what is left (keeping 10 s for the summary).
     summary["steps"].append(run_step("bench_1024", bench + ["--num-envs", "1024"], out, min(150.0, left() - 10)))
     test_file = ROOT / "tests" / "test_gpu.py"
     if test_file.exists():
         summary["steps"].append(run_step(
             "pytest_gpu",
             [sys.executable, "-m", "pytest", "-m", "gpu", str(test_file), "-q", "-rA", f"--junitxml={out / 'pytest_gpu.xml'}"],
-            out, min(args.tests_limit_s, left() - 130)))
+            out, min(args.tests_limit_s, left() - 190)))
     else:
         summary["steps"].append(dict(name="pytest_gpu", rc=None, skipped=f"{test_file} does not exist"))
+    for name, cmd in learner_cmds(out / "runs", "gpu", 256).items():
+        step = run_step(f"learner_{name}", cmd, out, min(60.0, left() - 70))
+        done = out / "runs" / name / "summary.json"
+        step["run_summary"] = json.loads(done.read_text()) if done.exists() else None
+        summary["steps"].append(step)
     summary["steps"].append(run_step("bench_4096", bench + ["--num-envs", "4096"], out, left() - 10))
 
     summary["results"] = sorted(str(p.relative_to(out)) for p in (lb / "results" / "throughput").glob("*.json"))
