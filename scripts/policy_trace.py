@@ -1,6 +1,6 @@
 """A learner checkpoint's episodes step by step, for any task: the task's per-step diagnostics (entries of its
-``evaluate()``), the TCP's height above the reference (the hole, the bolt head's centre, the slot floor) and the
-policy's actions, summarised over episodes at chosen steps (median and 10th-90th percentiles), to see where and how a
+``evaluate()``), the TCP's height above the reference (the hole, the bolt head's centre, the slot floor), how far the
+held object has moved in the gripper since reset, and the policy's actions, summarised over episodes at chosen steps (median and 10th-90th percentiles), to see where and how a
 policy fails. A look at a checkpoint, not part of the benchmark's tables:
 
     python scripts/policy_trace.py RUN/checkpoints/step_00017500.pt --fixture none \\
@@ -27,11 +27,22 @@ from fixture_bench.single_env import make_single_env
 
 TCP_KEY = "tcp_height_mm"
 """The TCP's height above the task's reference point (its true position), mm: one row per step for every task."""
+GRASP_KEY = "grasp_slip_mm"
+"""How far the held object has moved in the gripper since reset, mm: the largest displacement, in the TCP's frame, of
+the task's sample points on the held object (``held_object_points``), so a slide and a pivot both show. The fingers
+settle in the first steps (about 1-1.5 mm for the peg under a zero action); a grasp that gives way grows."""
+BUILT_IN = (TCP_KEY, GRASP_KEY)
+
+
+def held_points_in_tcp(u) -> torch.Tensor:
+    """The held object's sample points in the TCP's frame, ``(p, 3)`` m (env 0)."""
+    T = u.agent.tcp.pose.inv().to_transformation_matrix()[0]
+    return u.held_object_points()[0] @ T[:3, :3].T + T[:3, 3]
 
 
 def trace(checkpoint: Path, fixture: str, seeds: list[int], keys: list[str]) -> list[dict]:
     """One dict per episode: ``seed``, ``first_success`` (1-based step, or None), and per step (``steps``, a list)
-    each of ``keys`` from the step's info, ``tcp_height_mm`` and ``action`` (the list the env got)."""
+    each of ``keys`` from the step's info, ``tcp_height_mm``, ``grasp_slip_mm`` and ``action`` (the list the env got)."""
     env_id = load_checkpoint(checkpoint)["config"]["env_id"]
     policy, _ = state_checkpoint_policy(checkpoint, env_id)  # refuses an RGB checkpoint
     env = make_single_env(env_id, fixture=fixture, obs_mode="state", ignore_terminations=True)
@@ -44,13 +55,16 @@ def trace(checkpoint: Path, fixture: str, seeds: list[int], keys: list[str]) -> 
             if missing:
                 allowed = sorted(k for k, v in info.items() if np.ndim(v) == 0 and not isinstance(v, str))
                 raise ValueError(f"{env_id} has no per-step info {missing}; its scalar entries: {', '.join(allowed)}")
+            grasp0 = held_points_in_tcp(u)
             steps, first, done = [], None, False
             while not done:
                 with torch.no_grad():
                     action = policy(torch.as_tensor(obs)[None])[0]
                 obs, _, _, truncated, info = env.step(action.numpy())
                 tcp_z = float(u.agent.tcp.pose.p[0, 2] - u._ref_origin[0, 2]) * 1000
-                steps.append({**{k: float(info[k]) for k in keys}, TCP_KEY: tcp_z, "action": action.tolist()})
+                slip = float(torch.linalg.norm(held_points_in_tcp(u) - grasp0, dim=-1).max()) * 1000
+                steps.append({**{k: float(info[k]) for k in keys}, TCP_KEY: tcp_z, GRASP_KEY: slip,
+                              "action": action.tolist()})
                 if first is None and bool(info["success"]):
                     first = len(steps)
                 done = bool(truncated)
@@ -69,7 +83,7 @@ def summarize(episodes: list[dict], keys: list[str], at_steps: list[int]) -> lis
         if not at:
             continue
         row = {"step": t, "episodes": len(at)}
-        for k in (*keys, TCP_KEY):
+        for k in (*keys, *BUILT_IN):
             v = np.array([s[k] for s in at])
             row[k] = tuple(float(x) for x in np.percentile(v, [50, 10, 90]))
         row["action_median"] = [float(x) for x in np.median(np.array([s["action"] for s in at]), axis=0)]
@@ -96,9 +110,9 @@ def main(argv=None) -> dict:
     rows = summarize(episodes, a.keys, sorted(set(a.steps)))
     k = sum(ep["first_success"] is not None for ep in episodes)
     print(f"{a.checkpoint} with fixture={a.fixture}, seeds {seeds[0]}..{seeds[-1]}: success_once {k}/{len(episodes)}")
-    print("step | " + " | ".join(f"{key} median [p10, p90]" for key in (*a.keys, TCP_KEY)) + " | action median")
+    print("step | " + " | ".join(f"{key} median [p10, p90]" for key in (*a.keys, *BUILT_IN)) + " | action median")
     for r in rows:
-        cells = [f"{r[key][0]:.4g} [{r[key][1]:.4g}, {r[key][2]:.4g}]" for key in (*a.keys, TCP_KEY)]
+        cells = [f"{r[key][0]:.4g} [{r[key][1]:.4g}, {r[key][2]:.4g}]" for key in (*a.keys, *BUILT_IN)]
         print(f"{r['step']} | " + " | ".join(cells) + " | " + ", ".join(f"{x:+.2f}" for x in r["action_median"]))
     out = dict(checkpoint=str(a.checkpoint), fixture=a.fixture, seeds=seeds, keys=a.keys, summary=rows,
                episodes=episodes)

@@ -24,13 +24,15 @@ def test_policy_trace_of_an_untrained_checkpoint(tiny_sac_checkpoint, load_scrip
     assert all(len(s["action"]) == 3 and all(abs(x) <= 1 for x in s["action"]) for ep in episodes for s in ep["steps"])
     assert [r["step"] for r in out["summary"]] == [1, 50, 100]
     for r in out["summary"]:
-        for key in ("reference_distance", mod.TCP_KEY):
+        for key in ("reference_distance", *mod.BUILT_IN):
             values = [ep["steps"][r["step"] - 1][key] for ep in episodes]
             assert r[key] == pytest.approx(tuple(np.percentile(values, [50, 10, 90])))
             assert r[key][1] <= r[key][0] <= r[key][2]
         assert r["episodes"] == 3
     # the peg starts above the box: the TCP is higher than the hole's entrance at the first step
     assert all(ep["steps"][0][mod.TCP_KEY] > 0 for ep in episodes)
+    # the fingers settle on the peg in the first steps and no more than that
+    assert all(0 <= ep["steps"][0][mod.GRASP_KEY] < 5 for ep in episodes)
     # distances move: the trace is of steps, not of one state repeated
     assert len({s["reference_distance"] for s in episodes[0]["steps"]}) > 10
     printed = capsys.readouterr().out
@@ -42,3 +44,33 @@ def test_policy_trace_of_an_untrained_checkpoint(tiny_sac_checkpoint, load_scrip
         mod.main([str(tiny_sac_checkpoint), "--keys", "bolt_angle_deg", "--episodes", "1"])
     with pytest.raises(SystemExit):
         mod.main([str(tiny_sac_checkpoint), "--keys", "reference_distance", "--steps", "0"])
+
+
+def test_grasp_slip_is_the_held_points_displacement_in_the_tcp_frame(load_script):
+    """A hand-made TCP and held object: the object slid 3 mm along the TCP's x, or the TCP turned with it (no slip)."""
+    import math
+    from types import SimpleNamespace
+
+    import torch
+    from mani_skill.utils.structs.pose import Pose
+
+    mod = load_script("policy_trace")
+    pts = torch.tensor([[[0.1, 0.0, 0.0], [0.0, 0.02, 0.0], [0.0, 0.0, -0.05]]])
+    q90 = torch.tensor([[math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4)]])  # 90 deg about z
+    tcp = Pose.create_from_pq(torch.tensor([[0.3, 0.1, 0.2]]), q90)
+
+    def u_of(tcp_pose, points):
+        return SimpleNamespace(agent=SimpleNamespace(tcp=SimpleNamespace(pose=tcp_pose)),
+                               held_object_points=lambda: points)
+
+    start = mod.held_points_in_tcp(u_of(tcp, pts + tcp.p[:, None]))
+    torch.testing.assert_close(start[0], torch.tensor([0.0, -0.1, 0.0]), atol=1e-6, rtol=0)  # world x is TCP -y
+    # the object slides 3 mm along world y, i.e. along the TCP's x
+    slid = mod.held_points_in_tcp(u_of(tcp, pts + tcp.p[:, None] + torch.tensor([0.0, 0.003, 0.0])))
+    assert float(torch.linalg.norm(slid - start, dim=-1).max()) * 1000 == pytest.approx(3.0, abs=1e-3)
+    # hand and object turn together by 90 deg about the TCP's position: nothing moved in the grasp
+    turned_tcp = Pose.create_from_pq(tcp.p, torch.tensor([[0.0, 0.0, 0.0, 1.0]]))  # 180 deg about z
+    rot = torch.tensor([[math.cos(math.pi / 2), -math.sin(math.pi / 2), 0.0],
+                        [math.sin(math.pi / 2), math.cos(math.pi / 2), 0.0], [0.0, 0.0, 1.0]])
+    turned = mod.held_points_in_tcp(u_of(turned_tcp, (pts[0] @ rot.T)[None] + tcp.p[:, None]))
+    torch.testing.assert_close(turned, start, atol=1e-6, rtol=0)
