@@ -326,33 +326,58 @@ def test_tiny_run_killed_then_resumed_completes(algo, tmp_path):
     assert a1.shape == (5, 3) and torch.equal(a1, a2) and bool((a1.abs() <= 1).all())
 
 
-@pytest.mark.parametrize("algo", ["sac", "ppo"])
-def test_the_batched_backend_trains_bit_for_bit_as_the_cpu_backend(algo, tmp_path):
+def _assert_same_tree(a, b, path: str = "") -> None:
+    """Nested dicts / lists of tensors and numbers, equal exactly (tensors bit for bit)."""
+    assert type(a) is type(b), f"{path}: {type(a).__name__} vs {type(b).__name__}"
+    if isinstance(a, dict):
+        assert a.keys() == b.keys(), path
+        for k in a:
+            _assert_same_tree(a[k], b[k], f"{path}.{k}")
+    elif isinstance(a, (list, tuple)):
+        assert len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b)):
+            _assert_same_tree(x, y, f"{path}[{i}]")
+    elif isinstance(a, torch.Tensor):
+        assert a.dtype == b.dtype and torch.equal(a, b), path
+    else:
+        assert a == b, path
+
+
+@pytest.mark.parametrize("algo,obs_mode", [("sac", "state"), ("ppo", "state"), ("sac", "rgb")],
+                         ids=["sac-state", "ppo-state", "sac-rgb"])
+def test_the_batched_backend_trains_bit_for_bit_as_the_cpu_backend(algo, obs_mode, tmp_path):
     """The learner's loop on the GPU backend's code (``batched-cpu``: ManiSkillVectorEnv over one physx_cpu env, its
     tensors in and out, ManiSkill's autoreset) ends with the same weights, optimizer state and log as on the CPU
-    backend: what a GPU run adds is physx_cuda's batching, not another learner."""
+    backend, for state and for RGB observations (the CNN encoder): what a GPU run adds is physx_cuda's batching, not
+    another learner."""
     from fixture_bench.learners.ppo import train as ppo_train
 
+    rgb = obs_mode == "rgb"
+    total, episode = (60, 20) if rgb else (200, 40)  # a camera capture costs ~25 ms here
+
     def run(backend: str) -> tuple[dict, list]:
-        common = dict(backend=backend, num_envs=1, checkpoint_interval_steps=200, log_interval_steps=100,
-                      runs_dir=tmp_path / backend, run_name="t", env_kwargs={"max_episode_steps": 40})
+        env_kwargs = {"max_episode_steps": episode}
+        if rgb:
+            env_kwargs["sensor_configs"] = {"width": 32, "height": 24}
+        common = dict(backend=backend, num_envs=1, obs_mode=obs_mode, total_timesteps=total,
+                      checkpoint_interval_steps=total, log_interval_steps=total // 2, runs_dir=tmp_path / backend,
+                      run_name="t", env_kwargs=env_kwargs)
         if algo == "sac":
-            summary = sac_train(SACConfig(total_timesteps=200, learning_starts=100, batch_size=32, **common))
+            summary = sac_train(SACConfig(learning_starts=total // 2, batch_size=8 if rgb else 32, **common))
         else:
-            summary = ppo_train(PPOConfig(total_timesteps=200, num_steps=50, num_minibatches=2, update_epochs=2,
-                                          **common))
-        assert summary["env_steps"] == 200 and summary["episodes"] >= 4  # 40-step episodes: autoresets happened
-        ckpt = torch.load(tmp_path / backend / "t" / "checkpoints" / "step_00000200.pt", weights_only=False)
+            summary = ppo_train(PPOConfig(num_steps=50, num_minibatches=2, update_epochs=2, **common))
+        assert summary["env_steps"] == total and summary["episodes"] >= 3  # autoresets happened
+        ckpt = torch.load(tmp_path / backend / "t" / "checkpoints" / f"step_{total:08d}.pt", weights_only=False)
         rows = [json.loads(ln) for ln in (tmp_path / backend / "t" / "log.jsonl").read_text().splitlines()]
         return ckpt, rows
 
     (cpu, cpu_rows), (batched, batched_rows) = run("cpu"), run("batched-cpu")
-    assert cpu["agent"].keys() == batched["agent"].keys()
-    for name, w in cpu["agent"].items():
-        assert torch.equal(w, batched["agent"][name]), name
+    _assert_same_tree(cpu["agent"], batched["agent"], "agent")
     opt = "optimizers" if algo == "sac" else "optimizer"
-    assert repr(cpu[opt]) == repr(batched[opt])
+    _assert_same_tree(cpu[opt], batched[opt], opt)
     assert cpu["updates"] == batched["updates"] > 0
+    if rgb:
+        assert any("encoder.cnn" in k for k in cpu["agent"]), "the RGB run must train the CNN encoder"
     drop = ("steps_per_s", "wall_time_s")  # the clock
     strip = lambda rows: [{k: v for k, v in r.items() if k not in drop} for r in rows]  # noqa: E731
     assert strip(cpu_rows) == strip(batched_rows)
