@@ -112,3 +112,18 @@ def test_bolt_head_stays_upright_under_the_turning_jaw(wrench_env):
             up = float(quaternion_to_matrix(base.head.pose.q)[0, 2, 2])
             worst = max(worst, math.degrees(math.acos(min(1.0, up))))
         assert worst < 0.5, f"seed {seed}: the head tilted {worst:.2f} degrees"
+
+
+def test_wrench_tilt_reads_the_faces_tilt_from_level(wrench_env):
+    """info's ``wrench_tilt_deg``: level at reset; a wrench set down pitched by 20 degrees about the handle's
+    cross axis, or rolled by 35 about the handle, reads 20 or 35; a turn about the vertical tilts nothing."""
+    env, u = wrench_env, wrench_env.unwrapped
+    env.reset(seed=5, options={"fixture": "optimal"})
+    assert float(u.evaluate()["wrench_tilt_deg"][0]) < 2.0, "the wrench starts level in the hand"
+    p = u.wrench.pose.p
+    for axis, deg in (((0.0, 1.0, 0.0), 20.0), ((1.0, 0.0, 0.0), 35.0), ((0.0, 0.0, 1.0), 50.0)):
+        half = math.radians(deg) / 2
+        q = torch.tensor([[math.cos(half), *(math.sin(half) * a for a in axis)]])
+        u.wrench.set_pose(Pose.create_from_pq(p, q))
+        want = 0.0 if axis[2] else deg
+        assert float(u.evaluate()["wrench_tilt_deg"][0]) == pytest.approx(want, abs=1e-3), (axis, deg)

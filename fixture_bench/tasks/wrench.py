@@ -197,6 +197,10 @@ class FixtureWrenchEnv(FixtureTaskEnv):
     **Success Conditions:**
     - the bolt turned at least 30 degrees in the tightening direction (clockwise seen from above)
 
+    Per-step info besides ``success``: ``bolt_angle_deg`` (turned so far, tightening positive),
+    ``wrench_head_bolt_distance`` (the jaw's centre from the head's, m), ``jaw_height_offset`` (the jaw's mid-plane
+    above the head's, m) and ``wrench_tilt_deg`` (the wrench's faces from level).
+
     The paper's **turning rate**: :func:`turning_rate`, the mean over episodes of ``clip(angle at the end / 30°,
     0, 1)``.
 
@@ -458,6 +462,13 @@ class FixtureWrenchEnv(FixtureTaskEnv):
         return -quat_to_yaw(self.head.pose.q)
 
     @property
+    def wrench_tilt_deg(self) -> torch.Tensor:
+        """The wrench's tilt from level, degrees, ``(n,)``: the angle between its faces' normal (its local z) and the
+        vertical (the paper's support keeps it "horizontal")."""
+        _, x, y, _ = self.wrench.pose.q.unbind(-1)
+        return torch.rad2deg(torch.acos((1 - 2 * (x * x + y * y)).clamp(-1.0, 1.0)))
+
+    @property
     def wrench_head_pos(self) -> torch.Tensor:
         """The jaw's centre (where the nut's centre sits when seated), world, ``(n, 3)``."""
         return self.wrench.pose.p
@@ -485,6 +496,7 @@ class FixtureWrenchEnv(FixtureTaskEnv):
             bolt_angle_deg=torch.rad2deg(angle),
             wrench_head_bolt_distance=dist,
             jaw_height_offset=head[:, 2] - self._ref_origin[:, 2],
+            wrench_tilt_deg=self.wrench_tilt_deg,
             reference_distance=dist,
         )
 
