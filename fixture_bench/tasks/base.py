@@ -23,6 +23,7 @@ import torch
 from mani_skill.envs.sapien_env import BaseEnv
 from mani_skill.envs.utils.randomization.batched_rng import BatchedRNG
 from mani_skill.sensors.camera import Camera, CameraConfig
+from mani_skill.utils.geometry.rotation_conversions import quaternion_apply
 from mani_skill.utils import common, sapien_utils
 from mani_skill.utils.structs.pose import Pose
 from mani_skill.utils.structs.types import SceneConfig, SimConfig
@@ -91,6 +92,14 @@ class ContextCameraConfig:
     """Camera height above the table, metres."""
     coverage_x_m: float = 0.2
     """Extent of the view along world x at table height (80 px), metres."""
+
+
+def face_tilt(q: torch.Tensor, either_face: bool) -> torch.Tensor:
+    """Angle between a body's local z (its faces' normal) and the world's vertical, radians ``(n,)``, from its
+    quaternions ``(n, 4)``; ``either_face``: a body turned upside down counts as level (a battery), not as 180°."""
+    up = torch.tensor([[0.0, 0.0, 1.0]], device=q.device).expand(q.shape[0], 3)
+    nz = quaternion_apply(q, up)[:, 2]
+    return torch.acos((nz.abs() if either_face else nz).clamp(-1.0, 1.0))
 
 
 def _as_config(value, cls, name, default=None):

@@ -16,7 +16,7 @@ from mani_skill.utils.structs.pose import Pose
 
 from fixture_bench.agents import EE_DELTA_POS_LIMIT_M, PANDA_REST_LINK6_OFFSET, PANDA_REST_QPOS, PANDA_REST_TCP_OFFSET
 from fixture_bench.fixtures import BoxGeometry, FixtureSpec, PlanarXYYaw, boxes_overlap_sat, footprint_inside_rect, quat_to_yaw
-from fixture_bench.tasks.base import ContextCameraConfig, FixtureTaskEnv, UncertaintyConfig, _as_config
+from fixture_bench.tasks.base import ContextCameraConfig, FixtureTaskEnv, UncertaintyConfig, _as_config, face_tilt
 
 CONTROL_MODE = "pd_ee_planar_pitch_gripper"
 
@@ -308,8 +308,7 @@ class FixtureShallowInsertionEnv(FixtureTaskEnv):
 
     def battery_tilt(self) -> torch.Tensor:
         """Angle between the battery's face and the horizontal, radians ``(n,)`` (either face up)."""
-        normal = quaternion_apply(self.battery.pose.q, torch.tensor([[0.0, 0.0, 1.0]], device=self.device).expand(self.num_envs, 3))
-        return torch.acos(normal[:, 2].abs().clamp(max=1.0))
+        return face_tilt(self.battery.pose.q, either_face=True)
 
     def held_object_points(self):
         """The battery's eight corners and the middles of its two short bottom edges."""

@@ -32,7 +32,7 @@ from mani_skill.utils.structs.pose import Pose
 from fixture_bench.agents import PANDA_REST_QPOS, PANDA_REST_TCP_OFFSET
 from fixture_bench.fixtures import BoxGeometry, FixtureSpec, TranslationXYZ, boxes_overlap_sat, quat_to_yaw
 from fixture_bench.meshes import CoacdParams, HexPrismGeometry, OpenJawGeometry, convex_decomposition, convex_mesh_file
-from fixture_bench.tasks.base import ContextCameraConfig, FixtureTaskEnv, UncertaintyConfig, _as_config
+from fixture_bench.tasks.base import ContextCameraConfig, FixtureTaskEnv, UncertaintyConfig, _as_config, face_tilt
 
 SUCCESS_ANGLE_DEG = 30.0
 """The paper's success: the bolt turned this far in the tightening direction."""
@@ -465,8 +465,7 @@ class FixtureWrenchEnv(FixtureTaskEnv):
     def wrench_tilt_deg(self) -> torch.Tensor:
         """The wrench's tilt from level, degrees, ``(n,)``: the angle between its faces' normal (its local z) and the
         vertical (the paper's support keeps it "horizontal")."""
-        _, x, y, _ = self.wrench.pose.q.unbind(-1)
-        return torch.rad2deg(torch.acos((1 - 2 * (x * x + y * y)).clamp(-1.0, 1.0)))
+        return torch.rad2deg(face_tilt(self.wrench.pose.q, either_face=False))
 
     @property
     def wrench_head_pos(self) -> torch.Tensor:
