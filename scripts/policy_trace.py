@@ -1,7 +1,8 @@
 """A learner checkpoint's episodes step by step, for any task: the task's per-step diagnostics (entries of its
 ``evaluate()``), the TCP's height above the reference (the hole, the bolt head's centre, the slot floor), how far the
-held object has moved in the gripper since reset, and the policy's actions, summarised over episodes at chosen steps (median and 10th-90th percentiles), to see where and how a
-policy fails. A look at a checkpoint, not part of the benchmark's tables:
+held object has moved in the gripper since reset, and the policy's actions, summarised over episodes at chosen steps
+(median and 10th-90th percentiles), to see where and how a policy fails. A look at a checkpoint, not part of the
+benchmark's tables:
 
     python scripts/policy_trace.py RUN/checkpoints/step_00017500.pt --fixture none \\
         --keys bolt_angle_deg jaw_height_offset wrench_head_bolt_distance --episodes 20 --steps 1 5 10 20 30 40 50
@@ -61,7 +62,7 @@ def trace(checkpoint: Path, fixture: str, seeds: list[int], keys: list[str]) -> 
                 with torch.no_grad():
                     action = policy(torch.as_tensor(obs)[None])[0]
                 obs, _, _, truncated, info = env.step(action.numpy())
-                tcp_z = float(u.agent.tcp.pose.p[0, 2] - u._ref_origin[0, 2]) * 1000
+                tcp_z = float(u.agent.tcp.pose.p[0, 2] - u.reference_pos_true()[0, 2]) * 1000
                 slip = float(torch.linalg.norm(held_points_in_tcp(u) - grasp0, dim=-1).max()) * 1000
                 steps.append({**{k: float(info[k]) for k in keys}, TCP_KEY: tcp_z, GRASP_KEY: slip,
                               "action": action.tolist()})

@@ -163,7 +163,8 @@ def test_batched_cpu_backend_bad_arguments_raise():
         make_vec_env("FixturePegInsertion-v2", 1, backend="gpu", device="cpu")
 
 
-@pytest.mark.skipif(torch.cuda.is_available(), reason="the error of a machine without CUDA")
+@pytest.mark.skipif(torch.cuda.is_available(),
+                    reason="checks the error backend='gpu' gives without CUDA; with CUDA that backend works instead")
 def test_gpu_backend_without_cuda_names_the_alternatives():
     with pytest.raises(ValueError, match=r"backend='gpu' needs a CUDA GPU.*'batched-cpu'"):
         make_vec_env("FixturePegInsertion-v2", 1, backend="gpu")
