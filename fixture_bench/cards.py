@@ -26,6 +26,7 @@ import dataclasses
 import importlib.resources
 import inspect
 import math
+import re
 import sys
 import tomllib
 import types
@@ -273,8 +274,7 @@ def _card_files() -> list:
 
 def list_cards() -> tuple[TaskCard, ...]:
     """Every installed card, validated, sorted by name. Two cards with the same env ID raise ``ValueError``."""
-    cards = tuple(parse_card(_read_toml(f.read_text(encoding="utf-8"), f.name), f.name[: -len(".toml")], str(f))
-                  for f in _card_files())
+    cards = tuple(parse_card(_read_toml(_card_text(f, f.name), f.name), _card_name(f.name), str(f)) for f in _card_files())
     seen: dict[str, str] = {}
     for c in cards:
         if c.env_id in seen:
@@ -293,7 +293,7 @@ def load_card(name_or_env_id: str | Path) -> TaskCard:
     files = {f.name[: -len(".toml")]: f for f in _card_files()}
     if name_or_env_id in files:
         f = files[name_or_env_id]
-        return parse_card(_read_toml(f.read_text(encoding="utf-8"), f.name), name_or_env_id, str(f))
+        return parse_card(_read_toml(_card_text(f, f.name), f.name), _card_name(f.name), str(f))
     for card in list_cards():
         if card.env_id == name_or_env_id:
             return card
@@ -308,7 +308,34 @@ def load_card_file(path: str | Path) -> TaskCard:
         raise ValueError(f"a task card is a .toml file, got {str(p)!r}")
     if not p.is_file():
         raise ValueError(f"task card file {str(p)!r} does not exist")
-    return parse_card(_read_toml(p.read_text(encoding="utf-8"), str(p)), p.stem, str(p))
+    return parse_card(_read_toml(_card_text(p, str(p)), str(p)), _card_name(str(p)), str(p))
+
+
+_CARD_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]*")
+
+
+def _card_name(file_name: str) -> str:
+    """The card's name, its file name without ``.toml``: it names result and run folders, so it must be a plain name
+    (a card ``...toml`` would be named ``..`` and lead them out of their folder)."""
+    name = Path(file_name).name[: -len(".toml")]
+    if not _CARD_NAME.fullmatch(name) or ".." in name:
+        raise ValueError(f"task card {file_name}: its name {name!r} (the file name without .toml) names result and run "
+                         "folders, so it must start with a letter or digit and hold only letters, digits and _ . + - "
+                         "(no '..')")
+    return name
+
+
+def _card_text(f, where: str) -> str:
+    """The card file's text; a file that is not UTF-8 text (or cannot be read) is a ``ValueError`` naming it."""
+    try:
+        data = f.read_bytes()
+    except OSError as e:
+        raise ValueError(f"task card {where}: cannot be read ({e.strerror or e})") from None
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ValueError(f"task card {where}: not a UTF-8 text file ({e.reason} at byte {e.start}); a card is TOML "
+                         "text") from None
 
 
 def _read_toml(text: str, where: str) -> dict:

@@ -27,7 +27,8 @@ import numpy as np
 
 import fixture_bench  # noqa: F401  (registers the tasks)
 from fixture_bench.cards import REQUIRED_CONDITIONS, TaskCard, load_card
-from fixture_bench.record import make_scripted_policy, record_episode, rerun_command
+from fixture_bench.leaderboard_io import check_out_dir
+from fixture_bench.record import check_render_backend, make_scripted_policy, record_episode, rerun_command
 from fixture_bench.scripted import run_scripted_episodes
 
 
@@ -130,6 +131,8 @@ def run_demo(cfg: DemoConfig) -> dict:
     out_dir = cfg.out_dir or Path("outputs") / "demo" / time.strftime("%Y%m%d-%H%M%S")
     if out_dir.exists():
         raise FileExistsError(f"output folder {out_dir} exists; choose a new one (--out-dir) so nothing is overwritten")
+    check_out_dir(out_dir)  # before the episodes: a folder that cannot be made would lose their results
+    check_render_backend(cfg.render_backend)
 
     print(f"fixture-bench demo: {card.env_id}, scripted probe {card.scripted_probe!r}, {len(seeds)} seeded episodes "
           f"per condition (seeds {seeds[0]}..{seeds[-1]}, {card.max_episode_steps} control steps at most)", flush=True)

@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -291,13 +292,41 @@ def summarize(rows: list[dict], plan: FunnelPlan) -> dict:
 
 
 def load_funnel_results(results_dir: Path) -> list[tuple[Path, dict]]:
+    """Every funnel result in ``results_dir``; a missing or empty folder, or a malformed file, is a ``ValueError``
+    naming it (a table must not silently drop a run, nor be regenerated from nothing)."""
     out = []
-    for p in sorted(Path(results_dir).glob("*.json")):
-        obj = json.loads(p.read_text())
-        if obj.get("schema") != SCHEMA:
-            raise ValueError(f"{p}: schema {obj.get('schema')!r}, expected {SCHEMA!r}")
+    for p in lio.check_results_folder(results_dir, what="funnel results folder"):
+        obj = lio.read_json(p)
+        if not isinstance(obj, dict) or obj.get("schema") != SCHEMA:
+            raise ValueError(f"{p}: schema {obj.get('schema') if isinstance(obj, dict) else None!r}, expected {SCHEMA!r}")
+        _check_fields(obj, str(p))
         out.append((p, obj))
     return out
+
+
+def _check_fields(obj: dict, source: str) -> None:
+    """The fields the tables read, by type and range; ``ValueError`` naming the file, the field and the value."""
+    for k in ("env_id", "conditions", "summary", "machine", "config", "physics", "wall_time_s"):
+        lio.field_of(obj, k, source)
+    lio.check_type(obj["env_id"], "env_id", source, str)
+    lio.check_number(obj["wall_time_s"], "wall_time_s", source, minimum=0.0)
+    lio.check_int(lio.field_of(obj, "config.first_seed", source), "config.first_seed", source)
+    lio.check_int(lio.field_of(obj, "config.seeds", source), "config.seeds", source, minimum=1)
+    for i, r in enumerate(lio.check_type(obj["conditions"], "conditions", source, list)):
+        f = f"conditions[{i}]"
+        lio.check_type(r, f, source, dict)
+        n = lio.check_int(lio.field_of(r, "episodes", f"{source}: {f}"), f"{f}.episodes", source, minimum=1)
+        lio.check_int(lio.field_of(r, "successes", f"{source}: {f}"), f"{f}.successes", source, maximum=n)
+        lio.check_rate(lio.field_of(r, "success_rate", f"{source}: {f}"), f"{f}.success_rate", source)
+        ci = lio.field_of(r, "ci95", f"{source}: {f}")
+        if not isinstance(ci, list) or len(ci) != 2:
+            raise ValueError(f"{source}: {f}.ci95={ci!r} must be a list [low, high]")
+        for j, v in enumerate(ci):
+            lio.check_rate(v, f"{f}.ci95[{j}]", source)
+    s = lio.check_type(obj["summary"], "summary", source, dict)
+    for k in ("probe_optimal", "probe_suboptimal", "probe_none", "probe_blocking", "best_search_none"):
+        lio.check_rate(s.get(k), f"summary.{k}", source, none_ok=True)
+    lio.check_number(s.get("probe_minus_best_search"), "summary.probe_minus_best_search", source, -1.0, 1.0, none_ok=True)
 
 
 def render_table(result: dict, source: Path) -> str:
@@ -332,8 +361,8 @@ def regenerate(cfg: EvidenceConfig) -> str:
     card = load_card(cfg.env_id)  # the funnel measures success, not reward: an earlier version the card carries counts
     results = [(p, o) for p, o in load_funnel_results(results_dir) if card.result_stands(o["env_id"], None)]
     if not results:
-        raise FileNotFoundError(f"no funnel results of {cfg.env_id} in {results_dir}; run python -m fixture_bench.evidence "
-                                f"--env-id {cfg.env_id}")
+        raise ValueError(f"no funnel results of {cfg.env_id} in {results_dir}; run python -m fixture_bench.evidence "
+                         f"--env-id {cfg.env_id} (nothing was regenerated, every existing table is left as it was)")
     path, latest = results[-1]
     body = render_table(latest, path)
     history = lio.markdown_table(
@@ -360,10 +389,14 @@ def regenerate(cfg: EvidenceConfig) -> str:
     return md
 
 
-def main(cfg: Optional[EvidenceConfig] = None) -> dict:
+def main(cfg: Optional[EvidenceConfig] = None) -> dict | int:
     cfg = cfg or tyro.cli(EvidenceConfig)
     if cfg.render_only:
-        print(regenerate(cfg))
+        try:
+            print(regenerate(cfg))
+        except ValueError as e:  # a missing or bad results folder is one line naming it, not a traceback
+            print(f"fixture-bench evidence: {e}", file=sys.stderr)
+            return 2
         return {}
     t0 = time.perf_counter()
     print(f"funnel evidence: {cfg.env_id}, {cfg.seeds} seeds from {cfg.first_seed}", flush=True)
@@ -389,4 +422,5 @@ def main(cfg: Optional[EvidenceConfig] = None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    out = main()
+    raise SystemExit(out if isinstance(out, int) else 0)

@@ -22,6 +22,7 @@ import os
 import platform
 import re
 import subprocess
+import sys
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -115,6 +116,126 @@ def write_result(results_dir: Path | str, host_kind: str, obj: dict, now: Option
 
 
 # --------------------------------------------------------------------------------------------- #
+# Names and folders taken from the user
+# --------------------------------------------------------------------------------------------- #
+def safe_name(value: Any, what: str) -> str:
+    """``value`` if it can be one component of a path (a file or folder name): a non-empty string without a path
+    separator, ``..``, NUL or another control character. ``TypeError``/``ValueError`` naming ``what`` otherwise."""
+    if not isinstance(value, str):
+        raise TypeError(f"{what} must be a string (it names a file or folder), got {type(value).__name__} {value!r}")
+    seps = {"/", "\\"} | ({os.altsep} if os.altsep else set())
+    problem = ("it is empty" if not value
+               else "it holds a path separator" if any(c in seps for c in value)
+               else "it holds a NUL or control character" if any(ord(c) < 32 or ord(c) == 127 for c in value)
+               else "it is '.' or holds '..'" if value == "." or ".." in value
+               else None)
+    if problem:
+        raise ValueError(f"{what}={value!r} cannot name a file or folder: {problem} (allowed: one plain name, "
+                         "no '/', '\\', '..', NUL or control characters)")
+    return value
+
+
+def path_inside(folder: Path | str, *names: str, what: str = "name") -> Path:
+    """``folder / names[0] / names[1] ...``, each name checked by :func:`safe_name`, and refused (``ValueError``) if
+    the resolved path (symbolic links followed) does not lie inside the resolved ``folder``."""
+    if not names:
+        raise ValueError(f"path_inside({str(folder)!r}) needs at least one name")
+    for n in names:
+        safe_name(n, what)
+    path = Path(folder).joinpath(*names)
+    base, resolved = Path(folder).resolve(), path.resolve()
+    if resolved == base or not resolved.is_relative_to(base):
+        raise ValueError(f"{what} {'/'.join(names)!r} resolves to {resolved}, outside the chosen folder {base}")
+    return path
+
+
+def check_out_dir(path: Path | str, what: str = "--out-dir") -> Path:
+    """Refuse (``ValueError``) an output folder that is a file, lies under a file, or cannot be created or written
+    there, before any work; it is not created here: a run that fails its later checks leaves nothing behind."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"{what} {path} is a file, not a folder")
+    existing = path
+    while not existing.exists():  # the nearest ancestor that exists decides whether the folder can be made
+        if existing.parent == existing:
+            break
+        existing = existing.parent
+    if existing.exists() and not existing.is_dir():
+        raise ValueError(f"{what} {path} cannot be created: {existing} is a file, not a folder")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise ValueError(f"{what} {path} cannot be {'written' if existing == path else 'created'}: "
+                         f"{existing} is not writable")
+    return path
+
+
+def check_results_folder(folder: Path | str, pattern: str = "*.json", what: str = "results folder") -> list[Path]:
+    """The files matching ``pattern`` in ``folder``; a missing folder, or one without any, is a ``ValueError``
+    (a typo in ``--results-dir`` must not regenerate every table as empty)."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise ValueError(f"{what} {folder} does not exist (or is not a folder); nothing was regenerated, every "
+                         "existing table is left as it was")
+    files = sorted(p for p in folder.glob(pattern) if p.is_file())
+    if not files:
+        raise ValueError(f"{what} {folder} holds no result files ({pattern}); nothing was regenerated, every "
+                         "existing table is left as it was")
+    return files
+
+
+# --------------------------------------------------------------------------------------------- #
+# Typed fields of result files
+# --------------------------------------------------------------------------------------------- #
+def field_of(obj: Any, field: str, source: str) -> Any:
+    """``obj["a"]["b"]`` for ``field="a.b"``; ``ValueError`` naming the file and the field when a level is missing."""
+    cur = obj
+    for part in field.split("."):
+        if not isinstance(cur, dict) or part not in cur:
+            raise ValueError(f"{source}: missing field {field!r}")
+        cur = cur[part]
+    return cur
+
+
+def check_int(value: Any, field: str, source: str, minimum: Optional[int] = 0, maximum: Optional[int] = None) -> int:
+    """An integer (not a bool) in ``[minimum, maximum]``; ``ValueError`` naming the file, the field and the value."""
+    lo = "" if minimum is None else f" >= {minimum}"
+    hi = "" if maximum is None else f" <= {maximum}"
+    if (isinstance(value, bool) or not isinstance(value, int) or (minimum is not None and value < minimum)
+            or (maximum is not None and value > maximum)):
+        raise ValueError(f"{source}: {field}={value!r} must be an integer{lo}{' and' if lo and hi else ''}{hi}")
+    return value
+
+
+def check_number(value: Any, field: str, source: str, minimum: Optional[float] = None,
+                 maximum: Optional[float] = None, none_ok: bool = False) -> Optional[float]:
+    """A finite number (not a bool) in ``[minimum, maximum]``, or None where ``none_ok``; ``ValueError`` naming the
+    file, the field and the value."""
+    if value is None and none_ok:
+        return None
+    rng = (f" in [{minimum}, {maximum}]" if minimum is not None and maximum is not None
+           else f" >= {minimum}" if minimum is not None else f" <= {maximum}" if maximum is not None else "")
+    if (isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value)
+            or (minimum is not None and value < minimum) or (maximum is not None and value > maximum)):
+        raise ValueError(f"{source}: {field}={value!r} must be a finite number{rng}{' or null' if none_ok else ''}")
+    return value
+
+
+def check_rate(value: Any, field: str, source: str, none_ok: bool = False) -> Optional[float]:
+    """A rate: a number in [0, 1] (or None where ``none_ok``)."""
+    return check_number(value, field, source, 0.0, 1.0, none_ok)
+
+
+def check_type(value: Any, field: str, source: str, types: type | tuple[type, ...]) -> Any:
+    """``value`` if it is an instance of ``types`` (a bool is not an int here); ``ValueError`` naming the file, the
+    field and the value otherwise."""
+    types = types if isinstance(types, tuple) else (types,)
+    if not isinstance(value, types) or (isinstance(value, bool) and bool not in types):
+        names = " or ".join({dict: "an object", list: "a list", str: "a string", bool: "true/false",
+                             type(None): "null"}.get(t, t.__name__) for t in types)
+        raise ValueError(f"{source}: {field}={value!r} must be {names}")
+    return value
+
+
+# --------------------------------------------------------------------------------------------- #
 # Describing the machine and the code
 # --------------------------------------------------------------------------------------------- #
 def _cpu_model() -> str:
@@ -204,7 +325,45 @@ def validate_result(obj: Any, kind: str, source: str = "result") -> dict:
         raise ValueError(f"{source}: schema {obj['schema']!r}, expected {SCHEMAS[kind]!r}")
     if obj["kind"] != kind:
         raise ValueError(f"{source}: kind {obj['kind']!r}, expected {kind!r}")
+    check_type(obj["date_utc"], "date_utc", source, str)
+    check_number(obj["wall_time_s"], "wall_time_s", source, minimum=0.0)
+    for k in ("config", "machine"):
+        check_type(obj[k], k, source, dict)
+    if kind == "throughput":
+        check_type(obj["variants"], "variants", source, dict)
+        check_type(obj["runs"], "runs", source, list)
+        check_type(obj["reference_for_ratio"], "reference_for_ratio", source, str)
+        check_number(obj["target_ratio"], "target_ratio", source, minimum=0.0)
+        for i, row in enumerate(check_type(obj["summary"], "summary", source, list)):
+            f = f"summary[{i}]"
+            check_type(row, f, source, dict)
+            check_int(field_of(row, "num_envs", f"{source}: {f}"), f"{f}.num_envs", source, minimum=1)
+            check_type(field_of(row, "resets", f"{source}: {f}"), f"{f}.resets", source, bool)
+            for table in ("median_steps_per_s", "ratios"):
+                for name, v in check_type(field_of(row, table, f"{source}: {f}"), f"{f}.{table}", source, dict).items():
+                    check_number(v, f"{f}.{table}.{name}", source, minimum=0.0, none_ok=True)
+    else:
+        check_int(obj["episodes_done"], "episodes_done", source)
+        check_type(obj["conditions"], "conditions", source, list)
+        check_type(obj["passed"], "passed", source, bool)
+        check_type(obj["violations"], "violations", source, list)
+        check_type(obj["memory"], "memory", source, dict)
+        check_number(obj["memory"].get("growth_fraction"), "memory.growth_fraction", source, none_ok=True)
+        for name, c in check_type(obj["checks"], "checks", source, dict).items():
+            check_int(field_of(c, "count", f"{source}: checks.{name}"), f"checks.{name}.count", source,
+                      maximum=obj["episodes_done"])
     return obj
+
+
+def read_json(path: Path | str) -> Any:
+    """A result file's JSON; ``ValueError`` naming the file when it is not UTF-8 JSON (a binary or truncated file)."""
+    path = Path(path)
+    try:
+        return json.loads(path.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{path}: not a UTF-8 text file ({e.reason} at byte {e.start}); a result file is JSON") from None
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: not valid JSON ({e})") from None
 
 
 def load_results(results_dir: Path | str, kind: str) -> list[tuple[Path, dict]]:
@@ -215,11 +374,7 @@ def load_results(results_dir: Path | str, kind: str) -> list[tuple[Path, dict]]:
         return []
     out = []
     for p in sorted(results_dir.glob("*.json")):
-        try:
-            obj = json.loads(p.read_text())
-        except json.JSONDecodeError as e:
-            raise ValueError(f"{p}: not valid JSON ({e})") from e
-        out.append((p, validate_result(obj, kind, str(p))))
+        out.append((p, validate_result(read_json(p), kind, str(p))))
     out.sort(key=lambda t: (t[1]["date_utc"], t[0].name))
     return out
 
@@ -364,6 +519,7 @@ def regenerate_leaderboard(kind: str, results_dir: Path | str, out_md: Path | st
     """Render ``out_md`` from every result in ``results_dir`` (atomically replaced: the table is derived data)."""
     if kind not in RENDERERS:
         raise ValueError(f"unknown result kind {kind!r}; allowed: {', '.join(RENDERERS)}")
+    check_results_folder(results_dir, what=f"{kind} results folder")
     text = RENDERERS[kind](load_results(results_dir, kind), f"python -m fixture_bench.leaderboard_io {kind}")
     out_md = Path(out_md)
     out_md.parent.mkdir(parents=True, exist_ok=True)
@@ -401,4 +557,8 @@ def main(cfg: RenderConfig) -> Path:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(RenderConfig))
+    try:
+        main(tyro.cli(RenderConfig))
+    except ValueError as e:  # a bad folder or result file is one line naming it, not a traceback
+        print(f"python -m fixture_bench.leaderboard_io: {e}", file=sys.stderr)
+        raise SystemExit(2)

@@ -44,12 +44,25 @@ import torch
 import fixture_bench  # noqa: F401  (registers the tasks)
 from fixture_bench import scripted
 from fixture_bench.fixtures import BoxGeometry
+from fixture_bench.leaderboard_io import check_out_dir, path_inside
 from fixture_bench.learners import checkpoint_policy, load_checkpoint
 from fixture_bench.scripted import scripted_policies
 
 FORBIDDEN_ENV_KWARGS = ("num_envs", "sim_backend", "obs_mode", "render_mode", "fixture", "reward_mode")
 """Set by ``record_episode`` itself (the fixture and the reward track through its own arguments)."""
 REWARD_MODES = ("sparse", "dense", "normalized_dense")
+RENDER_BACKENDS = ("cpu", "gpu", "cuda", "sapien_cpu", "sapien_cuda")
+"""SAPIEN render backends the recorder takes (the GPU ones also as ``<name>:<device index>``, e.g. ``cuda:1``)."""
+
+
+def check_render_backend(render_backend: str) -> str:
+    """``render_backend`` if SAPIEN can render with it; otherwise ``ValueError`` with the allowed ones (SAPIEN's own
+    error is a RuntimeError from inside gym.make)."""
+    name, sep, index = render_backend.partition(":") if isinstance(render_backend, str) else (None, "", "")
+    if name not in RENDER_BACKENDS or (sep and not (index.isdigit() and name in ("gpu", "cuda", "sapien_cuda"))):
+        raise ValueError(f"render_backend {render_backend!r} is not a SAPIEN render backend; allowed: "
+                         f"{', '.join(RENDER_BACKENDS)} (a GPU one also as <name>:<device index>, e.g. cuda:1)")
+    return render_backend
 
 
 def make_scripted_policy(name: str, num_envs: int, device: str | torch.device = "cpu"):
@@ -239,6 +252,8 @@ def record_episode(
         raise ValueError(f"max_steps must be a positive integer or None, got {max_steps!r}")
     if reward_mode not in REWARD_MODES:
         raise ValueError(f"unknown reward_mode {reward_mode!r}; allowed: {', '.join(REWARD_MODES)}")
+    check_render_backend(render_backend)
+    out = check_out_dir(out_dir, "out_dir")
     if (policy_name is None) == (checkpoint is None):
         raise ValueError(f"give exactly one of policy_name and checkpoint, got {policy_name!r} and {checkpoint!r}")
     env_kwargs = dict(env_kwargs or {})
@@ -254,15 +269,15 @@ def record_episode(
     stem = name or f"{env_id}_{label}_{fixture}_seed{int(seed)}"
     if not stem or "/" in stem or stem.startswith("."):
         raise ValueError(f"name must be a plain file name without extension, got {stem!r}")
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    rrd, mp4 = _unused(out / f"{stem}.rrd"), _unused(out / f"{stem}.mp4")
+    rrd = _unused(path_inside(out, f"{stem}.rrd", what="recording name"))
+    mp4 = _unused(path_inside(out, f"{stem}.mp4", what="recording name"))
     rrd_tmp, video_tmp = out / f".{stem}.partial.rrd", out / f".{stem}.partial-video"
 
     if max_steps is not None:
         env_kwargs["max_episode_steps"] = max_steps
     env = gym.make(env_id, num_envs=1, obs_mode="state", render_mode="rgb_array", sim_backend="physx_cpu",
                    render_backend=render_backend, fixture=fixture, reward_mode=reward_mode, **env_kwargs)
+    out.mkdir(parents=True, exist_ok=True)  # only once the env is made: a refused one leaves no empty folder behind
     base = env.unwrapped
     env = RecordEpisode(env, str(video_tmp), save_trajectory=False, save_video=True, save_on_reset=False,
                         video_fps=base.control_freq)
@@ -347,6 +362,8 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f"--episodes must be an integer >= 1, got {cfg.episodes!r}")
         if cfg.policy is not None and cfg.checkpoint is not None:
             raise ValueError(f"give --policy or --checkpoint, not both (got {cfg.policy!r} and {str(cfg.checkpoint)!r})")
+        check_render_backend(cfg.render_backend)
+        check_out_dir(out)
         card = load_card(cfg.card)
         kwargs = card.condition_kwargs(cfg.condition)
         fixture = kwargs.pop("fixture")  # every card condition names its fixture mode

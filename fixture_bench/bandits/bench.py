@@ -25,7 +25,6 @@ The result, with the machine, git state, wall time and command, goes to
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import shlex
@@ -44,10 +43,15 @@ from fixture_bench.leaderboard_io import (
     REPO_ROOT,
     _commit_cell,
     _machine_cell,
+    check_int,
     check_leaderboards_dir,
+    check_number,
+    check_results_folder,
+    check_type,
     describe_machine,
     host_kind,
     markdown_table,
+    read_json,
     write_result,
 )
 
@@ -248,18 +252,30 @@ def load_bandit_results(results_dir: Path) -> list[tuple[Path, dict]]:
         return []
     out = []
     for p in sorted(results_dir.glob("*.json")):
-        try:
-            obj = json.loads(p.read_text())
-        except json.JSONDecodeError as e:
-            raise ValueError(f"{p}: not valid JSON ({e})") from e
+        obj = read_json(p)
         missing = [k for k in REQUIRED_KEYS if not isinstance(obj, dict) or k not in obj]
         if missing:
             raise ValueError(f"{p}: missing key(s) {missing} of a bandits result")
         if obj["schema"] != SCHEMA or obj["kind"] != KIND:
             raise ValueError(f"{p}: schema {obj['schema']!r} / kind {obj['kind']!r}, expected {SCHEMA!r} / {KIND!r}")
+        _check_fields(obj, str(p))
         out.append((p, obj))
     out.sort(key=lambda t: (t[1]["date_utc"], t[0].name))
     return out
+
+
+def _check_fields(obj: dict, source: str) -> None:
+    """The fields the table reads, by type and range; ``ValueError`` naming the file, the field and the value."""
+    check_type(obj["date_utc"], "date_utc", source, str)
+    check_number(obj["wall_time_s"], "wall_time_s", source, minimum=0.0)
+    for k in ("config", "machine", "landscapes", "algorithms", "skipped", "curves", "final_regret", "summary"):
+        check_type(obj[k], k, source, dict)
+    for k in ("seeds", "horizon"):
+        check_int(obj["config"].get(k), f"config.{k}", source, minimum=1)
+    for ls, per_algo in obj["final_regret"].items():
+        for algo, regrets in check_type(per_algo, f"final_regret.{ls}", source, dict).items():
+            for i, v in enumerate(check_type(regrets, f"final_regret.{ls}.{algo}", source, list)):
+                check_number(v, f"final_regret.{ls}.{algo}[{i}]", source, minimum=0.0)
 
 
 def _atomic_replace(path: Path, write: Callable[[str], None]) -> None:
@@ -365,6 +381,7 @@ def render_png(result: dict, out: str) -> None:
 
 def render(leaderboards_dir: Path) -> tuple[Path, Path]:
     """Regenerate ``bandits.md`` (all results) and ``bandits_regret.png`` (the latest) from the result files."""
+    check_results_folder(leaderboards_dir / "results" / KIND, what=f"{KIND} results folder")
     results = load_bandit_results(leaderboards_dir / "results" / KIND)
     md = leaderboards_dir / "bandits.md"
     png = leaderboards_dir / "bandits_regret.png"

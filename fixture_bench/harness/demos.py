@@ -26,6 +26,7 @@ import torch
 import tyro
 
 from fixture_bench.cards import load_card
+from fixture_bench.leaderboard_io import check_out_dir, path_inside, safe_name
 
 
 @dataclass
@@ -48,6 +49,27 @@ class DemosConfig:
     """Base name of the .h5 / .json pair."""
 
 
+def obs_modes() -> tuple[str, ...]:
+    """The observation modes a task takes: ManiSkill's named ones; any ``+``-combination of its camera textures
+    with ``state`` / ``state_dict`` is allowed too (``rgb+depth``, ``state+rgb``)."""
+    from mani_skill.envs.sapien_env import BaseEnv
+
+    return tuple(dict.fromkeys(m for m in (*BaseEnv.SUPPORTED_OBS_MODES, "rgbd") if m != "any_textures"))
+
+
+def check_obs_mode(obs_mode: str) -> str:
+    """``obs_mode`` if ManiSkill takes it; otherwise ``ValueError`` with what is allowed (ManiSkill's own check is an
+    assert deep inside gym.make)."""
+    from mani_skill.envs.utils.observations import ALL_VISUAL_TEXTURES
+
+    parts = obs_mode.split("+") if isinstance(obs_mode, str) else None
+    extra = {"state", "state_dict", "none", "pointcloud"}
+    if not isinstance(obs_mode, str) or not (obs_mode in obs_modes() or (all(parts) and set(parts) <= extra | set(ALL_VISUAL_TEXTURES))):
+        raise ValueError(f"--obs-mode {obs_mode!r} is not an observation mode; allowed: {', '.join(obs_modes())}, "
+                         f"or textures {', '.join(ALL_VISUAL_TEXTURES)} joined by '+' (optionally with state or state_dict)")
+    return obs_mode
+
+
 def record_demos(cfg: DemosConfig) -> dict:
     import fixture_bench  # noqa: F401  (registers the tasks)
     from mani_skill.utils.wrappers.record import RecordEpisode
@@ -64,7 +86,11 @@ def record_demos(cfg: DemosConfig) -> dict:
     if cfg.seed_start < 0 or clash:
         raise ValueError(f"seed_start={cfg.seed_start} gives reset seeds {clash[:3]}... of the card's held-out evaluation "
                          "seeds (or is negative); pick seeds outside them")
-    h5 = Path(cfg.out_dir) / f"{cfg.trajectory_name}.h5"
+    check_obs_mode(cfg.obs_mode)
+    safe_name(cfg.trajectory_name, "--trajectory-name")
+    out_dir = check_out_dir(cfg.out_dir)
+    h5 = path_inside(out_dir, f"{cfg.trajectory_name}.h5", what="--trajectory-name")
+    path_inside(out_dir, f"{cfg.trajectory_name}.json", what="--trajectory-name")
     if h5.exists() or h5.with_suffix(".json").exists():
         raise FileExistsError(f"refusing to overwrite the existing trajectory {h5}")
     torch.set_num_threads(1)
@@ -72,7 +98,7 @@ def record_demos(cfg: DemosConfig) -> dict:
         warnings.simplefilter("ignore")
         env = gym.make(card.env_id, num_envs=1, obs_mode=cfg.obs_mode, sim_backend="physx_cpu", render_backend="cpu",
                        max_episode_steps=card.max_episode_steps, **kwargs)
-    env = RecordEpisode(env, str(cfg.out_dir), save_trajectory=True, trajectory_name=cfg.trajectory_name,
+    env = RecordEpisode(env, str(out_dir), save_trajectory=True, trajectory_name=cfg.trajectory_name,
                         save_video=False, save_on_reset=False, record_reward=True,
                         source_type="motionplanning", source_desc=f"fixture-bench scripted probe {card.scripted_probe} "
                         f"in condition {cfg.condition!r} of task card {card.name}")

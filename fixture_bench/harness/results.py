@@ -10,14 +10,14 @@ from __future__ import annotations
 
 import datetime as _dt
 import hashlib
-import json
 import re
 import sys
 from pathlib import Path
 from typing import Any, Optional
 
-from fixture_bench.cards import Profile, TaskCard
-from fixture_bench.leaderboard_io import REPO_ROOT, _version, atomic_write_json, describe_machine, host_kind
+from fixture_bench.cards import METRICS, Profile, TaskCard
+from fixture_bench.leaderboard_io import (REPO_ROOT, _version, atomic_write_json, check_int, check_rate, check_number,
+                                          check_type, describe_machine, field_of, host_kind, path_inside, read_json)
 
 SCHEMA = "fixture_bench.harness_result/1"
 RESULTS_DIR = REPO_ROOT / "leaderboards" / "results"
@@ -34,7 +34,8 @@ def result_path(results_dir: str | Path, card: TaskCard, learner: str, condition
             raise ValueError(f"{what}={v!r} must be letters, digits and _ . + - without '__' (it names a result file)")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ValueError(f"seed must be an int >= 0, got {seed!r}")
-    return Path(results_dir) / card.name / f"{learner}__{condition}__{profile}__seed{seed}.json"
+    # the task name comes from the card's file name: it must not lead the file out of results_dir
+    return path_inside(results_dir, card.name, f"{learner}__{condition}__{profile}__seed{seed}.json", what="task card name")
 
 
 def check_result_free(path: Path, overwrite: bool) -> None:
@@ -111,27 +112,49 @@ def validate_result(obj: Any, source: str = "result") -> dict:
         raise ValueError(f"{source}: missing key(s) {missing} of a harness result")
     if obj["schema"] != SCHEMA:
         raise ValueError(f"{source}: schema {obj['schema']!r}, expected {SCHEMA!r}")
-    if not obj["curve"]:
+    for k in ("task", "env_id", "learner", "condition", "profile", "reward_mode"):
+        check_type(obj[k], k, source, str)
+    if obj["metric"] not in METRICS:
+        raise ValueError(f"{source}: metric={obj['metric']!r} is not a harness metric; allowed: {', '.join(METRICS)}")
+    check_int(obj["seed"], "seed", source)
+    check_int(obj["env_steps"], "env_steps", source)
+    check_type(obj["finished"], "finished", source, bool)
+    check_number(obj["wall_time_s"], "wall_time_s", source, minimum=0.0)
+    check_type(obj["provenance"], "provenance", source, dict)
+    if not check_type(obj["curve"], "curve", source, list):
         raise ValueError(f"{source}: empty curve")
-    for row in obj["curve"]:
-        for k in ("step", "episodes", obj["metric"], "success_at_end"):
-            if k not in row:
-                raise ValueError(f"{source}: curve row {row.get('step')!r} lacks {k!r}")
-        if not 0.0 <= row[obj["metric"]] <= 1.0:
-            raise ValueError(f"{source}: {obj['metric']}={row[obj['metric']]!r} at step {row['step']} is not in [0, 1]")
+    _check_rows(obj["curve"], "curve", obj["metric"], source)
+    for cond, rows in check_type(obj["cross_evaluation"], "cross_evaluation", source, dict).items():
+        _check_rows(check_type(rows, f"cross_evaluation.{cond}", source, list), f"cross_evaluation.{cond}", obj["metric"], source)
+    final = check_type(obj["final"], "final", source, dict)
+    check_int(field_of(final, "step", source), "final.step", source)
+    check_int(field_of(final, "episodes", source), "final.episodes", source, minimum=1)
+    for k in (obj["metric"], "success_at_end"):
+        check_rate(field_of(final, k, source), f"final.{k}", source)
     return obj
+
+
+def _check_rows(rows: list, field: str, metric: str, source: str) -> None:
+    """Each evaluated checkpoint's row: its step and episode count, and its rates in [0, 1]."""
+    for i, row in enumerate(rows):
+        where = f"{field}[{i}]"
+        check_type(row, where, source, dict)
+        for k in ("step", "episodes", metric, "success_at_end"):
+            if k not in row:
+                raise ValueError(f"{source}: {where} (step {row.get('step')!r}) lacks {k!r}")
+        check_int(row["step"], f"{where}.step", source)
+        check_int(row["episodes"], f"{where}.episodes", source, minimum=1)
+        for k in (metric, "success_at_end"):
+            check_rate(row[k], f"{where}.{k} (step {row['step']})", source)
 
 
 def load_task_results(results_dir: str | Path, task: str) -> list[tuple[Path, dict]]:
     """Every result of one task (``<results_dir>/<task>/*.json``), by file name. A malformed file raises: a
     leaderboard must not silently drop a run."""
-    folder = Path(results_dir) / task
+    folder = path_inside(results_dir, task, what="task name")
     out = []
     for p in sorted(folder.glob("*.json")) if folder.is_dir() else []:
-        try:
-            obj = json.loads(p.read_text())
-        except json.JSONDecodeError as e:
-            raise ValueError(f"{p}: not valid JSON ({e})") from e
+        obj = read_json(p)
         validate_result(obj, str(p))
         expect = f"{obj['learner']}__{obj['condition']}__{obj['profile']}__seed{obj['seed']}.json"
         if p.name != expect or obj["task"] != task:

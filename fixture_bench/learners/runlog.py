@@ -112,8 +112,8 @@ class RunConfig:
             raise ValueError(f"seed must be an int >= 0, got {self.seed!r}")
         for name in ("exp_name",) + (("run_name",) if self.run_name is not None else ()):
             v = getattr(self, name)
-            if not v or not set(v) <= _RUN_NAME_OK:
-                raise ValueError(f"{name}={v!r} must be non-empty letters, digits and _ . - + (it names a folder)")
+            if not v or not set(v) <= _RUN_NAME_OK or ".." in v:
+                raise ValueError(f"{name}={v!r} must be non-empty letters, digits and _ . - + without '..' (it names a folder)")
         if self.backend == "gpu" and self.device is not None and not self.device.startswith("cuda"):
             raise ValueError(f"backend='gpu' keeps observations on the GPU; device={self.device!r} is not CUDA")
         if self.backend == "batched-cpu":
