@@ -145,7 +145,7 @@ def _check_rows(rows: list, field: str, metric: str, source: str) -> None:
         check_int(row["step"], f"{where}.step", source)
         check_int(row["episodes"], f"{where}.episodes", source, minimum=1)
         for k in (metric, "success_at_end"):
-            check_rate(row[k], f"{where}.{k} (step {row['step']})", source)
+            check_rate(row[k], f"{where}.{k}", source)
 
 
 def load_task_results(results_dir: str | Path, task: str) -> list[tuple[Path, dict]]:
