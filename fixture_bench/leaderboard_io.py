@@ -18,6 +18,7 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import math
+import numbers
 import os
 import platform
 import re
@@ -199,7 +200,8 @@ def check_int(value: Any, field: str, source: str, minimum: Optional[int] = 0, m
     """An integer (not a bool) in ``[minimum, maximum]``; ``ValueError`` naming the file, the field and the value."""
     lo = "" if minimum is None else f" >= {minimum}"
     hi = "" if maximum is None else f" <= {maximum}"
-    if (isinstance(value, bool) or not isinstance(value, int) or (minimum is not None and value < minimum)
+    # numbers.Integral: a result is also checked in memory, before it is written, where a step may be a numpy int
+    if (isinstance(value, bool) or not isinstance(value, numbers.Integral) or (minimum is not None and value < minimum)
             or (maximum is not None and value > maximum)):
         raise ValueError(f"{source}: {field}={value!r} must be an integer{lo}{' and' if lo and hi else ''}{hi}")
     return value
@@ -213,7 +215,7 @@ def check_number(value: Any, field: str, source: str, minimum: Optional[float] =
         return None
     rng = (f" in [{minimum}, {maximum}]" if minimum is not None and maximum is not None
            else f" >= {minimum}" if minimum is not None else f" <= {maximum}" if maximum is not None else "")
-    if (isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value)
+    if (isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value)
             or (minimum is not None and value < minimum) or (maximum is not None and value > maximum)):
         raise ValueError(f"{source}: {field}={value!r} must be a finite number{rng}{' or null' if none_ok else ''}")
     return value
