@@ -471,3 +471,14 @@ def test_check_out_dir_refuses_a_read_only_parent(tmp_path):
             lio.check_out_dir(ro / "out")
     finally:
         ro.chmod(0o700)
+
+
+def test_outer_task_given_as_a_path_cannot_lead_its_default_run_folder_out(tmp_path):
+    from fixture_bench.outer.driver import OuterConfig, main
+
+    lb = tmp_path / "chosen" / "leaderboards"
+    lb.mkdir(parents=True)
+    with pytest.raises(ValueError, match=r"--task in the run folder's name .*'\d{8}T\d{6}Z_\.\./\.\./\.\./\.\./x\.toml_probe' "
+                                         r"cannot name a file or folder"):
+        main(OuterConfig(task="../../../../x.toml", leaderboards_dir=lb))
+    assert snapshot(tmp_path) == {} and not any(lb.iterdir())

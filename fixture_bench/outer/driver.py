@@ -44,7 +44,7 @@ import numpy as np
 
 from fixture_bench.bandits.algorithms import SmoothedZooming
 from fixture_bench.leaderboard_io import (REPO_ROOT, _json_default, atomic_write_json, describe_machine, host_kind,
-                                          utc_timestamp, write_result)
+                                          path_inside, utc_timestamp, write_result)
 
 SCHEMA = "fixture_bench.outer/1"
 STATE_FORMAT = "fixture_bench.outer_state/1"
@@ -734,7 +734,9 @@ def main(cfg: OuterConfig) -> dict:
 
     torch.set_num_threads(1)
     command = " ".join(shlex.quote(a) for a in sys.argv)
-    run_dir = cfg.run_dir or (cfg.leaderboards_dir / "outer" / "runs" / f"{utc_timestamp()}_{cfg.task}_{cfg.inner}")
+    # --task is part of the default folder's name: a path given there must not lead it out of outer/runs
+    run_dir = cfg.run_dir or path_inside(cfg.leaderboards_dir / "outer" / "runs", f"{utc_timestamp()}_{cfg.task}_{cfg.inner}",
+                                         what="--task in the run folder's name (pass --run-dir)")
     if not Path(cfg.leaderboards_dir).is_dir():
         raise ValueError(f"leaderboards folder {cfg.leaderboards_dir} does not exist; run from a checkout or pass --leaderboards-dir")
     run_dir = Path(run_dir)
