@@ -46,7 +46,7 @@ class DemosConfig:
     obs_mode: str = "state"
     """Observation mode recorded with the trajectories (``state``, ``state_dict``, ``rgb``, ...)."""
     trajectory_name: str = "probe"
-    """Base name of the .h5 / .json pair."""
+    """Base name of the .h5 / .json pair: a plain file name (not empty, no '/', '\\', '..' or NUL)."""
 
 
 def obs_modes() -> tuple[str, ...]:
