@@ -261,12 +261,46 @@ def _machine_cell(m: dict) -> str:
     return s
 
 
-def _commit_cell(m: dict) -> str:
-    g = m.get("git") or {}
-    c = g.get("commit")
+DIRTY_ACCEPTED = "dirty, accepted"
+"""How a table marks a row whose result ran from a checkout with uncommitted code, kept with ``--accept-dirty``."""
+
+
+def result_git(obj: dict) -> dict:
+    """The git state a result file recorded: ``machine.git`` (benchmark results) or the harness result's
+    ``provenance`` (commit, dirty, and the dirty files from its ``machine.git``); ``{}`` if it recorded none."""
+    prov = obj.get("provenance")
+    if isinstance(prov, dict) and "dirty" in prov:
+        files = ((prov.get("machine") or {}).get("git") or {}).get("dirty_files")
+        return {"commit": prov.get("commit"), "dirty": prov.get("dirty"), "dirty_files": files or []}
+    return (obj.get("machine") or {}).get("git") or {}
+
+
+def commit_label(git: dict, digits: int = 8) -> str:
+    """A table's commit cell: the short hash, ``(dirty, accepted)`` after it if the run's code was uncommitted
+    (``refuse_dirty`` let it through), ``unknown`` without a commit."""
+    c = git.get("commit")
     if not c:
         return "unknown"
-    return c[:8] + (" (dirty)" if g.get("dirty") else "")
+    return c[:digits] + (f" ({DIRTY_ACCEPTED})" if git.get("dirty") else "")
+
+
+def refuse_dirty(results: list[tuple[Path, dict]], accept_dirty: bool, command: str) -> list[tuple[Path, dict]]:
+    """The results unchanged unless one ran from a dirty checkout and ``accept_dirty`` is false: then ``ValueError``
+    naming every such file and its uncommitted files. A number from code nobody can check out is no evidence, so a
+    table shows it only when told to, and marks it."""
+    if not isinstance(accept_dirty, bool):
+        raise TypeError(f"accept_dirty must be a bool, got {accept_dirty!r}")
+    dirty = [(p, result_git(o)) for p, o in results if result_git(o).get("dirty")]
+    if dirty and not accept_dirty:
+        listed = "; ".join(f"{p} (uncommitted: {', '.join(g.get('dirty_files') or []) or '?'})" for p, g in dirty)
+        raise ValueError(f"{len(dirty)} result file(s) ran from a checkout with uncommitted code: {listed}. Rerun them "
+                         f"at a clean commit, or pass --accept-dirty to `{command}` to keep them, marked "
+                         f"'{DIRTY_ACCEPTED}'")
+    return results
+
+
+def _commit_cell(m: dict) -> str:
+    return commit_label(m.get("git") or {})
 
 
 def _throughput_rows(results: list[tuple[Path, dict]]) -> tuple[list[str], list[list[Any]], list[str], list[list[Any]]]:
@@ -360,18 +394,15 @@ RENDERERS: dict[str, Callable[[list[tuple[Path, dict]], str], str]] = {
 }
 
 
-def regenerate_leaderboard(kind: str, results_dir: Path | str, out_md: Path | str) -> Path:
-    """Render ``out_md`` from every result in ``results_dir`` (atomically replaced: the table is derived data)."""
+def regenerate_leaderboard(kind: str, results_dir: Path | str, out_md: Path | str, accept_dirty: bool = False) -> Path:
+    """Render ``out_md`` from every result in ``results_dir`` (atomically replaced: the table is derived data); a
+    result from a dirty checkout raises unless ``accept_dirty`` (``refuse_dirty``)."""
     if kind not in RENDERERS:
         raise ValueError(f"unknown result kind {kind!r}; allowed: {', '.join(RENDERERS)}")
-    text = RENDERERS[kind](load_results(results_dir, kind), f"python -m fixture_bench.leaderboard_io {kind}")
-    out_md = Path(out_md)
-    out_md.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out_md.name}.", suffix=".tmp", dir=out_md.parent)
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, out_md)
-    return out_md
+    command = f"python -m fixture_bench.leaderboard_io {kind}"
+    results = refuse_dirty(load_results(results_dir, kind), accept_dirty, command)
+    text = RENDERERS[kind](results, command + (" --accept-dirty" if accept_dirty else ""))
+    return atomic_write_text(out_md, text, overwrite=True, what=f"{kind} table")
 
 
 @dataclass(frozen=True)
@@ -382,6 +413,8 @@ class RenderConfig:
     """Which table."""
     leaderboards_dir: Path = REPO_ROOT / "leaderboards"
     """Folder holding ``<kind>.md`` and ``results/<kind>/``."""
+    accept_dirty: bool = False
+    """Keep results that ran from a checkout with uncommitted code (marked 'dirty, accepted'); without it they raise."""
 
 
 def check_leaderboards_dir(path: Path | str) -> Path:
@@ -395,7 +428,8 @@ def check_leaderboards_dir(path: Path | str) -> Path:
 
 def main(cfg: RenderConfig) -> Path:
     check_leaderboards_dir(cfg.leaderboards_dir)
-    out = regenerate_leaderboard(cfg.kind, cfg.leaderboards_dir / "results" / cfg.kind, cfg.leaderboards_dir / f"{cfg.kind}.md")
+    out = regenerate_leaderboard(cfg.kind, cfg.leaderboards_dir / "results" / cfg.kind, cfg.leaderboards_dir / f"{cfg.kind}.md",
+                                 cfg.accept_dirty)
     print(f"wrote {out}")
     return out
 

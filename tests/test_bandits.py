@@ -283,9 +283,18 @@ def test_landscapes_best_is_their_maximum_and_reachable():
             ls.mean(np.zeros((2, 2)), ls.instance(0))
 
 
-def test_bench_writes_result_and_regenerates_table(tmp_path):
+def _clean_git_state(monkeypatch) -> None:
+    from fixture_bench import leaderboard_io as lio
+
+    real = lio.git_state
+    # the table refuses a run from a dirty checkout (tests/test_published.py); these tests are about the table
+    monkeypatch.setattr(lio, "git_state", lambda repo=lio.REPO_ROOT: {**real(repo), "dirty": False, "dirty_files": []})
+
+
+def test_bench_writes_result_and_regenerates_table(tmp_path, monkeypatch):
     from fixture_bench.bandits import bench
 
+    _clean_git_state(monkeypatch)
     (tmp_path / "results").mkdir()
     cfg = bench.BanditBenchConfig(seeds=2, horizon=30, landscapes=("peg_wall",), algos=("smoothed_zooming", "uniform", "ucb1_grid"),
                                   leaderboards_dir=tmp_path)
@@ -312,6 +321,7 @@ def test_bench_skips_hoo_with_a_printed_reason_when_pyxab_is_missing(tmp_path, m
     from fixture_bench.bandits import bench, external
 
     monkeypatch.setattr(external, "hoo_unavailable_reason", lambda: "PyXAB is not importable (test)")
+    _clean_git_state(monkeypatch)
     (tmp_path / "results").mkdir()
     cfg = bench.BanditBenchConfig(seeds=2, horizon=10, landscapes=("slot_stop",), algos=("uniform", "hoo"), leaderboards_dir=tmp_path)
     r = bench.run(cfg, "test")

@@ -97,13 +97,23 @@ def test_load_results_rejects_malformed_files(tmp_path):
 # --------------------------------------------------------------------------------------------- #
 # Throughput bench, a few dozen steps
 # --------------------------------------------------------------------------------------------- #
+_GIT_STATE = lio.git_state
+
+
+def _clean_git_state(repo=lio.REPO_ROOT) -> dict:
+    # tables refuse a run from a dirty checkout (tests/test_published.py); these tests are about the tables, not the checkout
+    return {**_GIT_STATE(repo), "dirty": False, "dirty_files": []}
+
+
 @pytest.fixture(scope="module")
 def bench_result(tmp_path_factory):
     from fixture_bench.bench import BenchConfig, run
 
     lb = tmp_path_factory.mktemp("leaderboards")
     cfg = BenchConfig(steps=30, repeats=1, episode_steps=10, warmup_steps=0, leaderboards_dir=lb)
-    return lb, run(cfg)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(lio, "git_state", _clean_git_state)
+        return lb, run(cfg)
 
 
 def test_bench_result_file_schema(bench_result):
@@ -166,9 +176,10 @@ def test_bench_config_rejects_bad_values(tmp_path):
 # --------------------------------------------------------------------------------------------- #
 # Robustness run, 3 episodes
 # --------------------------------------------------------------------------------------------- #
-def test_robustness_three_episodes(tmp_path):
+def test_robustness_three_episodes(tmp_path, monkeypatch):
     from fixture_bench.robustness import RobustnessConfig, conditions, run
 
+    monkeypatch.setattr(lio, "git_state", _clean_git_state)
     cfg = RobustnessConfig(episodes=3, memory_baseline_episodes=1, checkpoint_every=1, leaderboards_dir=tmp_path)
     r = run(cfg)
     rdir = tmp_path / "results" / "robustness"

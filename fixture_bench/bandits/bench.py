@@ -50,6 +50,7 @@ from fixture_bench.leaderboard_io import (
     markdown_table,
     write_result,
 )
+from fixture_bench.leaderboard_io import DIRTY_ACCEPTED, refuse_dirty
 
 SCHEMA = "fixture_bench.bandits/1"
 KIND = "bandits"
@@ -110,6 +111,9 @@ class BanditBenchConfig:
     """Write the result file and regenerate the table and figure (False: print only)."""
     render_only: bool = False
     """Run nothing: regenerate the table and figure from the existing result files."""
+    accept_dirty: bool = False
+    """Keep result files that ran from a checkout with uncommitted code in the table (marked 'dirty, accepted');
+    without it such a file raises when the table is regenerated."""
 
     def __post_init__(self):
         for k in ("seeds", "horizon", "curve_stride"):
@@ -223,7 +227,7 @@ def run(cfg: BanditBenchConfig, command: str) -> dict:
     _print_summary(summary)
     if cfg.write:
         path = write_result(cfg.leaderboards_dir / "results" / KIND, host_kind(machine), result)
-        md, png = render(cfg.leaderboards_dir)
+        md, png = render(cfg.leaderboards_dir, cfg.accept_dirty)
         print(f"wrote {path}\nregenerated {md} and {png}")
         result["_path"] = str(path)
     return result
@@ -289,7 +293,9 @@ def render_markdown(results: list[tuple[Path, dict]], command: str, png_name: st
             "rewards. *Regret* is the pseudo-regret at the horizon: the sum over rounds of the landscape's best "
             "success probability minus the probability at the pose played (lower is better; mean ± standard "
             "error over seeds). The target: SmoothedZooming ≤ 0.8 × the best of UniformRandom and every "
-            "UCB1Grid run (the best chosen after the fact per landscape, and over all landscapes for *overall*).\n\n")
+            "UCB1Grid run (the best chosen after the fact per landscape, and over all landscapes for *overall*). "
+            f"A commit marked *{DIRTY_ACCEPTED}* ran with uncommitted code and is kept only because the table was "
+            "regenerated with `--accept-dirty`.\n\n")
     if not results:
         return head + "No results yet.\n"
     path, last = results[-1]
@@ -363,12 +369,14 @@ def render_png(result: dict, out: str) -> None:
     plt.close(fig)
 
 
-def render(leaderboards_dir: Path) -> tuple[Path, Path]:
-    """Regenerate ``bandits.md`` (all results) and ``bandits_regret.png`` (the latest) from the result files."""
-    results = load_bandit_results(leaderboards_dir / "results" / KIND)
+def render(leaderboards_dir: Path, accept_dirty: bool = False) -> tuple[Path, Path]:
+    """Regenerate ``bandits.md`` (all results) and ``bandits_regret.png`` (the latest) from the result files; a result
+    from a dirty checkout raises unless ``accept_dirty`` (``refuse_dirty``)."""
+    command = "python -m fixture_bench.bandits.bench --render-only"
+    results = refuse_dirty(load_bandit_results(leaderboards_dir / "results" / KIND), accept_dirty, command)
     md = leaderboards_dir / "bandits.md"
     png = leaderboards_dir / "bandits_regret.png"
-    text = render_markdown(results, "python -m fixture_bench.bandits.bench --render-only", png.name)
+    text = render_markdown(results, command + (" --accept-dirty" if accept_dirty else ""), png.name)
 
     def write_md(tmp: str) -> None:
         Path(tmp).write_text(text)
@@ -382,7 +390,7 @@ def render(leaderboards_dir: Path) -> tuple[Path, Path]:
 def main(cfg: BanditBenchConfig) -> dict | int:
     if cfg.render_only:
         check_leaderboards_dir(cfg.leaderboards_dir)
-        md, png = render(cfg.leaderboards_dir)
+        md, png = render(cfg.leaderboards_dir, cfg.accept_dirty)
         print(f"regenerated {md} and {png}")
         return 0
     return run(cfg, "python -m fixture_bench.bandits.bench" + (" " + shlex.join(sys.argv[1:]) if sys.argv[1:] else ""))

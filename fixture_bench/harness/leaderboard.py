@@ -9,7 +9,13 @@ commit, hardware, learner_settings, env_id``: ``mean`` is the final metric's mea
 ``wall_time_s`` the summed wall time of the entry's runs (training and evaluation), ``env_steps`` the fewest
 training steps among its seeds, ``finished`` whether every seed trained for the card's whole budget, ``learner_settings`` the runs' learner
 hyperparameters that differ from the learner's defaults (the card's ``[learners.<name>]`` and ``--learner-args``),
-``env_id`` the env ID(s) its runs measured (the card's, or an earlier version its ``[carried_results]`` carries).
+``env_id`` the env ID(s) its runs measured (the card's, or an earlier version its ``[carried_results]`` carries),
+``first_evaluation_seed`` the seed of its runs' first evaluation episode (the others follow it).
+
+Order, so that a rebuild gives the same bytes: the README's sections follow the cards sorted by name
+(``list_cards``); within a task, entries are sorted by learner, profile, then condition (``none``, ``suboptimal``,
+``optimal``, then the others by name). A result file that ran from a checkout with uncommitted code
+(``provenance.dirty``) raises unless ``--accept-dirty``; kept, its commit reads ``<hash> (dirty, accepted)``.
 """
 
 from __future__ import annotations
@@ -29,6 +35,7 @@ from fixture_bench.harness import stats
 from fixture_bench.harness.removal import CONTEXT_SUFFIX, distance_at, is_removal_condition
 from fixture_bench.harness.results import RESULTS_DIR, load_task_results
 from fixture_bench.leaderboard_io import REPO_ROOT, atomic_write_json, markdown_table
+from fixture_bench.leaderboard_io import DIRTY_ACCEPTED, atomic_write_text, commit_label, refuse_dirty, result_git
 
 CONDITION_COLORS = {"none": "C3", "suboptimal": "C1", "optimal": "C2"}
 """One colour per condition in the figures (red, orange, green); a learner is told by its line style."""
@@ -49,14 +56,9 @@ class LeaderboardConfig:
     """Where README.md, <task>.json and <task>_curves.png are written."""
     cards: tuple[str, ...] = ()
     """Task cards (names, env IDs or .toml paths) to include; default every installed card."""
-
-
-def _write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
+    accept_dirty: bool = False
+    """Keep result files that ran from a checkout with uncommitted code (their rows say 'dirty, accepted'); without it
+    such a file raises."""
 
 
 def _groups(results: list[tuple[Path, dict]]) -> dict[tuple[str, str, str], list[dict]]:
@@ -74,8 +76,7 @@ def _joined(values) -> str:
 
 
 def _commit(r: dict) -> str:
-    c = r["provenance"]["commit"]
-    return "unknown" if not c else c[:12] + ("+dirty" if r["provenance"]["dirty"] else "")
+    return commit_label(result_git(r), digits=12)
 
 
 def learner_settings(r: dict) -> str:
@@ -129,6 +130,7 @@ def entry(card: TaskCard, key: tuple[str, str, str], runs: list[dict]) -> dict:
         "hardware": _joined(r["provenance"]["hardware"] for r in runs),
         "env_id": _joined(r["env_id"] for r in runs),
         "learner_settings": _joined(learner_settings(r) for r in runs),
+        "first_evaluation_seed": _joined(r["evaluation"]["first_evaluation_seed"] for r in runs),
     }
 
 
@@ -269,10 +271,10 @@ def render_task(card: TaskCard, board: dict, groups: dict, png_name: str) -> str
         at_end = sum(r["final"]["success_at_end"] for r in runs) / len(runs)
         rows.append([e["learner"], e["condition"], e["profile"], _ci_cell(e),
                      None if iqm is None else f"{iqm[0]:.2f} [{iqm[1][0]:.2f}, {iqm[1][1]:.2f}]", round(at_end, 3),
-                     e["seeds"], runs[0]["final"]["episodes"], e["finished"], e["env_steps"], e["steps_to_20pct"], round(e["wall_time_s"]),
+                     e["seeds"], runs[0]["final"]["episodes"], e["first_evaluation_seed"], e["finished"], e["env_steps"], e["steps_to_20pct"], round(e["wall_time_s"]),
                      e["learner_settings"], e["commit"], e["hardware"], e["env_id"]])
     out.append(markdown_table(["learner", "condition", "profile", f"{card.metric} [95% CI]", "IQM [95% CI]",
-                               "success_at_end", "seeds", "episodes per seed", "finished", "env steps", "steps to 20%", "wall time s",
+                               "success_at_end", "seeds", "episodes per seed", "first evaluation seed", "finished", "env steps", "steps to 20%", "wall time s",
                                "learner settings", "commit", "hardware", "env ID"], rows))
     for old, modes in card.carried_results.items():
         out.append(f"Rows of {old} stand for {card.env_id} in the {' and '.join(modes)} track (the card's "
@@ -309,6 +311,8 @@ def render_task(card: TaskCard, board: dict, groups: dict, png_name: str) -> str
         placed = [x for row in rows_ for x in row.get("episode_final_placement_feasible", [])]
         err = [x for row in rows_ for x in row.get("episode_final_placement_error_xy_m", [])]
         ratio = "–" if o["mean"] == 0 else f"{e['mean'] / o['mean']:.2f}"
+        if o["first_evaluation_seed"] != e["first_evaluation_seed"]:  # a ratio over different episodes compares nothing
+            ratio = f"– (optimal from seed {o['first_evaluation_seed']})"
         learned.append([learner, profile, _ci_cell(e), _ci_cell(o), ratio,
                         f"{int(sum(placed))}/{len(placed)}" if placed else "–",
                         f"{1000 * float(np.median(err)):.1f}" if err else "–",
@@ -386,12 +390,19 @@ def standing_results(card: TaskCard, results: list[tuple[Path, dict]]) -> list[t
     return results
 
 
-def regenerate(results_dir: Path, out_dir: Path, cards: tuple[TaskCard, ...] = ()) -> list[Path]:
+COMMAND = "fixture-bench leaderboard"
+
+
+def regenerate(results_dir: Path, out_dir: Path, cards: tuple[TaskCard, ...] = (), accept_dirty: bool = False) -> list[Path]:
     """Write each card's ``<task>.json`` and figure (default: every installed card), and the README; returns the
-    paths written."""
+    paths written. The README's sections follow the cards' order: ``cards`` as given, else ``list_cards()`` (sorted
+    by card name). A result from a dirty checkout raises unless ``accept_dirty`` (``refuse_dirty``), checked for every
+    card before anything is written."""
+    cards = tuple(cards) or list_cards()
+    loaded = [(card, standing_results(card, load_task_results(results_dir, card.name))) for card in cards]
+    refuse_dirty([x for _, results in loaded for x in results], accept_dirty, COMMAND)
     written, parts = [], []
-    for card in cards or list_cards():
-        results = standing_results(card, load_task_results(results_dir, card.name))
+    for card, results in loaded:
         board = task_leaderboard(card, results)
         written.append(atomic_write_json(out_dir / f"{card.name}.json", board, overwrite=True))
         groups = _groups(results)
@@ -401,17 +412,20 @@ def regenerate(results_dir: Path, out_dir: Path, cards: tuple[TaskCard, ...] = (
         if any(is_removal_condition(k[1]) for k in groups):
             written.append(plot_removal(card, groups, out_dir / f"{card.name}_removal.png"))
         parts.append(render_task(card, board, groups, png.name))
-    text = ("<!-- GENERATED by `fixture-bench leaderboard` from leaderboards/results/<task>/*.json. Do not edit by hand. -->\n"
-            "# Leaderboards\n\nGenerated by `fixture-bench leaderboard` from the result files in "
+    command = COMMAND + (" --accept-dirty" if accept_dirty else "")
+    text = (f"<!-- GENERATED by `{command}` from leaderboards/results/<task>/*.json. Do not edit by hand. -->\n"
+            f"# Leaderboards\n\nGenerated by `{command}` from the result files in "
             "`leaderboards/results/<task>/` (one per run: `<learner>__<condition>__<profile>__seed<k>.json`); do not "
-            "edit by hand. Add a row with `fixture-bench train` (SAC, PPO), `fixture-bench evaluate --learner probe`, "
+            "edit by hand. Sections follow the task cards sorted by name; within a section, rows are sorted by learner, "
+            "profile, then condition (none, suboptimal, optimal, then the others by name). A row whose commit says "
+            f"*{DIRTY_ACCEPTED}* ran from a checkout with uncommitted code and is shown only because the table was "
+            "regenerated with `--accept-dirty`. Add a row with `fixture-bench train` (SAC, PPO), `fixture-bench evaluate --learner probe`, "
             "or `fixture_bench.harness.evaluate_policy` for your own policy; `baselines/reproduce.py` reruns them all. "
             "Rows are the sparse-reward track unless the learner carries `+dense` (the task's shaped reward, trained "
             "with terminations ignored: a success pays its reward every step it holds). Other tables in this folder: "
             "[funnel](funnel.md), [throughput](throughput.md), [robustness](robustness.md), [bandits](bandits.md).\n\n"
             + "\n".join(parts))
-    readme = out_dir / "README.md"
-    _write_text(readme, text)
+    readme = atomic_write_text(out_dir / "README.md", text, overwrite=True, what="leaderboard README")
     written.append(readme)
     return written
 
@@ -419,7 +433,7 @@ def regenerate(results_dir: Path, out_dir: Path, cards: tuple[TaskCard, ...] = (
 def _main(cfg: LeaderboardConfig) -> list[Path]:
     if not Path(cfg.out_dir).is_dir():
         raise ValueError(f"leaderboards folder {cfg.out_dir} does not exist; run from a checkout or pass --out-dir")
-    paths = regenerate(Path(cfg.results_dir), Path(cfg.out_dir), tuple(load_card(c) for c in cfg.cards))
+    paths = regenerate(Path(cfg.results_dir), Path(cfg.out_dir), tuple(load_card(c) for c in cfg.cards), cfg.accept_dirty)
     for p in paths:
         print(f"wrote {p}")
     return paths
