@@ -79,6 +79,11 @@ def _commit(r: dict) -> str:
     return commit_label(result_git(r), digits=12)
 
 
+def _first_evaluation_seed(r: dict) -> int | str:
+    # every harness result records it; a hand-made one (a test's, an outside policy's) may not, and says so
+    return (r.get("evaluation") or {}).get("first_evaluation_seed", "unknown")
+
+
 def learner_settings(r: dict) -> str:
     """The run's learner settings that differ from the learner's defaults (``utd_ratio=2.0``), from the training
     config the result file keeps (a removal run's: its source run's, which it continues with); ``default`` if none,
@@ -130,7 +135,7 @@ def entry(card: TaskCard, key: tuple[str, str, str], runs: list[dict]) -> dict:
         "hardware": _joined(r["provenance"]["hardware"] for r in runs),
         "env_id": _joined(r["env_id"] for r in runs),
         "learner_settings": _joined(learner_settings(r) for r in runs),
-        "first_evaluation_seed": _joined(r["evaluation"]["first_evaluation_seed"] for r in runs),
+        "first_evaluation_seed": _joined(_first_evaluation_seed(r) for r in runs),
     }
 
 
