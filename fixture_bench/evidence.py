@@ -391,7 +391,10 @@ def main(cfg: Optional[EvidenceConfig] = None) -> dict:
         "machine": machine, "physics": params, "conditions": rows, "summary": summarize(rows, plan),
     }
     path = lio.write_result(results_dir, lio.host_kind(machine), result)
-    regenerate(cfg)
+    try:
+        regenerate(cfg)
+    except ValueError as e:  # the run is saved; say so before the reason the table was not remade
+        raise ValueError(f"wrote {path}, but did not regenerate the table: {e}") from e
     s = result["summary"]
     print(f"wrote {path}\nprobe optimal {s['probe_optimal']:.2f}, none {s['probe_none']:.2f}, blocking "
           f"{s['probe_blocking']:.2f}, suboptimal {s['probe_suboptimal']:.2f}; best no-fixture search "

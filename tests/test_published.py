@@ -190,3 +190,15 @@ def test_table_generators_refuse_a_dirty_result(tmp_path, kind):
     with pytest.raises(ValueError, match=rf"{src.name} \(uncommitted: changed\.py\).*--accept-dirty"):
         call()
     assert not any(p.suffix in (".md", ".png") for p in tmp_path.iterdir())
+
+
+def test_a_dirty_bandit_run_is_saved_and_its_table_refused(tmp_path, monkeypatch):
+    real = lio.git_state
+    monkeypatch.setattr(lio, "git_state", lambda repo=lio.REPO_ROOT: {**real(repo), "dirty": True, "dirty_files": ["x.py"]})
+    cfg = bench.BanditBenchConfig(seeds=1, horizon=5, landscapes=("peg_wall",), algos=("uniform",), leaderboards_dir=tmp_path)
+    with pytest.raises(ValueError, match=r"wrote .*\.json, but did not regenerate the table: 1 result file\(s\).*x\.py"):
+        bench.run(cfg, "test")
+    assert len(list((tmp_path / "results" / bench.KIND).glob("*.json"))) == 1
+    assert not (tmp_path / "bandits.md").exists()
+    bench.render(tmp_path, accept_dirty=True)
+    assert "(dirty, accepted)" in (tmp_path / "bandits.md").read_text()

@@ -227,7 +227,10 @@ def run(cfg: BanditBenchConfig, command: str) -> dict:
     _print_summary(summary)
     if cfg.write:
         path = write_result(cfg.leaderboards_dir / "results" / KIND, host_kind(machine), result)
-        md, png = render(cfg.leaderboards_dir, cfg.accept_dirty)
+        try:
+            md, png = render(cfg.leaderboards_dir, cfg.accept_dirty)
+        except ValueError as e:  # the run is saved; say so before the reason the table was not remade
+            raise ValueError(f"wrote {path}, but did not regenerate the table: {e}") from e
         print(f"wrote {path}\nregenerated {md} and {png}")
         result["_path"] = str(path)
     return result
