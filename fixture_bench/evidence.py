@@ -12,6 +12,7 @@ from all result files.
     python -m fixture_bench.evidence                 # peg insertion, 40 seeds, ~6 min on 2 CPU cores
     python -m fixture_bench.evidence --env-id FixtureWrench-v1
     python -m fixture_bench.evidence --seeds 20 --no-readme
+    python -m fixture_bench.evidence --render-only --accept-dirty   # keep earlier dirty runs in the table, marked
 """
 
 from __future__ import annotations
