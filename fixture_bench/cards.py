@@ -54,7 +54,7 @@ HARNESS_KWARGS = (
 """gym.make kwargs that the harness or the learner chooses; an evaluation condition must not fix them."""
 
 _TOP_KEYS = ("env_id", "description", "max_episode_steps", "scripted_probe", "metric", "protocol", "training_seeds",
-             "evaluation_seeds", "profiles", "fixture_pose_space", "conditions")
+             "evaluation_seeds", "validation_seeds", "training_reset_seeds", "profiles", "fixture_pose_space", "conditions")
 _OPTIONAL_TABLES = ("removal", "learners", "carried_results")
 CARRIED_REWARD_MODES = ("sparse", "dense")
 """The reward tracks a card's ``[carried_results]`` may carry from an earlier env ID (the harness's reward modes)."""
@@ -86,8 +86,36 @@ CROSS_EVALUATION = ("all", "final")
 PAPER_PROFILE = "paper"
 """The profile every card has: the protocol as the paper runs it (derived from ``[protocol]``, not written in a card)."""
 EVALUATION_SEED_LIMIT = 2**30
-"""Evaluation seeds stay below this: the learners' training resets draw their seeds at >= 2**30
-(``fixture_bench.learners.runlog.env_reset_seed``), so training never replays an evaluation episode."""
+"""Evaluation seeds stay below this (the cards' ``training_reset_seeds`` start here; a card's loader also checks the
+three episode-seed fields are disjoint, whatever their numbers)."""
+RESET_SEED_LIMIT = 2**32
+"""Every reset seed stays below this: ManiSkill seeds a ``numpy.random.RandomState`` with it."""
+EPISODE_RANGES = ("evaluation", "validation")
+"""The card's seed fields a tool may take its episodes from: ``evaluation`` (the held-out episodes of the leaderboard's
+rows) or ``validation`` (the episodes every choice is made on: placement variants, learner settings, probe
+parameters). Training resets draw from a third, ``training_reset_seeds``, disjoint from both."""
+
+
+@dataclass(frozen=True)
+class SeedRange:
+    """The reset seeds ``start, start + 1, ..., stop - 1`` (a card's ``training_reset_seeds``: too many to list)."""
+
+    start: int
+    count: int
+
+    @property
+    def stop(self) -> int:
+        return self.start + self.count
+
+    def __contains__(self, seed) -> bool:
+        return isinstance(seed, (int, np.integer)) and self.start <= seed < self.stop
+
+    def __len__(self) -> int:
+        return self.count
+
+    def as_dict(self) -> dict[str, int]:
+        """The card's TOML form (what a run's summary records)."""
+        return {"start": self.start, "count": self.count}
 
 
 @dataclass(frozen=True)
@@ -214,7 +242,13 @@ class TaskCard:
     training_seeds: tuple[int, ...]
     """Seeds of the leaderboard's training runs (learner seeds; disjoint from ``evaluation_seeds``)."""
     evaluation_seeds: tuple[int, ...]
-    """Reset seeds of the evaluation episodes, in the order they are used."""
+    """Reset seeds of the evaluation episodes, in the order they are used: the leaderboard's held-out episodes."""
+    validation_seeds: tuple[int, ...]
+    """Reset seeds of the validation episodes, in order: the episodes every choice (a placement variant, a learner
+    setting, a probe parameter) is made on, so that no choice reads the held-out evaluation episodes."""
+    training_reset_seeds: SeedRange
+    """The reset seeds of training episodes: every reset of a learner's envs, autoresets included, draws its seed
+    from here (``fixture_bench.vec.make_vec_env``'s ``reset_seed_range``)."""
     profiles: Mapping[str, Profile]
     """Evaluation profiles by name: ``paper`` (derived from the protocol) and the card's own (e.g. ``quick``)."""
     fixture_pose_space: CardPoseSpace
@@ -244,6 +278,21 @@ class TaskCard:
         if condition not in self.conditions:
             raise ValueError(f"task card {self.name!r} has no condition {condition!r}; allowed: {', '.join(self.conditions)}")
         return copy.deepcopy(dict(self.conditions[condition]))
+
+    def episode_seeds(self, episodes_from: str, episodes: int, first: int = 0) -> tuple[int, ...]:
+        """Reset seeds of ``episodes`` episodes from the card's ``episodes_from`` range (one of ``EPISODE_RANGES``),
+        after skipping its first ``first``: e.g. ``("validation", 20)`` for a choice's 20 episodes."""
+        if episodes_from not in EPISODE_RANGES:
+            raise ValueError(f"episodes_from={episodes_from!r} is not a seed range of a card; allowed: "
+                             f"{', '.join(EPISODE_RANGES)}")
+        seeds = self.evaluation_seeds if episodes_from == "evaluation" else self.validation_seeds
+        for name, v, lo in (("episodes", episodes, 1), ("first", first, 0)):
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
+                raise ValueError(f"{name} must be an int >= {lo}, got {v!r}")
+        if first + episodes > len(seeds):
+            raise ValueError(f"{episodes} episodes after the first {first} need {first + episodes} {episodes_from} seeds; "
+                             f"task card {self.name!r} has {len(seeds)}")
+        return seeds[first : first + episodes]
 
     def profile(self, name: str) -> Profile:
         """The profile ``name``; ``ValueError`` listing the card's profiles otherwise."""
@@ -353,6 +402,9 @@ def parse_card(data: Mapping[str, Any], name: str, source: str = "<memory>") -> 
     shared = sorted(set(train_seeds) & set(seeds))
     if shared:
         raise ValueError(f"{w}: training_seeds and evaluation_seeds must be disjoint; both hold {shared[:5]}")
+    validation = _parse_seeds(data["validation_seeds"], f"{w}: validation_seeds")
+    reset_range = _parse_seed_range(data["training_reset_seeds"], f"{w}: training_reset_seeds")
+    _check_disjoint({"evaluation_seeds": seeds, "validation_seeds": validation, "training_reset_seeds": reset_range}, w)
     profiles = _parse_profiles(data["profiles"], protocol, max_steps, len(seeds), f"{w}: [profiles]")
     space = _parse_pose_space(data["fixture_pose_space"], f"{w}: [fixture_pose_space]")
 
@@ -379,6 +431,7 @@ def parse_card(data: Mapping[str, Any], name: str, source: str = "<memory>") -> 
     return TaskCard(
         name=name, source=source, env_id=env_id, description=description, max_episode_steps=max_steps,
         scripted_probe=probe, metric=metric, protocol=protocol, training_seeds=train_seeds, evaluation_seeds=seeds,
+        validation_seeds=validation, training_reset_seeds=reset_range,
         profiles=types.MappingProxyType(profiles), fixture_pose_space=space,
         conditions=types.MappingProxyType(conditions), removal=removal,
         learners=types.MappingProxyType({k: types.MappingProxyType(v) for k, v in learners.items()}),
@@ -535,6 +588,44 @@ def _parse_seeds(v, where: str) -> tuple[int, ...]:
             raise ValueError(f"{where} repeats seed(s) {dup}")
         return tuple(v)
     raise ValueError(f"{where} must be a list of seeds or a table {{start = ..., count = ...}}, got {v!r}")
+
+
+def _parse_seed_range(v, where: str) -> SeedRange:
+    """A table ``{start, count}``: the seeds ``start .. start+count-1``, all below ``RESET_SEED_LIMIT``."""
+    if not isinstance(v, Mapping):
+        raise ValueError(f"{where} must be a table {{start = ..., count = ...}}, got {v!r}")
+    _check_keys(v, _SEED_RANGE_KEYS, where)
+    start = v["start"]
+    if isinstance(start, bool) or not isinstance(start, int) or start < 0:
+        raise ValueError(f"{where} start must be an integer >= 0, got {start!r}")
+    count = _positive_int(v["count"], f"{where} count")
+    if start + count > RESET_SEED_LIMIT:
+        raise ValueError(f"{where}: start + count = {start + count} exceeds {RESET_SEED_LIMIT} (ManiSkill's seeds are "
+                         "32-bit)")
+    return SeedRange(start, count)
+
+
+def _check_disjoint(fields: Mapping[str, tuple[int, ...] | SeedRange], where: str) -> None:
+    """No seed in two of ``fields`` (name -> seeds); the error names both fields and the first shared seeds."""
+    for limit_name, v in fields.items():
+        top = v.stop - 1 if isinstance(v, SeedRange) else max(v)
+        if top >= RESET_SEED_LIMIT:
+            raise ValueError(f"{where}: {limit_name} must be below {RESET_SEED_LIMIT} (ManiSkill's seeds are 32-bit), "
+                             f"got {top}")
+    names = list(fields)
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            x, y = fields[a], fields[b]
+            if isinstance(x, SeedRange) and isinstance(y, SeedRange):
+                lo, hi = max(x.start, y.start), min(x.stop, y.stop)
+                shared = list(range(lo, min(hi, lo + 5)))
+            elif isinstance(x, SeedRange) or isinstance(y, SeedRange):
+                rng, listed = (x, y) if isinstance(x, SeedRange) else (y, x)
+                shared = sorted(s for s in listed if s in rng)
+            else:
+                shared = sorted(set(x) & set(y))
+            if shared:
+                raise ValueError(f"{where}: {a} and {b} must be disjoint; both hold {shared[:5]}")
 
 
 def _parse_pose_space(t, where: str) -> CardPoseSpace:
@@ -714,12 +805,16 @@ def check_card_against_env(card: TaskCard) -> None:
 # --------------------------------------------------------------------------------------------- #
 # ``fixture-bench cards``
 # --------------------------------------------------------------------------------------------- #
+def _seed_text(seeds: tuple[int, ...]) -> str:
+    contiguous = seeds == tuple(range(seeds[0], seeds[0] + len(seeds)))
+    return f"{seeds[0]}..{seeds[-1]}" if contiguous and len(seeds) > 1 else ", ".join(map(str, seeds))
+
+
 def format_card(card: TaskCard) -> str:
     s = card.fixture_pose_space
     p = card.protocol
     seeds = card.evaluation_seeds
-    contiguous = seeds == tuple(range(seeds[0], seeds[0] + len(seeds)))
-    seed_txt = f"{seeds[0]}..{seeds[-1]}" if contiguous and len(seeds) > 1 else ", ".join(map(str, seeds))
+    seed_txt = _seed_text(seeds)
     lines = [
         f"{card.name}: {card.env_id}",
         f"  {card.description}",
@@ -729,6 +824,9 @@ def format_card(card: TaskCard) -> str:
         f"{p.evaluation_steps_per_checkpoint} evaluation steps per checkpoint",
         f"  metric: {card.metric}; training seeds: {', '.join(map(str, card.training_seeds))}",
         f"  evaluation seeds: {len(seeds)} ({seed_txt})",
+        f"  validation seeds: {len(card.validation_seeds)} ({_seed_text(card.validation_seeds)})",
+        f"  training reset seeds: {card.training_reset_seeds.count} ({card.training_reset_seeds.start}.."
+        f"{card.training_reset_seeds.stop - 1})",
         "  profiles: " + "; ".join(f"{p.name} (checkpoint stride {p.checkpoint_stride}, {p.evaluation_episodes} episodes, "
                                    f"cross-evaluation: {p.cross_evaluation})" for p in card.profiles.values()),
         f"  fixture pose space ({s.frame} frame): "

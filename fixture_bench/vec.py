@@ -26,6 +26,11 @@ All three give the learners the same thing (:class:`TorchVecEnv`): torch tensors
   episode's last value, as ``success``).
 - ``info["done"]`` ``(n,)`` bool, and ``info["episode"]`` (present when an episode ended this step):
   ``return``, ``length``, ``success_once`` ``(n,)`` tensors, meaningful where ``info["done"]``.
+
+Training envs (``reset_seed_range=(lo, hi)``, the task card's ``training_reset_seeds``) seed every reset, autoresets
+included and on every backend, with a seed in ``[lo, hi)``: ``reset(seed=s)`` then starts env ``i``'s stream ``s + i``,
+whose ``k``-th episode gets :func:`reset_seed_of` ``(s + i, k)``. Without it ManiSkill's autoresets continue its own
+stream (a scene rebuild draws a new episode seed anywhere in ``[0, 2**31)``), which may hit an evaluation seed.
 """
 
 from __future__ import annotations
@@ -47,6 +52,95 @@ _OWN_KWARGS = ("num_envs", "sim_backend", "obs_mode", "reward_mode")
 
 Obs = Any
 """A ``(n, d)`` tensor, or a dict of tensors (``obs_mode="rgb"``)."""
+
+
+# --------------------------------------------------------------------------------------------- #
+# Training reset seeds
+# --------------------------------------------------------------------------------------------- #
+def _splitmix64(x: np.ndarray) -> np.ndarray:
+    """SplitMix64's output function on uint64 (wrapping arithmetic): scatters neighbouring streams apart."""
+    z = x + np.uint64(0x9E3779B97F4A7C15)
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return z ^ (z >> np.uint64(31))
+
+
+def reset_seed_of(stream, episode, seed_range: tuple[int, int]) -> np.ndarray:
+    """The reset seed of episode ``episode`` (0, 1, ...) of stream ``stream`` (arrays broadcast together): a start
+    in ``[lo, hi)`` scattered from the stream, then one seed up per episode, wrapping, so one stream repeats no seed
+    within ``hi - lo`` episodes. ``int64`` array."""
+    lo, hi = seed_range
+    stream = np.atleast_1d(np.asarray(stream, dtype=np.int64)).astype(np.uint64)
+    start = (_splitmix64(stream) % np.uint64(hi - lo)).astype(np.int64)
+    return lo + (start + np.asarray(episode, dtype=np.int64)) % (hi - lo)
+
+
+def check_reset_seed_range(seed_range) -> Optional[tuple[int, int]]:
+    """``None`` or ``(lo, hi)`` with ``0 <= lo < hi <= 2**32`` (a card's ``training_reset_seeds`` as
+    ``(start, stop)``); ``ValueError`` naming the value otherwise."""
+    if seed_range is None:
+        return None
+    ok = (isinstance(seed_range, (tuple, list)) and len(seed_range) == 2
+          and all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) for v in seed_range)
+          and 0 <= seed_range[0] < seed_range[1] <= 2**32)
+    if not ok:
+        raise ValueError(f"reset_seed_range must be None or (lo, hi) with 0 <= lo < hi <= 2**32 (a card's "
+                         f"training_reset_seeds), got {seed_range!r}")
+    return int(seed_range[0]), int(seed_range[1])
+
+
+class _SeededResets(gym.Wrapper):
+    """One CPU env whose every reset is seeded from a stream in the reset seed range: ``reset(seed=s)`` starts stream
+    ``s`` (episode 0), an unseeded reset (gymnasium's autoreset) takes the stream's next episode. The seed used is
+    ``info["reset_seed"]``."""
+
+    def __init__(self, env: gym.Env, seed_range: tuple[int, int]):
+        super().__init__(env)
+        self.seed_range = seed_range
+        self._stream: Optional[int] = None
+        self._episode = 0
+
+    def reset(self, *, seed=None, options=None):
+        if seed is not None:
+            self._stream, self._episode = int(seed), 0
+        elif self._stream is None:
+            raise RuntimeError("a training env's first reset needs a seed (it starts the env's reset-seed stream)")
+        else:
+            self._episode += 1
+        episode_seed = int(reset_seed_of(self._stream, self._episode, self.seed_range)[0])
+        obs, info = self.env.reset(seed=episode_seed, options=options)
+        return obs, {**info, "reset_seed": episode_seed}
+
+
+class _BatchedSeededResets(gym.Wrapper):
+    """The batched env's half of :class:`_SeededResets`: every reset, ManiSkill's partial autoresets
+    (``options["env_idx"]``) included, passes all ``n`` envs' seeds (ManiSkill takes a list of one seed per env; the
+    envs not reset keep theirs)."""
+
+    def __init__(self, env: gym.Env, seed_range: tuple[int, int]):
+        super().__init__(env)
+        self.seed_range = seed_range
+        n = env.unwrapped.num_envs
+        self._streams: Optional[np.ndarray] = None
+        self._episodes = np.zeros(n, dtype=np.int64)
+        self.seeds = np.zeros(n, dtype=np.int64)
+        """The reset seed of each env's current episode."""
+
+    def reset(self, *, seed=None, options=None):
+        n = len(self._episodes)
+        if seed is not None:
+            if np.iterable(seed):
+                raise ValueError(f"a training env's reset takes one stream seed (env i gets stream seed + i), got {seed!r}")
+            self._streams = int(seed) + np.arange(n, dtype=np.int64)
+            self._episodes[:] = 0
+        elif self._streams is None:
+            raise RuntimeError("a training env's first reset needs a seed (it starts the envs' reset-seed streams)")
+        else:
+            idx = np.arange(n) if options is None or "env_idx" not in options else \
+                np.asarray(torch.as_tensor(options["env_idx"]).cpu(), dtype=np.int64)
+            self._episodes[idx] += 1
+        self.seeds = reset_seed_of(self._streams, self._episodes, self.seed_range)
+        return self.env.reset(seed=self.seeds.tolist(), options=options)
 
 
 # --------------------------------------------------------------------------------------------- #
@@ -95,8 +189,10 @@ class _RGBStateObservation(gym.ObservationWrapper):
 
 
 def _make_cpu_env(env_id: str, obs_mode: str, reward_mode: str, ignore_terminations: bool, env_kwargs: dict,
-                  env_wrapper: Optional[Callable[[gym.Env], gym.Env]] = None):
-    """One CPU env, in a spawned worker or in this process (module-level, so it pickles)."""
+                  env_wrapper: Optional[Callable[[gym.Env], gym.Env]] = None,
+                  reset_seed_range: Optional[tuple[int, int]] = None):
+    """One CPU env, in a spawned worker or in this process (module-level, so it pickles). The reset seeds wrap the
+    ``env_wrapper`` (the learned placement, which reseeds its inner resets with the seed it is given)."""
     import fixture_bench  # noqa: F401  (registers the tasks in a fresh worker)
     from fixture_bench.single_env import make_single_env
 
@@ -106,6 +202,8 @@ def _make_cpu_env(env_id: str, obs_mode: str, reward_mode: str, ignore_terminati
                               ignore_terminations=ignore_terminations, **env_kwargs)
     if env_wrapper is not None:
         env = env_wrapper(env)
+    if reset_seed_range is not None:
+        env = _SeededResets(env, reset_seed_range)
     return _RGBStateObservation(env) if obs_mode == "rgb" else env
 
 
@@ -168,6 +266,12 @@ class TorchVecEnv(abc.ABC):
     single_action_space: gym.spaces.Box
     info_keys: tuple[str, ...] = ()
     """Per-step info entries passed on as ``(n,)`` float tensors (see the module docstring)."""
+    reset_seed_range: Optional[tuple[int, int]] = None
+    """``(lo, hi)``: every reset draws its seed from ``[lo, hi)`` (see the module docstring); None: evaluation envs,
+    whose ``reset(seed=s)`` gives env ``i`` seed ``s + i`` exactly and whose autoresets are ManiSkill's."""
+    episode_seeds: Optional[torch.Tensor] = None
+    """With ``reset_seed_range``: ``(n,)`` int64 (CPU), the reset seed of each env's current episode, as the envs
+    report it."""
 
     def _init_episode_stats(self):
         n, dev = self.num_envs, self.device
@@ -188,6 +292,9 @@ class TorchVecEnv(abc.ABC):
         episode) reproducible; env ``i`` gets seed ``seed + i`` on the CPU backend."""
         if seed is not None and not (isinstance(seed, (int, np.integer)) and not isinstance(seed, bool) and seed >= 0):
             raise ValueError(f"seed must be a non-negative int or None, got {seed!r}")
+        if seed is None and self.reset_seed_range is not None:
+            raise ValueError("reset_seed_range is set: reset(seed=s) needs the seed that starts the envs' reset-seed "
+                             "streams (env i: s + i)")
         obs, info = self._reset(None if seed is None else int(seed), options)
         self._init_episode_stats()
         return obs, info
@@ -239,9 +346,10 @@ class CPUVecEnv(TorchVecEnv):
 
     def __init__(self, env_id: str, num_envs: int, obs_mode: str, reward_mode: str, ignore_terminations: bool,
                  env_kwargs: dict, device: torch.device, info_keys: tuple[str, ...],
-                 env_wrapper: Optional[Callable[[gym.Env], gym.Env]] = None):
-        self.info_keys = info_keys
-        args = (env_id, obs_mode, reward_mode, ignore_terminations, dict(env_kwargs), env_wrapper)
+                 env_wrapper: Optional[Callable[[gym.Env], gym.Env]] = None,
+                 reset_seed_range: Optional[tuple[int, int]] = None):
+        self.info_keys, self.reset_seed_range = info_keys, reset_seed_range
+        args = (env_id, obs_mode, reward_mode, ignore_terminations, dict(env_kwargs), env_wrapper, reset_seed_range)
         if num_envs == 1:
             # a worker would cost a spawn and a second import of torch and SAPIEN (~5 s) for no parallelism
             self.env = gym.vector.SyncVectorEnv([functools.partial(_make_cpu_env, *args)],
@@ -263,6 +371,8 @@ class CPUVecEnv(TorchVecEnv):
     def _reset(self, seed, options):
         seeds = None if seed is None else [seed + i for i in range(self.num_envs)]
         obs, info = self.env.reset(seed=seeds, options=options)
+        if self.reset_seed_range is not None:
+            self.episode_seeds = torch.as_tensor(np.asarray(info["reset_seed"], dtype=np.int64))
         return self._obs(obs), info
 
     def _step(self, action):
@@ -275,6 +385,8 @@ class CPUVecEnv(TorchVecEnv):
         if done.any():
             # SAME_STEP: a done env's info is its reset info plus final_info / final_obs of the finished episode
             fi = info["final_info"]
+            if self.reset_seed_range is not None:
+                self.episode_seeds[done] = torch.as_tensor(np.asarray(info["reset_seed"], dtype=np.int64)[done])
             success[done] = np.asarray(fi["success"], dtype=bool)[done]
             for k in self.info_keys:
                 extra[k][done] = _info_column(fi, k, self.num_envs)[done]
@@ -299,8 +411,9 @@ class BatchedVecEnv(TorchVecEnv):
     backend), or one ``physx_cpu`` env rendered on the CPU (``batched-cpu``: the same code without CUDA)."""
 
     def __init__(self, env_id: str, num_envs: int, obs_mode: str, reward_mode: str, ignore_terminations: bool,
-                 env_kwargs: dict, info_keys: tuple[str, ...], backend: str):
-        self.info_keys, self.backend = info_keys, backend
+                 env_kwargs: dict, info_keys: tuple[str, ...], backend: str,
+                 reset_seed_range: Optional[tuple[int, int]] = None):
+        self.info_keys, self.backend, self.reset_seed_range = info_keys, backend, reset_seed_range
         import fixture_bench  # noqa: F401  (registers the tasks)
         from mani_skill.vector.wrappers.gymnasium import ManiSkillVectorEnv
 
@@ -319,7 +432,9 @@ class BatchedVecEnv(TorchVecEnv):
         else:
             raise ValueError(f"BatchedVecEnv serves backends 'gpu' and 'batched-cpu', not {backend!r}")
         env = gym.make(env_id, num_envs=num_envs, obs_mode=obs_mode, reward_mode=reward_mode, **sim, **env_kwargs)
-        self.env = ManiSkillVectorEnv(env, num_envs, ignore_terminations=ignore_terminations, record_metrics=False)
+        self._seeder = None if reset_seed_range is None else _BatchedSeededResets(env, reset_seed_range)
+        self.env = ManiSkillVectorEnv(self._seeder or env, num_envs, ignore_terminations=ignore_terminations,
+                                      record_metrics=False)
         self.num_envs, self.device, self.obs_mode = num_envs, self.env.device, obs_mode
         base = self.env.base_env
         self.single_action_space = base.single_action_space
@@ -338,10 +453,14 @@ class BatchedVecEnv(TorchVecEnv):
 
     def _reset(self, seed, options):
         obs, info = self.env.reset(seed=seed, options=options)
+        if self._seeder is not None:
+            self.episode_seeds = torch.as_tensor(self._seeder.seeds)
         return self._obs(obs), info
 
     def _step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action.to(self.device))
+        if self._seeder is not None and "final_info" in info:
+            self.episode_seeds = torch.as_tensor(self._seeder.seeds)
         obs_t = self._obs(obs)
         terminated = terminated.bool().reshape(self.num_envs)
         truncated = torch.as_tensor(truncated, device=self.device).bool().reshape(self.num_envs)
@@ -375,6 +494,7 @@ def make_vec_env(
     device: Optional[str | torch.device] = None,
     info_keys: tuple[str, ...] = (),
     env_wrapper: Optional[Callable[[gym.Env], gym.Env]] = None,
+    reset_seed_range: Optional[tuple[int, int]] = None,
 ) -> TorchVecEnv:
     """A batch of ``num_envs`` envs of ``env_id`` (see the module docstring). ``env_kwargs`` go to ``gym.make``
     of every env (``fixture``, ``fixture_pose``, ``potential_field``, ``max_episode_steps``, ``sensor_configs``,
@@ -383,7 +503,8 @@ def make_vec_env(
     ``ignore_terminations``: episodes run to the time limit (ManiSkill's fair evaluation). ``info_keys``: per-step
     info entries to pass on (each must be a per-env scalar in the task's ``evaluate()``, or added by the wrapper).
     ``env_wrapper``: a picklable callable wrapping each CPU env in its worker (the learned fixture placement, which
-    chooses each episode's fixture pose from its context); ``cpu`` backend only."""
+    chooses each episode's fixture pose from its context); ``cpu`` backend only. ``reset_seed_range``: ``(lo, hi)``, the
+    training envs' reset seeds (a card's ``training_reset_seeds``; see the module docstring); every backend."""
     import fixture_bench  # noqa: F401  (registers the tasks)
 
     if backend not in BACKENDS:
@@ -401,6 +522,7 @@ def make_vec_env(
     reserved = [k for k in info_keys if k in ("success", "final_obs", "done", "episode")]
     if reserved:
         raise ValueError(f"info_keys {reserved} clash with the entries every step returns")
+    reset_seed_range = check_reset_seed_range(reset_seed_range)
     env_kwargs = dict(env_kwargs or {})
     clash = [k for k in _OWN_KWARGS if k in env_kwargs]
     if clash:
@@ -413,6 +535,6 @@ def make_vec_env(
         if device is not None and torch.device(device).type != where:
             raise ValueError(f"backend={backend!r} keeps tensors on {name}; device={device!r} is not a {where} device")
         return BatchedVecEnv(env_id, int(num_envs), obs_mode, reward_mode, ignore_terminations, env_kwargs, info_keys,
-                             backend)
+                             backend, reset_seed_range)
     return CPUVecEnv(env_id, int(num_envs), obs_mode, reward_mode, ignore_terminations, env_kwargs,
-                     torch.device(device or "cpu"), info_keys, env_wrapper)
+                     torch.device(device or "cpu"), info_keys, env_wrapper, reset_seed_range)

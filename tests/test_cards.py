@@ -150,6 +150,14 @@ def _insert_top(line: str):
     return lambda text: line + "\n" + text
 
 
+def _drop_table(name: str):
+    def edit(text: str) -> str:
+        out, n = re.subn(rf"\[{name}\]\n.*?(?=\n\[)", "", text, count=1, flags=re.S)
+        assert n == 1, f"the peg card has no [{name}] table; update this test"
+        return out
+    return edit
+
+
 BAD_CARDS = {
     "carried results not a table": (lambda text: _insert_top('carried_results = "FixturePegInsertion-v1"')(
                                         _replace('[carried_results]\n"FixturePegInsertion-v1" = ["sparse"]', "")(text)),
@@ -183,6 +191,24 @@ BAD_CARDS = {
                              r"\[protocol\]: unknown key\(s\) \['warmup_steps'\]"),
     "seed count zero": (_replace("count = 500", "count = 0"), r"evaluation_seeds count must be positive, got 0"),
     "negative seed start": (_replace("start = 10000", "start = -1"), r"evaluation_seeds start must be an integer >= 0, got -1"),
+    "validation overlaps evaluation": (_replace("start = 20000", "start = 10400"),
+                                       r"evaluation_seeds and validation_seeds must be disjoint; both hold \[10400, 10401, 10402, 10403, 10404\]"),
+    "training resets overlap evaluation": (_replace("start = 1073741824\ncount = 1073741824", "start = 10490\ncount = 1000"),
+                                           r"evaluation_seeds and training_reset_seeds must be disjoint; both hold \[10490, 10491, 10492, 10493, 10494\]"),
+    "training resets overlap validation": (_replace("start = 1073741824\ncount = 1073741824", "start = 20499\ncount = 5"),
+                                           r"validation_seeds and training_reset_seeds must be disjoint; both hold \[20499\]"),
+    "validation seed beyond 32 bits": (_replace("start = 20000", "start = 4294967290"),
+                                       r"validation_seeds must be below 4294967296 \(ManiSkill's seeds are 32-bit\), got 4294967789"),
+    "training resets beyond 32 bits": (_replace("start = 1073741824\ncount = 1073741824", "start = 1073741824\ncount = 4294967296"),
+                                       r"training_reset_seeds: start \+ count = 5368709120 exceeds 4294967296"),
+    "training resets as a list": (lambda text: _insert_top("training_reset_seeds = [1, 2]")(_drop_table("training_reset_seeds")(text)),
+                                  r"training_reset_seeds must be a table \{start = ..., count = ...\}, got \[1, 2\]"),
+    "training resets without count": (_replace("start = 1073741824\ncount = 1073741824", "start = 1073741824"),
+                                      r"training_reset_seeds: missing key\(s\) \['count'\]"),
+    "validation count zero": (_replace("start = 20000\ncount = 500", "start = 20000\ncount = 0"),
+                              r"validation_seeds count must be positive, got 0"),
+    "missing validation seeds": (_replace("[validation_seeds]", "[validation_seeds_old]"),
+                                 r"unknown key\(s\) \['validation_seeds_old'\]"),
     "bad frame": (_replace('frame = "task"', 'frame = "world"'), r"frame='world' is not a fixture frame; allowed: task, table"),
     "low above high": (_replace("low = [-0.12,", "low = [0.13,"), r"x: low=0.13 must be below high=0.12"),
     "short units": (_replace('units = ["m", "m", "rad"]', 'units = ["m", "m"]'), r"units must be a list of 3 values"),
@@ -260,3 +286,13 @@ def test_a_first_version_carries_only_v0(tmp_path):
     text = (PEG_CARD.parent / "wrench.toml").read_text() + '\n[carried_results]\n"FixtureWrench-v1" = ["sparse"]\n'
     with pytest.raises(ValueError, match=r"'FixtureWrench-v1' is not an earlier version of FixtureWrench-v1 \(one of FixtureWrench-v0\)"):
         load_card_file(_write(tmp_path, text))
+
+
+@pytest.mark.parametrize("name", ["peg_insertion", "shallow_insertion", "wrench"])
+def test_cards_show_lists_the_three_seed_ranges(name):
+    from fixture_bench.cards import format_card
+
+    text = format_card(load_card(name))
+    assert "  evaluation seeds: 500 (10000..10499)\n" in text
+    assert "  validation seeds: 500 (20000..20499)\n" in text
+    assert "  training reset seeds: 1073741824 (1073741824..2147483647)\n" in text

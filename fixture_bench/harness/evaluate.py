@@ -130,19 +130,14 @@ class Evaluator:
                                  env_wrapper=env_wrapper)
         self.num_envs = self.envs.num_envs
 
-    def run(self, policy: Policy, episodes: int) -> EpisodeStats:
-        """Run ``episodes`` episodes (the card's first ``episodes`` evaluation seeds) with ``policy``."""
+    def run(self, policy: Policy, episodes: int, *, episodes_from: str = "evaluation", first: int = 0) -> EpisodeStats:
+        """Run ``episodes`` episodes with ``policy``: the card's ``episodes_from`` seeds (``evaluation``, the held-out
+        episodes of leaderboard rows, or ``validation``, the episodes choices are made on), after its first ``first``."""
         card = self.card
-        if not (isinstance(episodes, int) and not isinstance(episodes, bool) and 1 <= episodes <= len(card.evaluation_seeds)):
-            raise ValueError(f"episodes must be an int in [1, {len(card.evaluation_seeds)}] (the card's evaluation seeds), "
-                             f"got {episodes!r}")
-        if len(card.evaluation_seeds) < math.ceil(episodes / self.num_envs) * self.num_envs:
-            raise ValueError(f"{episodes} episodes on {self.num_envs} envs need "
-                             f"{math.ceil(episodes / self.num_envs) * self.num_envs} evaluation seeds; the card has "
-                             f"{len(card.evaluation_seeds)}")
-        seeds = card.evaluation_seeds[:episodes]
-        # the last batch fills its spare envs with the next evaluation seeds; their episodes are not counted
-        padded = card.evaluation_seeds[: math.ceil(episodes / self.num_envs) * self.num_envs]
+        check_episode_range(card, episodes_from, episodes, first, self.num_envs, None)
+        seeds = card.episode_seeds(episodes_from, episodes, first)
+        # the last batch fills its spare envs with the range's next seeds; their episodes are not counted
+        padded = card.episode_seeds(episodes_from, math.ceil(episodes / self.num_envs) * self.num_envs, first)
         t0 = time.perf_counter()
         once, end, rets = [], [], []
         last = {k: [] for k in self.info_keys}
@@ -268,6 +263,8 @@ def evaluate_policy(
     training_wall_time_s: float = 0.0,
     env_wrapper: Optional[Callable] = None,
     extra_info_keys: tuple[str, ...] = (),
+    episodes_from: str = "evaluation",
+    first_episode: int = 0,
 ) -> tuple[dict, Optional[Path]]:
     """Evaluate ``policy`` (batched state obs -> batched actions) on ``task``'s ``condition`` for the profile's
     episodes; a policy trained with the ``optimal`` fixture is also evaluated in the card's other required
@@ -279,12 +276,16 @@ def evaluate_policy(
     card's ``training_seeds``); ``env_steps``: the environment steps it was trained for (0 for a scripted one; the
     result is marked finished when that is 0 or the card's whole budget); ``training``: what to record of its
     training (a dict), and ``training_wall_time_s`` its duration. ``env_wrapper`` / ``extra_info_keys``: as
-    :class:`Evaluator`'s (condition ``learned``)."""
+    :class:`Evaluator`'s (condition ``learned``). ``episodes_from`` / ``first_episode``: the card's seed range the
+    episodes come from and how many of its first seeds to skip (:meth:`Evaluator.run`); the result records both.
+    ``validation`` episodes serve choices, not leaderboard rows: their result may not go to the leaderboard's
+    results folder."""
     from fixture_bench.harness.results import build_result, check_result_free, result_path, write_result_file
 
     card = task if isinstance(task, TaskCard) else load_card(task)
     prof = card.profile(profile)
     condition_env_kwargs(card, condition, env_wrapper)  # a ValueError naming the allowed conditions
+    check_episode_range(card, episodes_from, prof.evaluation_episodes, first_episode, num_envs, results_dir)
     path = None
     if results_dir is not None:
         path = result_path(results_dir, card, learner, condition, profile, seed)
@@ -294,15 +295,46 @@ def evaluate_policy(
     for cond in evaluation_conditions(card, condition) if cross_evaluate else [condition]:
         with Evaluator(card, cond, num_envs=num_envs, reward_mode=reward_mode, env_wrapper=env_wrapper,
                        extra_info_keys=extra_info_keys) as ev:
-            curves[cond] = [ev.run(policy, prof.evaluation_episodes).summary(env_steps)]
+            curves[cond] = [ev.run(policy, prof.evaluation_episodes, episodes_from=episodes_from,
+                                   first=first_episode).summary(env_steps)]
     result = build_result(card, learner=learner, condition=condition, profile=prof, seed=seed, reward_mode=reward_mode,
                           env_steps=env_steps, finished=env_steps in (0, card.protocol.training_steps), curves=curves,
                           training=training, evaluation_wall_time_s=time.perf_counter() - t0,
                           training_wall_time_s=training_wall_time_s,
                           evaluation_num_envs=num_envs)
+    record_episode_range(result, card, episodes_from, first_episode)
     if path is not None:
         write_result_file(path, result, overwrite)
     return result, path
+
+
+def check_episode_range(card: TaskCard, episodes_from: str, episodes: int, first: int, num_envs: int,
+                        results_dir: Optional[str | Path]) -> None:
+    """Before any env starts: ``episodes`` episodes (padded to a multiple of ``num_envs``) after the first ``first``
+    of the card's ``episodes_from`` seeds exist, and a ``validation`` result does not go to the leaderboard's
+    results folder (``fixture_bench.harness.results.RESULTS_DIR``)."""
+    from fixture_bench.harness.results import RESULTS_DIR
+
+    card.episode_seeds(episodes_from, episodes, first)
+    if isinstance(num_envs, int) and not isinstance(num_envs, bool) and num_envs >= 1:
+        need = math.ceil(episodes / num_envs) * num_envs
+        try:
+            card.episode_seeds(episodes_from, need, first)
+        except ValueError as e:
+            raise ValueError(f"{episodes} episodes on {num_envs} envs need {need} {episodes_from} seeds after the "
+                             f"first {first}: {e}") from e
+    if (episodes_from == "validation" and results_dir is not None
+            and Path(results_dir).resolve() == Path(RESULTS_DIR).resolve()):
+        raise ValueError(f"episodes_from='validation' results are for choices, not leaderboard rows: give another "
+                         f"results_dir than the leaderboard's {RESULTS_DIR}")
+
+
+def record_episode_range(result: dict, card: TaskCard, episodes_from: str, first: int) -> None:
+    """Into ``result["evaluation"]``: which of the card's seed ranges its episodes came from, from which seed."""
+    ev = result["evaluation"]
+    ev["episodes_from"] = episodes_from
+    ev["first_episode"] = int(first)
+    ev["first_evaluation_seed"] = int(card.episode_seeds(episodes_from, 1, first)[0])
 
 
 def evaluation_conditions(card: TaskCard, condition: str) -> list[str]:

@@ -28,8 +28,8 @@ import torch
 import tyro
 
 from fixture_bench.cards import TaskCard, load_card
-from fixture_bench.harness.evaluate import (Evaluator, ProbePolicy, condition_env_kwargs, evaluate_policy,
-                                            evaluation_conditions)
+from fixture_bench.harness.evaluate import (Evaluator, ProbePolicy, check_episode_range, condition_env_kwargs,
+                                            evaluate_policy, evaluation_conditions, record_episode_range)
 from fixture_bench.harness.results import RESULTS_DIR, build_result, check_result_free, result_path, write_result_file
 from fixture_bench.leaderboard_io import REPO_ROOT
 
@@ -61,6 +61,12 @@ class HarnessConfig:
     every step it holds, so no shaped state short of it is worth more); the sparse track ends an episode at success."""
     eval_num_envs: int = 2
     """Envs (CPU worker processes) of the evaluation."""
+    episodes_from: Literal["evaluation", "validation"] = "evaluation"
+    """The card's seeds the evaluation episodes come from: ``evaluation`` (held out: the leaderboard's rows) or
+    ``validation`` (for choices: placement variants, learner settings, probe parameters; not into the leaderboard's
+    results folder). The result records it."""
+    first_episode: int = 0
+    """Skip this many of the range's first seeds (e.g. 20: episodes that no choice made on the first 20 saw)."""
     results_dir: Path = RESULTS_DIR
     """Folder of the task folders of result files."""
     overwrite: bool = False
@@ -145,6 +151,8 @@ def evaluate_run(card: TaskCard, cfg: HarnessConfig, run_dir: Path, training_wal
     path = result_path(cfg.results_dir, card, learner, cfg.condition, cfg.profile, cfg.seed)
     check_result_free(path, cfg.overwrite)
     prof = card.profile(cfg.profile)
+    check_episode_range(card, cfg.episodes_from, prof.evaluation_episodes, cfg.first_episode, cfg.eval_num_envs,
+                        cfg.results_dir)
     stored = json.loads((run_dir / "config.json").read_text()) if (run_dir / "config.json").is_file() else None
     if stored is None:
         raise ValueError(f"{run_dir} is not a training run folder (no config.json)")
@@ -173,7 +181,8 @@ def evaluate_run(card: TaskCard, cfg: HarnessConfig, run_dir: Path, training_wal
         with Evaluator(card, cond, num_envs=cfg.eval_num_envs, reward_mode=cfg.reward_mode, env_wrapper=env_wrapper,
                        extra_info_keys=extra_info_keys) as ev:
             for s in cond_steps:
-                stats = ev.run(load_policy(ckpts[s]), prof.evaluation_episodes)
+                stats = ev.run(load_policy(ckpts[s]), prof.evaluation_episodes, episodes_from=cfg.episodes_from,
+                               first=cfg.first_episode)
                 row = stats.summary(s)
                 rows.append(row)
                 print(f"[evaluate {card.name} {learner} {cfg.condition} seed {cfg.seed}] in {cond}: step {s}: "
@@ -188,6 +197,7 @@ def evaluate_run(card: TaskCard, cfg: HarnessConfig, run_dir: Path, training_wal
                           reward_mode=cfg.reward_mode, env_steps=env_steps, finished=finished, curves=curves,
                           training=training, evaluation_wall_time_s=time.perf_counter() - t0,
                           training_wall_time_s=training_wall_time_s, evaluation_num_envs=cfg.eval_num_envs)
+    record_episode_range(result, card, cfg.episodes_from, cfg.first_episode)
     write_result_file(path, result, cfg.overwrite)
     print(f"wrote {path}", flush=True)
     return result, path
@@ -199,7 +209,7 @@ def evaluate_probe(card: TaskCard, cfg: HarnessConfig) -> tuple[dict, Path]:
     result, path = evaluate_policy(policy, card, cfg.condition, learner=_track_learner(PROBE, cfg.reward_mode),
                                    seed=cfg.seed, profile=cfg.profile, env_steps=0, num_envs=cfg.eval_num_envs,
                                    reward_mode=cfg.reward_mode, results_dir=cfg.results_dir, overwrite=cfg.overwrite,
-                                   cross_evaluate=False)
+                                   cross_evaluate=False, episodes_from=cfg.episodes_from, first_episode=cfg.first_episode)
     print(f"[evaluate {card.name} probe ({card.scripted_probe}) {cfg.condition}] {card.metric} "
           f"{result['final'][card.metric]:.2f} over {result['final']['episodes']} episodes; wrote {path}", flush=True)
     return result, path
@@ -219,6 +229,8 @@ def train_main(cfg: TrainConfig, *, env_wrapper: Optional[Callable] = None, extr
     if cfg.evaluate:
         check_result_free(result_path(cfg.results_dir, card, _track_learner(cfg.learner, cfg.reward_mode),
                                       cfg.condition, cfg.profile, cfg.seed), cfg.overwrite)
+        check_episode_range(card, cfg.episodes_from, card.profile(cfg.profile).evaluation_episodes, cfg.first_episode,
+                            cfg.eval_num_envs, cfg.results_dir)
     lcfg = learner_config(cfg, card, env_wrapper)
     if cfg.learner == "sac":
         from fixture_bench.learners.sac import train

@@ -25,6 +25,7 @@ import torch
 import torch.nn as nn
 import tyro
 
+from fixture_bench.cards import load_card
 from fixture_bench.learners.nets import Encoder, Preprocess, mlp, obs_shapes
 from fixture_bench.learners.runlog import Run, RunConfig, crossed, env_reset_seed, seed_everything, set_rng_state
 from fixture_bench.vec import Obs, make_vec_env
@@ -230,6 +231,9 @@ def train(cfg: PPOConfig, env_wrapper: Optional[Callable] = None) -> dict:
     placement). Not part of the config: its ``identity()`` is recorded in the run folder, and ``--resume`` must be
     given the same one."""
     torch.set_num_threads(cfg.torch_threads)
+    # every training reset, autoresets included, draws from the card's training range (never a validation or
+    # evaluation seed); looked up before the run folder exists, so an env without a card leaves none behind
+    reset_seeds = load_card(cfg.env_id).training_reset_seeds
     run = Run.open(cfg, "ppo", env_wrapper)
     if run.finished_summary is not None:
         print(f"[{run.name}] already finished at step {run.finished_summary['env_steps']}; nothing to do", flush=True)
@@ -239,7 +243,7 @@ def train(cfg: PPOConfig, env_wrapper: Optional[Callable] = None) -> dict:
     envs = make_vec_env(cfg.env_id, cfg.num_envs, backend=cfg.backend, obs_mode=cfg.obs_mode, reward_mode=cfg.reward_mode,
                         ignore_terminations=cfg.ignore_terminations,
                         env_kwargs={"fixture": cfg.fixture, **cfg.env_kwargs}, device=device,
-                        env_wrapper=env_wrapper)
+                        env_wrapper=env_wrapper, reset_seed_range=(reset_seeds.start, reset_seeds.stop))
     try:
         n = envs.num_envs
         shapes = obs_shapes(envs.single_observation_space)
@@ -296,7 +300,7 @@ def train(cfg: PPOConfig, env_wrapper: Optional[Callable] = None) -> dict:
             ro.step = 0
             if global_step >= cfg.total_timesteps:
                 maybe_log_and_save(global_step - n)  # the rollout is empty now
-        return run.finish(run.summary(global_step, updates=updates))
+        return run.finish(run.summary(global_step, updates=updates, training_reset_seeds=reset_seeds.as_dict()))
     finally:
         envs.close()
         run.close()

@@ -32,6 +32,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 import tyro
 
+from fixture_bench.cards import load_card
 from fixture_bench.learners.nets import Encoder, EnsembleMLP, Preprocess, mlp, obs_shapes
 from fixture_bench.learners.runlog import Run, RunConfig, crossed, env_reset_seed, seed_everything, set_rng_state
 from fixture_bench.vec import Obs, make_vec_env
@@ -461,6 +462,9 @@ def train(cfg: SACConfig, env_wrapper: Optional[Callable] = None) -> dict:
     placement). Not part of the config: its ``identity()`` is recorded in the run folder, and ``--resume`` must be
     given the same one."""
     torch.set_num_threads(cfg.torch_threads)
+    # every training reset, autoresets included, draws from the card's training range (never a validation or
+    # evaluation seed); looked up before the run folder exists, so an env without a card leaves none behind
+    reset_seeds = load_card(cfg.env_id).training_reset_seeds
     run = Run.open(cfg, "sac", env_wrapper)
     if run.finished_summary is not None:
         print(f"[{run.name}] already finished at step {run.finished_summary['env_steps']}; nothing to do", flush=True)
@@ -470,7 +474,7 @@ def train(cfg: SACConfig, env_wrapper: Optional[Callable] = None) -> dict:
     envs = make_vec_env(cfg.env_id, cfg.num_envs, backend=cfg.backend, obs_mode=cfg.obs_mode, reward_mode=cfg.reward_mode,
                         ignore_terminations=cfg.ignore_terminations,
                         env_kwargs={"fixture": cfg.fixture, **cfg.env_kwargs}, device=device,
-                        env_wrapper=env_wrapper)
+                        env_wrapper=env_wrapper, reset_seed_range=(reset_seeds.start, reset_seeds.stop))
     try:
         n = envs.num_envs
         shapes = obs_shapes(envs.single_observation_space)
@@ -537,7 +541,7 @@ def train(cfg: SACConfig, env_wrapper: Optional[Callable] = None) -> dict:
             if crossed(prev, global_step, cfg.checkpoint_interval_steps) or final:
                 run.save_checkpoint(global_step, agent_state(), {"replay_buffer": rb.state_dict(),
                                                                  "nstep_window": window.state_dict()})
-        return run.finish(run.summary(global_step, updates=updates))
+        return run.finish(run.summary(global_step, updates=updates, training_reset_seeds=reset_seeds.as_dict()))
     finally:
         envs.close()
         run.close()

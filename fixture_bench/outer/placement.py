@@ -193,6 +193,11 @@ class LearnedConfig:
     """Search only poses that fit the episode's scene (``LearnedPlacement.feasible_only``)."""
     eval_num_envs: int = 2
     """Evaluation envs (CPU worker processes); each episode's context is its own."""
+    episodes_from: Literal["evaluation", "validation"] = "evaluation"
+    """The card's seeds the evaluation episodes come from (``fixture-bench evaluate --episodes-from``): ``evaluation``
+    for a leaderboard row, ``validation`` to choose between placement variants (not into the leaderboard's folder)."""
+    first_episode: int = 0
+    """Skip this many of the range's first seeds (``fixture-bench evaluate --first-episode``)."""
     num_envs: int = 1
     """Training envs (CPU worker processes) of ``sac`` / ``ppo``."""
     training_steps: Optional[int] = None
@@ -228,7 +233,7 @@ def evaluate_learned(cfg: LearnedConfig) -> tuple[dict, Path]:
         policy, card, LEARNED_CONDITION, learner="probe", seed=_seed(cfg, card), profile=cfg.profile, env_steps=0,
         num_envs=cfg.eval_num_envs, results_dir=cfg.results_dir or RESULTS_DIR, overwrite=cfg.overwrite,
         cross_evaluate=False, env_wrapper=wrap_learned(placement), extra_info_keys=PLACEMENT_INFO_KEYS,
-        training={"placement": placement.describe()})
+        training={"placement": placement.describe()}, episodes_from=cfg.episodes_from, first_episode=cfg.first_episode)
     row = result["curve"][-1]
     feas = row["episode_final_placement_feasible"]
     err = row["episode_final_placement_error_xy_m"]
@@ -257,6 +262,7 @@ def train_learned(cfg: LearnedConfig) -> dict:
     wrapper = wrap_learned(placement)
     tcfg = TrainConfig(task=cfg.task, learner=cfg.learner, condition=LEARNED_CONDITION, seed=_seed(cfg, card),
                        profile=cfg.profile, eval_num_envs=cfg.eval_num_envs, results_dir=cfg.results_dir or RESULTS_DIR,
+                       episodes_from=cfg.episodes_from, first_episode=cfg.first_episode,
                        overwrite=cfg.overwrite, num_envs=cfg.num_envs, training_steps=cfg.training_steps,
                        checkpoint_interval_steps=cfg.checkpoint_interval_steps,
                        learner_args=cfg.learner_args, runs_dir=cfg.runs_dir or REPO_ROOT / "runs", resume=cfg.resume)
