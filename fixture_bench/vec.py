@@ -113,13 +113,16 @@ class _SeededResets(gym.Wrapper):
 
 
 class _BatchedSeededResets(gym.Wrapper):
-    """The batched env's half of :class:`_SeededResets`: every reset, ManiSkill's partial autoresets
-    (``options["env_idx"]``) included, passes all ``n`` envs' seeds (ManiSkill takes a list of one seed per env; the
-    envs not reset keep theirs)."""
+    """The batched env's half of :class:`_SeededResets`. A reset of every env passes ManiSkill one seed per env; a
+    partial reset (ManiSkill's autoreset of the done envs, ``options["env_idx"]``) seeds the reset envs' episode RNGs
+    as that seeded path does, for them only (see :meth:`_reset_some`)."""
 
     def __init__(self, env: gym.Env, seed_range: tuple[int, int]):
         super().__init__(env)
         self.seed_range = seed_range
+        if env.unwrapped._enhanced_determinism:
+            raise ValueError("reset_seed_range cannot be combined with ManiSkill's enhanced_determinism: its partial "
+                             "resets draw the episode seeds from its own stream")
         n = env.unwrapped.num_envs
         self._streams: Optional[np.ndarray] = None
         self._episodes = np.zeros(n, dtype=np.int64)
@@ -128,6 +131,7 @@ class _BatchedSeededResets(gym.Wrapper):
 
     def reset(self, *, seed=None, options=None):
         n = len(self._episodes)
+        idx = np.arange(n)
         if seed is not None:
             if np.iterable(seed):
                 raise ValueError(f"a training env's reset takes one stream seed (env i gets stream seed + i), got {seed!r}")
@@ -136,11 +140,26 @@ class _BatchedSeededResets(gym.Wrapper):
         elif self._streams is None:
             raise RuntimeError("a training env's first reset needs a seed (it starts the envs' reset-seed streams)")
         else:
-            idx = np.arange(n) if options is None or "env_idx" not in options else \
-                np.asarray(torch.as_tensor(options["env_idx"]).cpu(), dtype=np.int64)
+            if options is not None and "env_idx" in options:
+                idx = np.asarray(torch.as_tensor(options["env_idx"]).cpu(), dtype=np.int64)
             self._episodes[idx] += 1
         self.seeds = reset_seed_of(self._streams, self._episodes, self.seed_range)
+        if seed is None and len(idx) < n:
+            return self._reset_some(idx, options)
         return self.env.reset(seed=self.seeds.tolist(), options=options)
+
+    def _reset_some(self, idx: np.ndarray, options: dict):
+        """Reset the envs ``idx`` with their new seeds: their episode seed and episode RNG set as ManiSkill's seeded
+        reset sets them, then ManiSkill's unseeded partial reset (which keeps both). A seed list would rebuild all
+        ``n`` envs' two RandomStates per partial reset (a loop over every env at each autoreset); this builds the reset
+        envs' only, as ManiSkill's own ``enhanced_determinism`` does. The tasks draw their episode randomness from
+        that RNG, none from torch's, so ManiSkill's torch reseeding around a seeded reset is not needed here."""
+        from mani_skill.envs.utils.randomization.batched_rng import BatchedRNG
+
+        base = self.env.unwrapped
+        base._episode_seed[idx] = self.seeds[idx]
+        base._batched_episode_rng[idx] = BatchedRNG.from_seeds(self.seeds[idx].tolist(), backend=base._batched_rng_backend)
+        return self.env.reset(options=options)
 
 
 # --------------------------------------------------------------------------------------------- #

@@ -272,3 +272,26 @@ def test_the_evaluate_command_takes_the_episode_range():
         assert (cfg.episodes_from, cfg.first_episode) == ("evaluation", 0)
     assert LearnedConfig(qnet="q.pt").episodes_from == "evaluation"
     assert set(EPISODE_RANGES) == {"evaluation", "validation"}
+
+
+def test_a_partial_reset_seeds_the_reset_envs_as_a_seeded_reset_does():
+    """The GPU backend's autoreset of some envs (``_reset_some``: only the reset envs' RNGs rebuilt) starts the same
+    episode as ManiSkill's reset with a seed list, step for step (one physx_cpu env stands in for one of many)."""
+    envs = make_vec_env("FixturePegInsertion-v2", 1, backend="batched-cpu", reset_seed_range=(2**30, 2**31),
+                        env_kwargs={"fixture": "optimal", "max_episode_steps": 20})
+    try:
+        seeder = envs._seeder
+        envs.reset(seed=5)
+        action = 0.5 * torch.ones(1, envs.single_action_space.shape[0])
+        rollouts = []
+        for how in ("partial", "seed list"):
+            seeder.seeds = np.array([2**30 + 77], dtype=np.int64)
+            if how == "partial":
+                obs, _ = seeder._reset_some(np.array([0]), {"env_idx": torch.tensor([0])})
+            else:
+                obs, _ = seeder.env.reset(seed=seeder.seeds.tolist(), options={"env_idx": torch.tensor([0])})
+            steps = [obs.clone()] + [seeder.env.step(action)[0].clone() for _ in range(3)]
+            rollouts.append(torch.stack(steps))
+    finally:
+        envs.close()
+    assert torch.equal(rollouts[0], rollouts[1])
