@@ -134,7 +134,8 @@ class _BatchedSeededResets(gym.Wrapper):
         idx = np.arange(n)
         if seed is not None:
             if np.iterable(seed):
-                raise ValueError(f"a training env's reset takes one stream seed (env i gets stream seed + i), got {seed!r}")
+                raise ValueError(f"a training env's reset takes one stream seed (env i gets stream seed + i), "
+                                 f"got {seed!r}")
             self._streams = int(seed) + np.arange(n, dtype=np.int64)
             self._episodes[:] = 0
         elif self._streams is None:
@@ -158,7 +159,8 @@ class _BatchedSeededResets(gym.Wrapper):
 
         base = self.env.unwrapped
         base._episode_seed[idx] = self.seeds[idx]
-        base._batched_episode_rng[idx] = BatchedRNG.from_seeds(self.seeds[idx].tolist(), backend=base._batched_rng_backend)
+        base._batched_episode_rng[idx] = BatchedRNG.from_seeds(self.seeds[idx].tolist(),
+                                                               backend=base._batched_rng_backend)
         return self.env.reset(options=options)
 
 
