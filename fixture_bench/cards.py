@@ -1,8 +1,9 @@
 """Task cards: one TOML file per task (``tasks/<name>.toml``), the data the harness runs a task from.
 
 A card holds the registered env ID, the gym.make kwargs of each evaluation condition (at least ``none``,
-``suboptimal`` and ``optimal``), the fixture pose space, the evaluation seeds, the paper's protocol numbers, the
-scripted probe the harness uses as its cheap inner loop, and the episode length. Cards are data: environment
+``suboptimal`` and ``optimal``), the fixture pose space, three disjoint ranges of reset seeds (evaluation: held
+out for the leaderboard; validation: for choices; training resets; docs/seeds.md), the paper's protocol numbers,
+the scripted probe the harness uses as its cheap inner loop, and the episode length. Cards are data: environment
 code never reads them. They ship as the data package ``fixture_bench.task_cards`` (``setup.py`` maps the
 top-level ``tasks/`` to it), so editable and regular installs find them alike, and a new ``tasks/*.toml`` needs
 no code change.
@@ -54,7 +55,8 @@ HARNESS_KWARGS = (
 """gym.make kwargs that the harness or the learner chooses; an evaluation condition must not fix them."""
 
 _TOP_KEYS = ("env_id", "description", "max_episode_steps", "scripted_probe", "metric", "protocol", "training_seeds",
-             "evaluation_seeds", "validation_seeds", "training_reset_seeds", "profiles", "fixture_pose_space", "conditions")
+             "evaluation_seeds", "validation_seeds", "training_reset_seeds", "profiles", "fixture_pose_space",
+             "conditions")
 _OPTIONAL_TABLES = ("removal", "learners", "carried_results")
 CARRIED_REWARD_MODES = ("sparse", "dense")
 """The reward tracks a card's ``[carried_results]`` may carry from an earlier env ID (the harness's reward modes)."""
@@ -607,10 +609,10 @@ def _parse_seed_range(v, where: str) -> SeedRange:
 
 def _check_disjoint(fields: Mapping[str, tuple[int, ...] | SeedRange], where: str) -> None:
     """No seed in two of ``fields`` (name -> seeds); the error names both fields and the first shared seeds."""
-    for limit_name, v in fields.items():
+    for name, v in fields.items():
         top = v.stop - 1 if isinstance(v, SeedRange) else max(v)
         if top >= RESET_SEED_LIMIT:
-            raise ValueError(f"{where}: {limit_name} must be below {RESET_SEED_LIMIT} (ManiSkill's seeds are 32-bit), "
+            raise ValueError(f"{where}: {name} must be below {RESET_SEED_LIMIT} (ManiSkill's seeds are 32-bit), "
                              f"got {top}")
     names = list(fields)
     for i, a in enumerate(names):
