@@ -295,3 +295,18 @@ def test_a_partial_reset_seeds_the_reset_envs_as_a_seeded_reset_does():
     finally:
         envs.close()
     assert torch.equal(rollouts[0], rollouts[1])
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--train-layout-start", "20490", "--train-layout-count", "20"],
+     "training layout seeds [20490, 20510) overlap the card's validation seeds [20000, 20499]"),
+    (["--episode-seed-start", "19990"],
+     "inner-loop episode seeds [19990, 20278) overlap the card's validation seeds [20000, 20499]"),
+], ids=["layouts", "inner-episodes"])
+def test_the_outer_loop_does_not_train_on_validation_scenes(tmp_path, args, needle, capsys):
+    from fixture_bench import cli
+
+    assert cli.main(["outer", "--leaderboards-dir", str(tmp_path), "--run-dir", str(tmp_path / "r"), "--no-qmap", *args]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and "Traceback" not in err
+    assert not (tmp_path / "r" / "rounds.jsonl").exists()

@@ -404,13 +404,14 @@ class OuterRun:
 
     def _check_disjoint(self) -> None:
         c = self.cfg
-        ev = set(self.card.evaluation_seeds)
         lay = range(c.train_layout_start, c.train_layout_start + c.train_layout_count)
         eps = range(c.episode_seed_start, c.episode_seed_start + c.rounds * c.episodes_per_round)
-        for what, r in (("training layout seeds", lay), ("inner-loop episode seeds", eps)):
-            if r.start < max(ev) + 1 and min(ev) < r.stop:
-                raise ValueError(f"{what} [{r.start}, {r.stop}) overlap the card's evaluation seeds "
-                                 f"[{min(ev)}, {max(ev)}]: training must not see evaluation scenes")
+        # the validation scenes judge placement variants, so the outer loop must not train on them either
+        for kind, held in (("evaluation", self.card.evaluation_seeds), ("validation", self.card.validation_seeds)):
+            for what, r in (("training layout seeds", lay), ("inner-loop episode seeds", eps)):
+                if r.start < max(held) + 1 and min(held) < r.stop:
+                    raise ValueError(f"{what} [{r.start}, {r.stop}) overlap the card's {kind} seeds "
+                                     f"[{min(held)}, {max(held)}]: training must not see {kind} scenes")
 
     # -- state -------------------------------------------------------------------------------- #
     def _new_bandit(self) -> QGuidedSmoothedZooming:
