@@ -272,3 +272,41 @@ def test_the_evaluate_command_takes_the_episode_range():
         assert (cfg.episodes_from, cfg.first_episode) == ("evaluation", 0)
     assert LearnedConfig(qnet="q.pt").episodes_from == "evaluation"
     assert set(EPISODE_RANGES) == {"evaluation", "validation"}
+
+
+def test_a_partial_reset_seeds_the_reset_envs_as_a_seeded_reset_does():
+    """The GPU backend's autoreset of some envs (``_reset_some``: only the reset envs' RNGs rebuilt) starts the same
+    episode as ManiSkill's reset with a seed list, step for step (one physx_cpu env stands in for one of many)."""
+    envs = make_vec_env("FixturePegInsertion-v2", 1, backend="batched-cpu", reset_seed_range=(2**30, 2**31),
+                        env_kwargs={"fixture": "optimal", "max_episode_steps": 20})
+    try:
+        seeder = envs._seeder
+        envs.reset(seed=5)
+        action = 0.5 * torch.ones(1, envs.single_action_space.shape[0])
+        rollouts = []
+        for how in ("partial", "seed list"):
+            seeder.seeds = np.array([2**30 + 77], dtype=np.int64)
+            if how == "partial":
+                obs, _ = seeder._reset_some(np.array([0]), {"env_idx": torch.tensor([0])})
+            else:
+                obs, _ = seeder.env.reset(seed=seeder.seeds.tolist(), options={"env_idx": torch.tensor([0])})
+            steps = [obs.clone()] + [seeder.env.step(action)[0].clone() for _ in range(3)]
+            rollouts.append(torch.stack(steps))
+    finally:
+        envs.close()
+    assert torch.equal(rollouts[0], rollouts[1])
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--train-layout-start", "20490", "--train-layout-count", "20"],
+     "training layout seeds [20490, 20510) overlap the card's validation seeds [20000, 20499]"),
+    (["--episode-seed-start", "19990"],
+     "inner-loop episode seeds [19990, 20278) overlap the card's validation seeds [20000, 20499]"),
+], ids=["layouts", "inner-episodes"])
+def test_the_outer_loop_does_not_train_on_validation_scenes(tmp_path, args, needle, capsys):
+    from fixture_bench import cli
+
+    assert cli.main(["outer", "--leaderboards-dir", str(tmp_path), "--run-dir", str(tmp_path / "r"), "--no-qmap", *args]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and "Traceback" not in err
+    assert not (tmp_path / "r" / "rounds.jsonl").exists()
