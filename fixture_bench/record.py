@@ -204,7 +204,7 @@ def state_checkpoint_policy(checkpoint: Path, env_id: str) -> tuple[Callable, st
         raise ValueError(f"checkpoint {checkpoint} was trained on {config['env_id']!r}, not {env_id!r}")
     if config["obs_mode"] != "state":
         raise ValueError(f"checkpoint {checkpoint} takes {config['obs_mode']!r} observations; the recorder runs state policies")
-    return checkpoint_policy(ckpt), f"{ckpt['algo']}-step{ckpt['global_step']}"
+    return checkpoint_policy(ckpt, source=checkpoint), f"{ckpt['algo']}-step{ckpt['global_step']}"
 
 
 def record_episode(
@@ -345,6 +345,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if isinstance(cfg.episodes, bool) or not isinstance(cfg.episodes, int) or cfg.episodes < 1:
             raise ValueError(f"--episodes must be an integer >= 1, got {cfg.episodes!r}")
+        if cfg.max_steps is not None and (isinstance(cfg.max_steps, bool) or not isinstance(cfg.max_steps, int)
+                                          or cfg.max_steps < 1):
+            raise ValueError(f"--max-steps must be an integer >= 1, or left out for the card's max episode steps; "
+                             f"got {cfg.max_steps!r}")
         if cfg.policy is not None and cfg.checkpoint is not None:
             raise ValueError(f"give --policy or --checkpoint, not both (got {cfg.policy!r} and {str(cfg.checkpoint)!r})")
         card = load_card(cfg.card)
@@ -354,7 +358,7 @@ def main(argv: list[str] | None = None) -> int:
         policy = None if cfg.checkpoint is not None else (cfg.policy or card.scripted_probe)
         for k in range(cfg.episodes):
             paths = record_episode(card.env_id, policy, fixture, first + k, out, checkpoint=cfg.checkpoint,
-                                   env_kwargs=kwargs, max_steps=cfg.max_steps or card.max_episode_steps,
+                                   env_kwargs=kwargs, max_steps=card.max_episode_steps if cfg.max_steps is None else cfg.max_steps,
                                    render_backend=cfg.render_backend, reward_mode=cfg.reward_mode)
             outcome = f"success_once {int(paths.success_once)}, success_at_end {int(paths.success_at_end)}"
             print(f"{card.env_id}, {cfg.condition}, seed {paths.seed}: {outcome} over {paths.steps} steps")

@@ -280,7 +280,7 @@ def test_tiny_run_killed_then_resumed_completes(algo, tmp_path):
             os.killpg(proc.pid, signal.SIGKILL)
         proc.wait(30)
     assert not (run_dir / "summary.json").exists(), "the run finished before the kill; the test needs a longer run"
-    killed_at = torch.load(run_dir / "resume.pt", weights_only=False)["global_step"]
+    killed_at = torch.load(run_dir / "resume.pt", weights_only=True)["global_step"]
     assert 200 <= killed_at < TOTAL[algo]
     rows_before = [json.loads(ln) for ln in (run_dir / "log.jsonl").read_text().splitlines() if ln.strip()]
 
@@ -309,7 +309,7 @@ def test_tiny_run_killed_then_resumed_completes(algo, tmp_path):
     if algo == "sac":
         # every env step is in the replay buffer or still in the n-step window: the kill lost none, the resume
         # flushed the cut episode's pending steps into the buffer
-        final = torch.load(run_dir / "resume.pt", weights_only=False)
+        final = torch.load(run_dir / "resume.pt", weights_only=True)
         assert final["global_step"] == TOTAL[algo]
         assert final["replay_buffer"]["actions"].shape[0] + int(final["nstep_window"]["pending"].sum()) == TOTAL[algo]
 
@@ -367,7 +367,7 @@ def test_the_batched_backend_trains_bit_for_bit_as_the_cpu_backend(algo, obs_mod
         else:
             summary = ppo_train(PPOConfig(num_steps=50, num_minibatches=2, update_epochs=2, **common))
         assert summary["env_steps"] == total and summary["episodes"] >= 3  # autoresets happened
-        ckpt = torch.load(tmp_path / backend / "t" / "checkpoints" / f"step_{total:08d}.pt", weights_only=False)
+        ckpt = torch.load(tmp_path / backend / "t" / "checkpoints" / f"step_{total:08d}.pt", weights_only=True)
         rows = [json.loads(ln) for ln in (tmp_path / backend / "t" / "log.jsonl").read_text().splitlines()]
         return ckpt, rows
 
@@ -438,7 +438,7 @@ def test_sac_rgb_real_env_tiny_run(tmp_path):
                     env_kwargs={"sensor_configs": {"width": 32, "height": 24}, "max_episode_steps": 20})
     summary = sac_train(cfg)
     assert summary["env_steps"] == 40 and summary["updates"] == 11 and summary["episodes"] == 2
-    ckpt = torch.load(tmp_path / "rgb" / "checkpoints" / "step_00000040.pt", weights_only=False)
+    ckpt = torch.load(tmp_path / "rgb" / "checkpoints" / "step_00000040.pt", weights_only=True)
     assert ckpt["shapes"] == RGB_SHAPES
     policy = load_policy(tmp_path / "rgb" / "checkpoints" / "step_00000040.pt")
     a = policy(_rgb_obs(3))

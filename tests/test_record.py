@@ -198,7 +198,10 @@ def test_bad_arguments(tmp_path, kwargs, message):
 
 def test_a_checkpoint_of_another_task_is_refused(tmp_path):
     ckpt = tmp_path / "other.pt"
-    torch.save({"algo": "sac", "config": {"env_id": "FixtureWrench-v1", "obs_mode": "state"}, "global_step": 5}, ckpt)
+    from fixture_bench.learners.runlog import CHECKPOINT_KEYS
+
+    torch.save({k: 0 for k in CHECKPOINT_KEYS} | {"algo": "sac", "config": {"env_id": "FixtureWrench-v1", "obs_mode": "state"},
+                                                  "global_step": 5}, ckpt)
     with pytest.raises(ValueError, match=r"trained on 'FixtureWrench-v1', not 'FixturePegInsertion-v2'"):
         record_episode(PEG_ID, None, "optimal", 0, tmp_path / "out", checkpoint=ckpt)
 

@@ -138,7 +138,7 @@ def test_tiny_removal_run_through_the_harness(tmp_path):
     assert cfg["env_kwargs"]["field_config"] == {"model": "barrier"}  # the card's removed_field condition's
     assert "StepwiseRetreat(step_m=0.01, interval_steps=20" in cfg["env_kwargs"]["fixture_schedule"]
     # the first run's 200 transitions came along: the new run's buffer holds them and its own 260
-    resume = torch.load(runs / "peg_insertion__sac__removal+pf__seed1" / "resume.pt", map_location="cpu", weights_only=False)
+    resume = torch.load(runs / "peg_insertion__sac__removal+pf__seed1" / "resume.pt", map_location="cpu", weights_only=True)
     assert resume["replay_buffer"]["actions"].shape[0] == 460
     # the result exists: a second run refuses before any training
     again = _fb(*args[:-4], "--runs-dir", str(tmp_path / "runs2"), "--results-dir", str(res))

@@ -87,6 +87,21 @@ def _batches(seeds: tuple[int, ...], num_envs: int) -> list[tuple[int, ...]]:
     return out
 
 
+def check_evaluation(card: TaskCard, num_envs: int, episodes: int) -> None:
+    """That ``episodes`` episodes of ``card`` can run on ``num_envs`` envs (an int >= 1; enough consecutive
+    evaluation seeds): a ``ValueError`` naming the value, before any env starts."""
+    if not (isinstance(num_envs, int) and not isinstance(num_envs, bool) and num_envs >= 1):
+        raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
+    if not (isinstance(episodes, int) and not isinstance(episodes, bool) and 1 <= episodes <= len(card.evaluation_seeds)):
+        raise ValueError(f"episodes must be an int in [1, {len(card.evaluation_seeds)}] (the card's evaluation seeds), "
+                         f"got {episodes!r}")
+    need = math.ceil(episodes / num_envs) * num_envs
+    if len(card.evaluation_seeds) < need:
+        raise ValueError(f"{episodes} episodes on {num_envs} envs need {need} evaluation seeds; the card has "
+                         f"{len(card.evaluation_seeds)}")
+    _batches(card.evaluation_seeds[:need], num_envs)
+
+
 def condition_env_kwargs(card: TaskCard, condition: str, env_wrapper: Optional[Callable] = None) -> dict:
     """The gym.make kwargs of ``condition``: the card's, or for ``learned`` (``LEARNED_CONDITION``, which needs the
     placement's ``env_wrapper``) the card's ``none`` condition with poses in the table frame, the frame the
@@ -133,13 +148,7 @@ class Evaluator:
     def run(self, policy: Policy, episodes: int) -> EpisodeStats:
         """Run ``episodes`` episodes (the card's first ``episodes`` evaluation seeds) with ``policy``."""
         card = self.card
-        if not (isinstance(episodes, int) and not isinstance(episodes, bool) and 1 <= episodes <= len(card.evaluation_seeds)):
-            raise ValueError(f"episodes must be an int in [1, {len(card.evaluation_seeds)}] (the card's evaluation seeds), "
-                             f"got {episodes!r}")
-        if len(card.evaluation_seeds) < math.ceil(episodes / self.num_envs) * self.num_envs:
-            raise ValueError(f"{episodes} episodes on {self.num_envs} envs need "
-                             f"{math.ceil(episodes / self.num_envs) * self.num_envs} evaluation seeds; the card has "
-                             f"{len(card.evaluation_seeds)}")
+        check_evaluation(card, self.num_envs, episodes)
         seeds = card.evaluation_seeds[:episodes]
         # the last batch fills its spare envs with the next evaluation seeds; their episodes are not counted
         padded = card.evaluation_seeds[: math.ceil(episodes / self.num_envs) * self.num_envs]
@@ -285,6 +294,7 @@ def evaluate_policy(
     card = task if isinstance(task, TaskCard) else load_card(task)
     prof = card.profile(profile)
     condition_env_kwargs(card, condition, env_wrapper)  # a ValueError naming the allowed conditions
+    check_evaluation(card, num_envs, prof.evaluation_episodes)
     path = None
     if results_dir is not None:
         path = result_path(results_dir, card, learner, condition, profile, seed)

@@ -40,9 +40,9 @@ import tyro
 
 from fixture_bench.cards import RemovalProtocol, TaskCard, load_card
 from fixture_bench.fixtures import BoxGeometry, StepwiseRetreat
-from fixture_bench.harness.evaluate import Evaluator
+from fixture_bench.harness.evaluate import Evaluator, check_evaluation
 from fixture_bench.harness.results import RESULTS_DIR, build_result, check_result_free, result_path, write_result_file
-from fixture_bench.harness.train import report_errors
+from fixture_bench.harness.train import card_or, check_count, report_errors
 from fixture_bench.leaderboard_io import REPO_ROOT
 from fixture_bench.potential_field import FieldFade
 
@@ -131,22 +131,28 @@ def run_name(card: TaskCard, variant: str, seed: int) -> str:
 
 def removal_main(cfg: RemovalConfig) -> dict:
     from fixture_bench.learners import load_policy
-    from fixture_bench.learners.runlog import list_checkpoints
+    from fixture_bench.learners.runlog import list_checkpoints, load_resume_state
     from fixture_bench.learners.sac import SACConfig, train
 
     card = load_card(cfg.task)
     if card.removal is None:
         raise ValueError(f"task card {card.name!r} has no [removal] table")
     prof = card.profile(cfg.profile)
+    for k in ("interval_steps", "after_steps", "fade_steps", "checkpoint_interval_steps"):
+        check_count(k, getattr(cfg, k), optional=True)
+    check_count("num_envs", cfg.num_envs)
+    check_count("eval_num_envs", cfg.eval_num_envs)
+    check_evaluation(card, cfg.eval_num_envs, prof.evaluation_episodes)
     overrides = {k: getattr(cfg, k) for k in ("interval_steps", "after_steps", "fade_steps") if getattr(cfg, k) is not None}
-    for k, v in overrides.items():
-        if isinstance(v, bool) or v < 1:
-            raise ValueError(f"{k} must be an int >= 1, got {v!r}")
     protocol = dataclasses.replace(card.removal, **overrides)
     src = Path(cfg.from_run)
     stored_path = src / "config.json"
     if not (stored_path.is_file() and (src / "resume.pt").is_file()):
         raise ValueError(f"--from-run {str(src)!r} is not a finished training run folder (config.json and resume.pt)")
+    if not list_checkpoints(src):
+        raise ValueError(f"--from-run {str(src)!r} has no checkpoints/step_*.pt (the starting policy it evaluates)")
+    if not cfg.resume:
+        load_resume_state(src / "resume.pt", "sac")  # a foreign or corrupted file is refused before any env starts
     stored = json.loads(stored_path.read_text())
     if stored.get("algo") != "sac" or stored.get("env_id") != card.env_id or stored.get("fixture") != "optimal":
         raise ValueError(f"--from-run {str(src)!r} is a {stored.get('algo')} run of {stored.get('env_id')} with fixture="
@@ -171,7 +177,7 @@ def removal_main(cfg: RemovalConfig) -> dict:
         "exp_name", "init_from", "buffer_size", "learning_starts", "device")}
     hyper["hidden"] = tuple(hyper["hidden"])
     lcfg = SACConfig(**hyper, env_kwargs=env_kwargs, total_timesteps=protocol.total_steps, num_envs=cfg.num_envs,
-                     checkpoint_interval_steps=cfg.checkpoint_interval_steps or card.protocol.checkpoint_interval_steps,
+                     checkpoint_interval_steps=card_or(cfg.checkpoint_interval_steps, card.protocol.checkpoint_interval_steps),
                      runs_dir=cfg.runs_dir, run_name=run_name(card, label, seed), resume=cfg.resume,
                      exp_name=f"sac-{label}", init_from=None if cfg.resume else src / "resume.pt",
                      learning_starts=0)

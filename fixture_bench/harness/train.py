@@ -28,8 +28,8 @@ import torch
 import tyro
 
 from fixture_bench.cards import TaskCard, load_card
-from fixture_bench.harness.evaluate import (Evaluator, ProbePolicy, condition_env_kwargs, evaluate_policy,
-                                            evaluation_conditions)
+from fixture_bench.harness.evaluate import (Evaluator, ProbePolicy, check_evaluation, condition_env_kwargs,
+                                            evaluate_policy, evaluation_conditions)
 from fixture_bench.harness.results import RESULTS_DIR, build_result, check_result_free, result_path, write_result_file
 from fixture_bench.leaderboard_io import REPO_ROOT
 
@@ -103,6 +103,33 @@ def run_name(card: TaskCard, learner: str, condition: str, seed: int, reward_mod
     return f"{card.name}__{_track_learner(learner, reward_mode)}__{condition}__seed{seed}"
 
 
+def check_count(name: str, value: Optional[int], *, optional: bool = False) -> None:
+    """A count option (``--name``) must be an int >= 1; with ``optional``, None means "not given" (the card's)."""
+    if value is None and optional:
+        return
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        allowed = "an int >= 1, or left out for the task card's" if optional else "an int >= 1"
+        raise ValueError(f"--{name.replace('_', '-')}={value!r} is not allowed; it must be {allowed}")
+
+
+def card_or(value: Optional[int], card_value: int) -> int:
+    """``value`` when given (checked by :func:`check_count`), else the card's: ``0`` never stands for "not given"."""
+    return card_value if value is None else value
+
+
+def check_harness_args(cfg: HarnessConfig, card: TaskCard) -> None:
+    """Every argument of ``train`` / ``evaluate`` that can be checked without a simulator, checked before one starts
+    (a bad ``--eval-num-envs`` must not surface after hours of training)."""
+    _check_seed(card, cfg.seed)
+    prof = card.profile(cfg.profile)
+    check_count("eval_num_envs", cfg.eval_num_envs)
+    check_evaluation(card, cfg.eval_num_envs, prof.evaluation_episodes)
+    if isinstance(cfg, TrainConfig):
+        check_count("num_envs", cfg.num_envs)
+        check_count("training_steps", cfg.training_steps, optional=True)
+        check_count("checkpoint_interval_steps", cfg.checkpoint_interval_steps, optional=True)
+
+
 def _check_seed(card: TaskCard, seed: int) -> None:
     if seed not in card.training_seeds:
         raise ValueError(f"seed={seed!r} is not one of task card {card.name!r}'s training_seeds "
@@ -126,8 +153,9 @@ def learner_config(cfg: TrainConfig, card: TaskCard, env_wrapper: Optional[Calla
     kwargs["max_episode_steps"] = card.max_episode_steps
     return dataclasses.replace(
         extra, env_id=card.env_id, fixture=fixture, env_kwargs=kwargs, seed=cfg.seed, reward_mode=cfg.reward_mode,
-        ignore_terminations=cfg.reward_mode != "sparse", total_timesteps=cfg.training_steps or card.protocol.training_steps, num_envs=cfg.num_envs,
-        checkpoint_interval_steps=cfg.checkpoint_interval_steps or card.protocol.checkpoint_interval_steps,
+        ignore_terminations=cfg.reward_mode != "sparse",
+        total_timesteps=card_or(cfg.training_steps, card.protocol.training_steps), num_envs=cfg.num_envs,
+        checkpoint_interval_steps=card_or(cfg.checkpoint_interval_steps, card.protocol.checkpoint_interval_steps),
         runs_dir=cfg.runs_dir, run_name=run_name(card, cfg.learner, cfg.condition, cfg.seed, cfg.reward_mode),
         resume=cfg.resume, exp_name=cfg.learner)
 
@@ -138,7 +166,7 @@ def evaluate_run(card: TaskCard, cfg: HarnessConfig, run_dir: Path, training_wal
     """Evaluate the profile's checkpoints of a run folder and write the result file. ``env_wrapper`` /
     ``extra_info_keys``: as :class:`~fixture_bench.harness.evaluate.Evaluator`'s (condition ``learned``);
     ``training_extra``: further entries of the result's ``training`` record (the learned placement's file)."""
-    from fixture_bench.learners import load_policy
+    from fixture_bench.learners import checkpoint_policy, load_checkpoint
     from fixture_bench.learners.runlog import list_checkpoints
 
     learner = _track_learner(cfg.learner, cfg.reward_mode)
@@ -162,9 +190,10 @@ def evaluate_run(card: TaskCard, cfg: HarnessConfig, run_dir: Path, training_wal
     summary_path = run_dir / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.is_file() else None
     env_steps = max(ckpts)
+    # every checkpoint to evaluate is read (and refused, naming its file) before the first env starts
+    loaded = {s: load_checkpoint(ckpts[s]) for s in sorted({*steps, env_steps})}
     if training_wall_time_s is None:
-        last = torch.load(ckpts[env_steps], map_location="cpu", weights_only=False)
-        training_wall_time_s = float(last["wall_time_s"])
+        training_wall_time_s = float(loaded[env_steps]["wall_time_s"])
     t0 = time.perf_counter()
     curves: dict[str, list[dict]] = {}
     for cond in evaluation_conditions(card, cfg.condition):
@@ -173,7 +202,7 @@ def evaluate_run(card: TaskCard, cfg: HarnessConfig, run_dir: Path, training_wal
         with Evaluator(card, cond, num_envs=cfg.eval_num_envs, reward_mode=cfg.reward_mode, env_wrapper=env_wrapper,
                        extra_info_keys=extra_info_keys) as ev:
             for s in cond_steps:
-                stats = ev.run(load_policy(ckpts[s]), prof.evaluation_episodes)
+                stats = ev.run(checkpoint_policy(loaded[s], source=ckpts[s]), prof.evaluation_episodes)
                 row = stats.summary(s)
                 rows.append(row)
                 print(f"[evaluate {card.name} {learner} {cfg.condition} seed {cfg.seed}] in {cond}: step {s}: "
@@ -211,8 +240,7 @@ def train_main(cfg: TrainConfig, *, env_wrapper: Optional[Callable] = None, extr
     ``training_extra``: the learned placement's (``fixture_bench.outer.placement.train_learned``), as
     :func:`evaluate_run`'s; the wrapper wraps the training envs too."""
     card = load_card(cfg.task)
-    _check_seed(card, cfg.seed)
-    card.profile(cfg.profile)
+    check_harness_args(cfg, card)
     if cfg.learner not in TRAINED_LEARNERS:
         raise ValueError(f"learner={cfg.learner!r} is not trained; allowed: {', '.join(TRAINED_LEARNERS)} "
                          "(evaluate the probe with 'fixture-bench evaluate --learner probe')")
@@ -234,8 +262,7 @@ def train_main(cfg: TrainConfig, *, env_wrapper: Optional[Callable] = None, extr
 
 def evaluate_main(cfg: EvaluateConfig) -> dict:
     card = load_card(cfg.task)
-    _check_seed(card, cfg.seed)
-    card.profile(cfg.profile)
+    check_harness_args(cfg, card)
     if cfg.learner == PROBE:
         if cfg.run_dir is not None:
             raise ValueError("--run-dir is for a trained learner; the probe has no training run")
@@ -267,8 +294,32 @@ def exit_status(prog: str, fn, cfg) -> int:
     return report_errors(prog, run, cfg)
 
 
+IDENTITY_FIELDS = ("task", "learner", "condition", "seed", "profile")
+"""Options the ``--resume`` command always spells out (the run's identity), defaults or not."""
+
+
+def resume_command(cfg: TrainConfig) -> str:
+    """The ``fixture-bench train`` command line that continues ``cfg``'s run: its identity, every option that
+    differs from the default, and ``--resume``."""
+    args = ["fixture-bench", "train"]
+    for f in dataclasses.fields(TrainConfig):
+        v = getattr(cfg, f.name)
+        default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
+        if f.name == "resume" or (v == default and f.name not in IDENTITY_FIELDS) or v is None:
+            continue
+        flag = "--" + f.name.replace("_", "-")
+        args += [flag if v else "--no-" + f.name.replace("_", "-")] if isinstance(v, bool) else [flag, str(v)]
+    return shlex.join(args + ["--resume"])
+
+
 def main(cfg: TrainConfig) -> dict | int:
-    return report_errors("fixture-bench train", train_main, cfg)
+    try:
+        return report_errors("fixture-bench train", train_main, cfg)
+    except KeyboardInterrupt:
+        # Ctrl-C: the last checkpoint (and resume.pt) are intact, written atomically; one line says how to go on
+        print(f"fixture-bench train: interrupted; continue this run with: {resume_command(cfg)}", file=sys.stderr,
+              flush=True)
+        return 130
 
 
 if __name__ == "__main__":

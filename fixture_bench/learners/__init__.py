@@ -77,32 +77,35 @@ def card_settings(card: TaskCard, learner: str) -> dict[str, Any]:
 
 
 def load_checkpoint(checkpoint_path: str | Path) -> dict:
-    """A learner checkpoint file (``checkpoints/step_*.pt`` or ``resume.pt`` of a run) read onto the CPU; a missing
-    file or one that is not a fixture-bench learner checkpoint raises ``ValueError``."""
+    """A learner checkpoint file (``checkpoints/step_*.pt`` or ``resume.pt`` of a run) read onto the CPU with
+    ``weights_only=True`` (tensors and plain data: the file cannot run code); a missing file or one that is not a
+    complete fixture-bench learner checkpoint raises one ``ValueError`` naming the file."""
+    from fixture_bench.learners.runlog import CHECKPOINT_KEYS, check_payload, load_torch_file
+
     path = Path(checkpoint_path)
-    if not path.is_file():
-        raise ValueError(f"checkpoint {path} does not exist")
-    ckpt = torch.load(path, map_location="cpu", weights_only=False)
-    algo = ckpt.get("algo") if isinstance(ckpt, dict) else None
-    if algo not in LEARNERS:
-        raise ValueError(f"{path} is not a fixture-bench learner checkpoint (algo {algo!r}; allowed: {', '.join(LEARNERS)})")
-    return ckpt
+    return check_payload(load_torch_file(path, "learner checkpoint"), path, "learner checkpoint", CHECKPOINT_KEYS)
 
 
-def checkpoint_policy(ckpt: dict, device: str | torch.device = "cpu") -> Callable[[object], torch.Tensor]:
+def checkpoint_policy(ckpt: dict, device: str | torch.device = "cpu",
+                      source: str | Path = "checkpoint") -> Callable[[object], torch.Tensor]:
     """A loaded checkpoint (:func:`load_checkpoint`) as a deterministic policy: a callable from a batched
     observation (a ``(n, d)`` tensor, or the RGB dict of ``fixture_bench.vec``) to a batched action tensor
-    ``(n, action_dim)`` on ``device``, without gradients."""
+    ``(n, action_dim)`` on ``device``, without gradients. Networks that do not fit the checkpoint's own config and
+    shapes raise a ``ValueError`` naming ``source`` (the file)."""
     if ckpt["algo"] == "sac":
         from fixture_bench.learners.sac import policy_from_checkpoint
     else:
         from fixture_bench.learners.ppo import policy_from_checkpoint
-    return policy_from_checkpoint(ckpt, torch.device(device))
+    try:
+        return policy_from_checkpoint(ckpt, torch.device(device))
+    except (KeyError, TypeError, RuntimeError, AttributeError) as e:  # a hand-edited or foreign payload
+        raise ValueError(f"{source} is not a usable fixture-bench {ckpt['algo']} checkpoint: its networks do not match "
+                         f"its config and shapes ({type(e).__name__}: {str(e).splitlines()[0][:160] if str(e) else e!r})") from None
 
 
 def load_policy(checkpoint_path: str | Path, device: str | torch.device = "cpu") -> Callable[[object], torch.Tensor]:
     """:func:`load_checkpoint` then :func:`checkpoint_policy`."""
-    return checkpoint_policy(load_checkpoint(checkpoint_path), device)
+    return checkpoint_policy(load_checkpoint(checkpoint_path), device, checkpoint_path)
 
 
 __all__ = ["LEARNERS", "card_settings", "checkpoint_policy", "config_class", "hyperparameter_defaults", "load_checkpoint",

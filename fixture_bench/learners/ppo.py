@@ -236,10 +236,14 @@ def train(cfg: PPOConfig, env_wrapper: Optional[Callable] = None) -> dict:
         return run.finished_summary
     device = cfg.torch_device
     seed_everything(cfg.seed)
-    envs = make_vec_env(cfg.env_id, cfg.num_envs, backend=cfg.backend, obs_mode=cfg.obs_mode, reward_mode=cfg.reward_mode,
-                        ignore_terminations=cfg.ignore_terminations,
-                        env_kwargs={"fixture": cfg.fixture, **cfg.env_kwargs}, device=device,
-                        env_wrapper=env_wrapper)
+    try:
+        envs = make_vec_env(cfg.env_id, cfg.num_envs, backend=cfg.backend, obs_mode=cfg.obs_mode,
+                            reward_mode=cfg.reward_mode, ignore_terminations=cfg.ignore_terminations,
+                            env_kwargs={"fixture": cfg.fixture, **cfg.env_kwargs}, device=device,
+                            env_wrapper=env_wrapper)
+    except BaseException:
+        run.close()  # the run folder's lock goes with the failed start
+        raise
     try:
         n = envs.num_envs
         shapes = obs_shapes(envs.single_observation_space)
@@ -252,7 +256,8 @@ def train(cfg: PPOConfig, env_wrapper: Optional[Callable] = None) -> dict:
             s = run.resume_state
             agent.load_state_dict(s["agent"])
             opt.load_state_dict(s["optimizer"])
-            ro.load_state_dict(s["rollout"])
+            if "rollout" in s:  # a resume from a step_*.pt (resume.pt unreadable) starts a new rollout
+                ro.load_state_dict(s["rollout"])
             global_step, updates = s["global_step"], s["updates"]
             set_rng_state(s["rng"])
         obs, _ = envs.reset(seed=env_reset_seed(cfg.seed, run.session))

@@ -11,7 +11,14 @@ A run lives in ``<runs_dir>/<run_name>/`` (``run_name`` defaults to ``{env_id}__
   policy with ``fixture_bench.learners.load_policy``;
 - ``resume.pt``: the latest checkpoint plus what only a resume needs (SAC's replay buffer, PPO's partial
   rollout, the episode statistics), replaced in place: keeping one buffer per checkpoint would cost GBs;
-- ``summary.json``: written when the run completes (the dict ``train`` returns).
+- ``summary.json``: written when the run completes (the dict ``train`` returns);
+- ``run.lock``: the exclusive ``fcntl`` lock of the process training in the folder (its pid inside); the lock
+  dies with its holder, so a killed run never leaves the folder locked;
+- ``resume_fallbacks.json``: only when a resume found ``resume.pt`` unreadable and continued from the newest
+  ``step_*.pt`` that loads instead (what it lost is listed there and in the summary).
+
+Every ``.pt`` file is read with ``torch.load(weights_only=True)`` (:func:`load_torch_file`): tensors and plain
+data only, never an arbitrary pickle.
 
 Every file is written atomically (a temporary file in the same folder, then ``os.replace``), so a run killed at
 any instant leaves the previous checkpoint intact.
@@ -20,12 +27,16 @@ any instant leaves the previous checkpoint intact.
 from __future__ import annotations
 
 import collections
-import io
 import dataclasses
+import fcntl
+import io
 import json
 import math
+import os
 import random
+import re
 import shutil
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -153,6 +164,95 @@ def atomic_torch_save(obj: Any, path: Path) -> Path:
     return atomic_write_bytes(path, buf.getvalue(), overwrite=True)
 
 
+CHECKPOINT_KEYS = ("algo", "config", "global_step", "session", "wall_time_s", "rng", "agent", "shapes", "act_dim",
+                   "action_low", "action_high", "updates")
+"""What every learner checkpoint (``checkpoints/step_*.pt``) holds."""
+RESUME_KEYS = {"sac": ("optimizers", "update_credit", "replay_buffer", "episodes"), "ppo": ("optimizer", "rollout", "episodes")}
+"""What ``resume.pt`` holds beyond :data:`CHECKPOINT_KEYS`, per learner."""
+STEP_ONLY_LOST = {"sac": ("replay_buffer", "nstep_window", "episodes"), "ppo": ("rollout", "episodes")}
+"""What a resume from a ``step_*.pt`` (``resume.pt`` unreadable) does without: only ``resume.pt`` holds it."""
+
+
+def load_torch_file(path: Path | str, what: str) -> Any:
+    """``torch.load(path, weights_only=True)`` onto the CPU: tensors and plain data only, so a file cannot run code.
+    Anything that does not load (a pickle of other objects, random bytes, a truncated file) raises one
+    ``ValueError`` naming the file and ``what`` it should have been, never the unpickler's traceback."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{what} {path} does not exist (or is not a file)")
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001  (untrusted bytes: UnpicklingError, RuntimeError, EOFError, OSError, ...)
+        text = str(e)
+        m = re.search(r"[Uu]nsupported (?:global: )?GLOBAL (\S+)", text)
+        # torch's own message (advice to retry with weights_only=False included) is replaced by its one relevant line
+        detail = re.search(r"WeightsUnpickler error:\s*(\S[^\n]*)", text)
+        first = detail.group(1) if detail else (text.splitlines()[0] if text else "no message")
+        if m:
+            why = f"it asks to unpickle {m.group(1)}, and fixture-bench loads only tensors and plain data"
+        else:
+            why = f"it does not load as a torch file ({type(e).__name__}: {first[:160]})"
+        raise ValueError(f"{path} is not a fixture-bench {what}: {why}") from None
+
+
+def check_payload(obj: Any, path: Path | str, what: str, keys: tuple[str, ...]) -> dict:
+    """``obj`` (a loaded file) as the dict of a fixture-bench ``what`` holding ``keys``; else a ``ValueError``
+    naming the file and what is missing."""
+    if not isinstance(obj, dict):
+        raise ValueError(f"{path} is not a fixture-bench {what}: it holds a {type(obj).__name__}, not a dict")
+    algo = obj.get("algo")
+    from fixture_bench.learners import LEARNERS
+
+    if algo not in LEARNERS:
+        raise ValueError(f"{path} is not a fixture-bench {what} (algo {algo!r}; allowed: {', '.join(LEARNERS)})")
+    missing = [k for k in keys if k not in obj]
+    if missing:
+        raise ValueError(f"{path} is not a complete fixture-bench {what}: it lacks {', '.join(missing)}")
+    config, step = obj["config"], obj["global_step"]
+    if not (isinstance(config, dict) and {"env_id", "obs_mode"} <= set(config)) or not (
+            isinstance(step, int) and not isinstance(step, bool) and step >= 0):
+        raise ValueError(f"{path} is not a fixture-bench {what}: config must be a dict with env_id and obs_mode and "
+                         f"global_step an int >= 0, got a {type(config).__name__} config and global_step {step!r}")
+    return obj
+
+
+def load_resume_state(path: Path | str, algo: Optional[str] = None) -> dict:
+    """A run's ``resume.pt`` (or an ``init_from`` state), checked; ``algo``: the learner it must belong to."""
+    state = check_payload(load_torch_file(path, "resume file"), path, "resume file", CHECKPOINT_KEYS)
+    check_payload(state, path, "resume file", RESUME_KEYS[state["algo"]])
+    if algo is not None and state["algo"] != algo:
+        raise ValueError(f"{path} is a {state['algo']} resume file, not {algo}")
+    return state
+
+
+class RunLock:
+    """An exclusive ``fcntl.flock`` on ``<run folder>/run.lock`` for as long as one process trains in the folder.
+    The kernel drops the lock when its holder exits or dies, so a lock is never stale; the file keeps the last
+    holder's pid for the refusal's message."""
+
+    FILE = "run.lock"
+
+    def __init__(self, run_dir: Path):
+        self.path = Path(run_dir) / self.FILE
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.read(fd, 64).decode(errors="replace").strip() or "unknown"
+            os.close(fd)
+            raise ValueError(f"run folder {run_dir} is in use by process {holder} (it holds {self.path}); wait for "
+                             "it to end, or stop it, before training in this folder") from None
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        self._fd: Optional[int] = fd
+
+    def release(self) -> None:
+        if self._fd is not None:
+            fcntl.flock(self._fd, fcntl.LOCK_UN)
+            os.close(self._fd)
+            self._fd = None
+
+
 def checkpoint_path(run_dir: Path, step: int) -> Path:
     return Path(run_dir) / "checkpoints" / f"step_{step:08d}.pt"
 
@@ -163,7 +263,11 @@ def list_checkpoints(run_dir: Path) -> list[Path]:
 
 
 def rng_state() -> dict:
-    s = {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state()}
+    name, keys, pos, has_gauss, cached = np.random.get_state()
+    # numpy's state as plain ints and lists: a checkpoint holding an ndarray would not load with weights_only=True
+    numpy_state = {"bit_generator": name, "keys": keys.tolist(), "pos": int(pos), "has_gauss": int(has_gauss),
+                   "cached_gaussian": float(cached)}
+    s = {"python": random.getstate(), "numpy": numpy_state, "torch": torch.get_rng_state()}
     if torch.cuda.is_available():
         s["cuda"] = torch.cuda.get_rng_state_all()
     return s
@@ -171,7 +275,9 @@ def rng_state() -> dict:
 
 def set_rng_state(s: dict) -> None:
     random.setstate(s["python"])
-    np.random.set_state(s["numpy"])
+    n = s["numpy"]
+    np.random.set_state((n["bit_generator"], np.asarray(n["keys"], dtype=np.uint32), n["pos"], n["has_gauss"],
+                         n["cached_gaussian"]))
     torch.set_rng_state(s["torch"])
     if "cuda" in s and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(s["cuda"])
@@ -196,17 +302,19 @@ class Run:
     """A run's folder and logs. ``Run.open(cfg, algo)`` starts one, or finds the one to resume; then
     ``resume_state`` is the loaded ``resume.pt`` (None when starting at step 0)."""
 
-    def __init__(self, cfg: RunConfig, algo: str, run_dir: Path, resume_state: Optional[dict], finished: Optional[dict]):
+    def __init__(self, cfg: RunConfig, algo: str, run_dir: Path, resume_state: Optional[dict], finished: Optional[dict],
+                 lock: Optional[RunLock] = None):
         self.cfg, self.algo, self.dir = cfg, algo, run_dir
         self.name = run_dir.name
         self.resume_state = resume_state
         self.finished_summary = finished
+        self._lock = lock
         self.session = 0 if resume_state is None else resume_state["session"] + 1
         start_step = 0 if resume_state is None else resume_state["global_step"]
         self.wall_time_before = 0.0 if resume_state is None else resume_state["wall_time_s"]
         self._t0 = time.perf_counter()
         self._last_log = (time.perf_counter(), start_step)
-        s = None if resume_state is None else resume_state["episodes"]
+        s = None if resume_state is None else resume_state.get("episodes")  # a step_*.pt fallback has none
         self.episodes = collections.deque(s["recent"] if s else [], maxlen=cfg.success_window_episodes)
         self.episodes_total = s["total"] if s else 0
         self.successes_total = s["successes"] if s else 0
@@ -218,7 +326,8 @@ class Run:
     @classmethod
     def open(cls, cfg: RunConfig, algo: str, env_wrapper: Optional[Any] = None) -> "Run":
         """``env_wrapper``: the envs' wrapper (see :func:`wrapper_identity`), recorded in ``env_wrapper.json`` when the
-        run starts and checked on ``--resume``: a run continues only in the world it began in."""
+        run starts and checked on ``--resume``: a run continues only in the world it began in. The returned run holds
+        the folder's :class:`RunLock` until :meth:`close` (a finished run's, which trains no more, is released here)."""
         cfg.check()
         wrapper = wrapper_identity(env_wrapper)
         runs_dir = Path(cfg.runs_dir)
@@ -226,28 +335,39 @@ class Run:
             run_dir = runs_dir / cfg.run_name if cfg.run_name else _newest_unfinished(runs_dir, cfg)
             if not (run_dir / "config.json").is_file():
                 raise ValueError(f"--resume: {run_dir} is not a run folder (no config.json)")
-            _check_same_config(json.loads((run_dir / "config.json").read_text()), config_to_dict(cfg), run_dir,
-                               config_to_dict(type(cfg)()))
-            stored = json.loads((run_dir / WRAPPER_FILE).read_text()) if (run_dir / WRAPPER_FILE).is_file() else None
-            if stored != wrapper:
-                raise ValueError(f"--resume: {run_dir} was trained with env wrapper {stored}; this run is given {wrapper}")
-            if (run_dir / "summary.json").is_file():
-                return cls(cfg, algo, run_dir, None, json.loads((run_dir / "summary.json").read_text()))
-            state = None
-            if (run_dir / "resume.pt").is_file():
-                state = torch.load(run_dir / "resume.pt", map_location="cpu", weights_only=False)
-                if state["algo"] != algo:
-                    raise ValueError(f"--resume: {run_dir} is a {state['algo']} run, not {algo}")
-            return cls(cfg, algo, run_dir, state, None)
+            lock = RunLock(run_dir)
+            try:
+                _check_same_config(json.loads((run_dir / "config.json").read_text()), config_to_dict(cfg), run_dir,
+                                   config_to_dict(type(cfg)()))
+                stored = json.loads((run_dir / WRAPPER_FILE).read_text()) if (run_dir / WRAPPER_FILE).is_file() else None
+                if stored != wrapper:
+                    raise ValueError(f"--resume: {run_dir} was trained with env wrapper {stored}; this run is given {wrapper}")
+                if (run_dir / "summary.json").is_file():
+                    lock.release()
+                    return cls(cfg, algo, run_dir, None, json.loads((run_dir / "summary.json").read_text()))
+                state = _resume_state(run_dir, algo)
+                return cls(cfg, algo, run_dir, state, None, lock)
+            except BaseException:
+                lock.release()
+                raise
         name = cfg.run_name or f"{cfg.env_id}__{cfg.exp_name}__{cfg.seed}__{utc_timestamp()}"
         run_dir = runs_dir / name
         if run_dir.exists():
             raise ValueError(f"run folder {run_dir} already exists; pass --resume to continue it or another --run-name")
-        run_dir.mkdir(parents=True)
-        if wrapper is not None:
-            atomic_write_json(run_dir / WRAPPER_FILE, wrapper)
-        atomic_write_json(run_dir / "config.json", {"algo": algo, **config_to_dict(cfg)})
-        return cls(cfg, algo, run_dir, None, None)
+        try:
+            run_dir.mkdir(parents=True)
+        except FileExistsError:
+            raise ValueError(f"run folder {run_dir} was just created by another process; pass --resume to continue "
+                             "it once that process ends, or another --run-name") from None
+        lock = RunLock(run_dir)
+        try:
+            if wrapper is not None:
+                atomic_write_json(run_dir / WRAPPER_FILE, wrapper)
+            atomic_write_json(run_dir / "config.json", {"algo": algo, **config_to_dict(cfg)})
+            return cls(cfg, algo, run_dir, None, None, lock)
+        except BaseException:
+            lock.release()
+            raise
 
     def _open_logs(self, start_step: int, resumed: bool) -> None:
         from torch.utils.tensorboard import SummaryWriter
@@ -333,6 +453,9 @@ class Run:
             self._writer.close()
             self._log.close()
             self._writer = None
+        if self._lock is not None:
+            self._lock.release()
+            self._lock = None
 
     def summary(self, step: int, **extra) -> dict:
         eps = list(self.episodes)
@@ -342,11 +465,47 @@ class Run:
             "finished": step >= self.cfg.total_timesteps, "sessions": self.session + 1,
             "wall_time_s": round(self.wall_time_s, 3), "episodes": self.episodes_total,
             "success_rate_final_window": (sum(e[0] for e in eps) / len(eps)) if eps else None,
-            "checkpoints": [str(p) for p in list_checkpoints(self.dir)], **extra,
+            "checkpoints": [str(p) for p in list_checkpoints(self.dir)], **_fallbacks(self.dir), **extra,
         }
 
 
 WRAPPER_FILE = "env_wrapper.json"
+FALLBACKS_FILE = "resume_fallbacks.json"
+
+
+def _resume_state(run_dir: Path, algo: str) -> Optional[dict]:
+    """What a resume of ``run_dir`` continues from: its ``resume.pt``; if that does not load, the newest
+    ``step_*.pt`` that does (said on stderr and recorded in ``resume_fallbacks.json``, with what only
+    ``resume.pt`` held); None when the run was killed before its first checkpoint."""
+    path = run_dir / "resume.pt"
+    if not path.is_file():
+        return None
+    try:
+        return load_resume_state(path, algo)
+    except ValueError as bad:
+        for ckpt in reversed(list_checkpoints(run_dir)):
+            try:
+                state = check_payload(load_torch_file(ckpt, "checkpoint"), ckpt, "checkpoint", CHECKPOINT_KEYS)
+            except ValueError:
+                continue
+            if state["algo"] != algo:
+                raise ValueError(f"--resume: {ckpt} is a {state['algo']} checkpoint, not {algo}") from None
+            lost = STEP_ONLY_LOST[algo]
+            print(f"--resume: {bad}; resuming from {ckpt} (step {state['global_step']}), the newest checkpoint that "
+                  f"loads, without what only resume.pt held: {', '.join(lost)}", file=sys.stderr, flush=True)
+            prior = json.loads((run_dir / FALLBACKS_FILE).read_text()) if (run_dir / FALLBACKS_FILE).is_file() else []
+            entry = {"bad_file": str(path), "reason": str(bad), "resumed_from": str(ckpt),
+                     "step": state["global_step"], "lost": list(lost)}
+            atomic_write_json(run_dir / FALLBACKS_FILE, prior + [entry], overwrite=True)
+            return state
+        raise ValueError(f"--resume: {bad}; and no checkpoint under {run_dir / 'checkpoints'} loads either, so the "
+                         f"run cannot continue: start it again (remove {run_dir} or pass another --run-name)") from None
+
+
+def _fallbacks(run_dir: Path) -> dict:
+    """The summary's record of resumes that continued from a ``step_*.pt`` (none: no entry)."""
+    f = Path(run_dir) / FALLBACKS_FILE
+    return {"resume_fallbacks": json.loads(f.read_text())} if f.is_file() else {}
 
 
 def wrapper_identity(env_wrapper: Optional[Any]) -> Optional[dict]:

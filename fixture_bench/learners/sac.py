@@ -33,7 +33,8 @@ import torch.nn.functional as F
 import tyro
 
 from fixture_bench.learners.nets import Encoder, EnsembleMLP, Preprocess, mlp, obs_shapes
-from fixture_bench.learners.runlog import Run, RunConfig, crossed, env_reset_seed, seed_everything, set_rng_state
+from fixture_bench.learners.runlog import (CHECKPOINT_KEYS, Run, RunConfig, check_payload, crossed, env_reset_seed,
+                                          load_torch_file, seed_everything, set_rng_state)
 from fixture_bench.vec import Obs, make_vec_env
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
@@ -467,10 +468,14 @@ def train(cfg: SACConfig, env_wrapper: Optional[Callable] = None) -> dict:
         return run.finished_summary
     device = cfg.torch_device
     seed_everything(cfg.seed)
-    envs = make_vec_env(cfg.env_id, cfg.num_envs, backend=cfg.backend, obs_mode=cfg.obs_mode, reward_mode=cfg.reward_mode,
-                        ignore_terminations=cfg.ignore_terminations,
-                        env_kwargs={"fixture": cfg.fixture, **cfg.env_kwargs}, device=device,
-                        env_wrapper=env_wrapper)
+    try:
+        envs = make_vec_env(cfg.env_id, cfg.num_envs, backend=cfg.backend, obs_mode=cfg.obs_mode,
+                            reward_mode=cfg.reward_mode, ignore_terminations=cfg.ignore_terminations,
+                            env_kwargs={"fixture": cfg.fixture, **cfg.env_kwargs}, device=device,
+                            env_wrapper=env_wrapper)
+    except BaseException:
+        run.close()  # the run folder's lock goes with the failed start
+        raise
     try:
         n = envs.num_envs
         shapes = obs_shapes(envs.single_observation_space)
@@ -494,8 +499,9 @@ def train(cfg: SACConfig, env_wrapper: Optional[Callable] = None) -> dict:
             agent.load_state_dict(s["agent"])
             for k, o in opts.items():
                 o.load_state_dict(s["optimizers"][k])
-            rb.load_state_dict(s["replay_buffer"], cfg.gamma)
-            _flush_saved_window(s, rb)
+            if "replay_buffer" in s:  # a resume from a step_*.pt (resume.pt unreadable) starts an empty buffer
+                rb.load_state_dict(s["replay_buffer"], cfg.gamma)
+                _flush_saved_window(s, rb)
             global_step, updates, credit = s["global_step"], s["updates"], s["update_credit"]
             set_rng_state(s["rng"])
         obs, _ = envs.reset(seed=env_reset_seed(cfg.seed, run.session))
@@ -559,7 +565,8 @@ def _flush_saved_window(state: dict, rb: ReplayBuffer) -> None:
 
 def _load_init(cfg: SACConfig, shapes: dict, act_dim: int) -> dict:
     """The ``init_from`` state, checked against this run's spaces."""
-    state = torch.load(cfg.init_from, map_location="cpu", weights_only=False)
+    what = "init_from state (a run's resume.pt or step_*.pt)"
+    state = check_payload(load_torch_file(cfg.init_from, what), cfg.init_from, what, CHECKPOINT_KEYS + ("optimizers",))
     if state.get("algo") != "sac":
         raise ValueError(f"init_from={str(cfg.init_from)!r} is a {state.get('algo')!r} state, not a SAC run's")
     if state["shapes"] != shapes or state["act_dim"] != act_dim:
