@@ -174,6 +174,9 @@ TRAIN_CASES = [
     ("learner-args-harness-field", {"learner_args": "--run-name mine"}, r"--learner-args must not set \['run_name'\]"),
     ("learner-args-bad-gamma", {"learner_args": "--gamma 2"}, r"gamma must be in \(0, 1\), got 2\.0"),
     ("learner-args-zero-batch", {"learner_args": "--batch-size 0"}, r"batch_size must be >= 1, got 0"),
+    ("learner-args-zero-threads", {"learner_args": "--torch-threads 0"}, r"torch_threads must be an int >= 1, got 0"),
+    ("learner-args-zero-log-interval", {"learner_args": "--log-interval-steps 0"},
+     r"log_interval_steps must be an int >= 1, got 0"),
 ]
 
 

@@ -166,7 +166,7 @@ def evaluate_run(card: TaskCard, cfg: HarnessConfig, run_dir: Path, training_wal
     """Evaluate the profile's checkpoints of a run folder and write the result file. ``env_wrapper`` /
     ``extra_info_keys``: as :class:`~fixture_bench.harness.evaluate.Evaluator`'s (condition ``learned``);
     ``training_extra``: further entries of the result's ``training`` record (the learned placement's file)."""
-    from fixture_bench.learners import checkpoint_policy, load_checkpoint
+    from fixture_bench.learners import load_checkpoint, load_policy
     from fixture_bench.learners.runlog import list_checkpoints
 
     learner = _track_learner(cfg.learner, cfg.reward_mode)
@@ -190,10 +190,12 @@ def evaluate_run(card: TaskCard, cfg: HarnessConfig, run_dir: Path, training_wal
     summary_path = run_dir / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.is_file() else None
     env_steps = max(ckpts)
-    # every checkpoint to evaluate is read (and refused, naming its file) before the first env starts
-    loaded = {s: load_checkpoint(ckpts[s]) for s in sorted({*steps, env_steps})}
+    # every checkpoint to evaluate is read (a bad one refused, naming its file) before the first env starts; not
+    # kept, so that a paper profile's dozens of checkpoints (optimizer states included) never sit in memory at once
+    for s in sorted({*steps, env_steps}):
+        last = load_checkpoint(ckpts[s])  # env_steps, the largest, comes last
     if training_wall_time_s is None:
-        training_wall_time_s = float(loaded[env_steps]["wall_time_s"])
+        training_wall_time_s = float(last["wall_time_s"])
     t0 = time.perf_counter()
     curves: dict[str, list[dict]] = {}
     for cond in evaluation_conditions(card, cfg.condition):
@@ -202,7 +204,7 @@ def evaluate_run(card: TaskCard, cfg: HarnessConfig, run_dir: Path, training_wal
         with Evaluator(card, cond, num_envs=cfg.eval_num_envs, reward_mode=cfg.reward_mode, env_wrapper=env_wrapper,
                        extra_info_keys=extra_info_keys) as ev:
             for s in cond_steps:
-                stats = ev.run(checkpoint_policy(loaded[s], source=ckpts[s]), prof.evaluation_episodes)
+                stats = ev.run(load_policy(ckpts[s]), prof.evaluation_episodes)
                 row = stats.summary(s)
                 rows.append(row)
                 print(f"[evaluate {card.name} {learner} {cfg.condition} seed {cfg.seed}] in {cond}: step {s}: "

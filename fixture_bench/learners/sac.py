@@ -461,8 +461,8 @@ def train(cfg: SACConfig, env_wrapper: Optional[Callable] = None) -> dict:
     ``env_wrapper``: wraps each CPU env in its worker (``fixture_bench.vec.make_vec_env``'s; the learned fixture
     placement). Not part of the config: its ``identity()`` is recorded in the run folder, and ``--resume`` must be
     given the same one."""
+    run = Run.open(cfg, "sac", env_wrapper)  # checks the config first (torch_threads included)
     torch.set_num_threads(cfg.torch_threads)
-    run = Run.open(cfg, "sac", env_wrapper)
     if run.finished_summary is not None:
         print(f"[{run.name}] already finished at step {run.finished_summary['env_steps']}; nothing to do", flush=True)
         return run.finished_summary
