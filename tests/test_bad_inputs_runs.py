@@ -290,33 +290,38 @@ def test_zero_is_not_the_cards_default_and_none_is(tmp_path):
 # --------------------------------------------------------------------------------------------- #
 # Run folders: one process at a time
 # --------------------------------------------------------------------------------------------- #
-HOLD = ("import sys, time; from pathlib import Path; from fixture_bench.learners.runlog import RunLock; "
-        "RunLock(Path(sys.argv[1])); print('held', flush=True); time.sleep(120)")
+# Another process taking or holding the lock as RunLock does (flock on run.lock, its pid inside), without importing
+# fixture-bench (seconds of imports per process)
+HOLD = ("import fcntl, os, sys, time; fd = os.open(sys.argv[1], os.O_RDWR | os.O_CREAT); "
+        "fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB); os.ftruncate(fd, 0); os.write(fd, str(os.getpid()).encode()); "
+        "print('held', flush=True); time.sleep(120)")
+TRY = ("import fcntl, os, sys; fd = os.open(sys.argv[1], os.O_RDWR); "
+       "fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB); print('taken')")
 
 
 def test_a_run_folder_in_use_by_another_process_is_refused_until_it_dies(tmp_path):
     from fixture_bench.learners.runlog import Run
 
-    cfg = SACConfig(run_name="r", runs_dir=tmp_path)
-    Run.open(cfg, "sac").close()  # a run folder (config.json, no checkpoint yet)
-    holder = subprocess.Popen([sys.executable, "-c", HOLD, str(tmp_path / "r")], stdout=subprocess.PIPE, text=True,
-                              cwd=REPO)
+    first = Run.open(SACConfig(runs_dir=tmp_path), "sac")  # a run folder (config.json, no checkpoint yet)
+    first.close()
+    run_dir, lock_file = first.dir, first.dir / "run.lock"
+    holder = subprocess.Popen([sys.executable, "-c", HOLD, str(lock_file)], stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout.readline().strip() == "held"
-        resumed = dataclasses.replace(cfg, resume=True)
-        with pytest.raises(ValueError, match=rf"run folder {tmp_path / 'r'} is in use by process {holder.pid} "
-                                             rf"\(it holds {tmp_path / 'r' / 'run.lock'}\)"):
-            Run.open(resumed, "sac")
-        with pytest.raises(ValueError, match=rf"run folder {tmp_path / 'r'} is in use by process {holder.pid}"):
-            RunLock(tmp_path / "r")
+        by_name = SACConfig(runs_dir=tmp_path, run_name=run_dir.name, resume=True)
+        with pytest.raises(ValueError, match=rf"run folder {run_dir} is in use by process {holder.pid} "
+                                             rf"\(it holds {lock_file}\)"):
+            Run.open(by_name, "sac")
+        with pytest.raises(ValueError, match=rf"run folder {run_dir} is in use by process {holder.pid}"):
+            Run.open(SACConfig(runs_dir=tmp_path, resume=True), "sac")  # found as the newest unfinished run
     finally:
         holder.kill()
         holder.wait(30)
     # the holder died without releasing anything: its lock went with it
-    run = Run.open(dataclasses.replace(cfg, resume=True), "sac")
-    assert (tmp_path / "r" / "run.lock").read_text().strip() == str(os.getpid())
+    run = Run.open(by_name, "sac")
+    assert lock_file.read_text().strip() == str(os.getpid())
     run.close()
-    RunLock(tmp_path / "r").release()  # released on close: free again
+    RunLock(run_dir).release()  # released on close: free again
 
 
 def test_a_fresh_run_holds_its_folder_while_it_trains(tmp_path):
@@ -324,13 +329,14 @@ def test_a_fresh_run_holds_its_folder_while_it_trains(tmp_path):
 
     run = Run.open(SACConfig(run_name="fresh", runs_dir=tmp_path), "sac")
     try:
-        probe = subprocess.run([sys.executable, "-c", "import sys; from pathlib import Path; from fixture_bench.learners"
-                                ".runlog import RunLock; RunLock(Path(sys.argv[1]))", str(tmp_path / "fresh")],
-                               capture_output=True, text=True, timeout=120, cwd=REPO)
-        assert probe.returncode != 0
-        assert f"ValueError: run folder {tmp_path / 'fresh'} is in use by process {os.getpid()}" in probe.stderr
+        probe = subprocess.run([sys.executable, "-c", TRY, str(tmp_path / "fresh" / "run.lock")], capture_output=True,
+                               text=True, timeout=60)
+        assert probe.returncode != 0 and "BlockingIOError" in probe.stderr, probe.stdout + probe.stderr
     finally:
         run.close()
+    probe = subprocess.run([sys.executable, "-c", TRY, str(tmp_path / "fresh" / "run.lock")], capture_output=True,
+                           text=True, timeout=60)
+    assert probe.returncode == 0 and probe.stdout.strip() == "taken", probe.stderr
 
 
 # --------------------------------------------------------------------------------------------- #
@@ -378,8 +384,9 @@ def test_resume_command_parses_back_to_the_same_run():
 @pytest.mark.timeout(240)
 def test_ctrl_c_in_train_prints_the_resume_command(tmp_path):
     runs = tmp_path / "runs"
-    args = ["train", "--task", "peg_insertion", "--seed", "1", "--num-envs", "2", "--training-steps", "100000", "--runs-dir", str(runs),
-            "--results-dir", str(tmp_path / "results"), "--learner-args", "--learning-starts 50 --batch-size 16"]
+    args = ["train", "--task", "peg_insertion", "--seed", "1", "--training-steps", "100000", "--checkpoint-interval-steps",
+            "20", "--runs-dir", str(runs), "--results-dir", str(tmp_path / "results"), "--learner-args",
+            "--learning-starts 50 --batch-size 16"]
     # `python -m` from the checkout (the console script may belong to another one); its own process group, so that
     # the SIGINT reaches its env workers too, as a terminal's Ctrl-C does
     proc = subprocess.Popen([sys.executable, "-m", "fixture_bench.cli", *args], stdout=subprocess.PIPE,
@@ -405,5 +412,5 @@ def test_ctrl_c_in_train_prints_the_resume_command(tmp_path):
     resumed = shlex.split(line[len(prefix):])
     assert resumed == ["fixture-bench", *args[:1], "--task", "peg_insertion", "--learner", "sac", "--condition",
                        "optimal", "--seed", "1", "--profile", "quick", "--results-dir", str(tmp_path / "results"),
-                       "--num-envs", "2", "--training-steps", "100000", "--learner-args", "--learning-starts 50 --batch-size 16",
+                       "--training-steps", "100000", "--checkpoint-interval-steps", "20", "--learner-args", "--learning-starts 50 --batch-size 16",
                        "--runs-dir", str(runs), "--resume"]
