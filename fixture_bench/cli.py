@@ -69,6 +69,16 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _run(module, name: str, rest: list[str]) -> int:
+    """:func:`_call_main`; Ctrl-C is one line and exit status 130, not a traceback (``train``'s own line also gives
+    the ``--resume`` command)."""
+    try:
+        return _call_main(module, name, rest)
+    except KeyboardInterrupt:
+        print(f"{PROG} {name}: interrupted", file=sys.stderr, flush=True)
+        return 130
+
+
+def _call_main(module, name: str, rest: list[str]) -> int:
     """Call ``module.main``: either ``main()`` parsing ``sys.argv`` itself, or ``main(cfg)`` taking one
     dataclass config, which is parsed here with tyro (the ``python -m`` block of such a module does the same)."""
     main_fn = getattr(module, "main", None)

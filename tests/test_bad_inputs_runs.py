@@ -414,3 +414,16 @@ def test_ctrl_c_in_train_prints_the_resume_command(tmp_path):
                        "optimal", "--seed", "1", "--profile", "quick", "--results-dir", str(tmp_path / "results"),
                        "--training-steps", "100000", "--checkpoint-interval-steps", "20", "--learner-args", "--learning-starts 50 --batch-size 16",
                        "--runs-dir", str(runs), "--resume"]
+
+
+def test_ctrl_c_in_any_subcommand_is_one_line_and_exit_130(capsys):
+    import types
+
+    from fixture_bench import cli
+
+    def interrupted():
+        raise KeyboardInterrupt
+
+    module = types.SimpleNamespace(__name__="fake", main=interrupted)
+    assert cli._run(module, "evaluate", []) == 130
+    assert capsys.readouterr().err == "fixture-bench evaluate: interrupted\n"

@@ -217,7 +217,7 @@ def check_payload(obj: Any, path: Path | str, what: str, keys: tuple[str, ...]) 
 
 
 def load_resume_state(path: Path | str, algo: Optional[str] = None) -> dict:
-    """A run's ``resume.pt`` (or an ``init_from`` state), checked; ``algo``: the learner it must belong to."""
+    """A run's ``resume.pt``, loaded and checked (every key a resume reads); ``algo``: the learner it must be of."""
     state = check_payload(load_torch_file(path, "resume file"), path, "resume file", CHECKPOINT_KEYS)
     check_payload(state, path, "resume file", RESUME_KEYS[state["algo"]])
     if algo is not None and state["algo"] != algo:
