@@ -87,6 +87,23 @@ def _batches(seeds: tuple[int, ...], num_envs: int) -> list[tuple[int, ...]]:
     return out
 
 
+def check_evaluation(card: TaskCard, num_envs: int, episodes: int, episodes_from: str = "evaluation",
+                     first: int = 0) -> None:
+    """That ``episodes`` episodes of ``card`` can run on ``num_envs`` envs (an int >= 1): enough consecutive seeds of
+    its ``episodes_from`` range after the first ``first``, the last batch padded to ``num_envs``. A ``ValueError``
+    naming the value, before any env starts."""
+    if not (isinstance(num_envs, int) and not isinstance(num_envs, bool) and num_envs >= 1):
+        raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
+    card.episode_seeds(episodes_from, episodes, first)
+    need = math.ceil(episodes / num_envs) * num_envs
+    try:
+        padded = card.episode_seeds(episodes_from, need, first)
+    except ValueError as e:
+        raise ValueError(f"{episodes} episodes on {num_envs} envs need {need} {episodes_from} seeds after the "
+                         f"first {first}: {e}") from e
+    _batches(padded, num_envs)
+
+
 def condition_env_kwargs(card: TaskCard, condition: str, env_wrapper: Optional[Callable] = None) -> dict:
     """The gym.make kwargs of ``condition``: the card's, or for ``learned`` (``LEARNED_CONDITION``, which needs the
     placement's ``env_wrapper``) the card's ``none`` condition with poses in the table frame, the frame the
@@ -134,7 +151,7 @@ class Evaluator:
         """Run ``episodes`` episodes with ``policy``: the card's ``episodes_from`` seeds (``evaluation``, the held-out
         episodes of leaderboard rows, or ``validation``, the episodes choices are made on), after its first ``first``."""
         card = self.card
-        check_episode_range(card, episodes_from, episodes, first, self.num_envs, None)
+        check_evaluation(card, self.num_envs, episodes, episodes_from, first)
         seeds = card.episode_seeds(episodes_from, episodes, first)
         # the last batch fills its spare envs with the range's next seeds; their episodes are not counted
         padded = card.episode_seeds(episodes_from, math.ceil(episodes / self.num_envs) * self.num_envs, first)
@@ -310,19 +327,11 @@ def evaluate_policy(
 
 def check_episode_range(card: TaskCard, episodes_from: str, episodes: int, first: int, num_envs: int,
                         results_dir: Optional[str | Path]) -> None:
-    """Before any env starts: ``episodes`` episodes (padded to a multiple of ``num_envs``) after the first ``first``
-    of the card's ``episodes_from`` seeds exist, and a ``validation`` result does not go to the leaderboard's
+    """Before any env starts: ``check_evaluation``, and a ``validation`` result does not go to the leaderboard's
     results folder (``fixture_bench.harness.results.RESULTS_DIR``)."""
     from fixture_bench.harness.results import RESULTS_DIR
 
-    card.episode_seeds(episodes_from, episodes, first)
-    if isinstance(num_envs, int) and not isinstance(num_envs, bool) and num_envs >= 1:
-        need = math.ceil(episodes / num_envs) * num_envs
-        try:
-            card.episode_seeds(episodes_from, need, first)
-        except ValueError as e:
-            raise ValueError(f"{episodes} episodes on {num_envs} envs need {need} {episodes_from} seeds after the "
-                             f"first {first}: {e}") from e
+    check_evaluation(card, num_envs, episodes, episodes_from, first)
     if (episodes_from == "validation" and results_dir is not None
             and Path(results_dir).resolve() == Path(RESULTS_DIR).resolve()):
         raise ValueError(f"episodes_from='validation' results are for choices, not leaderboard rows: give another "

@@ -230,20 +230,24 @@ def train(cfg: PPOConfig, env_wrapper: Optional[Callable] = None) -> dict:
     ``env_wrapper``: wraps each CPU env in its worker (``fixture_bench.vec.make_vec_env``'s; the learned fixture
     placement). Not part of the config: its ``identity()`` is recorded in the run folder, and ``--resume`` must be
     given the same one."""
-    torch.set_num_threads(cfg.torch_threads)
     # every training reset, autoresets included, draws from the card's training range (never a validation or
     # evaluation seed); looked up before the run folder exists, so an env without a card leaves none behind
     reset_seeds = load_card(cfg.env_id).training_reset_seeds
-    run = Run.open(cfg, "ppo", env_wrapper)
+    run = Run.open(cfg, "ppo", env_wrapper)  # checks the config first (torch_threads included)
+    torch.set_num_threads(cfg.torch_threads)
     if run.finished_summary is not None:
         print(f"[{run.name}] already finished at step {run.finished_summary['env_steps']}; nothing to do", flush=True)
         return run.finished_summary
     device = cfg.torch_device
     seed_everything(cfg.seed)
-    envs = make_vec_env(cfg.env_id, cfg.num_envs, backend=cfg.backend, obs_mode=cfg.obs_mode, reward_mode=cfg.reward_mode,
-                        ignore_terminations=cfg.ignore_terminations,
-                        env_kwargs={"fixture": cfg.fixture, **cfg.env_kwargs}, device=device,
-                        env_wrapper=env_wrapper, reset_seed_range=(reset_seeds.start, reset_seeds.stop))
+    try:
+        envs = make_vec_env(cfg.env_id, cfg.num_envs, backend=cfg.backend, obs_mode=cfg.obs_mode,
+                            reward_mode=cfg.reward_mode, ignore_terminations=cfg.ignore_terminations,
+                            env_kwargs={"fixture": cfg.fixture, **cfg.env_kwargs}, device=device,
+                            env_wrapper=env_wrapper, reset_seed_range=(reset_seeds.start, reset_seeds.stop))
+    except BaseException:
+        run.close()  # the run folder's lock goes with the failed start
+        raise
     try:
         n = envs.num_envs
         shapes = obs_shapes(envs.single_observation_space)
@@ -256,7 +260,8 @@ def train(cfg: PPOConfig, env_wrapper: Optional[Callable] = None) -> dict:
             s = run.resume_state
             agent.load_state_dict(s["agent"])
             opt.load_state_dict(s["optimizer"])
-            ro.load_state_dict(s["rollout"])
+            if "rollout" in s:  # a resume from a step_*.pt (resume.pt unreadable) starts a new rollout
+                ro.load_state_dict(s["rollout"])
             global_step, updates = s["global_step"], s["updates"]
             set_rng_state(s["rng"])
         obs, _ = envs.reset(seed=env_reset_seed(cfg.seed, run.session))

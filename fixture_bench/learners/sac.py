@@ -34,7 +34,8 @@ import tyro
 
 from fixture_bench.cards import load_card
 from fixture_bench.learners.nets import Encoder, EnsembleMLP, Preprocess, mlp, obs_shapes
-from fixture_bench.learners.runlog import Run, RunConfig, crossed, env_reset_seed, seed_everything, set_rng_state
+from fixture_bench.learners.runlog import (CHECKPOINT_KEYS, Run, RunConfig, check_payload, crossed, env_reset_seed,
+                                          load_torch_file, seed_everything, set_rng_state)
 from fixture_bench.vec import Obs, make_vec_env
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
@@ -461,20 +462,24 @@ def train(cfg: SACConfig, env_wrapper: Optional[Callable] = None) -> dict:
     ``env_wrapper``: wraps each CPU env in its worker (``fixture_bench.vec.make_vec_env``'s; the learned fixture
     placement). Not part of the config: its ``identity()`` is recorded in the run folder, and ``--resume`` must be
     given the same one."""
-    torch.set_num_threads(cfg.torch_threads)
     # every training reset, autoresets included, draws from the card's training range (never a validation or
     # evaluation seed); looked up before the run folder exists, so an env without a card leaves none behind
     reset_seeds = load_card(cfg.env_id).training_reset_seeds
-    run = Run.open(cfg, "sac", env_wrapper)
+    run = Run.open(cfg, "sac", env_wrapper)  # checks the config first (torch_threads included)
+    torch.set_num_threads(cfg.torch_threads)
     if run.finished_summary is not None:
         print(f"[{run.name}] already finished at step {run.finished_summary['env_steps']}; nothing to do", flush=True)
         return run.finished_summary
     device = cfg.torch_device
     seed_everything(cfg.seed)
-    envs = make_vec_env(cfg.env_id, cfg.num_envs, backend=cfg.backend, obs_mode=cfg.obs_mode, reward_mode=cfg.reward_mode,
-                        ignore_terminations=cfg.ignore_terminations,
-                        env_kwargs={"fixture": cfg.fixture, **cfg.env_kwargs}, device=device,
-                        env_wrapper=env_wrapper, reset_seed_range=(reset_seeds.start, reset_seeds.stop))
+    try:
+        envs = make_vec_env(cfg.env_id, cfg.num_envs, backend=cfg.backend, obs_mode=cfg.obs_mode,
+                            reward_mode=cfg.reward_mode, ignore_terminations=cfg.ignore_terminations,
+                            env_kwargs={"fixture": cfg.fixture, **cfg.env_kwargs}, device=device,
+                            env_wrapper=env_wrapper, reset_seed_range=(reset_seeds.start, reset_seeds.stop))
+    except BaseException:
+        run.close()  # the run folder's lock goes with the failed start
+        raise
     try:
         n = envs.num_envs
         shapes = obs_shapes(envs.single_observation_space)
@@ -498,8 +503,9 @@ def train(cfg: SACConfig, env_wrapper: Optional[Callable] = None) -> dict:
             agent.load_state_dict(s["agent"])
             for k, o in opts.items():
                 o.load_state_dict(s["optimizers"][k])
-            rb.load_state_dict(s["replay_buffer"], cfg.gamma)
-            _flush_saved_window(s, rb)
+            if "replay_buffer" in s:  # a resume from a step_*.pt (resume.pt unreadable) starts an empty buffer
+                rb.load_state_dict(s["replay_buffer"], cfg.gamma)
+                _flush_saved_window(s, rb)
             global_step, updates, credit = s["global_step"], s["updates"], s["update_credit"]
             set_rng_state(s["rng"])
         obs, _ = envs.reset(seed=env_reset_seed(cfg.seed, run.session))
@@ -563,7 +569,8 @@ def _flush_saved_window(state: dict, rb: ReplayBuffer) -> None:
 
 def _load_init(cfg: SACConfig, shapes: dict, act_dim: int) -> dict:
     """The ``init_from`` state, checked against this run's spaces."""
-    state = torch.load(cfg.init_from, map_location="cpu", weights_only=False)
+    what = "init_from state (a run's resume.pt or step_*.pt)"
+    state = check_payload(load_torch_file(cfg.init_from, what), cfg.init_from, what, CHECKPOINT_KEYS + ("optimizers",))
     if state.get("algo") != "sac":
         raise ValueError(f"init_from={str(cfg.init_from)!r} is a {state.get('algo')!r} state, not a SAC run's")
     if state["shapes"] != shapes or state["act_dim"] != act_dim:
