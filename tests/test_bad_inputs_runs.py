@@ -164,7 +164,7 @@ TRAIN_CASES = [
     ("eval-num-envs-negative", {"eval_num_envs": -1}, r"--eval-num-envs=-1 is not allowed; it must be an int >= 1"),
     ("eval-num-envs-0", {"eval_num_envs": 0}, r"--eval-num-envs=0 is not allowed"),
     ("eval-num-envs-too-many", {"eval_num_envs": 501, "profile": "paper"},
-     r"50 episodes on 501 envs need 501 evaluation seeds; the card has 500"),
+     r"50 episodes on 501 envs need 501 evaluation seeds after the first 0: .*task card 'peg_insertion' has 500"),
     ("num-envs-0", {"num_envs": 0}, r"--num-envs=0 is not allowed"),
     ("num-envs-negative", {"num_envs": -2}, r"--num-envs=-2 is not allowed"),
     ("seed-not-the-cards", {"seed": 99}, r"seed=99 is not one of task card 'peg_insertion'"),
