@@ -4,6 +4,7 @@ actions move only the end-effector; the object is already grasped)."""
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from copy import deepcopy
 from dataclasses import dataclass
@@ -202,3 +203,42 @@ class PandaFixtureBench(Panda):
         )
         configs["pd_ee_planar_pitch_gripper"] = dict(arm=planar_arm, gripper=gripper)
         return configs
+
+
+@functools.lru_cache(maxsize=None)
+def control_modes() -> tuple[str, ...]:
+    """Every control mode of ``PandaFixtureBench`` (ManiSkill's Panda modes and the three above), sorted."""
+    # the configs read class attributes only, so an instance without a scene lists them without building a robot
+    return tuple(sorted(PandaFixtureBench._controller_configs.fget(object.__new__(PandaFixtureBench))))
+
+
+def _describe(value, limit: int = 80) -> str:
+    text = repr(value)
+    return f"{type(value).__name__} {text if len(text) <= limit else text[:limit] + '...'}"
+
+
+def as_action_tensor(action, device=None) -> torch.Tensor:
+    """An action (torch tensor, numpy array, nested list or tuple of numbers) as a float32 tensor on ``device``
+    (None: a tensor stays where it is, anything else goes to the CPU), without changing its shape. ``TypeError``
+    naming the value when it is not real numbers (a string, an object, complex or bool values); ``ValueError``
+    for a ragged list. One isinstance and one dtype check: this runs every step."""
+    if isinstance(action, torch.Tensor):
+        if action.is_complex() or action.dtype == torch.bool:
+            raise TypeError(f"action must hold real numbers (a float or int array), got a tensor of dtype {action.dtype}: "
+                            f"{_describe(action)}")
+        return action.to(dtype=torch.float32) if device is None else action.to(device=device, dtype=torch.float32)
+    given = action
+    if not isinstance(action, np.ndarray):
+        if isinstance(action, bool) or not isinstance(action, (list, tuple, int, float, np.number)):
+            raise TypeError(f"action must be an array of real numbers (a float or int tensor, array or list), got "
+                            f"{_describe(action)}")
+        try:
+            action = np.asarray(action)
+        except ValueError as e:
+            raise ValueError(f"action must be a rectangular array of numbers, got {_describe(action)}") from e
+    if action.dtype.kind not in "iuf":
+        raise TypeError(f"action must hold real numbers (a float or int array), got an array of dtype {action.dtype}: "
+                        f"{_describe(given)}")
+    arr = np.asarray(action, dtype=np.float32)
+    t = torch.from_numpy(arr if arr.flags.c_contiguous else arr.copy())  # from_numpy refuses negative strides
+    return t if device is None else t.to(device)

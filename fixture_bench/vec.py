@@ -40,6 +40,8 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from fixture_bench.agents import as_action_tensor
+
 BACKENDS = ("cpu", "gpu", "batched-cpu")
 OBS_MODES = ("state", "rgb")
 _OWN_KWARGS = ("num_envs", "sim_backend", "obs_mode", "reward_mode")
@@ -188,12 +190,14 @@ class TorchVecEnv(abc.ABC):
         episode) reproducible; env ``i`` gets seed ``seed + i`` on the CPU backend."""
         if seed is not None and not (isinstance(seed, (int, np.integer)) and not isinstance(seed, bool) and seed >= 0):
             raise ValueError(f"seed must be a non-negative int or None, got {seed!r}")
+        if options is not None and not isinstance(options, dict):
+            raise TypeError(f"reset options must be a dict or None, got {type(options).__name__} {options!r}")
         obs, info = self._reset(None if seed is None else int(seed), options)
         self._init_episode_stats()
         return obs, info
 
     def step(self, action: torch.Tensor) -> tuple[Obs, torch.Tensor, torch.Tensor, torch.Tensor, dict]:
-        action = torch.as_tensor(action, dtype=torch.float32)
+        action = as_action_tensor(action)
         expected = (self.num_envs, *self.single_action_space.shape)
         if tuple(action.shape) != expected:
             raise ValueError(f"action must have shape {expected}, got {tuple(action.shape)}")
@@ -210,6 +214,18 @@ class TorchVecEnv(abc.ABC):
             self._ep_length = torch.where(done, torch.zeros_like(self._ep_length), self._ep_length)
             self._ep_success = self._ep_success & ~done
         return obs, reward, terminated, truncated, info
+
+    def control_mode_record(self) -> dict:
+        """``{"control_mode": ..., "control_mode_supported": ...}`` of the envs (a fixture-bench task's
+        ``control_mode_record``), one dict: every env of a batch is made with the same kwargs."""
+        records = self._env_attr("control_mode_record")
+        if any(r != records[0] for r in records):
+            raise RuntimeError(f"the envs of one batch run different control modes: {records}")
+        return dict(records[0])
+
+    @abc.abstractmethod
+    def _env_attr(self, name: str) -> tuple:
+        """An attribute of each env's unwrapped task."""
 
     @abc.abstractmethod
     def _reset(self, seed, options):
@@ -254,6 +270,9 @@ class CPUVecEnv(TorchVecEnv):
         self.num_envs, self.device, self.obs_mode = num_envs, torch.device(device), obs_mode
         self.single_observation_space = self.env.single_observation_space
         self.single_action_space = self.env.single_action_space
+
+    def _env_attr(self, name: str) -> tuple:
+        return tuple(self.env.get_attr(name))
 
     def _obs(self, obs) -> Obs:
         if isinstance(obs, dict):
@@ -332,6 +351,9 @@ class BatchedVecEnv(TorchVecEnv):
             })
         else:
             self.single_observation_space = base.single_observation_space
+
+    def _env_attr(self, name: str) -> tuple:
+        return (getattr(self.env.base_env, name),)
 
     def _obs(self, obs) -> Obs:
         return rgb_state_obs(obs, batched=True) if self.obs_mode == "rgb" else obs.float()

@@ -29,7 +29,7 @@ from mani_skill.utils.structs.pose import Pose
 from mani_skill.utils.structs.types import SceneConfig, SimConfig
 
 from fixture_bench import agents  # noqa: F401  (registers the robot)
-from fixture_bench.agents import EE_DELTA_POS_LIMIT_M, NOMINAL_BASE, PANDA_REST_TCP_OFFSET
+from fixture_bench.agents import EE_DELTA_POS_LIMIT_M, NOMINAL_BASE, PANDA_REST_TCP_OFFSET, as_action_tensor, control_modes
 from fixture_bench.fixtures import (
     PARKED_POSITION,
     BoxGeometry,
@@ -50,6 +50,11 @@ FAR_DISTANCE_M = 0.04
 """The paper's sparse reward is -1 while the object is more than 4 cm from its target."""
 SUCCESS_REWARD = 5.0
 FAR_REWARD = -1.0
+SIM_BACKENDS = ("auto", "cpu", "physx_cpu", "gpu", "cuda", "physx_cuda")
+"""ManiSkill's ``sim_backend`` names; the CUDA ones (``gpu``, ``cuda``, ``physx_cuda``) take a device index too
+(``physx_cuda:1``)."""
+RESET_OPTIONS = ("fixture", "fixture_pose", "layout_seed", "reconfigure", "env_idx", "reset_to_env_states")
+"""The keys a task's ``reset(options=...)`` takes."""
 
 
 @dataclass(frozen=True)
@@ -131,6 +136,9 @@ class FixtureTaskEnv(BaseEnv):
     """Unit vector of the approach (= camera viewing) direction in the world's horizontal plane."""
     context_camera: ClassVar[ContextCameraConfig] = ContextCameraConfig()
     default_control_mode: ClassVar[str] = "pd_ee_delta_pos_held"
+    supported_control_modes: ClassVar[tuple[str, ...]] = ("pd_ee_delta_pos_held",)
+    """The control modes the task is defined for (its actions, workspace clamp, field and noise); any other needs
+    ``allow_unsupported_control_mode=True``."""
     default_uncertainty: ClassVar[UncertaintyConfig] = UncertaintyConfig()
     """The task's noise at its defaults (the ``uncertainty=`` kwarg as a dict overrides fields of it)."""
     contact_offset_m: ClassVar[float]
@@ -158,9 +166,16 @@ class FixtureTaskEnv(BaseEnv):
         uncertainty: Optional[UncertaintyConfig | dict] = None,
         terminate_when_far: bool = False,
         infeasible_fixture: str = "raise",
+        allow_unsupported_control_mode: bool = False,
         robot_uids="panda_fixture_bench",
         **kwargs,
     ):
+        """``allow_unsupported_control_mode``: run a control mode of the robot that the task is not defined for
+        (``supported_control_modes`` lists those it is); ``control_mode_supported`` is then False and the harness's
+        result files record it. The task's own action handling (the TCP workspace clamp, motor noise, the potential
+        field) assumes its modes' action layout, so with another mode the clamp is off and motor noise or the field
+        is refused."""
+        _check_backend_kwargs(kwargs)
         if fixture not in FIXTURE_MODES:
             raise ValueError(f"unknown fixture mode {fixture!r}; allowed: {', '.join(FIXTURE_MODES)}")
         check_frame(fixture_frame)
@@ -170,6 +185,9 @@ class FixtureTaskEnv(BaseEnv):
             raise ValueError(f"fixture_pose is only used with fixture='custom', got fixture={fixture!r}")
         if fixture == "none" and potential_field:
             raise ValueError("potential_field=True needs a fixture pose; fixture='none' has none")
+        if fixture_schedule is not None and not all(callable(getattr(fixture_schedule, m, None)) for m in ("displacement_m", "removed")):
+            raise ValueError(f"fixture_schedule must be a schedule such as fixture_bench.fixtures.StepwiseRetreat (with "
+                             f"displacement_m(), removed() and speed_m_per_s), got {fixture_schedule!r}")
         self.fixture_mode = fixture
         self.fixture_frame = fixture_frame
         self._custom_pose_arg = fixture_pose
@@ -199,9 +217,49 @@ class FixtureTaskEnv(BaseEnv):
         self._layout_seed = layout_seed
         self._motor_gen: Optional[torch.Generator] = None
         self._field_gain_scale: Optional[torch.Tensor] = None
+        self.max_fixture_speed_m_per_s = 2 * min(self.fixture_spec.geometry.half_size_m) * _sim_freq(kwargs, self.cfg.sim_freq)
+        if fixture_schedule is not None:
+            self._check_fixture_speed(getattr(fixture_schedule, "speed_m_per_s", None), "fixture_schedule.speed_m_per_s")
         if kwargs.get("control_mode") is None:
             kwargs["control_mode"] = self.default_control_mode
+        self._check_control_mode(kwargs["control_mode"], allow_unsupported_control_mode)
         super().__init__(*args, robot_uids=robot_uids, **kwargs)
+
+    def _check_control_mode(self, mode, allow_unsupported: bool) -> None:
+        if not isinstance(allow_unsupported, bool):
+            raise TypeError(f"allow_unsupported_control_mode must be a bool, got {allow_unsupported!r}")
+        self.allow_unsupported_control_mode = allow_unsupported
+        self.control_mode_supported = mode in self.supported_control_modes
+        if self.control_mode_supported:
+            return
+        name = type(self).__name__
+        if not allow_unsupported:
+            raise ValueError(f"control_mode {mode!r} is not one {name} is defined for; allowed: "
+                             f"{', '.join(self.supported_control_modes)} (another of the robot's modes needs "
+                             "allow_unsupported_control_mode=True, which the result files record)")
+        if mode not in control_modes():
+            raise ValueError(f"unknown control_mode {mode!r}; the robot's modes: {', '.join(control_modes())}")
+        if self.potential_field:
+            raise ValueError(f"potential_field=True acts on the translation command of {name}'s own control modes "
+                             f"({', '.join(self.supported_control_modes)}), not on control_mode {mode!r}")
+        if self.uncertainty.motor_noise > 0:
+            raise ValueError(f"motor_noise={self.uncertainty.motor_noise} perturbs the translation command of {name}'s "
+                             f"own control modes ({', '.join(self.supported_control_modes)}); with control_mode {mode!r} "
+                             "pass uncertainty={'motor_noise': 0.0}")
+
+    @property
+    def control_mode_record(self) -> dict:
+        """What a result file records of the control mode: its name, and False for ``control_mode_supported`` where
+        it is not one of ``supported_control_modes`` (``allow_unsupported_control_mode=True``)."""
+        return {"control_mode": self.control_mode, "control_mode_supported": self.control_mode_supported}
+
+    def _check_fixture_speed(self, speed, what: str) -> None:
+        if not (isinstance(speed, (int, float)) and not isinstance(speed, bool) and math.isfinite(speed) and speed > 0):
+            raise ValueError(f"{what} must be a positive finite number, got {speed!r}")
+        if speed > self.max_fixture_speed_m_per_s:
+            raise ValueError(f"{what}={speed!r} m/s moves the fixture more than its thinnest dimension "
+                             f"({2 * min(self.fixture_spec.geometry.half_size_m) * 1000:g} mm) in one physics step, so it "
+                             f"could pass through what it meets; allowed: up to {self.max_fixture_speed_m_per_s:g} m/s")
 
     @property
     def _default_sensor_configs(self):
@@ -372,11 +430,6 @@ class FixtureTaskEnv(BaseEnv):
         return BatchedRNG.from_seeds(seeds[common.to_numpy(env_idx)].tolist())
 
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
-        unknown = set(options) - {"reconfigure", "env_idx", "fixture_pose", "fixture", "layout_seed", "reset_to_env_states"}
-        if unknown:
-            raise ValueError(
-                f"unknown reset option(s) {sorted(unknown)}; allowed: fixture, fixture_pose, layout_seed, reconfigure, env_idx"
-            )
         with torch.device(self.device):
             self._initialize_layout(env_idx, self._layout_rng(env_idx, options), options)
             self._initialize_robot(env_idx, options)
@@ -579,9 +632,10 @@ class FixtureTaskEnv(BaseEnv):
 
     def move_fixture(self, poses, speed_m_per_s: float):
         """Move the physical fixture smoothly to ``poses`` (this env's frame) at ``speed_m_per_s``, during the
-        episode; the motion happens substep by substep, so the fixture pushes what it meets."""
-        if not (isinstance(speed_m_per_s, (int, float)) and math.isfinite(speed_m_per_s) and speed_m_per_s > 0):
-            raise ValueError(f"speed_m_per_s must be a positive finite number, got {speed_m_per_s!r}")
+        episode; the motion happens substep by substep, so the fixture pushes what it meets. The speed is at most
+        ``max_fixture_speed_m_per_s``: the fixture's thinnest dimension per physics step (thinnest extent times
+        ``sim_freq``); a faster fixture would jump past what lies in its path."""
+        self._check_fixture_speed(speed_m_per_s, "speed_m_per_s")
         space = self.fixture_spec.pose_space(self.fixture_frame)
         p = as_pose_batch(poses, self.num_envs, space, self.device)
         self._fx_target[:] = self.fixture_spec.convert_frame(p, self._frame_offset(), self.fixture_frame, "task")
@@ -626,6 +680,13 @@ class FixtureTaskEnv(BaseEnv):
     # Stepping
     # ------------------------------------------------------------------------------------------ #
     def reset(self, seed=None, options=None):
+        if options is not None and not isinstance(options, dict):
+            raise TypeError(f"reset options must be a dict or None, got {type(options).__name__} {options!r}")
+        unknown = set(options or {}) - set(RESET_OPTIONS)
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {sorted(unknown)}; allowed: {', '.join(RESET_OPTIONS)}")
+        if options and "env_idx" in options:
+            self._check_env_idx(options["env_idx"])
         if seed is not None or self._np_random is None:
             # gymnasium's contract (check_env): a seeded reset seeds env.np_random. ManiSkill never sets it;
             # the task's own randomness comes from the batched episode RNG, which the seed also fixes.
@@ -634,22 +695,31 @@ class FixtureTaskEnv(BaseEnv):
         return super().reset(seed=seed, options=options)
 
     def step(self, action):
+        # None is ManiSkill's step without a new action; a dict is a multi-agent action (ManiSkill checks it)
         if action is not None and not isinstance(action, dict):
-            a = common.to_tensor(action, device=self.device)
+            a = as_action_tensor(action, self.device)
+            expected = tuple(self.single_action_space.shape)
+            if tuple(a.shape) == expected:
+                a = a[None].expand(self.num_envs, *expected)  # one action for every env
+            elif tuple(a.shape) != (self.num_envs, *expected):
+                raise ValueError(f"action must have shape {expected} or (num_envs, {', '.join(map(str, expected))}) = "
+                                 f"{(self.num_envs, *expected)}, got {tuple(a.shape)}")
             if not bool(torch.isfinite(a).all()):
                 raise ValueError(f"action contains NaN or inf: {common.to_numpy(a).tolist()}")
-            a = a.float()
-            if a.dim() == 1:
-                a = a[None]
-            expected = self.single_action_space.shape
-            if tuple(a.shape[1:]) != tuple(expected):
-                raise ValueError(f"action must have shape {tuple(expected)} or (num_envs, {expected[0]}), got {tuple(a.shape)}")
             low = torch.as_tensor(self.single_action_space.low, device=self.device)
             high = torch.as_tensor(self.single_action_space.high, device=self.device)
             a = torch.clamp(a, low, high)
-            a = self._perturb_action(a, low, high)
+            if self.control_mode_supported:
+                a = self._perturb_action(a, low, high)
             action = a
         return super().step(action)
+
+    def _check_env_idx(self, env_idx) -> None:
+        """``reset(options={"env_idx": ...})``: a non-empty 1-D sequence of env indices in [0, num_envs)."""
+        idx = np.asarray(common.to_numpy(env_idx) if isinstance(env_idx, torch.Tensor) else env_idx)
+        if idx.ndim != 1 or idx.size == 0 or idx.dtype.kind not in "iu" or idx.min() < 0 or idx.max() >= self.num_envs:
+            raise ValueError(f"reset option env_idx must be a non-empty 1-D sequence of env indices in [0, "
+                             f"{self.num_envs - 1}] (num_envs={self.num_envs}), got {env_idx!r}")
 
     def _perturb_action(self, a: torch.Tensor, low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
         if self.uncertainty.motor_noise > 0:
@@ -858,3 +928,27 @@ class FixtureTaskEnv(BaseEnv):
             out[i, 1] = (local[:, 1].max() - local[:, 1].min() + pixel) / 2
             out[i, 2] = (pw[i, top, 2].mean() - pe[i, top, 2].mean()) / 2
         return out.to(self.device)
+
+
+def _check_backend_kwargs(kwargs: dict) -> None:
+    """``num_envs`` and ``sim_backend`` as ManiSkill takes them, checked before it builds anything (its own errors
+    are an IndexError and a KeyError from deep inside)."""
+    n = kwargs.get("num_envs", 1)
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise ValueError(f"num_envs must be an int >= 1, got {n!r}")
+    backend = kwargs.get("sim_backend", "auto")
+    name, sep, device = backend.partition(":") if isinstance(backend, str) else (None, "", "")
+    if name not in SIM_BACKENDS or (sep and not (name in ("gpu", "cuda", "physx_cuda") and device.isdigit())):
+        raise ValueError(f"unknown sim_backend {backend!r}; allowed: {', '.join(SIM_BACKENDS)} (the CUDA ones with an "
+                         "optional device index, e.g. 'physx_cuda:0')")
+    if name in ("cpu", "physx_cpu") and n > 1:
+        raise ValueError(f"sim_backend={backend!r} simulates one env per process, got num_envs={n}; use a CUDA backend or "
+                         "fixture_bench.vec.make_vec_env(backend='cpu'), one worker process per env")
+
+
+def _sim_freq(kwargs: dict, default: int) -> int:
+    """The physics rate ManiSkill will run at: the ``sim_config`` kwarg's ``sim_freq`` over the task config's."""
+    sc = kwargs.get("sim_config")
+    if isinstance(sc, SimConfig):
+        return sc.sim_freq
+    return sc.get("sim_freq", default) if isinstance(sc, dict) else default

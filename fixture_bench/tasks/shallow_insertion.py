@@ -141,6 +141,7 @@ class FixtureShallowInsertionEnv(FixtureTaskEnv):
     reference_name = "slot"
     _TASK_STATE = FixtureTaskEnv._TASK_STATE + ("_slot_xy",)
     default_control_mode = CONTROL_MODE
+    supported_control_modes = (CONTROL_MODE,)
     default_uncertainty = UncertaintyConfig(sigma_along_m=0.01, motor_noise=0.05)
     contact_offset_m = 0.002
     # the inner loop's camera, the paper's 120x160, looking along the slot's short axis at the phone
@@ -160,8 +161,6 @@ class FixtureShallowInsertionEnv(FixtureTaskEnv):
         kwargs["reconfiguration_freq"] = reconfiguration_freq
         self.cfg = _as_config(task_config, ShallowInsertionConfig, "task_config")
         c = self.cfg
-        if kwargs.get("control_mode") not in (None, CONTROL_MODE):
-            raise ValueError(f"control_mode must be {CONTROL_MODE!r} (the task's 4-D action), got {kwargs['control_mode']!r}")
         self.slot_half_m = (c.battery_length_m / 2 + c.slot_clearance_m, c.battery_width_m / 2 + c.slot_clearance_m)
         if self.slot_half_m[0] + c.stop_thickness_m + 0.015 > c.phone_half_x_m or self.slot_half_m[1] + 0.005 > c.phone_half_y_m:
             raise ValueError(f"the phone ({c.phone_half_x_m}, {c.phone_half_y_m}) m half size leaves no rim around the slot and the stop")
