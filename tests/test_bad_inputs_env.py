@@ -17,6 +17,7 @@ from fixture_bench.agents import control_modes
 from fixture_bench.fixtures import StepwiseRetreat
 from fixture_bench.single_env import make_single_env
 from fixture_bench.tasks import TASK_IDS
+from fixture_bench.tasks.base import default_control_mode_record
 from fixture_bench.vec import make_vec_env
 
 pytestmark = pytest.mark.timeout(300)
@@ -102,11 +103,11 @@ ACTIONS = [
     ("bool-array", lambda d: np.ones(d, bool), TypeError, r"got an array of dtype bool"),
     ("strings-in-list", lambda d: ["0.1"] * d, TypeError, r"got an array of dtype <U3: list \['0\.1'"),
     ("ragged", lambda d: [[0.0] * d, [0.0]], ValueError, r"action must be a rectangular array of numbers, got list"),
-    ("shape-two-rows", lambda d: np.zeros((2, d)), ValueError, SHAPE_ALLOWED + r" = \(1, {d}\), got \(2, {d}\)"),
-    ("shape-2x3", lambda d: np.zeros((2, 3)), ValueError, SHAPE_ALLOWED + r" = \(1, {d}\), got \(2, 3\)"),
-    ("shape-short", lambda d: np.zeros(d - 1), ValueError, SHAPE_ALLOWED + r" = \(1, {d}\), got \({dm1},\)"),
-    ("shape-scalar", lambda d: 0.5, ValueError, SHAPE_ALLOWED + r" = \(1, {d}\), got \(\)"),
-    ("shape-3d", lambda d: np.zeros((1, d, 1)), ValueError, SHAPE_ALLOWED + r" = \(1, {d}\), got \(1, {d}, 1\)"),
+    ("shape-two-rows", lambda d: np.zeros((2, d)), ValueError, SHAPE_ALLOWED + r", got \(2, {d}\) \(num_envs=1\)"),
+    ("shape-2x3", lambda d: np.zeros((2, 3)), ValueError, SHAPE_ALLOWED + r", got \(2, 3\) \(num_envs=1\)"),
+    ("shape-short", lambda d: np.zeros(d - 1), ValueError, SHAPE_ALLOWED + r", got \({dm1},\) \(num_envs=1\)"),
+    ("shape-scalar", lambda d: 0.5, ValueError, SHAPE_ALLOWED + r", got \(\) \(num_envs=1\)"),
+    ("shape-3d", lambda d: np.zeros((1, d, 1)), ValueError, SHAPE_ALLOWED + r", got \(1, {d}, 1\) \(num_envs=1\)"),
     ("nan", lambda d: [float("nan")] * d, ValueError, r"action contains NaN or inf: \[\[nan"),
 ]
 RESETS = [
@@ -236,6 +237,7 @@ def test_normal_episode_runs(made, task_id):
     u = env.unwrapped
     assert (u.control_mode, u.control_mode_supported) == (MODES[task_id], True)
     assert u.control_mode_record == {"control_mode": MODES[task_id], "control_mode_supported": True}
+    assert default_control_mode_record(task_id) == u.control_mode_record  # what the outer loop's result records
     env.reset(seed=1)
     d = _action_dim(env)
     forms = [None, np.zeros(d, np.float64), torch.zeros(1, d), [0.0] * d, np.zeros((1, d), np.int64)]

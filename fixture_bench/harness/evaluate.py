@@ -50,6 +50,8 @@ class EpisodeStats:
     final_info: Mapping[str, tuple[float, ...]] = field(default_factory=dict)
     """Each info entry the card's metric needs (``fixture_bench.cards.METRIC_INFO_KEYS``) at each episode's last
     step."""
+    control: Mapping[str, Any] = field(default_factory=dict)
+    """The envs' control mode (``FixtureTaskEnv.control_mode_record``), recorded in each curve row."""
 
     @property
     def episodes(self) -> int:
@@ -67,7 +69,7 @@ class EpisodeStats:
             "episode_success_once": [int(s) for s in self.success_once],
             "episode_success_at_end": [int(s) for s in self.success_at_end],
             "wall_time_s": round(self.wall_time_s, 3),
-        } | self._info_summary()
+        } | self._info_summary() | dict(self.control)
 
     def _info_summary(self) -> dict:
         out = {f"episode_final_{k}": [round(float(x), 4) for x in v] for k, v in self.final_info.items()}
@@ -129,6 +131,7 @@ class Evaluator:
                                  ignore_terminations=True, env_kwargs=kwargs, info_keys=self.info_keys,
                                  env_wrapper=env_wrapper)
         self.num_envs = self.envs.num_envs
+        self.control_mode_record = self.envs.control_mode_record()
 
     def run(self, policy: Policy, episodes: int) -> EpisodeStats:
         """Run ``episodes`` episodes (the card's first ``episodes`` evaluation seeds) with ``policy``."""
@@ -174,7 +177,8 @@ class Evaluator:
             for k in self.info_keys:
                 last[k] += info[k].cpu().tolist()
         return EpisodeStats(tuple(seeds), tuple(once[:episodes]), tuple(end[:episodes]), tuple(rets[:episodes]),
-                            time.perf_counter() - t0, {k: tuple(v[:episodes]) for k, v in last.items()})
+                            time.perf_counter() - t0, {k: tuple(v[:episodes]) for k, v in last.items()},
+                            self.control_mode_record)
 
     def close(self) -> None:
         self.envs.close()

@@ -61,6 +61,11 @@ def build_result(card: TaskCard, *, learner: str, condition: str, profile: Profi
         raise ValueError(f"no evaluation of the training condition {condition!r}")
     curve = sorted(curves[condition], key=lambda r: r["step"])
     last = curve[-1]
+    # each row holds its envs' control mode (fixture_bench.harness.evaluate.EpisodeStats); one run, one mode
+    controls = {(r["control_mode"], r["control_mode_supported"]) for rows in curves.values() for r in rows}
+    if len(controls) != 1:
+        raise ValueError(f"the evaluated conditions ran different control modes: {sorted(controls)}")
+    (control_mode, control_mode_supported), = controls
     machine = describe_machine()
     return {
         "schema": SCHEMA,
@@ -72,6 +77,8 @@ def build_result(card: TaskCard, *, learner: str, condition: str, profile: Profi
         "seed": int(seed),
         "metric": card.metric,
         "reward_mode": reward_mode,
+        "control_mode": control_mode,
+        "control_mode_supported": control_mode_supported,
         "env_steps": int(env_steps),
         "finished": bool(finished),
         "curve": curve,

@@ -702,8 +702,8 @@ class FixtureTaskEnv(BaseEnv):
             if tuple(a.shape) == expected:
                 a = a[None].expand(self.num_envs, *expected)  # one action for every env
             elif tuple(a.shape) != (self.num_envs, *expected):
-                raise ValueError(f"action must have shape {expected} or (num_envs, {', '.join(map(str, expected))}) = "
-                                 f"{(self.num_envs, *expected)}, got {tuple(a.shape)}")
+                raise ValueError(f"action must have shape {expected} or (num_envs, {', '.join(map(str, expected))}), got "
+                                 f"{tuple(a.shape)} (num_envs={self.num_envs})")
             if not bool(torch.isfinite(a).all()):
                 raise ValueError(f"action contains NaN or inf: {common.to_numpy(a).tolist()}")
             low = torch.as_tensor(self.single_action_space.low, device=self.device)
@@ -928,6 +928,16 @@ class FixtureTaskEnv(BaseEnv):
             out[i, 1] = (local[:, 1].max() - local[:, 1].min() + pixel) / 2
             out[i, 2] = (pw[i, top, 2].mean() - pe[i, top, 2].mean()) / 2
         return out.to(self.device)
+
+
+def default_control_mode_record(env_id: str) -> dict:
+    """``control_mode_record`` of an env of the task ``env_id`` made without a ``control_mode``, known without making
+    one (the outer loop's inner loops make theirs in worker processes and never pass a mode)."""
+    from mani_skill.utils.registration import REGISTERED_ENVS
+
+    cls = REGISTERED_ENVS[env_id].cls
+    return {"control_mode": cls.default_control_mode,
+            "control_mode_supported": cls.default_control_mode in cls.supported_control_modes}
 
 
 def _check_backend_kwargs(kwargs: dict) -> None:
