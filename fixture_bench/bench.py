@@ -401,6 +401,7 @@ def run(cfg: BenchConfig) -> dict:
             runners = {name: Runner(cfg, name, n) for name in names}
             for name, r in runners.items():
                 variants_info[name]["fixture_poses"] = r.pose_summary
+                variants_info[name]["control_mode"] = r.env.unwrapped.control_mode
                 if cfg.warmup_steps:
                     r.warmup(action_sequence(cfg, WARMUP_STREAM, cfg.warmup_steps, n, r.device))
             for rep in range(cfg.repeats):
@@ -420,6 +421,7 @@ def run(cfg: BenchConfig) -> dict:
             for name in names:
                 r = Runner(cfg, name, n)
                 variants_info[name][f"fixture_poses_{n}"] = r.pose_summary
+                variants_info[name]["control_mode"] = r.env.unwrapped.control_mode
                 if cfg.warmup_steps:
                     r.warmup(action_sequence(cfg, WARMUP_STREAM, cfg.warmup_steps, n, r.device))
                 for rep in range(cfg.repeats):

@@ -255,7 +255,7 @@ def run_conditions(cfg: EvidenceConfig) -> tuple[list[dict], dict]:
         tr = f", turning rate {rows[-1]['turning_rate']:.2f}" if "turning_rate" in rows[-1] else ""
         print(f"  {policy_name:20s} fixture={mode:10s} {k:3d}/{len(seeds)} = {k / len(seeds):.2f}  "
               f"(95% CI {lo:.2f}-{hi:.2f}{tr}, {rows[-1]['wall_time_s']:.0f} s)", flush=True)
-    params = plan.parameters(env)
+    params = plan.parameters(env) | env.unwrapped.control_mode_record  # env_kwargs_json may name another mode
     env.close()
     return rows, params
 

@@ -482,6 +482,7 @@ def run(cfg: RobustnessConfig) -> dict:
         checkpoint_path = results_dir / "partial" / f"{run_id}.json"
     t0 = time.time()
     envs = make_envs(cfg)
+    control = next(iter(envs.values())).unwrapped.control_mode_record  # every env is made with the task's default mode
     segment = dict(start_episode=start_episode, baseline_episode=None, baseline_rss_bytes=None, end_episode=None,
                    end_rss_bytes=None, rss_trace=[])
     segments.append(segment)
@@ -543,6 +544,7 @@ def run(cfg: RobustnessConfig) -> dict:
         wall_time_s=snap["wall_time_s"],
         config=snap["config"],
         machine=machine,
+        **control,
         episodes_done=done,
         complete=done == cfg.episodes and aborted is None,
         aborted=aborted,

@@ -732,6 +732,8 @@ def summarise(run: OuterRun) -> dict:
 def main(cfg: OuterConfig) -> dict:
     import torch
 
+    from fixture_bench.tasks.base import default_control_mode_record
+
     torch.set_num_threads(1)
     command = " ".join(shlex.quote(a) for a in sys.argv)
     run_dir = cfg.run_dir or (cfg.leaderboards_dir / "outer" / "runs" / f"{utc_timestamp()}_{cfg.task}_{cfg.inner}")
@@ -754,6 +756,7 @@ def main(cfg: OuterConfig) -> dict:
         "command": command, "config": {**dataclasses.asdict(cfg), "run_dir": str(run_dir)},
         "machine": machine, "run_dir": str(run_dir), "pose_box_table": {"low": run.low.tolist(), "high": run.high.tolist()},
         "bandit": run.bandit.config(), "summary": summary, "qmap": qmap,
+        **default_control_mode_record(run.card.env_id),
     }
     atomic_write_json(run_dir / "result.json", result)  # the run's "finished" mark: never replaced
     path = write_result(Path(cfg.leaderboards_dir) / "outer" / "results", host_kind(machine), result)
