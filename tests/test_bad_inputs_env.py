@@ -299,3 +299,15 @@ def test_unsupported_control_mode_opt_in_is_recorded():
         build_result(card, learner="probe", condition="optimal", profile=card.profile("quick"), seed=0, reward_mode="sparse",
                      env_steps=0, finished=True, curves={"optimal": [row], "none": [other]}, training=None,
                      evaluation_wall_time_s=0.1, training_wall_time_s=0.0, evaluation_num_envs=1)
+
+
+def test_evaluator_rows_record_the_control_mode():
+    """The harness's evaluation path end to end: the Evaluator reads its envs' record and every curve row holds it."""
+    from fixture_bench.cards import load_card
+    from fixture_bench.harness.evaluate import Evaluator
+
+    card = load_card("peg_insertion")
+    with Evaluator(card, "optimal", num_envs=1) as ev:
+        assert ev.control_mode_record == {"control_mode": "pd_ee_delta_pos_held", "control_mode_supported": True}
+        row = ev.run(lambda obs: torch.zeros(obs.shape[0], 3), 1).summary(0)
+    assert (row["control_mode"], row["control_mode_supported"]) == ("pd_ee_delta_pos_held", True)
