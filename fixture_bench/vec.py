@@ -45,6 +45,8 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from fixture_bench.agents import as_action_tensor
+
 BACKENDS = ("cpu", "gpu", "batched-cpu")
 OBS_MODES = ("state", "rgb")
 _OWN_KWARGS = ("num_envs", "sim_backend", "obs_mode", "reward_mode")
@@ -313,6 +315,8 @@ class TorchVecEnv(abc.ABC):
         episode) reproducible; env ``i`` gets seed ``seed + i`` on the CPU backend."""
         if seed is not None and not (isinstance(seed, (int, np.integer)) and not isinstance(seed, bool) and seed >= 0):
             raise ValueError(f"seed must be a non-negative int or None, got {seed!r}")
+        if options is not None and not isinstance(options, dict):
+            raise TypeError(f"reset options must be a dict or None, got {type(options).__name__} {options!r}")
         if seed is None and self.reset_seed_range is not None:
             raise ValueError("reset_seed_range is set: reset(seed=s) needs the seed that starts the envs' reset-seed "
                              "streams (env i: s + i)")
@@ -321,7 +325,7 @@ class TorchVecEnv(abc.ABC):
         return obs, info
 
     def step(self, action: torch.Tensor) -> tuple[Obs, torch.Tensor, torch.Tensor, torch.Tensor, dict]:
-        action = torch.as_tensor(action, dtype=torch.float32)
+        action = as_action_tensor(action)
         expected = (self.num_envs, *self.single_action_space.shape)
         if tuple(action.shape) != expected:
             raise ValueError(f"action must have shape {expected}, got {tuple(action.shape)}")
@@ -338,6 +342,18 @@ class TorchVecEnv(abc.ABC):
             self._ep_length = torch.where(done, torch.zeros_like(self._ep_length), self._ep_length)
             self._ep_success = self._ep_success & ~done
         return obs, reward, terminated, truncated, info
+
+    def control_mode_record(self) -> dict:
+        """``{"control_mode": ..., "control_mode_supported": ...}`` of the envs (a fixture-bench task's
+        ``control_mode_record``), one dict: every env of a batch is made with the same kwargs."""
+        records = self._env_attr("control_mode_record")
+        if any(r != records[0] for r in records):
+            raise RuntimeError(f"the envs of one batch run different control modes: {records}")
+        return dict(records[0])
+
+    @abc.abstractmethod
+    def _env_attr(self, name: str) -> tuple:
+        """An attribute of each env's unwrapped task."""
 
     @abc.abstractmethod
     def _reset(self, seed, options):
@@ -383,6 +399,9 @@ class CPUVecEnv(TorchVecEnv):
         self.num_envs, self.device, self.obs_mode = num_envs, torch.device(device), obs_mode
         self.single_observation_space = self.env.single_observation_space
         self.single_action_space = self.env.single_action_space
+
+    def _env_attr(self, name: str) -> tuple:
+        return tuple(self.env.get_attr(name))
 
     def _obs(self, obs) -> Obs:
         if isinstance(obs, dict):
@@ -468,6 +487,9 @@ class BatchedVecEnv(TorchVecEnv):
             })
         else:
             self.single_observation_space = base.single_observation_space
+
+    def _env_attr(self, name: str) -> tuple:
+        return (getattr(self.env.base_env, name),)
 
     def _obs(self, obs) -> Obs:
         return rgb_state_obs(obs, batched=True) if self.obs_mode == "rgb" else obs.float()
