@@ -6,12 +6,11 @@ the wall probe against press-and-slide, wiggle, spiral and a plain descent onto 
 the optimal wall (the wall must not obstruct it). Wrench: the turn about the noisy bolt estimate, pressing onto
 the support, against turns about the jaw where the hand's pose and the nominal grasp put it, level or pressing; each
 condition's turning rate beside its success rate. Writes a result file to the plan's results folder and
-regenerates its leaderboard table (and, with ``--readme``, the table in README.md between the plan's markers)
-from all result files.
+regenerates its leaderboard table from all result files.
 
     python -m fixture_bench.evidence                 # peg insertion, 40 seeds, ~6 min on 2 CPU cores
     python -m fixture_bench.evidence --env-id FixtureWrench-v1
-    python -m fixture_bench.evidence --seeds 20 --no-readme
+    python -m fixture_bench.evidence --seeds 20
     python -m fixture_bench.evidence --render-only --accept-dirty   # keep earlier dirty runs in the table, marked
 """
 
@@ -59,8 +58,6 @@ class FunnelPlan:
     """Where the task's funnel result files go."""
     leaderboard: Path
     """The generated table."""
-    readme_marker: str
-    """README.md holds the latest table between ``<!-- marker -->`` and ``<!-- /marker -->``."""
 
 
 def _noise_and_timing(env) -> dict:
@@ -138,7 +135,6 @@ FUNNEL_PLANS: Mapping[str, FunnelPlan] = {
         parameters=_peg_parameters,
         results_dir=_BOARD / "results" / "funnel",
         leaderboard=_BOARD / "funnel.md",
-        readme_marker="funnel-table",
     ),
     "FixtureWrench-v1": FunnelPlan(
         probe="turn_about_estimate",
@@ -149,7 +145,6 @@ FUNNEL_PLANS: Mapping[str, FunnelPlan] = {
         parameters=_wrench_parameters,
         results_dir=_BOARD / "results" / "funnel_wrench",
         leaderboard=_BOARD / "funnel_wrench.md",
-        readme_marker="funnel-table-wrench",
     ),
     "FixtureShallowInsertion-v1": FunnelPlan(
         probe="stop_probe",
@@ -160,7 +155,6 @@ FUNNEL_PLANS: Mapping[str, FunnelPlan] = {
         parameters=_shallow_parameters,
         results_dir=_BOARD / "results" / "funnel_shallow_insertion",
         leaderboard=_BOARD / "funnel_shallow_insertion.md",
-        readme_marker="funnel-table-shallow-insertion",
     ),
 }
 """The funnel evidence of each task with scripted probes."""
@@ -190,8 +184,6 @@ class EvidenceConfig:
     """Where result files go (one new file per run; none is ever replaced). None: the plan's."""
     leaderboard: Optional[Path] = None
     """The generated table (None: the plan's)."""
-    readme: bool = True
-    """Also regenerate the table in README.md between its funnel-table markers."""
     render_only: bool = False
     """Run nothing: regenerate the table(s) from the existing result files."""
     env_kwargs_json: str = "{}"
@@ -334,7 +326,7 @@ def _check_fields(obj: dict, source: str) -> None:
 
 
 def render_table(result: dict, source: Path) -> str:
-    """The README/leaderboard table of one result: success rates and the parameters that make the difference."""
+    """The leaderboard table of one result: success rates and the parameters that make the difference."""
     rows = []
     turning = any("turning_rate" in r for r in result["conditions"])
     for r in result["conditions"]:
@@ -361,7 +353,7 @@ def render_table(result: dict, source: Path) -> str:
 
 
 def regenerate(cfg: EvidenceConfig) -> str:
-    plan, _, results_dir, leaderboard = _resolved(cfg)
+    _, _, results_dir, leaderboard = _resolved(cfg)
     card = load_card(cfg.env_id)  # the funnel measures success, not reward: an earlier version the card carries counts
     results = [(p, o) for p, o in load_funnel_results(results_dir) if card.result_stands(o["env_id"], None)]
     if not results:
@@ -389,15 +381,6 @@ def regenerate(cfg: EvidenceConfig) -> str:
           f"## Latest run\n\n{body}\n## All runs\n\n{history}\n")
     # the markdown is a generated view of the result files: it is replaced; result files never are
     lio.atomic_write_text(leaderboard, md, overwrite=True)
-    if cfg.readme:
-        begin, end = f"<!-- {plan.readme_marker} -->", f"<!-- /{plan.readme_marker} -->"
-        readme = lio.REPO_ROOT / "README.md"
-        text = readme.read_text()
-        if begin not in text or end not in text:
-            raise ValueError(f"README.md lacks the markers {begin} ... {end}")
-        head, rest = text.split(begin, 1)
-        _, tail = rest.split(end, 1)
-        lio.atomic_write_text(readme, f"{head}{begin}\n{body}{end}{tail}", overwrite=True)
     return md
 
 

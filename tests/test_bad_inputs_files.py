@@ -316,7 +316,7 @@ def test_funnel_evidence_render_only_refuses_a_missing_or_empty_folder(tmp_path,
     if folder == "empty":
         res.mkdir()
     before = snapshot(lb)
-    assert main(EvidenceConfig(results_dir=res, leaderboard=lb / "funnel.md", readme=False, render_only=True)) == 2
+    assert main(EvidenceConfig(results_dir=res, leaderboard=lb / "funnel.md", render_only=True)) == 2
     assert f"funnel results folder {res}" in capsys.readouterr().err
     assert snapshot(lb) == before
 

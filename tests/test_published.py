@@ -1,8 +1,8 @@
 """What is published is rebuilt from the committed result files: every generated file under ``leaderboards/``
 (the leaderboard README, ``<task>.json`` and figures, the funnel, bandit, throughput and robustness tables) is
-regenerated into a temporary folder and compared byte for byte with the committed one, and README.md's funnel
-tables with the latest funnel run of each task. A table whose committed header says ``--accept-dirty`` is rebuilt
-with it; any other dirty result must make its generator refuse."""
+regenerated into a temporary folder and compared byte for byte with the committed one (the funnel tables live in
+``leaderboards/funnel*.md`` only: no generator writes README.md). A table whose committed header says
+``--accept-dirty`` is rebuilt with it; any other dirty result must make its generator refuse."""
 
 from __future__ import annotations
 
@@ -38,7 +38,7 @@ def rebuilt(tmp_path_factory) -> dict[str, Path]:
         files[p.name] = p
     for env_id, plan in evidence.FUNNEL_PLANS.items():
         md = out / plan.leaderboard.name
-        evidence.regenerate(evidence.EvidenceConfig(env_id=env_id, leaderboard=md, readme=False, render_only=True,
+        evidence.regenerate(evidence.EvidenceConfig(env_id=env_id, leaderboard=md, render_only=True,
                                                     accept_dirty=_accepts_dirty(plan.leaderboard)))
         files[md.name] = md
     # the bandit renderer reads results/bandits/ below the folder it writes to
@@ -72,20 +72,6 @@ def test_rebuilt_file_equals_committed(rebuilt, name):
         pytest.fail(f"leaderboards/{name} differs from its rebuild (regenerate it with the command in its header):\n"
                     + diff[:4000])
     assert committed == new, f"leaderboards/{name} differs from its rebuild"
-
-
-@pytest.mark.parametrize("env_id", list(evidence.FUNNEL_PLANS))
-def test_readme_funnel_table_is_the_latest_run(env_id):
-    plan = evidence.FUNNEL_PLANS[env_id]
-    card = load_card(env_id)
-    results = [(p, o) for p, o in evidence.load_funnel_results(plan.results_dir) if card.result_stands(o["env_id"], None)]
-    path, latest = results[-1]
-    text = (lio.REPO_ROOT / "README.md").read_text(encoding="utf-8")
-    begin, end = f"<!-- {plan.readme_marker} -->", f"<!-- /{plan.readme_marker} -->"
-    block = text.split(begin, 1)[1].split(end, 1)[0]
-    assert block == "\n" + evidence.render_table(latest, path), (
-        f"README.md's {plan.readme_marker} table is not the latest run's ({path.name}): "
-        f"python -m fixture_bench.evidence --env-id {env_id} --render-only")
 
 
 def test_leaderboard_readme_sections_follow_the_cards_sorted_by_name():
@@ -177,7 +163,7 @@ def test_table_generators_refuse_a_dirty_result(tmp_path, kind):
         src = sorted(evidence.FUNNEL_PLANS["FixtureWrench-v1"].results_dir.glob("*.json"))[-1]
         d = _dirty_copy(src, tmp_path / "funnel" / src.name).parent
         cfg = evidence.EvidenceConfig(env_id="FixtureWrench-v1", results_dir=d, leaderboard=tmp_path / "f.md",
-                                      readme=False, render_only=True)
+                                      render_only=True)
         call = lambda: evidence.regenerate(cfg)  # noqa: E731
     elif kind == "bandits":
         src = sorted((LB / "results" / bench.KIND).glob("*.json"))[-1]
