@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from fixture_bench import cli
@@ -86,20 +87,49 @@ def test_cards_show_and_unknown(capsys):
 
 
 def test_demo_end_to_end(tmp_path, capsys):
+    """Two seeds per condition: what the demo prints is what results.json holds (counts, rates, Wilson intervals
+    computed here by scipy), the fixture's effect shows (optimal above none), and the recorded episode is the first
+    optimal success, its video real frames."""
+    import imageio.v2 as imageio
+    from scipy.stats import binomtest
+
     out_dir = tmp_path / "demo"
     assert cli.main(["demo", "--episodes", "2", "--out-dir", str(out_dir)]) == 0
     printed = capsys.readouterr().out
-    for cond in ("none", "suboptimal", "optimal"):
-        assert f"\n{cond:<12} {cond:<11}" in printed
     results = json.loads((out_dir / "results.json").read_text())
     assert results["env_id"] == "FixturePegInsertion-v2"
-    assert set(results["conditions"]) == {"none", "suboptimal", "optimal"}
-    for cond, r in results["conditions"].items():
+    conds = results["conditions"]
+    assert set(conds) == {"none", "suboptimal", "optimal"}
+    max_steps = results["max_episode_steps"]
+    for cond, r in conds.items():
         assert r["episodes"] == 2 and r["seeds"] == [10000, 10001] and r["kwargs"] == {"fixture": cond}
-        assert r["success_rate"] == sum(r["success"]) / 2
+        k = sum(r["success"])
+        assert r["successes"] == k and r["success_rate"] == k / 2 and len(r["steps"]) == 2
+        # steps to the first success, the full episode where there was none
+        assert all((0 < st <= max_steps) if ok else st == max_steps for st, ok in zip(r["steps"], r["success"])), r
+        ci = binomtest(k, 2).proportion_ci(confidence_level=0.95, method="wilson")
+        assert r["wilson_95"] == pytest.approx([ci.low, ci.high], abs=1e-3)  # scipy's z is 1.95996, the demo's 1.96
+        assert f"  {cond:<11} {k:>3}/2 successes" in printed  # the progress line
+        row = f"\n{cond:<12} {cond:<11} {k:>3}/2   {100 * k / 2:5.1f}%  [{100 * ci.low:5.1f}%, {100 * ci.high:5.1f}%]"
+        assert row in printed, f"no table row {row!r} in:\n{printed}"
+    assert conds["optimal"]["success_rate"] > conds["none"]["success_rate"], conds
     rec = results["recording"]
+    first_success = next(s for s, ok in zip(conds["optimal"]["seeds"], conds["optimal"]["success"]) if ok)
+    assert rec["seed"] == first_success and rec["success_once"] is True
+    assert f"seed {first_success} (the first optimal-fixture seed that succeeded)" in printed
+    assert "success within" in printed and "(as in the evaluation;" in printed
     assert Path(rec["rrd"]).is_file() and Path(rec["mp4"]).is_file()
     assert f"rerun {rec['rrd']}" in printed
+    reader = imageio.get_reader(rec["mp4"])
+    try:
+        frames = [reader.get_data(0), reader.get_data(rec["steps"])]
+        assert reader.count_frames() == rec["steps"] + 1
+    finally:
+        reader.close()
+    for f in frames:
+        assert f.shape == (512, 512, 3) and f.dtype == np.uint8
+        assert f.std() > 5, "a constant frame: nothing was rendered"
+    assert np.abs(frames[1].astype(int) - frames[0].astype(int)).mean() > 0.5, "the scene did not change over the episode"
     # a second run into the same folder refuses instead of overwriting
     assert cli.main(["demo", "--episodes", "1", "--out-dir", str(out_dir), "--no-record"]) == 2
     assert "exists" in capsys.readouterr().err

@@ -105,18 +105,44 @@ def test_rrd_values_are_the_episodes(recording):
     assert np.all(np.abs(actions) <= 1.0) and np.abs(actions).sum() > 0
 
 
+FIELD_STEPS = 50
+"""Long enough for the probe to reach the field's face (seed 10000: at step 42) and press against it."""
+
+
+def _box_gap_m(steps, entity: str, s: int) -> np.ndarray:
+    """Per axis, how far the point ``entity`` lies outside the field's box at step ``s`` (0 on an axis it lies within)."""
+    f = steps["world/field"][s]
+    x, y, z, w = np.asarray(f["Transform3D:quaternion"]).reshape(4)  # rerun's xyzw
+    rot = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                    [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                    [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    local = rot.T @ (np.asarray(steps[entity][s]["Points3D:positions"][0]).reshape(3) - _translation(f).reshape(3))
+    return np.maximum(np.abs(local) - np.asarray(steps["world/field/box"][s]["Boxes3D:half_sizes"][0]).reshape(3), 0.0)
+
+
 def test_the_potential_field_is_recorded_where_it_is_on(tmp_path):
-    """The removed_field condition: no wall, the field at the wall's pose; its shape and magnitude are logged."""
-    paths = record_episode(PEG_ID, "wall_probe", "optimal", SEED, tmp_path, max_steps=STEPS,
+    """The removed_field condition: no wall, the field at the wall's pose; its shape and magnitude are logged, and
+    the magnitude is positive while the field pushes: zero while the peg approaches from afar, positive once the
+    probe presses the peg against the field's face, where the field holds it off the box."""
+    paths = record_episode(PEG_ID, "wall_probe", "optimal", SEED, tmp_path, max_steps=FIELD_STEPS,
                            env_kwargs={"physical_fixture": False, "potential_field": True, "field_config": {"model": "barrier"}})
     steps, _ = _read_rrd(paths.rrd)
-    assert all(steps["fixture/present"][s]["Scalars:scalars"] == [0.0] for s in range(STEPS + 1))
-    assert all(steps["field/active"][s]["Scalars:scalars"] == [1.0] for s in range(STEPS + 1))
+    every = range(FIELD_STEPS + 1)
+    assert all(steps["fixture/present"][s]["Scalars:scalars"] == [0.0] for s in every)
+    assert all(steps["field/active"][s]["Scalars:scalars"] == [1.0] for s in every)
     box = steps["world/field/box"]
-    assert sorted(box) == list(range(STEPS + 1)) and np.all(np.asarray(box[0]["Boxes3D:half_sizes"][0]) > 0)
+    assert sorted(box) == list(every) and np.all(np.asarray(box[0]["Boxes3D:half_sizes"][0]) > 0)
     assert "Transform3D:translation" in steps["world/field"][0]
-    mags = [steps["field/magnitude_m"][s]["Scalars:scalars"][0] for s in range(STEPS + 1)]
-    assert all(m >= 0 for m in mags) and np.isfinite(mags).all()
+    mags = np.array([steps["field/magnitude_m"][s]["Scalars:scalars"][0] for s in every])
+    assert np.isfinite(mags).all() and (mags >= 0).all()
+    # the probe slides along x into the face; the tip's gap to the box along that axis says where the peg is
+    gap_x = np.array([_box_gap_m(steps, "world/peg_tip_pos", s)[0] for s in every])
+    pushing = np.flatnonzero(mags > 0)
+    assert pushing.size > 0, f"the field never pushed in {FIELD_STEPS} steps (magnitudes all zero); tip gaps {gap_x.round(4)}"
+    far = gap_x > 0.02  # farther from the face than one step's command can carry the peg
+    assert far[0] and (mags[far] == 0).all(), f"the field pushed at steps {np.flatnonzero(far & (mags > 0))}, far from its face"
+    assert (gap_x[pushing] < 0.015).all(), f"pushing at tip gaps {gap_x[pushing].round(4)}: not at the face"
+    assert (gap_x > 0).all(), "the peg tip entered the field's box"
 
 
 def test_mp4_reads_back(recording):
