@@ -87,6 +87,89 @@ def _curve_result(seed: int, condition: str, values: list[float], step: int = 20
             "curve": [{"step": step * (i + 1), "success_once": v} for i, v in enumerate(values)], **over}
 
 
+SYNTHETIC_FINALS = {"optimal": [0.95, 0.15, 0.8, 0.3, 0.45], "none": [0.1, 0.0, 0.2, 0.05, 0.1]}
+"""Final success rates of seeds 0-4 per condition (the seeds out of order, as a results folder lists them)."""
+
+
+def _synthetic_result(seed: int, condition: str, final: float) -> dict:
+    """A complete harness result whose curve rises linearly to ``final`` at 6k steps (20 episodes per checkpoint)."""
+    rows = []
+    for step, frac in ((2000, 0.0), (4000, 0.5), (6000, 1.0)):
+        rate = frac * final
+        k = round(rate * 20)
+        rows.append({"step": step, "episodes": 20, "success_once": rate, "success_at_end": rate / 2,
+                     "episode_success_once": [True] * k + [False] * (20 - k)})
+    last = rows[-1]
+    return {"schema": "fixture_bench.harness_result/1", "task": "peg_insertion", "env_id": "FixturePegInsertion-v2",
+            "learner": "sac", "condition": condition, "profile": "quick", "seed": seed, "metric": "success_once",
+            "reward_mode": "sparse", "env_steps": 6000, "finished": False, "curve": rows, "cross_evaluation": {},
+            "final": {"step": 6000, "success_once": last["success_once"], "success_at_end": last["success_at_end"],
+                      "episodes": 20},
+            "wall_time_s": 100.0 + seed, "training": None,
+            "provenance": {"commit": "0123456789abcdef0123456789abcdef01234567", "dirty": False, "hardware": "test-cpu"}}
+
+
+def _percentile_bootstrap_of_the_mean(scores: list[float]) -> tuple[float, float]:
+    """rliable's stratified bootstrap of a (seeds, 1) score matrix, written out: each replication draws the seeds
+    with replacement (``np.random.choice`` on the global RNG, seeded as ``stats`` seeds it); the 2.5 and 97.5
+    percentiles of the replications' means."""
+    a = np.asarray(scores)
+    state = np.random.get_state()
+    np.random.seed(0)
+    try:
+        means = [a[np.random.choice(len(a), (len(a), 1), replace=True)].mean() for _ in range(stats.BOOTSTRAP_REPS)]
+    finally:
+        np.random.set_state(state)
+    lo, hi = np.percentile(means, [2.5, 97.5])
+    return float(lo), float(hi)
+
+
+def test_leaderboard_mean_and_ci_over_several_seeds_against_a_hand_computation(tmp_path):
+    """Five seeds per condition with known final rates, through the generator: the table's mean, bootstrap CI, IQM,
+    P(optimal > none), steps to 20%, speed-up and k/5 trials are the ones computed here without the generator."""
+    from fixture_bench.harness.leaderboard import regenerate
+    from fixture_bench.leaderboard_io import atomic_write_json
+
+    card = load_card("peg_insertion")
+    res, out = tmp_path / "results", tmp_path / "board"
+    for cond, finals in SYNTHETIC_FINALS.items():
+        for seed, v in enumerate(finals):
+            atomic_write_json(res / "peg_insertion" / f"sac__{cond}__quick__seed{seed}.json", _synthetic_result(seed, cond, v))
+    regenerate(res, out, (card,))
+    board = json.loads((out / "peg_insertion.json").read_text())
+    entries = {e["condition"]: e for e in board["entries"]}
+    assert [e["condition"] for e in board["entries"]] == ["none", "optimal"]  # the card's condition order
+    readme = (out / "README.md").read_text()
+
+    hand = {}
+    for cond, finals in SYNTHETIC_FINALS.items():
+        e = entries[cond]
+        mean = sum(finals) / len(finals)
+        lo, hi = _percentile_bootstrap_of_the_mean(finals)
+        assert e["mean"] == pytest.approx(mean, abs=1e-12)
+        assert e["ci95"] == pytest.approx([lo, hi], abs=1e-12)
+        assert lo <= mean <= hi and min(finals) <= lo < hi <= max(finals)
+        assert (e["seeds"], e["finished"], e["env_steps"], e["wall_time_s"]) == (5, False, 6000, 510.0)
+        assert (e["commit"], e["hardware"], e["learner_settings"]) == ("0123456789ab", "test-cpu", "-")
+        middle = sorted(finals)[1:4]  # the interquartile mean of 5 drops one seed at each end
+        iqm = sum(middle) / 3
+        ks = ", ".join(f"{min(round(v * 20), 5)}/5" for v in finals)  # the first 5 episodes: the successes come first
+        row = (f"| sac | {cond} | quick | {mean:.2f} [{lo:.2f}, {hi:.2f}] | {iqm:.2f} [")
+        assert row in readme, f"no row starting {row!r} in the README"
+        assert f"| sac | {cond} | quick | {ks} |" in readme
+        hand[cond] = (mean, lo, hi)
+    # the seed-mean curve is 0, mean / 2, mean: optimal reaches 0.2 at 4k, none (0.09 at most) never
+    assert (entries["optimal"]["steps_to_20pct"], entries["none"]["steps_to_20pct"]) == (4000, None)
+    # P(optimal > none) over the 25 pairs of seeds, ties counting one half
+    opt, no = SYNTHETIC_FINALS["optimal"], SYNTHETIC_FINALS["none"]
+    p = sum(1.0 if a > b else 0.5 if a == b else 0.0 for a in opt for b in no) / 25
+    assert p == pytest.approx(24 / 25)
+    (m_o, lo_o, hi_o), (m_n, lo_n, hi_n) = hand["optimal"], hand["none"]
+    effect = (f"| sac | quick | {m_o:.2f} [{lo_o:.2f}, {hi_o:.2f}] | {m_n:.2f} [{lo_n:.2f}, {hi_n:.2f}] | {p:.2f} [")
+    assert effect in readme, f"no effect row starting {effect!r}"
+    assert f"| 4000 | – | >= {40000 / 4000:.3g} |" in readme  # no fixture never reached 20% in the 40k budget
+
+
 def test_fixture_speedup_over_longer_runs_without_the_fixture(load_script):
     mod = load_script("fixture_speedup")
     # with the fixture the seed mean first reaches 0.2 at 6k; without, the seeds ran to 10k and 8k: the bound is
