@@ -51,6 +51,13 @@ def test_blocking_wall_makes_insertion_impossible(rates):
     assert rates[("wall_probe", "blocking")] == 0.0, rates
 
 
+def test_best_no_fixture_search_stays_under_its_bound(rates):
+    """Issue 2's bar for the searches themselves: none of the no-fixture strategies inserts more than 0.30 of the
+    time (a search that found the hole reliably would leave the wall nothing to funnel)."""
+    best = max(NO_FIXTURE_SEARCHES, key=lambda n: rates[(n, "none")])
+    assert rates[(best, "none")] <= TARGETS["best_search_none_max"], (best, rates)
+
+
 def test_wall_beats_the_best_no_fixture_search(rates):
     """Issue 2's bar for the funnel effect: the probe with the optimal wall beats the best no-fixture search by
     at least 0.4 (the searches drag the peg over the box top, which tilts it in the grasp, and a tilted peg
@@ -72,17 +79,22 @@ def test_wall_leaves_the_hole_open_to_a_straight_descent():
         oracle.close()
 
 
+# the funnel evidence's 40-seed runs (leaderboards/results/funnel/) lost at most 1 seed to the wall: at 20 seeds, 1
+DESCENT_SEEDS_LOST_TO_THE_WALL_MAX = 1
+
+
 def test_wall_does_not_obstruct_a_descent_onto_the_estimate(env):
     """Wherever the naive descent onto the noisy estimate inserts without the wall, the same seed's descent with
-    the optimal wall inserts too, or fails without ever touching the wall: the wall takes nothing from that
-    descent. (Rates alone cannot show this: one more body in the scene changes PhysX's solver order at float
-    precision, and in the 0.3 mm bore that flips single outcomes either way: on these seeds 1/20 with the wall
-    against 2/20 without.)"""
+    the optimal wall inserts too, or fails without ever touching the wall, and at most
+    ``DESCENT_SEEDS_LOST_TO_THE_WALL_MAX`` seeds fail so: the wall takes nothing from that descent. (Rates alone
+    cannot show this: one more body in the scene changes PhysX's solver order at float precision, and in the 0.3 mm
+    bore that flips single outcomes either way.)"""
     u = env.unwrapped
     without = run_scripted_episodes(env, PEG_POLICIES["descend"](num_envs=1), SEEDS, fixture="none")
     inserted = [s for s, ok in zip(SEEDS, without["success_once"]) if ok]
     assert inserted, "the noisy descent never inserted: pick other seeds"
     policy = PEG_POLICIES["descend"](num_envs=1)
+    lost = {}
     for seed in inserted:
         env.reset(seed=seed, options={"fixture": "optimal"})
         policy.reset()
@@ -94,4 +106,9 @@ def test_wall_does_not_obstruct_a_descent_onto_the_estimate(env):
             success = success or bool(info["success"][0])
             if bool(terminated[0]):
                 break
-        assert success or peak == 0.0, f"seed {seed}: inserted without the wall, failed with it after pressing on it with up to {peak:.3f} N"
+        if not success:
+            lost[seed] = peak
+    pressed = {s: p for s, p in lost.items() if p > 0.0}
+    assert not pressed, f"inserted without the wall, failed with it after pressing on it (peak N per seed): {pressed}"
+    assert len(lost) <= DESCENT_SEEDS_LOST_TO_THE_WALL_MAX, (
+        f"{len(lost)} of the {len(inserted)} seeds that inserted without the wall failed with it: {sorted(lost)}")

@@ -263,6 +263,7 @@ def _cmd(algo: str, runs_dir: Path, *extra: str) -> list[str]:
             "--fixture", "optimal", *ARGS[algo], *extra]
 
 
+@pytest.mark.timeout(480)  # the killed run, its resume and an uninterrupted run of the same seed
 @pytest.mark.parametrize("algo", ["ppo", "sac"])
 def test_tiny_run_killed_then_resumed_completes(algo, tmp_path):
     run_dir = tmp_path / "t"
@@ -324,6 +325,40 @@ def test_tiny_run_killed_then_resumed_completes(algo, tmp_path):
     obs = torch.randn(5, 42)
     a1, a2 = policy(obs), policy(obs)
     assert a1.shape == (5, 3) and torch.equal(a1, a2) and bool((a1.abs() <= 1).all())
+
+    # An uninterrupted run of the same seed. Up to the checkpoint the resume started from it is the same run, bit for
+    # bit (log rows, checkpoints); after it the resumed session resets its envs with its own seed and PhysX's contact
+    # caches were not saved, so the README promises a run of the same shape that ends where uninterrupted runs do,
+    # not the same numbers: the same logged steps and fields, checkpoints, env steps and updates.
+    from fixture_bench.learners import load_checkpoint
+
+    whole_runs = tmp_path / "whole"
+    out = subprocess.run(_cmd(algo, whole_runs), capture_output=True, text=True, timeout=180)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    whole = whole_runs / "t"
+    whole_rows = [json.loads(ln) for ln in (whole / "log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in whole_rows] == steps and {r["session"] for r in whole_rows} == {0}
+    assert [sorted(r) for r in whole_rows] == [sorted(r) for r in rows]
+    clock = ("wall_time_s", "steps_per_s")
+    strip = lambda rs: [{k: v for k, v in r.items() if k not in clock} for r in rs]  # noqa: E731
+    kept = len([r for r in rows if r["step"] <= killed_at])
+    assert strip(rows[:kept]) == strip(whole_rows[:kept]), "the log up to the resumed checkpoint differs from the uninterrupted run's"
+    opt = "optimizers" if algo == "sac" else "optimizer"
+    for step in range(200, killed_at + 1, 200):
+        name = f"step_{step:08d}.pt"
+        a, b = load_checkpoint(run_dir / "checkpoints" / name), load_checkpoint(whole / "checkpoints" / name)
+        _assert_same_tree(a["agent"], b["agent"], f"{name} agent")
+        _assert_same_tree(a[opt], b[opt], f"{name} {opt}")
+    assert sorted(p.name for p in (whole / "checkpoints").glob("step_*.pt")) == ckpts
+    whole_summary = json.loads((whole / "summary.json").read_text())
+    assert whole_summary["sessions"] == 1
+    for k in ("env_steps", "finished", "updates"):
+        assert summary[k] == whole_summary[k], k
+    a, b = load_checkpoint(run_dir / "checkpoints" / expected[-1]), load_checkpoint(whole / "checkpoints" / expected[-1])
+    assert (a["global_step"], a["updates"]) == (b["global_step"], b["updates"]) == (TOTAL[algo], whole_summary["updates"])
+    assert {k: v.shape for k, v in a["agent"].items()} == {k: v.shape for k, v in b["agent"].items()}
+    for r, w in zip(rows[kept:], whole_rows[kept:]):
+        assert r["updates"] == w["updates"] and r["session"] == 1, (r, w)
 
 
 def _assert_same_tree(a, b, path: str = "") -> None:
