@@ -79,36 +79,55 @@ def test_wall_leaves_the_hole_open_to_a_straight_descent():
         oracle.close()
 
 
-# the funnel evidence's 40-seed runs (leaderboards/results/funnel/) lost at most 1 seed to the wall: at 20 seeds, 1
-DESCENT_SEEDS_LOST_TO_THE_WALL_MAX = 1
+def _descend_with_the_wall(env, seed: int) -> tuple[bool, float]:
+    """The naive descent on one seed with the optimal wall: whether it inserted, and the peak peg-wall contact force (N)."""
+    u = env.unwrapped
+    policy = PEG_POLICIES["descend"](num_envs=1)
+    env.reset(seed=seed, options={"fixture": "optimal"})
+    policy.reset()
+    peak, success = 0.0, False
+    for _ in range(env.spec.max_episode_steps or 100):
+        _, _, terminated, _, info = env.step(policy(observation_extras(u)))
+        force = u.scene.get_pairwise_contact_forces(u.peg, u.fixture)
+        peak = max(peak, float(torch.linalg.norm(force, dim=-1).max()))
+        success = success or bool(info["success"][0])
+        if bool(terminated[0]):
+            break
+    return success, peak
 
 
 def test_wall_does_not_obstruct_a_descent_onto_the_estimate(env):
     """Wherever the naive descent onto the noisy estimate inserts without the wall, the same seed's descent with
-    the optimal wall inserts too, or fails without ever touching the wall, and at most
-    ``DESCENT_SEEDS_LOST_TO_THE_WALL_MAX`` seeds fail so: the wall takes nothing from that descent. (Rates alone
-    cannot show this: one more body in the scene changes PhysX's solver order at float precision, and in the 0.3 mm
-    bore that flips single outcomes either way.)"""
-    u = env.unwrapped
+    the optimal wall inserts too, or fails without ever touching the wall: the wall takes nothing from that
+    descent. (Rates alone cannot show this: one more body in the scene changes PhysX's solver order at float
+    precision, and in the 0.3 mm bore that flips single outcomes either way.)"""
     without = run_scripted_episodes(env, PEG_POLICIES["descend"](num_envs=1), SEEDS, fixture="none")
     inserted = [s for s, ok in zip(SEEDS, without["success_once"]) if ok]
     assert inserted, "the noisy descent never inserted: pick other seeds"
-    policy = PEG_POLICIES["descend"](num_envs=1)
-    lost = {}
     for seed in inserted:
-        env.reset(seed=seed, options={"fixture": "optimal"})
-        policy.reset()
-        peak, success = 0.0, False
-        for _ in range(env.spec.max_episode_steps or 100):
-            _, _, terminated, _, info = env.step(policy(observation_extras(u)))
-            force = u.scene.get_pairwise_contact_forces(u.peg, u.fixture)
-            peak = max(peak, float(torch.linalg.norm(force, dim=-1).max()))
-            success = success or bool(info["success"][0])
-            if bool(terminated[0]):
-                break
-        if not success:
-            lost[seed] = peak
-    pressed = {s: p for s, p in lost.items() if p > 0.0}
-    assert not pressed, f"inserted without the wall, failed with it after pressing on it (peak N per seed): {pressed}"
+        success, peak = _descend_with_the_wall(env, seed)
+        assert success or peak == 0.0, f"seed {seed}: inserted without the wall, failed with it after pressing on it with up to {peak:.3f} N"
+
+
+DESCENT_BOUND_SEEDS = list(range(2020, 2060))  # 40 seeds, as in each funnel evidence run, none of them SEEDS
+# each of the funnel evidence's 40-seed runs lost at most 1 seed whose descent had inserted without the wall
+DESCENT_SEEDS_LOST_TO_THE_WALL_MAX = 1
+
+
+def test_wall_costs_the_descent_at_most_one_seed_in_forty():
+    """The bound on how many seeds may fail with the wall: of 40 seeds, at most ``DESCENT_SEEDS_LOST_TO_THE_WALL_MAX``
+    whose naive descent inserts without the wall fail with it, contact or not (the per-seed check above lets any
+    number fail that never touch the wall); so the rate with the wall is at most that many seeds below the rate
+    without. A fresh env: an outcome in the 0.3 mm bore depends on the episodes the env ran
+    before, and this test must not depend on which tests ran first."""
+    e = gym.make("FixturePegInsertion-v2", fixture="optimal", obs_mode="state_dict", sim_backend="physx_cpu",
+                 render_backend="cpu")
+    try:
+        runs = {mode: run_scripted_episodes(e, PEG_POLICIES["descend"](num_envs=1), DESCENT_BOUND_SEEDS, fixture=mode)
+                for mode in ("none", "optimal")}
+    finally:
+        e.close()
+    ok = {mode: {s for s, won in zip(DESCENT_BOUND_SEEDS, r["success_once"]) if won} for mode, r in runs.items()}
+    lost = sorted(ok["none"] - ok["optimal"])
     assert len(lost) <= DESCENT_SEEDS_LOST_TO_THE_WALL_MAX, (
-        f"{len(lost)} of the {len(inserted)} seeds that inserted without the wall failed with it: {sorted(lost)}")
+        f"{len(lost)} of the {len(ok['none'])} seeds whose descent inserted without the wall failed with it: {lost}")
