@@ -15,7 +15,7 @@ sample points and the fixture box's signed distance. Two models (``PotentialFiel
   object's current pose (``BARRIER_SUBSTEPS`` samples) and stopped where it would first reach the box's
   surface; the rest of the command keeps its part along the face (the object slides, as along a wall), and an
   object already inside is moved back out to the surface. The object can rest against the field's face and be
-  guided by it, as by the physical fixture (peg insertion: the card's ``removed_field`` comment, README).
+  guided by it, as by the physical fixture (peg insertion: the card's ``removed_field`` comment, docs/removal.md).
 
 The held object is sample points, or spheres about them (``radii_m``: a thick object's axis, which a thin fixture
 could otherwise pass between).

@@ -9,7 +9,7 @@ Matched to our SAC's settings for the card (``SACConfig`` with the card's ``[lea
 discount, Adam's learning rate, batch, random steps first, the update-to-data ratio (SB3's ``train_freq`` and
 ``gradient_steps``: 0.5 -> one update every 2 env steps, 2 -> two updates every step), hidden layers, automatic
 entropy tuning from our initial temperature (``ent_coef="auto_0.2"``: SB3's ``"auto"`` starts at 1.0, and with it
-SB3 fell far below ours; README, "the SB3 cross-check"), soft target
+SB3 fell far below ours; docs/inner_loop.md, "the SB3 cross-check"), soft target
 updates, a buffer as large as the budget, observations normalized by running statistics (VecNormalize;
 ours: the same idea in ``nets.Preprocess``), truncation bootstrapped (SB3's ``handle_timeout_termination``). Not
 matched: our critics' layer norm and return-range clipping (SB3 has neither). Needs ``stable-baselines3`` (the

@@ -5,7 +5,7 @@ does not funnel. Measured 2026-12-15 (40 seeds, ``python -m fixture_bench.eviden
 the probe turns the bolt 30 degrees in 1.00 with the optimal support, 0.97 without any, 0.00 with the blocking
 one. With contacts that hold (no persistent contact manifold, below), the firm grasp keeps the wrench level and
 the flats' friction keeps the jaw on the head while it turns; ``scripts/wrench_grasp_study.py`` shows the support
-mattering only with a grasp that lets the wrench pitch and a friction below 0.1 (README, "FixtureWrench-v1").
+mattering only with a grasp that lets the wrench pitch and a friction below 0.1 (docs/tasks/wrench.md).
 
 Determinism: without a scene rebuild at reset, a seed's rollout depends on the episodes the env ran before (up to
 5.5 in the state vector over 20 random steps). (Tried while the bolt head still fell off its stud, a bug since
