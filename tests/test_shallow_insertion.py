@@ -59,8 +59,9 @@ def test_releasing_in_the_air_drops_the_battery_and_holding_keeps_it(make_env):
 
 @pytest.mark.parametrize("approach", ["along", "side"])
 def test_a_face_pinch_puts_the_panda_hand_into_the_table(make_env, load_script, approach):
-    """The reason (docs/tasks/shallow_insertion.md) the task keeps the side grasp: pinched by its faces (Kim & Seo's grasp), the battery at any
-    of the task's start tilts (20-40 degrees) and flatter would need the hand's body below the phone's top."""
+    """The reason the task keeps the side grasp (docs/tasks/shallow_insertion.md): pinched by its faces (Kim & Seo's
+    grasp), the battery at any of the task's start tilts (20-40 degrees) and flatter would need the hand's body below
+    the phone's top."""
     study = load_script("shallow_face_pinch_clearance")
     env = make_env(ENV_ID, obs_mode="state_dict")
     env.reset(seed=0)
