@@ -427,3 +427,18 @@ def test_ctrl_c_in_any_subcommand_is_one_line_and_exit_130(capsys):
     module = types.SimpleNamespace(__name__="fake", main=interrupted)
     assert cli._run(module, "evaluate", []) == 130
     assert capsys.readouterr().err == "fixture-bench evaluate: interrupted\n"
+
+
+QNET_CASES = [c for c in CHECKPOINT_CASES if c[0] in ("pickle-payload", "random-bytes", "empty-file", "truncated", "text-file")]
+
+
+@pytest.mark.parametrize("kind, message", QNET_CASES, ids=[c[0] for c in QNET_CASES])
+def test_a_file_that_is_not_a_q_network_is_one_sentence_naming_it(tmp_path, kind, message):
+    from fixture_bench.outer.qnet import QNet
+
+    path, marker = tmp_path / "qnet.pt", tmp_path / MARKER
+    WRITERS[kind](path, marker)
+    with pytest.raises(ValueError, match=rf"{path} is not a fixture-bench Q-network file: (it )?{message}") as e:
+        QNet.load(path)
+    assert "\n" not in str(e.value) and e.value.__cause__ is None
+    assert not marker.exists(), "the Q-network file's payload ran"

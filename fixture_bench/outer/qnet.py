@@ -53,6 +53,7 @@ from torch import nn
 
 from fixture_bench.bandits.algorithms import _check_box
 from fixture_bench.leaderboard_io import atomic_write_bytes
+from fixture_bench.learners.runlog import load_torch_file
 from fixture_bench.outer.cem import CEMConfig, CEMResult, cem_maximize
 
 FORMAT = "fixture_bench.qnet/1"
@@ -329,8 +330,9 @@ class QNet(nn.Module):
 
     @classmethod
     def load(cls, path, map_location: Optional[str] = "cpu") -> "QNet":
-        """A network saved by ``save`` (tensors and plain data only: loaded with ``weights_only=True``)."""
-        payload = torch.load(Path(path), map_location=map_location, weights_only=True)
+        """A network saved by ``save`` (tensors and plain data only: loaded with ``weights_only=True``); a file that does
+        not load so is one ``ValueError`` naming it (``fixture_bench.learners.runlog.load_torch_file``)."""
+        payload = load_torch_file(path, "Q-network file")
         if not isinstance(payload, dict) or payload.get("format") != FORMAT:
             raise ValueError(f"{path}: not a Q-network file (format {payload.get('format') if isinstance(payload, dict) else None!r}, "
                              f"expected {FORMAT!r})")
@@ -340,4 +342,4 @@ class QNet(nn.Module):
         net.load_state_dict(payload["state_dict"])
         net.fit_history = list(payload["fit_history"])
         net.eval()
-        return net
+        return net if map_location in (None, "cpu") else net.to(map_location)
