@@ -366,13 +366,15 @@ def main(argv: list[str] | None = None) -> int:
                              f"got {cfg.max_steps!r}")
         if cfg.policy is not None and cfg.checkpoint is not None:
             raise ValueError(f"give --policy or --checkpoint, not both (got {cfg.policy!r} and {str(cfg.checkpoint)!r})")
+        if cfg.policy is not None and not cfg.policy.strip():
+            raise ValueError(f"--policy={cfg.policy!r} names no scripted policy; leave it out for the task card's probe")
         check_render_backend(cfg.render_backend)
         check_out_dir(out)
         card = load_card(cfg.card)
         kwargs = card.condition_kwargs(cfg.condition)
         fixture = kwargs.pop("fixture")  # every card condition names its fixture mode
         first = card.evaluation_seeds[0] if cfg.seed is None else cfg.seed
-        policy = None if cfg.checkpoint is not None else (cfg.policy or card.scripted_probe)
+        policy = None if cfg.checkpoint is not None else (card.scripted_probe if cfg.policy is None else cfg.policy)
         for k in range(cfg.episodes):
             paths = record_episode(card.env_id, policy, fixture, first + k, out, checkpoint=cfg.checkpoint,
                                    env_kwargs=kwargs, max_steps=card.max_episode_steps if cfg.max_steps is None else cfg.max_steps,

@@ -236,6 +236,7 @@ RECORD_CASES = [
     ("max-steps-0", ["--max-steps", "0"], "--max-steps must be an integer >= 1, or left out for the card's max episode steps; got 0"),
     ("max-steps-negative", ["--max-steps", "-3"], "--max-steps must be an integer >= 1, or left out for the card's max episode steps; got -3"),
     ("episodes-0", ["--episodes", "0"], "--episodes must be an integer >= 1, got 0"),
+    ("policy-empty", ["--policy", ""], "--policy='' names no scripted policy; leave it out for the task card's probe"),
 ]
 
 
