@@ -20,6 +20,8 @@ from mani_skill.utils import gym_utils
 from mani_skill.agents.registration import register_agent
 from mani_skill.agents.robots.panda import Panda
 
+from fixture_bench.impedance import EEImpedanceControllerConfig
+
 GRIPPER_CLOSED_TARGET_M = -0.01
 """Finger target when held closed: below the fully closed position so the drive keeps squeezing a thin
 object (ManiSkill's own trick); a command of 0 targets 0.015 m and drops a 2 cm peg."""
@@ -146,7 +148,7 @@ ManiSkill's pd_ee_delta_pos allows ±10 cm (2 m/s): random actions then drive a 
 
 @register_agent()
 class PandaFixtureBench(Panda):
-    """Panda with two extra control modes:
+    """Panda with extra control modes:
 
     - ``pd_ee_delta_pos_held``: 3-D end-effector translation in the robot-base frame, ±1 = ±2 cm target
       delta (``EE_DELTA_POS_LIMIT_M``; ManiSkill's pd_ee_delta_pos with a smaller range), gripper held closed.
@@ -155,6 +157,9 @@ class PandaFixtureBench(Panda):
     - ``pd_ee_planar_pitch_gripper``: 4-D (dx, dz, dpitch, gripper): translation in the base's x-z plane (±2 cm)
       and pitch about its y axis (±0.1 rad) per step, the TCP held at y = 0 and the hand's roll and yaw at rest
       (``PlanarPitchEEController``), plus a gripper command (> 0 opens, otherwise closed and squeezing).
+    - ``pd_ee_impedance_pos_held`` / ``pd_ee_impedance_pose_held``: Cartesian impedance control through joint
+      torques (``fixture_bench.impedance``), 3-D / 6-D deltas of the impedance target (±2 cm, ±0.1 rad), gripper
+      held closed; physics at 100 Hz or faster on physx_cpu, 1 kHz on physx_cuda. No task lists them yet.
 
     All of ManiSkill's Panda modes stay available.
     """
@@ -201,4 +206,8 @@ class PandaFixtureBench(Panda):
             mimic={"panda_finger_joint2": {"joint": "panda_finger_joint1"}},
         )
         configs["pd_ee_planar_pitch_gripper"] = dict(arm=planar_arm, gripper=gripper)
+        for mode, rotation in (("pd_ee_impedance_pos_held", False), ("pd_ee_impedance_pose_held", True)):
+            arm = EEImpedanceControllerConfig(self.arm_joint_names, ee_link=self.ee_link_name, urdf_path=self.urdf_path,
+                                              rotation_action=rotation, torque_limit_nm=self.arm_force_limit)
+            configs[mode] = dict(arm=arm, gripper=deepcopy(held))
         return configs
