@@ -246,6 +246,14 @@ class EEImpedanceController(BaseController):
         p, q = self._kinematics()[:2]
         return p, q
 
+    def operational_space_inertia(self) -> torch.Tensor:
+        """Lambda = (J M^-1 J^T)^-1 (n, 6, 6) at the current posture: the hand's apparent mass (kg) and inertia
+        (kg·m²) in the base frame. physx_cpu only (the mass matrix)."""
+        _, _, J, _, _, M, _ = self._kinematics()
+        if M is None:
+            raise ValueError("operational_space_inertia needs the joint-space mass matrix, which physx_cuda does not offer")
+        return torch.linalg.inv(J @ torch.linalg.inv(M) @ J.transpose(1, 2))
+
     @property
     def target_pose_at_base(self) -> tuple[torch.Tensor, torch.Tensor]:
         """The impedance target: position (n, 3) and wxyz quaternion (n, 4), robot-base frame."""

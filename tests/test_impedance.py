@@ -1,0 +1,226 @@
+"""The compliant Cartesian controller (fixture_bench/impedance.py) measured as a controller, on the bare Panda in
+ManiSkill's empty scene at the tasks' rates (100 Hz physics, 20 Hz control): a known force or torque on the TCP
+deflects it by F/K, a 2 cm step settles within the time its gains predict, the hand does not drift at rest, and
+random actions leave it finite and bounded."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import math
+from copy import deepcopy
+
+import gymnasium as gym
+import mani_skill.envs  # noqa: F401  (registers Empty-v1)
+import numpy as np
+import pytest
+import torch
+from mani_skill.agents.registration import register_agent
+from mani_skill.utils.geometry.rotation_conversions import quaternion_invert, quaternion_multiply, quaternion_to_axis_angle
+
+from fixture_bench.agents import PANDA_REST_QPOS, PANDA_REST_TCP_OFFSET, PandaFixtureBench
+from fixture_bench.impedance import EEImpedanceControllerConfig
+
+pytestmark = pytest.mark.timeout(120)
+
+SIM_HZ, CONTROL_HZ = 100, 20
+WORKSPACE_HALF_M = 0.10
+"""Half-width of the target box of the random-action test's mode, around the rest TCP."""
+
+
+@register_agent()
+class PandaImpedanceTest(PandaFixtureBench):
+    """The bench's Panda plus the operational-space form and a workspace-clamped pose mode, for these tests only."""
+
+    uid = "panda_impedance_test"
+
+    @property
+    def _controller_configs(self):
+        configs = super()._controller_configs
+        base = configs["pd_ee_impedance_pose_held"]
+        osc = deepcopy(base)
+        osc["arm"].operational_space = True
+        osc["arm"].translational_stiffness, osc["arm"].rotational_stiffness = (150.0,) * 3, (150.0,) * 3
+        osc["arm"].translational_damping = osc["arm"].rotational_damping = (2 * math.sqrt(150.0),) * 3
+        configs["osc_pose_test"] = osc
+        boxed = deepcopy(base)
+        boxed["arm"].target_low_m = tuple(c - WORKSPACE_HALF_M for c in PANDA_REST_TCP_OFFSET)
+        boxed["arm"].target_high_m = tuple(c + WORKSPACE_HALF_M for c in PANDA_REST_TCP_OFFSET)
+        configs["boxed_pose_test"] = boxed
+        return configs
+
+
+@contextlib.contextmanager
+def scene(control_mode: str, sim_hz: int = SIM_HZ):
+    env = gym.make("Empty-v1", robot_uids=PandaImpedanceTest.uid, control_mode=control_mode, obs_mode="state",
+                   sim_backend="physx_cpu", render_backend="cpu", sim_config=dict(sim_freq=sim_hz, control_freq=CONTROL_HZ))
+    try:
+        u = env.unwrapped
+        env.reset(seed=0)
+        u.agent.robot.set_qpos(torch.tensor([[*PANDA_REST_QPOS, 0.0, 0.0]]))
+        u.agent.robot.set_qvel(torch.zeros(1, 9))
+        u.agent.controller.reset()  # the target and the posture from the rest pose
+        yield env
+    finally:
+        env.close()
+
+
+def arm(env):
+    return env.unwrapped.agent.controller.controllers["arm"]
+
+
+def rotation_error(q_now: torch.Tensor, q_ref: torch.Tensor) -> torch.Tensor:
+    """Axis-angle (base frame, radians) that takes ``q_ref`` to ``q_now``."""
+    d = quaternion_multiply(q_now, quaternion_invert(q_ref))
+    return quaternion_to_axis_angle(torch.where(d[:, :1] < 0, -d, d))[0]
+
+
+def run(env, steps: int, action=None, wrench=None) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """Step ``steps`` control steps; ``wrench`` = (force N, torque N·m), world frame, is applied at the TCP before
+    every physics step. Returns the TCP's base-frame pose after each control step."""
+    u = env.unwrapped
+    hand = u.agent.robot.links_map["panda_hand"]._objs[0]
+    tcp = u.agent.tcp
+    if wrench is not None:
+        force, torque = (np.asarray(w, np.float32) for w in wrench)
+
+        def push():
+            hand.add_force_at_point(force, tcp.pose.p[0].numpy())
+            hand.add_force_torque(np.zeros(3, np.float32), torque)
+        u._before_simulation_step = push
+    a = np.zeros(u.action_space.shape[-1], np.float32) if action is None else action
+    out = []
+    try:
+        for _ in range(steps):
+            env.step(a(len(out)) if callable(a) else a)
+            out.append(arm(env).tcp_pose_at_base())
+    finally:
+        u._before_simulation_step = lambda: None
+    return out
+
+
+FORCE_N = 3.0
+TORQUE_NM = 0.3
+AXES = {"x": 0, "y": 1, "z": 2}
+
+
+@pytest.mark.parametrize("axis", list(AXES), ids=[f"force-{a}" for a in AXES])
+def test_force_on_tcp_deflects_by_f_over_k(axis):
+    with scene("pd_ee_impedance_pose_held") as env:
+        k = arm(env).config.translational_stiffness[AXES[axis]]
+        p0, _ = arm(env).tcp_pose_at_base()
+        force = np.zeros(3)
+        force[AXES[axis]] = FORCE_N
+        p, _ = run(env, 80, wrench=(force, np.zeros(3)))[-1]
+        deflection = float((p - p0)[0, AXES[axis]])
+        assert deflection == pytest.approx(FORCE_N / k, rel=0.15), (deflection, FORCE_N / k)
+
+
+@pytest.mark.parametrize("axis", list(AXES), ids=[f"torque-{a}" for a in AXES])
+def test_torque_on_tcp_deflects_by_m_over_k(axis):
+    with scene("pd_ee_impedance_pose_held") as env:
+        k = arm(env).config.rotational_stiffness[AXES[axis]]
+        _, q0 = arm(env).tcp_pose_at_base()
+        torque = np.zeros(3)
+        torque[AXES[axis]] = TORQUE_NM
+        _, q = run(env, 80, wrench=(np.zeros(3), torque))[-1]
+        deflection = float(rotation_error(q, q0)[AXES[axis]])
+        assert deflection == pytest.approx(TORQUE_NM / k, rel=0.15), (deflection, TORQUE_NM / k)
+
+
+def settling_time_s(xs: np.ndarray, final: float, band: float) -> float:
+    """Time after the step (the step is commanded in control step 1) from which ``xs`` stays within ``band``
+    of ``final``."""
+    outside = np.nonzero(np.abs(xs - final) > band)[0]
+    return (0 if len(outside) == 0 else outside[-1] + 1) / CONTROL_HZ
+
+
+STEP_M = 0.02
+
+
+@pytest.mark.parametrize("mode", ["pd_ee_impedance_pose_held", "osc_pose_test"], ids=["impedance", "operational-space"])
+def test_two_cm_step_settles_in_the_time_its_gains_predict(mode):
+    with scene(mode) as env:
+        c = arm(env)
+        p0, _ = c.tcp_pose_at_base()
+        step = np.zeros(6, np.float32)
+        step[0] = STEP_M / c.config.pos_limit_m
+        track = run(env, 100, action=lambda i: step if i == 0 else np.zeros(6, np.float32))
+        xs = np.array([float((p - p0)[0, 0]) for p, _ in track])
+        k, d = c.config.translational_stiffness[0], c.config.translational_damping[0]
+        if c.config.operational_space:
+            # per unit task-space inertia: x'' = -K x - D x', critically damped at D = 2 sqrt(K)
+            wn, zeta = math.sqrt(k), d / (2 * math.sqrt(k))
+            expected = 5.83 / wn  # 2 % settling of a critically damped second-order system
+            assert xs.max() < STEP_M * 1.02, "the critically damped form overshot"
+        else:
+            # the spring-damper on the hand's apparent mass along x (Lambda_xx at the start)
+            m = float(c.operational_space_inertia()[0, 0, 0])
+            wn, zeta = math.sqrt(k / m), d / (2 * math.sqrt(k * m))
+            expected = 4.0 / (zeta * wn)  # 2 % settling envelope of an underdamped second-order system
+        assert abs(xs[-1] - STEP_M) < 0.02 * STEP_M, xs[-1]
+        assert settling_time_s(xs, STEP_M, 0.02 * STEP_M) <= expected, (settling_time_s(xs, STEP_M, 0.02 * STEP_M), expected)
+
+
+@pytest.mark.parametrize("mode", ["pd_ee_impedance_pos_held", "pd_ee_impedance_pose_held"], ids=["pos", "pose"])
+def test_no_drift_at_rest(mode):
+    with scene(mode) as env:
+        p0, q0 = arm(env).tcp_pose_at_base()
+        p, q = run(env, 200)[-1]
+        assert float(torch.linalg.norm(p - p0)) < 1e-3
+        assert float(torch.linalg.norm(rotation_error(q, q0))) < math.radians(0.1)
+
+
+def test_random_actions_stay_finite_and_bounded():
+    rng = np.random.default_rng(0)
+    with scene("boxed_pose_test") as env:
+        track = run(env, 200, action=lambda i: rng.uniform(-1, 1, 6).astype(np.float32))
+        robot = env.unwrapped.agent.robot
+        assert bool(torch.isfinite(robot.get_qpos()).all() and torch.isfinite(robot.get_qvel()).all())
+        p = torch.cat([p for p, _ in track])
+        low, high = (torch.tensor(arm(env).config.target_low_m), torch.tensor(arm(env).config.target_high_m))
+        # the target never leaves its box; the hand lags it by at most one 2 cm action and its spring's overshoot
+        assert bool((p > low - 0.05).all() and (p < high + 0.05).all()), (p.min(0).values, p.max(0).values)
+        assert float(robot.get_qvel()[0, :7].abs().max()) < 2.0  # rad/s: Franka's joint speed limits are 2.2-2.6
+
+
+def test_cpu_jacobian_equals_batched_kinematics():
+    import pytorch_kinematics as pk
+
+    with scene("pd_ee_impedance_pos_held") as env:
+        c = arm(env)
+        robot = env.unwrapped.agent.robot
+        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+            chain = pk.build_serial_chain_from_urdf(open(c.config.urdf_path, "rb").read(), end_link_name=c.config.ee_link)
+        rng = np.random.default_rng(1)
+        for _ in range(3):
+            q = np.r_[np.array(PANDA_REST_QPOS) + rng.uniform(-0.4, 0.4, 7), 0.0, 0.0]
+            robot.set_qpos(torch.tensor(q[None], dtype=torch.float32))
+            p, _, J = c._kinematics()[:3]
+            qt = torch.tensor(q[None, :7], dtype=torch.float32)
+            assert torch.allclose(J, chain.jacobian(qt), atol=1e-5)
+            assert torch.allclose(p, chain.forward_kinematics(qt).get_matrix()[:, :3, 3], atol=1e-5)
+
+
+JOINTS = PandaFixtureBench.arm_joint_names
+BAD_CONFIGS = [
+    ("negative-stiffness", dict(translational_stiffness=(150.0, -1.0, 150.0)), "translational_stiffness"),
+    ("two-damping-values", dict(rotational_damping=(1.0, 1.0)), "rotational_damping"),
+    ("nan-pos-limit", dict(pos_limit_m=float("nan")), "pos_limit_m"),
+    ("zero-sim-rate", dict(min_sim_freq_hz=0), "min_sim_freq_hz"),
+    ("half-a-box", dict(target_low_m=(0.0, 0.0, 0.0)), "target_low_m"),
+    ("box-inside-out", dict(target_low_m=(0.1, 0.0, 0.0), target_high_m=(0.0, 0.1, 0.1)), "low <= high"),
+    ("torque-limit-length", dict(torque_limit_nm=(87.0, 87.0)), "torque_limit_nm"),
+]
+
+
+@pytest.mark.parametrize("kwargs,message", [(k, m) for _, k, m in BAD_CONFIGS], ids=[i for i, _, _ in BAD_CONFIGS])
+def test_bad_config_is_refused(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        EEImpedanceControllerConfig(JOINTS, ee_link="panda_hand_tcp", **kwargs)
+
+
+def test_too_slow_physics_is_refused_before_any_step():
+    with pytest.raises(ValueError, match="at least 100 Hz on physx_cpu, got sim_freq 60 Hz"):
+        gym.make("Empty-v1", robot_uids=PandaImpedanceTest.uid, control_mode="pd_ee_impedance_pos_held",
+                 sim_backend="physx_cpu", render_backend="cpu", sim_config=dict(sim_freq=60, control_freq=CONTROL_HZ))
