@@ -40,9 +40,7 @@ from mani_skill.agents.controllers.utils.kinematics import Kinematics
 from mani_skill.utils.geometry.rotation_conversions import (
     axis_angle_to_quaternion,
     matrix_to_quaternion,
-    quaternion_invert,
     quaternion_multiply,
-    quaternion_to_axis_angle,
 )
 
 FRANKA_TRANSLATIONAL_STIFFNESS = 150.0
@@ -186,6 +184,7 @@ class EEImpedanceController(BaseController):
         self._D = torch.tensor([*self.config.translational_damping, *self.config.rotational_damping], **f)
         self._eye_n = torch.eye(n, **f)
         self._eye6 = torch.eye(6, **f)
+        self._D_matrix = torch.diag(self._D)
         self._tau_limit = (None if self.config.torque_limit_nm is None
                            else torch.tensor(self.config.torque_limit_nm, **f))
         self._bounds = (None if self.config.target_low_m is None else
@@ -201,6 +200,8 @@ class EEImpedanceController(BaseController):
             self._pm = art.create_pinocchio_model()
             self._ee_index = self.ee_link._objs[0].index
             self._arm_idx = self.active_joint_indices.cpu().numpy()
+            self._arm_block = np.ix_(self._arm_idx, self._arm_idx)
+            self._qf = np.zeros(art.dof, np.float32)  # the other joints (the fingers) get no torque
 
     def _initialize_action_space(self):
         dim = 6 if self.config.rotation_action else 3
@@ -235,7 +236,7 @@ class EEImpedanceController(BaseController):
         R = pose.to_transformation_matrix()[:3, :3]
         J_local = pm.compute_single_link_local_jacobian(q_all, self._ee_index)[:, self._arm_idx]
         J = np.vstack([R @ J_local[:3], R @ J_local[3:]])  # link frame -> base frame, at the TCP
-        M = torch.from_numpy(pm.compute_generalized_mass_matrix(q_all)[np.ix_(self._arm_idx, self._arm_idx)]).float()[None]
+        M = torch.from_numpy(pm.compute_generalized_mass_matrix(q_all)[self._arm_block]).float()[None]
         c = torch.from_numpy(art.compute_passive_force(gravity=False, coriolis_and_centrifugal=True)[self._arm_idx]).float()[None]
         t = lambda a: torch.from_numpy(np.asarray(a, dtype=np.float32))[None]
         return t(pose.p), t(pose.q), t(J), t(qd_all[self._arm_idx]), t(q_all[self._arm_idx]), M, c
@@ -282,42 +283,49 @@ class EEImpedanceController(BaseController):
     def compute_torques(self) -> torch.Tensor:
         """Joint torques (n, dof) for the current state and target (the control law of the module docstring)."""
         p, q, J, qd, qpos, M, c = self._kinematics()
-        dq = quaternion_multiply(self._target_q, quaternion_invert(q))
-        dq = torch.where(dq[:, :1] < 0, -dq, dq)  # the short way round
-        e = torch.cat([self._target_p - p, quaternion_to_axis_angle(dq)], -1)
+        # dq = q* (x) q^-1, written out (ManiSkill's product standardises and restacks: slower per physics step)
+        w1, v1, w2, v2 = self._target_q[:, :1], self._target_q[:, 1:], q[:, :1], -q[:, 1:]
+        dq = torch.cat([w1 * w2 - (v1 * v2).sum(-1, keepdim=True), w1 * v2 + w2 * v1 + torch.linalg.cross(v1, v2)], -1)
+        dq = dq * torch.where(dq[:, :1] < 0, -1.0, 1.0)  # the short way round
+        sin_half = torch.linalg.norm(dq[:, 1:], dim=-1, keepdim=True)
+        # axis-angle = axis x 2 atan2(sin, cos) of the half angle; the ratio tends to 2 at zero rotation
+        scale = torch.where(sin_half > 1e-8, 2.0 * torch.atan2(sin_half, dq[:, :1]) / sin_half.clamp(min=1e-8), 2.0)
+        e = torch.cat([self._target_p - p, dq[:, 1:] * scale], -1)
         Jt = J.transpose(1, 2)
-        D = torch.diag_embed(self._D.expand(J.shape[0], 6))
+        D = self._D_matrix
         if self.config.operational_space:
             M_inv = torch.linalg.inv(M)
             Lam = torch.linalg.pinv(J @ M_inv @ Jt)
             J_bar_t = Lam @ J @ M_inv  # transpose of the dynamically consistent inverse M^-1 J^T Lambda
-            spring, D = torch.bmm(Lam, (self._K * e)[..., None])[..., 0], Lam @ D
+            spring, D = (Lam @ (self._K * e)[..., None])[..., 0], Lam @ D
         else:
             spring = self._K * e
             J_bar_t = torch.linalg.solve(J @ Jt + self.config.jacobian_damping * self._eye6, J)
         null = self._eye_n - Jt @ J_bar_t
         # every velocity term as one joint-space damping matrix B: tau_damp = -B qd
         B = Jt @ D @ J + self.config.nullspace_damping * null
-        if M is None:
-            damp = torch.bmm(B, qd[..., None])[..., 0]
-        else:
+        v = qd[..., None]
+        if M is not None:
             # implicit Euler: the damping torque that leaves qd_next = (I + dt M^-1 B)^-1 qd, stable at any dt
-            damp = torch.bmm(B, torch.linalg.solve(M + self._dt * B, torch.bmm(M, qd[..., None])))[..., 0]
-        posture = self.config.nullspace_stiffness * (self._posture - qpos)
-        tau = torch.bmm(Jt, spring[..., None])[..., 0] + torch.bmm(null, posture[..., None])[..., 0] - damp
+            v = torch.linalg.solve(M + self._dt * B, M @ v)
+        posture = (self.config.nullspace_stiffness * (self._posture - qpos))[..., None]
+        tau = (Jt @ spring[..., None] + null @ posture - B @ v)[..., 0]
         if c is not None:
             tau = tau + c
         if self._tau_limit is not None:
-            tau = torch.maximum(torch.minimum(tau, self._tau_limit), -self._tau_limit)
+            tau = torch.clamp(tau, -self._tau_limit, self._tau_limit)
         return tau
 
     def before_simulation_step(self):
         tau = self.compute_torques()
-        qf = torch.zeros_like(self.articulation.get_qpos())
-        qf[:, self.active_joint_indices] = tau.to(qf.dtype)
-        self.articulation.set_qf(qf)
         if self._gpu:
+            qf = torch.zeros_like(self.articulation.get_qpos())
+            qf[:, self.active_joint_indices] = tau.to(qf.dtype)
+            self.articulation.set_qf(qf)
             self.scene.px.gpu_apply_articulation_qf()
+        else:
+            self._qf[self._arm_idx] = tau[0].numpy()
+            self.articulation._objs[0].set_qf(self._qf)
 
     def get_state(self) -> dict:
         return {"target_pose": torch.cat([self._target_p, self._target_q], -1), "posture": self._posture.clone()}
