@@ -48,8 +48,9 @@ FRANKA_TRANSLATIONAL_STIFFNESS = 150.0
 FRANKA_ROTATIONAL_STIFFNESS = 10.0
 """N·m/rad. libfranka ``examples/cartesian_impedance_control.cpp`` (``rotational_stiffness{10.0}``)."""
 FRANKA_NULLSPACE_STIFFNESS = 20.0
-"""N·m/rad per joint. franka_ros ``cartesian_impedance_example_controller`` (``nullspace_stiffness_``, 20);
-libfranka's example has no null-space term."""
+"""N·m/rad per joint. franka_ros ``cartesian_impedance_example_controller.h`` (``nullspace_stiffness_{20.0}``, its
+law ``nullspace_stiffness_ (q_d - q) - 2 sqrt(nullspace_stiffness_) dq`` projected by I - J^T J^T+); its dynamic-
+reconfigure default (``cfg/compliance_param.cfg``) is 0.5. libfranka's example has no null-space term."""
 
 MIN_SIM_FREQ_HZ_IMPLICIT = 100
 """The lowest physics rate accepted where the damping is implicit (physx_cpu, the mass matrix known): the tasks' rate."""
