@@ -118,6 +118,9 @@ class EEImpedanceControllerConfig(ControllerConfig):
     controller_cls = None  # set below, after the controller class
 
     def __post_init__(self):
+        for name in ("rotation_action", "operational_space"):
+            if not isinstance(getattr(self, name), bool):
+                raise TypeError(f"{name} must be True or False, got {getattr(self, name)!r}")
         for name in ("translational_stiffness", "rotational_stiffness", "translational_damping", "rotational_damping"):
             value = getattr(self, name)
             if len(value) != 3 or not all(isinstance(v, (int, float)) and math.isfinite(v) and v >= 0 for v in value):

@@ -214,10 +214,33 @@ BAD_CONFIGS = [
 ]
 
 
+BAD_TYPES = [
+    ("rotation-action-string", dict(rotation_action="yes"), "rotation_action"),
+    ("operational-space-int", dict(operational_space=1), "operational_space"),
+]
+
+
 @pytest.mark.parametrize("kwargs,message", [(k, m) for _, k, m in BAD_CONFIGS], ids=[i for i, _, _ in BAD_CONFIGS])
 def test_bad_config_is_refused(kwargs, message):
     with pytest.raises(ValueError, match=message):
         EEImpedanceControllerConfig(JOINTS, ee_link="panda_hand_tcp", **kwargs)
+
+
+@pytest.mark.parametrize("kwargs,message", [(k, m) for _, k, m in BAD_TYPES], ids=[i for i, _, _ in BAD_TYPES])
+def test_bad_config_type_is_refused(kwargs, message):
+    with pytest.raises(TypeError, match=message):
+        EEImpedanceControllerConfig(JOINTS, ee_link="panda_hand_tcp", **kwargs)
+
+
+def test_controller_state_round_trip_restores_the_target():
+    with scene("pd_ee_impedance_pose_held") as env:
+        c = arm(env)
+        state = c.get_state()
+        before = c.target_pose_at_base
+        env.step(np.ones(6, np.float32))
+        assert not torch.allclose(c.target_pose_at_base[0], before[0])
+        c.set_state(state)
+        assert all(torch.equal(a, b) for a, b in zip(c.target_pose_at_base, before))
 
 
 def test_too_slow_physics_is_refused_before_any_step():
