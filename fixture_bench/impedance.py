@@ -55,9 +55,9 @@ reconfigure default (``cfg/compliance_param.cfg``) is 0.5. libfranka's example h
 MIN_SIM_FREQ_HZ_IMPLICIT = 100
 """The lowest physics rate accepted where the damping is implicit (physx_cpu, the mass matrix known): the tasks' rate."""
 MIN_SIM_FREQ_HZ_EXPLICIT = 1000
-"""The lowest physics rate accepted where the damping is explicit (physx_cuda, no mass matrix): the hand's inertia
-about its own axis is about 0.007 kg·m², so 6.3 N·m·s/rad of rotational damping needs dt < 2 x 0.007 / 6.3 s
-(explicit Euler), 2.2 ms; 1 ms leaves a margin."""
+"""The lowest physics rate accepted where the damping is explicit (physx_cuda, no mass matrix): explicit damping
+diverges unless dt < 2 x inertia / damping on every mode, and the hand's inertia about its own axis is small
+(docs/impedance.md)."""
 
 
 def _critical_damping(stiffness: float) -> float:
@@ -108,6 +108,9 @@ class EEImpedanceControllerConfig(ControllerConfig):
     ``target_high_m`` None: unclamped (a task sets its workspace here)."""
     target_high_m: Optional[tuple[float, float, float]] = None
     """Upper corner of that box, metres."""
+    explicit_damping: bool = False
+    """True: the damping explicit (-B qd) on physx_cpu too, the law physx_cuda always runs (it has no mass matrix);
+    it then needs ``min_sim_freq_hz_explicit``. False: implicit wherever the mass matrix is known."""
     min_sim_freq_hz: int = MIN_SIM_FREQ_HZ_IMPLICIT
     """The lowest physics rate (Hz) accepted on physx_cpu, where the damping is integrated implicitly with the mass
     matrix: building the controller under a slower simulation raises ValueError."""
@@ -118,7 +121,7 @@ class EEImpedanceControllerConfig(ControllerConfig):
     controller_cls = None  # set below, after the controller class
 
     def __post_init__(self):
-        for name in ("rotation_action", "operational_space"):
+        for name in ("rotation_action", "operational_space", "explicit_damping"):
             if not isinstance(getattr(self, name), bool):
                 raise TypeError(f"{name} must be True or False, got {getattr(self, name)!r}")
         for name in ("translational_stiffness", "rotational_stiffness", "translational_damping", "rotational_damping"):
@@ -159,12 +162,12 @@ class EEImpedanceController(BaseController):
     def __init__(self, config, articulation, control_freq, sim_freq=None, scene=None):
         if sim_freq is None:
             sim_freq = round(1.0 / articulation.px.timestep)
-        explicit = articulation.device.type == "cuda"
-        needed = config.min_sim_freq_hz_explicit if explicit else config.min_sim_freq_hz
+        self._explicit = articulation.device.type == "cuda" or config.explicit_damping
+        needed = config.min_sim_freq_hz_explicit if self._explicit else config.min_sim_freq_hz
         if sim_freq < needed:
             raise ValueError(
-                f"the impedance controller needs a physics rate of at least {needed} Hz on "
-                f"{'physx_cuda (explicit damping diverges on the light wrist below it)' if explicit else 'physx_cpu'}, "
+                f"the impedance controller needs a physics rate of at least {needed} Hz with "
+                f"{'explicit damping (it diverges on the light wrist below it)' if self._explicit else 'implicit damping'}, "
                 f"got sim_freq {sim_freq} Hz: pass sim_config=dict(sim_freq={needed}) or faster")
         self._dt = 1.0 / sim_freq
         self._target_p = None
@@ -309,7 +312,7 @@ class EEImpedanceController(BaseController):
         # every velocity term as one joint-space damping matrix B: tau_damp = -B qd
         B = Jt @ D @ J + self.config.nullspace_damping * null
         v = qd[..., None]
-        if M is not None:
+        if not self._explicit:
             # implicit Euler: the damping torque that leaves qd_next = (I + dt M^-1 B)^-1 qd, stable at any dt
             v = torch.linalg.solve(M + self._dt * B, M @ v)
         posture = (self.config.nullspace_stiffness * (self._posture - qpos))[..., None]

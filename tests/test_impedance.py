@@ -47,6 +47,9 @@ class PandaImpedanceTest(PandaFixtureBench):
         boxed["arm"].target_low_m = tuple(c - WORKSPACE_HALF_M for c in PANDA_REST_TCP_OFFSET)
         boxed["arm"].target_high_m = tuple(c + WORKSPACE_HALF_M for c in PANDA_REST_TCP_OFFSET)
         configs["boxed_pose_test"] = boxed
+        explicit = deepcopy(configs["pd_ee_impedance_pos_held"])
+        explicit["arm"].explicit_damping = True
+        configs["explicit_pos_test"] = explicit
         return configs
 
 
@@ -162,9 +165,10 @@ def test_two_cm_step_settles_in_the_time_its_gains_predict(mode):
         assert settling_time_s(xs, STEP_M, 0.02 * STEP_M) <= expected, (settling_time_s(xs, STEP_M, 0.02 * STEP_M), expected)
 
 
-@pytest.mark.parametrize("mode", ["pd_ee_impedance_pos_held", "pd_ee_impedance_pose_held"], ids=["pos", "pose"])
-def test_no_drift_at_rest(mode):
-    with scene(mode) as env:
+@pytest.mark.parametrize("mode,sim_hz", [("pd_ee_impedance_pos_held", SIM_HZ), ("pd_ee_impedance_pose_held", SIM_HZ),
+                                         ("explicit_pos_test", 1000)], ids=["pos", "pose", "explicit-damping-1kHz"])
+def test_no_drift_at_rest(mode, sim_hz):
+    with scene(mode, sim_hz) as env:
         p0, q0 = arm(env).tcp_pose_at_base()
         p, q = run(env, 200)[-1]
         assert float(torch.linalg.norm(p - p0)) < 1e-3
@@ -243,7 +247,14 @@ def test_controller_state_round_trip_restores_the_target():
         assert all(torch.equal(a, b) for a, b in zip(c.target_pose_at_base, before))
 
 
-def test_too_slow_physics_is_refused_before_any_step():
-    with pytest.raises(ValueError, match="at least 100 Hz on physx_cpu, got sim_freq 60 Hz"):
-        gym.make("Empty-v1", robot_uids=PandaImpedanceTest.uid, control_mode="pd_ee_impedance_pos_held",
-                 sim_backend="physx_cpu", render_backend="cpu", sim_config=dict(sim_freq=60, control_freq=CONTROL_HZ))
+SLOW_PHYSICS = [
+    ("implicit-60Hz", "pd_ee_impedance_pos_held", 60, "at least 100 Hz with implicit damping, got sim_freq 60 Hz"),
+    ("explicit-500Hz", "explicit_pos_test", 500, "at least 1000 Hz with explicit damping .*, got sim_freq 500 Hz"),
+]
+
+
+@pytest.mark.parametrize("mode,sim_hz,message", [r[1:] for r in SLOW_PHYSICS], ids=[r[0] for r in SLOW_PHYSICS])
+def test_too_slow_physics_is_refused_before_any_step(mode, sim_hz, message):
+    with pytest.raises(ValueError, match=message):
+        gym.make("Empty-v1", robot_uids=PandaImpedanceTest.uid, control_mode=mode,
+                 sim_backend="physx_cpu", render_backend="cpu", sim_config=dict(sim_freq=sim_hz, control_freq=CONTROL_HZ))
