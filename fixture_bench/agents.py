@@ -208,6 +208,7 @@ class PandaFixtureBench(Panda):
         configs["pd_ee_planar_pitch_gripper"] = dict(arm=planar_arm, gripper=gripper)
         for mode, rotation in (("pd_ee_impedance_pos_held", False), ("pd_ee_impedance_pose_held", True)):
             arm = EEImpedanceControllerConfig(self.arm_joint_names, ee_link=self.ee_link_name, urdf_path=self.urdf_path,
-                                              rotation_action=rotation, torque_limit_nm=self.arm_force_limit)
+                                              rotation_action=rotation, pos_limit_m=EE_DELTA_POS_LIMIT_M,
+                                              rot_limit_rad=float(pose_arm.rot_upper), torque_limit_nm=self.arm_force_limit)
             configs[mode] = dict(arm=arm, gripper=deepcopy(held))
         return configs

@@ -29,6 +29,7 @@ through the articulation's ``qf`` (the arm's joint drives are set to zero stiffn
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
 from typing import Optional
 
@@ -58,6 +59,10 @@ MIN_SIM_FREQ_HZ_EXPLICIT = 1000
 """The lowest physics rate accepted where the damping is explicit (physx_cuda, no mass matrix): explicit damping
 diverges unless dt < 2 x inertia / damping on every mode, and the hand's inertia about its own axis is small
 (docs/impedance.md)."""
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)
 
 
 def _critical_damping(stiffness: float) -> float:
@@ -126,11 +131,11 @@ class EEImpedanceControllerConfig(ControllerConfig):
                 raise TypeError(f"{name} must be True or False, got {getattr(self, name)!r}")
         for name in ("translational_stiffness", "rotational_stiffness", "translational_damping", "rotational_damping"):
             value = getattr(self, name)
-            if len(value) != 3 or not all(isinstance(v, (int, float)) and math.isfinite(v) and v >= 0 for v in value):
+            if not isinstance(value, (tuple, list)) or len(value) != 3 or not all(_is_number(v) and v >= 0 for v in value):
                 raise ValueError(f"{name} must be three finite numbers >= 0 (x, y, z), got {value!r}")
         for name in ("pos_limit_m", "rot_limit_rad", "nullspace_stiffness", "nullspace_damping", "jacobian_damping"):
             value = getattr(self, name)
-            if not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+            if not _is_number(value) or value < 0:
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
         for name in ("min_sim_freq_hz", "min_sim_freq_hz_explicit"):
             value = getattr(self, name)
@@ -140,12 +145,13 @@ class EEImpedanceControllerConfig(ControllerConfig):
             raise ValueError(f"target_low_m and target_high_m must both be set or both None, got "
                              f"{self.target_low_m!r} and {self.target_high_m!r}")
         if self.target_low_m is not None:
-            if len(self.target_low_m) != 3 or len(self.target_high_m) != 3 or not all(
-                    lo <= hi for lo, hi in zip(self.target_low_m, self.target_high_m)):
+            boxes = (self.target_low_m, self.target_high_m)
+            if not all(isinstance(b, (tuple, list)) and len(b) == 3 and all(_is_number(v) for v in b) for b in boxes) or not all(
+                    lo <= hi for lo, hi in zip(*boxes)):
                 raise ValueError(f"target_low_m / target_high_m must be three numbers each with low <= high, got "
                                  f"{self.target_low_m!r} and {self.target_high_m!r}")
-        if self.torque_limit_nm is not None and (len(self.torque_limit_nm) != len(self.joint_names) or not all(
-                isinstance(v, (int, float)) and v > 0 for v in self.torque_limit_nm)):
+        if self.torque_limit_nm is not None and (not isinstance(self.torque_limit_nm, (tuple, list)) or len(
+                self.torque_limit_nm) != len(self.joint_names) or not all(_is_number(v) and v > 0 for v in self.torque_limit_nm)):
             raise ValueError(f"torque_limit_nm must be one positive number per joint ({len(self.joint_names)}: "
                              f"{list(self.joint_names)}) or None, got {self.torque_limit_nm!r}")
 
@@ -180,6 +186,9 @@ class EEImpedanceController(BaseController):
         super()._initialize_joints()
         if self.config.ee_link is None:
             raise ValueError("EEImpedanceControllerConfig.ee_link must name the controlled link, got None")
+        if self.config.ee_link not in self.articulation.links_map:
+            raise ValueError(f"ee_link {self.config.ee_link!r} is not a link of {self.articulation.name}; its links: "
+                             f"{sorted(self.articulation.links_map)}")
         self.ee_link = self.articulation.links_map[self.config.ee_link]
         self._gpu = self.device.type == "cuda"
         if self.config.operational_space and self._gpu:

@@ -215,6 +215,9 @@ BAD_CONFIGS = [
     ("half-a-box", dict(target_low_m=(0.0, 0.0, 0.0)), "target_low_m"),
     ("box-inside-out", dict(target_low_m=(0.1, 0.0, 0.0), target_high_m=(0.0, 0.1, 0.1)), "low <= high"),
     ("torque-limit-length", dict(torque_limit_nm=(87.0, 87.0)), "torque_limit_nm"),
+    ("stiffness-scalar", dict(translational_stiffness=150.0), "translational_stiffness"),
+    ("bool-stiffness", dict(rotational_stiffness=(True, 10.0, 10.0)), "rotational_stiffness"),
+    ("box-with-a-string", dict(target_low_m=(0.0, "0", 0.0), target_high_m=(1.0, 1.0, 1.0)), "target_low_m"),
 ]
 
 
@@ -234,6 +237,23 @@ def test_bad_config_is_refused(kwargs, message):
 def test_bad_config_type_is_refused(kwargs, message):
     with pytest.raises(TypeError, match=message):
         EEImpedanceControllerConfig(JOINTS, ee_link="panda_hand_tcp", **kwargs)
+
+
+@register_agent()
+class PandaImpedanceBadLink(PandaFixtureBench):
+    uid = "panda_impedance_bad_link"
+
+    @property
+    def _controller_configs(self):
+        configs = super()._controller_configs
+        configs["pd_ee_impedance_pos_held"]["arm"].ee_link = "panda_wrist"
+        return configs
+
+
+def test_unknown_ee_link_is_refused_with_the_links():
+    with pytest.raises(ValueError, match="ee_link 'panda_wrist' is not a link of .*panda_hand_tcp"):
+        gym.make("Empty-v1", robot_uids=PandaImpedanceBadLink.uid, control_mode="pd_ee_impedance_pos_held",
+                 sim_backend="physx_cpu", render_backend="cpu", sim_config=dict(sim_freq=SIM_HZ, control_freq=CONTROL_HZ))
 
 
 def test_controller_state_round_trip_restores_the_target():
