@@ -217,7 +217,7 @@ class PandaFixtureBench(Panda):
 
 @functools.lru_cache(maxsize=None)
 def control_modes() -> tuple[str, ...]:
-    """Every control mode of ``PandaFixtureBench`` (ManiSkill's Panda modes and the three above), sorted."""
+    """Every control mode of ``PandaFixtureBench`` (ManiSkill's Panda modes, the three task modes above and the two impedance modes), sorted."""
     # the configs read class attributes only, so an instance without a scene lists them without building a robot
     return tuple(sorted(PandaFixtureBench._controller_configs.fget(object.__new__(PandaFixtureBench))))
 
