@@ -401,14 +401,21 @@ def test_tiny_run_through_train_evaluate_leaderboard(learner, condition, tmp_pat
         assert again.returncode != 0 and "refusing to overwrite the existing result file" in again.stderr
         assert not (tmp_path / "runs2").exists() and path.read_bytes() == before
 
-    lb = _fb("leaderboard", "--results-dir", str(res), "--out-dir", str(out), "--cards", str(card_path))
+    # the run records the checkout's state: from a checkout with uncommitted code the table refuses it unless told
+    dirty = bool(r["provenance"]["dirty"])
+    if dirty:
+        refused = _fb("leaderboard", "--results-dir", str(res), "--out-dir", str(out), "--cards", str(card_path))
+        assert refused.returncode == 2 and "ran from a checkout with uncommitted code" in refused.stderr
+    lb = _fb("leaderboard", "--results-dir", str(res), "--out-dir", str(out), "--cards", str(card_path),
+             *(["--accept-dirty"] if dirty else []))
     assert lb.returncode == 0, lb.stderr[-3000:]
     board = json.loads((out / "peg_insertion.json").read_text())
     assert set(board) == {"task", "env_id", "entries"} and board["env_id"] == "FixturePegInsertion-v2"
     (e,) = board["entries"]
     assert set(e) == {"learner", "condition", "profile", "metric", "mean", "ci95", "seeds", "finished", "env_steps",
-                      "steps_to_20pct", "wall_time_s", "commit", "hardware", "learner_settings", "env_id"}
-    assert e["env_id"] == "FixturePegInsertion-v2"
+                      "steps_to_20pct", "wall_time_s", "commit", "hardware", "learner_settings", "env_id",
+                      "first_evaluation_seed"}
+    assert e["env_id"] == "FixturePegInsertion-v2" and e["first_evaluation_seed"] == "10000"
     # the run's settings that differ from the learner's defaults: --learner-args, and the card's utd_ratio for SAC
     want = {"sac": {"batch_size=64", "learning_starts=100", "utd_ratio=2.0"},
             "ppo": {"num_steps=100", "num_minibatches=2", "update_epochs=2"}}[learner]
@@ -417,6 +424,7 @@ def test_tiny_run_through_train_evaluate_leaderboard(learner, condition, tmp_pat
         (learner, condition, "tiny", "success_once", 1, False, 400)
     assert e["mean"] == pytest.approx(r["final"]["success_once"]) and e["ci95"] == pytest.approx([e["mean"]] * 2)
     assert e["wall_time_s"] == pytest.approx(r["wall_time_s"], abs=0.1)
+    assert e["commit"].endswith(" (dirty, accepted)") == dirty
     readme = (out / "README.md").read_text()
     assert f"| {learner} | {condition} | tiny | {e['mean']:.2f} [" in readme
     assert ("Cross-evaluation" in readme) == (condition == "optimal")
