@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -76,7 +78,13 @@ def face_pinch_lowest_point_m(cfg, hand_points: np.ndarray, tilt_deg: float, app
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tilts-deg", type=float, nargs="+", default=[10.0, 20.0, 30.0, 40.0, 50.0])
+    ap.add_argument("--json-out", type=Path, help="also write the rows to this JSON file (refuses to overwrite)")
     args = ap.parse_args()
+    if args.json_out:
+        from study_json import StudyRecord  # beside this script; imported only when a record is asked for
+
+        rec = StudyRecord.start("shallow_face_pinch_clearance", sys.argv, args.json_out)
+    rows = []
     env = make_single_env("FixtureShallowInsertion-v1", obs_mode="state_dict")
     try:
         env.reset(seed=0)
@@ -85,10 +93,16 @@ def main() -> None:
               f"along the fingers: {pts[:, 2].min() * 100:.1f} .. {pts[:, 2].max() * 100:.1f} cm from the TCP; "
               f"the phone's top stands {env.unwrapped.cfg.phone_height_m * 100:.1f} cm above the table")
         for tilt in args.tilts_deg:
-            row = "  ".join(f"{a}: {face_pinch_lowest_point_m(env.unwrapped.cfg, pts, tilt, a) * 100:6.1f} cm" for a in APPROACHES)
+            low = {a: face_pinch_lowest_point_m(env.unwrapped.cfg, pts, tilt, a) for a in APPROACHES}
+            row = "  ".join(f"{a}: {low[a] * 100:6.1f} cm" for a in APPROACHES)
             print(f"tilt {tilt:4.1f} deg  lowest point of the hand above the table top  {row}", flush=True)
+            rows.append({"tilt_deg": tilt, **{f"lowest_point_{a}_cm": round(low[a] * 100, 2) for a in APPROACHES}})
+        extent = {"closing_axis_cm": [round(pts[:, 1].min() * 100, 2), round(pts[:, 1].max() * 100, 2)],
+                  "phone_height_cm": round(env.unwrapped.cfg.phone_height_m * 100, 2)}
     finally:
         env.close()
+    if args.json_out:
+        rec.write([{"hand_extent": extent}, *rows])
 
 
 if __name__ == "__main__":

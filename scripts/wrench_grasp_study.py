@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
+from pathlib import Path
 
 import numpy as np
 import sapien
@@ -55,19 +57,37 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--first-seed", type=int, default=1000)
     ap.add_argument("--pitch-damping", type=float, default=0.05)
-    ap.add_argument("--friction", type=float, default=None, help="bolt and wrench friction (default: the task's)")
+    ap.add_argument("--friction", type=float, nargs="+", default=[None],
+                    help="bolt and wrench friction, one run per value (default: the task's)")
+    ap.add_argument("--json-out", type=Path, help="also write the rows to this JSON file (refuses to overwrite)")
     a = ap.parse_args()
+    if a.seeds < 1:
+        ap.error(f"--seeds must be >= 1, got {a.seeds}")
+    if a.json_out:
+        from study_json import StudyRecord  # beside this script; imported only when a record is asked for
+
+        rec = StudyRecord.start("wrench_grasp_study", sys.argv, a.json_out)
+    rows = []
     PivotGraspWrench.pitch_damping_nms = a.pitch_damping
-    task = dict(grasp_offset_m=0.0)  # the joint holds the nominal grasp
-    if a.friction is not None:
-        task.update(bolt_friction=a.friction, wrench_friction=a.friction)
-    env = make_single_env("WrenchPivotGraspStudy-v0", obs_mode="state", task_config=task)
     seeds = range(a.first_seed, a.first_seed + a.seeds)
-    for policy, fixture in (("turn_about_estimate", "optimal"), ("turn_about_grasp_level", "none")):
-        r = run_scripted_episodes(env, WRENCH_POLICIES[policy](num_envs=1), seeds, fixture=fixture)
-        print(f"pitch damping {a.pitch_damping} N·m·s/rad, friction {a.friction or 'task default'}: {policy} with fixture={fixture}: "
-              f"success {np.mean(r['success_once']):.2f} over {a.seeds} seeds", flush=True)
-    env.close()
+    for friction in a.friction:
+        task = dict(grasp_offset_m=0.0)  # the joint holds the nominal grasp
+        if friction is not None:
+            task.update(bolt_friction=friction, wrench_friction=friction)
+        env = make_single_env("WrenchPivotGraspStudy-v0", obs_mode="state", task_config=task)
+        try:
+            for policy, fixture in (("turn_about_estimate", "optimal"), ("turn_about_grasp_level", "none")):
+                r = run_scripted_episodes(env, WRENCH_POLICIES[policy](num_envs=1), seeds, fixture=fixture)
+                print(f"pitch damping {a.pitch_damping} N·m·s/rad, friction {friction or 'task default'}: {policy} with "
+                      f"fixture={fixture}: success {np.mean(r['success_once']):.2f} over {a.seeds} seeds", flush=True)
+                rows.append({"pitch_damping_nms": a.pitch_damping, "friction": friction, "policy": policy,
+                             "fixture": fixture, "seeds": [seeds[0], seeds[-1]],
+                             "success_once": np.asarray(r["success_once"]).tolist(),
+                             "success_rate": float(np.mean(r["success_once"]))})
+        finally:
+            env.close()
+    if a.json_out:
+        rec.write(rows)
 
 
 if __name__ == "__main__":
