@@ -1,0 +1,257 @@
+"""The README's status table says exactly what its committed result files say.
+
+Each row of ``CLAIMS`` names a row of the table (by its first cell), a text that row must contain, and a function
+that recomputes the text's numbers from the result files under ``leaderboards/`` (JSON only, no simulation): a
+funnel rate from the latest funnel run's counts, a leaderboard mean from the per-seed result files (its CI from the
+leaderboard JSON, whose mean must agree), a five-seed CI with the leaderboard's own statistics, a regret ratio from
+the bandit run. Every file read must come from a clean commit: a number from uncommitted code would have to say
+**dirty** (docs/claims.md)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import pytest
+
+from fixture_bench import leaderboard_io as lio
+from fixture_bench.harness import stats
+
+LB = lio.REPO_ROOT / "leaderboards"
+README = lio.REPO_ROOT / "README.md"
+
+
+def _git_dirty(d: dict) -> bool | None:
+    """The dirty flag a result file records: the harness's ``provenance.dirty``, or ``machine.git.dirty`` for the
+    funnel and bandit runs."""
+    if "provenance" in d:
+        return d["provenance"]["dirty"]
+    return d["machine"]["git"]["dirty"]
+
+
+def _load(rel: str) -> dict:
+    path = LB / rel
+    d = json.loads(path.read_text(encoding="utf-8"))
+    assert _git_dirty(d) is False, f"{path} was made at a dirty commit: a README number from it must say dirty"
+    return d
+
+
+def _latest(kind: str) -> dict:
+    files = sorted((LB / "results" / kind).glob("*.json"))
+    assert files, f"no result files in leaderboards/results/{kind}"
+    return _load(str(files[-1].relative_to(LB)))
+
+
+def _funnel_rate(run: dict, policy: str, fixture: str) -> str:
+    (c,) = [c for c in run["conditions"] if c["policy"] == policy and c["fixture"] == fixture]
+    return f"{c['successes'] / c['episodes']:.2f}"
+
+
+def _seed_files(task: str, learner: str, condition: str, profile: str = "quick") -> list[dict]:
+    files = sorted((LB / "results" / task).glob(f"{learner}__{condition}__{profile}__seed*.json"))
+    assert files, f"no result files for {task} {learner} {condition} {profile}"
+    return [_load(str(p.relative_to(LB))) for p in files]
+
+
+def _entry(task: str, learner: str, condition: str, profile: str = "quick") -> dict:
+    board = json.loads((LB / f"{task}.json").read_text(encoding="utf-8"))
+    (e,) = [e for e in board["entries"]
+            if (e["learner"], e["condition"], e["profile"]) == (learner, condition, profile)]
+    return e
+
+
+def _final(d: dict) -> float:
+    return d["final"][d["metric"]]
+
+
+def _mean_ci(task: str, learner: str, condition: str, profile: str = "quick") -> str:
+    """Mean over the seed files, recomputed; the CI from the leaderboard JSON, whose mean must be the same."""
+    finals = [_final(d) for d in _seed_files(task, learner, condition, profile)]
+    mean = sum(finals) / len(finals)
+    e = _entry(task, learner, condition, profile)
+    assert e["mean"] == pytest.approx(mean, abs=1e-9), (task, learner, condition, finals, e["mean"])
+    assert e["seeds"] == len(finals)
+    return f"{mean:.2f} [{e['ci95'][0]:.2f}, {e['ci95'][1]:.2f}]"
+
+
+def _rate(task: str, learner: str, condition: str, profile: str = "quick") -> str:
+    finals = [_final(d) for d in _seed_files(task, learner, condition, profile)]
+    return f"{sum(finals) / len(finals):.2f}"
+
+
+def _steps_to_20(runs: list[dict]) -> int | None:
+    """The first evaluated step where the seed-mean curve reaches 20% (the leaderboard's definition)."""
+    curves = [[(p["step"], p[d["metric"]]) for p in d["curve"]] for d in runs]
+    return stats.steps_to_threshold([(s, m) for s, m, _, _ in stats.mean_curve(curves)])
+
+
+def _kilo(steps: int) -> str:
+    return f"{steps / 1000:g}k"
+
+
+def peg_funnel() -> dict:
+    run = _latest("funnel")
+    best = max(c["successes"] / c["episodes"] for c in run["conditions"] if c["fixture"] == "none" and c["policy"] != "wall_probe")
+    return dict(probe=_funnel_rate(run, "wall_probe", "optimal"), none=_funnel_rate(run, "wall_probe", "none"),
+                best=f"{best:.2f}", n=run["config"]["seeds"],
+                dense=_mean_ci("peg_insertion", "sac+dense", "none"),
+                dense_seeds=len(_seed_files("peg_insertion", "sac+dense", "none")))
+
+
+def wrench_funnel() -> dict:
+    run = _latest("funnel_wrench")
+    return dict(probe=_funnel_rate(run, "turn_about_estimate", "optimal"),
+                level=_funnel_rate(run, "turn_about_grasp_level", "none"))
+
+
+def shallow_funnel() -> dict:
+    run = _latest("funnel_shallow_insertion")
+    return dict(probe=_funnel_rate(run, "stop_probe", "optimal"), search=_funnel_rate(run, "wall_search", "none"))
+
+
+def peg_sac() -> dict:
+    five = [_final(d) for d in _seed_files("peg_insertion", "sac", "optimal")]
+    five += [_final(_load(f"experiments/peg_insertion__sac__optimal__extra_seeds__seed{k}.json")) for k in (3, 4)]
+    mean, (lo, hi) = stats.mean_ci(five)
+    return dict(opt=_mean_ci("peg_insertion", "sac", "optimal"), none=_mean_ci("peg_insertion", "sac", "none"),
+                seeds=len(_seed_files("peg_insertion", "sac", "optimal")), n5=len(five),
+                five=f"{mean:.2f} [{lo:.2f}, {hi:.2f}]")
+
+
+def peg_speed() -> dict:
+    opt = _seed_files("peg_insertion", "sac", "optimal")
+    none = _seed_files("peg_insertion", "sac", "none")
+    long = [_load(f"experiments/peg_insertion__sac__none__50k__seed{k}.json") for k in (0, 1, 2)]
+    s_opt = _steps_to_20(opt)
+    assert _steps_to_20(none) is None and _steps_to_20(long) is None, "the README says no fixture never reaches 20%"
+    budget, extended = none[0]["env_steps"], min(d["env_steps"] for d in long)
+    return dict(with_=_kilo(s_opt), budget=_kilo(budget), r_budget=f"{budget / s_opt:.1f}",
+                extended=_kilo(extended), r_ext=f"{extended / s_opt:.1f}")
+
+
+def wrench_shallow_sac() -> dict:
+    return dict(w_opt=_rate("wrench", "sac", "optimal"), w_none=_rate("wrench", "sac", "none"),
+                s_opt=_rate("shallow_insertion", "sac", "optimal"), s_none=_rate("shallow_insertion", "sac", "none"))
+
+
+def ppo() -> dict:
+    s_opt = _steps_to_20(_seed_files("wrench", "ppo", "optimal"))
+    s_none = _steps_to_20(_seed_files("wrench", "ppo", "none"))
+    assert s_opt == s_none, "the README says the two reach 20% at the same step"
+    return dict(w_opt=_mean_ci("wrench", "ppo", "optimal"), w_none=_mean_ci("wrench", "ppo", "none"),
+                steps=_kilo(s_opt), s_opt=_rate("shallow_insertion", "ppo", "optimal"),
+                s_none=_rate("shallow_insertion", "ppo", "none"))
+
+
+def dense() -> dict:
+    opt = _seed_files("peg_insertion", "sac+dense", "optimal")
+    none = _seed_files("peg_insertion", "sac+dense", "none")
+    assert {d["env_id"] for d in opt + none} == {"FixturePegInsertion-v2"}
+    return dict(seeds=len(opt), opt=_mean_ci("peg_insertion", "sac+dense", "optimal"),
+                none=_mean_ci("peg_insertion", "sac+dense", "none"),
+                sub=_mean_ci("peg_insertion", "sac+dense", "suboptimal"),
+                s_opt=_kilo(_steps_to_20(opt)), s_none=_kilo(_steps_to_20(none)),
+                w_opt=_mean_ci("wrench", "sac+dense", "optimal"), w_none=_mean_ci("wrench", "sac+dense", "none"),
+                sh_opt=_mean_ci("shallow_insertion", "sac+dense", "optimal"),
+                sh_none=_mean_ci("shallow_insertion", "sac+dense", "none"))
+
+
+def learned() -> dict:
+    paper = _load("results/peg_insertion/probe__learned__paper__seed0.json")
+    first, n = paper["evaluation"]["first_evaluation_seed"], paper["final"]["episodes"]
+    return dict(paper=_rate("peg_insertion", "probe", "learned", "paper"),
+                paper_opt=_rate("peg_insertion", "probe", "optimal", "paper"), n=n, first=first, last=first + n - 1,
+                quick=_rate("peg_insertion", "probe", "learned"), quick_opt=_rate("peg_insertion", "probe", "optimal"),
+                quick_n=_load("results/peg_insertion/probe__learned__quick__seed0.json")["final"]["episodes"],
+                sh=_rate("shallow_insertion", "probe", "learned"), sh_opt=_rate("shallow_insertion", "probe", "optimal"),
+                w=_rate("wrench", "probe", "learned"), w_opt=_rate("wrench", "probe", "optimal"),
+                sac=_mean_ci("peg_insertion", "sac", "learned"), sac_opt=_rate("peg_insertion", "sac", "optimal"),
+                sac_seeds=len(_seed_files("peg_insertion", "sac", "learned")))
+
+
+def removal() -> dict:
+    return dict(pf=_mean_ci("peg_insertion", "sac", "removal+pf"), rm=_mean_ci("peg_insertion", "sac", "removal"),
+                fade=_mean_ci("peg_insertion", "sac", "removal+pf-fade"),
+                seeds=len(_seed_files("peg_insertion", "sac", "removal+pf")))
+
+
+def bandits() -> dict:
+    run = _latest("bandits")
+    overall = {a: sum(run["summary"]["per_landscape"][ls]["algos"][a]["mean"] for ls in run["config"]["landscapes"])
+               for a in run["config"]["algos"]}
+    refs = [a for a in overall if a == "uniform" or a.startswith("ucb1_grid")]
+    return dict(ratio=f"{overall['smoothed_zooming'] / min(overall[a] for a in refs):.2f}", seeds=run["config"]["seeds"],
+                lower=overall["zooming"] < overall["smoothed_zooming"])
+
+
+@dataclass(frozen=True)
+class Claim:
+    row: str
+    """The first cell of the README status table's row."""
+    text: str
+    """What the row must contain, with ``{name}`` fields for the recomputed values."""
+    recompute: Callable[[], dict]
+
+
+CLAIMS = {
+    "peg-funnel": Claim("A fixture funnels uncertainty: peg insertion",
+                        "scripted probe {probe} with the optimal wall, {none} without, the best no-fixture search "
+                        "{best} ({n} seeds); SAC trained without the wall on the dense reward {dense} on the held-out "
+                        "episodes ({dense_seeds} seeds)", peg_funnel),
+    "wrench-funnel": Claim("… the wrench", "the probe {probe} with the support, the best turn without it {level}",
+                           wrench_funnel),
+    "shallow-funnel": Claim("… the shallow insertion", "the probe {probe} with the stop, the best search without it "
+                            "{search}", shallow_funnel),
+    "peg-sac-40k": Claim("The optimal fixture makes the skill learnable: peg, SAC at 40k",
+                         "{opt} with, {none} without ({seeds} seeds; with, over {n5} seeds: {five})", peg_sac),
+    "peg-sac-steps-to-20": Claim("… and faster: steps to 20%",
+                                 "{with_} with, never within {budget} without (≥ {r_budget}×); never within {extended} "
+                                 "in no-fixture runs extended past the budget (≥ {r_ext}×)", peg_speed),
+    "wrench-shallow-sac": Claim("… wrench (turning rate) / shallow insertion, SAC",
+                                "{w_opt} with, {w_none} without / {s_opt} with, {s_none} without", wrench_shallow_sac),
+    "ppo": Claim("… the same with PPO", "wrench {w_opt} with, {w_none} without (CIs apart; 20% reached at {steps} in "
+                 "both) / shallow {s_opt} with, {s_none} without", ppo),
+    "dense": Claim("… under shaping (the dense track, SAC)",
+                   "peg (v2, {seeds} seeds) {opt} with, {none} without ({sub} 1 cm off), 20% on the seed mean at "
+                   "{s_opt} with and {s_none} without / wrench {w_opt} with, {w_none} without / shallow {sh_opt} with, "
+                   "{sh_none} without", dense),
+    "learned-placement": Claim("A learned placement (Q_w + CEM) is as good as the optimal one",
+                               "peg {paper} against {paper_opt} over {n} held-out episodes that no choice saw "
+                               "({first}–{last}; {quick} against {quick_opt} over the quick profile's {quick_n}, the "
+                               "episodes the variants were chosen on); shallow {sh} against {sh_opt}; wrench {w} "
+                               "against {w_opt} (any pose clear of the handle); SAC on the peg {sac} over {sac_seeds} "
+                               "seeds against {sac_opt} with the optimal wall", learned),
+    "removal": Claim("Removing the fixture keeps the skill with the potential field",
+                     "peg, {seeds} seeds from the same starting policies: {pf} with the field, {rm} without, {fade} "
+                     "with it faded out", removal),
+    "bandits": Claim("Smoothed Zooming beats grid and random search on discontinuous rewards",
+                     "regret {ratio} × the better of UCB1Grid and uniform ({seeds} seeds); plain zooming lower still",
+                     bandits),
+}
+
+
+def _status_row(first_cell: str) -> str:
+    rows = [ln for ln in README.read_text(encoding="utf-8").splitlines() if ln.startswith(f"| {first_cell} |")]
+    assert len(rows) == 1, f"README.md has {len(rows)} status-table rows starting {first_cell!r}"
+    return rows[0]
+
+
+@pytest.mark.parametrize("name", list(CLAIMS))
+def test_readme_status_number_is_its_result_files(name):
+    claim = CLAIMS[name]
+    values = claim.recompute()
+    if "lower" in values:  # a comparison the row states in words
+        assert values.pop("lower"), f"{name}: the README says plain zooming's regret is lower"
+    expected = claim.text.format(**values)
+    row = _status_row(claim.row)
+    assert expected in row, f"{name}: README.md's row should contain\n  {expected}\nbut is\n  {row}"
+
+
+def test_every_status_row_is_checked():
+    # a new row of the status table needs its own recomputation here
+    lines = README.read_text(encoding="utf-8").split("## Where the benchmark stands against the paper", 1)[1]
+    table = [ln for ln in lines.split("\n## ", 1)[0].splitlines() if ln.startswith("| ")][1:]
+    firsts = {ln.split(" | ")[0][2:] for ln in table}
+    assert firsts == {c.row for c in CLAIMS.values()}
