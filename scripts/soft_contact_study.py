@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
+from pathlib import Path
 
 import numpy as np
 import sapien
@@ -78,7 +80,15 @@ def main() -> None:
     ap.add_argument("--task", choices=sorted(STUDIES), required=True)
     ap.add_argument("--stiffness", type=float, nargs="+", required=True, help="contact stiffness per point, N/m")
     ap.add_argument("--seeds", type=int, default=10, help="episodes per policy (reset seeds 1000, 1001, ...)")
+    ap.add_argument("--json-out", type=Path, help="also write the rows to this JSON file (refuses to overwrite)")
     args = ap.parse_args()
+    if args.seeds < 1:
+        ap.error(f"--seeds must be >= 1, got {args.seeds}")
+    if args.json_out:
+        from study_json import StudyRecord  # beside this script; imported only when a record is asked for
+
+        rec = StudyRecord.start(f"soft_contact_study {args.task}", sys.argv, args.json_out)
+    rows = []
     cls, env_id, policies, runs, key, scale = STUDIES[args.task]
     seeds = range(1000, 1000 + args.seeds)
     for k in args.stiffness:
@@ -90,8 +100,13 @@ def main() -> None:
                 final = np.round(r[f"final_{key}"] * scale, 1).tolist()
                 print(f"stiffness {k:8.0f} N/m  {policy:24s} fixture={fixture:8s} success {np.mean(r['success_once']):.2f}  "
                       f"final {key}{' (mm)' if scale == 1000.0 else ''} {final}", flush=True)
+                rows.append({"stiffness_n_per_m": k, "policy": policy, "fixture": fixture, "seeds": [seeds[0], seeds[-1]],
+                             "success_once": np.asarray(r["success_once"]).tolist(),
+                             "success_rate": float(np.mean(r["success_once"])), f"final_{key}": final})
         finally:
             env.close()
+    if args.json_out:
+        rec.write(rows)
 
 
 if __name__ == "__main__":
