@@ -10,7 +10,10 @@ centre), on the card's first held-out evaluation seeds. The learned placement's 
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Optional
 
 import numpy as np
 import torch
@@ -32,11 +35,17 @@ class ToleranceConfig:
     """Offsets of the wall's yaw about its centre, degrees."""
     seeds: int = 20
     """Held-out evaluation seeds per offset (the card's first)."""
+    json_out: Optional[Path] = None
+    """Also write the rates to this JSON file (refuses to overwrite)."""
 
 
 def main(cfg: ToleranceConfig) -> dict:
     if cfg.seeds < 1:
         raise ValueError(f"seeds must be >= 1, got {cfg.seeds}")
+    if cfg.json_out:
+        from study_json import StudyRecord  # beside this script; imported only when a record is asked for
+
+        rec = StudyRecord.start("peg_wall_tolerance", sys.argv, cfg.json_out)
     torch.set_num_threads(1)
     card = load_card("peg_insertion")
     # the task frame: the optimal pose is the same for every scene (the wall at a fixed offset from the hole)
@@ -55,6 +64,9 @@ def main(cfg: ToleranceConfig) -> dict:
                 print(f"dx {dx:+5.1f} mm, dy {dy:+5.1f} mm, dtheta {dth:+5.1f} deg: success {rates[(dx, dy, dth)]:.2f} "
                       f"over {len(seeds)} episodes", flush=True)
     env.close()
+    if cfg.json_out:
+        rec.write([{"dx_mm": dx, "dy_mm": dy, "dtheta_deg": dth, "seeds": [int(seeds[0]), int(seeds[-1])],
+                    "success_rate": rate} for (dx, dy, dth), rate in rates.items()])
     return rates
 
 
