@@ -5,7 +5,8 @@ that recomputes the text's numbers from the result files under ``leaderboards/``
 funnel rate from the latest funnel run's counts, a leaderboard mean from the per-seed result files (its CI from the
 leaderboard JSON, whose mean must agree), a five-seed CI with the leaderboard's own statistics, a regret ratio from
 the bandit run. Every file read must come from a clean commit: a number from uncommitted code would have to say
-**dirty** (docs/claims.md)."""
+**dirty** (docs/claims.md). The study files the docs quote (``leaderboards/experiments/*__study__*.json``, written by
+``scripts/*.py --json-out``) must name their command and a clean commit."""
 
 from __future__ import annotations
 
@@ -255,3 +256,36 @@ def test_every_status_row_is_checked():
     table = [ln for ln in lines.split("\n## ", 1)[0].splitlines() if ln.startswith("| ")][1:]
     firsts = {ln.split(" | ")[0][2:] for ln in table}
     assert firsts == {c.row for c in CLAIMS.values()}
+
+
+STUDIES = sorted((LB / "experiments").glob("*__study__*.json"))
+
+
+@pytest.mark.parametrize("path", STUDIES, ids=[p.stem for p in STUDIES])
+def test_study_file_is_clean_and_says_how_it_was_made(path):
+    # the docs quote these studies' numbers: each must name its command and a clean commit
+    d = json.loads(path.read_text(encoding="utf-8"))
+    assert d["schema"] == "fixture_bench.study/1"
+    assert d["command"].startswith("python scripts/") and "--json-out" in d["command"]
+    assert d["dirty"] is False and len(d["commit"]) == 40, f"{path.name}: commit {d['commit']}, dirty {d['dirty']}"
+    assert d["rows"], f"{path.name} has no rows"
+
+
+def test_study_record_refuses_an_existing_file_before_running(load_script, tmp_path):
+    study_json = load_script("study_json")
+    taken = tmp_path / "taken.json"
+    taken.write_text("{}\n")
+    with pytest.raises(ValueError, match="taken.json already exists"):
+        study_json.StudyRecord.start("s", ["scripts/s.py"], taken)
+
+
+def test_study_record_writes_command_commit_and_rows(load_script, tmp_path):
+    study_json = load_script("study_json")
+    out = tmp_path / "s.json"
+    rec = study_json.StudyRecord.start("s", ["scripts/s.py", "--json-out", str(out)], out)
+    with pytest.raises(ValueError, match="no rows"):
+        rec.write([])
+    rec.write([{"x": 1}])
+    d = json.loads(out.read_text(encoding="utf-8"))
+    assert d["command"] == f"python scripts/s.py --json-out {out}"
+    assert d["rows"] == [{"x": 1}] and d["commit"] == lio.git_state()["commit"]
