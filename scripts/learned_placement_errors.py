@@ -12,8 +12,10 @@ optimal pose, at the CEM's pose and at the grid's best) and the median absolute 
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 import torch
@@ -38,6 +40,8 @@ class ErrorsConfig:
     """Seed of the CEM samples (``fixture-bench learned --cem-seed``)."""
     grid_points: int = 40
     """Grid points per pose axis of the check of the CEM's argmax."""
+    json_out: Optional[Path] = None
+    """Also write the errors to this JSON file (refuses to overwrite)."""
 
 
 def _units(name: str) -> tuple[float, str]:
@@ -47,6 +51,11 @@ def _units(name: str) -> tuple[float, str]:
 def main(cfg: ErrorsConfig) -> dict:
     if cfg.episodes < 1 or cfg.grid_points < 2:
         raise ValueError(f"episodes must be >= 1 and grid_points >= 2, got {cfg.episodes}, {cfg.grid_points}")
+    if cfg.json_out:
+        from study_json import StudyRecord  # beside this script; imported only when a record is asked for
+
+        rec = StudyRecord.start("learned_placement_errors", sys.argv, cfg.json_out)
+    rows = []
     torch.set_num_threads(1)
     card = load_card(cfg.task)
     net = QNet.load(cfg.qnet)
@@ -72,12 +81,18 @@ def main(cfg: ErrorsConfig) -> dict:
             q_opt = float(net.q_from_features(feats, torch.as_tensor(optimal[None], dtype=torch.float32))[0])
         err = np.asarray(chosen.x, dtype=np.float64) - optimal
         errors.append(err)
+        rows.append({"seed": int(seed), "qnet": str(cfg.qnet),
+                     "chosen_minus_optimal": {n: float(e * s) for n, e, s in zip(names, err, scale)},
+                     "q_optimal": q_opt, "q_cem": float(chosen.value), "q_grid_best": float(q_grid.max())})
         shown = "  ".join(f"{n} {e * s:+6.1f} {_units(n)[1]}" for n, e, s in zip(names, err, scale))
         print(f"seed {seed}: chosen - optimal: {shown} | Q_w optimal {q_opt:.2f}, CEM {float(chosen.value):.2f}, "
               f"grid best {float(q_grid.max()):.2f}", flush=True)
     med = np.median(np.abs(np.array(errors)), axis=0) * scale
     print("median |error|: " + ", ".join(f"{n} {m:.1f} {_units(n)[1]}" for n, m in zip(names, med)))
     env.close()
+    if cfg.json_out:
+        rec.write([*rows, {"median_abs_error": {n: float(m) for n, m in zip(names, med)},
+                           "units": {n: _units(n)[1] for n in names}}])
     return {"names": names, "errors": np.array(errors), "median_abs": med}
 
 
