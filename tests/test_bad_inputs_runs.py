@@ -43,12 +43,10 @@ def no_sim(monkeypatch):
     def started(*args, **kwargs):
         raise AssertionError("a simulation started before the bad input was refused")
 
-    import fixture_bench.learners.ppo as ppo
-    import fixture_bench.learners.sac as sac
     import fixture_bench.vec as vec
 
-    for module in (vec, sac, ppo):
-        monkeypatch.setattr(module, "make_vec_env", started)
+    # the learners reach it through fixture_bench.learners.runlog.start_training, which looks it up at each start
+    monkeypatch.setattr(vec, "make_vec_env", started)
     import gymnasium as gym
 
     monkeypatch.setattr(gym, "make", started)

@@ -25,10 +25,9 @@ import torch
 import torch.nn as nn
 import tyro
 
-from fixture_bench.cards import load_card
 from fixture_bench.learners.nets import Encoder, Preprocess, mlp, obs_shapes
-from fixture_bench.learners.runlog import Run, RunConfig, crossed, env_reset_seed, seed_everything, set_rng_state
-from fixture_bench.vec import Obs, make_vec_env
+from fixture_bench.learners.runlog import RunConfig, crossed, env_reset_seed, set_rng_state, start_training
+from fixture_bench.vec import Obs
 
 
 @dataclass
@@ -230,24 +229,10 @@ def train(cfg: PPOConfig, env_wrapper: Optional[Callable] = None) -> dict:
     ``env_wrapper``: wraps each CPU env in its worker (``fixture_bench.vec.make_vec_env``'s; the learned fixture
     placement). Not part of the config: its ``identity()`` is recorded in the run folder, and ``--resume`` must be
     given the same one."""
-    # every training reset, autoresets included, draws from the card's training range (never a validation or
-    # evaluation seed); looked up before the run folder exists, so an env without a card leaves none behind
-    reset_seeds = load_card(cfg.env_id).training_reset_seeds
-    run = Run.open(cfg, "ppo", env_wrapper)  # checks the config first (torch_threads included)
-    torch.set_num_threads(cfg.torch_threads)
-    if run.finished_summary is not None:
-        print(f"[{run.name}] already finished at step {run.finished_summary['env_steps']}; nothing to do", flush=True)
+    run, envs, reset_seeds = start_training(cfg, "ppo", env_wrapper)
+    if envs is None:
         return run.finished_summary
     device = cfg.torch_device
-    seed_everything(cfg.seed)
-    try:
-        envs = make_vec_env(cfg.env_id, cfg.num_envs, backend=cfg.backend, obs_mode=cfg.obs_mode,
-                            reward_mode=cfg.reward_mode, ignore_terminations=cfg.ignore_terminations,
-                            env_kwargs={"fixture": cfg.fixture, **cfg.env_kwargs}, device=device,
-                            env_wrapper=env_wrapper, reset_seed_range=(reset_seeds.start, reset_seeds.stop))
-    except BaseException:
-        run.close()  # the run folder's lock goes with the failed start
-        raise
     try:
         n = envs.num_envs
         shapes = obs_shapes(envs.single_observation_space)

@@ -283,6 +283,33 @@ def set_rng_state(s: dict) -> None:
         torch.cuda.set_rng_state_all(s["cuda"])
 
 
+def start_training(cfg: "RunConfig", algo: str, env_wrapper=None):
+    """A learner's start, shared by SAC and PPO: the run folder opened (and locked), then its training envs.
+    Returns ``(run, envs, reset_seeds)``; ``envs`` is ``None`` when the run had already finished
+    (``run.finished_summary``). Every training reset, autoresets included, draws from the card's
+    ``training_reset_seeds`` (never a validation or evaluation seed)."""
+    from fixture_bench.cards import load_card
+    from fixture_bench.vec import make_vec_env
+
+    # looked up before the run folder exists, so an env without a card leaves none behind
+    reset_seeds = load_card(cfg.env_id).training_reset_seeds
+    run = Run.open(cfg, algo, env_wrapper)  # checks the config first (torch_threads included)
+    torch.set_num_threads(cfg.torch_threads)
+    if run.finished_summary is not None:
+        print(f"[{run.name}] already finished at step {run.finished_summary['env_steps']}; nothing to do", flush=True)
+        return run, None, reset_seeds
+    seed_everything(cfg.seed)
+    try:
+        envs = make_vec_env(cfg.env_id, cfg.num_envs, backend=cfg.backend, obs_mode=cfg.obs_mode,
+                            reward_mode=cfg.reward_mode, ignore_terminations=cfg.ignore_terminations,
+                            env_kwargs={"fixture": cfg.fixture, **cfg.env_kwargs}, device=cfg.torch_device,
+                            env_wrapper=env_wrapper, reset_seed_range=(reset_seeds.start, reset_seeds.stop))
+    except BaseException:
+        run.close()  # the run folder's lock goes with the failed start
+        raise
+    return run, envs, reset_seeds
+
+
 def seed_everything(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed)

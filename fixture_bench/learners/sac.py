@@ -32,11 +32,10 @@ import torch.nn as nn
 import torch.nn.functional as F
 import tyro
 
-from fixture_bench.cards import load_card
 from fixture_bench.learners.nets import Encoder, EnsembleMLP, Preprocess, mlp, obs_shapes
-from fixture_bench.learners.runlog import (CHECKPOINT_KEYS, Run, RunConfig, check_payload, crossed, env_reset_seed,
-                                          load_torch_file, seed_everything, set_rng_state)
-from fixture_bench.vec import Obs, make_vec_env
+from fixture_bench.learners.runlog import (CHECKPOINT_KEYS, RunConfig, check_payload, crossed, env_reset_seed,
+                                          load_torch_file, set_rng_state, start_training)
+from fixture_bench.vec import Obs
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 
@@ -462,24 +461,10 @@ def train(cfg: SACConfig, env_wrapper: Optional[Callable] = None) -> dict:
     ``env_wrapper``: wraps each CPU env in its worker (``fixture_bench.vec.make_vec_env``'s; the learned fixture
     placement). Not part of the config: its ``identity()`` is recorded in the run folder, and ``--resume`` must be
     given the same one."""
-    # every training reset, autoresets included, draws from the card's training range (never a validation or
-    # evaluation seed); looked up before the run folder exists, so an env without a card leaves none behind
-    reset_seeds = load_card(cfg.env_id).training_reset_seeds
-    run = Run.open(cfg, "sac", env_wrapper)  # checks the config first (torch_threads included)
-    torch.set_num_threads(cfg.torch_threads)
-    if run.finished_summary is not None:
-        print(f"[{run.name}] already finished at step {run.finished_summary['env_steps']}; nothing to do", flush=True)
+    run, envs, reset_seeds = start_training(cfg, "sac", env_wrapper)
+    if envs is None:
         return run.finished_summary
     device = cfg.torch_device
-    seed_everything(cfg.seed)
-    try:
-        envs = make_vec_env(cfg.env_id, cfg.num_envs, backend=cfg.backend, obs_mode=cfg.obs_mode,
-                            reward_mode=cfg.reward_mode, ignore_terminations=cfg.ignore_terminations,
-                            env_kwargs={"fixture": cfg.fixture, **cfg.env_kwargs}, device=device,
-                            env_wrapper=env_wrapper, reset_seed_range=(reset_seeds.start, reset_seeds.stop))
-    except BaseException:
-        run.close()  # the run folder's lock goes with the failed start
-        raise
     try:
         n = envs.num_envs
         shapes = obs_shapes(envs.single_observation_space)
