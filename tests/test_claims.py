@@ -6,7 +6,9 @@ funnel rate from the latest funnel run's counts, a leaderboard mean from the per
 leaderboard JSON, whose mean must agree), a five-seed CI with the leaderboard's own statistics, a regret ratio from
 the bandit run. Every file read must come from a clean commit: a number from uncommitted code would have to say
 **dirty** (docs/claims.md). The study files the docs quote (``leaderboards/experiments/*__study__*.json``, written by
-``scripts/*.py --json-out``) must name their command and a clean commit."""
+``scripts/*.py --json-out``) must name their command and a clean commit. ``OUTER_CLAIMS`` does the same for
+``leaderboards/outer/README.md``: the runs' counts and means from their result files (a dirty run's heading must say
+**dirty**), the placement errors and the wall's tolerance from their study files."""
 
 from __future__ import annotations
 
@@ -289,3 +291,100 @@ def test_study_record_writes_command_commit_and_rows(load_script, tmp_path):
     d = json.loads(out.read_text(encoding="utf-8"))
     assert d["command"] == f"python scripts/s.py --json-out {out}"
     assert d["rows"] == [{"x": 1}] and d["commit"] == lio.git_state()["commit"]
+
+
+# leaderboards/outer/README.md: the outer-loop runs' counts and means, the placement-error and tolerance studies
+OUTER_PAGE = LB / "outer" / "README.md"
+
+
+def _outer(stamp: str) -> dict:
+    """An outer run's result file; a run made at a dirty commit must say so in its page section's heading."""
+    d = json.loads((LB / "outer" / "results" / f"{stamp}_cpu-2core.json").read_text(encoding="utf-8"))
+    if d["machine"]["git"]["dirty"]:
+        name = Path(d["config"]["run_dir"]).name
+        assert f"`runs/{name}` (**dirty**" in OUTER_PAGE.read_text(encoding="utf-8"), f"{name} is dirty: its heading must say so"
+    return d["summary"]
+
+
+def _halves(s: dict) -> dict:
+    return dict(a=f"{s['mean_reward_first_half']:.2f}", b=f"{s['mean_reward_second_half']:.2f}",
+                n=s["rounds_with_reward_gt_0"], inf=s["infeasible_rounds"])
+
+
+def _study(what: str) -> dict:
+    d = _load_study(what)
+    (med,) = [r["median_abs_error"] for r in d["rows"] if "median_abs_error" in r]
+    return {k: f"{v:.1f}" for k, v in med.items()}
+
+
+def _load_study(what: str) -> dict:
+    d = json.loads((LB / "experiments" / f"peg_insertion__study__{what}.json").read_text(encoding="utf-8"))
+    assert d["dirty"] is False, f"{what} was made at a dirty commit"
+    return d
+
+
+def placement_errors() -> dict:
+    e8, e16 = _study("placement_errors_peg_probe_800r_k2_credit"), _study("placement_errors_peg_probe_1600r_k2_64l_credit")
+    return dict(x8=e8["x"], y8=e8["y"], t8=e8["theta"], x16=e16["x"], y16=e16["y"], t16=e16["theta"])
+
+
+def pooled_errors() -> dict:
+    e = _study("placement_errors_peg_pooled_2400r_fullres_relative")
+    return dict(x=e["x"], y=e["y"], t=e["theta"])
+
+
+def tolerance_x() -> dict:
+    rows = _load_study("wall_tolerance_x")["rows"]
+    return dict(rates=" / ".join(f"{r['success_rate']:.2f}" for r in rows),
+                dx=", ".join("0" if r["dx_mm"] == 0 else f"{r['dx_mm']:+g}".replace("-", "−") for r in rows))
+
+
+def tolerance_dy_dtheta() -> dict:
+    rows = {(r["dy_mm"], r["dtheta_deg"]): r["success_rate"] for r in _load_study("wall_tolerance_dy_dtheta")["rows"]}
+    line = lambda dy: " | ".join(f"{rows[(dy, t)]:.2f}" for t in (0.0, 5.0, -5.0, 10.0, -10.0))  # noqa: E731
+    return dict(zero=line(0.0), plus=line(15.0), minus=line(-15.0))
+
+
+def learned_800r() -> dict:
+    d = _load("experiments/peg_insertion__probe__learned__quick__qnet_peg_probe_800r_k2_credit__seed0.json")
+    return dict(rate=f"{_final(d):.2f}")
+
+
+OUTER_CLAIMS = {
+    "peg-160r": ("1 round of 160 scored R^f > 0", lambda: _check_one_round(_outer("20261214T231137Z"))),
+    "peg-200r": ("mean R^f {a} over the first 100 rounds, {b} over the last 100; {n} of 200 rounds scored R^f > 0",
+                 lambda: _halves(_outer("20261215T081711Z"))),
+    "peg-400r": ("first 200 rounds repeat the run above, mean R^f {a}; the next 200 {b}; {n} of 400 rounds > 0",
+                 lambda: _halves(_outer("20261215T083549Z"))),
+    "peg-800r": ("(mean R^f {a} over them, as there); the second 400 {b}; {n} of 800 rounds > 0",
+                 lambda: _halves(_outer("20261215T124214Z"))),
+    "peg-1600r": ("Mean R^f {a} over the first 800 rounds, {b} over the second; {n} of 1600 rounds > 0, {inf} "
+                  "infeasible", lambda: _halves(_outer("20261215T172003Z"))),
+    "wrench-96r": ("{n} of 96 rounds scored R^f > 0 (mean {m}), {inf} poses were infeasible",
+                   lambda: dict(_halves(s := _outer("20261215T044140Z")), m=f"{s['mean_reward']:.2f}")),
+    "shallow-96r": ("{inf} of 96 poses were infeasible", lambda: _halves(_outer("20261215T053243Z"))),
+    "shallow-1000r": ("{inf} of 1000 poses were infeasible (off the phone's face, or on the slot or the battery) and "
+                      "scored 0 without a run; {n} scored R^f > 0. Mean R^f {a} over the first 500 rounds, {b} over "
+                      "the second", lambda: _halves(_outer("20261215T142811Z"))),
+    "shallow-200r": ("{inf} of 200 poses infeasible, {n} with R^f > 0", lambda: _halves(_outer("20261215T134716Z"))),
+    "placement-errors": ("800 rounds x {x8} mm, y {y8} mm, θ {t8}°; 1600 rounds x {x16} mm, y {y16} mm, θ {t16}°",
+                         placement_errors),
+    "pooled-errors": ("median |error| x {x} mm, y {y} mm, θ {t}°", pooled_errors),
+    "tolerance-x": ("the probe succeeds {rates} with the wall at {dx} mm", tolerance_x),
+    "tolerance-dy-dtheta": ("| 0 mm | {zero} | | +15 mm | {plus} | | −15 mm | {minus} |", tolerance_dy_dtheta),
+    "learned-800r": ("Its learned placement: **{rate}** on the 20 held-out episodes", learned_800r),
+}
+
+
+def _check_one_round(s: dict) -> dict:
+    assert (s["rounds_with_reward_gt_0"], s["rounds"]) == (1, 160)
+    return {}
+
+
+@pytest.mark.parametrize("name", list(OUTER_CLAIMS))
+def test_outer_page_number_is_its_result_file(name):
+    text, recompute = OUTER_CLAIMS[name]
+    expected = text.format(**recompute())
+    page = " ".join(OUTER_PAGE.read_text(encoding="utf-8").split())  # the page's line breaks are layout
+    page = page.replace("|---|---|---|---|---|---| ", "")
+    assert expected in page, f"{name}: leaderboards/outer/README.md should contain\n  {expected}"
