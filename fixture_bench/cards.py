@@ -21,7 +21,6 @@ checked by ``check_card_against_env``, which builds each condition once.
 
 from __future__ import annotations
 
-import argparse
 import copy
 import dataclasses
 import importlib.resources
@@ -34,9 +33,10 @@ import types
 import typing
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Mapping, Optional
+from typing import Annotated, Any, Callable, Mapping, Optional, Union
 
 import numpy as np
+import tyro
 
 from fixture_bench.fixtures import FRAMES, PoseSpace, as_pose_batch
 from fixture_bench.tasks import FIXTURE_MODES, TASK_IDS
@@ -350,6 +350,31 @@ def load_card(name_or_env_id: str | Path) -> TaskCard:
             return card
     known = ", ".join(f"{c.name} ({c.env_id})" for c in list_cards()) or "none"
     raise ValueError(f"no task card named {name_or_env_id!r} or with that env ID; installed cards: {known}")
+
+
+def resolve_task(value: str | Path, what: str = "--task") -> TaskCard:
+    """The card a command line's ``--task`` names: a card name (``peg_insertion``), an env ID
+    (``FixturePegInsertion-v2``) or the path of a ``.toml`` card. Anything else raises ``ValueError`` listing the
+    installed cards; a value that is not a string or path raises ``TypeError``. ``what`` names the value in
+    the message."""
+    if isinstance(value, bool) or not isinstance(value, (str, Path)):
+        raise TypeError(f"{what} takes a card name, an env ID or a .toml card path (a string), got {value!r}")
+    text = str(value)
+    if not text.strip():
+        raise ValueError(f"{what} is empty; {_allowed_tasks()}")
+    if isinstance(value, Path) or text.endswith(".toml") or "/" in text or "\\" in text:
+        if not text.endswith(".toml"):
+            raise ValueError(f"{what}={text!r} looks like a path but a task card is a .toml file; {_allowed_tasks()}")
+        return load_card_file(text)
+    try:
+        return load_card(text)
+    except ValueError:
+        raise ValueError(f"{what}={text!r} names no task card; {_allowed_tasks()}") from None
+
+
+def _allowed_tasks() -> str:
+    known = ", ".join(f"{c.name} ({c.env_id})" for c in list_cards()) or "none installed"
+    return f"allowed: a card name or env ID, {known}, or the path of a .toml card"
 
 
 def load_card_file(path: str | Path) -> TaskCard:
@@ -871,23 +896,45 @@ def format_card(card: TaskCard) -> str:
     return "\n".join(lines)
 
 
+@dataclasses.dataclass(frozen=True)
+class ListCards:
+    """One line per installed card (the default)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ShowCard:
+    """Print one card's fields."""
+
+    card: tyro.conf.Positional[str]
+    """Card name, env ID or .toml path."""
+
+
+@dataclasses.dataclass(frozen=True)
+class CheckCards:
+    """Build every condition and compare the card with the env (slow: seconds per condition)."""
+
+    cards: tyro.conf.Positional[tuple[str, ...]] = ()
+    """Card names, env IDs or .toml paths (default: all installed)."""
+
+
+CardsAction = Union[
+    Annotated[ListCards, tyro.conf.subcommand("list")],
+    Annotated[ShowCard, tyro.conf.subcommand("show")],
+    Annotated[CheckCards, tyro.conf.subcommand("check")],
+]
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog=Path(sys.argv[0]).name, description="List, show and check the task cards (tasks/*.toml).")
-    sub = parser.add_subparsers(dest="action", metavar="{list,show,check}")
-    sub.add_parser("list", help="one line per installed card (the default)")
-    show = sub.add_parser("show", help="print one card's fields")
-    show.add_argument("card", help="card name, env ID or .toml path")
-    check = sub.add_parser("check", help="build every condition and compare the card with the env (slow: seconds per condition)")
-    check.add_argument("cards", nargs="*", help="card names, env IDs or .toml paths (default: all installed)")
-    args = parser.parse_args(sys.argv[1:] if argv is None else argv)
+    action = tyro.cli(CardsAction, args=sys.argv[1:] if argv is None else argv, prog=Path(sys.argv[0]).name,
+                      default=ListCards(), description="List, show and check the task cards (tasks/*.toml).")
     try:
-        if args.action in (None, "list"):
+        if isinstance(action, ListCards):
             for c in list_cards():
                 print(f"{c.name:<20} {c.env_id:<28} conditions: {', '.join(c.conditions)}; probe: {c.scripted_probe}")
-        elif args.action == "show":
-            print(format_card(load_card(args.card)))
+        elif isinstance(action, ShowCard):
+            print(format_card(resolve_task(action.card, "card")))
         else:
-            cards = [load_card(c) for c in args.cards] if args.cards else list(list_cards())
+            cards = [resolve_task(c, "card") for c in action.cards] if action.cards else list(list_cards())
             for c in cards:
                 check_card_against_env(c)
                 print(f"{c.name}: OK ({len(c.conditions)} conditions built; pose space matches the env)")
