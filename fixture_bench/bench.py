@@ -46,10 +46,11 @@ import statistics
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Literal, Optional
+from typing import Annotated, Any, Literal, Optional
 
 import numpy as np
 import torch
+import tyro
 
 from fixture_bench.leaderboard_io import (
     REPO_ROOT,
@@ -75,8 +76,8 @@ PROFILE_STREAM = 2**31 - 2
 class BenchConfig:
     """Settings of one throughput run."""
 
-    env_id: str = "FixturePegInsertion-v2"
-    """The fixture-bench task measured as ``ours``."""
+    env_id: Annotated[str, tyro.conf.arg(name="task")] = "FixturePegInsertion-v2"
+    """The fixture-bench task measured as ``ours`` (``--task`` on the command line: a card name, a card path or an env ID; kept as the env ID)."""
     steps: int = 1000
     """Control steps per measurement (per variant, repeat and reset mode)."""
     repeats: int = 5
@@ -112,10 +113,9 @@ class BenchConfig:
     """Write the result file and regenerate the table (False: print only)."""
 
     def __post_init__(self):
-        from fixture_bench.tasks import TASK_IDS
+        from fixture_bench.cards import resolve_task
 
-        if self.env_id not in TASK_IDS:
-            raise ValueError(f"BenchConfig.env_id must be a fixture-bench task, one of {', '.join(TASK_IDS)}; got {self.env_id!r}")
+        object.__setattr__(self, "env_id", resolve_task(self.env_id, "--task (BenchConfig.env_id)").env_id)
         for k in ("steps", "repeats", "episode_steps"):
             v = getattr(self, k)
             if not isinstance(v, int) or v < 1:
@@ -486,6 +486,8 @@ def main(cfg: BenchConfig) -> dict:
 
 
 if __name__ == "__main__":
-    import tyro
+    import sys
 
-    main(tyro.cli(BenchConfig))
+    from fixture_bench.cli import renamed_task_flags
+
+    main(tyro.cli(BenchConfig, args=renamed_task_flags(sys.argv[1:], "python -m fixture_bench.bench")))

@@ -366,10 +366,10 @@ def resolve_task(value: str | Path, what: str = "--task") -> TaskCard:
         if not text.endswith(".toml"):
             raise ValueError(f"{what}={text!r} looks like a path but a task card is a .toml file; {_allowed_tasks()}")
         return load_card_file(text)
-    try:
-        return load_card(text)
-    except ValueError:
-        raise ValueError(f"{what}={text!r} names no task card; {_allowed_tasks()}") from None
+    for card in list_cards():
+        if text in (card.name, card.env_id):
+            return card
+    raise ValueError(f"{what}={text!r} names no task card; {_allowed_tasks()}")
 
 
 def _allowed_tasks() -> str:

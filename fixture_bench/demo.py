@@ -26,7 +26,7 @@ import gymnasium as gym
 import numpy as np
 
 import fixture_bench  # noqa: F401  (registers the tasks)
-from fixture_bench.cards import REQUIRED_CONDITIONS, TaskCard, load_card
+from fixture_bench.cards import REQUIRED_CONDITIONS, TaskCard, resolve_task
 from fixture_bench.leaderboard_io import check_out_dir
 from fixture_bench.record import check_render_backend, make_scripted_policy, record_episode, rerun_command
 from fixture_bench.scripted import run_scripted_episodes
@@ -36,7 +36,7 @@ from fixture_bench.scripted import run_scripted_episodes
 class DemoConfig:
     """Run a task's scripted probe without, with a suboptimal and with an optimal fixture; record one episode."""
 
-    card: str = "peg_insertion"
+    task: str = "peg_insertion"
     """Task card: name, env ID or .toml path."""
     episodes: int = 40
     """Seeded episodes per condition: the first this-many of the card's evaluation seeds (about 0.5 s each on
@@ -124,7 +124,7 @@ def run_demo(cfg: DemoConfig) -> dict:
     t_start = time.perf_counter()
     if isinstance(cfg.episodes, bool) or not isinstance(cfg.episodes, int) or cfg.episodes <= 0:
         raise ValueError(f"episodes must be a positive integer, got {cfg.episodes!r}")
-    card = load_card(cfg.card)
+    card = resolve_task(cfg.task)
     if cfg.episodes > len(card.evaluation_seeds):
         raise ValueError(f"episodes={cfg.episodes} exceeds the {len(card.evaluation_seeds)} evaluation seeds of card {card.name!r}")
     seeds = list(card.evaluation_seeds[: cfg.episodes])
@@ -200,7 +200,10 @@ def main(argv: list[str] | None = None) -> int:
 
     from fixture_bench.harness.train import exit_status
 
-    cfg = tyro.cli(DemoConfig, args=argv, prog=Path(sys.argv[0]).name)
+    from fixture_bench.cli import renamed_task_flags
+
+    prog = Path(sys.argv[0]).name
+    cfg = tyro.cli(DemoConfig, args=renamed_task_flags(sys.argv[1:] if argv is None else argv, prog), prog=prog)
     return exit_status("fixture-bench demo", run_demo, cfg)
 
 

@@ -23,7 +23,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Mapping, Optional
+from typing import Annotated, Callable, Mapping, Optional
 
 import gymnasium as gym
 import tyro
@@ -33,7 +33,7 @@ import fixture_bench  # noqa: F401  (registers the tasks)
 from fixture_bench import leaderboard_io as lio
 from fixture_bench.scripted import scripted_policies
 from fixture_bench.scripted import run_scripted_episodes
-from fixture_bench.cards import METRIC_INFO_KEYS, end_of_episode_metrics, load_card
+from fixture_bench.cards import METRIC_INFO_KEYS, end_of_episode_metrics, load_card, resolve_task
 
 SCHEMA = "fixture_bench.funnel/1"
 PROBE_MODES = ("none", "suboptimal", "optimal", "blocking")
@@ -172,8 +172,8 @@ def funnel_plan(env_id: str) -> FunnelPlan:
 class EvidenceConfig:
     """Funnel evidence of one task (one with a ``FunnelPlan``)."""
 
-    env_id: str = "FixturePegInsertion-v2"
-    """Registered task ID (one of ``FUNNEL_PLANS``)."""
+    env_id: Annotated[str, tyro.conf.arg(name="task")] = "FixturePegInsertion-v2"
+    """Task with a funnel plan (one of ``FUNNEL_PLANS``) (``--task`` on the command line: a card name, a card path or an env ID; kept as the env ID)."""
     seeds: int = 40
     """Episodes per condition (seeds first_seed, first_seed + 1, ...)."""
     first_seed: int = 1000
@@ -191,6 +191,9 @@ class EvidenceConfig:
     accept_dirty: bool = False
     """Keep result files that ran from a checkout with uncommitted code in the table (marked 'dirty, accepted');
     without it such a file raises when the table is regenerated."""
+
+    def __post_init__(self):
+        self.env_id = resolve_task(self.env_id, "--task (EvidenceConfig.env_id)").env_id
 
 
 def wilson_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -358,8 +361,8 @@ def regenerate(cfg: EvidenceConfig) -> str:
     results = [(p, o) for p, o in load_funnel_results(results_dir) if card.result_stands(o["env_id"], None)]
     if not results:
         raise ValueError(f"no funnel results of {cfg.env_id} in {results_dir}; run python -m fixture_bench.evidence "
-                         f"--env-id {cfg.env_id} (nothing was regenerated, every existing table is left as it was)")
-    command = f"python -m fixture_bench.evidence --env-id {cfg.env_id} --render-only"
+                         f"--task {cfg.env_id} (nothing was regenerated, every existing table is left as it was)")
+    command = f"python -m fixture_bench.evidence --task {cfg.env_id} --render-only"
     lio.refuse_dirty(results, cfg.accept_dirty, command)
     command += " --accept-dirty" if cfg.accept_dirty else ""
     path, latest = results[-1]
@@ -385,7 +388,10 @@ def regenerate(cfg: EvidenceConfig) -> str:
 
 
 def main(cfg: Optional[EvidenceConfig] = None) -> dict | int:
-    cfg = cfg or tyro.cli(EvidenceConfig)
+    if cfg is None:
+        from fixture_bench.cli import renamed_task_flags
+
+        cfg = tyro.cli(EvidenceConfig, args=renamed_task_flags(sys.argv[1:], "python -m fixture_bench.evidence"))
     if cfg.render_only:
         try:
             print(regenerate(cfg))
@@ -402,7 +408,7 @@ def main(cfg: Optional[EvidenceConfig] = None) -> dict | int:
         "schema": SCHEMA, "kind": "funnel", "env_id": cfg.env_id, "date_utc": lio.utc_timestamp(),
         "wall_time_s": time.perf_counter() - t0,
         "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(cfg).items()},
-        "command": "python -m fixture_bench.evidence" + ("" if cfg.env_id == EvidenceConfig.env_id else f" --env-id {cfg.env_id}")
+        "command": "python -m fixture_bench.evidence" + ("" if cfg.env_id == EvidenceConfig.env_id else f" --task {cfg.env_id}")
         + ("" if cfg.seeds == 40 else f" --seeds {cfg.seeds}")
         + ("" if cfg.env_kwargs_json == "{}" else f" --env-kwargs-json '{cfg.env_kwargs_json}'"),
         "machine": machine, "physics": params, "conditions": rows, "summary": summarize(rows, plan),

@@ -22,8 +22,8 @@ The mp4 is ManiSkill's ``RecordEpisode`` video of the env's human render camera 
 including the state after reset, at the control frequency. Rendering happens only here: evaluation envs never render.
 Files are written under a temporary name and renamed when complete; an existing file is never overwritten.
 
-    fixture-bench record --card peg_insertion --condition optimal --episodes 3
-    fixture-bench record --card peg_insertion --condition none --checkpoint runs/<run>/checkpoints/step_00040000.pt
+    fixture-bench record --task peg_insertion --condition optimal --episodes 3
+    fixture-bench record --task peg_insertion --condition none --checkpoint runs/<run>/checkpoints/step_00040000.pt
     rerun outputs/record/<time>/FixturePegInsertion-v2_wall_probe_optimal_seed10000.rrd
 """
 
@@ -328,7 +328,7 @@ class RecordConfig:
     """Record evaluation episodes of a task card's condition, scripted or from a learner checkpoint, to rerun
     recordings and mp4s."""
 
-    card: str = "peg_insertion"
+    task: str = "peg_insertion"
     """Task card: name, env ID or .toml path."""
     condition: str = "optimal"
     """Evaluation condition of the card (its gym.make kwargs)."""
@@ -353,11 +353,14 @@ class RecordConfig:
 def main(argv: list[str] | None = None) -> int:
     import tyro
 
-    from fixture_bench.cards import load_card
+    from fixture_bench.cards import resolve_task
+    from fixture_bench.cli import renamed_task_flags
 
-    cfg = tyro.cli(RecordConfig, args=argv, prog=Path(sys.argv[0]).name)
+    prog = Path(sys.argv[0]).name
+    cfg = tyro.cli(RecordConfig, args=renamed_task_flags(sys.argv[1:] if argv is None else argv, prog), prog=prog)
     out = cfg.out_dir or Path("outputs") / "record" / time.strftime("%Y%m%d-%H%M%S")
     try:
+        card = resolve_task(cfg.task)
         if isinstance(cfg.episodes, bool) or not isinstance(cfg.episodes, int) or cfg.episodes < 1:
             raise ValueError(f"--episodes must be an integer >= 1, got {cfg.episodes!r}")
         if cfg.max_steps is not None and (isinstance(cfg.max_steps, bool) or not isinstance(cfg.max_steps, int)
@@ -370,7 +373,6 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f"--policy={cfg.policy!r} names no scripted policy; leave it out for the task card's probe")
         check_render_backend(cfg.render_backend)
         check_out_dir(out)
-        card = load_card(cfg.card)
         kwargs = card.condition_kwargs(cfg.condition)
         fixture = kwargs.pop("fixture")  # every card condition names its fixture mode
         first = card.evaluation_seeds[0] if cfg.seed is None else cfg.seed

@@ -54,10 +54,11 @@ import time
 import traceback
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
-from typing import Any, Optional
+from typing import Annotated, Any, Optional
 
 import numpy as np
 import torch
+import tyro
 
 from fixture_bench.leaderboard_io import (
     REPO_ROOT,
@@ -81,8 +82,8 @@ class RobustnessConfig:
 
     episodes: int = 1000
     """Random-action episodes in total (over all conditions)."""
-    env_id: str = "FixturePegInsertion-v2"
-    """Task to check."""
+    env_id: Annotated[str, tyro.conf.arg(name="task")] = "FixturePegInsertion-v2"
+    """Task to check (``--task`` on the command line: a card name, a card path or an env ID; kept as the env ID)."""
     held_actor: str = "peg"
     """Attribute of the unwrapped env holding the free object that is tracked (position and velocity)."""
     seed: int = 0
@@ -137,6 +138,9 @@ class RobustnessConfig:
     """Write the result file and the table (False: checkpoints and result are not written)."""
 
     def __post_init__(self):
+        from fixture_bench.cards import resolve_task
+
+        object.__setattr__(self, "env_id", resolve_task(self.env_id, "--task (RobustnessConfig.env_id)").env_id)
         for k in ("episodes", "max_episode_steps", "memory_baseline_episodes", "checkpoint_every", "max_exceptions",
                   "retreat_interval_steps"):
             v = getattr(self, k)
@@ -590,6 +594,8 @@ def main(cfg: RobustnessConfig) -> dict:
 
 
 if __name__ == "__main__":
-    import tyro
+    import sys
 
-    main(tyro.cli(RobustnessConfig))
+    from fixture_bench.cli import renamed_task_flags
+
+    main(tyro.cli(RobustnessConfig, args=renamed_task_flags(sys.argv[1:], "python -m fixture_bench.robustness")))

@@ -83,7 +83,7 @@ def test_cards_show_and_unknown(capsys):
     assert cli.main(["cards", "show", "wrench"]) == 0
     assert "metric: turning_rate" in capsys.readouterr().out
     assert cli.main(["cards", "show", "spanner"]) == 2
-    assert "no task card named 'spanner'" in capsys.readouterr().err
+    assert "card='spanner' names no task card; allowed: a card name or env ID, peg_insertion" in capsys.readouterr().err
 
 
 def test_demo_end_to_end(tmp_path, capsys):

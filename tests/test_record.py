@@ -168,7 +168,7 @@ def test_a_learner_checkpoint_is_recorded_through_the_cli(tmp_path):
     sac_train(cfg)
     ckpt = tmp_path / "runs" / "tiny" / "checkpoints" / "step_00000040.pt"
     out = tmp_path / "rec"
-    code = record_main(["--card", "peg_insertion", "--condition", "none", "--checkpoint", str(ckpt), "--episodes", "2",
+    code = record_main(["--task", "peg_insertion", "--condition", "none", "--checkpoint", str(ckpt), "--episodes", "2",
                         "--max-steps", str(STEPS), "--out-dir", str(out)])
     assert code == 0
     names = sorted(p.name for p in out.iterdir())

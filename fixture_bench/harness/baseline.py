@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Literal, Optional
 
-from fixture_bench.cards import load_card
+from fixture_bench.cards import resolve_task
 from fixture_bench.harness.results import RESULTS_DIR, result_path
 from fixture_bench.harness.train import (PROBE, EvaluateConfig, TrainConfig, evaluate_main, exit_status, run_name,
                                          train_main)
@@ -51,7 +51,7 @@ def run_baseline(condition: str, cfg: BaselineConfig,
     """Run what is missing of ``condition``; returns the result files (existing and new). ``run_one(learner, seed,
     run_dir)`` makes one missing result (default: ``train`` / ``evaluate`` of the card's condition; the learned
     placement, which needs its Q-network, passes its own)."""
-    card = load_card(cfg.task)
+    card = resolve_task(cfg.task)
     if run_one is None:
         card.condition_kwargs(condition)  # a ValueError naming the card's conditions
     out = []

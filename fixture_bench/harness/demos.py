@@ -25,7 +25,7 @@ import numpy as np
 import torch
 import tyro
 
-from fixture_bench.cards import load_card
+from fixture_bench.cards import resolve_task
 from fixture_bench.leaderboard_io import check_out_dir, path_inside, safe_name
 
 
@@ -77,7 +77,7 @@ def record_demos(cfg: DemosConfig) -> dict:
     from fixture_bench.scripted import scripted_policies
     from fixture_bench.scripted import observation_extras
 
-    card = load_card(cfg.task)
+    card = resolve_task(cfg.task)
     kwargs = card.condition_kwargs(cfg.condition)
     if not (isinstance(cfg.episodes, int) and cfg.episodes >= 1):
         raise ValueError(f"episodes must be an int >= 1, got {cfg.episodes!r}")

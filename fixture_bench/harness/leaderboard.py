@@ -30,7 +30,7 @@ from typing import Optional
 import numpy as np
 import tyro
 
-from fixture_bench.cards import LEARNED_CONDITION, REQUIRED_CONDITIONS, TaskCard, list_cards, load_card
+from fixture_bench.cards import LEARNED_CONDITION, REQUIRED_CONDITIONS, TaskCard, list_cards, resolve_task
 from fixture_bench.harness import stats
 from fixture_bench.harness.removal import CONTEXT_SUFFIX, distance_at, is_removal_condition
 from fixture_bench.harness.results import RESULTS_DIR, load_task_results
@@ -442,9 +442,24 @@ def regenerate(results_dir: Path, out_dir: Path, cards: tuple[TaskCard, ...] = (
 
 
 def _main(cfg: LeaderboardConfig) -> list[Path]:
-    if not Path(cfg.out_dir).is_dir():
-        raise ValueError(f"leaderboards folder {cfg.out_dir} does not exist; run from a checkout or pass --out-dir")
-    paths = regenerate(Path(cfg.results_dir), Path(cfg.out_dir), tuple(load_card(c) for c in cfg.cards), cfg.accept_dirty)
+    out_dir = Path(cfg.out_dir)
+    cards = tuple(resolve_task(c, "--cards") for c in cfg.cards)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ValueError(f"--out-dir {out_dir} is a file, not a folder")
+    check_results_folder(cfg.results_dir, "*/*.json")  # before the out-dir is created
+    created = not out_dir.exists()
+    if created:
+        if not out_dir.parent.is_dir():
+            raise ValueError(f"--out-dir {out_dir}: its parent folder {out_dir.parent} does not exist (only the "
+                             "out-dir itself is created)")
+        out_dir.mkdir()
+        print(f"created {out_dir}")
+    try:
+        paths = regenerate(Path(cfg.results_dir), out_dir, cards, cfg.accept_dirty)
+    except BaseException:
+        if created and not any(out_dir.iterdir()):
+            out_dir.rmdir()  # a refused regeneration leaves no empty folder behind
+        raise
     for p in paths:
         print(f"wrote {p}")
     return paths

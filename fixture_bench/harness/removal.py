@@ -38,7 +38,7 @@ from typing import Literal, Optional
 import torch
 import tyro
 
-from fixture_bench.cards import RemovalProtocol, TaskCard, load_card
+from fixture_bench.cards import RemovalProtocol, TaskCard, resolve_task
 from fixture_bench.fixtures import BoxGeometry, StepwiseRetreat
 from fixture_bench.harness.evaluate import Evaluator, check_evaluation
 from fixture_bench.harness.results import RESULTS_DIR, build_result, check_result_free, result_path, write_result_file
@@ -134,7 +134,7 @@ def removal_main(cfg: RemovalConfig) -> dict:
     from fixture_bench.learners.runlog import list_checkpoints, load_resume_state
     from fixture_bench.learners.sac import SACConfig, train
 
-    card = load_card(cfg.task)
+    card = resolve_task(cfg.task)
     if card.removal is None:
         raise ValueError(f"task card {card.name!r} has no [removal] table")
     prof = card.profile(cfg.profile)

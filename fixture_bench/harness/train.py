@@ -27,7 +27,7 @@ from typing import Callable, Literal, Optional
 import torch
 import tyro
 
-from fixture_bench.cards import TaskCard, load_card
+from fixture_bench.cards import TaskCard, resolve_task
 from fixture_bench.harness.evaluate import (Evaluator, ProbePolicy, check_episode_range, condition_env_kwargs,
                                             evaluate_policy, evaluation_conditions, record_episode_range)
 from fixture_bench.harness.results import RESULTS_DIR, build_result, check_result_free, result_path, write_result_file
@@ -254,7 +254,7 @@ def train_main(cfg: TrainConfig, *, env_wrapper: Optional[Callable] = None, extr
     """Train, then (``evaluate``) evaluate and write the result. ``env_wrapper``, ``extra_info_keys``,
     ``training_extra``: the learned placement's (``fixture_bench.outer.placement.train_learned``), as
     :func:`evaluate_run`'s; the wrapper wraps the training envs too."""
-    card = load_card(cfg.task)
+    card = resolve_task(cfg.task)
     check_harness_args(cfg, card)
     if cfg.learner not in TRAINED_LEARNERS:
         raise ValueError(f"learner={cfg.learner!r} is not trained; allowed: {', '.join(TRAINED_LEARNERS)} "
@@ -276,7 +276,7 @@ def train_main(cfg: TrainConfig, *, env_wrapper: Optional[Callable] = None, extr
 
 
 def evaluate_main(cfg: EvaluateConfig) -> dict:
-    card = load_card(cfg.task)
+    card = resolve_task(cfg.task)
     check_harness_args(cfg, card)
     if cfg.learner == PROBE:
         if cfg.run_dir is not None:

@@ -370,11 +370,11 @@ class OuterRun:
     """A run folder and the state of its loop (see the module docstring)."""
 
     def __init__(self, cfg: OuterConfig, run_dir: Path, command: str):
-        from fixture_bench.cards import load_card
+        from fixture_bench.cards import resolve_task
         from fixture_bench.outer.inner import INNER_LOOPS, task_env
 
         self.cfg, self.dir, self.command = cfg, run_dir, command
-        self.card = load_card(cfg.task)
+        self.card = resolve_task(cfg.task)
         self.card_text = Path(self.card.source).read_text(encoding="utf-8")
         if cfg.inner not in INNER_LOOPS:
             raise ValueError(f"unknown inner loop {cfg.inner!r}; allowed: {', '.join(INNER_LOOPS)}")

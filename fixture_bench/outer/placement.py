@@ -219,12 +219,12 @@ class LearnedConfig:
 def evaluate_learned(cfg: LearnedConfig) -> tuple[dict, Path]:
     import torch
 
-    from fixture_bench.cards import load_card
+    from fixture_bench.cards import resolve_task
     from fixture_bench.harness.evaluate import ProbePolicy, evaluate_policy
     from fixture_bench.harness.results import RESULTS_DIR
 
     torch.set_num_threads(1)
-    card = load_card(cfg.task)
+    card = resolve_task(cfg.task)
     placement = LearnedPlacement(Path(cfg.qnet), seed=cfg.cem_seed, feasible_only=cfg.feasible_only)
     t0 = time.perf_counter()
     # the probe reads its extras from the flat state, laid out as in the no-fixture condition
@@ -252,12 +252,12 @@ def _seed(cfg: LearnedConfig, card) -> int:
 
 def train_learned(cfg: LearnedConfig) -> dict:
     """SAC / PPO trained and evaluated with the learned placement (see the module docstring); returns the result."""
-    from fixture_bench.cards import load_card
+    from fixture_bench.cards import resolve_task
     from fixture_bench.harness.results import RESULTS_DIR
     from fixture_bench.harness.train import TrainConfig, train_main
     from fixture_bench.leaderboard_io import REPO_ROOT
 
-    card = load_card(cfg.task)
+    card = resolve_task(cfg.task)
     placement = LearnedPlacement(Path(cfg.qnet), seed=cfg.cem_seed, feasible_only=cfg.feasible_only)
     wrapper = wrap_learned(placement)
     tcfg = TrainConfig(task=cfg.task, learner=cfg.learner, condition=LEARNED_CONDITION, seed=_seed(cfg, card),
