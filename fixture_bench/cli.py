@@ -128,6 +128,10 @@ def _call_main(module, name: str, rest: list[str]) -> int:
         sys.argv = [prog, *rest]
         try:
             code = main_fn()
+        except (ValueError, FileExistsError) as e:
+            # a config rejected while main() parses it (its __post_init__) is one line too
+            print(f"{prog}: {e}", file=sys.stderr)
+            return 2
         finally:
             sys.argv = saved
     else:

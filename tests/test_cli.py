@@ -143,3 +143,145 @@ def test_a_bad_value_is_one_line_naming_it(argv, needle, capsys):
     assert cli.main(argv) == 2
     err = capsys.readouterr().err
     assert needle in err and "Traceback" not in err
+
+
+# --------------------------------------------------------------------------------------------- #
+# One task option: --task takes a card name, a card path or an env ID on every subcommand
+# --------------------------------------------------------------------------------------------- #
+TASK_CONFIGS = {
+    "demo": ("fixture_bench.demo", "DemoConfig", ()),
+    "bench": ("fixture_bench.bench", "BenchConfig", ()),
+    "record": ("fixture_bench.record", "RecordConfig", ()),
+    "evidence": ("fixture_bench.evidence", "EvidenceConfig", ()),
+    "robustness": ("fixture_bench.robustness", "RobustnessConfig", ()),
+    "train": ("fixture_bench.harness.train", "TrainConfig", ()),
+    "evaluate": ("fixture_bench.harness.train", "EvaluateConfig", ()),
+    "demos": ("fixture_bench.harness.demos", "DemosConfig", ("--out-dir", "demos_out")),
+    "removal": ("fixture_bench.harness.removal", "RemovalConfig", ("--from-run", "run")),
+    "outer": ("fixture_bench.outer.driver", "OuterConfig", ()),
+    "learned": ("fixture_bench.outer.placement", "LearnedConfig", ("--qnet", "qnet.pt")),
+}
+"""Each subcommand that takes a task: its config's module, class, and the other options it requires."""
+
+TASK_FORMS = {"card-name": "wrench", "env-id": "FixtureWrench-v1", "card-path": "tasks/wrench.toml"}
+
+
+def test_every_task_subcommand_is_in_the_table():
+    assert set(TASK_CONFIGS) == set(cli.TASK_SUBCOMMANDS)
+
+
+def _task_card(cfg):
+    """The card a parsed config names (bench, evidence and robustness keep the resolved env ID as ``env_id``)."""
+    from fixture_bench.cards import resolve_task
+
+    return resolve_task(cfg.task if hasattr(cfg, "task") else cfg.env_id)
+
+
+@pytest.mark.parametrize("form", TASK_FORMS)
+@pytest.mark.parametrize("name", TASK_CONFIGS)
+def test_task_takes_a_card_name_a_card_path_or_an_env_id(name, form):
+    import tyro
+
+    module, cls, extra = TASK_CONFIGS[name]
+    config_type = getattr(importlib.import_module(module), cls)
+    value = TASK_FORMS[form]
+    if form == "card-path":
+        value = str(Path(__file__).resolve().parents[1] / value)
+    card = _task_card(tyro.cli(config_type, args=["--task", value, *extra]))
+    assert (card.name, card.env_id) == ("wrench", "FixtureWrench-v1")
+    assert card.protocol == _task_card(tyro.cli(config_type, args=["--task", "wrench", *extra])).protocol
+
+
+@pytest.mark.parametrize("name", TASK_CONFIGS)
+def test_an_unknown_task_is_one_line_listing_the_cards_before_any_work(name, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)  # anything a subcommand wrote by default would land here
+    assert cli.main([name, "--task", "spanner", *TASK_CONFIGS[name][2]]) == 2
+    err = capsys.readouterr().err
+    assert "'spanner' names no task card; allowed: a card name or env ID, peg_insertion (FixturePegInsertion-v2)" in err
+    assert "or the path of a .toml card" in err and "Traceback" not in err
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("value, error, needle", [
+    ("", ValueError, "--task is empty; allowed:"),
+    ("tasks/wrench", ValueError, "--task='tasks/wrench' looks like a path but a task card is a .toml file"),
+    ("/nonexistent/wrench.toml", ValueError, "task card file '/nonexistent/wrench.toml' does not exist"),
+    (3, TypeError, "--task takes a card name, an env ID or a .toml card path (a string), got 3"),
+    (None, TypeError, "got None"),
+], ids=["empty", "path-without-toml", "missing-file", "int", "none"])
+def test_resolve_task_refuses(value, error, needle):
+    from fixture_bench.cards import resolve_task
+
+    with pytest.raises(error) as e:
+        resolve_task(value)
+    assert needle in str(e.value)
+
+
+@pytest.mark.parametrize("argv", [
+    ["demo", "--card", "spanner"],
+    ["record", "--card=spanner"],
+    ["bench", "--env-id", "spanner"],
+    ["evidence", "--env-id", "spanner"],
+    ["robustness", "--env_id", "spanner"],
+], ids=["demo-card", "record-card-equals", "bench-env-id", "evidence-env-id", "robustness-env_id"])
+def test_an_old_task_flag_still_works_with_a_deprecation_note(argv, capsys):
+    """The old name reaches --task (the unknown card's error is --task's) after one line saying it is deprecated."""
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    old = argv[1].partition("=")[0]
+    assert f"fixture-bench {argv[0]}: {old} is deprecated and goes in the next release; use --task" in err
+    assert "'spanner' names no task card" in err and "Traceback" not in err
+
+
+def test_renamed_task_flags_leaves_other_arguments_alone(capsys):
+    args = ["--episodes", "2", "--card", "wrench", "--learner-args", "--card x", "--env-id=FixtureWrench-v1"]
+    assert cli.renamed_task_flags(args, "p") == ["--episodes", "2", "--task", "wrench", "--learner-args", "--card x",
+                                                  "--task=FixtureWrench-v1"]
+    assert capsys.readouterr().err.count("is deprecated") == 2
+
+
+# --------------------------------------------------------------------------------------------- #
+# cards (tyro) and leaderboard --out-dir
+# --------------------------------------------------------------------------------------------- #
+@pytest.mark.parametrize("argv", [["list"], ["check", "--bogus"], ["show"], ["frobnicate"]],
+                         ids=["list", "check-unknown-flag", "show-without-card", "unknown-action"])
+def test_cards_actions_parse(argv, capsys):
+    if argv == ["list"]:
+        assert cli.main(["cards", *argv]) == 0
+        assert "wrench " in capsys.readouterr().out
+        return
+    with pytest.raises(SystemExit) as ex:
+        cli.main(["cards", *argv])
+    assert ex.value.code == 2
+
+
+def _wrench_results(tmp_path: Path) -> Path:
+    import shutil
+
+    res = tmp_path / "results"
+    shutil.copytree(Path(__file__).resolve().parents[1] / "leaderboards" / "results" / "wrench", res / "wrench")
+    return res
+
+
+def test_leaderboard_creates_a_missing_out_dir_and_says_so(tmp_path, capsys):
+    out = tmp_path / "new"
+    assert cli.main(["leaderboard", "--results-dir", str(_wrench_results(tmp_path)), "--out-dir", str(out),
+                     "--cards", "wrench", "--accept-dirty"]) == 0
+    printed = capsys.readouterr().out
+    assert printed.startswith(f"created {out}\n")
+    assert (out / "wrench.json").is_file() and (out / "README.md").is_file()
+
+
+@pytest.mark.parametrize("case, needle", [
+    ("missing-parent", "its parent folder"),
+    ("file", "is a file, not a folder"),
+    ("no-results-of-the-task", "holds no result of the task(s) peg_insertion"),
+], ids=["missing-parent", "file", "no-results-of-the-task"])
+def test_leaderboard_out_dir_refused_leaves_nothing(case, needle, tmp_path, capsys):
+    res = _wrench_results(tmp_path)
+    out = {"missing-parent": tmp_path / "a" / "b", "file": tmp_path / "f", "no-results-of-the-task": tmp_path / "new"}[case]
+    if case == "file":
+        out.write_text("x")
+    assert cli.main(["leaderboard", "--results-dir", str(res), "--out-dir", str(out), "--cards", "peg_insertion"]) == 2
+    assert needle in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["results"] + (["f"] if case == "file" else []))
