@@ -2,7 +2,7 @@
 default) against ManiSkill's PegInsertionSide-v1, in the same run.
 
     python -m fixture_bench.bench                                   # CPU: one env, physx_cpu
-    python -m fixture_bench.bench --env-id FixtureWrench-v1 --episode-steps 50
+    python -m fixture_bench.bench --task FixtureWrench-v1 --episode-steps 50
     python -m fixture_bench.bench --sim-backend physx_cuda --num-envs 1024 4096 --steps 200 --repeats 3
 
 What is compared

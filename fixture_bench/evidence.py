@@ -9,7 +9,7 @@ condition's turning rate beside its success rate. Writes a result file to the pl
 regenerates its leaderboard table from all result files.
 
     python -m fixture_bench.evidence                 # peg insertion, 40 seeds, ~6 min on 2 CPU cores
-    python -m fixture_bench.evidence --env-id FixtureWrench-v1
+    python -m fixture_bench.evidence --task FixtureWrench-v1
     python -m fixture_bench.evidence --seeds 20
     python -m fixture_bench.evidence --render-only --accept-dirty   # keep earlier dirty runs in the table, marked
 """
