@@ -377,6 +377,25 @@ def _allowed_tasks() -> str:
     return f"allowed: a card name or env ID, {known}, or the path of a .toml card"
 
 
+RENAMED_TASK_FLAGS = ("--card", "--env-id", "--env_id")
+"""The task option's names before it was ``--task`` everywhere (demo and record: ``--card``; bench, evidence and
+robustness: ``--env-id``), still accepted for one release with a note on stderr."""
+
+
+def renamed_task_flags(args: list[str], prog: str) -> list[str]:
+    """``args`` with each of :data:`RENAMED_TASK_FLAGS` (also as ``--flag=value``) spelled ``--task``, printing a
+    one-line deprecation note to stderr for each one used."""
+    out = []
+    for arg in args:
+        flag, eq, value = arg.partition("=")
+        if flag in RENAMED_TASK_FLAGS:
+            print(f"{prog}: {flag} is deprecated and goes in the next release; use --task (a card name, a card path "
+                  f"or an env ID)", file=sys.stderr)
+            arg = "--task" + eq + value
+        out.append(arg)
+    return out
+
+
 def load_card_file(path: str | Path) -> TaskCard:
     """Load and validate the card at ``path`` (its name is the file name without ``.toml``)."""
     p = Path(path)

@@ -36,24 +36,6 @@ TASK_SUBCOMMANDS = ("demo", "bench", "record", "evidence", "robustness", "train"
                     "outer", "learned")
 """The subcommands whose ``--task`` takes a card name, a card path or an env ID."""
 
-RENAMED_TASK_FLAGS = ("--card", "--env-id", "--env_id")
-"""The task option's names before it was ``--task`` everywhere (demo and record: ``--card``; bench, evidence and
-robustness: ``--env-id``), still accepted for one release with a note on stderr."""
-
-
-def renamed_task_flags(args: list[str], prog: str) -> list[str]:
-    """``args`` with each of :data:`RENAMED_TASK_FLAGS` (also as ``--flag=value``) spelled ``--task``, printing a
-    one-line deprecation note to stderr for each one used."""
-    out = []
-    for arg in args:
-        flag, eq, value = arg.partition("=")
-        if flag in RENAMED_TASK_FLAGS:
-            print(f"{prog}: {flag} is deprecated and goes in the next release; use --task (a card name, a card path "
-                  f"or an env ID)", file=sys.stderr)
-            arg = "--task" + eq + value
-        out.append(arg)
-    return out
-
 
 def usage() -> str:
     width = max(map(len, SUBCOMMANDS))
@@ -108,6 +90,8 @@ def _call_main(module, name: str, rest: list[str]) -> int:
         raise RuntimeError(f"{module.__name__} has no main() for '{PROG} {name}'")
     prog = f"{PROG} {name}"
     if name in TASK_SUBCOMMANDS:
+        from fixture_bench.cards import renamed_task_flags
+
         rest = renamed_task_flags(rest, prog)
     required = [p for p in inspect.signature(main_fn).parameters.values()
                 if p.default is p.empty and p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]

@@ -200,7 +200,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from fixture_bench.harness.train import exit_status
 
-    from fixture_bench.cli import renamed_task_flags
+    from fixture_bench.cards import renamed_task_flags
 
     prog = Path(sys.argv[0]).name
     cfg = tyro.cli(DemoConfig, args=renamed_task_flags(sys.argv[1:] if argv is None else argv, prog), prog=prog)

@@ -389,7 +389,7 @@ def regenerate(cfg: EvidenceConfig) -> str:
 
 def main(cfg: Optional[EvidenceConfig] = None) -> dict | int:
     if cfg is None:
-        from fixture_bench.cli import renamed_task_flags
+        from fixture_bench.cards import renamed_task_flags
 
         cfg = tyro.cli(EvidenceConfig, args=renamed_task_flags(sys.argv[1:], "python -m fixture_bench.evidence"))
     if cfg.render_only:

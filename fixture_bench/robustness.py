@@ -596,6 +596,6 @@ def main(cfg: RobustnessConfig) -> dict:
 if __name__ == "__main__":
     import sys
 
-    from fixture_bench.cli import renamed_task_flags
+    from fixture_bench.cards import renamed_task_flags
 
     main(tyro.cli(RobustnessConfig, args=renamed_task_flags(sys.argv[1:], "python -m fixture_bench.robustness")))

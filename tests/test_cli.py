@@ -234,8 +234,10 @@ def test_an_old_task_flag_still_works_with_a_deprecation_note(argv, capsys):
 
 
 def test_renamed_task_flags_leaves_other_arguments_alone(capsys):
+    from fixture_bench.cards import renamed_task_flags
+
     args = ["--episodes", "2", "--card", "wrench", "--learner-args", "--card x", "--env-id=FixtureWrench-v1"]
-    assert cli.renamed_task_flags(args, "p") == ["--episodes", "2", "--task", "wrench", "--learner-args", "--card x",
+    assert renamed_task_flags(args, "p") == ["--episodes", "2", "--task", "wrench", "--learner-args", "--card x",
                                                   "--task=FixtureWrench-v1"]
     assert capsys.readouterr().err.count("is deprecated") == 2
 
