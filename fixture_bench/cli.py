@@ -32,6 +32,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
 }
 PROG = "fixture-bench"
 
+TASK_SUBCOMMANDS = ("demo", "bench", "record", "evidence", "robustness", "train", "evaluate", "demos", "removal",
+                    "outer", "learned")
+"""The subcommands whose ``--task`` takes a card name, a card path or an env ID."""
+
 
 def usage() -> str:
     width = max(map(len, SUBCOMMANDS))
@@ -85,6 +89,10 @@ def _call_main(module, name: str, rest: list[str]) -> int:
     if main_fn is None:
         raise RuntimeError(f"{module.__name__} has no main() for '{PROG} {name}'")
     prog = f"{PROG} {name}"
+    if name in TASK_SUBCOMMANDS:
+        from fixture_bench.cards import renamed_task_flags
+
+        rest = renamed_task_flags(rest, prog)
     required = [p for p in inspect.signature(main_fn).parameters.values()
                 if p.default is p.empty and p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
     if len(required) == 1:
@@ -104,6 +112,10 @@ def _call_main(module, name: str, rest: list[str]) -> int:
         sys.argv = [prog, *rest]
         try:
             code = main_fn()
+        except (ValueError, FileExistsError) as e:
+            # a config rejected while main() parses it (its __post_init__) is one line too
+            print(f"{prog}: {e}", file=sys.stderr)
+            return 2
         finally:
             sys.argv = saved
     else:
