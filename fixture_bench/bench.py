@@ -4,6 +4,7 @@ default) against ManiSkill's PegInsertionSide-v1, in the same run.
     python -m fixture_bench.bench                                   # CPU: one env, physx_cpu
     python -m fixture_bench.bench --env-id FixtureWrench-v1 --episode-steps 50
     python -m fixture_bench.bench --sim-backend physx_cuda --num-envs 1024 4096 --steps 200 --repeats 3
+    python -m fixture_bench.bench --impedance                       # also ours under the impedance control mode
 
 What is compared
 ----------------
@@ -15,6 +16,11 @@ What is compared
   default reward (``normalized_dense``) and ManiSkill's default ``reconfiguration_freq``: with one env that is
   1, so *every reset rebuilds the scene* (~0.1 s). This is the task as ManiSkill ships it and the reference
   the target ratio (``target_ratio``, 0.9) is checked against, with resets.
+- ``ours_impedance`` (``--impedance``, opt-in): ours with the Cartesian impedance mode of the same action space
+  (``IMPEDANCE_MODE_OF``: ``pd_ee_impedance_pos_held`` for the peg) through ``allow_unsupported_control_mode=True``,
+  which the result file records (``control_mode_supported`` False). Physics at the task's rate on physx_cpu (the
+  damping is implicit there), at 1 kHz on physx_cuda (explicit damping; ``docs/impedance.md``). Its ratios to ours
+  and to the references are ``impedance_ratios`` of each summary row.
 - ``reference_no_reconfig``: the same with ``reconfiguration_freq=0`` (resets only re-place the objects): the
   stricter comparison, reported beside it. With ``num_envs > 1`` ManiSkill's default already is 0, so on the
   GPU backend the two are the same env and only ``reference_default`` is measured.
@@ -65,7 +71,11 @@ from fixture_bench.vec import freeze_imports_out_of_gc
 ACTION_DIM_MAX = 6
 """Components of the shared random action sequence (the widest action space measured)."""
 REFERENCE_ID = "PegInsertionSide-v1"
-VARIANT_NAMES = ("ours", "reference_default", "reference_no_reconfig")
+VARIANT_NAMES = ("ours", "ours_impedance", "reference_default", "reference_no_reconfig")
+IMPEDANCE_MODE_OF = {"pd_ee_delta_pos_held": "pd_ee_impedance_pos_held", "pd_ee_delta_pose_held": "pd_ee_impedance_pose_held"}
+"""The impedance mode with the action space of a task's default IK mode (3-D translation, or 6-D pose)."""
+IMPEDANCE_CUDA_SIM_FREQ_HZ = 1000
+"""physx_cuda has no mass matrix: the controller's damping is explicit there and needs 1 kHz physics."""
 WARMUP_STREAM = 2**31 - 1
 """Action-stream ids (the ``repeat`` slot of the seed) of the warm-up and the profile, apart from the repeats'."""
 PROFILE_STREAM = 2**31 - 2
@@ -104,6 +114,8 @@ class BenchConfig:
     """Which measurements to take."""
     target_ratio: float = 0.9
     """Ours / reference_default steps/s wanted with resets."""
+    impedance: bool = False
+    """Also measure ``ours_impedance``: ours under the impedance control mode of its action space (opt-in)."""
     profile_steps: int = 0
     """If > 0, also profile ours (cProfile) for this many control steps with resets and store the hot spots."""
     leaderboards_dir: Path = REPO_ROOT / "leaderboards"
@@ -139,6 +151,11 @@ class BenchConfig:
         bad_modes = [m for m in self.reset_modes if m not in ("resets", "no_resets")]
         if bad_modes:
             raise ValueError(f"BenchConfig.reset_modes has {bad_modes}; allowed: 'resets', 'no_resets'")
+        if not isinstance(self.impedance, bool):
+            raise TypeError(f"BenchConfig.impedance must be a bool, got {self.impedance!r}")
+        if self.impedance and _default_control_mode(self.env_id) not in IMPEDANCE_MODE_OF:
+            raise ValueError(f"--impedance needs a task whose default control mode is one of {', '.join(IMPEDANCE_MODE_OF)}; "
+                             f"{self.env_id} runs {_default_control_mode(self.env_id)!r}")
         if not (math.isfinite(self.target_ratio) and self.target_ratio > 0):
             raise ValueError(f"BenchConfig.target_ratio must be a positive number, got {self.target_ratio!r}")
 
@@ -158,10 +175,22 @@ class BenchConfig:
 # --------------------------------------------------------------------------------------------- #
 # Envs
 # --------------------------------------------------------------------------------------------- #
+def _default_control_mode(env_id: str) -> str:
+    from fixture_bench.tasks.base import default_control_mode_record
+
+    return default_control_mode_record(env_id)["control_mode"]
+
+
 def variant_kwargs(cfg: BenchConfig, name: str) -> tuple[str, dict]:
     """(env id, gym.make kwargs without num_envs / backends) of a variant."""
     if name == "ours":
         return cfg.env_id, dict(obs_mode="state", reward_mode=cfg.reward_mode, fixture="optimal")
+    if name == "ours_impedance":
+        kw = dict(obs_mode="state", reward_mode=cfg.reward_mode, fixture="optimal",
+                  control_mode=IMPEDANCE_MODE_OF[_default_control_mode(cfg.env_id)], allow_unsupported_control_mode=True)
+        if cfg.sim_backend == "physx_cuda":
+            kw["sim_config"] = dict(sim_freq=IMPEDANCE_CUDA_SIM_FREQ_HZ)
+        return cfg.env_id, kw
     if name == "reference_default":
         return REFERENCE_ID, dict(obs_mode="state", control_mode="pd_ee_delta_pos")
     if name == "reference_no_reconfig":
@@ -171,7 +200,8 @@ def variant_kwargs(cfg: BenchConfig, name: str) -> tuple[str, dict]:
 
 def variants_for(cfg: BenchConfig, num_envs: int) -> tuple[str, ...]:
     # With num_envs > 1 ManiSkill's default reconfiguration_freq is 0: "no_reconfig" would be the same env.
-    return VARIANT_NAMES if num_envs == 1 else ("ours", "reference_default")
+    names = VARIANT_NAMES if num_envs == 1 else ("ours", "ours_impedance", "reference_default")
+    return tuple(n for n in names if cfg.impedance or n != "ours_impedance")
 
 
 def make_env(cfg: BenchConfig, name: str, num_envs: int):
@@ -222,7 +252,7 @@ class Runner:
         self.action_dim = int(u.single_action_space.shape[0])
         self.reset_options: Optional[dict] = None
         self.env.reset(seed=cfg.seed)
-        if name == "ours" and cfg.resolved_fixture_poses == "random_feasible":
+        if name in ("ours", "ours_impedance") and cfg.resolved_fixture_poses == "random_feasible":
             g = torch.Generator().manual_seed(cfg.seed)
             poses = random_feasible_poses(self.env, g)
             self.reset_options = {"fixture": "custom", "fixture_pose": poses}
@@ -347,6 +377,29 @@ def _median(xs: list[float]) -> float:
     return float(statistics.median(xs))
 
 
+def _record_control(info: dict, runner: Runner) -> None:
+    u = runner.env.unwrapped
+    info["control_mode"] = u.control_mode
+    info["sim_freq_hz"] = int(u.sim_freq)
+    if hasattr(u, "control_mode_record"):  # ours: whether the task lists the mode (the impedance variant's opt-in)
+        info["control_mode_supported"] = u.control_mode_record["control_mode_supported"]
+
+
+def _ratios_of(sel: list[dict], med: dict, num: str, dens: tuple[str, ...]) -> tuple[dict, dict]:
+    """``num``'s median steps/s over each of ``dens``', and the median of the per-repeat ratios (None if unmeasured)."""
+    ratios, paired = {}, {}
+    for ref in dens:
+        if ref not in med or num not in med:
+            ratios[ref], paired[ref] = None, None
+            continue
+        ratios[ref] = med[num] / med[ref]
+        by_rep: dict = {}
+        for r in sel:
+            by_rep.setdefault(r["repeat"], {})[r["variant"]] = r["steps_per_s"]
+        paired[ref] = _median([d[num] / d[ref] for d in by_rep.values() if num in d and ref in d])
+    return ratios, paired
+
+
 def summarize(runs: list[dict], cfg: BenchConfig) -> list[dict]:
     out = []
     for n in cfg.num_envs:
@@ -357,20 +410,17 @@ def summarize(runs: list[dict], cfg: BenchConfig) -> list[dict]:
             med = {v: _median([r["steps_per_s"] for r in sel if r["variant"] == v]) for v in names}
             med_reset = {v: (_median([r["reset_ms_mean"] for r in sel if r["variant"] == v]) if resets else None) for v in names}
             med_step = {v: _median([r["step_ms_mean"] for r in sel if r["variant"] == v]) for v in names}
-            ratios, paired = {}, {}
-            for ref in ("reference_default", "reference_no_reconfig"):
-                if ref not in med:
-                    ratios[ref], paired[ref] = None, None
-                    continue
-                ratios[ref] = med["ours"] / med[ref]
-                by_rep = {}
-                for r in sel:
-                    by_rep.setdefault(r["repeat"], {})[r["variant"]] = r["steps_per_s"]
-                paired[ref] = _median([d["ours"] / d[ref] for d in by_rep.values() if "ours" in d and ref in d])
-            out.append(dict(num_envs=n, resets=resets, median_steps_per_s=med,
-                            median_env_steps_per_s={v: s * n for v, s in med.items()},
-                            median_reset_ms=med_reset, median_step_ms=med_step, ratios=ratios,
-                            median_paired_ratios=paired))
+            refs = ("reference_default", "reference_no_reconfig")
+            ratios, paired = _ratios_of(sel, med, "ours", refs)
+            row = dict(num_envs=n, resets=resets, median_steps_per_s=med,
+                       median_env_steps_per_s={v: s * n for v, s in med.items()},
+                       median_reset_ms=med_reset, median_step_ms=med_step, ratios=ratios,
+                       median_paired_ratios=paired)
+            if "ours_impedance" in med:
+                # ours_impedance over ours (the IK mode, same task) and over the references
+                row["impedance_ratios"], row["impedance_median_paired_ratios"] = _ratios_of(sel, med, "ours_impedance",
+                                                                                            ("ours", *refs))
+            out.append(row)
     return out
 
 
@@ -394,14 +444,14 @@ def run(cfg: BenchConfig) -> dict:
         for name in names:
             env_id, kw = variant_kwargs(cfg, name)
             variants_info[name] = dict(env_id=env_id, kwargs=kw)
-            if name == "ours" and cfg.resolved_fixture_poses == "random_feasible":
+            if name in ("ours", "ours_impedance") and cfg.resolved_fixture_poses == "random_feasible":
                 variants_info[name]["reset_options"] = "fixture='custom', one feasible pose per env (uniform over the pose space)"
         if cfg.sim_backend == "physx_cpu":
             # All envs alive at once, interleaved, so slow phases of a shared machine hit every variant.
             runners = {name: Runner(cfg, name, n) for name in names}
             for name, r in runners.items():
                 variants_info[name]["fixture_poses"] = r.pose_summary
-                variants_info[name]["control_mode"] = r.env.unwrapped.control_mode
+                _record_control(variants_info[name], r)
                 if cfg.warmup_steps:
                     r.warmup(action_sequence(cfg, WARMUP_STREAM, cfg.warmup_steps, n, r.device))
             for rep in range(cfg.repeats):
@@ -421,7 +471,7 @@ def run(cfg: BenchConfig) -> dict:
             for name in names:
                 r = Runner(cfg, name, n)
                 variants_info[name][f"fixture_poses_{n}"] = r.pose_summary
-                variants_info[name]["control_mode"] = r.env.unwrapped.control_mode
+                _record_control(variants_info[name], r)
                 if cfg.warmup_steps:
                     r.warmup(action_sequence(cfg, WARMUP_STREAM, cfg.warmup_steps, n, r.device))
                 for rep in range(cfg.repeats):

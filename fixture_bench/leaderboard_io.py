@@ -344,6 +344,9 @@ def validate_result(obj: Any, kind: str, source: str = "result") -> dict:
             for table in ("median_steps_per_s", "ratios"):
                 for name, v in check_type(field_of(row, table, f"{source}: {f}"), f"{f}.{table}", source, dict).items():
                     check_number(v, f"{f}.{table}.{name}", source, minimum=0.0, none_ok=True)
+            if "impedance_ratios" in row:  # only runs with bench's --impedance variant
+                for name, v in check_type(row["impedance_ratios"], f"{f}.impedance_ratios", source, dict).items():
+                    check_number(v, f"{f}.impedance_ratios.{name}", source, minimum=0.0, none_ok=True)
     else:
         check_int(obj["episodes_done"], "episodes_done", source)
         check_type(obj["conditions"], "conditions", source, list)
@@ -484,8 +487,29 @@ def _throughput_rows(results: list[tuple[Path, dict]]) -> tuple[list[str], list[
     return h_resets, with_resets, h_free, without
 
 
+def _impedance_rows(results: list[tuple[Path, dict]]) -> tuple[list[str], list[list[Any]]]:
+    """One row per summary row of the runs that measured bench's opt-in ``ours_impedance`` variant."""
+    headers = ["date (UTC)", "machine", "commit", "backend", "envs", "ours", "resets", "IK mode", "IK physics Hz",
+               "IK steps/s", "impedance mode", "impedance physics Hz", "impedance steps/s", "impedance / IK",
+               "impedance / PegInsertionSide default", "file"]
+    rows = []
+    for path, r in results:
+        imp, ours = r["variants"].get("ours_impedance"), r["variants"].get("ours", {})
+        if imp is None:
+            continue
+        m = r["machine"]
+        for s in r["summary"]:
+            med, rat = s["median_steps_per_s"], s.get("impedance_ratios", {})
+            rows.append([r["date_utc"], _machine_cell(m), _commit_cell(m), r["config"].get("sim_backend"), s["num_envs"],
+                         r["config"].get("env_id"), "yes" if s["resets"] else "no", ours.get("control_mode"),
+                         ours.get("sim_freq_hz"), med.get("ours"), imp.get("control_mode"), imp.get("sim_freq_hz"),
+                         med.get("ours_impedance"), rat.get("ours"), rat.get("reference_default"), path.name])
+    return headers, rows
+
+
 def render_throughput(results: list[tuple[Path, dict]], command: str) -> str:
     h1, r1, h2, r2 = _throughput_rows(results)
+    h3, r3 = _impedance_rows(results)
     ref_note = ""
     if results:
         last = results[-1][1]
@@ -510,6 +534,12 @@ def render_throughput(results: list[tuple[Path, dict]], command: str) -> str:
         + ref_note + cfg_note
         + "## With resets at the episode length\n\n" + markdown_table(h1, r1)
         + "\n## Without resets\n\n" + markdown_table(h2, r2)
+        + "\n## Impedance control mode (opt-in)\n\n"
+        "Runs with `python -m fixture_bench.bench --impedance`: ours also under the Cartesian impedance mode of its "
+        "action space (`fixture_bench/impedance.py`, `docs/impedance.md`), which no task lists yet, so the env is made with "
+        "`allow_unsupported_control_mode=True` (recorded in the result file's `variants`). *impedance / IK*: its median "
+        "steps/s over ours' in its default IK mode, measured in the same process, interleaved.\n\n"
+        + markdown_table(h3, r3)
     )
 
 
