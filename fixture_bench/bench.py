@@ -18,7 +18,8 @@ What is compared
   the target ratio (``target_ratio``, 0.9) is checked against, with resets.
 - ``ours_impedance`` (``--impedance``, opt-in): ours with the Cartesian impedance mode of the same action space
   (``IMPEDANCE_MODE_OF``: ``pd_ee_impedance_pos_held`` for the peg) through ``allow_unsupported_control_mode=True``,
-  which the result file records (``control_mode_supported`` False). Physics at the task's rate on physx_cpu (the
+  which the result file records (``control_mode_supported`` False); a task with motor noise (the wrench) runs
+  this variant without it (``uncertainty={"motor_noise": 0.0}``: the noise acts on the IK modes only). Physics at the task's rate on physx_cpu (the
   damping is implicit there), at 1 kHz on physx_cuda (explicit damping; ``docs/impedance.md``). Its ratios to ours
   and to the references are ``impedance_ratios`` of each summary row.
 - ``reference_no_reconfig``: the same with ``reconfiguration_freq=0`` (resets only re-place the objects): the
@@ -188,6 +189,11 @@ def variant_kwargs(cfg: BenchConfig, name: str) -> tuple[str, dict]:
     if name == "ours_impedance":
         kw = dict(obs_mode="state", reward_mode=cfg.reward_mode, fixture="optimal",
                   control_mode=IMPEDANCE_MODE_OF[_default_control_mode(cfg.env_id)], allow_unsupported_control_mode=True)
+        from mani_skill.utils.registration import REGISTERED_ENVS
+
+        if REGISTERED_ENVS[cfg.env_id].cls.default_uncertainty.motor_noise > 0:
+            # the task's motor noise perturbs its own IK modes' commands only, and it refuses other modes with it on
+            kw["uncertainty"] = {"motor_noise": 0.0}
         if cfg.sim_backend == "physx_cuda":
             kw["sim_config"] = dict(sim_freq=IMPEDANCE_CUDA_SIM_FREQ_HZ)
         return cfg.env_id, kw

@@ -184,6 +184,22 @@ def test_the_impedance_variant_is_opt_in():
     assert variant_kwargs(gpu, "ours_impedance")[1]["sim_config"] == {"sim_freq": 1000}
     wrench = variant_kwargs(BenchConfig(env_id="FixtureWrench-v1", episode_steps=50, impedance=True), "ours_impedance")
     assert wrench[1]["control_mode"] == "pd_ee_impedance_pose_held"
+    # the wrench's motor noise acts on its IK mode only, and the task refuses another mode with it on
+    assert wrench[1]["uncertainty"] == {"motor_noise": 0.0} and "uncertainty" not in variant_kwargs(gpu, "ours_impedance")[1]
+
+
+def test_the_wrenchs_impedance_variant_builds_and_steps():
+    from fixture_bench.bench import BenchConfig, Runner, action_sequence
+
+    cfg = BenchConfig(env_id="FixtureWrench-v1", episode_steps=50, impedance=True)
+    r = Runner(cfg, "ours_impedance", 1)
+    try:
+        assert r.action_dim == 6 and r.env.unwrapped.control_mode_record == {
+            "control_mode": "pd_ee_impedance_pose_held", "control_mode_supported": False}
+        m = r.measure(action_sequence(cfg, 0, 3, 1, "cpu"), resets=False)
+        assert m["steps"] == 3 and math.isfinite(m["steps_per_s"])
+    finally:
+        r.close()
 
 
 @pytest.mark.parametrize("kwargs, error, message", [
