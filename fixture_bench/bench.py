@@ -65,7 +65,7 @@ from fixture_bench.leaderboard_io import (
     check_leaderboards_dir,
     describe_machine,
     host_kind,
-    regenerate_leaderboard,
+    regenerate_table_after_run,
     write_result,
 )
 from fixture_bench.vec import freeze_imports_out_of_gc
@@ -124,6 +124,9 @@ class BenchConfig:
     """Folder with ``throughput.md`` and ``results/throughput/``."""
     write: bool = True
     """Write the result file and regenerate the table (False: print only)."""
+    accept_dirty: bool = False
+    """Rebuild the table although a result in its folder (this one included) ran from uncommitted code; such rows
+    are marked 'dirty, accepted'. Without it the result file is still written, and the table is left as it was."""
 
     def __post_init__(self):
         from fixture_bench.cards import resolve_task
@@ -510,8 +513,10 @@ def run(cfg: BenchConfig) -> dict:
     _print_summary(result)
     if cfg.write:
         path = write_result(cfg.leaderboards_dir / "results" / "throughput", host_kind(machine), result)
-        md = regenerate_leaderboard("throughput", cfg.leaderboards_dir / "results" / "throughput", cfg.leaderboards_dir / "throughput.md")
-        print(f"wrote {path}\nregenerated {md}")
+        print(f"wrote {path}")
+        md = regenerate_table_after_run("throughput", cfg.leaderboards_dir / "results" / "throughput",
+                                        cfg.leaderboards_dir / "throughput.md", path, cfg.accept_dirty)
+        print(f"regenerated {md}")
         result["_path"] = str(path)
     return result
 

@@ -593,6 +593,17 @@ def regenerate_leaderboard(kind: str, results_dir: Path | str, out_md: Path | st
     return atomic_write_text(out_md, text, overwrite=True, what=f"{kind} table")
 
 
+def regenerate_table_after_run(kind: str, results_dir: Path | str, out_md: Path | str, written: Path | str,
+                               accept_dirty: bool) -> Path:
+    """``regenerate_leaderboard`` right after a run wrote ``written``: a refusal (a dirty result without
+    ``accept_dirty``) says that the run's file is kept and how to rebuild the table once it is accepted."""
+    try:
+        return regenerate_leaderboard(kind, results_dir, out_md, accept_dirty)
+    except ValueError as e:
+        raise ValueError(f"the run's result {written} is written; its table {out_md} was not regenerated: {e} "
+                         f"(rebuild it later with python -m fixture_bench.leaderboard_io {kind} --accept-dirty)") from None
+
+
 @dataclass(frozen=True)
 class RenderConfig:
     """Regenerate a leaderboard table from its result files."""

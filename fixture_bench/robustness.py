@@ -67,7 +67,7 @@ from fixture_bench.leaderboard_io import (
     check_leaderboards_dir,
     describe_machine,
     host_kind,
-    regenerate_leaderboard,
+    regenerate_table_after_run,
     utc_timestamp,
     write_result,
 )
@@ -136,6 +136,9 @@ class RobustnessConfig:
     """Folder with ``robustness.md`` and ``results/robustness/``."""
     write: bool = True
     """Write the result file and the table (False: checkpoints and result are not written)."""
+    accept_dirty: bool = False
+    """Rebuild the table although a result in its folder (this one included) ran from uncommitted code; such rows
+    are marked 'dirty, accepted'. Without it the result file is still written, and the table is left as it was."""
 
     def __post_init__(self):
         from fixture_bench.cards import resolve_task
@@ -565,8 +568,10 @@ def run(cfg: RobustnessConfig) -> dict:
         path = write_result(results_dir, host_kind(machine), result)
         if checkpoint_path.exists():
             checkpoint_path.unlink()  # the result holds everything the checkpoint did
-        md = regenerate_leaderboard("robustness", results_dir, cfg.leaderboards_dir / "robustness.md")
-        print(f"wrote {path}\nregenerated {md}")
+        print(f"wrote {path}")
+        md = regenerate_table_after_run("robustness", results_dir, cfg.leaderboards_dir / "robustness.md", path,
+                                        cfg.accept_dirty)
+        print(f"regenerated {md}")
         result["_path"] = str(path)
     return result
 

@@ -117,6 +117,25 @@ def bench_result(tmp_path_factory):
         return lb, run(cfg)
 
 
+def test_a_dirty_run_keeps_its_file_and_leaves_the_table_until_accepted(tmp_path, monkeypatch):
+    """From a checkout with uncommitted code the run's file is written, and the table is refused in one sentence
+    naming the file (not a traceback after the run); with accept_dirty the table is rebuilt, the row marked."""
+    from fixture_bench.bench import BenchConfig, run
+
+    monkeypatch.setattr(lio, "git_state", lambda repo=lio.REPO_ROOT: {**_GIT_STATE(repo), "dirty": True,
+                                                                      "dirty_files": ["fixture_bench/bench.py"]})
+    cfg = dict(steps=10, repeats=1, episode_steps=5, warmup_steps=0, leaderboards_dir=tmp_path)
+    with pytest.raises(ValueError, match=r"the run's result .*\.json is written; its table .*throughput\.md was not "
+                                         r"regenerated: .*uncommitted code") as e:
+        run(BenchConfig(**cfg))
+    assert "\n" not in str(e.value)
+    (written,) = (tmp_path / "results" / "throughput").glob("*.json")
+    assert json.loads(written.read_text())["machine"]["git"]["dirty"] is True
+    assert not (tmp_path / "throughput.md").exists()
+    run(BenchConfig(**cfg, accept_dirty=True))
+    assert "dirty, accepted" in (tmp_path / "throughput.md").read_text()
+
+
 def test_bench_result_file_schema(bench_result):
     lb, r = bench_result
     files = load_results(lb / "results" / "throughput", "throughput")
@@ -301,6 +320,7 @@ def test_non_finite_keys_names_the_bad_entries():
 def test_robustness_resumes_from_a_checkpoint(tmp_path, monkeypatch):
     import fixture_bench.robustness as rob
 
+    monkeypatch.setattr(lio, "git_state", _clean_git_state)
     cfg = rob.RobustnessConfig(episodes=3, memory_baseline_episodes=1, checkpoint_every=1, leaderboards_dir=tmp_path)
     real = rob.run_episode
 
