@@ -15,8 +15,8 @@ chosen ball (the smoothing). So the context moves the choice (Q_w knows where th
 bonus keeps exploring balls that were rarely tried.
 
 Rounds are independent: up to ``workers`` run at once in spawned local processes (``workers=0``: in this
-process, sharing its env), or as Ray tasks on an existing cluster (``ray_address``; untested here, Ray is not
-installed on the development machine). Everything is written as it arrives into the run folder:
+process, sharing its env), or as Ray tasks on an existing cluster (``ray_address``; the ``distributed`` extra, see
+docs/ray.md). Everything is written as it arrives into the run folder:
 ``rounds.jsonl`` (one line per finished round, appended and fsynced), ``contexts/<layout_seed>.npz`` (the depth
 image, hole position and optimal pose of each scene), ``state.json`` (the bandit's state_dict, the rounds in
 flight, the config; atomically replaced) and ``qnet.pt``. A killed run resumes from these when started again
@@ -75,8 +75,9 @@ class OuterConfig:
     workers: int = 2
     """Rounds run at once in spawned local processes (at most 2 here); 0 runs them in this process."""
     ray_address: Optional[str] = None
-    """Run rounds as Ray tasks on the Ray cluster at this address (e.g. ``ray://host:10001`` or ``auto``)
-    instead of local processes; ``workers`` then bounds the rounds in flight. Untested (no Ray here)."""
+    """Run rounds as Ray tasks on the Ray cluster at this address (``host:port`` of its head, ``ray://host:10001`` or
+    ``auto``) instead of local processes; ``workers`` then bounds the rounds in flight. Needs the ``distributed``
+    extra (docs/ray.md)."""
     seed: int = 0
     """Seed of the bandit, the layout draws, the Q-network's initial weights and its fits."""
     train_layout_start: int = 0
@@ -126,8 +127,8 @@ class OuterConfig:
         if self.ray_address is None and self.workers > MAX_LOCAL_WORKERS:
             raise ValueError(f"--workers={self.workers}: at most {MAX_LOCAL_WORKERS} local worker processes on this machine "
                              "(0 runs rounds in this process)")
-        if self.ray_address is not None and (not isinstance(self.ray_address, str) or not self.ray_address.strip()):
-            raise ValueError(f"--ray-address must be a non-empty address, got {self.ray_address!r}")
+        if self.ray_address is not None:
+            check_ray_address(self.ray_address)
         if self.ray_address is not None and self.workers < 1:
             raise ValueError("--ray-address needs --workers >= 1 (the number of rounds in flight on the cluster)")
         v = self.probe_near_credit
@@ -342,18 +343,41 @@ class _LocalPool:
         self.ex.shutdown(wait=True, cancel_futures=True)
 
 
+RAY_EXTRA = "pip install 'fixture-bench[distributed]'"
+"""How to get Ray (pyproject's ``distributed`` extra), quoted by every error that needs it."""
+
+
+def check_ray_address(address) -> None:
+    """A ``--ray-address`` value before any work starts: a non-empty string, and Ray importable here."""
+    import importlib.util
+
+    if not isinstance(address, str) or not address.strip():
+        raise ValueError(f"--ray-address must be a non-empty address (host:port, ray://host:port or auto), got {address!r}")
+    if importlib.util.find_spec("ray") is None:
+        raise ValueError(f"--ray-address={address!r} needs the 'ray' package, which is not installed in this environment "
+                         f"({RAY_EXTRA}, here and on the cluster's nodes)")
+
+
+def connect_ray(address: str):
+    """The ``ray`` module, connected to the existing cluster at ``address``; a clear error when none answers there."""
+    check_ray_address(address)
+    import ray
+
+    try:
+        # the default would start a throwaway local cluster when none is found; we only join an existing one
+        ray.init(address=address, log_to_driver=False)
+    except (ConnectionError, RuntimeError, ValueError) as e:
+        raise ValueError(f"--ray-address={address!r}: no Ray cluster could be joined there ({e}); start one with "
+                           "`ray start --head` (docs/ray.md)") from None
+    return ray
+
+
 class _RayPool:
-    """Rounds as Ray tasks on an existing cluster. Untested: Ray is not installed on the development machine."""
+    """Rounds as Ray tasks on an existing cluster, one CPU each (tests/test_ray.py runs it on a local head)."""
 
     def __init__(self, address: str):
-        try:
-            import ray
-        except ImportError:
-            raise RuntimeError("--ray-address needs the 'ray' package, which is not installed in this environment "
-                               "(pip install 'ray[default]' on this machine and on the cluster's nodes)") from None
-        self.ray = ray
-        ray.init(address=address)
-        self.remote = ray.remote(num_cpus=1)(run_round)
+        self.ray = connect_ray(address)
+        self.remote = self.ray.remote(num_cpus=1)(run_round)
 
     def submit(self, *args):
         return self.remote.remote(*args)
