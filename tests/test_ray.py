@@ -80,7 +80,7 @@ def ray_address():
 def _outer(lb: Path, run_dir: Path, *extra: str) -> list[str]:
     return [PY, "-m", "fixture_bench.cli", "outer", "--task", "peg_insertion", "--inner", "probe", "--rounds", "4",
             "--episodes-per-round", "1", "--refit-every", "2", "--fit-epochs", "5", "--train-layout-count", "3",
-            "--workers", "1", "--leaderboards-dir", str(lb), "--run-dir", str(run_dir), "--no-qmap", *extra]
+            "--leaderboards-dir", str(lb), "--run-dir", str(run_dir), "--no-qmap", *extra]
 
 
 def _both(cmds: dict[str, list[str]]) -> dict[str, subprocess.CompletedProcess]:
@@ -105,7 +105,8 @@ def _both(cmds: dict[str, list[str]]) -> dict[str, subprocess.CompletedProcess]:
 def test_outer_rounds_on_ray_match_local_processes(ray_address, tmp_path):
     lb = tmp_path / "lb"
     lb.mkdir()
-    _both({"local": _outer(lb, lb / "local"), "ray": _outer(lb, lb / "ray", "--ray-address", ray_address)})
+    # workers 0 asks and tells one round at a time, as one round in flight on Ray does
+    _both({"local": _outer(lb, lb / "local", "--workers", "0"), "ray": _outer(lb, lb / "ray", "--ray-address", ray_address)})
     local, on_ray = (sorted(read_rounds(lb / k / "rounds.jsonl"), key=lambda r: r["round"]) for k in ("local", "ray"))
     assert [r["round"] for r in on_ray] == [0, 1, 2, 3]
     for a, b in zip(local, on_ray):
