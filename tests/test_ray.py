@@ -105,8 +105,9 @@ def _both(cmds: dict[str, list[str]]) -> dict[str, subprocess.CompletedProcess]:
 def test_outer_rounds_on_ray_match_local_processes(ray_address, tmp_path):
     lb = tmp_path / "lb"
     lb.mkdir()
-    # workers 0 asks and tells one round at a time, as one round in flight on Ray does
-    _both({"local": _outer(lb, lb / "local", "--workers", "0"), "ray": _outer(lb, lb / "ray", "--ray-address", ray_address)})
+    # one round in flight each: asked and told in the same order (a spawned worker process, like a Ray worker)
+    _both({"local": _outer(lb, lb / "local", "--workers", "1"), "ray": _outer(lb, lb / "ray", "--workers", "1",
+                                                                              "--ray-address", ray_address)})
     local, on_ray = (sorted(read_rounds(lb / k / "rounds.jsonl"), key=lambda r: r["round"]) for k in ("local", "ray"))
     assert [r["round"] for r in on_ray] == [0, 1, 2, 3]
     for a, b in zip(local, on_ray):
