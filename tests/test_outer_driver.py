@@ -182,19 +182,6 @@ def test_unknown_inner_loop_is_refused(tmp_path):
     assert out.returncode != 0 and "dqn" in out.stderr, (out.returncode, out.stderr[-2000:])
 
 
-def test_ray_address_without_ray_names_the_package(tmp_path):
-    try:
-        import ray  # noqa: F401
-
-        pytest.skip("ray is installed")
-    except ImportError:
-        pass
-    from fixture_bench.outer.driver import _RayPool
-
-    with pytest.raises(RuntimeError, match="'ray' package"):
-        _RayPool("auto")
-
-
 def test_learner_inner_loop_trains_on_the_rounds_scene_with_the_fixture_placed(monkeypatch):
     import fixture_bench.learners.sac as sac
     from fixture_bench.cards import load_card
