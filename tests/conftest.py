@@ -13,6 +13,7 @@ field gain scale, a ``move_fixture`` in flight): such tests build their own env 
 from __future__ import annotations
 
 import importlib.util
+import re
 import sys
 import warnings
 from pathlib import Path
@@ -138,6 +139,22 @@ def tiny_sac_checkpoint(tmp_path, capsys) -> Path:
                         env_kwargs={"max_episode_steps": 20}))
     capsys.readouterr()
     return tmp_path / "tiny" / "checkpoints" / "step_00000040.pt"
+
+
+TINY_PROFILE = "\n[profiles.tiny]\ncheckpoint_stride = 1\nevaluation_episodes = 2\ncross_evaluation = \"final\"\n"
+"""A ``tiny`` profile (2 episodes per checkpoint) appended to a card."""
+
+
+@pytest.fixture
+def tiny_peg_card(tmp_path) -> Path:
+    """The peg card with one training seed and a ``tiny`` profile, under its own name in ``tmp_path/cards``."""
+    text = (Path(__file__).resolve().parents[1] / "tasks" / "peg_insertion.toml").read_text()
+    text, n = re.subn(r"(?m)^training_seeds = \[.*\]$", "training_seeds = [0]", text)
+    assert n == 1
+    p = tmp_path / "cards" / "peg_insertion.toml"
+    p.parent.mkdir()
+    p.write_text(text + TINY_PROFILE)
+    return p
 
 
 @pytest.fixture

@@ -4,7 +4,6 @@ of its fixture condition, and a second sitting skips what exists instead of redo
 from __future__ import annotations
 
 import json
-import re
 import subprocess
 import sys
 from pathlib import Path
@@ -16,18 +15,7 @@ from fixture_bench.harness.results import validate_result
 
 pytestmark = pytest.mark.timeout(400)
 REPO = Path(__file__).resolve().parents[1]
-TINY = "\n[profiles.tiny]\ncheckpoint_stride = 1\nevaluation_episodes = 2\ncross_evaluation = \"final\"\n"
 
-
-def _tiny_card(tmp_path: Path) -> Path:
-    """The peg card with one training seed and a ``tiny`` profile (2 episodes per checkpoint), under its own name."""
-    text = (REPO / "tasks" / "peg_insertion.toml").read_text()
-    text, n = re.subn(r"(?m)^training_seeds = \[.*\]$", "training_seeds = [0]", text)
-    assert n == 1
-    p = tmp_path / "cards" / "peg_insertion.toml"
-    p.parent.mkdir()
-    p.write_text(text + TINY)
-    return p
 
 
 def _baseline(script: str, *args: str) -> subprocess.CompletedProcess:
@@ -37,9 +25,9 @@ def _baseline(script: str, *args: str) -> subprocess.CompletedProcess:
 
 @pytest.mark.parametrize("condition, learners", [("none", ["probe"]), ("suboptimal", ["probe"]), ("optimal", ["probe", "sac"])],
                          ids=["none", "suboptimal", "optimal"])
-def test_baseline_script_writes_its_condition_and_skips_it_the_second_time(condition, learners, tmp_path):
+def test_baseline_script_writes_its_condition_and_skips_it_the_second_time(condition, learners, tmp_path, tiny_peg_card):
     res, runs = tmp_path / "results", tmp_path / "runs"
-    args = ["--task", str(_tiny_card(tmp_path)), "--learners", *learners, "--profile", "tiny", "--eval-num-envs", "1",
+    args = ["--task", str(tiny_peg_card), "--learners", *learners, "--profile", "tiny", "--eval-num-envs", "1",
             "--results-dir", str(res), "--runs-dir", str(runs), "--training-steps", "200",
             "--checkpoint-interval-steps", "100"]
     first = _baseline(f"{condition}.py", *args)
@@ -62,7 +50,7 @@ def test_baseline_script_writes_its_condition_and_skips_it_the_second_time(condi
     assert {p.name: p.read_bytes() for p in (res / "peg_insertion").iterdir()} == before
 
 
-def test_learned_baseline_needs_a_qnet_and_writes_the_learned_condition(tmp_path):
+def test_learned_baseline_needs_a_qnet_and_writes_the_learned_condition(tmp_path, tiny_peg_card):
     from fixture_bench.outer.qnet import QNet
     from fixture_bench.single_env import make_single_env
 
@@ -71,7 +59,7 @@ def test_learned_baseline_needs_a_qnet_and_writes_the_learned_condition(tmp_path
     env.close()
     qnet = QNet(np.asarray(space.low), np.asarray(space.high), seed=0).save(tmp_path / "qnet.pt")
     res = tmp_path / "results"
-    common = ["--task", str(_tiny_card(tmp_path)), "--learners", "probe", "--profile", "tiny", "--eval-num-envs", "1",
+    common = ["--task", str(tiny_peg_card), "--learners", "probe", "--profile", "tiny", "--eval-num-envs", "1",
               "--results-dir", str(res), "--runs-dir", str(tmp_path / "runs")]
     missing = _baseline("learned.py", *common)
     assert missing.returncode != 0 and "--qnet" in missing.stderr

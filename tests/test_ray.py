@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import secrets
 import shutil
 import socket
@@ -26,7 +25,6 @@ PY = sys.executable
 REPO = Path(__file__).resolve().parents[1]
 NO_RAY = "Ray is not installed: pip install 'fixture-bench[distributed]' to run the Ray cluster tests"
 TOKEN = secrets.token_hex(16)
-TINY = "\n[profiles.tiny]\ncheckpoint_stride = 1\nevaluation_episodes = 2\ncross_evaluation = \"final\"\n"
 
 
 def _env() -> dict:
@@ -117,15 +115,6 @@ def test_outer_rounds_on_ray_match_local_processes(ray_address, tmp_path):
     assert res["config"]["ray_address"] == ray_address and res["summary"]["rounds"] == 4
 
 
-def _tiny_card(tmp_path: Path) -> Path:
-    text = (REPO / "tasks" / "peg_insertion.toml").read_text()
-    text, n = re.subn(r"(?m)^training_seeds = \[.*\]$", "training_seeds = [0]", text)
-    assert n == 1
-    p = tmp_path / "cards" / "peg_insertion.toml"
-    p.parent.mkdir()
-    p.write_text(text + TINY)
-    return p
-
 
 def _reproduce(card: Path, out: Path, *extra: str) -> list[str]:
     return [PY, str(REPO / "baselines" / "reproduce.py"), "--tasks", str(card), "--conditions", "optimal",
@@ -133,8 +122,8 @@ def _reproduce(card: Path, out: Path, *extra: str) -> list[str]:
             "--runs-dir", str(out / "runs"), "--leaderboards-dir", str(out / "lb"), "--accept-dirty", *extra]
 
 
-def test_reproduce_on_ray_writes_the_local_result_files(ray_address, tmp_path):
-    card = _tiny_card(tmp_path)
+def test_reproduce_on_ray_writes_the_local_result_files(ray_address, tmp_path, tiny_peg_card):
+    card = tiny_peg_card
     for k in ("local", "ray"):
         (tmp_path / k / "lb").mkdir(parents=True)
     cmds = {"local": _reproduce(card, tmp_path / "local"),

@@ -185,7 +185,7 @@ def load_torch_file(path: Path | str, what: str) -> Any:
     except Exception as e:  # noqa: BLE001  (untrusted bytes: UnpicklingError, RuntimeError, EOFError, OSError, ...)
         text = str(e)
         m = re.search(r"[Uu]nsupported (?:global: )?GLOBAL (\S+)", text)
-        # torch's own message (advice to retry with weights_only=False included) is replaced by its one relevant line
+        # torch's own message (with its advice to retry with the unsafe loader) is replaced by its one relevant line
         detail = re.search(r"WeightsUnpickler error:\s*(\S[^\n]*)", text)
         first = detail.group(1) if detail else (text.splitlines()[0] if text else "no message")
         if m:
