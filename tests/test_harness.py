@@ -170,6 +170,50 @@ def test_leaderboard_mean_and_ci_over_several_seeds_against_a_hand_computation(t
     assert f"| 4000 | – | >= {40000 / 4000:.3g} |" in readme  # no fixture never reached 20% in the 40k budget
 
 
+@pytest.mark.parametrize("finals", [[0.1, 0.4, 0.35], [0.0, 0.05, 0.9, 0.5, 0.5], [0.3, 0.3]],
+                         ids=["three-seeds", "five-seeds", "two-equal-seeds"])
+def test_curve_band_is_the_bootstrap_ci_of_each_step(finals):
+    """The figures' band at each step agrees with rliable's CI of that step's seed values (``stats.mean_ci``) to
+    within the bootstraps' Monte-Carlo error, and is the same on every call (a fixed generator)."""
+    curves = [[(1000, v / 2), (2000, v)] for v in finals]
+    band = stats.mean_curve_ci(curves)
+    assert band == stats.mean_curve_ci(curves)
+    for step, mean, lo, hi in band:
+        vals = [dict(c)[step] for c in curves]
+        m, (rlo, rhi) = stats.mean_ci(vals)
+        assert mean == pytest.approx(m, abs=1e-12) and lo <= mean <= hi
+        assert (lo, hi) == pytest.approx((rlo, rhi), abs=0.02)
+    assert stats.mean_curve_ci([[(0, 0.4), (500, 0.6)]]) == [(0, 0.4, 0.4, 0.4), (500, 0.6, 0.6, 0.6)]
+    with pytest.raises(ValueError, match="finite"):
+        stats.mean_curve_ci([[(0, float("nan"))]])
+
+
+def test_one_seed_rows_show_a_wilson_interval_and_the_tables_leave_provenance_to_the_json(tmp_path):
+    """A one-seed row's interval is the Wilson interval over its episodes, marked, in the table and the JSON; a
+    several-seed row keeps its bootstrap CI (no Wilson field); commit and hardware are in the JSON, not the table."""
+    from fixture_bench.evidence import wilson_interval
+    from fixture_bench.harness.leaderboard import regenerate
+    from fixture_bench.leaderboard_io import atomic_write_json
+
+    res, out = tmp_path / "results", tmp_path / "board"
+    atomic_write_json(res / "peg_insertion" / "sac__optimal__quick__seed0.json", _synthetic_result(0, "optimal", 0.8))
+    for seed, v in enumerate(SYNTHETIC_FINALS["none"]):
+        atomic_write_json(res / "peg_insertion" / f"sac__none__quick__seed{seed}.json", _synthetic_result(seed, "none", v))
+    regenerate(res, out, (load_card("peg_insertion"),))
+    entries = {e["condition"]: e for e in json.loads((out / "peg_insertion.json").read_text())["entries"]}
+    lo, hi = wilson_interval(16, 20)
+    assert entries["optimal"]["wilson95_over_episodes"] == pytest.approx([lo, hi])
+    assert entries["optimal"]["ci95"] == pytest.approx([0.8, 0.8])  # the seeds' CI is kept as it is
+    assert entries["none"]["wilson95_over_episodes"] is None
+    assert (entries["optimal"]["commit"], entries["optimal"]["hardware"]) == ("0123456789ab", "test-cpu")
+    readme = (out / "README.md").read_text()
+    assert f"| sac | optimal | quick | 0.80 [{lo:.2f}, {hi:.2f}] (Wilson, 1 seed) |" in readme
+    header = next(line for line in readme.splitlines() if line.startswith("| learner | condition | profile |"))
+    assert "commit" not in header and "hardware" not in header and "env ID" in header
+    assert "0123456789ab" not in readme and "peg_insertion.json" in readme
+    assert (out / "peg_insertion_curves.png").stat().st_size > 5000
+
+
 def test_fixture_speedup_over_longer_runs_without_the_fixture(load_script):
     mod = load_script("fixture_speedup")
     # with the fixture the seed mean first reaches 0.2 at 6k; without, the seeds ran to 10k and 8k: the bound is
@@ -414,7 +458,7 @@ def test_tiny_run_through_train_evaluate_leaderboard(learner, condition, tmp_pat
     (e,) = board["entries"]
     assert set(e) == {"learner", "condition", "profile", "metric", "mean", "ci95", "seeds", "finished", "env_steps",
                       "steps_to_20pct", "wall_time_s", "commit", "hardware", "learner_settings", "env_id",
-                      "first_evaluation_seed"}
+                      "first_evaluation_seed", "wilson95_over_episodes"}
     assert e["env_id"] == "FixturePegInsertion-v2" and e["first_evaluation_seed"] == "10000"
     # the run's settings that differ from the learner's defaults: --learner-args, and the card's utd_ratio for SAC
     want = {"sac": {"batch_size=64", "learning_starts=100", "utd_ratio=2.0"},

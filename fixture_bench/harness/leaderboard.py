@@ -10,7 +10,10 @@ commit, hardware, learner_settings, env_id``: ``mean`` is the final metric's mea
 training steps among its seeds, ``finished`` whether every seed trained for the card's whole budget, ``learner_settings`` the runs' learner
 hyperparameters that differ from the learner's defaults (the card's ``[learners.<name>]`` and ``--learner-args``),
 ``env_id`` the env ID(s) its runs measured (the card's, or an earlier version its ``[carried_results]`` carries),
-``first_evaluation_seed`` the seed of its runs' first evaluation episode (the others follow it).
+``first_evaluation_seed`` the seed of its runs' first evaluation episode (the others follow it),
+``wilson95_over_episodes`` for a one-seed entry (the probe's) whose metric is a per-episode success, the 95% Wilson
+interval of its success rate over the final checkpoint's episodes (its ``ci95`` over one seed has zero width), else
+None. The README's tables leave ``commit`` and ``hardware`` to the JSON.
 
 Order, so that a rebuild gives the same bytes: the README's sections follow the cards sorted by name
 (``list_cards``); within a task, entries are sorted by learner, profile, then condition (``none``, ``suboptimal``,
@@ -38,9 +41,7 @@ from fixture_bench.leaderboard_io import REPO_ROOT, atomic_write_json, check_res
 from fixture_bench.leaderboard_io import DIRTY_ACCEPTED, atomic_write_text, commit_label, refuse_dirty, result_git
 
 CONDITION_COLORS = {"none": "C3", "suboptimal": "C1", "optimal": "C2"}
-"""One colour per condition in the figures (red, orange, green); a learner is told by its line style."""
-LEARNER_STYLES = (("-", "o"), ("--", "s"), ("-.", "^"), (":", "v"))
-"""Line style and marker of each trained learner (in name order); the untrained probe is a dotted flat line."""
+"""One colour per condition in the figures (red, orange, green); each learner has its own panel."""
 TRIALS = 5
 """The paper's simulation table: each method's final policy in 5 trials with perturbed object positions (k/5);
 here the first 5 evaluation episodes (seeds) of the final checkpoint, per training seed."""
@@ -119,6 +120,20 @@ def steps_to_20pct(curve: list[tuple[int, float, float, float]]) -> Optional[int
     return stats.steps_to_threshold([(s, m) for s, m, _, _ in curve])
 
 
+def wilson_over_episodes(card: TaskCard, runs: list[dict]) -> Optional[list[float]]:
+    """The 95% Wilson interval over the final checkpoint's episodes of a one-seed entry whose metric is a success
+    per episode (0 or 1); None for several seeds (their CI is the bootstrap's over seeds) or a non-binary metric."""
+    from fixture_bench.evidence import wilson_interval
+
+    if len(runs) != 1:
+        return None
+    eps = runs[0]["curve"][-1].get(f"episode_{card.metric}")
+    if not eps or any(v not in (0, 1) for v in eps):
+        return None
+    lo, hi = wilson_interval(int(sum(eps)), len(eps))
+    return [lo, hi]
+
+
 def entry(card: TaskCard, key: tuple[str, str, str], runs: list[dict]) -> dict:
     learner, cond, profile = key
     finals = [r["final"][card.metric] for r in runs]
@@ -136,6 +151,7 @@ def entry(card: TaskCard, key: tuple[str, str, str], runs: list[dict]) -> dict:
         "env_id": _joined(r["env_id"] for r in runs),
         "learner_settings": _joined(learner_settings(r) for r in runs),
         "first_evaluation_seed": _joined(_first_evaluation_seed(r) for r in runs),
+        "wilson95_over_episodes": wilson_over_episodes(card, runs),
     }
 
 
@@ -163,41 +179,52 @@ def _save_figure(fig, path: Path) -> Path:
 
 
 def plot_curves(card: TaskCard, groups: dict, path: Path) -> Path:
-    """The learning curves of every (learner, condition, profile) on one axes: the seed mean, a band from the
-    lowest to the highest seed; an untrained learner (the probe) as a dashed horizontal line."""
+    """The paper's Fig. 4: a grid of panels, one per learner (its reward track in its name: ``sac+dense``) and
+    profile, each with its conditions: the seed mean and its 95% stratified-bootstrap CI band over seeds
+    (``stats.mean_curve_ci``, fixed seed); an untrained learner (the probe, one seed) as a dotted horizontal line
+    with its Wilson band over episodes."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(11, 5))
     budget = card.protocol.training_steps
     extra_conds = sorted({k[1] for k in groups} - set(CONDITION_COLORS))
     colors = {**CONDITION_COLORS, **{c: f"C{4 + i}" for i, c in enumerate(extra_conds)}}
-    learners = sorted({k[0] for k in groups if k[0] != "probe"})
-    styles = {lr: LEARNER_STYLES[i % len(LEARNER_STYLES)] for i, lr in enumerate(learners)}
-    for key in sorted(groups, key=_order):
-        learner, cond, profile = key
-        if is_removal_condition(cond):  # their steps count from the removal's start: plot_removal draws them
-            continue
-        runs = groups[key]
-        curve = seed_mean_curve(runs, card.metric)
-        label = f"{learner} / {cond} ({profile}, {len(runs)} seed{'s' if len(runs) > 1 else ''})"
-        if all(r["env_steps"] == 0 for r in runs):  # untrained: one value for the whole budget
-            ax.hlines(curve[0][1], 0, budget, linestyles=(0, (1, 1.5)), lw=2, colors=colors[cond], label=label)
-            continue
-        steps = [c[0] for c in curve]
-        ls, marker = styles[learner]
-        ax.plot(steps, [c[1] for c in curve], ls=ls, marker=marker, ms=3, color=colors[cond], label=label)
-        ax.fill_between(steps, [c[2] for c in curve], [c[3] for c in curve], color=colors[cond], alpha=0.15)
-    ax.axhline(stats.THRESHOLD, color="grey", lw=0.8, ls=":")
-    ax.set_xlim(0, budget)
-    ax.set_ylim(-0.02, 1.02)
-    ax.set_xlabel("training env steps")
-    ax.set_ylabel(f"{card.metric} (held-out evaluation episodes)")
-    ax.set_title(f"{card.name} ({card.env_id}): learning curves, band = lowest to highest seed")
-    if groups:  # beside the axes: a legend inside them hid the curves' last quarter, where the runs end
-        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
+    # removal runs' steps count from the removal's start: plot_removal draws them
+    keys = sorted((k for k in groups if not is_removal_condition(k[1])), key=_order)
+    panels = sorted({(k[0], k[2]) for k in keys})
+    ncols = min(3, max(1, len(panels)))
+    nrows = max(1, -(-len(panels) // ncols))
+    fig, axes = plt.subplots(nrows, ncols, figsize=(5.2 * ncols, 3.8 * nrows), squeeze=False, sharey=True)
+    for ax, (learner, profile) in zip(axes.ravel(), panels):
+        for key in (k for k in keys if (k[0], k[2]) == (learner, profile)):
+            cond = key[1]
+            runs = groups[key]
+            label = f"{cond} ({len(runs)} seed{'s' if len(runs) > 1 else ''})"
+            if all(r["env_steps"] == 0 for r in runs):  # untrained: one value for the whole budget
+                value = seed_mean_curve(runs, card.metric)[0][1]
+                ax.hlines(value, 0, budget, linestyles=(0, (1, 1.5)), lw=2, colors=colors[cond], label=label)
+                w = wilson_over_episodes(card, runs)
+                if w is not None:
+                    ax.fill_between([0, budget], [w[0]] * 2, [w[1]] * 2, color=colors[cond], alpha=0.12)
+                continue
+            curve = stats.mean_curve_ci([[(row["step"], row[card.metric]) for row in r["curve"]] for r in runs])
+            steps = [c[0] for c in curve]
+            ax.plot(steps, [c[1] for c in curve], marker="o", ms=2.5, color=colors[cond], label=label)
+            ax.fill_between(steps, [c[2] for c in curve], [c[3] for c in curve], color=colors[cond], alpha=0.18)
+        ax.axhline(stats.THRESHOLD, color="grey", lw=0.8, ls=":")
+        ax.set_xlim(0, budget)
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_title(f"{learner} ({profile})", fontsize=10)
+        ax.set_xlabel("training env steps")
+        ax.legend(fontsize=7, loc="upper left")
+    for ax in axes[:, 0]:
+        ax.set_ylabel(f"{card.metric} (held-out episodes)")
+    for ax in axes.ravel()[len(panels):]:
+        ax.set_visible(False)
+    fig.suptitle(f"{card.name} ({card.env_id}): learning curves, band = 95% stratified-bootstrap CI over seeds "
+                 "(probe: Wilson over episodes)", fontsize=11)
     return _save_figure(fig, path)
 
 
@@ -218,19 +245,20 @@ def plot_removal(card: TaskCard, groups: dict, path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(9, 6))
     ax2 = ax.twinx()
     end = 0
+    held, trained = [], []
     for key in sorted((k for k in groups if is_removal_condition(k[1])), key=_order):
         learner, variant, profile = key
         runs = groups[key]
         color = REMOVAL_COLORS[variant.removesuffix(CONTEXT_SUFFIX)]
-        curve = seed_mean_curve(runs, card.metric)
-        ax.plot([c[0] for c in curve], [c[1] for c in curve], marker="s" if variant.endswith(CONTEXT_SUFFIX) else "o", ms=4,
-                color=color, ls="--" if variant.endswith(CONTEXT_SUFFIX) else "-",
-                label=f"{learner} / {variant} ({profile}, {len(runs)} seeds): held-out, {runs[0]['training']['evaluated_in']}")
+        curve = stats.mean_curve_ci([[(row["step"], row[card.metric]) for row in r["curve"]] for r in runs])
+        held.extend(ax.plot([c[0] for c in curve], [c[1] for c in curve], marker="s" if variant.endswith(CONTEXT_SUFFIX) else "o",
+                            ms=4, color=color, ls="--" if variant.endswith(CONTEXT_SUFFIX) else "-",
+                            label=f"{learner} / {variant} ({profile}, {len(runs)} seeds), in {runs[0]['training']['evaluated_in']}"))
         ax.fill_between([c[0] for c in curve], [c[2] for c in curve], [c[3] for c in curve], color=color, alpha=0.12)
         train = stats.mean_curve([[(row["step"], row["success_rate"]) for row in r["training"]["training_curve"]] for r in runs])
         if train:
-            ax.plot([c[0] for c in train], [c[1] for c in train], lw=0.8, color=color, alpha=0.7,
-                    label=f"{variant}: training episodes (last 20)")
+            trained.extend(ax.plot([c[0] for c in train], [c[1] for c in train], lw=0.8, color=color, alpha=0.7,
+                                   label=f"{variant}"))
         protocol = RemovalProtocol(**runs[0]["training"]["removal"])
         end = max(end, protocol.total_steps)
         steps = list(range(0, protocol.total_steps + 1, max(1, protocol.interval_steps // 20)))
@@ -240,9 +268,15 @@ def plot_removal(card: TaskCard, groups: dict, path: Path) -> Path:
     ax.set_ylim(-0.02, 1.02)
     ax.set_xlabel("training env steps since the removal began")
     ax.set_ylabel(f"{card.metric}")
-    ax.set_title(f"{card.name}: fixture removal (band = lowest to highest seed)")
+    ax.set_title(f"{card.name}: fixture removal (band = 95% stratified-bootstrap CI over seeds)")
     # below the axes: inside them it hid the schedule's last steps (the second axis takes the right side)
-    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=2)
+    # two legend groups: the held-out evaluation (the metric) apart from the training episodes' success
+    first = ax.legend(handles=held, title="held-out evaluation (markers)", fontsize=7, title_fontsize=8,
+                      loc="upper left", bbox_to_anchor=(0.0, -0.12))
+    ax.add_artist(first)
+    if trained:
+        ax.legend(handles=trained, title="training episodes, last 20 (thin lines)", fontsize=7, title_fontsize=8,
+                  loc="upper right", bbox_to_anchor=(1.0, -0.12))
     return _save_figure(fig, path)
 
 
@@ -252,6 +286,9 @@ def _placement_cell(placement: dict) -> str:
 
 
 def _ci_cell(e: dict) -> str:
+    w = e.get("wilson95_over_episodes")
+    if w is not None:  # one seed: the bootstrap over seeds is degenerate, the episodes carry the uncertainty
+        return f"{e['mean']:.2f} [{w[0]:.2f}, {w[1]:.2f}] (Wilson, 1 seed)"
     return f"{e['mean']:.2f} [{e['ci95'][0]:.2f}, {e['ci95'][1]:.2f}]"
 
 
@@ -265,7 +302,9 @@ def render_task(card: TaskCard, board: dict, groups: dict, png_name: str) -> str
            f"{card.max_episode_steps} steps (terminations ignored). Learner `probe` is the card's scripted probe "
            f"(`{card.scripted_probe}`, no training; deterministic given the evaluation seeds, so one seed); its "
            f"`none` row is that fixture probe without its fixture, not the strongest no-fixture strategy, which the "
-           f"funnel tables ([funnel](funnel.md) and the per-task ones beside it) measure.\n"]
+           f"funnel tables ([funnel](funnel.md) and the per-task ones beside it) measure. A one-seed row's interval, marked "
+           f"*(Wilson, 1 seed)*, is the 95% Wilson interval of its success rate over its episodes. Each row's commit(s) "
+           f"and hardware are in [{card.name}.json]({card.name}.json) (`commit`, `hardware`).\n"]
     if not es:
         out.append("No results yet.\n")
         return "\n".join(out)
@@ -277,10 +316,15 @@ def render_task(card: TaskCard, board: dict, groups: dict, png_name: str) -> str
         rows.append([e["learner"], e["condition"], e["profile"], _ci_cell(e),
                      None if iqm is None else f"{iqm[0]:.2f} [{iqm[1][0]:.2f}, {iqm[1][1]:.2f}]", round(at_end, 3),
                      e["seeds"], runs[0]["final"]["episodes"], e["first_evaluation_seed"], e["finished"], e["env_steps"], e["steps_to_20pct"], round(e["wall_time_s"]),
-                     e["learner_settings"], e["commit"], e["hardware"], e["env_id"]])
+                     e["learner_settings"], e["env_id"]])
     out.append(markdown_table(["learner", "condition", "profile", f"{card.metric} [95% CI]", "IQM [95% CI]",
                                "success_at_end", "seeds", "episodes per seed", "first evaluation seed", "finished", "env steps", "steps to 20%", "wall time s",
-                               "learner settings", "commit", "hardware", "env ID"], rows))
+                               "learner settings", "env ID"], rows))
+    dirty = [e for e in es if DIRTY_ACCEPTED in e["commit"]]
+    if dirty:  # the commit left the table for the JSON; a row kept from uncommitted code must still say so here
+        out.append("Rows from a checkout with uncommitted code, kept by `--accept-dirty` (their commit reads "
+                   f"*({DIRTY_ACCEPTED})* in the JSON): "
+                   + "; ".join(f"{e['learner']} / {e['condition']} / {e['profile']}" for e in dirty) + ".\n")
     for old, modes in card.carried_results.items():
         out.append(f"Rows of {old} stand for {card.env_id} in the {' and '.join(modes)} track (the card's "
                    f"`[carried_results]`: same physics, observations and success, and that reward unchanged).\n")
@@ -369,7 +413,7 @@ def render_task(card: TaskCard, board: dict, groups: dict, png_name: str) -> str
             sched = runs[0]["training"]["removal"]
             rows.append([e["learner"], e["condition"], e["profile"], _ci_cell(e), e["seeds"], runs[0]["training"]["evaluated_in"],
                          f"{sched['step_m'] * 100:.0f} cm / {sched['interval_steps']} steps to {sched['distance_m'] * 100:.0f} cm, "
-                         f"then {sched['after_steps']}", e["finished"], e["commit"]])
+                         f"then {sched['after_steps']}", e["finished"]])
         out.append("\n### Fixture removal\n\nFrom the SAC policies trained with the optimal fixture (rows above), "
                    "training went on while the physical fixture retreated (`fixture-bench removal`); the metric is the "
                    "final checkpoint's on the held-out episodes with the fixture gone (`removed`; `removed_field`: the "
@@ -377,7 +421,7 @@ def render_task(card: TaskCard, board: dict, groups: dict, png_name: str) -> str
                    "field's shape inferred from the context depth image with the fixture in place, not the spec's. "
                    "*finished*: the card's own schedule (a compressed one is not).\n")
         out.append(markdown_table(["learner", "variant", "profile", f"{card.metric} after removal [95% CI]", "seeds",
-                                   "evaluated in", "schedule", "finished", "commit"], rows))
+                                   "evaluated in", "schedule", "finished"], rows))
         out.append(f"\n![fixture removal of {card.name}]({png_name.replace('_curves.png', '_removal.png')})\n")
     return "\n".join(out)
 
@@ -428,9 +472,9 @@ def regenerate(results_dir: Path, out_dir: Path, cards: tuple[TaskCard, ...] = (
             f"# Leaderboards\n\nGenerated by `{command}` from the result files in "
             "`leaderboards/results/<task>/` (one per run: `<learner>__<condition>__<profile>__seed<k>.json`); do not "
             "edit by hand. Sections follow the task cards sorted by name; within a section, rows are sorted by learner, "
-            "profile, then condition (none, suboptimal, optimal, then the others by name). A row whose commit says "
-            f"*{DIRTY_ACCEPTED}* ran from a checkout with uncommitted code and is shown only because the table was "
-            "regenerated with `--accept-dirty`. Add a row with `fixture-bench train` (SAC, PPO), `fixture-bench evaluate --learner probe`, "
+            "profile, then condition (none, suboptimal, optimal, then the others by name). A row listed under its table "
+            f"as *({DIRTY_ACCEPTED})* ran from a checkout with uncommitted code and is shown only because the table was "
+            "regenerated with `--accept-dirty`. Each row's provenance (commits, hardware) is in `<task>.json`. Add a row with `fixture-bench train` (SAC, PPO), `fixture-bench evaluate --learner probe`, "
             "or `fixture_bench.harness.evaluate_policy` for your own policy; `baselines/reproduce.py` reruns them all. "
             "Rows are the sparse-reward track unless the learner carries `+dense` (the task's shaped reward, trained "
             "with terminations ignored: a success pays its reward every step it holds). Other tables in this folder: "

@@ -113,3 +113,25 @@ def speedup(steps_fixture: Optional[int], steps_none: Optional[int], budget: int
         return r, f">= {r:.3g}"
     r = steps_none / steps_fixture
     return r, f"{r:.3g}"
+
+
+def mean_curve_ci(curves: Sequence[Sequence[tuple[int, float]]], seed: int = 0,
+                  reps: int = BOOTSTRAP_REPS) -> list[tuple[int, float, float, float]]:
+    """Seed curves ``[(step, value), ...]`` -> ``(step, mean, ci_low, ci_high)`` at the steps every seed evaluated:
+    the seed mean and its 95% percentile stratified-bootstrap CI, the method ``mean_ci`` runs through rliable (one
+    task: seeds resampled with replacement), drawn once for all steps from a generator seeded by ``seed`` so a figure
+    is the same on every rebuild; one seed gives a zero-width band."""
+    if not curves:
+        return []
+    common = sorted(set.intersection(*({s for s, _ in c} for c in curves)))
+    if not common:
+        return []
+    m = np.array([[dict(c)[s] for s in common] for c in curves], dtype=np.float64)  # (seeds, steps)
+    if not np.isfinite(m).all():
+        raise ValueError(f"curve values must be finite, got {m.tolist()}")
+    # one resampling of the seeds per replication, shared by every step: a band is a curve's, not per-point noise
+    idx = np.random.default_rng(seed).integers(0, m.shape[0], size=(reps, m.shape[0]))
+    boot = m[idx].mean(axis=1)  # (reps, steps)
+    lo, hi = np.percentile(boot, [2.5, 97.5], axis=0)
+    mean = m.mean(axis=0)
+    return [(int(s), float(mean[i]), float(lo[i]), float(hi[i])) for i, s in enumerate(common)]
