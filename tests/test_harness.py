@@ -214,6 +214,18 @@ def test_one_seed_rows_show_a_wilson_interval_and_the_tables_leave_provenance_to
     assert (out / "peg_insertion_curves.png").stat().st_size > 5000
 
 
+@pytest.mark.parametrize("entry, cell", [
+    ({"mean": 0.5, "ci95": [0.4, 0.6], "seeds": 3, "wilson95_over_episodes": None}, "0.50 [0.40, 0.60]"),
+    ({"mean": 0.8, "ci95": [0.8, 0.8], "seeds": 1, "wilson95_over_episodes": [0.58, 0.92]},
+     "0.80 [0.58, 0.92] (Wilson, 1 seed)"),
+    ({"mean": 1.0, "ci95": [1.0, 1.0], "seeds": 1, "wilson95_over_episodes": None}, "1.00 (1 seed, no interval)"),
+], ids=["seeds-bootstrap", "one-seed-wilson", "one-seed-continuous-metric"])
+def test_interval_cell(entry, cell):
+    from fixture_bench.harness.leaderboard import _ci_cell
+
+    assert _ci_cell(entry) == cell
+
+
 def test_fixture_speedup_over_longer_runs_without_the_fixture(load_script):
     mod = load_script("fixture_speedup")
     # with the fixture the seed mean first reaches 0.2 at 6k; without, the seeds ran to 10k and 8k: the bound is

@@ -289,6 +289,8 @@ def _ci_cell(e: dict) -> str:
     w = e.get("wilson95_over_episodes")
     if w is not None:  # one seed: the bootstrap over seeds is degenerate, the episodes carry the uncertainty
         return f"{e['mean']:.2f} [{w[0]:.2f}, {w[1]:.2f}] (Wilson, 1 seed)"
+    if e["seeds"] == 1:  # a metric that is not a success per episode has no interval over one seed's episodes here
+        return f"{e['mean']:.2f} (1 seed, no interval)"
     return f"{e['mean']:.2f} [{e['ci95'][0]:.2f}, {e['ci95'][1]:.2f}]"
 
 
@@ -303,7 +305,8 @@ def render_task(card: TaskCard, board: dict, groups: dict, png_name: str) -> str
            f"(`{card.scripted_probe}`, no training; deterministic given the evaluation seeds, so one seed); its "
            f"`none` row is that fixture probe without its fixture, not the strongest no-fixture strategy, which the "
            f"funnel tables ([funnel](funnel.md) and the per-task ones beside it) measure. A one-seed row's interval, marked "
-           f"*(Wilson, 1 seed)*, is the 95% Wilson interval of its success rate over its episodes. Each row's commit(s) "
+           f"*(Wilson, 1 seed)*, is the 95% Wilson interval of its success rate over its episodes (a metric that is "
+           f"not a success per episode gets none: *1 seed, no interval*). Each row's commit(s) "
            f"and hardware are in [{card.name}.json]({card.name}.json) (`commit`, `hardware`).\n"]
     if not es:
         out.append("No results yet.\n")
