@@ -306,3 +306,19 @@ def test_refit_pools_the_rounds_of_several_runs_into_a_new_network(tmp_path):
         pooled_triples((a, d))
     with pytest.raises(ValueError, match="not a finished outer-loop run folder"):
         pooled_triples((tmp_path / "nowhere",))
+
+
+def test_qmap_draws_a_refit_network_over_a_runs_rounds(tmp_path):
+    """The pooled Q_w the leaderboard's learned peg rows use has no rounds of its own: drawn over a committed run's
+    rounds and contexts, with its colour bar; a missing network file is refused before drawing."""
+    from fixture_bench.outer.driver import qmap_figure
+
+    runs = Path(__file__).resolve().parents[1] / "leaderboards" / "outer" / "runs"
+    net = runs / "peg_pooled_2400r_fullres_relative" / "qnet.pt"
+    out = qmap_figure(runs / "peg_probe_1600r_k2_64l_credit", tmp_path / "q.png", qnet=net)
+    assert out["qnet"] == str(net) and set(out["argmax_per_slice"]) == {"θ = -15°", "θ = 0°", "θ = 15°"}
+    assert all(0.0 <= v["q"] <= 1.0 for v in out["argmax_per_slice"].values())
+    assert (tmp_path / "q.png").stat().st_size > 5000
+    with pytest.raises(ValueError, match="no Q-network file"):
+        qmap_figure(runs / "peg_probe_1600r_k2_64l_credit", tmp_path / "r.png", qnet=tmp_path / "missing.pt")
+    assert not (tmp_path / "r.png").exists()

@@ -679,10 +679,12 @@ def qmap_slices(names: tuple[str, ...], optimal_third: float) -> list[tuple[floa
 
 
 def qmap_figure(run_dir: Path, out_png: Path, names: tuple[str, ...] = ("x", "y", "theta"),
-                layout_seed: Optional[int] = None, grid: int = 61) -> dict:
+                layout_seed: Optional[int] = None, grid: int = 61, qnet: Optional[Path] = None) -> dict:
     """The paper's Q-map: Q_w's predicted R^f over the table-frame (x, y) plane at three values of the pose's third
     coordinate (``qmap_slices``), for one context of the run (the most used one by default), with the task's
-    reference (hole, bolt, slot) and the optimal pose marked. Returns what it drew."""
+    reference (hole, bolt, slot) and the optimal pose marked. ``qnet``: the network to draw (default the run's own
+    ``qnet.pt``), e.g. a refit one (``scripts/refit_qnet.py``) that the leaderboard's learned rows use, over this run's
+    rounds and contexts. Returns what it drew."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -691,7 +693,10 @@ def qmap_figure(run_dir: Path, out_png: Path, names: tuple[str, ...] = ("x", "y"
 
     from fixture_bench.outer.qnet import QNet
 
-    net = QNet.load(run_dir / "qnet.pt")
+    qnet = Path(qnet) if qnet is not None else run_dir / "qnet.pt"
+    if not qnet.is_file():
+        raise ValueError(f"qmap_figure: no Q-network file {qnet}")
+    net = QNet.load(qnet)
     recs = read_rounds(run_dir / "rounds.jsonl")
     if layout_seed is None:
         seeds = [r["layout_seed"] for r in recs]
@@ -724,7 +729,8 @@ def qmap_figure(run_dir: Path, out_png: Path, names: tuple[str, ...] = ("x", "y"
             ax.set_ylabel("y, table frame (m)")
         fig.colorbar(im, ax=axes, shrink=0.8, label="predicted R^f (darker = higher)")
         np.atleast_1d(axes)[0].legend(loc="lower left", fontsize=7)
-    fig.suptitle(f"Q_w for layout {layout_seed}, fitted on {len(recs)} rounds ({run_dir.name})")
+    fitted = f"{run_dir.name}" if qnet == run_dir / "qnet.pt" else f"{qnet.parent.name}, drawn over {run_dir.name}"
+    fig.suptitle(f"Q_w for layout {layout_seed}, {len(recs)} rounds ({fitted})")
     out_png.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{out_png.name}.", suffix=".tmp.png", dir=out_png.parent)
     os.close(fd)
@@ -733,7 +739,7 @@ def qmap_figure(run_dir: Path, out_png: Path, names: tuple[str, ...] = ("x", "y"
     os.replace(tmp, out_png)  # a figure is derived from the run's files: the newest run's replaces it
     best = {t: (float(q.max()), float(xs[np.unravel_index(q.argmax(), q.shape)[1]]),
                 float(ys[np.unravel_index(q.argmax(), q.shape)[0]])) for t, q in maps.items()}
-    return {"layout_seed": int(layout_seed), "reference_xy_table": ref[:2].tolist(), "optimal_pose_table": opt.tolist(),
+    return {"layout_seed": int(layout_seed), "qnet": str(qnet), "reference_xy_table": ref[:2].tolist(), "optimal_pose_table": opt.tolist(),
             "argmax_per_slice": {k: {"q": v[0], "x": v[1], "y": v[2]} for k, v in best.items()}}
 
 
