@@ -197,6 +197,7 @@ def plot_curves(card: TaskCard, groups: dict, path: Path) -> Path:
     ncols = min(3, max(1, len(panels)))
     nrows = max(1, -(-len(panels) // ncols))
     fig, axes = plt.subplots(nrows, ncols, figsize=(5.2 * ncols, 3.8 * nrows), squeeze=False, sharey=True)
+    wilson_drawn = False
     for ax, (learner, profile) in zip(axes.ravel(), panels):
         for key in (k for k in keys if (k[0], k[2]) == (learner, profile)):
             cond = key[1]
@@ -207,6 +208,7 @@ def plot_curves(card: TaskCard, groups: dict, path: Path) -> Path:
                 ax.hlines(value, 0, budget, linestyles=(0, (1, 1.5)), lw=2, colors=colors[cond], label=label)
                 w = wilson_over_episodes(card, runs)
                 if w is not None:
+                    wilson_drawn = True
                     ax.fill_between([0, budget], [w[0]] * 2, [w[1]] * 2, color=colors[cond], alpha=0.12)
                 continue
             curve = stats.mean_curve_ci([[(row["step"], row[card.metric]) for row in r["curve"]] for r in runs])
@@ -218,13 +220,13 @@ def plot_curves(card: TaskCard, groups: dict, path: Path) -> Path:
         ax.set_ylim(-0.02, 1.02)
         ax.set_title(f"{learner} ({profile})", fontsize=10)
         ax.set_xlabel("training env steps")
-        ax.legend(fontsize=7, loc="upper left")
+        ax.legend(fontsize=7, loc="best")  # curves rise or stay flat by task: a fixed corner hid some of them
     for ax in axes[:, 0]:
         ax.set_ylabel(f"{card.metric} (held-out episodes)")
     for ax in axes.ravel()[len(panels):]:
         ax.set_visible(False)
-    fig.suptitle(f"{card.name} ({card.env_id}): learning curves, band = 95% stratified-bootstrap CI over seeds "
-                 "(probe: Wilson over episodes)", fontsize=11)
+    fig.suptitle(f"{card.name} ({card.env_id}): learning curves, band = 95% stratified-bootstrap CI over seeds"
+                 + (" (one seed, untrained: Wilson over episodes)" if wilson_drawn else ""), fontsize=11)
     return _save_figure(fig, path)
 
 
