@@ -14,7 +14,7 @@ PKG = Path(__file__).resolve().parent.parent / "fixture_bench"
 LAYERS = {
     "primitives": ("fixture_bench.fixtures", "fixture_bench.potential_field", "fixture_bench.meshes", "fixture_bench.bandits",
                    "fixture_bench.vec", "fixture_bench.agents", "fixture_bench.impedance", "fixture_bench.single_env",
-                   "fixture_bench.vulkan_check", "fixture_bench.leaderboard_io"),
+                   "fixture_bench.vulkan_check", "fixture_bench.leaderboard_io", "fixture_bench.progress"),
     "tasks": ("fixture_bench.tasks",),
     "scripted policies": ("fixture_bench.scripted",),
     # the task cards are data about tasks (checked against the registered envs and the scripted policies' names)
