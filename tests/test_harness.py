@@ -5,6 +5,7 @@ leaderboard as subprocesses, asserting on the files they produce."""
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -393,6 +394,20 @@ def test_tiny_run_through_train_evaluate_leaderboard(learner, condition, tmp_pat
     assert (cfg["algo"], cfg["total_timesteps"], cfg["checkpoint_interval_steps"], cfg["fixture"]) == (learner, 400, 200, condition)
     assert cfg["env_kwargs"] == {"max_episode_steps": 100} and r["training"]["budget_steps"] == 40000
     assert r["training_wall_time_s"] > 0 and r["wall_time_s"] >= r["training_wall_time_s"]
+    # the evaluation's scalars sit in the run's TensorBoard log beside training's, at each checkpoint's step
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(run_dir / "tb"))
+    acc.Reload()
+    tags = set(acc.Tags()["scalars"])
+    assert {"eval/success_once", "eval/metric", "eval/steps_to_20pct"} <= tags and "train/steps_per_s" in tags
+    assert [(e.step, e.value) for e in acc.Scalars("eval/success_once")] == \
+        [(row["step"], pytest.approx(row["success_once"])) for row in r["curve"]]
+    assert [e.value for e in acc.Scalars("eval/metric")] == [pytest.approx(row["success_once"]) for row in r["curve"]]
+    reached = [row["step"] for row in r["curve"] if row["success_once"] >= 0.2]
+    for e in acc.Scalars("eval/steps_to_20pct"):  # NaN until the curve reaches 20%, then the first step that did
+        first = min((s for s in reached if s <= e.step), default=None)
+        assert math.isnan(e.value) if first is None else e.value == first
 
     if learner == "sac":  # (once: a subprocess costs seconds) the result exists: train refuses before any work
         before = path.read_bytes()

@@ -31,6 +31,7 @@ from fixture_bench.cards import TaskCard, resolve_task
 from fixture_bench.harness.evaluate import (Evaluator, ProbePolicy, check_episode_range, condition_env_kwargs,
                                             evaluate_policy, evaluation_conditions, record_episode_range)
 from fixture_bench.harness.results import RESULTS_DIR, build_result, check_result_free, result_path, write_result_file
+from fixture_bench.harness.stats import steps_to_threshold
 from fixture_bench.leaderboard_io import REPO_ROOT
 
 TRAINED_LEARNERS = ("sac", "ppo")
@@ -169,6 +170,17 @@ def learner_config(cfg: TrainConfig, card: TaskCard, env_wrapper: Optional[Calla
         resume=cfg.resume, exp_name=cfg.learner)
 
 
+def _eval_points(curve: list[dict], metric: str) -> list[tuple[int, dict[str, float]]]:
+    """TensorBoard's ``eval/*`` of a learning curve at each evaluated step: ``success_once``, ``metric`` (the card's)
+    and ``steps_to_20pct`` of the curve so far (NaN, a gap in TensorBoard, until it reaches 20%)."""
+    rows, out = sorted(curve, key=lambda r: r["step"]), []
+    for i, row in enumerate(rows):
+        reached = steps_to_threshold([(r["step"], r[metric]) for r in rows[:i + 1]])
+        out.append((row["step"], {"success_once": row["success_once"], "metric": row[metric],
+                                  "steps_to_20pct": float("nan") if reached is None else float(reached)}))
+    return out
+
+
 def evaluate_run(card: TaskCard, cfg: HarnessConfig, run_dir: Path, training_wall_time_s: Optional[float] = None, *,
                  env_wrapper: Optional[Callable] = None, extra_info_keys: tuple[str, ...] = (),
                  training_extra: Optional[dict] = None) -> tuple[dict, Path]:
@@ -176,7 +188,7 @@ def evaluate_run(card: TaskCard, cfg: HarnessConfig, run_dir: Path, training_wal
     ``extra_info_keys``: as :class:`~fixture_bench.harness.evaluate.Evaluator`'s (condition ``learned``);
     ``training_extra``: further entries of the result's ``training`` record (the learned placement's file)."""
     from fixture_bench.learners import load_checkpoint, load_policy
-    from fixture_bench.learners.runlog import list_checkpoints
+    from fixture_bench.learners.runlog import list_checkpoints, write_eval_scalars
 
     learner = _track_learner(cfg.learner, cfg.reward_mode)
     path = result_path(cfg.results_dir, card, learner, cfg.condition, cfg.profile, cfg.seed)
@@ -223,6 +235,7 @@ def evaluate_run(card: TaskCard, cfg: HarnessConfig, run_dir: Path, training_wal
                       f"{card.metric} {row[card.metric]:.2f} over {row['episodes']} episodes ({stats.wall_time_s:.0f} s)",
                       flush=True)
         curves[cond] = rows
+    write_eval_scalars(run_dir, _eval_points(curves[cfg.condition], card.metric))
     training = {"run_dir": str(run_dir), "config": stored, "summary": summary,
                 "checkpoints_saved": sorted(ckpts), "budget_steps": card.protocol.training_steps, **(training_extra or {})}
     finished = (summary is not None and env_steps >= card.protocol.training_steps

@@ -575,6 +575,29 @@ def _check_same_config(stored: dict, given: dict, run_dir: Path, defaults: dict)
         raise ValueError(f"--resume: the config differs from {run_dir / 'config.json'}: {lines}")
 
 
+EVAL_EVENTS_SUFFIX = ".eval"
+"""The file name suffix of the evaluation's TensorBoard event files in a run's ``tb/`` (beside training's)."""
+
+
+def write_eval_scalars(run_dir: Path | str, points: list[tuple[int, dict[str, float]]]) -> Path:
+    """The evaluation of a run's checkpoints as TensorBoard scalars in its ``tb/`` (``eval/<name>`` at each
+    ``(env step, {name: value})``), beside the training's ``train/*``. An earlier evaluation's event files are
+    replaced (its result file is too), so TensorBoard never shows two evaluations as one curve."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    tb = Path(run_dir) / "tb"
+    for old in tb.glob(f"events.out.tfevents.*{EVAL_EVENTS_SUFFIX}"):
+        old.unlink()
+    writer = SummaryWriter(str(tb), filename_suffix=EVAL_EVENTS_SUFFIX)
+    try:
+        for step, scalars in points:
+            for name, value in scalars.items():
+                writer.add_scalar(f"eval/{name}", float(value), int(step))
+    finally:
+        writer.close()
+    return tb
+
+
 def crossed(prev_step: int, step: int, interval: int) -> bool:
     """Whether a multiple of ``interval`` lies in ``(prev_step, step]``."""
     return step // interval > prev_step // interval
