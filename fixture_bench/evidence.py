@@ -34,6 +34,7 @@ from fixture_bench import leaderboard_io as lio
 from fixture_bench.scripted import scripted_policies
 from fixture_bench.scripted import run_scripted_episodes
 from fixture_bench.cards import METRIC_INFO_KEYS, end_of_episode_metrics, load_card, resolve_task
+from fixture_bench.progress import progress
 
 SCHEMA = "fixture_bench.funnel/1"
 PROBE_MODES = ("none", "suboptimal", "optimal", "blocking")
@@ -235,6 +236,7 @@ def run_conditions(cfg: EvidenceConfig) -> tuple[list[dict], dict]:
     runs = [(plan.probe, m) for m in PROBE_MODES] + [(s, "none") for s in searches]
     runs += [(p, m) for p, m in plan.extra_runs if p in searches]
     rows = []
+    bar = progress(len(runs) * len(seeds), f"funnel {cfg.env_id}", "episodes")
     for policy_name, mode in runs:
         policy = policies[policy_name](num_envs=1)
         t0 = time.perf_counter()
@@ -255,6 +257,8 @@ def run_conditions(cfg: EvidenceConfig) -> tuple[list[dict], dict]:
         tr = f", turning rate {rows[-1]['turning_rate']:.2f}" if "turning_rate" in rows[-1] else ""
         print(f"  {policy_name:20s} fixture={mode:10s} {k:3d}/{len(seeds)} = {k / len(seeds):.2f}  "
               f"(95% CI {lo:.2f}-{hi:.2f}{tr}, {rows[-1]['wall_time_s']:.0f} s)", flush=True)
+        bar.update(len(seeds))
+    bar.close()
     params = plan.parameters(env) | env.unwrapped.control_mode_record  # env_kwargs_json may name another mode
     env.close()
     return rows, params

@@ -71,6 +71,7 @@ from fixture_bench.leaderboard_io import (
     utc_timestamp,
     write_result,
 )
+from fixture_bench.progress import progress
 
 GRAVITY_M_S2 = 9.81
 ACTION_STYLES = ("uniform", "sticky")
@@ -511,11 +512,13 @@ def run(cfg: RobustnessConfig) -> dict:
         )
 
     done = start_episode
+    bar = progress(cfg.episodes, "robustness", "episodes", initial=start_episode)
     try:
         for episode in range(start_episode, cfg.episodes):
             cond = conds[episode % len(conds)]
             run_episode(cfg, envs[cond.env_key], cond, episode, tally)
             done = episode + 1
+            bar.update(1)
             if done - start_episode == cfg.memory_baseline_episodes:
                 gc.collect()
                 segment["baseline_episode"], segment["baseline_rss_bytes"] = done, rss_bytes()
@@ -532,6 +535,7 @@ def run(cfg: RobustnessConfig) -> dict:
             if tally.checks["exceptions"]["count"] >= cfg.max_exceptions:
                 aborted = f"stopped after {cfg.max_exceptions} exceptions (episode {episode})"
                 break
+        bar.close()
         # Measured before the envs close: the check is about growth while they run.
         gc.collect()
         segment["end_episode"], segment["end_rss_bytes"] = done, rss_bytes()

@@ -29,6 +29,7 @@ import numpy as np
 import torch
 
 from fixture_bench.cards import LEARNED_CONDITION, METRIC_INFO_KEYS, TaskCard, end_of_episode_metrics, load_card
+from fixture_bench.progress import progress
 
 Policy = Callable[[Any], torch.Tensor]
 
@@ -162,6 +163,7 @@ class Evaluator:
         once, end, rets = [], [], []
         last = {k: [] for k in self.info_keys}
         horizon = card.max_episode_steps
+        bar = progress(episodes, f"evaluate {card.name} in {self.condition}", "episodes")
         for chunk in _batches(padded, self.num_envs):
             obs, _ = self.envs.reset(seed=chunk[0])
             if hasattr(policy, "reset"):
@@ -188,6 +190,8 @@ class Evaluator:
             rets += ep_ret.tolist()
             for k in self.info_keys:
                 last[k] += info[k].cpu().tolist()
+            bar.update(min(len(chunk), episodes - bar.n))  # the last batch's spare envs are not counted
+        bar.close()
         return EpisodeStats(tuple(seeds), tuple(once[:episodes]), tuple(end[:episodes]), tuple(rets[:episodes]),
                             time.perf_counter() - t0, {k: tuple(v[:episodes]) for k, v in last.items()},
                             self.control_mode_record)

@@ -45,6 +45,7 @@ from fixture_bench.harness.results import RESULTS_DIR, build_result, check_resul
 from fixture_bench.harness.train import card_or, check_count, report_errors
 from fixture_bench.leaderboard_io import REPO_ROOT
 from fixture_bench.potential_field import FieldFade
+from fixture_bench.progress import progress
 
 VARIANTS = ("removal", "removal+pf", "removal+pf-fade")
 FIELD_GEOMETRIES = ("spec", "context")
@@ -194,13 +195,16 @@ def removal_main(cfg: RemovalConfig) -> dict:
     # step 0: the policy the removal starts from (the source run's last checkpoint), already in the end's world
     start = max(list_checkpoints(src), key=lambda p: int(p.stem.split("_")[1]))
     points = [(0, start)] + [(s, ckpts[s]) for s in steps]
+    bar = progress(len(points), f"removal {card.name} {label} seed {seed}", "checkpoints")
     with Evaluator(card, cond, num_envs=cfg.eval_num_envs, extra_env_kwargs=extra) as ev:
         for s, ckpt in points:
             stats = ev.run(load_policy(ckpt), prof.evaluation_episodes)
+            bar.update(1)
             row = stats.summary(s) | {"fixture_distance_m": distance_at(protocol, s)}
             rows.append(row)
             print(f"[removal {card.name} {label} seed {seed}] step {s} (fixture {row['fixture_distance_m'] * 100:.0f} cm "
                   f"away) in {cond}: {card.metric} {row[card.metric]:.2f} over {row['episodes']} episodes", flush=True)
+    bar.close()
     training = {"run_dir": str(run_dir), "from_run": str(src), "from_config": stored, "summary": summary,
                 "removal": dataclasses.asdict(protocol), "card_removal": dataclasses.asdict(card.removal),
                 "evaluated_in": cond, "start_checkpoint": str(start), "field_geometry": cfg.field_geometry,

@@ -27,6 +27,7 @@ import tyro
 
 from fixture_bench.learners.nets import Encoder, Preprocess, mlp, obs_shapes
 from fixture_bench.learners.runlog import RunConfig, crossed, env_reset_seed, set_rng_state, start_training
+from fixture_bench.progress import progress
 from fixture_bench.vec import Obs
 
 
@@ -263,6 +264,7 @@ def train(cfg: PPOConfig, env_wrapper: Optional[Callable] = None) -> dict:
             if crossed(prev, global_step, cfg.checkpoint_interval_steps) or final:
                 run.save_checkpoint(global_step, agent_state(), {"rollout": ro.state_dict()})
 
+        bar = progress(cfg.total_timesteps, f"train ppo seed {cfg.seed}", "steps", initial=min(global_step, cfg.total_timesteps))
         while global_step < cfg.total_timesteps:
             while ro.step < cfg.num_steps and global_step < cfg.total_timesteps:
                 agent.pre.update(obs)
@@ -283,6 +285,7 @@ def train(cfg: PPOConfig, env_wrapper: Optional[Callable] = None) -> dict:
                 run.record_episodes(info)
                 obs = next_obs
                 prev, global_step = global_step, global_step + n
+                bar.update(min(global_step, cfg.total_timesteps) - prev)
                 if global_step < cfg.total_timesteps:  # the last checkpoint comes after the last update
                     maybe_log_and_save(prev)
             stats = update(agent, opt, ro, n, cfg)
@@ -290,6 +293,7 @@ def train(cfg: PPOConfig, env_wrapper: Optional[Callable] = None) -> dict:
             ro.step = 0
             if global_step >= cfg.total_timesteps:
                 maybe_log_and_save(global_step - n)  # the rollout is empty now
+        bar.close()
         return run.finish(run.summary(global_step, updates=updates, training_reset_seeds=reset_seeds.as_dict()))
     finally:
         envs.close()

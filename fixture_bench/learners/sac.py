@@ -35,6 +35,7 @@ import tyro
 from fixture_bench.learners.nets import Encoder, EnsembleMLP, Preprocess, mlp, obs_shapes
 from fixture_bench.learners.runlog import (CHECKPOINT_KEYS, RunConfig, check_payload, crossed, env_reset_seed,
                                           load_torch_file, set_rng_state, start_training)
+from fixture_bench.progress import progress
 from fixture_bench.vec import Obs
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
@@ -501,6 +502,7 @@ def train(cfg: SACConfig, env_wrapper: Optional[Callable] = None) -> dict:
                     "updates": updates, "update_credit": credit, "shapes": shapes, "act_dim": act_dim,
                     "action_low": low.cpu(), "action_high": high.cpu()}
 
+        bar = progress(cfg.total_timesteps, f"train sac seed {cfg.seed}", "steps", initial=min(global_step, cfg.total_timesteps))
         while global_step < cfg.total_timesteps:
             agent.pre.update(obs)
             with torch.no_grad():
@@ -517,6 +519,7 @@ def train(cfg: SACConfig, env_wrapper: Optional[Callable] = None) -> dict:
             run.record_episodes(info)
             obs = next_obs
             prev, global_step = global_step, global_step + n
+            bar.update(min(global_step, cfg.total_timesteps) - prev)
             if global_step >= cfg.learning_starts and len(rb) >= cfg.batch_size:
                 credit += n * cfg.utd_ratio
                 bounds = rb.bounds(cfg.gamma) if cfg.clip_q_targets else None
@@ -532,6 +535,7 @@ def train(cfg: SACConfig, env_wrapper: Optional[Callable] = None) -> dict:
             if crossed(prev, global_step, cfg.checkpoint_interval_steps) or final:
                 run.save_checkpoint(global_step, agent_state(), {"replay_buffer": rb.state_dict(),
                                                                  "nstep_window": window.state_dict()})
+        bar.close()
         return run.finish(run.summary(global_step, updates=updates, training_reset_seeds=reset_seeds.as_dict()))
     finally:
         envs.close()

@@ -45,6 +45,7 @@ import numpy as np
 from fixture_bench.bandits.algorithms import SmoothedZooming
 from fixture_bench.leaderboard_io import (REPO_ROOT, _json_default, atomic_write_json, describe_machine, host_kind,
                                           path_inside, utc_timestamp, write_result)
+from fixture_bench.progress import progress
 
 SCHEMA = "fixture_bench.outer/1"
 STATE_FORMAT = "fixture_bench.outer_state/1"
@@ -632,6 +633,7 @@ class OuterRun:
                                 plan["episode_seed"], cfg.probe_near_credit)
                 handles[h] = plan
 
+        bar = progress(cfg.rounds, f"outer {self.card.name} {cfg.inner}", "rounds", initial=self.bandit.n_told)
         try:
             for r in sorted(self.in_flight):  # rounds lost with a killed run: the same context and pose again
                 dispatch(self.in_flight[r])
@@ -643,6 +645,9 @@ class OuterRun:
                 if handles:
                     for h, res in pool.wait_any(list(handles)):
                         self.finish(handles.pop(h), res)
+                bar.update(self.bandit.n_told - bar.n)  # rounds told this pass, in process or from the pool
+            bar.update(self.bandit.n_told - bar.n)  # reruns of a resumed run that were its last rounds
+            bar.close()
         finally:
             if pool is not None:
                 pool.close()
