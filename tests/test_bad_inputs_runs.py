@@ -405,7 +405,8 @@ def test_ctrl_c_in_train_prints_the_resume_command(tmp_path):
             proc.wait(30)
     assert proc.returncode == 130, err[-3000:]
     assert "Traceback" not in err and "KeyboardInterrupt" not in err, err[-3000:]
-    (line,) = [ln for ln in err.splitlines() if ln.strip()]
+    # the one line besides the progress display's interval lines ("[train ...] k/n steps ..."), which a slow start may print
+    (line,) = [ln for ln in err.splitlines() if ln.strip() and not ln.startswith("[train ")]
     prefix = "fixture-bench train: interrupted; continue this run with: "
     assert line.startswith(prefix)
     resumed = shlex.split(line[len(prefix):])
