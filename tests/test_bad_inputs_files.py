@@ -461,7 +461,7 @@ def test_check_out_dir_names_the_file_in_the_way(tmp_path, path, message):
     assert not (tmp_path / "new").exists()
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root may write into a read-only folder")
+@pytest.mark.skipif(os.geteuid() == 0, reason="run as root (as CI is), permission bits do not stop writes, so no read-only folder can be made to test against")
 def test_check_out_dir_refuses_a_read_only_parent(tmp_path):
     ro = tmp_path / "ro"
     ro.mkdir()
