@@ -11,8 +11,9 @@ task's outer-loop rounds (`fixture-bench outer ...` writes `qnet.pt`):
 Then `fixture-bench leaderboard` regenerates the tables.
 """
 
-from fixture_bench.harness.baseline import script_main
-from fixture_bench.outer.placement import LearnedBaselineConfig, run_learned_baseline
+import sys
+
+from fixture_bench.cli import main
 
 if __name__ == "__main__":
-    raise SystemExit(script_main(LearnedBaselineConfig, run_learned_baseline))
+    raise SystemExit(main(["baseline", "learned", *sys.argv[1:]]))

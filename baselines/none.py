@@ -9,9 +9,9 @@ in the card's `none` condition, skipping runs whose result exists and resuming k
 Then `fixture-bench leaderboard` regenerates the tables.
 """
 
-from functools import partial
+import sys
 
-from fixture_bench.harness.baseline import BaselineConfig, run_baseline, script_main
+from fixture_bench.cli import main
 
 if __name__ == "__main__":
-    raise SystemExit(script_main(BaselineConfig, partial(run_baseline, "none")))
+    raise SystemExit(main(["baseline", "none", *sys.argv[1:]]))

@@ -9,9 +9,9 @@ in the card's `optimal` condition, skipping runs whose result exists and resumin
 Then `fixture-bench leaderboard` regenerates the tables.
 """
 
-from functools import partial
+import sys
 
-from fixture_bench.harness.baseline import BaselineConfig, run_baseline, script_main
+from fixture_bench.cli import main
 
 if __name__ == "__main__":
-    raise SystemExit(script_main(BaselineConfig, partial(run_baseline, "optimal")))
+    raise SystemExit(main(["baseline", "optimal", *sys.argv[1:]]))

@@ -14,7 +14,7 @@ must share with this machine. It prints the wall time of this sitting; each resu
 
 import sys
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Optional
 
@@ -22,7 +22,7 @@ from fixture_bench.cards import REQUIRED_CONDITIONS, list_cards, load_card
 from fixture_bench.harness.baseline import BaselineConfig, run_baseline, script_main
 from fixture_bench.harness.leaderboard import LeaderboardConfig
 from fixture_bench.harness.leaderboard import main as leaderboard
-from fixture_bench.leaderboard_io import REPO_ROOT
+from fixture_bench.io import leaderboards_dir as default_leaderboards_dir
 
 
 @dataclass
@@ -36,7 +36,7 @@ class ReproduceConfig(BaselineConfig):
     ray_address: Optional[str] = None
     """Run each card x condition x learner as a Ray task on the existing cluster at this address (``host:port`` of
     its head, ``ray://host:10001`` or ``auto``); default: one run at a time in this process."""
-    leaderboards_dir: Path = REPO_ROOT / "leaderboards"
+    leaderboards_dir: Path = field(default_factory=default_leaderboards_dir)
     """Where the regenerated leaderboard goes."""
     accept_dirty: bool = False
     """Let the leaderboard keep result files from a checkout with uncommitted code (``leaderboard --accept-dirty``)."""

@@ -9,9 +9,9 @@ in the card's `suboptimal` condition, skipping runs whose result exists and resu
 Then `fixture-bench leaderboard` regenerates the tables.
 """
 
-from functools import partial
+import sys
 
-from fixture_bench.harness.baseline import BaselineConfig, run_baseline, script_main
+from fixture_bench.cli import main
 
 if __name__ == "__main__":
-    raise SystemExit(script_main(BaselineConfig, partial(run_baseline, "suboptimal")))
+    raise SystemExit(main(["baseline", "suboptimal", *sys.argv[1:]]))

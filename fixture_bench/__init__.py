@@ -5,7 +5,7 @@ works. ``make_single_env`` gives one CPU env with numpy in and out that passes g
 """
 
 from fixture_bench.tasks import TASK_IDS, FixtureTaskEnv, UncertaintyConfig  # noqa: F401  (registers)
-from fixture_bench.single_env import make_single_env  # noqa: E402
+from fixture_bench.vector.single_env import make_single_env  # noqa: E402
 
 __version__ = "0.1.0"
 __all__ = ["TASK_IDS", "FixtureTaskEnv", "UncertaintyConfig", "make_single_env", "__version__"]

@@ -33,14 +33,14 @@ import types
 import typing
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any, Callable, Mapping, Optional, Union
+from typing import Annotated, Any, Mapping, Optional, Union
 
 import numpy as np
 import tyro
 
-from fixture_bench.fixtures import FRAMES, PoseSpace, as_pose_batch
-from fixture_bench.tasks import FIXTURE_MODES, TASK_IDS
-from fixture_bench.tasks.wrench import turning_rate
+from fixture_bench.scene.fixtures import FRAMES, PoseSpace, as_pose_batch
+from fixture_bench.tasks import FIXTURE_MODES, FixtureTaskEnv
+from fixture_bench.tasks.metrics import (END_OF_EPISODE_METRICS, METRIC_INFO_KEYS, METRICS, end_of_episode_metrics)  # noqa: F401  (names of the card's API before the structure move)
 
 CARDS_PACKAGE = "fixture_bench.task_cards"
 REQUIRED_CONDITIONS = ("none", "suboptimal", "optimal")
@@ -56,35 +56,15 @@ HARNESS_KWARGS = (
 """gym.make kwargs that the harness or the learner chooses; an evaluation condition must not fix them."""
 
 _TOP_KEYS = ("env_id", "description", "max_episode_steps", "scripted_probe", "metric", "protocol", "training_seeds",
-             "evaluation_seeds", "validation_seeds", "training_reset_seeds", "profiles", "fixture_pose_space",
-             "conditions")
+             "evaluation_seeds", "validation_seeds", "training_reset_seeds", "profiles", "conditions")
 _OPTIONAL_TABLES = ("removal", "learners", "carried_results")
 CARRIED_REWARD_MODES = ("sparse", "dense")
 """The reward tracks a card's ``[carried_results]`` may carry from an earlier env ID (the harness's reward modes)."""
 _PROTOCOL_KEYS = ("training_steps", "checkpoint_interval_steps", "evaluation_steps_per_checkpoint")
-_POSE_SPACE_KEYS = ("frame", "names", "units", "low", "high")
 _SEED_RANGE_KEYS = ("start", "count")
 _PROFILE_KEYS = ("checkpoint_stride", "evaluation_episodes", "cross_evaluation")
 _REMOVAL_KEYS = ("step_m", "interval_steps", "distance_m", "after_steps", "fade_steps", "speed_m_per_s",
                  "evaluation_condition", "evaluation_condition_field")
-END_OF_EPISODE_METRICS: Mapping[str, tuple[str, Callable[..., float]]] = types.MappingProxyType(
-    {"turning_rate": ("bolt_angle_deg", turning_rate)})
-"""Metrics of a per-step info entry's value at each episode's last step: metric -> (info key, reduction over the
-episodes' values)."""
-METRICS = ("success_once", *END_OF_EPISODE_METRICS)
-"""Metrics the harness computes over evaluation episodes: ``success_once`` is the paper's "completing the task before
-the end of the episode"; ``turning_rate`` the paper's wrench metric (``fixture_bench.tasks.wrench.turning_rate`` of the
-bolt's angle at each episode's end, which the task reports as ``info["bolt_angle_deg"]``)."""
-METRIC_INFO_KEYS: Mapping[str, tuple[str, ...]] = types.MappingProxyType(
-    {"success_once": (), **{m: (key,) for m, (key, _) in END_OF_EPISODE_METRICS.items()}})
-"""The per-step info entries each metric needs at the evaluation episodes' last step."""
-
-
-def end_of_episode_metrics(final_info: Mapping[str, Any]) -> dict[str, float]:
-    """Every ``END_OF_EPISODE_METRICS`` entry whose info key ``final_info`` holds (key -> the episodes' last values)."""
-    return {m: reduce(final_info[key]) for m, (key, reduce) in END_OF_EPISODE_METRICS.items() if key in final_info}
-
-
 CROSS_EVALUATION = ("all", "final")
 PAPER_PROFILE = "paper"
 """The profile every card has: the protocol as the paper runs it (derived from ``[protocol]``, not written in a card)."""
@@ -169,7 +149,7 @@ class Profile:
 
 @dataclass(frozen=True)
 class CardPoseSpace:
-    """The fixture pose space a card declares (it must equal the env's ``fixture_pose_space`` in ``frame``)."""
+    """A task's fixture pose space as the card gives it: read from the env class (:func:`pose_space_of`)."""
 
     frame: str
     """The fixture frame the bounds are in: ``task`` or ``table``."""
@@ -237,7 +217,7 @@ class TaskCard:
     max_episode_steps: int
     """Control steps per episode (the harness passes it to gym.make)."""
     scripted_probe: str
-    """Name of the task's scripted probe in a ``*_POLICIES`` registry of ``fixture_bench.scripted``."""
+    """Name of the task's scripted probe: a policy its scripted file registers (``fixture_bench.scripted.register_task``)."""
     metric: str
     """The leaderboard's per-episode metric (one of ``METRICS``), averaged over evaluation episodes."""
     protocol: Protocol
@@ -251,7 +231,7 @@ class TaskCard:
     setting, a probe parameter) is made on, so that no choice reads the held-out evaluation episodes."""
     training_reset_seeds: SeedRange
     """The reset seeds of training episodes: every reset of a learner's envs, autoresets included, draws its seed
-    from here (``fixture_bench.vec.make_vec_env``'s ``reset_seed_range``)."""
+    from here (``fixture_bench.vector.vec_env.make_vec_env``'s ``reset_seed_range``)."""
     profiles: Mapping[str, Profile]
     """Evaluation profiles by name: ``paper`` (derived from the protocol) and the card's own (e.g. ``quick``)."""
     fixture_pose_space: CardPoseSpace
@@ -449,11 +429,16 @@ def parse_card(data: Mapping[str, Any], name: str, source: str = "<memory>") -> 
     w = f"task card {source}"
     if not isinstance(data, Mapping):
         raise ValueError(f"{w}: a card is a TOML table, got {type(data).__name__}")
+    if "fixture_pose_space" in data:
+        raise ValueError(f"{w}: [fixture_pose_space] is no card field any more: the card reads the pose space from the "
+                         "env class (its fixture_spec); remove the table")
     _check_keys({k: v for k, v in data.items() if k not in _OPTIONAL_TABLES}, _TOP_KEYS, w)
 
     env_id = _string(data["env_id"], f"{w}: env_id")
-    if env_id not in TASK_IDS:
-        raise ValueError(f"{w}: env_id={env_id!r} is not a fixture-bench task; registered: {', '.join(TASK_IDS)}")
+    tasks = fixture_task_ids()
+    if env_id not in tasks:
+        raise ValueError(f"{w}: env_id={env_id!r} is not a registered fixture-bench task (a FixtureTaskEnv); "
+                         f"registered: {', '.join(tasks)}")
     description = _string(data["description"], f"{w}: description")
     max_steps = _positive_int(data["max_episode_steps"], f"{w}: max_episode_steps")
     probe = _string(data["scripted_probe"], f"{w}: scripted_probe")
@@ -479,7 +464,8 @@ def parse_card(data: Mapping[str, Any], name: str, source: str = "<memory>") -> 
     reset_range = _parse_seed_range(data["training_reset_seeds"], f"{w}: training_reset_seeds")
     _check_disjoint({"evaluation_seeds": seeds, "validation_seeds": validation, "training_reset_seeds": reset_range}, w)
     profiles = _parse_profiles(data["profiles"], protocol, max_steps, len(seeds), f"{w}: [profiles]")
-    space = _parse_pose_space(data["fixture_pose_space"], f"{w}: [fixture_pose_space]")
+    env_cls = _env_class(env_id)
+    space = pose_space_of(env_cls)
 
     conds = data["conditions"]
     if not isinstance(conds, Mapping):
@@ -487,7 +473,6 @@ def parse_card(data: Mapping[str, Any], name: str, source: str = "<memory>") -> 
     missing = [c for c in REQUIRED_CONDITIONS if c not in conds]
     if missing:
         raise ValueError(f"{w}: missing condition(s) {missing} in [conditions]; a card needs {', '.join(REQUIRED_CONDITIONS)}")
-    env_cls = _env_class(env_id)
     conditions = {}
     for cname, kwargs in conds.items():
         where = f"{w}: [conditions.{cname}]"
@@ -701,35 +686,23 @@ def _check_disjoint(fields: Mapping[str, tuple[int, ...] | SeedRange], where: st
                 raise ValueError(f"{where}: {a} and {b} must be disjoint; both hold {shared[:5]}")
 
 
-def _parse_pose_space(t, where: str) -> CardPoseSpace:
-    if not isinstance(t, Mapping):
-        raise ValueError(f"{where} must be a table with {', '.join(_POSE_SPACE_KEYS)}, got {t!r}")
-    _check_keys(t, _POSE_SPACE_KEYS, where)
-    frame = t["frame"]
-    if frame not in FRAMES:
-        raise ValueError(f"{where} frame={frame!r} is not a fixture frame; allowed: {', '.join(FRAMES)}")
-    out: dict[str, tuple] = {}
-    for k in ("names", "units"):
-        v = t[k]
-        if not isinstance(v, list) or not v or not all(isinstance(s, str) and s for s in v):
-            raise ValueError(f"{where} {k} must be a non-empty list of strings, got {v!r}")
-        out[k] = tuple(v)
-    if len(set(out["names"])) != len(out["names"]):
-        raise ValueError(f"{where} names must be distinct, got {list(out['names'])}")
-    d = len(out["names"])
-    for k in ("units", "low", "high"):
-        v = t[k]
-        if not isinstance(v, list) or len(v) != d:
-            raise ValueError(f"{where} {k} must be a list of {d} values (one per name {list(out['names'])}), got {v!r}")
-    for k in ("low", "high"):
-        for x in t[k]:
-            if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
-                raise ValueError(f"{where} {k} must hold finite numbers, got {x!r}")
-        out[k] = tuple(float(x) for x in t[k])
-    for name, lo, hi in zip(out["names"], out["low"], out["high"]):
-        if not lo < hi:
-            raise ValueError(f"{where} {name}: low={lo:g} must be below high={hi:g}")
-    return CardPoseSpace(frame=frame, **out)
+CARD_POSE_FRAME = "task"
+"""The frame of a card's pose space: the task frame (offsets from the task's reference, e.g. the hole)."""
+
+
+def fixture_task_ids() -> tuple[str, ...]:
+    """Every registered env ID whose class is a ``FixtureTaskEnv`` (the built-in tasks and any outside task whose
+    module has been imported), in registration order."""
+    from mani_skill.utils.registration import REGISTERED_ENVS
+
+    return tuple(k for k, spec in REGISTERED_ENVS.items() if isinstance(spec.cls, type) and issubclass(spec.cls, FixtureTaskEnv))
+
+
+def pose_space_of(env_cls: type) -> CardPoseSpace:
+    """The fixture pose space of a task's env class in the task frame (its ``fixture_spec``; no env is built)."""
+    p = env_cls.fixture_pose_space_of(CARD_POSE_FRAME)
+    return CardPoseSpace(frame=CARD_POSE_FRAME, names=tuple(p.names), units=tuple(p.units),
+                         low=tuple(float(x) for x in p.low), high=tuple(float(x) for x in p.high))
 
 
 def _env_class(env_id: str) -> type:
@@ -859,18 +832,6 @@ def check_card_against_env(card: TaskCard) -> None:
             missing = [k for k in METRIC_INFO_KEYS[card.metric] if k not in info]
             if missing:
                 raise ValueError(f"{w}: metric={card.metric!r} needs info {missing}, which {card.env_id} does not report")
-            base = env.unwrapped
-            got = base.fixture_spec.pose_space(card.fixture_pose_space.frame)
-            want = card.fixture_pose_space
-            if tuple(got.names) != want.names or tuple(got.units) != want.units:
-                raise ValueError(
-                    f"{w}: fixture_pose_space names/units {list(want.names)}/{list(want.units)} differ from the env's "
-                    f"{list(got.names)}/{list(got.units)}"
-                )
-            for k in ("low", "high"):
-                if not np.allclose(getattr(got, k), getattr(want, k), rtol=0, atol=1e-9):
-                    raise ValueError(f"{w}: fixture_pose_space {k}={list(getattr(want, k))} differs from the env's "
-                                     f"{list(getattr(got, k))} ({want.frame} frame)")
         finally:
             env.close()
 

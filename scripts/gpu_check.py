@@ -24,7 +24,7 @@ junit XML, and ``summary.json``.
     python scripts/gpu_check.py --out "$OUT"          # or: OUT=/some/dir python scripts/gpu_check.py
 
 Afterwards, to publish the figures: copy ``$OUT/leaderboards/results/throughput/*.json`` into the repository's
-``leaderboards/results/throughput/`` and run ``python -m fixture_bench.leaderboard_io throughput``.
+``leaderboards/results/throughput/`` and run ``fixture-bench tables throughput``.
 
 SAPIEN loads PhysX's GPU library from ``~/.sapien/physx/<version>/libPhysXGpu_64.so`` and downloads it from
 GitHub when missing; a machine without network needs it there already, or ``--physx-gpu-lib PATH`` (or
@@ -177,7 +177,7 @@ def _measure_mode(backend: str, num_envs: int, steps: int, mode: str, sim_freq: 
 def impedance_step(argv: list[str]) -> int:
     """Step 5 (``gpu_check.py impedance-step ...``): the IK mode at the task's rate and at the impedance's, then the
     impedance mode; writes ``--json-out`` (refusing an existing file) and returns 0 only if every check passed."""
-    from fixture_bench.leaderboard_io import atomic_write_json
+    from fixture_bench.io import atomic_write_json
 
     ap = argparse.ArgumentParser(prog="gpu_check.py impedance-step", description=impedance_step.__doc__)
     ap.add_argument("--backend", required=True, choices=sorted(IMPEDANCE_BACKENDS))
@@ -245,7 +245,7 @@ def preflight(out: Path, physx_lib: str | None) -> dict:
         info["problems"].append(
             f"PhysX's GPU library is missing at {target} and SAPIEN would try to download it from GitHub: put it "
             "there or pass --physx-gpu-lib (from sapien-sim/physx-precompiled, release " + version + ")")
-    r = subprocess.run([sys.executable, "-m", "fixture_bench.vulkan_check"], cwd=ROOT, capture_output=True, text=True,
+    r = subprocess.run([sys.executable, "-m", "fixture_bench.scene.vulkan_check"], cwd=ROOT, capture_output=True, text=True,
                        timeout=180)
     info["vulkan"] = (r.stdout + r.stderr).strip()
     if r.returncode != 0:
@@ -285,7 +285,7 @@ def main() -> int:
 
     lb = out / "leaderboards"
     lb.mkdir(exist_ok=True)
-    bench = [sys.executable, "-m", "fixture_bench.bench", "--sim-backend", "physx_cuda", "--steps", str(args.steps),
+    bench = [sys.executable, "-m", "fixture_bench.benchmarks.throughput", "--sim-backend", "physx_cuda", "--steps", str(args.steps),
              "--repeats", str(args.repeats), "--warmup-steps", "20", "--leaderboards-dir", str(lb)]
     # 1,024 envs, the tests, the learners, the impedance step (120 s at most), then 4,096 envs with what is left
     # (keeping 10 s for the summary); each earlier step leaves time for the later ones.

@@ -39,7 +39,7 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
 fi
 
 # --- Vulkan --------------------------------------------------------------------------------------
-vulkan_ok() { "$VENV/bin/python" -m fixture_bench.vulkan_check >/dev/null 2>&1; }
+vulkan_ok() { "$VENV/bin/python" -m fixture_bench.scene.vulkan_check >/dev/null 2>&1; }
 if vulkan_ok; then
   say "Vulkan device OK"
 else
@@ -54,7 +54,7 @@ else
       mesa-vulkan-drivers libvulkan1 >/dev/null
   fi
   if ! vulkan_ok; then
-    echo "fixture-bench: no Vulkan device that SAPIEN supports was found (a GPU driver, or Mesa lavapipe >= 24.3, is needed even for state-only simulation); run '$VENV/bin/python -m fixture_bench.vulkan_check' for details." >&2
+    echo "fixture-bench: no Vulkan device that SAPIEN supports was found (a GPU driver, or Mesa lavapipe >= 24.3, is needed even for state-only simulation); run '$VENV/bin/python -m fixture_bench.scene.vulkan_check' for details." >&2
     exit 3
   fi
   say "Vulkan device OK"

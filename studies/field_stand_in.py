@@ -3,7 +3,7 @@ on the card's held-out episodes in each given condition (e.g. ``optimal``: the w
 alone), each under the card it is read from (a second card gives a second field model). Prints one line per
 condition with the per-episode successes; writes nothing.
 
-    python scripts/field_stand_in.py --checkpoint runs/peg_insertion__sac__optimal__seed0/checkpoints/step_00040000.pt \
+    python studies/field_stand_in.py --checkpoint runs/peg_insertion__sac__optimal__seed0/checkpoints/step_00040000.pt \
         --conditions tasks/peg_insertion.toml:optimal tasks/peg_insertion.toml:removed_field
 """
 

@@ -4,7 +4,7 @@ runs without the fixture never get there, the ratio is a lower bound over the st
 evaluated; the leaderboard's bound stops at the card's budget, which longer runs (kept as experiments, not in
 ``leaderboards/results``) go past.
 
-    python scripts/fixture_speedup.py \\
+    python studies/fixture_speedup.py \\
         --with-fixture leaderboards/results/peg_insertion/sac__optimal__quick__seed{0,1,2}.json \\
         --without leaderboards/experiments/peg_insertion__sac__none__50k__seed{0,1,2}.json
 """

@@ -2,7 +2,7 @@
 pose; and whether the CEM finds Q_w's maximum (a dense grid over the pose box, as a check). The learned baseline's
 result file keeps only the (x, y) distance; this shows which axis a placement loses on.
 
-    python scripts/learned_placement_errors.py --task peg_insertion \
+    python studies/learned_placement_errors.py --task peg_insertion \
         --qnet leaderboards/outer/runs/peg_probe_1600r_k2_64l_credit/qnet.pt --episodes 20
 
 Prints one line per held-out evaluation seed (chosen minus optimal pose per axis, in mm and degrees; Q_w at the
@@ -25,7 +25,7 @@ import fixture_bench  # noqa: F401  (registers the tasks)
 from fixture_bench.cards import load_card
 from fixture_bench.outer.cem import CEMConfig
 from fixture_bench.outer.qnet import QNet
-from fixture_bench.single_env import make_single_env
+from fixture_bench.vector.single_env import make_single_env
 
 
 @dataclass

@@ -5,7 +5,7 @@ the peg has moved in the gripper since reset (its centre's shift in mm and its a
 degrees, both in the TCP's frame; the fingers settle on the peg in the first two or three steps, about 1-1.5 mm and
 up to 2-3 degrees under a zero action):
 
-    python scripts/peg_policy_tip_offsets.py RUN/checkpoints/step_00040000.pt --fixture optimal --episodes 4
+    python studies/peg_policy_tip_offsets.py RUN/checkpoints/step_00040000.pt --fixture optimal --episodes 4
 
 A policy that hovers above the entrance (negative depth, small axis distance) found the hole and did not go in. A
 grasp that gives way (the peg pivoting in the fingers as it is pushed or slid) shows as a growing shift and tilt.
@@ -21,8 +21,8 @@ import torch
 from mani_skill.utils.structs.pose import Pose
 
 import fixture_bench  # noqa: F401  (registers the tasks)
-from fixture_bench.record import state_checkpoint_policy
-from fixture_bench.single_env import make_single_env
+from fixture_bench.harness.record import state_checkpoint_policy
+from fixture_bench.vector.single_env import make_single_env
 
 PEG_ID = "FixturePegInsertion-v2"
 

@@ -1,10 +1,10 @@
 """How far from the optimal pose the peg task's wall may stand: the scripted wall probe's success with the wall at
 the optimal pose plus offsets in x (negative: toward the hole), y (along the wall) and theta (about the wall's
 centre), on the card's first held-out evaluation seeds. The learned placement's errors
-(``scripts/learned_placement_errors.py``) read against it.
+(``studies/learned_placement_errors.py``) read against it.
 
-    python scripts/peg_wall_tolerance.py --dy-mm 0 15 -15 --dtheta-deg 0 5 -5 10 -10 --seeds 20
-    python scripts/peg_wall_tolerance.py --dx-mm -2 -1 -0.5 0 0.5 1 2 --dy-mm 0 --dtheta-deg 0
+    python studies/peg_wall_tolerance.py --dy-mm 0 15 -15 --dtheta-deg 0 5 -5 10 -10 --seeds 20
+    python studies/peg_wall_tolerance.py --dx-mm -2 -1 -0.5 0 0.5 1 2 --dy-mm 0 --dtheta-deg 0
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ import tyro
 import fixture_bench  # noqa: F401  (registers the tasks)
 from fixture_bench.cards import load_card
 from fixture_bench.scripted import PegWallProbe, run_scripted_episodes
-from fixture_bench.single_env import make_single_env
+from fixture_bench.vector.single_env import make_single_env
 
 
 @dataclass

@@ -1,9 +1,9 @@
-"""A learner checkpoint on the funnel evidence's episodes (``python -m fixture_bench.evidence``: seeds 1000-1039, the
+"""A learner checkpoint on the funnel evidence's episodes (``python -m fixture_bench.benchmarks.funnel``: seeds 1000-1039, the
 full episode), so that a learned policy can be set beside the scripted probe and the no-fixture searches of
 leaderboards/funnel.md. Prints its success_once with a 95% Wilson interval and the steps to each success (does the
 policy need the whole episode?); not part of the benchmark's tables:
 
-    python scripts/policy_on_funnel_seeds.py RUN/checkpoints/step_00040000.pt --fixture none
+    python studies/policy_on_funnel_seeds.py RUN/checkpoints/step_00040000.pt --fixture none
 
 The task is the one the checkpoint was trained on (state observations only).
 """
@@ -17,10 +17,11 @@ from typing import Optional
 import torch
 
 import fixture_bench  # noqa: F401  (registers the tasks)
-from fixture_bench.evidence import EvidenceConfig, wilson_interval
+from fixture_bench.benchmarks.funnel import EvidenceConfig
+from fixture_bench.harness.stats import wilson_interval
 from fixture_bench.learners import load_checkpoint
-from fixture_bench.record import state_checkpoint_policy
-from fixture_bench.single_env import make_single_env
+from fixture_bench.harness.record import state_checkpoint_policy
+from fixture_bench.vector.single_env import make_single_env
 
 
 def success_on_seeds(checkpoint: str, fixture: str, seeds: list[int]) -> list[Optional[int]]:

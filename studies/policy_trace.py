@@ -4,7 +4,7 @@ held object has moved in the gripper since reset, and the policy's actions, summ
 (median and 10th-90th percentiles), to see where and how a policy fails. A look at a checkpoint, not part of the
 benchmark's tables:
 
-    python scripts/policy_trace.py RUN/checkpoints/step_00017500.pt --fixture none \\
+    python studies/policy_trace.py RUN/checkpoints/step_00017500.pt --fixture none \\
         --keys bolt_angle_deg jaw_height_offset wrench_head_bolt_distance --episodes 20 --steps 1 5 10 20 30 40 50
 
 The episodes are the card's held-out evaluation seeds from ``--first-seed`` (default 10000), run to the time limit
@@ -21,10 +21,10 @@ import numpy as np
 import torch
 
 import fixture_bench  # noqa: F401  (registers the tasks)
-from fixture_bench.leaderboard_io import atomic_write_json
+from fixture_bench.io import atomic_write_json
 from fixture_bench.learners import load_checkpoint
-from fixture_bench.record import state_checkpoint_policy
-from fixture_bench.single_env import make_single_env
+from fixture_bench.harness.record import state_checkpoint_policy
+from fixture_bench.vector.single_env import make_single_env
 
 TCP_KEY = "tcp_height_mm"
 """The TCP's height above the task's reference point (its true position), mm: one row per step for every task."""

@@ -3,7 +3,7 @@ pose box, with a chosen network shape: the data of several runs pooled, or anoth
 data, without rerunning any round. The runs' own ``qnet.pt`` files are left alone; the new file is written atomically
 and never over an existing one.
 
-    python scripts/refit_qnet.py --runs leaderboards/outer/runs/peg_probe_800r_k2_credit \
+    python studies/refit_qnet.py --runs leaderboards/outer/runs/peg_probe_800r_k2_credit \
         leaderboards/outer/runs/peg_probe_1600r_k2_64l_credit --strides 1 1 1 --relative-pose \
         --out leaderboards/outer/runs/peg_refit_2400r_full_rel/qnet.pt
 
@@ -24,7 +24,8 @@ from pathlib import Path
 import torch
 import tyro
 
-from fixture_bench.leaderboard_io import atomic_write_text, utc_timestamp
+from fixture_bench.io import atomic_write_text
+from fixture_bench.results.provenance import utc_timestamp
 from fixture_bench.outer.driver import OuterConfig, pooled_triples
 from fixture_bench.outer.qnet import FitConfig, QNet, QNetConfig
 

@@ -4,9 +4,9 @@ the task's observation and action sizes on random minibatches (the cost does not
 updates a run makes, ``(training_steps - learning_starts) * utd_ratio``. A lower bound on the reproduction's time
 that no change to the physics or the evaluation can remove; the env steps and the evaluations come on top.
 
-    python scripts/sac_update_cost.py                              # the cards as they are
-    python scripts/sac_update_cost.py --learner-args "--batch-size 128 --utd-ratio 4"   # the same for other settings
-    python scripts/sac_update_cost.py --compile                    # the update through torch.compile
+    python studies/sac_update_cost.py                              # the cards as they are
+    python studies/sac_update_cost.py --learner-args "--batch-size 128 --utd-ratio 4"   # the same for other settings
+    python studies/sac_update_cost.py --compile                    # the update through torch.compile
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from fixture_bench.cards import REQUIRED_CONDITIONS, list_cards
 from fixture_bench.learners import card_settings
 from fixture_bench.learners.nets import obs_shapes
 from fixture_bench.learners.sac import SACConfig, _make_agent, update
-from fixture_bench.single_env import make_single_env
+from fixture_bench.vector.single_env import make_single_env
 
 @dataclass
 class CostConfig:

@@ -2,8 +2,8 @@
 condition, budget and hyperparameters; the SB3 policy is evaluated by the harness into a result file (learner
 ``sb3-sac``), so it sits on the leaderboard beside ours.
 
-    python scripts/sb3_crosscheck.py --task peg_insertion --condition optimal --seed 0        # the card's 40k steps
-    python scripts/sb3_crosscheck.py --task peg_insertion --seed 0 --utd-ratio 0.5          # one update per 2 steps
+    python studies/sb3_crosscheck.py --task peg_insertion --condition optimal --seed 0        # the card's 40k steps
+    python studies/sb3_crosscheck.py --task peg_insertion --seed 0 --utd-ratio 0.5          # one update per 2 steps
 
 Matched to our SAC's settings for the card (``SACConfig`` with the card's ``[learners.sac]``; ``sb3_hyperparameters``):
 discount, Adam's learning rate, batch, random steps first, the update-to-data ratio (SB3's ``train_freq`` and
@@ -19,7 +19,7 @@ matched: our critics' layer norm and return-range clipping (SB3 has neither). Ne
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
 
@@ -30,12 +30,12 @@ import tyro
 import fixture_bench  # noqa: F401  (registers the tasks)
 from fixture_bench.cards import load_card
 from fixture_bench.harness.evaluate import evaluate_policy
-from fixture_bench.harness.results import RESULTS_DIR, check_result_free, result_path
-from fixture_bench.leaderboard_io import REPO_ROOT
+from fixture_bench.results.store import check_result_free, result_path
 from fixture_bench.learners import card_settings
 from fixture_bench.learners.runlog import env_reset_seed
 from fixture_bench.learners.sac import SACConfig
-from fixture_bench.single_env import make_single_env
+from fixture_bench.vector.single_env import make_single_env
+from fixture_bench.io import results_dir as default_results_dir, runs_dir as default_runs_dir
 
 LEARNER = "sb3-sac"
 
@@ -83,9 +83,9 @@ class CrossCheckConfig:
     """Gradient updates per env step; default the card's SAC setting (ours for this task)."""
     eval_num_envs: int = 2
     """Envs of the evaluation."""
-    results_dir: Path = RESULTS_DIR
+    results_dir: Path = field(default_factory=default_results_dir)
     """Folder of the task folders of result files."""
-    models_dir: Path = REPO_ROOT / "runs" / "sb3"
+    models_dir: Path = field(default_factory=lambda: default_runs_dir() / "sb3")
     """Where the trained SB3 model and its normalizer statistics are saved."""
     overwrite: bool = False
     """Replace an existing result file."""

@@ -4,7 +4,7 @@ For each slot depth, runs the stop probe with the optimal stop block and the two
 along the slot floor into the end wall; set it down beyond the end and drag it back until it drops in) over the same
 seeds, and prints each success rate and the final battery bottom height, tilt and offset per episode:
 
-    python scripts/shallow_depth_sweep.py --depths-mm 3 1.5 1 0.7 --seeds 10
+    python studies/shallow_depth_sweep.py --depths-mm 3 1.5 1 0.7 --seeds 10
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import numpy as np
 
 import fixture_bench  # noqa: F401  (registers the tasks)
 from fixture_bench.scripted import ShallowInsertProbe, run_scripted_episodes
-from fixture_bench.single_env import make_single_env
+from fixture_bench.vector.single_env import make_single_env
 
 RUNS = (("stop", "optimal"), ("wall", "none"), ("drop", "none"))
 KEYS = ("battery_bottom_height", "battery_tilt_deg", "battery_slot_offset")

@@ -8,7 +8,7 @@ battery (``grasp_from_end_m`` from its upper end, at mid-thickness) while the ba
 floor, and prints the lowest point of the hand for each tilt, relative to the table top, for the two approaches a
 face pinch allows: along the battery toward its lower edge, and from the side (across the slot):
 
-    python scripts/shallow_face_pinch_clearance.py --tilts-deg 10 20 30 40 50
+    python studies/shallow_face_pinch_clearance.py --tilts-deg 10 20 30 40 50
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 import fixture_bench  # noqa: F401  (registers the tasks)
-from fixture_bench.single_env import make_single_env
+from fixture_bench.vector.single_env import make_single_env
 
 HAND_LINKS = ("panda_hand", "panda_leftfinger", "panda_rightfinger")
 APPROACHES = ("along", "side")

@@ -10,8 +10,8 @@ stiffness (``tests/test_soft_contact.py``). This softens the
 task's own objects and the fixture (the fingers stay rigid) and runs the task's evidence policies, the fixture probe
 with the optimal fixture and the no-fixture strategies, over the same seeds at each stiffness:
 
-    python scripts/soft_contact_study.py --task wrench --stiffness 3000 30000 100000 300000 --seeds 10
-    python scripts/soft_contact_study.py --task shallow_insertion --stiffness 3000 10000 30000 100000 --seeds 10
+    python studies/soft_contact_study.py --task wrench --stiffness 3000 30000 100000 300000 --seeds 10
+    python studies/soft_contact_study.py --task shallow_insertion --stiffness 3000 10000 30000 100000 --seeds 10
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from mani_skill.utils.registration import register_env
 
 import fixture_bench  # noqa: F401  (registers the tasks)
 from fixture_bench.scripted import SHALLOW_POLICIES, WRENCH_POLICIES, run_scripted_episodes
-from fixture_bench.single_env import make_single_env
+from fixture_bench.vector.single_env import make_single_env
 from fixture_bench.tasks.shallow_insertion import FixtureShallowInsertionEnv
 from fixture_bench.tasks.wrench import FixtureWrenchEnv
 

@@ -15,7 +15,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from fixture_bench.leaderboard_io import atomic_write_json, describe_machine
+from fixture_bench.io import atomic_write_json
+from fixture_bench.results.provenance import describe_machine
 
 
 @dataclass

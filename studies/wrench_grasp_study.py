@@ -6,7 +6,7 @@ the jaw end sags under its weight unless something carries it; the fingers stop 
 bolt's and wrench's friction are lowered (``--friction``). Runs the fixture probe with the optimal support and the
 level no-support turn about the grasp-implied jaw, and prints each success rate.
 
-    python scripts/wrench_grasp_study.py --seeds 20 --pitch-damping 0.05 --friction 0.03
+    python studies/wrench_grasp_study.py --seeds 20 --pitch-damping 0.05 --friction 0.03
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from mani_skill.utils.registration import register_env
 
 import fixture_bench  # noqa: F401  (registers the tasks)
 from fixture_bench.scripted import WRENCH_POLICIES, run_scripted_episodes
-from fixture_bench.single_env import make_single_env
+from fixture_bench.vector.single_env import make_single_env
 from fixture_bench.tasks.wrench import FixtureWrenchEnv
 
 _FINGER_GROUP_BIT = 29

@@ -25,7 +25,7 @@ import torch
 
 import fixture_bench  # noqa: F401  (registers the tasks)
 from fixture_bench.tasks import FIXTURE_MODES, TASK_IDS
-from fixture_bench.vec import freeze_imports_out_of_gc
+from fixture_bench.vector.vec_env import freeze_imports_out_of_gc
 
 CPU = dict(sim_backend="physx_cpu", render_backend="cpu")
 """The only backend this machine (and CI) has: one env per process."""
@@ -38,7 +38,7 @@ some modules build minutes-long evidence fixtures on a busy 2-core machine; the 
 def pytest_configure(config):
     # mani_skill 3.0.1 calls np.isnan on torch tensors every step: thousands of numpy 2 deprecation notices
     config.addinivalue_line("filterwarnings", "ignore:__array_wrap__ must accept context:DeprecationWarning")
-    freeze_imports_out_of_gc()  # the wrench's and the shallow task's resets: 4x faster (fixture_bench.vec)
+    freeze_imports_out_of_gc()  # the wrench's and the shallow task's resets: 4x faster (fixture_bench.vector.vec_env)
 
 
 def pytest_collection_modifyitems(config, items):
@@ -114,11 +114,11 @@ def shared_env():
 
 @pytest.fixture
 def load_script(monkeypatch):
-    """``load_script(name)``: ``scripts/<name>.py`` imported as module ``name`` (registered in ``sys.modules`` for
+    """``load_script(name)``: ``studies/<name>.py`` imported as module ``name`` (registered in ``sys.modules`` for
     the test only: a script's dataclasses look their module up there)."""
 
     def load(name: str):
-        spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parents[1] / "scripts" / f"{name}.py")
+        spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parents[1] / "studies" / f"{name}.py")
         mod = importlib.util.module_from_spec(spec)
         monkeypatch.setitem(sys.modules, name, mod)
         spec.loader.exec_module(mod)

@@ -13,12 +13,12 @@ import pytest
 import torch
 from mani_skill.utils.registration import REGISTERED_ENVS
 
-from fixture_bench.agents import control_modes
-from fixture_bench.fixtures import StepwiseRetreat
-from fixture_bench.single_env import make_single_env
+from fixture_bench.scene.agents import control_modes
+from fixture_bench.scene.fixtures import StepwiseRetreat
+from fixture_bench.vector.single_env import make_single_env
 from fixture_bench.tasks import TASK_IDS
 from fixture_bench.tasks.base import default_control_mode_record
-from fixture_bench.vec import make_vec_env
+from fixture_bench.vector.vec_env import make_vec_env
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -264,7 +264,7 @@ def test_unsupported_control_mode_opt_in_is_recorded():
     rows the harness writes say so."""
     from fixture_bench.cards import load_card
     from fixture_bench.harness.evaluate import EpisodeStats
-    from fixture_bench.harness.results import build_result
+    from fixture_bench.results.store import build_result
 
     assert "pd_joint_pos" in control_modes()
     kwargs = dict(control_mode="pd_joint_pos", allow_unsupported_control_mode=True)

@@ -18,7 +18,8 @@ from pathlib import Path
 
 import pytest
 
-from fixture_bench import leaderboard_io as lio
+from fixture_bench import io as fbio
+from fixture_bench.results import store, tables
 
 REPO = Path(__file__).resolve().parents[1]
 BOARD = REPO / "leaderboards"
@@ -64,14 +65,14 @@ BAD_NAMES = [
 @pytest.mark.parametrize("value, exc, why", BAD_NAMES)
 def test_safe_name_refuses(value, exc, why):
     with pytest.raises(exc, match=re.escape(why)) as e:
-        lio.safe_name(value, "--trajectory-name")
+        fbio.safe_name(value, "--trajectory-name")
     assert "--trajectory-name" in str(e.value) and repr(value) in str(e.value)
 
 
 @pytest.mark.parametrize("value", ["probe", "sac+dense__optimal__quick__seed0.json", "FixturePegInsertion-v2", "a.b"],
                          ids=["word", "result-file", "env-id", "one-dot"])
 def test_safe_name_keeps_plain_names(value):
-    assert lio.safe_name(value, "name") == value
+    assert fbio.safe_name(value, "name") == value
 
 
 def test_path_inside_refuses_a_symbolic_link_out_of_the_folder(tmp_path):
@@ -79,8 +80,8 @@ def test_path_inside_refuses_a_symbolic_link_out_of_the_folder(tmp_path):
     (tmp_path / "outside").mkdir()
     (tmp_path / "chosen" / "link").symlink_to(tmp_path / "outside")
     with pytest.raises(ValueError, match=r"'link/x\.json' resolves to .*outside/x\.json, outside the chosen folder"):
-        lio.path_inside(tmp_path / "chosen", "link", "x.json", what="task name")
-    assert lio.path_inside(tmp_path / "chosen", "task", "x.json") == tmp_path / "chosen" / "task" / "x.json"
+        fbio.path_inside(tmp_path / "chosen", "link", "x.json", what="task name")
+    assert fbio.path_inside(tmp_path / "chosen", "task", "x.json") == tmp_path / "chosen" / "task" / "x.json"
 
 
 # --------------------------------------------------------------------------------------------- #
@@ -128,7 +129,7 @@ RECORD_BAD = [
 
 @pytest.mark.parametrize("args, message", RECORD_BAD)
 def test_record_refuses_and_leaves_no_folder(tmp_path, capsys, args, message):
-    from fixture_bench.record import main
+    from fixture_bench.harness.record import main
 
     (tmp_path / "FILE").write_text("a regular file\n")
     args = [str(tmp_path / a) if a.startswith("FILE") else a for a in args]
@@ -141,7 +142,7 @@ def test_record_refuses_and_leaves_no_folder(tmp_path, capsys, args, message):
 
 
 def test_record_episode_refuses_a_bad_render_backend_before_making_the_folder(tmp_path):
-    from fixture_bench.record import record_episode
+    from fixture_bench.harness.record import record_episode
 
     with pytest.raises(ValueError, match=r"render_backend 'vulkan' is not a SAPIEN render backend"):
         record_episode("FixturePegInsertion-v2", "wall_probe", "optimal", 0, tmp_path / "rec", render_backend="vulkan")
@@ -153,7 +154,7 @@ def test_record_episode_refuses_a_bad_render_backend_before_making_the_folder(tm
     pytest.param(dict(render_backend="bogus"), "render_backend 'bogus'", id="render-backend-bogus"),
 ])
 def test_demo_refuses_before_its_episodes(tmp_path, change, message):
-    from fixture_bench.demo import DemoConfig, run_demo
+    from fixture_bench.benchmarks.demo import DemoConfig, run_demo
 
     (tmp_path / "FILE").write_text("a regular file\n")
     change = {k: (tmp_path / v if k == "out_dir" else v) for k, v in change.items()}
@@ -206,7 +207,7 @@ def test_result_path_refuses_a_task_name_that_leaves_the_folder(tmp_path):
     import tomllib
 
     from fixture_bench.cards import parse_card
-    from fixture_bench.harness.results import result_path
+    from fixture_bench.results.store import result_path
 
     card = parse_card(tomllib.loads(PEG_CARD.read_text()), "..", "<memory>")
     with pytest.raises(ValueError, match=r"task card name='\.\.' cannot name a file or folder"):
@@ -281,14 +282,14 @@ def test_throughput_and_robustness_tables_refuse_a_missing_or_empty_folder(tmp_p
     before = snapshot(lb)
     with pytest.raises(ValueError, match=rf"{kind} results folder {re.escape(str(lb / 'results' / kind))} "
                                          rf"(does not exist|holds no result files)"):
-        lio.main(lio.RenderConfig(kind, leaderboards_dir=lb))
+        tables.main(tables.RenderConfig(kind, leaderboards_dir=lb))
     assert snapshot(lb) == before
 
 
 def test_cli_leaderboard_io_missing_folder_is_one_line(tmp_path):
     lb = generated_tables(tmp_path)
     before = snapshot(lb)
-    p = subprocess.run([sys.executable, "-m", "fixture_bench.leaderboard_io", "throughput", "--leaderboards-dir", str(lb)],
+    p = subprocess.run([sys.executable, "-m", "fixture_bench.results.tables", "throughput", "--leaderboards-dir", str(lb)],
                        cwd=REPO, capture_output=True, text=True, timeout=110)
     assert p.returncode == 2 and "throughput results folder" in p.stderr and "Traceback" not in p.stderr, p.stderr
     assert snapshot(lb) == before
@@ -296,7 +297,7 @@ def test_cli_leaderboard_io_missing_folder_is_one_line(tmp_path):
 
 @pytest.mark.parametrize("folder", ["missing", "empty"])
 def test_bandits_render_only_refuses_a_missing_or_empty_folder(tmp_path, folder):
-    from fixture_bench.bandits.bench import BanditBenchConfig, main
+    from fixture_bench.benchmarks.bandit_regret import BanditBenchConfig, main
 
     lb = generated_tables(tmp_path)
     if folder == "empty":
@@ -309,7 +310,7 @@ def test_bandits_render_only_refuses_a_missing_or_empty_folder(tmp_path, folder)
 
 @pytest.mark.parametrize("folder", ["missing", "empty"])
 def test_funnel_evidence_render_only_refuses_a_missing_or_empty_folder(tmp_path, capsys, folder):
-    from fixture_bench.evidence import EvidenceConfig, main
+    from fixture_bench.benchmarks.funnel import EvidenceConfig, main
 
     lb = generated_tables(tmp_path)
     res = tmp_path / "funnel"
@@ -365,7 +366,7 @@ HARNESS_BAD = [
 
 @pytest.mark.parametrize("field, value, message", HARNESS_BAD)
 def test_harness_result_fields_are_checked_on_load(tmp_path, field, value, message):
-    from fixture_bench.harness.results import load_task_results
+    from fixture_bench.results.store import load_task_results
 
     obj = _set(json.loads(HARNESS_RESULT.read_text()), field, value)
     res = _results_with(tmp_path, {f"peg_insertion/{HARNESS_RESULT.name}": json.dumps(obj).encode()})
@@ -380,7 +381,7 @@ def test_harness_result_fields_are_checked_on_load(tmp_path, field, value, messa
     pytest.param(b"[1, 2]", "a result must be a JSON object, got list", id="not-an-object"),
 ])
 def test_unreadable_harness_result_names_the_file(tmp_path, data, message):
-    from fixture_bench.harness.results import load_task_results
+    from fixture_bench.results.store import load_task_results
 
     res = _results_with(tmp_path, {f"peg_insertion/{HARNESS_RESULT.name}": data})
     with pytest.raises(ValueError, match=re.escape(message)) as e:
@@ -419,13 +420,13 @@ OTHER_KINDS_BAD = [
 
 @pytest.mark.parametrize("kind, field, value, message", OTHER_KINDS_BAD)
 def test_generator_result_fields_are_checked_on_load(tmp_path, kind, field, value, message):
-    from fixture_bench.bandits.bench import load_bandit_results
-    from fixture_bench.evidence import load_funnel_results
+    from fixture_bench.benchmarks.bandit_regret import load_bandit_results
+    from fixture_bench.benchmarks.funnel import load_funnel_results
 
     src = _newest(kind)
     path = tmp_path / src.name
     path.write_text(json.dumps(_set(json.loads(src.read_text()), field, value)))
-    load = {"bandits": load_bandit_results, "funnel": load_funnel_results}.get(kind, lambda d: lio.load_results(d, kind))
+    load = {"bandits": load_bandit_results, "funnel": load_funnel_results}.get(kind, lambda d: store.load_results(d, kind))
     with pytest.raises(ValueError, match=re.escape(message)) as e:
         load(tmp_path)
     assert str(path) in str(e.value)
@@ -433,17 +434,17 @@ def test_generator_result_fields_are_checked_on_load(tmp_path, kind, field, valu
 
 @pytest.mark.parametrize("kind", ["throughput", "robustness", "bandits", "funnel"])
 def test_committed_results_of_every_kind_pass_the_checks(kind):
-    from fixture_bench.bandits.bench import load_bandit_results
-    from fixture_bench.evidence import load_funnel_results
+    from fixture_bench.benchmarks.bandit_regret import load_bandit_results
+    from fixture_bench.benchmarks.funnel import load_funnel_results
 
     folder = BOARD / "results" / kind
-    load = {"bandits": load_bandit_results, "funnel": load_funnel_results}.get(kind, lambda d: lio.load_results(d, kind))
+    load = {"bandits": load_bandit_results, "funnel": load_funnel_results}.get(kind, lambda d: store.load_results(d, kind))
     assert len(load(folder)) == len(list(folder.glob("*.json"))) >= 1
 
 
 def test_committed_harness_results_pass_the_checks():
     from fixture_bench.cards import list_cards
-    from fixture_bench.harness.results import load_task_results
+    from fixture_bench.results.store import load_task_results
 
     for card in list_cards():
         assert len(load_task_results(BOARD / "results", card.name)) == len(list((BOARD / "results" / card.name).glob("*.json")))
@@ -456,8 +457,8 @@ def test_committed_harness_results_pass_the_checks():
 def test_check_out_dir_names_the_file_in_the_way(tmp_path, path, message):
     (tmp_path / "FILE").write_text("x")
     with pytest.raises(ValueError, match=re.escape(message.replace("FILE", str(tmp_path / "FILE")))):
-        lio.check_out_dir(tmp_path / path)
-    assert lio.check_out_dir(tmp_path / "new" / "folder") == tmp_path / "new" / "folder"
+        fbio.check_out_dir(tmp_path / path)
+    assert fbio.check_out_dir(tmp_path / "new" / "folder") == tmp_path / "new" / "folder"
     assert not (tmp_path / "new").exists()
 
 
@@ -468,7 +469,7 @@ def test_check_out_dir_refuses_a_read_only_parent(tmp_path):
     ro.chmod(0o500)
     try:
         with pytest.raises(ValueError, match=re.escape(f"{ro / 'out'} cannot be created: {ro} is not writable")):
-            lio.check_out_dir(ro / "out")
+            fbio.check_out_dir(ro / "out")
     finally:
         ro.chmod(0o700)
 

@@ -43,7 +43,7 @@ def no_sim(monkeypatch):
     def started(*args, **kwargs):
         raise AssertionError("a simulation started before the bad input was refused")
 
-    import fixture_bench.vec as vec
+    import fixture_bench.vector.vec_env as vec
 
     # the learners reach it through fixture_bench.learners.runlog.start_training, which looks it up at each start
     monkeypatch.setattr(vec, "make_vec_env", started)
@@ -128,7 +128,7 @@ def test_a_checkpoint_path_that_is_no_file_is_named(tmp_path, path):
 
 
 def test_record_refuses_a_pickle_payload_without_running_it(tmp_path, no_sim, capsys):
-    from fixture_bench.record import main as record_main
+    from fixture_bench.harness.record import main as record_main
 
     ckpt, marker = tmp_path / "evil.pt", tmp_path / MARKER
     WRITERS["pickle-payload"](ckpt, marker)
@@ -240,7 +240,7 @@ RECORD_CASES = [
 
 @pytest.mark.parametrize("args, message", [c[1:] for c in RECORD_CASES], ids=[c[0] for c in RECORD_CASES])
 def test_record_refuses_bad_numbers(tmp_path, no_sim, capsys, args, message):
-    from fixture_bench.record import main as record_main
+    from fixture_bench.harness.record import main as record_main
 
     assert record_main([*args, "--out-dir", str(tmp_path / "r")]) == 2
     assert f"fixture-bench record: {message}" in capsys.readouterr().err

@@ -284,15 +284,15 @@ def test_landscapes_best_is_their_maximum_and_reachable():
 
 
 def _clean_git_state(monkeypatch) -> None:
-    from fixture_bench import leaderboard_io as lio
+    from fixture_bench.results import provenance
 
-    real = lio.git_state
+    real = provenance.git_state
     # the table refuses a run from a dirty checkout (tests/test_published.py); these tests are about the table
-    monkeypatch.setattr(lio, "git_state", lambda repo=lio.REPO_ROOT: {**real(repo), "dirty": False, "dirty_files": []})
+    monkeypatch.setattr(provenance, "git_state", lambda repo=provenance.SOURCE_ROOT: {**real(repo), "dirty": False, "dirty_files": []})
 
 
 def test_bench_writes_result_and_regenerates_table(tmp_path, monkeypatch):
-    from fixture_bench.bandits import bench
+    from fixture_bench.benchmarks import bandit_regret as bench
 
     _clean_git_state(monkeypatch)
     (tmp_path / "results").mkdir()
@@ -318,7 +318,8 @@ def test_bench_writes_result_and_regenerates_table(tmp_path, monkeypatch):
 
 
 def test_bench_skips_hoo_with_a_printed_reason_when_pyxab_is_missing(tmp_path, monkeypatch, capsys):
-    from fixture_bench.bandits import bench, external
+    from fixture_bench.bandits import external
+    from fixture_bench.benchmarks import bandit_regret as bench
 
     monkeypatch.setattr(external, "hoo_unavailable_reason", lambda: "PyXAB is not importable (test)")
     _clean_git_state(monkeypatch)

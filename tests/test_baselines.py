@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fixture_bench.harness.results import validate_result
+from fixture_bench.results.store import validate_harness_result as validate_result
 
 pytestmark = pytest.mark.timeout(400)
 REPO = Path(__file__).resolve().parents[1]
@@ -52,7 +52,7 @@ def test_baseline_script_writes_its_condition_and_skips_it_the_second_time(condi
 
 def test_learned_baseline_needs_a_qnet_and_writes_the_learned_condition(tmp_path, tiny_peg_card):
     from fixture_bench.outer.qnet import QNet
-    from fixture_bench.single_env import make_single_env
+    from fixture_bench.vector.single_env import make_single_env
 
     env = make_single_env("FixturePegInsertion-v2", obs_mode="state", fixture="none", fixture_frame="table")
     space = env.unwrapped.fixture_spec.pose_space("table")

@@ -12,14 +12,7 @@ import pytest
 from mani_skill.utils.registration import REGISTERED_ENVS
 
 import fixture_bench  # noqa: F401  (registers the tasks)
-from fixture_bench.cards import (
-    REQUIRED_CONDITIONS,
-    check_card_against_env,
-    cards_dir,
-    list_cards,
-    load_card,
-    load_card_file,
-)
+from fixture_bench.cards import (REQUIRED_CONDITIONS, check_card_against_env, cards_dir, list_cards, load_card, load_card_file)
 from fixture_bench.scripted import PEG_POLICIES, WRENCH_POLICIES
 
 REPO = Path(__file__).resolve().parents[1]
@@ -74,10 +67,12 @@ def test_unknown_card_lists_the_installed_ones():
         load_card("peg")
 
 
-def test_peg_pose_space_equals_the_envs():
-    card = load_card("peg_insertion")
+@pytest.mark.parametrize("name", ["peg_insertion", "wrench", "shallow_insertion"])
+def test_card_pose_space_is_the_envs(name):
+    # the card reads it from the env class without building an env: it must be what a built env reports
+    card = load_card(name)
     space = card.fixture_pose_space
-    env = gym.make(PEG_ID, num_envs=1, obs_mode="state", sim_backend="physx_cpu", render_backend="cpu",
+    env = gym.make(card.env_id, num_envs=1, obs_mode="state", sim_backend="physx_cpu", render_backend="cpu",
                    fixture_frame=space.frame)
     try:
         base = env.unwrapped
@@ -88,7 +83,12 @@ def test_peg_pose_space_equals_the_envs():
         np.testing.assert_allclose(box.high, space.high, atol=1e-6)
     finally:
         env.close()
-    assert space.high[2] == pytest.approx(math.pi / 2)
+
+
+def test_peg_pose_space_bounds():
+    space = load_card("peg_insertion").fixture_pose_space
+    assert space.names == ("x", "y", "theta") and space.units == ("m", "m", "rad") and space.frame == "task"
+    assert space.low == pytest.approx((-0.12, -0.12, -math.pi / 2)) and space.high == pytest.approx((0.12, 0.12, math.pi / 2))
 
 
 def test_wrench_card_fields():
@@ -119,11 +119,11 @@ def test_check_card_against_env_catches_a_metric_the_task_does_not_report(tmp_pa
         check_card_against_env(card)
 
 
-def test_check_card_against_env_catches_a_wrong_pose_space(tmp_path):
-    text = PEG_CARD.read_text().replace("low = [-0.12, -0.12,", "low = [-0.07, -0.12,")
-    card = load_card_file(_write(tmp_path, text))
-    with pytest.raises(ValueError, match=r"fixture_pose_space low=\[-0.07, -0.12, .*differs from the env's"):
-        check_card_against_env(card)
+def test_a_card_that_still_declares_a_pose_space_is_refused(tmp_path):
+    text = PEG_CARD.read_text() + '\n[fixture_pose_space]\nframe = "task"\nnames = ["x"]\nunits = ["m"]\nlow = [0.0]\nhigh = [1.0]\n'
+    with pytest.raises(ValueError, match=r"\[fixture_pose_space\] is no card field any more: the card reads the pose space "
+                                         r"from the env class"):
+        load_card_file(_write(tmp_path, text))
 
 
 # --------------------------------------------------------------------------------------------- #
@@ -177,7 +177,7 @@ BAD_CARDS = {
                            r"max_episode_steps must be an integer, got '100'"),
     "max steps zero": (_replace("max_episode_steps = 100", "max_episode_steps = 0"), r"max_episode_steps must be positive, got 0"),
     "unknown env id": (_replace('env_id = "FixturePegInsertion-v2"', 'env_id = "PegInsertionSide-v1"'),
-                       r"env_id='PegInsertionSide-v1' is not a fixture-bench task"),
+                       r"env_id='PegInsertionSide-v1' is not a registered fixture-bench task \(a FixtureTaskEnv\)"),
     "unknown probe": (_replace('scripted_probe = "wall_probe"', 'scripted_probe = "wall_prob"'),
                       r"scripted_probe='wall_prob' is not a scripted policy; known: .*wall_probe"),
     "training steps zero": (_replace("training_steps = 40000", "training_steps = 0"), r"\[protocol\] training_steps must be positive, got 0"),
@@ -209,9 +209,6 @@ BAD_CARDS = {
                               r"validation_seeds count must be positive, got 0"),
     "missing validation seeds": (_replace("[validation_seeds]", "[validation_seeds_old]"),
                                  r"unknown key\(s\) \['validation_seeds_old'\]"),
-    "bad frame": (_replace('frame = "task"', 'frame = "world"'), r"frame='world' is not a fixture frame; allowed: task, table"),
-    "low above high": (_replace("low = [-0.12,", "low = [0.13,"), r"x: low=0.13 must be below high=0.12"),
-    "short units": (_replace('units = ["m", "m", "rad"]', 'units = ["m", "m"]'), r"units must be a list of 3 values"),
     "unknown fixture mode": (_replace('[conditions.optimal]\nfixture = "optimal"', '[conditions.optimal]\nfixture = "optimall"'),
                              r"\[conditions.optimal\]: unknown fixture mode 'optimall'; allowed: none, optimal, suboptimal, blocking, custom"),
     "missing condition": (_replace('[conditions.suboptimal]\nfixture = "suboptimal"', ""),

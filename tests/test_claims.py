@@ -19,11 +19,11 @@ from typing import Callable
 
 import pytest
 
-from fixture_bench import leaderboard_io as lio
+from fixture_bench.results import provenance
 from fixture_bench.harness import stats
 
-LB = lio.REPO_ROOT / "leaderboards"
-README = lio.REPO_ROOT / "README.md"
+LB = Path(__file__).resolve().parents[1] / "leaderboards"
+README = Path(__file__).resolve().parents[1] / "README.md"
 
 
 def _git_dirty(d: dict) -> bool | None:
@@ -268,7 +268,8 @@ def test_study_file_is_clean_and_says_how_it_was_made(path):
     # the docs quote these studies' numbers: each must name its command and a clean commit
     d = json.loads(path.read_text(encoding="utf-8"))
     assert d["schema"] == "fixture_bench.study/1"
-    assert d["command"].startswith("python scripts/") and "--json-out" in d["command"]
+    # studies ran from scripts/ until the structure move put them in studies/ (docs/moves.md)
+    assert d["command"].startswith(("python studies/", "python scripts/")) and "--json-out" in d["command"]
     assert d["dirty"] is False and len(d["commit"]) == 40, f"{path.name}: commit {d['commit']}, dirty {d['dirty']}"
     assert d["rows"], f"{path.name} has no rows"
 
@@ -278,19 +279,19 @@ def test_study_record_refuses_an_existing_file_before_running(load_script, tmp_p
     taken = tmp_path / "taken.json"
     taken.write_text("{}\n")
     with pytest.raises(ValueError, match="taken.json already exists"):
-        study_json.StudyRecord.start("s", ["scripts/s.py"], taken)
+        study_json.StudyRecord.start("s", ["studies/s.py"], taken)
 
 
 def test_study_record_writes_command_commit_and_rows(load_script, tmp_path):
     study_json = load_script("study_json")
     out = tmp_path / "s.json"
-    rec = study_json.StudyRecord.start("s", ["scripts/s.py", "--json-out", str(out)], out)
+    rec = study_json.StudyRecord.start("s", ["studies/s.py", "--json-out", str(out)], out)
     with pytest.raises(ValueError, match="no rows"):
         rec.write([])
     rec.write([{"x": 1}])
     d = json.loads(out.read_text(encoding="utf-8"))
-    assert d["command"] == f"python scripts/s.py --json-out {out}"
-    assert d["rows"] == [{"x": 1}] and d["commit"] == lio.git_state()["commit"]
+    assert d["command"] == f"python studies/s.py --json-out {out}"
+    assert d["rows"] == [{"x": 1}] and d["commit"] == provenance.git_state()["commit"]
 
 
 # leaderboards/outer/README.md: the outer-loop runs' counts and means, the placement-error and tolerance studies

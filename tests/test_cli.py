@@ -48,6 +48,19 @@ def test_own_subcommand_help(name, capsys):
     assert f"usage: fixture-bench {name}" in out
 
 
+@pytest.mark.parametrize("condition", cli.BASELINE_CONDITIONS)
+def test_baseline_condition_help(condition, capsys):
+    with pytest.raises(SystemExit) as ex:
+        cli.main(["baseline", condition, "--help"])
+    assert ex.value.code == 0
+    assert f"usage: fixture-bench baseline {condition}" in capsys.readouterr().out
+
+
+def test_baseline_unknown_condition_names_the_allowed_ones(capsys):
+    assert cli.main(["baseline", "optimum"]) == 2
+    assert "unknown condition 'optimum'; allowed: none, suboptimal, optimal, learned" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("name", FORWARDED)
 def test_forwarded_subcommand_help(name, capsys):
     module = cli.SUBCOMMANDS[name][0]
@@ -137,9 +150,11 @@ def test_demo_end_to_end(tmp_path, capsys):
 
 @pytest.mark.parametrize("argv, needle", [
     (["learned", "--qnet", "/nonexistent/qnet.pt"], "Q-network file '/nonexistent/qnet.pt' does not exist"),
-    (["outer", "--leaderboards-dir", "/nonexistent"], "leaderboards folder /nonexistent does not exist"),
-], ids=["learned-missing-qnet", "outer-missing-folder"])
-def test_a_bad_value_is_one_line_naming_it(argv, needle, capsys):
+    (["outer", "--leaderboards-dir", "{file}/leaderboards"], "--leaderboards-dir {file}/leaderboards cannot be created: {file} is a file"),
+], ids=["learned-missing-qnet", "outer-folder-under-a-file"])
+def test_a_bad_value_is_one_line_naming_it(argv, needle, capsys, tmp_path):
+    (tmp_path / "f").write_text("")
+    argv, needle = [a.replace("{file}", str(tmp_path / "f")) for a in argv], needle.replace("{file}", str(tmp_path / "f"))
     assert cli.main(argv) == 2
     err = capsys.readouterr().err
     assert needle in err and "Traceback" not in err
@@ -149,17 +164,18 @@ def test_a_bad_value_is_one_line_naming_it(argv, needle, capsys):
 # One task option: --task takes a card name, a card path or an env ID on every subcommand
 # --------------------------------------------------------------------------------------------- #
 TASK_CONFIGS = {
-    "demo": ("fixture_bench.demo", "DemoConfig", ()),
-    "bench": ("fixture_bench.bench", "BenchConfig", ()),
-    "record": ("fixture_bench.record", "RecordConfig", ()),
-    "evidence": ("fixture_bench.evidence", "EvidenceConfig", ()),
-    "robustness": ("fixture_bench.robustness", "RobustnessConfig", ()),
+    "demo": ("fixture_bench.benchmarks.demo", "DemoConfig", ()),
+    "bench": ("fixture_bench.benchmarks.throughput", "BenchConfig", ()),
+    "record": ("fixture_bench.harness.record", "RecordConfig", ()),
+    "evidence": ("fixture_bench.benchmarks.funnel", "EvidenceConfig", ()),
+    "robustness": ("fixture_bench.benchmarks.robustness", "RobustnessConfig", ()),
     "train": ("fixture_bench.harness.train", "TrainConfig", ()),
     "evaluate": ("fixture_bench.harness.train", "EvaluateConfig", ()),
     "demos": ("fixture_bench.harness.demos", "DemosConfig", ("--out-dir", "demos_out")),
     "removal": ("fixture_bench.harness.removal", "RemovalConfig", ("--from-run", "run")),
     "outer": ("fixture_bench.outer.driver", "OuterConfig", ()),
     "learned": ("fixture_bench.outer.placement", "LearnedConfig", ("--qnet", "qnet.pt")),
+    "baseline": ("fixture_bench.harness.baseline", "BaselineConfig", ()),
 }
 """Each subcommand that takes a task: its config's module, class, and the other options it requires."""
 
@@ -195,7 +211,8 @@ def test_task_takes_a_card_name_a_card_path_or_an_env_id(name, form):
 @pytest.mark.parametrize("name", TASK_CONFIGS)
 def test_an_unknown_task_is_one_line_listing_the_cards_before_any_work(name, tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)  # anything a subcommand wrote by default would land here
-    assert cli.main([name, "--task", "spanner", *TASK_CONFIGS[name][2]]) == 2
+    condition = ["none"] if name == "baseline" else []  # baseline's first argument is the condition it runs
+    assert cli.main([name, *condition, "--task", "spanner", *TASK_CONFIGS[name][2]]) == 2
     err = capsys.readouterr().err
     assert "'spanner' names no task card; allowed: a card name or env ID, peg_insertion (FixturePegInsertion-v2)" in err
     assert "or the path of a .toml card" in err and "Traceback" not in err

@@ -9,9 +9,9 @@ import math
 import pytest
 import torch
 
-from fixture_bench.agents import EE_DELTA_POS_LIMIT_M
-from fixture_bench.fixtures import BoxGeometry, FixtureSpec, PlanarXYYaw, StepwiseRetreat, yaw_to_quat
-from fixture_bench.potential_field import PotentialFieldConfig, field_displacement
+from fixture_bench.scene.agents import EE_DELTA_POS_LIMIT_M
+from fixture_bench.scene.fixtures import BoxGeometry, FixtureSpec, PlanarXYYaw, StepwiseRetreat, yaw_to_quat
+from fixture_bench.scene.potential_field import PotentialFieldConfig, field_displacement
 from fixture_bench.tasks import TASK_IDS
 
 pytestmark = pytest.mark.timeout(120)  # a hang fails instead of blocking (the slowest test takes ~15 s)

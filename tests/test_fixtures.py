@@ -1,4 +1,4 @@
-"""Unit tests of the fixture primitives (fixture_bench.fixtures): pure torch, no simulator."""
+"""Unit tests of the fixture primitives (fixture_bench.scene.fixtures): pure torch, no simulator."""
 
 from __future__ import annotations
 
@@ -8,21 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from fixture_bench.fixtures import (
-    BoxGeometry,
-    FixtureSpec,
-    PlanarXYYaw,
-    PoseSpace,
-    StepwiseRetreat,
-    TranslationXYZ,
-    as_pose_batch,
-    boxes_overlap_sat,
-    check_frame,
-    footprint_inside_rect,
-    quat_to_yaw,
-    rotate_z,
-    yaw_to_quat,
-)
+from fixture_bench.scene.fixtures import (BoxGeometry, FixtureSpec, PlanarXYYaw, PoseSpace, StepwiseRetreat, TranslationXYZ, as_pose_batch, boxes_overlap_sat, check_frame, footprint_inside_rect, quat_to_yaw, rotate_z, yaw_to_quat)
 
 pytestmark = pytest.mark.timeout(120)  # a hang fails instead of blocking (the slowest test takes ~15 s)
 

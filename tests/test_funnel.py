@@ -1,5 +1,5 @@
 """The funnel effect of the peg task's wall, measured with the scripted probe and the no-fixture searches
-over 20 seeded episodes at the default noise (the full 40-seed table: ``python -m fixture_bench.evidence``)."""
+over 20 seeded episodes at the default noise (the full 40-seed table: ``python -m fixture_bench.benchmarks.funnel``)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import pytest
 import torch
 
 import fixture_bench  # noqa: F401
-from fixture_bench.evidence import TARGETS
+from fixture_bench.benchmarks.funnel import TARGETS
 from fixture_bench.scripted import PEG_POLICIES, observation_extras, run_scripted_episodes
 from fixture_bench.tasks import UncertaintyConfig
 

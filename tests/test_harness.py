@@ -16,7 +16,7 @@ import torch
 
 from fixture_bench.cards import Profile, load_card, load_card_file
 from fixture_bench.harness import stats
-from fixture_bench.harness.results import card_sha256, validate_result
+from fixture_bench.results.store import card_sha256, validate_harness_result as validate_result
 
 pytestmark = pytest.mark.timeout(300)
 REPO = Path(__file__).resolve().parents[1]
@@ -129,7 +129,7 @@ def test_leaderboard_mean_and_ci_over_several_seeds_against_a_hand_computation(t
     """Five seeds per condition with known final rates, through the generator: the table's mean, bootstrap CI, IQM,
     P(optimal > none), steps to 20%, speed-up and k/5 trials are the ones computed here without the generator."""
     from fixture_bench.harness.leaderboard import regenerate
-    from fixture_bench.leaderboard_io import atomic_write_json
+    from fixture_bench.io import atomic_write_json
 
     card = load_card("peg_insertion")
     res, out = tmp_path / "results", tmp_path / "board"
@@ -192,9 +192,9 @@ def test_curve_band_is_the_bootstrap_ci_of_each_step(finals):
 def test_one_seed_rows_show_a_wilson_interval_and_the_tables_leave_provenance_to_the_json(tmp_path):
     """A one-seed row's interval is the Wilson interval over its episodes, marked, in the table and the JSON; a
     several-seed row keeps its bootstrap CI (no Wilson field); commit and hardware are in the JSON, not the table."""
-    from fixture_bench.evidence import wilson_interval
+    from fixture_bench.harness.stats import wilson_interval
     from fixture_bench.harness.leaderboard import regenerate
-    from fixture_bench.leaderboard_io import atomic_write_json
+    from fixture_bench.io import atomic_write_json
 
     res, out = tmp_path / "results", tmp_path / "board"
     atomic_write_json(res / "peg_insertion" / "sac__optimal__quick__seed0.json", _synthetic_result(0, "optimal", 0.8))

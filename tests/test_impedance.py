@@ -18,8 +18,8 @@ import torch
 from mani_skill.agents.registration import register_agent
 from mani_skill.utils.geometry.rotation_conversions import quaternion_invert, quaternion_multiply, quaternion_to_axis_angle
 
-from fixture_bench.agents import PANDA_REST_QPOS, PANDA_REST_TCP_OFFSET, PandaFixtureBench
-from fixture_bench.impedance import EEImpedanceControllerConfig
+from fixture_bench.scene.agents import PANDA_REST_QPOS, PANDA_REST_TCP_OFFSET, PandaFixtureBench
+from fixture_bench.scene.impedance import EEImpedanceControllerConfig
 
 pytestmark = pytest.mark.timeout(120)
 

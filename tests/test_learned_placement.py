@@ -14,7 +14,7 @@ import torch
 
 from fixture_bench.cards import LEARNED_CONDITION, load_card
 from fixture_bench.outer.placement import LearnedPlacement, LearnedPlacementEnv
-from fixture_bench.single_env import make_single_env
+from fixture_bench.vector.single_env import make_single_env
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -149,7 +149,7 @@ def test_sac_trains_and_is_evaluated_with_the_learned_placement(tmp_path):
     with another Q-network is refused, and the result records the placement and each episode's placement info."""
     import json
 
-    from fixture_bench.harness.results import validate_result
+    from fixture_bench.results.store import validate_harness_result as validate_result
     from fixture_bench.outer.placement import LearnedConfig, run_learned
     from fixture_bench.outer.qnet import QNet
 

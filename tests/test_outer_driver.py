@@ -186,7 +186,7 @@ def test_learner_inner_loop_trains_on_the_rounds_scene_with_the_fixture_placed(m
     import fixture_bench.learners.sac as sac
     from fixture_bench.cards import load_card
     from fixture_bench.outer.inner import make_inner
-    from fixture_bench.single_env import make_single_env
+    from fixture_bench.vector.single_env import make_single_env
 
     card = load_card("peg_insertion")
     probe = make_single_env(card.env_id, obs_mode="state", fixture="none", fixture_frame="table", layout_seed=7)
@@ -278,7 +278,7 @@ def test_refit_pools_the_rounds_of_several_runs_into_a_new_network(tmp_path):
     np.testing.assert_allclose(box[0], low, rtol=1e-6)
 
     out = tmp_path / "pooled" / "qnet.pt"
-    cmd = [PY, str(REPO / "scripts" / "refit_qnet.py"), "--runs", str(a), str(b), "--out", str(out), "--epochs", "2",
+    cmd = [PY, str(REPO / "studies" / "refit_qnet.py"), "--runs", str(a), str(b), "--out", str(out), "--epochs", "2",
            "--channels", "2", "2", "2", "--strides", "1", "1", "1", "--relative-pose"]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=_env(), cwd=REPO)
     assert done.returncode == 0, done.stderr[-3000:]

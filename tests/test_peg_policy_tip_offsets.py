@@ -1,4 +1,4 @@
-"""scripts/peg_policy_tip_offsets.py on a tiny SAC run's checkpoint: its numbers agree with each other and with the
+"""studies/peg_policy_tip_offsets.py on a tiny SAC run's checkpoint: its numbers agree with each other and with the
 peg's dense reward (1 - tanh(20 |tip - entrance|) above the hole, where the insertion term is 0), and its grasp
 measure holds in free air and reads hand-made poses right."""
 

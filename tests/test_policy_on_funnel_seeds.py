@@ -1,4 +1,4 @@
-"""scripts/policy_on_funnel_seeds.py on a tiny SAC run's checkpoint: one outcome per seed, a count that matches them,
+"""studies/policy_on_funnel_seeds.py on a tiny SAC run's checkpoint: one outcome per seed, a count that matches them,
 and an untrained policy that does not insert the peg."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""scripts/policy_trace.py on a tiny SAC run's checkpoint: every step of every episode traced, the summary's medians
+"""studies/policy_trace.py on a tiny SAC run's checkpoint: every step of every episode traced, the summary's medians
 and percentiles those of the traces, the TCP's height that of the env, and a missing info key named with the allowed
 ones."""
 

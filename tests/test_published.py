@@ -13,13 +13,14 @@ from pathlib import Path
 
 import pytest
 
-from fixture_bench import evidence
-from fixture_bench import leaderboard_io as lio
-from fixture_bench.bandits import bench
+from fixture_bench.benchmarks import funnel as evidence
+from fixture_bench.results import provenance, tables
+from fixture_bench.benchmarks import bandit_regret as bench
 from fixture_bench.cards import load_card
 from fixture_bench.harness import leaderboard
+from fixture_bench.scripted import funnel_plan, funnel_plans
 
-LB = lio.REPO_ROOT / "leaderboards"
+LB = Path(__file__).resolve().parents[1] / "leaderboards"
 GENERATED_SUFFIXES = (".md", ".json", ".png")
 
 
@@ -36,18 +37,18 @@ def rebuilt(tmp_path_factory) -> dict[str, Path]:
     files: dict[str, Path] = {}
     for p in leaderboard.regenerate(LB / "results", out, accept_dirty=_accepts_dirty(LB / "README.md")):
         files[p.name] = p
-    for env_id, plan in evidence.FUNNEL_PLANS.items():
-        md = out / plan.leaderboard.name
-        evidence.regenerate(evidence.EvidenceConfig(env_id=env_id, leaderboard=md, render_only=True,
-                                                    accept_dirty=_accepts_dirty(plan.leaderboard)))
+    for env_id, plan in funnel_plans().items():
+        md = out / plan.table
+        evidence.regenerate(evidence.EvidenceConfig(env_id=env_id, leaderboards_dir=LB, leaderboard=md, render_only=True,
+                                                    accept_dirty=_accepts_dirty(LB / plan.table)))
         files[md.name] = md
     # the bandit renderer reads results/bandits/ below the folder it writes to
     bandits = out / "bandits"
     shutil.copytree(LB / "results" / bench.KIND, bandits / "results" / bench.KIND)
     for p in bench.render(bandits, accept_dirty=_accepts_dirty(LB / "bandits.md")):
         files[p.name] = p
-    for kind in lio.RENDERERS:
-        files[f"{kind}.md"] = lio.regenerate_leaderboard(kind, LB / "results" / kind, out / f"{kind}.md",
+    for kind in tables.RENDERERS:
+        files[f"{kind}.md"] = tables.regenerate_leaderboard(kind, LB / "results" / kind, out / f"{kind}.md",
                                                          accept_dirty=_accepts_dirty(LB / f"{kind}.md"))
     return files
 
@@ -102,7 +103,7 @@ def _bench_result(dirty) -> dict:
     ({}, "unknown"),
 ], ids=["harness-clean", "harness-dirty", "bench-clean", "bench-dirty", "no-commit", "no-git-recorded"])
 def test_commit_label(result, label):
-    assert lio.commit_label(lio.result_git(result)) == label
+    assert provenance.commit_label(provenance.result_git(result)) == label
 
 
 @pytest.mark.parametrize("results, accept, error, match", [
@@ -114,18 +115,18 @@ def test_commit_label(result, label):
 ], ids=["harness-dirty-refused", "bench-dirty-among-clean-refused", "accept-int", "accept-str"])
 def test_refuse_dirty_bad_input(results, accept, error, match):
     with pytest.raises(error, match=match):
-        lio.refuse_dirty(results, accept, "cmd")
+        provenance.refuse_dirty(results, accept, "cmd")
 
 
 @pytest.mark.parametrize("accept", [False, True], ids=["refuse", "accept"])
 def test_refuse_dirty_passes_clean_results_and_accepted_dirty_ones(accept):
     results = [(Path("c.json"), _bench_result(False))] + ([(Path("d.json"), _harness_result(True))] if accept else [])
-    assert lio.refuse_dirty(results, accept, "cmd") == results
+    assert provenance.refuse_dirty(results, accept, "cmd") == results
 
 
 def _dirty_copy(src: Path, dst: Path) -> Path:
     obj = json.loads(src.read_text())
-    git = lio.result_git(obj)
+    git = provenance.result_git(obj)
     if "provenance" in obj:
         obj["provenance"]["dirty"] = True
         obj["provenance"].setdefault("machine", {}).setdefault("git", {})["dirty_files"] = ["changed.py"]
@@ -160,7 +161,7 @@ def test_leaderboard_marks_an_accepted_dirty_row(tmp_path):
 @pytest.mark.parametrize("kind", ["funnel", "bandits", "throughput"], ids=["funnel", "bandits", "throughput"])
 def test_table_generators_refuse_a_dirty_result(tmp_path, kind):
     if kind == "funnel":
-        src = sorted(evidence.FUNNEL_PLANS["FixtureWrench-v1"].results_dir.glob("*.json"))[-1]
+        src = sorted((LB / "results" / funnel_plan("FixtureWrench-v1").results_subdir).glob("*.json"))[-1]
         d = _dirty_copy(src, tmp_path / "funnel" / src.name).parent
         cfg = evidence.EvidenceConfig(env_id="FixtureWrench-v1", results_dir=d, leaderboard=tmp_path / "f.md",
                                       render_only=True)
@@ -172,15 +173,15 @@ def test_table_generators_refuse_a_dirty_result(tmp_path, kind):
     else:
         src = sorted((LB / "results" / kind).glob("*.json"))[-1]
         d = _dirty_copy(src, tmp_path / kind / src.name).parent
-        call = lambda: lio.regenerate_leaderboard(kind, d, tmp_path / "t.md")  # noqa: E731
+        call = lambda: tables.regenerate_leaderboard(kind, d, tmp_path / "t.md")  # noqa: E731
     with pytest.raises(ValueError, match=rf"{src.name} \(uncommitted: changed\.py\).*--accept-dirty"):
         call()
     assert not any(p.suffix in (".md", ".png") for p in tmp_path.iterdir())
 
 
 def test_a_dirty_bandit_run_is_saved_and_its_table_refused(tmp_path, monkeypatch):
-    real = lio.git_state
-    monkeypatch.setattr(lio, "git_state", lambda repo=lio.REPO_ROOT: {**real(repo), "dirty": True, "dirty_files": ["x.py"]})
+    real = provenance.git_state
+    monkeypatch.setattr(provenance, "git_state", lambda repo=provenance.SOURCE_ROOT: {**real(repo), "dirty": True, "dirty_files": ["x.py"]})
     cfg = bench.BanditBenchConfig(seeds=1, horizon=5, landscapes=("peg_wall",), algos=("uniform",), leaderboards_dir=tmp_path)
     with pytest.raises(ValueError, match=r"wrote .*\.json, but did not regenerate the table: 1 result file\(s\).*x\.py"):
         bench.run(cfg, "test")

@@ -13,7 +13,7 @@ from rerun.chunk import RrdReader  # rerun-sdk 0.41 reads .rrd files here (rerun
 
 from fixture_bench.cards import list_cards, load_card
 from fixture_bench.learners.sac import SACConfig, train as sac_train
-from fixture_bench.record import main as record_main, make_scripted_policy, record_episode
+from fixture_bench.harness.record import main as record_main, make_scripted_policy, record_episode
 from fixture_bench.scripted import scripted_policies
 
 PEG_ID = "FixturePegInsertion-v2"
@@ -179,7 +179,7 @@ def test_a_learner_checkpoint_is_recorded_through_the_cli(tmp_path):
     assert np.all(np.abs(actions) <= 1.0) and np.abs(actions).std() > 0
     # the recorded actions are the checkpoint's: its deterministic policy on the episode's first state
     from fixture_bench.learners import load_policy
-    from fixture_bench.single_env import make_single_env
+    from fixture_bench.vector.single_env import make_single_env
 
     card = load_card("peg_insertion")
     env = make_single_env(PEG_ID, obs_mode="state", reward_mode="sparse", max_episode_steps=STEPS, **card.condition_kwargs("none"))

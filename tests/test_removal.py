@@ -15,10 +15,10 @@ import torch
 
 import fixture_bench  # noqa: F401  (registers the tasks)
 from fixture_bench.cards import list_cards, load_card, load_card_file
-from fixture_bench.fixtures import StepwiseRetreat
+from fixture_bench.scene.fixtures import StepwiseRetreat
 from fixture_bench.harness.removal import VARIANTS, distance_at, schedule_for, variant_env_kwargs
-from fixture_bench.harness.results import validate_result
-from fixture_bench.potential_field import FieldFade
+from fixture_bench.results.store import validate_harness_result as validate_result
+from fixture_bench.scene.potential_field import FieldFade
 
 REPO = Path(__file__).resolve().parents[1]
 PEG_CARD = REPO / "tasks" / "peg_insertion.toml"
@@ -151,7 +151,7 @@ def test_tiny_removal_run_through_the_harness(tmp_path):
 def test_peg_wall_inferred_from_the_context_image_matches_its_spec():
     """The wall's box as the context camera sees it, over three layouts: within 1.5 mm of the spec per half extent
     (a pixel covers 2.5 mm; measured: within 0.7 mm). A field given that shape uses it."""
-    from fixture_bench.fixtures import BoxGeometry
+    from fixture_bench.scene.fixtures import BoxGeometry
 
     env = gym.make("FixturePegInsertion-v2", num_envs=1, obs_mode="state", sim_backend="physx_cpu", render_backend="cpu",
                    fixture="optimal")

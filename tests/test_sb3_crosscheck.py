@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from fixture_bench.cards import load_card
-from fixture_bench.harness.results import validate_result
+from fixture_bench.results.store import validate_harness_result as validate_result
 from fixture_bench.learners.sac import SACConfig
 
 REPO = Path(__file__).resolve().parents[1]
@@ -24,7 +24,7 @@ def test_sb3_sac_tiny_run_writes_a_harness_result(tmp_path):
     card = cards / "peg_insertion.toml"
     card.write_text((REPO / "tasks" / "peg_insertion.toml").read_text() + TINY)
     res = tmp_path / "results"
-    out = subprocess.run([sys.executable, str(REPO / "scripts" / "sb3_crosscheck.py"), "--task", str(card), "--seed", "1",
+    out = subprocess.run([sys.executable, str(REPO / "studies" / "sb3_crosscheck.py"), "--task", str(card), "--seed", "1",
                           "--total-timesteps", "1100", "--profile", "tiny", "--eval-num-envs", "1", "--results-dir", str(res),
                           "--models-dir", str(tmp_path / "models")], capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]

@@ -12,8 +12,8 @@ import pytest
 import torch
 
 from fixture_bench.cards import EPISODE_RANGES, list_cards, load_card, load_card_file
-from fixture_bench.harness.results import RESULTS_DIR
-from fixture_bench.vec import check_reset_seed_range, make_vec_env, reset_seed_of
+from fixture_bench.io import results_dir as default_results_dir
+from fixture_bench.vector.vec_env import check_reset_seed_range, make_vec_env, reset_seed_of
 
 pytestmark = pytest.mark.timeout(300)
 CARDS = {c.name: c for c in list_cards()}
@@ -244,7 +244,7 @@ BAD_EVALUATIONS = {
                        r"20 episodes after the first 495 need 515 validation seeds"),
     "padding past the range": (dict(episodes_from="evaluation", first_episode=480, num_envs=3),
                                r"20 episodes on 3 envs need 21 evaluation seeds after the first 480"),
-    "validation into the leaderboard": (dict(episodes_from="validation", results_dir=RESULTS_DIR),
+    "validation into the leaderboard": (dict(episodes_from="validation", results_dir=default_results_dir()),
                                         r"episodes_from='validation' results are for choices, not leaderboard rows"),
 }
 

@@ -1,4 +1,4 @@
-"""PhysX 5's compliant contacts as SAPIEN 3 reaches them (the fact scripts/soft_contact_study.py and docs/tasks/ rest on):
+"""PhysX 5's compliant contacts as SAPIEN 3 reaches them (the fact studies/soft_contact_study.py and docs/tasks/ rest on):
 a negative restitution is roughly a contact spring of that stiffness per contact point, and a pair of materials
 averages its two restitutions. Checked at PhysX's default solver settings (10 position iterations, 1 cm contact
 offset): the effective stiffness depends on them (at the tasks' 50 iterations a cube sinks ~20% further)."""

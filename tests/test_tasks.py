@@ -15,8 +15,8 @@ import torch
 from gymnasium.utils.env_checker import check_env
 
 from fixture_bench import make_single_env
-from fixture_bench.agents import EE_DELTA_POS_LIMIT_M
-from fixture_bench.fixtures import PARKED_POSITION
+from fixture_bench.scene.agents import EE_DELTA_POS_LIMIT_M
+from fixture_bench.scene.fixtures import PARKED_POSITION
 from fixture_bench.scripted import observation_extras
 from fixture_bench.tasks import FIXTURE_MODES, TASK_IDS, UncertaintyConfig
 from fixture_bench.tasks.base import FAR_DISTANCE_M, FAR_REWARD, SUCCESS_REWARD

@@ -1,4 +1,4 @@
-"""fixture_bench.vec: the one batch-of-envs helper (CPU AsyncVectorEnv with spawn; GPU ManiSkillVectorEnv, whose
+"""fixture_bench.vector.vec_env: the one batch-of-envs helper (CPU AsyncVectorEnv with spawn; GPU ManiSkillVectorEnv, whose
 code also runs here over one physx_cpu env as the ``batched-cpu`` backend)."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ import torch
 
 from fixture_bench.learners.nets import Encoder
 from fixture_bench.tasks import TASK_IDS
-from fixture_bench.vec import BatchedVecEnv, make_vec_env, rgb_state_obs
+from fixture_bench.vector.vec_env import BatchedVecEnv, make_vec_env, rgb_state_obs
 
 pytestmark = pytest.mark.timeout(180)
 EPISODE = 4

@@ -14,7 +14,7 @@ from mani_skill.utils.geometry.rotation_conversions import quaternion_to_matrix
 from mani_skill.utils.structs.pose import Pose
 
 import fixture_bench  # noqa: F401  (registers the tasks)
-from fixture_bench.meshes import CoacdParams, OpenJawGeometry, convex_decomposition
+from fixture_bench.scene.meshes import CoacdParams, OpenJawGeometry, convex_decomposition
 from fixture_bench.tasks.wrench import SUCCESS_ANGLE_DEG, turning_rate
 
 WRENCH_ID = "FixtureWrench-v1"

@@ -7,15 +7,12 @@ advancing, push down; see ``fixture_bench.scripted.PegWallProbe``) under the car
 one optimal-fixture episode (the first seed that succeeded) to a rerun recording and an mp4, and writes the
 numbers to ``results.json``, all in a fresh output folder (default ``outputs/demo/<local time>/``).
 
-    fixture-bench demo                  # or: python -m fixture_bench.demo
+    fixture-bench demo
     fixture-bench demo --episodes 10 --no-record
 """
 
 from __future__ import annotations
 
-import json
-import math
-import os
 import sys
 import time
 from dataclasses import dataclass
@@ -27,8 +24,10 @@ import numpy as np
 
 import fixture_bench  # noqa: F401  (registers the tasks)
 from fixture_bench.cards import REQUIRED_CONDITIONS, TaskCard, resolve_task
-from fixture_bench.leaderboard_io import check_out_dir
-from fixture_bench.record import check_render_backend, make_scripted_policy, record_episode, rerun_command
+from fixture_bench.io import atomic_write_json, check_out_dir
+from fixture_bench.io import outputs_dir as default_outputs_dir
+from fixture_bench.harness.record import check_render_backend, make_scripted_policy, record_episode, rerun_command
+from fixture_bench.harness.stats import wilson_interval
 from fixture_bench.scripted import run_scripted_episodes
 
 
@@ -42,7 +41,8 @@ class DemoConfig:
     """Seeded episodes per condition: the first this-many of the card's evaluation seeds (about 0.5 s each on
     one CPU core for the peg task)."""
     out_dir: Optional[Path] = None
-    """Output folder (must not exist yet); default: outputs/demo/<local time>/ under the current directory."""
+    """Output folder (must not exist yet); default: ``outputs/demo/<local time>/`` under the output root
+    (``$FIXTURE_BENCH_HOME``, else the working directory)."""
     record: bool = True
     """Record one optimal-fixture episode to a rerun recording (.rrd) and an mp4 (about 15 s more)."""
     render_backend: str = "cpu"
@@ -69,17 +69,6 @@ class ConditionResult:
     @property
     def rate(self) -> float:
         return float(np.mean(self.successes))
-
-
-def wilson_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """The Wilson score interval of a binomial proportion ``k / n`` (95% for ``z = 1.96``)."""
-    if n <= 0:
-        raise ValueError(f"n must be positive, got {n}")
-    p = k / n
-    denom = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return max(0.0, centre - half), min(1.0, centre + half)
 
 
 def run_condition(card: TaskCard, condition: str, seeds: list[int], render_backend: str = "cpu") -> ConditionResult:
@@ -112,11 +101,7 @@ def format_table(results: list[ConditionResult]) -> str:
 
 
 def _write_json_atomic(path: Path, data) -> None:
-    if path.exists():
-        raise FileExistsError(f"{path} exists; fixture-bench never overwrites a result file")
-    tmp = path.with_name(f".{path.name}.partial")
-    tmp.write_text(json.dumps(data, indent=2) + "\n")
-    os.replace(tmp, path)
+    atomic_write_json(path, data)  # never replaces an existing result file
 
 
 def run_demo(cfg: DemoConfig) -> dict:
@@ -128,7 +113,7 @@ def run_demo(cfg: DemoConfig) -> dict:
     if cfg.episodes > len(card.evaluation_seeds):
         raise ValueError(f"episodes={cfg.episodes} exceeds the {len(card.evaluation_seeds)} evaluation seeds of card {card.name!r}")
     seeds = list(card.evaluation_seeds[: cfg.episodes])
-    out_dir = cfg.out_dir or Path("outputs") / "demo" / time.strftime("%Y%m%d-%H%M%S")
+    out_dir = cfg.out_dir or default_outputs_dir() / "demo" / time.strftime("%Y%m%d-%H%M%S")
     if out_dir.exists():
         raise FileExistsError(f"output folder {out_dir} exists; choose a new one (--out-dir) so nothing is overwritten")
     check_out_dir(out_dir)  # before the episodes: a folder that cannot be made would lose their results

@@ -8,165 +8,40 @@ the support, against turns about the jaw where the hand's pose and the nominal g
 condition's turning rate beside its success rate. Writes a result file to the plan's results folder and
 regenerates its leaderboard table from all result files.
 
-    python -m fixture_bench.evidence                 # peg insertion, 40 seeds, ~6 min on 2 CPU cores
-    python -m fixture_bench.evidence --task FixtureWrench-v1
-    python -m fixture_bench.evidence --seeds 20
-    python -m fixture_bench.evidence --render-only --accept-dirty   # keep earlier dirty runs in the table, marked
+    fixture-bench evidence                      # peg insertion, 40 seeds
+    fixture-bench evidence --task FixtureWrench-v1
+    fixture-bench evidence --seeds 20
+    fixture-bench evidence --render-only --accept-dirty   # keep earlier dirty runs in the table, marked
+
+Each task's plan (its probe, its no-fixture searches, its targets) lives in its scripted file
+(``fixture_bench/scripted/<task>.py``) and is found through the scripted registry.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Callable, Mapping, Optional
+from typing import Annotated, Optional
 
 import gymnasium as gym
 import tyro
-from mani_skill.utils.registration import REGISTERED_ENVS
 
 import fixture_bench  # noqa: F401  (registers the tasks)
-from fixture_bench import leaderboard_io as lio
-from fixture_bench.scripted import scripted_policies
-from fixture_bench.scripted import run_scripted_episodes
-from fixture_bench.cards import METRIC_INFO_KEYS, end_of_episode_metrics, load_card, resolve_task
+from fixture_bench import io as fbio
+from fixture_bench.io import leaderboards_dir as default_leaderboards_dir
+from fixture_bench.results import provenance, store, tables
+from fixture_bench.scripted import FunnelPlan, funnel_plan, funnel_plans, run_scripted_episodes, scripted_policies
+from fixture_bench.tasks.metrics import METRIC_INFO_KEYS, end_of_episode_metrics
+from fixture_bench.cards import resolve_task
+from fixture_bench.harness.stats import wilson_interval
 from fixture_bench.progress import progress
 
 SCHEMA = "fixture_bench.funnel/1"
 PROBE_MODES = ("none", "suboptimal", "optimal", "blocking")
-
-
-@dataclass(frozen=True)
-class FunnelPlan:
-    """What the funnel evidence of one task runs and how it is judged."""
-
-    probe: str
-    """The fixture probe (a key of ``fixture_bench.scripted.scripted_policies()``), run under every ``PROBE_MODES``."""
-    searches: tuple[str, ...]
-    """The no-fixture strategies, run with no fixture; the best of them is the "none" the targets judge."""
-    extra_runs: tuple[tuple[str, str], ...]
-    """Further (policy, fixture) runs reported beside them."""
-    targets: Mapping[str, float]
-    """The issue's targets: ``probe_optimal_min``, ``probe_none_max``, ``probe_blocking_max``, ``best_search_none_max``,
-    ``probe_minus_best_search_min`` (a key left out is not judged)."""
-    parameters: Callable[[object], dict]
-    """The env's parameters that decide whether the fixture funnels (they go in the table)."""
-    results_dir: Path
-    """Where the task's funnel result files go."""
-    leaderboard: Path
-    """The generated table."""
-
-
-def _noise_and_timing(env) -> dict:
-    """The parameters every task's table shows: the estimate's noise, the motor noise and the simulation's timing."""
-    base = env.unwrapped
-    c, u = base.cfg, base.uncertainty
-    return {
-        "sigma_along_mm": u.sigma_along_m * 1000,
-        "sigma_across_mm": u.sigma_across_m * 1000,
-        "sigma_vertical_mm": u.sigma_vertical_m * 1000,
-        "motor_noise": u.motor_noise,
-        "sim_freq_hz": c.sim_freq,
-        "control_freq_hz": c.control_freq,
-        # ManiSkill applies its own time limit, so gymnasium's spec holds None; its registry has the length
-        "max_episode_steps": REGISTERED_ENVS[base.spec.id].max_episode_steps,
-    }
-
-
-def _peg_parameters(env) -> dict:
-    base = env.unwrapped
-    c = base.cfg
-    return {
-        "radial_clearance_mm": c.clearance_m * 1000,
-        "chamfer_mm": c.chamfer_m * 1000,
-        "wall_height_mm": c.wall_height_m * 1000,
-        "fingers_along_approach": c.fingers_along_approach,
-        "gripper_stiffness": base.agent.gripper_stiffness,
-        "ee_action_limit_mm": float(base.agent.controller.controllers["arm"].config.pos_upper) * 1000,
-        "peg_friction": c.peg_friction,
-        "top_friction": c.top_friction,
-        "bore_friction": c.bore_friction,
-        "solver_position_iterations": c.solver_position_iterations,
-    } | _noise_and_timing(env)
-
-
-def _wrench_parameters(env) -> dict:
-    base = env.unwrapped
-    c = base.cfg
-    return {
-        "head_height_mm": c.head_height_m * 1000,
-        "wrench_thickness_mm": c.wrench_thickness_m * 1000,
-        "jaw_clearance_mm": c.jaw_clearance_m * 1000,
-        "bolt_damping_nms": c.bolt_damping_nms,
-        "grasp_distance_mm": c.grasp_distance_m * 1000,
-        "support_half_size_mm": [h * 1000 for h in c.support_half_size_m],
-        "gripper_stiffness": base.agent.gripper_stiffness,
-        "ee_action_limit_mm": float(base.agent.controller.controllers["arm"].config.pos_upper) * 1000,
-        "wrench_friction": c.wrench_friction,
-        "bolt_friction": c.bolt_friction,
-    } | _noise_and_timing(env)
-
-
-def _shallow_parameters(env) -> dict:
-    base = env.unwrapped
-    c = base.cfg
-    return {
-        "battery_mm": [c.battery_length_m * 1000, c.battery_width_m * 1000, c.battery_thickness_m * 1000],
-        "slot_depth_mm": c.slot_depth_m * 1000,
-        "slot_clearance_mm": c.slot_clearance_m * 1000,
-        "stop_mm": [c.stop_thickness_m * 1000, c.stop_width_m * 1000, c.stop_height_m * 1000],
-        "tilt_deg": list(c.tilt_deg),
-        "battery_friction": c.battery_friction,
-        "phone_friction": c.phone_friction,
-    } | _noise_and_timing(env)
-
-
-_BOARD = lio.REPO_ROOT / "leaderboards"
-FUNNEL_PLANS: Mapping[str, FunnelPlan] = {
-    "FixturePegInsertion-v2": FunnelPlan(
-        probe="wall_probe",
-        searches=("press_line", "press_line_jiggle", "press_wiggle", "press_spiral", "descend"),
-        extra_runs=(("descend", "optimal"),),
-        targets={"probe_optimal_min": 0.80, "probe_none_max": 0.15, "probe_blocking_max": 0.0,
-                 "best_search_none_max": 0.30, "probe_minus_best_search_min": 0.40},
-        parameters=_peg_parameters,
-        results_dir=_BOARD / "results" / "funnel",
-        leaderboard=_BOARD / "funnel.md",
-    ),
-    "FixtureWrench-v1": FunnelPlan(
-        probe="turn_about_estimate",
-        searches=("turn_about_grasp", "turn_about_grasp_level"),
-        extra_runs=(("turn_about_grasp", "optimal"),),
-        targets={"probe_optimal_min": 0.80, "probe_blocking_max": 0.10, "best_search_none_max": 0.30,
-                 "probe_minus_best_search_min": 0.40},
-        parameters=_wrench_parameters,
-        results_dir=_BOARD / "results" / "funnel_wrench",
-        leaderboard=_BOARD / "funnel_wrench.md",
-    ),
-    "FixtureShallowInsertion-v1": FunnelPlan(
-        probe="stop_probe",
-        searches=("wall_search", "drop_search"),
-        extra_runs=(),
-        targets={"probe_optimal_min": 0.80, "probe_blocking_max": 0.0, "best_search_none_max": 0.30,
-                 "probe_minus_best_search_min": 0.40},
-        parameters=_shallow_parameters,
-        results_dir=_BOARD / "results" / "funnel_shallow_insertion",
-        leaderboard=_BOARD / "funnel_shallow_insertion.md",
-    ),
-}
-"""The funnel evidence of each task with scripted probes."""
-TARGETS = FUNNEL_PLANS["FixturePegInsertion-v2"].targets
-"""The peg task's targets (tests/test_funnel.py)."""
-
-
-def funnel_plan(env_id: str) -> FunnelPlan:
-    if env_id not in FUNNEL_PLANS:
-        raise ValueError(f"no funnel evidence plan for {env_id!r}; tasks with one: {', '.join(FUNNEL_PLANS)}")
-    return FUNNEL_PLANS[env_id]
 
 
 @dataclass
@@ -174,17 +49,20 @@ class EvidenceConfig:
     """Funnel evidence of one task (one with a ``FunnelPlan``)."""
 
     env_id: Annotated[str, tyro.conf.arg(name="task")] = "FixturePegInsertion-v2"
-    """Task with a funnel plan (one of ``FUNNEL_PLANS``) (``--task`` on the command line: a card name, a card path or an env ID; kept as the env ID)."""
+    """Task with a funnel plan (``fixture_bench.scripted.funnel_plans()``) (``--task`` on the command line: a card name, a card path or an env ID; kept as the env ID)."""
     seeds: int = 40
     """Episodes per condition (seeds first_seed, first_seed + 1, ...)."""
     first_seed: int = 1000
     """First episode seed."""
     searches: Optional[tuple[str, ...]] = None
     """No-fixture strategies to run beside the probe (None: the plan's)."""
+    leaderboards_dir: Path = dataclasses.field(default_factory=default_leaderboards_dir)
+    """The leaderboards folder: result files go to ``<it>/results/<plan's results_subdir>/``, the table is
+    ``<it>/<plan's table>`` (default: the output root's ``leaderboards/``, see :func:`fixture_bench.io.output_root`)."""
     results_dir: Optional[Path] = None
-    """Where result files go (one new file per run; none is ever replaced). None: the plan's."""
+    """Where result files go instead (one new file per run; none is ever replaced). None: the plan's, above."""
     leaderboard: Optional[Path] = None
-    """The generated table (None: the plan's)."""
+    """The generated table instead (None: the plan's, above)."""
     render_only: bool = False
     """Run nothing: regenerate the table(s) from the existing result files."""
     env_kwargs_json: str = "{}"
@@ -194,25 +72,16 @@ class EvidenceConfig:
     without it such a file raises when the table is regenerated."""
 
     def __post_init__(self):
-        self.env_id = resolve_task(self.env_id, "--task (EvidenceConfig.env_id)").env_id
-
-
-def wilson_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """95% Wilson score interval of a success rate k/n."""
-    if n == 0:
-        return (0.0, 1.0)
-    p = k / n
-    den = 1 + z * z / n
-    mid = (p + z * z / (2 * n)) / den
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return (max(0.0, mid - half), min(1.0, mid + half))
+        card = resolve_task(self.env_id, "--task (EvidenceConfig.env_id)")
+        self.env_id = card.env_id
+        self._card = card  # an outside task's card is known by its path only
 
 
 def _resolved(cfg: EvidenceConfig) -> tuple[FunnelPlan, tuple[str, ...], Path, Path]:
     plan = funnel_plan(cfg.env_id)
     return (plan, plan.searches if cfg.searches is None else tuple(cfg.searches),
-            plan.results_dir if cfg.results_dir is None else Path(cfg.results_dir),
-            plan.leaderboard if cfg.leaderboard is None else Path(cfg.leaderboard))
+            Path(cfg.leaderboards_dir) / "results" / plan.results_subdir if cfg.results_dir is None else Path(cfg.results_dir),
+            Path(cfg.leaderboards_dir) / plan.table if cfg.leaderboard is None else Path(cfg.leaderboard))
 
 
 def run_conditions(cfg: EvidenceConfig) -> tuple[list[dict], dict]:
@@ -232,7 +101,7 @@ def run_conditions(cfg: EvidenceConfig) -> tuple[list[dict], dict]:
     env = gym.make(cfg.env_id, fixture="optimal", obs_mode="state_dict", sim_backend="physx_cpu", render_backend="cpu", **extra)
     seeds = list(range(cfg.first_seed, cfg.first_seed + cfg.seeds))
     # what the task card's metric reads at each episode's end (the wrench's bolt angle: its turning rate)
-    info_keys = METRIC_INFO_KEYS[load_card(cfg.env_id).metric]
+    info_keys = METRIC_INFO_KEYS[cfg._card.metric]
     runs = [(plan.probe, m) for m in PROBE_MODES] + [(s, "none") for s in searches]
     runs += [(p, m) for p, m in plan.extra_runs if p in searches]
     rows = []
@@ -298,8 +167,8 @@ def load_funnel_results(results_dir: Path) -> list[tuple[Path, dict]]:
     """Every funnel result in ``results_dir``; a missing or empty folder, or a malformed file, is a ``ValueError``
     naming it (a table must not silently drop a run, nor be regenerated from nothing)."""
     out = []
-    for p in lio.check_results_folder(results_dir, what="funnel results folder"):
-        obj = lio.read_json(p)
+    for p in fbio.check_results_folder(results_dir, what="funnel results folder"):
+        obj = fbio.read_json(p)
         if not isinstance(obj, dict) or obj.get("schema") != SCHEMA:
             raise ValueError(f"{p}: schema {obj.get('schema') if isinstance(obj, dict) else None!r}, expected {SCHEMA!r}")
         _check_fields(obj, str(p))
@@ -310,26 +179,26 @@ def load_funnel_results(results_dir: Path) -> list[tuple[Path, dict]]:
 def _check_fields(obj: dict, source: str) -> None:
     """The fields the tables read, by type and range; ``ValueError`` naming the file, the field and the value."""
     for k in ("env_id", "conditions", "summary", "machine", "config", "physics", "wall_time_s"):
-        lio.field_of(obj, k, source)
-    lio.check_type(obj["env_id"], "env_id", source, str)
-    lio.check_number(obj["wall_time_s"], "wall_time_s", source, minimum=0.0)
-    lio.check_int(lio.field_of(obj, "config.first_seed", source), "config.first_seed", source)
-    lio.check_int(lio.field_of(obj, "config.seeds", source), "config.seeds", source, minimum=1)
-    for i, r in enumerate(lio.check_type(obj["conditions"], "conditions", source, list)):
+        store.field_of(obj, k, source)
+    store.check_type(obj["env_id"], "env_id", source, str)
+    store.check_number(obj["wall_time_s"], "wall_time_s", source, minimum=0.0)
+    store.check_int(store.field_of(obj, "config.first_seed", source), "config.first_seed", source)
+    store.check_int(store.field_of(obj, "config.seeds", source), "config.seeds", source, minimum=1)
+    for i, r in enumerate(store.check_type(obj["conditions"], "conditions", source, list)):
         f = f"conditions[{i}]"
-        lio.check_type(r, f, source, dict)
-        n = lio.check_int(lio.field_of(r, "episodes", f"{source}: {f}"), f"{f}.episodes", source, minimum=1)
-        lio.check_int(lio.field_of(r, "successes", f"{source}: {f}"), f"{f}.successes", source, maximum=n)
-        lio.check_rate(lio.field_of(r, "success_rate", f"{source}: {f}"), f"{f}.success_rate", source)
-        ci = lio.field_of(r, "ci95", f"{source}: {f}")
+        store.check_type(r, f, source, dict)
+        n = store.check_int(store.field_of(r, "episodes", f"{source}: {f}"), f"{f}.episodes", source, minimum=1)
+        store.check_int(store.field_of(r, "successes", f"{source}: {f}"), f"{f}.successes", source, maximum=n)
+        store.check_rate(store.field_of(r, "success_rate", f"{source}: {f}"), f"{f}.success_rate", source)
+        ci = store.field_of(r, "ci95", f"{source}: {f}")
         if not isinstance(ci, list) or len(ci) != 2:
             raise ValueError(f"{source}: {f}.ci95={ci!r} must be a list [low, high]")
         for j, v in enumerate(ci):
-            lio.check_rate(v, f"{f}.ci95[{j}]", source)
-    s = lio.check_type(obj["summary"], "summary", source, dict)
+            store.check_rate(v, f"{f}.ci95[{j}]", source)
+    s = store.check_type(obj["summary"], "summary", source, dict)
     for k in ("probe_optimal", "probe_suboptimal", "probe_none", "probe_blocking", "best_search_none"):
-        lio.check_rate(s.get(k), f"summary.{k}", source, none_ok=True)
-    lio.check_number(s.get("probe_minus_best_search"), "summary.probe_minus_best_search", source, -1.0, 1.0, none_ok=True)
+        store.check_rate(s.get(k), f"summary.{k}", source, none_ok=True)
+    store.check_number(s.get("probe_minus_best_search"), "summary.probe_minus_best_search", source, -1.0, 1.0, none_ok=True)
 
 
 def render_table(result: dict, source: Path) -> str:
@@ -340,7 +209,7 @@ def render_table(result: dict, source: Path) -> str:
         lo, hi = r["ci95"]
         rows.append([f"`{r['policy']}`", r["fixture"], f"{r['successes']}/{r['episodes']}", f"{r['success_rate']:.2f}",
                      f"{lo:.2f}–{hi:.2f}"] + ([f"{r['turning_rate']:.2f}"] if turning else []))
-    table = lio.markdown_table(["policy", "fixture", "successes", "rate", "95% CI"] + (["turning rate"] if turning else []),
+    table = tables.markdown_table(["policy", "fixture", "successes", "rate", "95% CI"] + (["turning rate"] if turning else []),
                                rows)
     p = result["physics"]
     params = ", ".join(f"{k} = {v}" for k, v in p.items())
@@ -351,8 +220,8 @@ def render_table(result: dict, source: Path) -> str:
     return (
         f"{table}\n\n"
         f"Seeds {result['config']['first_seed']}–{result['config']['first_seed'] + result['config']['seeds'] - 1}, "
-        f"{result['env_id']}, commit {lio.commit_label(git, digits=10)}, "
-        f"{m.get('cpu_model')}, {result['wall_time_s']:.0f} s; file `{source.relative_to(lio.REPO_ROOT) if source.is_relative_to(lio.REPO_ROOT) else source}`.\n\n"
+        f"{result['env_id']}, commit {provenance.commit_label(git, digits=10)}, "
+        f"{m.get('cpu_model')}, {result['wall_time_s']:.0f} s; file `{fbio.shown_path(source)}`.\n\n"
         f"Parameters: {params}.\n\n"
         f"Probe (optimal) − best no-fixture strategy (`{s['best_search']}`) = {s['probe_minus_best_search']:.2f}. "
         f"Targets met: {met}.\n"
@@ -361,33 +230,33 @@ def render_table(result: dict, source: Path) -> str:
 
 def regenerate(cfg: EvidenceConfig) -> str:
     _, _, results_dir, leaderboard = _resolved(cfg)
-    card = load_card(cfg.env_id)  # the funnel measures success, not reward: an earlier version the card carries counts
+    card = cfg._card  # the funnel measures success, not reward: an earlier version the card carries counts
     results = [(p, o) for p, o in load_funnel_results(results_dir) if card.result_stands(o["env_id"], None)]
     if not results:
-        raise ValueError(f"no funnel results of {cfg.env_id} in {results_dir}; run python -m fixture_bench.evidence "
+        raise ValueError(f"no funnel results of {cfg.env_id} in {results_dir}; run fixture-bench evidence "
                          f"--task {cfg.env_id} (nothing was regenerated, every existing table is left as it was)")
-    command = f"python -m fixture_bench.evidence --task {cfg.env_id} --render-only"
-    lio.refuse_dirty(results, cfg.accept_dirty, command)
+    command = f"fixture-bench evidence --task {cfg.env_id} --render-only"
+    provenance.refuse_dirty(results, cfg.accept_dirty, command)
     command += " --accept-dirty" if cfg.accept_dirty else ""
     path, latest = results[-1]
     body = render_table(latest, path)
-    history = lio.markdown_table(
+    history = tables.markdown_table(
         ["result file", "env ID", "commit", "probe optimal", "probe none", "best search (none)", "gap"],
-        [[f"`{p.name}`", o["env_id"], lio.commit_label(lio.result_git(o), digits=10), f"{o['summary']['probe_optimal']:.2f}",
+        [[f"`{p.name}`", o["env_id"], provenance.commit_label(provenance.result_git(o), digits=10), f"{o['summary']['probe_optimal']:.2f}",
           f"{o['summary']['probe_none']:.2f}", f"{o['summary']['best_search']} {o['summary']['best_search_none']:.2f}",
           f"{o['summary']['probe_minus_best_search']:.2f}"] for p, o in results],
     )
-    rel = results_dir.relative_to(lio.REPO_ROOT) if results_dir.is_relative_to(lio.REPO_ROOT) else results_dir
+    rel = fbio.shown_path(results_dir)
     # the header names the env IDs the runs measured (the card may carry an earlier version's runs)
     measured = " and ".join(sorted({o["env_id"] for _, o in results}))
     md = (f"<!-- generated by `{command}` from {rel}/*.json; do not edit -->\n"
           f"# Funnel evidence of {card.name} ({measured}): scripted probe vs the strongest no-fixture strategies\n\n"
           f"The latest run is {latest['env_id']}'s; runs of an earlier version count where the card carries them "
-          f"(`[carried_results]`). Rows oldest first. A commit marked *{lio.DIRTY_ACCEPTED}* ran with uncommitted "
+          f"(`[carried_results]`). Rows oldest first. A commit marked *{provenance.DIRTY_ACCEPTED}* ran with uncommitted "
           f"code and is kept only because the table was regenerated with `--accept-dirty`.\n\n"
           f"## Latest run\n\n{body}\n## All runs\n\n{history}\n")
     # the markdown is a generated view of the result files: it is replaced; result files never are
-    lio.atomic_write_text(leaderboard, md, overwrite=True)
+    fbio.atomic_write_text(leaderboard, md, overwrite=True)
     return md
 
 
@@ -395,7 +264,7 @@ def main(cfg: Optional[EvidenceConfig] = None) -> dict | int:
     if cfg is None:
         from fixture_bench.cards import renamed_task_flags
 
-        cfg = tyro.cli(EvidenceConfig, args=renamed_task_flags(sys.argv[1:], "python -m fixture_bench.evidence"))
+        cfg = tyro.cli(EvidenceConfig, args=renamed_task_flags(sys.argv[1:], "fixture-bench evidence"))
     if cfg.render_only:
         try:
             print(regenerate(cfg))
@@ -407,17 +276,17 @@ def main(cfg: Optional[EvidenceConfig] = None) -> dict | int:
     print(f"funnel evidence: {cfg.env_id}, {cfg.seeds} seeds from {cfg.first_seed}", flush=True)
     plan, _, results_dir, _ = _resolved(cfg)
     rows, params = run_conditions(cfg)
-    machine = lio.describe_machine()
+    machine = provenance.describe_machine()
     result = {
-        "schema": SCHEMA, "kind": "funnel", "env_id": cfg.env_id, "date_utc": lio.utc_timestamp(),
+        "schema": SCHEMA, "kind": "funnel", "env_id": cfg.env_id, "date_utc": provenance.utc_timestamp(),
         "wall_time_s": time.perf_counter() - t0,
         "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(cfg).items()},
-        "command": "python -m fixture_bench.evidence" + ("" if cfg.env_id == EvidenceConfig.env_id else f" --task {cfg.env_id}")
+        "command": "fixture-bench evidence" + ("" if cfg.env_id == EvidenceConfig.env_id else f" --task {cfg.env_id}")
         + ("" if cfg.seeds == 40 else f" --seeds {cfg.seeds}")
         + ("" if cfg.env_kwargs_json == "{}" else f" --env-kwargs-json '{cfg.env_kwargs_json}'"),
         "machine": machine, "physics": params, "conditions": rows, "summary": summarize(rows, plan),
     }
-    path = lio.write_result(results_dir, lio.host_kind(machine), result)
+    path = store.write_result(results_dir, provenance.host_kind(machine), result)
     try:
         regenerate(cfg)
     except ValueError as e:  # the run is saved; say so before the reason the table was not remade
@@ -432,3 +301,12 @@ def main(cfg: Optional[EvidenceConfig] = None) -> dict | int:
 if __name__ == "__main__":
     out = main()
     raise SystemExit(out if isinstance(out, int) else 0)
+
+
+def __getattr__(name: str):
+    # the module's names before the plans moved into the scripted files (docs/moves.md)
+    if name == "FUNNEL_PLANS":
+        return funnel_plans()
+    if name == "TARGETS":
+        return funnel_plan("FixturePegInsertion-v2").targets
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -1,9 +1,9 @@
 """Robustness run (a benchmark, not a test): many random-action episodes over every fixture condition, checking
 what must never happen.
 
-    python -m fixture_bench.robustness                       # 1,000 episodes, ~10 min on one core
-    python -m fixture_bench.robustness --episodes 50 --memory-baseline-episodes 10
-    python -m fixture_bench.robustness --resume leaderboards/results/robustness/partial/<run>.json
+    fixture-bench robustness                       # 1,000 episodes
+    fixture-bench robustness --episodes 50 --memory-baseline-episodes 10
+    fixture-bench robustness --resume leaderboards/results/robustness/partial/<run>.json
 
 Conditions (episode ``i`` runs condition ``i mod 14`` with seed ``seed + i``): fixture ``none``; each of
 ``optimal``, ``suboptimal``, ``blocking`` and ``custom`` (a random feasible pose from the pose space) with the
@@ -52,7 +52,7 @@ import math
 import os
 import time
 import traceback
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Annotated, Any, Optional
 
@@ -60,18 +60,12 @@ import numpy as np
 import torch
 import tyro
 
-from fixture_bench.leaderboard_io import (
-    REPO_ROOT,
-    SCHEMAS,
-    atomic_write_json,
-    check_leaderboards_dir,
-    describe_machine,
-    host_kind,
-    regenerate_table_after_run,
-    utc_timestamp,
-    write_result,
-)
+from fixture_bench.io import atomic_write_json
+from fixture_bench.results.store import SCHEMAS, write_result
+from fixture_bench.results.tables import check_leaderboards_dir, regenerate_table_after_run
+from fixture_bench.results.provenance import describe_machine, host_kind, utc_timestamp
 from fixture_bench.progress import progress
+from fixture_bench.io import leaderboards_dir as default_leaderboards_dir
 
 GRAVITY_M_S2 = 9.81
 ACTION_STYLES = ("uniform", "sticky")
@@ -133,7 +127,7 @@ class RobustnessConfig:
     """Violations listed in detail in the result (all are counted)."""
     resume: Optional[Path] = None
     """A checkpoint (``results/robustness/partial/*.json``) to continue; the other settings must match it."""
-    leaderboards_dir: Path = REPO_ROOT / "leaderboards"
+    leaderboards_dir: Path = field(default_factory=default_leaderboards_dir)
     """Folder with ``robustness.md`` and ``results/robustness/``."""
     write: bool = True
     """Write the result file and the table (False: checkpoints and result are not written)."""
@@ -197,7 +191,7 @@ def make_envs(cfg: RobustnessConfig) -> dict[tuple[bool, bool, bool], Any]:
     import gymnasium as gym
 
     import fixture_bench  # noqa: F401  (registers the tasks)
-    from fixture_bench.fixtures import StepwiseRetreat
+    from fixture_bench.scene.fixtures import StepwiseRetreat
 
     envs = {}
     for c in conditions():
@@ -607,4 +601,4 @@ if __name__ == "__main__":
 
     from fixture_bench.cards import renamed_task_flags
 
-    main(tyro.cli(RobustnessConfig, args=renamed_task_flags(sys.argv[1:], "python -m fixture_bench.robustness")))
+    main(tyro.cli(RobustnessConfig, args=renamed_task_flags(sys.argv[1:], "fixture-bench robustness")))

@@ -1,10 +1,10 @@
 """Throughput benchmark (not a test): control steps per second of a fixture-bench task (FixturePegInsertion-v2 by
 default) against ManiSkill's PegInsertionSide-v1, in the same run.
 
-    python -m fixture_bench.bench                                   # CPU: one env, physx_cpu
-    python -m fixture_bench.bench --task FixtureWrench-v1 --episode-steps 50
-    python -m fixture_bench.bench --sim-backend physx_cuda --num-envs 1024 4096 --steps 200 --repeats 3
-    python -m fixture_bench.bench --impedance                       # also ours under the impedance control mode
+    fixture-bench bench                                   # CPU: one env, physx_cpu
+    fixture-bench bench --task FixtureWrench-v1 --episode-steps 50
+    fixture-bench bench --sim-backend physx_cuda --num-envs 1024 4096 --steps 200 --repeats 3
+    fixture-bench bench --impedance                       # also ours under the impedance control mode
 
 What is compared
 ----------------
@@ -51,7 +51,7 @@ import math
 import pstats
 import statistics
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Literal, Optional
 
@@ -59,16 +59,11 @@ import numpy as np
 import torch
 import tyro
 
-from fixture_bench.leaderboard_io import (
-    REPO_ROOT,
-    SCHEMAS,
-    check_leaderboards_dir,
-    describe_machine,
-    host_kind,
-    regenerate_table_after_run,
-    write_result,
-)
-from fixture_bench.vec import freeze_imports_out_of_gc
+from fixture_bench.results.store import SCHEMAS, write_result
+from fixture_bench.results.tables import check_leaderboards_dir, regenerate_table_after_run
+from fixture_bench.results.provenance import describe_machine, host_kind
+from fixture_bench.vector.vec_env import freeze_imports_out_of_gc
+from fixture_bench.io import leaderboards_dir as default_leaderboards_dir
 
 ACTION_DIM_MAX = 6
 """Components of the shared random action sequence (the widest action space measured)."""
@@ -120,7 +115,7 @@ class BenchConfig:
     """Also measure ``ours_impedance``: ours under the impedance control mode of its action space (opt-in)."""
     profile_steps: int = 0
     """If > 0, also profile ours (cProfile) for this many control steps with resets and store the hot spots."""
-    leaderboards_dir: Path = REPO_ROOT / "leaderboards"
+    leaderboards_dir: Path = field(default_factory=default_leaderboards_dir)
     """Folder with ``throughput.md`` and ``results/throughput/``."""
     write: bool = True
     """Write the result file and regenerate the table (False: print only)."""
@@ -551,4 +546,4 @@ if __name__ == "__main__":
 
     from fixture_bench.cards import renamed_task_flags
 
-    main(tyro.cli(BenchConfig, args=renamed_task_flags(sys.argv[1:], "python -m fixture_bench.bench")))
+    main(tyro.cli(BenchConfig, args=renamed_task_flags(sys.argv[1:], "fixture-bench bench")))

@@ -8,15 +8,14 @@ resumed from its last checkpoint; a finished training run without a result is on
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Literal, Optional
 
 from fixture_bench.cards import resolve_task
-from fixture_bench.harness.results import RESULTS_DIR, result_path
-from fixture_bench.harness.train import (PROBE, EvaluateConfig, TrainConfig, evaluate_main, exit_status, run_name,
-                                         train_main)
-from fixture_bench.leaderboard_io import REPO_ROOT
+from fixture_bench.results.store import result_path
+from fixture_bench.harness.train import (PROBE, EvaluateConfig, TrainConfig, evaluate_main, exit_status, run_name, train_main)
+from fixture_bench.io import results_dir as default_results_dir, runs_dir as default_runs_dir
 
 
 @dataclass
@@ -40,9 +39,9 @@ class BaselineConfig:
     """Checkpoint interval of SAC / PPO in env steps; default the card's."""
     eval_num_envs: int = 2
     """Evaluation envs (CPU worker processes)."""
-    results_dir: Path = RESULTS_DIR
+    results_dir: Path = field(default_factory=default_results_dir)
     """Folder of the task folders of result files."""
-    runs_dir: Path = REPO_ROOT / "runs"
+    runs_dir: Path = field(default_factory=default_runs_dir)
     """Folder of the training run folders."""
 
 

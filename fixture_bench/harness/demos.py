@@ -26,7 +26,7 @@ import torch
 import tyro
 
 from fixture_bench.cards import resolve_task
-from fixture_bench.leaderboard_io import check_out_dir, path_inside, safe_name
+from fixture_bench.io import check_out_dir, path_inside, safe_name
 
 
 @dataclass

@@ -9,7 +9,7 @@
   already does; a task whose geometry varies sets its ``reconfiguration_freq`` itself, as the wrench does.)
 - Evaluation runs on the CPU backend (``num_envs`` worker processes), where each episode's reset seed is exact;
   the policy may live on any device (its actions are moved to the CPU).
-- A policy is any callable from a batched observation (the ``(n, d)`` state tensor of ``fixture_bench.vec``) to
+- A policy is any callable from a batched observation (the ``(n, d)`` state tensor of ``fixture_bench.vector.vec_env``) to
   a batched action tensor ``(n, action_dim)``. One with a ``reset()`` method (a stateful one, such as the scripted
   probe) has it called before each batch of episodes.
 
@@ -28,7 +28,8 @@ from typing import Any, Callable, Mapping, Optional
 import numpy as np
 import torch
 
-from fixture_bench.cards import LEARNED_CONDITION, METRIC_INFO_KEYS, TaskCard, end_of_episode_metrics, load_card
+from fixture_bench.cards import LEARNED_CONDITION, TaskCard, load_card
+from fixture_bench.tasks.metrics import METRIC_INFO_KEYS, end_of_episode_metrics
 from fixture_bench.progress import progress
 
 Policy = Callable[[Any], torch.Tensor]
@@ -130,7 +131,7 @@ class Evaluator:
         removal curriculum's inferred field geometry). ``env_wrapper``: wraps each env in its worker (the learned
         placement of condition ``learned``, which needs one); ``extra_info_keys``: further per-step info entries
         (the wrapper's) whose last values each episode records."""
-        from fixture_bench.vec import make_vec_env
+        from fixture_bench.vector.vec_env import make_vec_env
 
         if not (isinstance(num_envs, int) and not isinstance(num_envs, bool) and num_envs >= 1):
             raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
@@ -213,7 +214,7 @@ def state_layout(card: TaskCard, condition: str) -> dict[str, tuple[int, int, tu
     """Where each named observation extra lies in the flat ``state`` vector: name -> (start, stop, shape per env).
     Read from one env of the condition and checked against its flat observation (ManiSkill flattens the
     ``agent`` then ``extra`` dicts in order)."""
-    from fixture_bench.single_env import make_single_env
+    from fixture_bench.vector.single_env import make_single_env
 
     env = make_single_env(card.env_id, obs_mode="state", max_episode_steps=card.max_episode_steps,
                           **card.condition_kwargs(condition))
@@ -305,7 +306,7 @@ def evaluate_policy(
     episodes come from and how many of its first seeds to skip (:meth:`Evaluator.run`); the result records both.
     ``validation`` episodes serve choices, not leaderboard rows: their result may not go to the leaderboard's
     results folder."""
-    from fixture_bench.harness.results import build_result, check_result_free, result_path, write_result_file
+    from fixture_bench.results.store import build_result, check_result_free, result_path, write_result_file
 
     card = task if isinstance(task, TaskCard) else load_card(task)
     prof = card.profile(profile)
@@ -336,14 +337,14 @@ def evaluate_policy(
 def check_episode_range(card: TaskCard, episodes_from: str, episodes: int, first: int, num_envs: int,
                         results_dir: Optional[str | Path]) -> None:
     """Before any env starts: ``check_evaluation``, and a ``validation`` result does not go to the leaderboard's
-    results folder (``fixture_bench.harness.results.RESULTS_DIR``)."""
-    from fixture_bench.harness.results import RESULTS_DIR
+    results folder (``fixture_bench.io.results_dir()``)."""
+    from fixture_bench.io import results_dir as default_results_dir
 
     check_evaluation(card, num_envs, episodes, episodes_from, first)
     if (episodes_from == "validation" and results_dir is not None
-            and Path(results_dir).resolve() == Path(RESULTS_DIR).resolve()):
+            and Path(results_dir).resolve() == default_results_dir().resolve()):
         raise ValueError(f"episodes_from='validation' results are for choices, not leaderboard rows: give another "
-                         f"results_dir than the leaderboard's {RESULTS_DIR}")
+                         f"results_dir than the leaderboard's {default_results_dir()}")
 
 
 def record_episode_range(result: dict, card: TaskCard, episodes_from: str, first: int) -> None:

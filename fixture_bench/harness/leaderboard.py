@@ -23,10 +23,8 @@ Order, so that a rebuild gives the same bytes: the README's sections follow the 
 
 from __future__ import annotations
 
-import os
 import sys
-import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
 
@@ -36,9 +34,12 @@ import tyro
 from fixture_bench.cards import LEARNED_CONDITION, REQUIRED_CONDITIONS, TaskCard, list_cards, resolve_task
 from fixture_bench.harness import stats
 from fixture_bench.harness.removal import CONTEXT_SUFFIX, distance_at, is_removal_condition
-from fixture_bench.harness.results import RESULTS_DIR, load_task_results
-from fixture_bench.leaderboard_io import REPO_ROOT, atomic_write_json, check_results_folder, markdown_table, path_inside
-from fixture_bench.leaderboard_io import DIRTY_ACCEPTED, atomic_write_text, commit_label, refuse_dirty, result_git
+from fixture_bench.results.store import load_task_results
+from fixture_bench.io import atomic_write_json, atomic_write_with, check_results_folder, path_inside
+from fixture_bench.results.tables import markdown_table
+from fixture_bench.results.provenance import DIRTY_ACCEPTED, commit_label, refuse_dirty, result_git
+from fixture_bench.io import atomic_write_text
+from fixture_bench.io import leaderboards_dir as default_leaderboards_dir, results_dir as default_results_dir
 
 CONDITION_COLORS = {"none": "C3", "suboptimal": "C1", "optimal": "C2"}
 """One colour per condition in the figures (red, orange, green); each learner has its own panel."""
@@ -51,9 +52,9 @@ here the first 5 evaluation episodes (seeds) of the final checkpoint, per traini
 class LeaderboardConfig:
     """Regenerate the leaderboard files from the result files."""
 
-    results_dir: Path = RESULTS_DIR
+    results_dir: Path = field(default_factory=default_results_dir)
     """Folder of the task folders of result files."""
-    out_dir: Path = REPO_ROOT / "leaderboards"
+    out_dir: Path = field(default_factory=default_leaderboards_dir)
     """Where README.md, <task>.json and <task>_curves.png are written."""
     cards: tuple[str, ...] = ()
     """Task cards (names, env IDs or .toml paths) to include; default every installed card."""
@@ -123,7 +124,7 @@ def steps_to_20pct(curve: list[tuple[int, float, float, float]]) -> Optional[int
 def wilson_over_episodes(card: TaskCard, runs: list[dict]) -> Optional[list[float]]:
     """The 95% Wilson interval over the final checkpoint's episodes of a one-seed entry whose metric is a success
     per episode (0 or 1); None for several seeds (their CI is the bootstrap's over seeds) or a non-binary metric."""
-    from fixture_bench.evidence import wilson_interval
+    from fixture_bench.harness.stats import wilson_interval
 
     if len(runs) != 1:
         return None
@@ -166,16 +167,10 @@ def _save_figure(fig, path: Path) -> Path:
     import matplotlib.pyplot as plt
 
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
-    os.close(fd)
     try:
-        fig.savefig(tmp, dpi=110)
-        os.replace(tmp, path)
+        return atomic_write_with(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"), what="figure")
     finally:
         plt.close(fig)
-        Path(tmp).unlink(missing_ok=True)
-    return path
 
 
 def plot_curves(card: TaskCard, groups: dict, path: Path) -> Path:

@@ -43,8 +43,9 @@ import torch
 
 import fixture_bench  # noqa: F401  (registers the tasks)
 from fixture_bench import scripted
-from fixture_bench.fixtures import BoxGeometry
-from fixture_bench.leaderboard_io import check_out_dir, path_inside
+from fixture_bench.scene.fixtures import BoxGeometry
+from fixture_bench.io import check_out_dir, path_inside
+from fixture_bench.io import outputs_dir as default_outputs_dir
 from fixture_bench.learners import checkpoint_policy, load_checkpoint
 from fixture_bench.scripted import scripted_policies
 
@@ -345,7 +346,8 @@ class RecordConfig:
     max_steps: Optional[int] = None
     """Control steps per episode; default: the card's max episode steps."""
     out_dir: Optional[Path] = None
-    """Output folder; default: outputs/record/<local time>/ under the current directory."""
+    """Output folder; default: ``outputs/record/<local time>/`` under the output root (``$FIXTURE_BENCH_HOME``, else the
+    working directory)."""
     render_backend: str = "cpu"
     """SAPIEN render backend: "cpu" (lavapipe, no GPU) or "gpu"."""
 
@@ -358,7 +360,7 @@ def main(argv: list[str] | None = None) -> int:
 
     prog = Path(sys.argv[0]).name
     cfg = tyro.cli(RecordConfig, args=renamed_task_flags(sys.argv[1:] if argv is None else argv, prog), prog=prog)
-    out = cfg.out_dir or Path("outputs") / "record" / time.strftime("%Y%m%d-%H%M%S")
+    out = cfg.out_dir or default_outputs_dir() / "record" / time.strftime("%Y%m%d-%H%M%S")
     try:
         card = resolve_task(cfg.task)
         if isinstance(cfg.episodes, bool) or not isinstance(cfg.episodes, int) or cfg.episodes < 1:

@@ -5,7 +5,7 @@
 Starts from a SAC run trained with the optimal fixture (its ``resume.pt``: actor, critics, optimizers, normalizer
 and replay buffer) and goes on training while the physical fixture retreats horizontally, away from the task's
 origin, by the card's ``[removal] step_m`` every ``interval_steps`` training steps (the paper: 1 cm every 2k).
-The task applies the schedule (``fixture_bench.fixtures.StepwiseRetreat``): each env counts its own control
+The task applies the schedule (``fixture_bench.scene.fixtures.StepwiseRetreat``): each env counts its own control
 steps, across episodes, so with ``n`` training envs a retreat comes every ``interval_steps / n`` steps of each;
 the fixture travels smoothly at ``speed_m_per_s`` during the episode that reaches the step and pushes what it
 meets. After the last retreat (``distance_m``: out of the task's reach) the fixture is taken away at the next reset
@@ -31,7 +31,7 @@ import dataclasses
 import json
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal, Optional
 
@@ -39,13 +39,13 @@ import torch
 import tyro
 
 from fixture_bench.cards import RemovalProtocol, TaskCard, resolve_task
-from fixture_bench.fixtures import BoxGeometry, StepwiseRetreat
+from fixture_bench.scene.fixtures import BoxGeometry, StepwiseRetreat
 from fixture_bench.harness.evaluate import Evaluator, check_evaluation
-from fixture_bench.harness.results import RESULTS_DIR, build_result, check_result_free, result_path, write_result_file
+from fixture_bench.results.store import build_result, check_result_free, result_path, write_result_file
 from fixture_bench.harness.train import card_or, check_count, report_errors
-from fixture_bench.leaderboard_io import REPO_ROOT
-from fixture_bench.potential_field import FieldFade
+from fixture_bench.scene.potential_field import FieldFade
 from fixture_bench.progress import progress
+from fixture_bench.io import results_dir as default_results_dir, runs_dir as default_runs_dir
 
 VARIANTS = ("removal", "removal+pf", "removal+pf-fade")
 FIELD_GEOMETRIES = ("spec", "context")
@@ -86,9 +86,9 @@ class RemovalConfig:
     """Training envs (CPU worker processes)."""
     eval_num_envs: int = 2
     """Envs of the evaluation."""
-    runs_dir: Path = REPO_ROOT / "runs"
+    runs_dir: Path = field(default_factory=default_runs_dir)
     """Folder of the run folders (``<task>__sac__<variant>__seed<k>``)."""
-    results_dir: Path = RESULTS_DIR
+    results_dir: Path = field(default_factory=default_results_dir)
     """Folder of the task folders of result files."""
     resume: bool = False
     """Continue a killed removal run from its last checkpoint."""

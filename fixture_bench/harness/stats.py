@@ -9,6 +9,7 @@ resamples seeds with replacement.
 
 from __future__ import annotations
 
+import math
 import warnings
 from typing import Optional, Sequence
 
@@ -135,3 +136,14 @@ def mean_curve_ci(curves: Sequence[Sequence[tuple[int, float]]], seed: int = 0,
     lo, hi = np.percentile(boot, [2.5, 97.5], axis=0)
     mean = m.mean(axis=0)
     return [(int(s), float(mean[i]), float(lo[i]), float(hi[i])) for i, s in enumerate(common)]
+
+
+def wilson_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95% Wilson score interval of a success rate k/n (one seed's episodes: a probe row, a funnel condition)."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = k / n
+    den = 1 + z * z / n
+    mid = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return (max(0.0, mid - half), min(1.0, mid + half))

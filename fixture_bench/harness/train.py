@@ -20,7 +20,7 @@ import json
 import shlex
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Literal, Optional
 
@@ -28,11 +28,10 @@ import torch
 import tyro
 
 from fixture_bench.cards import TaskCard, resolve_task
-from fixture_bench.harness.evaluate import (Evaluator, ProbePolicy, check_episode_range, condition_env_kwargs,
-                                            evaluate_policy, evaluation_conditions, record_episode_range)
-from fixture_bench.harness.results import RESULTS_DIR, build_result, check_result_free, result_path, write_result_file
+from fixture_bench.harness.evaluate import (Evaluator, ProbePolicy, check_episode_range, condition_env_kwargs, evaluate_policy, evaluation_conditions, record_episode_range)
+from fixture_bench.results.store import build_result, check_result_free, result_path, write_result_file
 from fixture_bench.harness.stats import steps_to_threshold
-from fixture_bench.leaderboard_io import REPO_ROOT
+from fixture_bench.io import results_dir as default_results_dir, runs_dir as default_runs_dir
 
 TRAINED_LEARNERS = ("sac", "ppo")
 PROBE = "probe"
@@ -68,7 +67,7 @@ class HarnessConfig:
     results folder). The result records it."""
     first_episode: int = 0
     """Skip this many of the range's first seeds (e.g. 20: episodes that no choice made on the first 20 saw)."""
-    results_dir: Path = RESULTS_DIR
+    results_dir: Path = field(default_factory=default_results_dir)
     """Folder of the task folders of result files."""
     overwrite: bool = False
     """Replace an existing result file (otherwise an existing one is an error)."""
@@ -86,7 +85,7 @@ class TrainConfig(HarnessConfig):
     """Checkpoint interval in env steps; default the card's."""
     learner_args: str = ""
     """Further learner options as on its command line, e.g. ``"--utd-ratio 0.25 --batch-size 128"``."""
-    runs_dir: Path = REPO_ROOT / "runs"
+    runs_dir: Path = field(default_factory=default_runs_dir)
     """Folder of the training run folders (``<task>__<learner>__<condition>__seed<k>``)."""
     resume: bool = False
     """Continue the killed run of this task, learner, condition and seed from its last checkpoint."""
@@ -295,7 +294,7 @@ def evaluate_main(cfg: EvaluateConfig) -> dict:
         if cfg.run_dir is not None:
             raise ValueError("--run-dir is for a trained learner; the probe has no training run")
         return evaluate_probe(card, cfg)[0]
-    run_dir = cfg.run_dir or REPO_ROOT / "runs" / run_name(card, cfg.learner, cfg.condition, cfg.seed, cfg.reward_mode)
+    run_dir = cfg.run_dir or default_runs_dir() / run_name(card, cfg.learner, cfg.condition, cfg.seed, cfg.reward_mode)
     if not run_dir.is_dir():
         raise ValueError(f"run folder {run_dir} does not exist; train it first or pass --run-dir")
     torch.set_num_threads(1)

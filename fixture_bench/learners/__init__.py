@@ -89,7 +89,7 @@ def load_checkpoint(checkpoint_path: str | Path) -> dict:
 def checkpoint_policy(ckpt: dict, device: str | torch.device = "cpu",
                       source: str | Path = "checkpoint") -> Callable[[object], torch.Tensor]:
     """A loaded checkpoint (:func:`load_checkpoint`) as a deterministic policy: a callable from a batched
-    observation (a ``(n, d)`` tensor, or the RGB dict of ``fixture_bench.vec``) to a batched action tensor
+    observation (a ``(n, d)`` tensor, or the RGB dict of ``fixture_bench.vector.vec_env``) to a batched action tensor
     ``(n, action_dim)`` on ``device``, without gradients. Networks that do not fit the checkpoint's own config and
     shapes raise a ``ValueError`` naming ``source`` (the file)."""
     if ckpt["algo"] == "sac":

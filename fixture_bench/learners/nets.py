@@ -1,6 +1,6 @@
 """Network pieces PPO and SAC share: the observation normaliser, the state / RGB encoders, an ensemble of MLPs.
 
-Observations come from ``fixture_bench.vec``: a ``(n, d)`` state tensor, or ``{"rgb": (n, H, W, C) uint8,
+Observations come from ``fixture_bench.vector.vec_env``: a ``(n, d)`` state tensor, or ``{"rgb": (n, H, W, C) uint8,
 "state": (n, d)}``. The state part is normalised by running statistics (positions in metres and joint angles in
 radians differ in scale by 100x); images are scaled to [0, 1] and read by a small CNN.
 """

@@ -28,7 +28,7 @@ import tyro
 from fixture_bench.learners.nets import Encoder, Preprocess, mlp, obs_shapes
 from fixture_bench.learners.runlog import RunConfig, crossed, env_reset_seed, set_rng_state, start_training
 from fixture_bench.progress import progress
-from fixture_bench.vec import Obs
+from fixture_bench.vector.vec_env import Obs
 
 
 @dataclass
@@ -227,7 +227,7 @@ def _make_agent(shapes, act_dim, cfg, low, high, device):
 
 def train(cfg: PPOConfig, env_wrapper: Optional[Callable] = None) -> dict:
     """Train (or, with ``cfg.resume``, continue) one PPO run; returns its summary (also ``summary.json``).
-    ``env_wrapper``: wraps each CPU env in its worker (``fixture_bench.vec.make_vec_env``'s; the learned fixture
+    ``env_wrapper``: wraps each CPU env in its worker (``fixture_bench.vector.vec_env.make_vec_env``'s; the learned fixture
     placement). Not part of the config: its ``identity()`` is recorded in the run folder, and ``--resume`` must be
     given the same one."""
     run, envs, reset_seeds = start_training(cfg, "ppo", env_wrapper)

@@ -46,7 +46,8 @@ import numpy as np
 import torch
 import tyro
 
-from fixture_bench.leaderboard_io import _json_default, atomic_write_bytes, atomic_write_json, atomic_write_text, utc_timestamp
+from fixture_bench.io import _json_default, atomic_write_bytes, atomic_write_json, atomic_write_text
+from fixture_bench.results.provenance import utc_timestamp
 
 RESUME_MAY_DIFFER = ("resume", "run_name", "device", "runs_dir")
 """Config fields a resumed run may change (where it lives and runs: a run folder moved elsewhere resumes there);
@@ -158,7 +159,7 @@ def config_to_dict(cfg) -> dict:
 # Files
 # --------------------------------------------------------------------------------------------- #
 def atomic_torch_save(obj: Any, path: Path) -> Path:
-    """``torch.save`` through :func:`fixture_bench.leaderboard_io.atomic_write_bytes` (replacing): never a half file."""
+    """``torch.save`` through :func:`fixture_bench.io.atomic_write_bytes` (replacing): never a half file."""
     buf = io.BytesIO()
     torch.save(obj, buf)
     return atomic_write_bytes(path, buf.getvalue(), overwrite=True)
@@ -289,7 +290,7 @@ def start_training(cfg: "RunConfig", algo: str, env_wrapper=None):
     (``run.finished_summary``). Every training reset, autoresets included, draws from the card's
     ``training_reset_seeds`` (never a validation or evaluation seed)."""
     from fixture_bench.cards import load_card
-    from fixture_bench.vec import make_vec_env
+    from fixture_bench.vector.vec_env import make_vec_env
 
     # looked up before the run folder exists, so an env without a card leaves none behind
     reset_seeds = load_card(cfg.env_id).training_reset_seeds

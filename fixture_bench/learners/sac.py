@@ -7,11 +7,11 @@ Or from Python (the outer loop calls it once per round): ``summary = train(SACCo
 
 What it does, beyond textbook SAC (Haarnoja et al. 2018, automatic entropy tuning):
 
-- the envs come from ``fixture_bench.vec`` (CPU worker processes or one GPU scene) and every per-step
+- the envs come from ``fixture_bench.vector.vec_env`` (CPU worker processes or one GPU scene) and every per-step
   computation is batched over envs in torch; gradient updates sample minibatches from a torch replay buffer on
   the networks' device;
 - ``utd_ratio`` gradient updates per env step (fractional credit carries over), below 1 by default: on a
-  2-core CPU the updates, not the physics, bound the speed;
+  CPU machine the updates, not the physics, bound the speed (docs/inner_loop.md);
 - ``n_step`` returns (:class:`NStepWindow`), batched over envs, cut at each env's episode end;
 - the two critics are one batched ensemble (one matmul per layer) with layer norm;
 - stability: the critics' bootstrap is clipped to the range of discounted returns that the rewards seen so
@@ -33,10 +33,9 @@ import torch.nn.functional as F
 import tyro
 
 from fixture_bench.learners.nets import Encoder, EnsembleMLP, Preprocess, mlp, obs_shapes
-from fixture_bench.learners.runlog import (CHECKPOINT_KEYS, RunConfig, check_payload, crossed, env_reset_seed,
-                                          load_torch_file, set_rng_state, start_training)
+from fixture_bench.learners.runlog import (CHECKPOINT_KEYS, RunConfig, check_payload, crossed, env_reset_seed, load_torch_file, set_rng_state, start_training)
 from fixture_bench.progress import progress
-from fixture_bench.vec import Obs
+from fixture_bench.vector.vec_env import Obs
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 
@@ -445,7 +444,7 @@ def update(agent: SACAgent, opts: dict, batch, cfg: SACConfig, bounds: Optional[
 def _make_agent(shapes: dict, act_dim: int, cfg: SACConfig, low, high, device) -> tuple[SACAgent, dict]:
     agent = SACAgent(shapes, act_dim, cfg, low.cpu(), high.cpu()).to(device)
     # foreach: one kernel per operation over all parameters instead of a Python loop over them (torch's default
-    # on CUDA only); the same arithmetic, bit for bit, ~10% of an update's time on the 2-core CPU
+    # on CUDA only); the same arithmetic, bit for bit, and cheaper on the CPU (docs/inner_loop.md)
     opts = {
         "actor": torch.optim.Adam(agent.actor.parameters(), lr=cfg.policy_lr, foreach=True),
         "critic": torch.optim.Adam(agent.critic.parameters(), lr=cfg.q_lr, foreach=True),
@@ -459,7 +458,7 @@ def _make_agent(shapes: dict, act_dim: int, cfg: SACConfig, low, high, device) -
 # --------------------------------------------------------------------------------------------- #
 def train(cfg: SACConfig, env_wrapper: Optional[Callable] = None) -> dict:
     """Train (or, with ``cfg.resume``, continue) one SAC run; returns its summary (also ``summary.json``).
-    ``env_wrapper``: wraps each CPU env in its worker (``fixture_bench.vec.make_vec_env``'s; the learned fixture
+    ``env_wrapper``: wraps each CPU env in its worker (``fixture_bench.vector.vec_env.make_vec_env``'s; the learned fixture
     placement). Not part of the config: its ``identity()`` is recorded in the run folder, and ``--resume`` must be
     given the same one."""
     run, envs, reset_seeds = start_training(cfg, "sac", env_wrapper)

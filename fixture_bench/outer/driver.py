@@ -33,24 +33,25 @@ import math
 import os
 import shlex
 import sys
-import tempfile
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Optional
 
 import numpy as np
 
 from fixture_bench.bandits.algorithms import SmoothedZooming
-from fixture_bench.leaderboard_io import (REPO_ROOT, _json_default, atomic_write_json, describe_machine, host_kind,
-                                          path_inside, utc_timestamp, write_result)
+from fixture_bench.io import atomic_write_json, atomic_write_with, check_out_dir, json_default, path_inside
+from fixture_bench.results.provenance import describe_machine, host_kind, utc_timestamp
+from fixture_bench.results.store import write_result
 from fixture_bench.progress import progress
+from fixture_bench.io import leaderboards_dir as default_leaderboards_dir
 
 SCHEMA = "fixture_bench.outer/1"
 STATE_FORMAT = "fixture_bench.outer_state/1"
-MAX_LOCAL_WORKERS = 2
-"""This machine has 2 cores shared with others: more local worker processes only thrash."""
+MAX_LOCAL_WORKERS = max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
+"""Local worker processes beyond the cores this process may run on only thrash (each round is one busy process)."""
 
 
 @dataclass(frozen=True)
@@ -105,7 +106,7 @@ class OuterConfig:
     run_dir: Optional[Path] = None
     """Run folder; default ``<leaderboards_dir>/outer/runs/<UTC time>_<task>_<inner>``. An unfinished run there
     with the same config resumes; a finished one raises."""
-    leaderboards_dir: Path = REPO_ROOT / "leaderboards"
+    leaderboards_dir: Path = field(default_factory=default_leaderboards_dir)
     """Where ``outer/results/*.json`` and ``outer/qmap_<task>.png`` go."""
 
     def __post_init__(self):
@@ -200,7 +201,7 @@ class QGuidedSmoothedZooming(SmoothedZooming):
 # Files
 # --------------------------------------------------------------------------------------------- #
 def _append_jsonl(path: Path, obj: dict) -> None:
-    line = json.dumps(obj, default=_json_default, allow_nan=False) + "\n"
+    line = json.dumps(obj, default=json_default, allow_nan=False) + "\n"
     with open(path, "a", encoding="utf-8") as f:
         f.write(line)
         f.flush()
@@ -238,7 +239,7 @@ def read_rounds(path: Path) -> list[dict]:
 
 def pooled_triples(runs: tuple[Path, ...]):
     """The (context, pose, R^f) triples of finished outer-loop runs pooled, for a Q_w fitted on them all
-    (``scripts/refit_qnet.py``): contexts ``(C, 60, 80)``, each round's context index, poses, R^f, the layout seeds
+    (``studies/refit_qnet.py``): contexts ``(C, 60, 80)``, each round's context index, poses, R^f, the layout seeds
     of the contexts, and the pose box of the runs' Q-networks (which must be the same in every run; a layout seed
     rendered by two runs must have the same image in both)."""
     from fixture_bench.outer.qnet import QNet
@@ -277,17 +278,8 @@ def pooled_triples(runs: tuple[Path, ...]):
 
 
 def _atomic_npz(path: Path, **arrays) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp.npz", dir=path.parent)
-    os.close(fd)
-    try:
-        np.savez(tmp, **arrays)
-        with open(tmp, "rb") as f:
-            os.fsync(f.fileno())
-        os.replace(tmp, path)  # the same scene renders the same image: replacing it changes nothing
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    # the same scene renders the same image: replacing it changes nothing
+    atomic_write_with(path, lambda tmp: np.savez(tmp, **arrays), what="contexts file")
 
 
 # --------------------------------------------------------------------------------------------- #
@@ -688,7 +680,7 @@ def qmap_figure(run_dir: Path, out_png: Path, names: tuple[str, ...] = ("x", "y"
     """The paper's Q-map: Q_w's predicted R^f over the table-frame (x, y) plane at three values of the pose's third
     coordinate (``qmap_slices``), for one context of the run (the most used one by default), with the task's
     reference (hole, bolt, slot) and the optimal pose marked. ``qnet``: the network to draw (default the run's own
-    ``qnet.pt``), e.g. a refit one (``scripts/refit_qnet.py``) that the leaderboard's learned rows use, over this run's
+    ``qnet.pt``), e.g. a refit one (``studies/refit_qnet.py``) that the leaderboard's learned rows use, over this run's
     rounds and contexts. Returns what it drew."""
     import matplotlib
 
@@ -736,12 +728,10 @@ def qmap_figure(run_dir: Path, out_png: Path, names: tuple[str, ...] = ("x", "y"
         np.atleast_1d(axes)[0].legend(loc="lower left", fontsize=7)
     fitted = f"{run_dir.name}" if qnet == run_dir / "qnet.pt" else f"{qnet.parent.name}, drawn over {run_dir.name}"
     fig.suptitle(f"Q_w for layout {layout_seed}, {len(recs)} rounds ({fitted})")
-    out_png.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out_png.name}.", suffix=".tmp.png", dir=out_png.parent)
-    os.close(fd)
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, out_png)  # a figure is derived from the run's files: the newest run's replaces it
+    try:  # a figure is derived from the run's files: the newest run's replaces it
+        atomic_write_with(out_png, lambda tmp: fig.savefig(tmp, dpi=110, format="png"), what="Q-map figure")
+    finally:
+        plt.close(fig)
     best = {t: (float(q.max()), float(xs[np.unravel_index(q.argmax(), q.shape)[1]]),
                 float(ys[np.unravel_index(q.argmax(), q.shape)[0]])) for t, q in maps.items()}
     return {"layout_seed": int(layout_seed), "qnet": str(qnet), "reference_xy_table": ref[:2].tolist(), "optimal_pose_table": opt.tolist(),
@@ -775,8 +765,10 @@ def main(cfg: OuterConfig) -> dict:
     # --task is part of the default folder's name: a path given there must not lead it out of outer/runs
     run_dir = cfg.run_dir or path_inside(cfg.leaderboards_dir / "outer" / "runs", f"{utc_timestamp()}_{cfg.task}_{cfg.inner}",
                                          what="--task in the run folder's name (pass --run-dir)")
-    if not Path(cfg.leaderboards_dir).is_dir():
-        raise ValueError(f"leaderboards folder {cfg.leaderboards_dir} does not exist; run from a checkout or pass --leaderboards-dir")
+    from fixture_bench.cards import resolve_task
+
+    resolve_task(cfg.task)  # an unknown task is refused before any folder is made
+    check_out_dir(cfg.leaderboards_dir, "--leaderboards-dir")
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     machine = describe_machine()

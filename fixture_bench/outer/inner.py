@@ -120,7 +120,7 @@ class ScriptedProbe:
             raise ValueError(f"near_credit must be a number in [0, 1), got {v!r}")
 
     def __call__(self, card: TaskCard, layout_seed: int, fixture_pose: np.ndarray, budget: int, seed: int) -> InnerResult:
-        from fixture_bench.record import make_scripted_policy
+        from fixture_bench.harness.record import make_scripted_policy
         from fixture_bench.scripted import observation_extras
 
         pose = _check_round_args(layout_seed, fixture_pose, budget, seed)

@@ -35,6 +35,7 @@ import numpy as np
 from fixture_bench.cards import LEARNED_CONDITION
 from fixture_bench.harness.baseline import BaselineConfig
 from fixture_bench.outer.cem import CEMConfig
+from fixture_bench.io import results_dir as default_results_dir, runs_dir as default_runs_dir
 PLACEMENT_INFO_KEYS = ("placement_feasible", "placement_error_xy_m")
 """Per-step info entries :class:`LearnedPlacementEnv` adds."""
 
@@ -72,11 +73,11 @@ class LearnedPlacement:
 
     def describe(self) -> dict:
         """What a result file records of the placement."""
-        from fixture_bench.leaderboard_io import REPO_ROOT
 
         net = self.load()
-        path = Path(self.qnet_path).resolve()
-        shown = path.relative_to(REPO_ROOT) if path.is_relative_to(REPO_ROOT) else path  # a checkout's path reads anywhere
+        from fixture_bench.io import shown_path
+
+        shown = shown_path(self.qnet_path)  # a checkout's path reads anywhere
         return {"qnet": str(shown), "qnet_sha256": file_sha256(self.qnet_path), "cem_seed": self.seed,
                 "feasible_only": self.feasible_only,
                 "cem": {"num_samples": self.cem.num_samples, "num_elite": self.cem.num_elite,
@@ -221,7 +222,6 @@ def evaluate_learned(cfg: LearnedConfig) -> tuple[dict, Path]:
 
     from fixture_bench.cards import resolve_task
     from fixture_bench.harness.evaluate import ProbePolicy, evaluate_policy
-    from fixture_bench.harness.results import RESULTS_DIR
 
     torch.set_num_threads(1)
     card = resolve_task(cfg.task)
@@ -231,7 +231,7 @@ def evaluate_learned(cfg: LearnedConfig) -> tuple[dict, Path]:
     policy = ProbePolicy(card, "none", cfg.eval_num_envs)
     result, path = evaluate_policy(
         policy, card, LEARNED_CONDITION, learner="probe", seed=_seed(cfg, card), profile=cfg.profile, env_steps=0,
-        num_envs=cfg.eval_num_envs, results_dir=cfg.results_dir or RESULTS_DIR, overwrite=cfg.overwrite,
+        num_envs=cfg.eval_num_envs, results_dir=cfg.results_dir or default_results_dir(), overwrite=cfg.overwrite,
         cross_evaluate=False, env_wrapper=wrap_learned(placement), extra_info_keys=PLACEMENT_INFO_KEYS,
         training={"placement": placement.describe()}, episodes_from=cfg.episodes_from, first_episode=cfg.first_episode)
     row = result["curve"][-1]
@@ -253,19 +253,17 @@ def _seed(cfg: LearnedConfig, card) -> int:
 def train_learned(cfg: LearnedConfig) -> dict:
     """SAC / PPO trained and evaluated with the learned placement (see the module docstring); returns the result."""
     from fixture_bench.cards import resolve_task
-    from fixture_bench.harness.results import RESULTS_DIR
     from fixture_bench.harness.train import TrainConfig, train_main
-    from fixture_bench.leaderboard_io import REPO_ROOT
 
     card = resolve_task(cfg.task)
     placement = LearnedPlacement(Path(cfg.qnet), seed=cfg.cem_seed, feasible_only=cfg.feasible_only)
     wrapper = wrap_learned(placement)
     tcfg = TrainConfig(task=cfg.task, learner=cfg.learner, condition=LEARNED_CONDITION, seed=_seed(cfg, card),
-                       profile=cfg.profile, eval_num_envs=cfg.eval_num_envs, results_dir=cfg.results_dir or RESULTS_DIR,
+                       profile=cfg.profile, eval_num_envs=cfg.eval_num_envs, results_dir=cfg.results_dir or default_results_dir(),
                        episodes_from=cfg.episodes_from, first_episode=cfg.first_episode,
                        overwrite=cfg.overwrite, num_envs=cfg.num_envs, training_steps=cfg.training_steps,
                        checkpoint_interval_steps=cfg.checkpoint_interval_steps,
-                       learner_args=cfg.learner_args, runs_dir=cfg.runs_dir or REPO_ROOT / "runs", resume=cfg.resume)
+                       learner_args=cfg.learner_args, runs_dir=cfg.runs_dir or default_runs_dir(), resume=cfg.resume)
     return train_main(tcfg, env_wrapper=wrapper, extra_info_keys=PLACEMENT_INFO_KEYS,
                       training_extra={"placement": placement.describe()})
 

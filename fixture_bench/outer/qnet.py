@@ -13,27 +13,16 @@ pose box) and ends in a sigmoid. The image is encoded once per context, so scori
 (CEM) costs one convolution pass.
 
 Two options (``QNetConfig``), both off by default (the paper's network), for fixtures that must stand within
-less than a pixel of where they funnel to. The peg's wall succeeds (scripted probe) from 0 to +1 mm off the
-optimal pose in x and fails 0.5 mm nearer the hole or 2 mm farther (``scripts/peg_wall_tolerance.py``), while a
-context pixel covers 2.3 mm at the box's top; the hole's pixel centroid still locates it to 0.4 mm at worst (a
-linear fit over 64 layouts, 20 held-out), so the information is in the image. The default network fitted on
-2400 probe rounds chose x a median 0.9 mm off even on the contexts it was fitted on; the outer runs' own
-default Q-networks placed the wall for 0.30 and 0.40 of the held-out episodes against the optimal wall's 0.90,
-the pooled fit with both options for 0.80 (0.84 against 0.82 over 50 episodes). ``relative_pose``: the head sees
-only ``pose - anchor(keypoints)``, one learned linear map of the keypoints; the reward's landscape is then one
-function of the offset shared by every context, and the image's only job is to say where it is centred (the same
-anchor with the image features beside it in the head: x 0.6 mm off, 0.50; the head can then model each context on
-its own, from ~37 noisy rounds per image). ``strides
-(1, 1, 1)`` computes the keypoints at the image's resolution, which is what a centroid over a few pixels needs.
-Measured on the peg's pooled rounds (``leaderboards/outer/README.md``).
+less than a context pixel of where they funnel to (the peg's wall: docs/outer_loop.md has the numbers).
+``relative_pose``: the head sees only ``pose - anchor(keypoints)``, one learned linear map of the keypoints, so
+the reward's landscape is one function of the offset shared by every context and the image's only job is to say
+where it is centred. ``strides (1, 1, 1)`` computes the keypoints at the image's resolution, which is what a
+centroid over a few pixels needs.
 
 Training (``fit``): regression of Q_w on the observed R^f of (context, pose, R^f) triples, Adam. The paper says
 regression; we minimise the cross-entropy between Q_w and R^f (R^f as a soft target in [0, 1]), whose minimiser
-is the same conditional mean as squared error's. Squared error through the sigmoid collapsed: on the peg's 200
-rounds with partial credit (mean R^f 0.07, most rounds 0) every fit ended predicting ~1e-9 everywhere (its mse
-equal to the mean of R^f squared, correlation with R^f 0.02), a saturated sigmoid passing no gradient back;
-cross-entropy's gradient is Q_w - R^f at the logit, and the same data fit to a correlation of 0.86
-(2026-12-15). The history keeps both losses per epoch. ``best_pose``: the argmax over poses by CEM (``fixture_bench.outer.cem``).
+is the same conditional mean as squared error's, because squared error through the sigmoid saturates on rounds
+that are mostly 0 and passes no gradient back (docs/outer_loop.md). The history keeps both losses per epoch. ``best_pose``: the argmax over poses by CEM (``fixture_bench.outer.cem``).
 Torch on the CPU (or wherever the module is moved); no simulator import.
 """
 
@@ -52,7 +41,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from fixture_bench.bandits.algorithms import _check_box
-from fixture_bench.leaderboard_io import atomic_write_bytes
+from fixture_bench.io import atomic_write_bytes
 from fixture_bench.learners.runlog import load_torch_file
 from fixture_bench.outer.cem import CEMConfig, CEMResult, cem_maximize
 

@@ -21,7 +21,7 @@ from mani_skill.utils import gym_utils
 from mani_skill.agents.registration import register_agent
 from mani_skill.agents.robots.panda import Panda
 
-from fixture_bench.impedance import EEImpedanceControllerConfig
+from fixture_bench.scene.impedance import EEImpedanceControllerConfig
 
 GRIPPER_CLOSED_TARGET_M = -0.01
 """Finger target when held closed: below the fully closed position so the drive keeps squeezing a thin
@@ -159,7 +159,7 @@ class PandaFixtureBench(Panda):
       and pitch about its y axis (±0.1 rad) per step, the TCP held at y = 0 and the hand's roll and yaw at rest
       (``PlanarPitchEEController``), plus a gripper command (> 0 opens, otherwise closed and squeezing).
     - ``pd_ee_impedance_pos_held`` / ``pd_ee_impedance_pose_held``: Cartesian impedance control through joint
-      torques (``fixture_bench.impedance``), 3-D / 6-D deltas of the impedance target (±2 cm, ±0.1 rad), gripper
+      torques (``fixture_bench.scene.impedance``), 3-D / 6-D deltas of the impedance target (±2 cm, ±0.1 rad), gripper
       held closed; physics at 100 Hz or faster on physx_cpu, 1 kHz on physx_cuda. No task lists them yet.
 
     All of ManiSkill's Panda modes stay available.

@@ -37,7 +37,7 @@ from typing import Literal, Optional
 
 import torch
 
-from fixture_bench.fixtures import FixtureSpec
+from fixture_bench.scene.fixtures import FixtureSpec
 
 
 FIELD_MODELS = ("displacement", "barrier")

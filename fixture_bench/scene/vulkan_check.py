@@ -5,7 +5,7 @@ Without a GPU, Mesa's lavapipe >= 24.3 works; Debian bookworm's Mesa 22.3 is rej
 supported physical device"). The probe runs in a subprocess because a failed device search can abort the
 interpreter from C++ rather than raise.
 
-    python -m fixture_bench.vulkan_check      # exit 0 and the device name, or exit 3 and one sentence
+    python -m fixture_bench.scene.vulkan_check      # exit 0 and the device name, or exit 3 and one sentence
 """
 
 from __future__ import annotations

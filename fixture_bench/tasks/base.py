@@ -28,20 +28,10 @@ from mani_skill.utils import common, sapien_utils
 from mani_skill.utils.structs.pose import Pose
 from mani_skill.utils.structs.types import SceneConfig, SimConfig
 
-from fixture_bench import agents  # noqa: F401  (registers the robot)
-from fixture_bench.agents import EE_DELTA_POS_LIMIT_M, NOMINAL_BASE, PANDA_REST_TCP_OFFSET, as_action_tensor, control_modes
-from fixture_bench.fixtures import (
-    PARKED_POSITION,
-    BoxGeometry,
-    FixtureSchedule,
-    FixtureSpec,
-    as_pose_batch,
-    build_fixture,
-    check_frame,
-    quat_to_yaw,
-    rotate_z,
-)
-from fixture_bench.potential_field import FieldFade, PotentialFieldConfig, field_displacement
+from fixture_bench.scene import agents  # noqa: F401  (registers the robot)
+from fixture_bench.scene.agents import (EE_DELTA_POS_LIMIT_M, NOMINAL_BASE, PANDA_REST_TCP_OFFSET, as_action_tensor, control_modes)
+from fixture_bench.scene.fixtures import (PARKED_POSITION, BoxGeometry, FixtureSchedule, FixtureSpec, as_pose_batch, build_fixture, check_frame, quat_to_yaw, rotate_z)
+from fixture_bench.scene.potential_field import FieldFade, PotentialFieldConfig, field_displacement
 
 FIXTURE_MODES = ("none", "optimal", "suboptimal", "blocking", "custom")
 INFEASIBLE_FIXTURE = ("raise", "absent")
@@ -129,12 +119,15 @@ class FixtureTaskEnv(BaseEnv):
     SUPPORTED_REWARD_MODES = ("sparse", "dense", "normalized_dense", "none")
     SUPPORTED_ROBOTS = ["panda_fixture_bench"]
 
-    fixture_spec: ClassVar[FixtureSpec]
+    fixture_spec: FixtureSpec
+    """This env's fixture (from :meth:`make_fixture_spec` of its config)."""
     reference_name: ClassVar[str]
     """Name of the task's reference point in observations and info (``hole``, ``bolt``, ``slot``)."""
     approach_dir_xy: ClassVar[tuple[float, float]] = (1.0, 0.0)
     """Unit vector of the approach (= camera viewing) direction in the world's horizontal plane."""
     context_camera: ClassVar[ContextCameraConfig] = ContextCameraConfig()
+    config_class: ClassVar[type]
+    """The task's typed config (the ``task_config`` kwarg as an instance or a dict of its fields)."""
     default_control_mode: ClassVar[str] = "pd_ee_delta_pos_held"
     supported_control_modes: ClassVar[tuple[str, ...]] = ("pd_ee_delta_pos_held",)
     """The control modes the task is defined for (its actions, workspace clamp, field and noise); any other needs
@@ -186,7 +179,7 @@ class FixtureTaskEnv(BaseEnv):
         if fixture == "none" and potential_field:
             raise ValueError("potential_field=True needs a fixture pose; fixture='none' has none")
         if fixture_schedule is not None and not all(callable(getattr(fixture_schedule, m, None)) for m in ("displacement_m", "removed")):
-            raise ValueError(f"fixture_schedule must be a schedule such as fixture_bench.fixtures.StepwiseRetreat (with "
+            raise ValueError(f"fixture_schedule must be a schedule such as fixture_bench.scene.fixtures.StepwiseRetreat (with "
                              f"displacement_m(), removed() and speed_m_per_s), got {fixture_schedule!r}")
         self.fixture_mode = fixture
         self.fixture_frame = fixture_frame
@@ -196,13 +189,13 @@ class FixtureTaskEnv(BaseEnv):
         self.field_config = _as_config(field_config, PotentialFieldConfig, "field_config")
         self.fixture_schedule = fixture_schedule
         if field_fade is not None and not isinstance(field_fade, FieldFade):
-            raise ValueError(f"field_fade must be a fixture_bench.potential_field.FieldFade, got {field_fade!r}")
+            raise ValueError(f"field_fade must be a fixture_bench.scene.potential_field.FieldFade, got {field_fade!r}")
         if field_fade is not None and (fixture_schedule is None or not potential_field):
             raise ValueError("field_fade fades the potential field along the fixture schedule: it needs potential_field=True "
                              "and a fixture_schedule")
         self.field_fade = field_fade
         if field_geometry is not None and not isinstance(field_geometry, BoxGeometry):
-            raise ValueError(f"field_geometry must be a fixture_bench.fixtures.BoxGeometry, got {field_geometry!r}")
+            raise ValueError(f"field_geometry must be a fixture_bench.scene.fixtures.BoxGeometry, got {field_geometry!r}")
         if field_geometry is not None and not potential_field:
             raise ValueError("field_geometry is the potential field's shape: it needs potential_field=True")
         self._field_geometry = field_geometry
@@ -577,6 +570,18 @@ class FixtureTaskEnv(BaseEnv):
     # ------------------------------------------------------------------------------------------ #
     # The placement API
     # ------------------------------------------------------------------------------------------ #
+    @classmethod
+    def make_fixture_spec(cls, cfg) -> FixtureSpec:
+        """The task's fixture (geometry, pose parameterization, bounds) for its config ``cfg``; a class method, so that
+        the pose space is known without building an env (:meth:`fixture_pose_space_of`, the task cards)."""
+        raise NotImplementedError(f"{cls.__name__} must define make_fixture_spec(cfg)")
+
+    @classmethod
+    def fixture_pose_space_of(cls, frame: str = "task", task_config=None):
+        """The fixture pose space (a ``PoseSpace``: names, units, bounds) in ``frame`` for ``task_config`` (None: the
+        defaults), without building an env."""
+        return cls.make_fixture_spec(_as_config(task_config, cls.config_class, "task_config")).pose_space(frame)
+
     @property
     def fixture_pose_space(self):
         """The gymnasium ``Box`` of fixture poses in this env's fixture frame."""
@@ -953,7 +958,7 @@ def _check_backend_kwargs(kwargs: dict) -> None:
                          "optional device index, e.g. 'physx_cuda:0')")
     if name in ("cpu", "physx_cpu") and n > 1:
         raise ValueError(f"sim_backend={backend!r} simulates one env per process, got num_envs={n}; use a CUDA backend or "
-                         "fixture_bench.vec.make_vec_env(backend='cpu'), one worker process per env")
+                         "fixture_bench.vector.vec_env.make_vec_env(backend='cpu'), one worker process per env")
 
 
 def _sim_freq(kwargs: dict, default: int) -> int:

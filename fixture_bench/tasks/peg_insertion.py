@@ -16,8 +16,8 @@ from mani_skill.utils.registration import register_env
 from mani_skill.utils.scene_builder.table import TableSceneBuilder
 from mani_skill.utils.structs.pose import Pose
 
-from fixture_bench.agents import PANDA_REST_QPOS, PANDA_REST_TCP_OFFSET
-from fixture_bench.fixtures import BoxGeometry, FixtureSpec, PlanarXYYaw, boxes_overlap_sat, footprint_inside_rect, quat_to_yaw
+from fixture_bench.scene.agents import PANDA_REST_QPOS, PANDA_REST_TCP_OFFSET
+from fixture_bench.scene.fixtures import (BoxGeometry, FixtureSpec, PlanarXYYaw, boxes_overlap_sat, footprint_inside_rect, quat_to_yaw)
 from fixture_bench.tasks.base import ContextCameraConfig, FixtureTaskEnv, UncertaintyConfig, _as_config
 
 AXIS_SPHERE_SPACING_M = 0.0025
@@ -125,6 +125,7 @@ class FixturePegInsertionEnv(FixtureTaskEnv):
     """
 
     reference_name = "hole"
+    config_class = PegInsertionConfig
     _TASK_STATE = FixtureTaskEnv._TASK_STATE + ("_hole_xy",)
     # σ_along 2 cm (a depth camera's error at ~1 m): a blind search must drag the peg over ±2σ of box top
     default_uncertainty = UncertaintyConfig(sigma_along_m=0.02)
@@ -136,24 +137,28 @@ class FixturePegInsertionEnv(FixtureTaskEnv):
     context_camera = ContextCameraConfig(center_xy_m=(0.0, 0.0), height_m=0.6, coverage_x_m=0.2)
 
     def __init__(self, *args, task_config: Optional[PegInsertionConfig | dict] = None, **kwargs):
-        self.cfg = _as_config(task_config, PegInsertionConfig, "task_config")
+        self.cfg = _as_config(task_config, self.config_class, "task_config")
         c = self.cfg
         if c.clearance_m <= 0:
             raise ValueError(f"clearance_m must be > 0, got {c.clearance_m}")
         if not 0 <= c.chamfer_m < min(c.peg_radius_m / 2, c.hole_depth_m / 2):
             raise ValueError(f"chamfer_m must be in [0, {min(c.peg_radius_m / 2, c.hole_depth_m / 2)}) m, got {c.chamfer_m}")
         self.hole_radius_m = c.peg_radius_m + c.clearance_m
-        wall_half = (c.wall_thickness_m / 2, c.wall_length_m / 2, c.wall_height_m / 2)
-        reach = c.box_half_xy_m
-        self.fixture_spec = FixtureSpec(
-            geometry=BoxGeometry(wall_half),
+        self.fixture_spec = self.make_fixture_spec(c)
+        super().__init__(*args, **kwargs)
+
+    @classmethod
+    def make_fixture_spec(cls, cfg: PegInsertionConfig) -> FixtureSpec:
+        """The wall on the box's top face: (x, y, θ) anywhere on the top face, the wall standing on it."""
+        c, reach = cfg, cfg.box_half_xy_m
+        return FixtureSpec(
+            geometry=BoxGeometry((c.wall_thickness_m / 2, c.wall_length_m / 2, c.wall_height_m / 2)),
             parameterization=PlanarXYYaw(),
             task_low=(-reach, -reach, -math.pi / 2),
             task_high=(reach, reach, math.pi / 2),
             table_margin_m=(c.hole_xy_range_m, c.hole_xy_range_m),
             z_rest_m=c.wall_height_m / 2,
         )
-        super().__init__(*args, **kwargs)
 
     # ------------------------------------------------------------------------------------------ #
     def _load_task_scene(self, options: dict):
@@ -357,7 +362,7 @@ class FixturePegInsertionEnv(FixtureTaskEnv):
         (The policy never sees the truth; the reward may, as the paper's does.)
 
         v1 reached a point 1 cm above the entrance, so the reward fell from 1 there to 0.80 at the entrance before
-        the insertion term paid: SAC's policies hovered 7-15 mm above the hole (scripts/peg_policy_tip_offsets.py).
+        the insertion term paid: SAC's policies hovered 7-15 mm above the hole (studies/peg_policy_tip_offsets.py).
         Here the reward never falls along the way in."""
         tip = self.peg_tip_pos
         hole = self._ref_origin

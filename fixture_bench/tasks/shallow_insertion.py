@@ -14,8 +14,8 @@ from mani_skill.utils.registration import register_env
 from mani_skill.utils.scene_builder.table import TableSceneBuilder
 from mani_skill.utils.structs.pose import Pose
 
-from fixture_bench.agents import EE_DELTA_POS_LIMIT_M, PANDA_REST_LINK6_OFFSET, PANDA_REST_QPOS, PANDA_REST_TCP_OFFSET
-from fixture_bench.fixtures import BoxGeometry, FixtureSpec, PlanarXYYaw, boxes_overlap_sat, footprint_inside_rect, quat_to_yaw
+from fixture_bench.scene.agents import (EE_DELTA_POS_LIMIT_M, PANDA_REST_LINK6_OFFSET, PANDA_REST_QPOS, PANDA_REST_TCP_OFFSET)
+from fixture_bench.scene.fixtures import (BoxGeometry, FixtureSpec, PlanarXYYaw, boxes_overlap_sat, footprint_inside_rect, quat_to_yaw)
 from fixture_bench.tasks.base import ContextCameraConfig, FixtureTaskEnv, UncertaintyConfig, _as_config, face_tilt
 
 CONTROL_MODE = "pd_ee_planar_pitch_gripper"
@@ -139,6 +139,7 @@ class FixtureShallowInsertionEnv(FixtureTaskEnv):
     """
 
     reference_name = "slot"
+    config_class = ShallowInsertionConfig
     _TASK_STATE = FixtureTaskEnv._TASK_STATE + ("_slot_xy",)
     default_control_mode = CONTROL_MODE
     supported_control_modes = (CONTROL_MODE,)
@@ -159,12 +160,19 @@ class FixtureShallowInsertionEnv(FixtureTaskEnv):
         if reconfiguration_freq is None:
             reconfiguration_freq = 1 if kwargs.get("num_envs", 1) == 1 else 0
         kwargs["reconfiguration_freq"] = reconfiguration_freq
-        self.cfg = _as_config(task_config, ShallowInsertionConfig, "task_config")
+        self.cfg = _as_config(task_config, self.config_class, "task_config")
         c = self.cfg
         self.slot_half_m = (c.battery_length_m / 2 + c.slot_clearance_m, c.battery_width_m / 2 + c.slot_clearance_m)
         if self.slot_half_m[0] + c.stop_thickness_m + 0.015 > c.phone_half_x_m or self.slot_half_m[1] + 0.005 > c.phone_half_y_m:
             raise ValueError(f"the phone ({c.phone_half_x_m}, {c.phone_half_y_m}) m half size leaves no rim around the slot and the stop")
-        self.fixture_spec = FixtureSpec(
+        self.fixture_spec = self.make_fixture_spec(c)
+        super().__init__(*args, **kwargs)
+
+    @classmethod
+    def make_fixture_spec(cls, cfg: ShallowInsertionConfig) -> FixtureSpec:
+        """The stop block on the slot's floor: (x, y, θ) anywhere over the phone's top face."""
+        c = cfg
+        return FixtureSpec(
             geometry=BoxGeometry((c.stop_thickness_m / 2, c.stop_width_m / 2, c.stop_height_m / 2)),
             parameterization=PlanarXYYaw(),
             task_low=(-c.phone_half_x_m, -c.phone_half_y_m, -math.pi / 2),
@@ -172,7 +180,6 @@ class FixtureShallowInsertionEnv(FixtureTaskEnv):
             table_margin_m=(c.phone_xy_range_m, c.phone_xy_range_m),
             z_rest_m=c.slot_depth_m + c.stop_height_m / 2,
         )
-        super().__init__(*args, **kwargs)
 
     # ------------------------------------------------------------------------------------------ #
     def _load_task_scene(self, options: dict):

@@ -1,18 +1,9 @@
 """FixtureWrench-v1: turn a bolt 30 degrees with a grasped open-end wrench, with a support block as the fixture.
 
-Status: registered, the shared task tests run over it, the card and the turning-rate metric exist; the support
-does not funnel. Measured 2026-12-15 (40 seeds, ``python -m fixture_bench.evidence --env-id FixtureWrench-v1``):
-the probe turns the bolt 30 degrees in 1.00 with the optimal support, 0.97 without any, 0.00 with the blocking
-one. With contacts that hold (no persistent contact manifold, below), the firm grasp keeps the wrench level and
-the flats' friction keeps the jaw on the head while it turns; ``scripts/wrench_grasp_study.py`` shows the support
-mattering only with a grasp that lets the wrench pitch and a friction below 0.1 (docs/tasks/wrench.md).
-
-Determinism: without a scene rebuild at reset, a seed's rollout depends on the episodes the env ran before (up to
-5.5 in the state vector over 20 random steps). (Tried while the bolt head still fell off its stud, a bug since
-fixed, and not rechecked: PhysX's enhanced determinism flag, dropping the contact pairs before a reset and a bare
-physics step did not remove it.) ``reconfiguration_freq=1`` does, exactly (0.33-0.37 s
-per reset on the loaded 2-core machine), so a single CPU env rebuilds at every reset by default, as ManiSkill's
-PegInsertionSide-v1 does. GPU envs (``num_envs > 1``) keep ManiSkill's default of no rebuild and are unverified.
+Whether the support funnels, and the designs tried, is docs/tasks/wrench.md with its result files. A single CPU env
+rebuilds its scene at every reset (``reconfiguration_freq=1``, as ManiSkill's PegInsertionSide-v1 does) because
+without a rebuild a seed's rollout depends on the episodes the env ran before (docs/tasks/wrench.md,
+"Determinism"); GPU envs (``num_envs > 1``) keep ManiSkill's default of no rebuild.
 """
 
 from __future__ import annotations
@@ -29,9 +20,9 @@ from mani_skill.utils.registration import register_env
 from mani_skill.utils.scene_builder.table import TableSceneBuilder
 from mani_skill.utils.structs.pose import Pose
 
-from fixture_bench.agents import PANDA_REST_QPOS, PANDA_REST_TCP_OFFSET
-from fixture_bench.fixtures import BoxGeometry, FixtureSpec, TranslationXYZ, boxes_overlap_sat, quat_to_yaw
-from fixture_bench.meshes import CoacdParams, HexPrismGeometry, OpenJawGeometry, convex_decomposition, convex_mesh_file
+from fixture_bench.scene.agents import PANDA_REST_QPOS, PANDA_REST_TCP_OFFSET
+from fixture_bench.scene.fixtures import BoxGeometry, FixtureSpec, TranslationXYZ, boxes_overlap_sat, quat_to_yaw
+from fixture_bench.scene.meshes import (CoacdParams, HexPrismGeometry, OpenJawGeometry, convex_decomposition, convex_mesh_file)
 from fixture_bench.tasks.base import ContextCameraConfig, FixtureTaskEnv, UncertaintyConfig, _as_config, face_tilt
 
 SUCCESS_ANGLE_DEG = 30.0
@@ -214,6 +205,7 @@ class FixtureWrenchEnv(FixtureTaskEnv):
     """
 
     reference_name = "bolt"
+    config_class = WrenchConfig
     _TASK_STATE = FixtureTaskEnv._TASK_STATE + ("_bolt_pos", "_prev_angle")
     approach_dir_xy = (1.0, 0.0)
     context_camera = ContextCameraConfig(center_xy_m=(-0.04, 0.0), height_m=0.6, coverage_x_m=0.2)
@@ -236,7 +228,7 @@ class FixtureWrenchEnv(FixtureTaskEnv):
         if reconfiguration_freq is None:
             reconfiguration_freq = 1 if kwargs.get("num_envs", 1) == 1 else 0
         kwargs["reconfiguration_freq"] = reconfiguration_freq
-        self.cfg = _as_config(task_config, WrenchConfig, "task_config")
+        self.cfg = _as_config(task_config, self.config_class, "task_config")
         c = self.cfg
         self.head_geometry = HexPrismGeometry(c.head_across_flats_m, c.head_height_m)
         self.jaw_geometry = OpenJawGeometry(
@@ -247,15 +239,21 @@ class FixtureWrenchEnv(FixtureTaskEnv):
             back_thickness_m=c.jaw_back_thickness_m,
             thickness_m=c.wrench_thickness_m,
         )
-        hs = c.support_half_size_m
-        self.fixture_spec = FixtureSpec(
+        self.fixture_spec = self.make_fixture_spec(c)
+        super().__init__(*args, **kwargs)
+
+    @classmethod
+    def make_fixture_spec(cls, cfg: WrenchConfig) -> FixtureSpec:
+        """The support block: (x, y, z) of its top-face centre in the task frame (origin on the bolt's axis at the
+        head's mid-height)."""
+        hs = cfg.support_half_size_m
+        return FixtureSpec(
             geometry=BoxGeometry(tuple(hs)),
             parameterization=TranslationXYZ(center_below_m=hs[2]),
             task_low=(-0.12, -0.08, -0.04),
             task_high=(0.06, 0.08, 0.03),
-            table_margin_m=(c.bolt_xy_range_m, c.bolt_xy_range_m, c.bolt_height_range_m),
+            table_margin_m=(cfg.bolt_xy_range_m, cfg.bolt_xy_range_m, cfg.bolt_height_range_m),
         )
-        super().__init__(*args, **kwargs)
 
     # ------------------------------------------------------------------------------------------ #
     def _load_task_scene(self, options: dict):

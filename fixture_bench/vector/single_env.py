@@ -22,7 +22,7 @@ class SingleEnv(CPUGymWrapper):
             return None
         return dataclasses.replace(
             inner,
-            entry_point="fixture_bench.single_env:_make_from_spec",
+            entry_point="fixture_bench.vector.single_env:_make_from_spec",
             kwargs={"env_id": inner.id, "wrapper_kwargs": dict(self._wrapper_kwargs), **(inner.kwargs or {})},
             max_episode_steps=None,  # the time limit lives inside (ManiSkill's own wrapper)
             additional_wrappers=(),

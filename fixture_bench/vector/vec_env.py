@@ -1,6 +1,6 @@
 """One place that makes a batch of envs for any registered task, CPU or GPU, behind one torch interface.
 
-- ``backend="cpu"``: gymnasium's ``AsyncVectorEnv`` over ``fixture_bench.single_env.make_single_env``, one
+- ``backend="cpu"``: gymnasium's ``AsyncVectorEnv`` over ``fixture_bench.vector.single_env.make_single_env``, one
   worker process per env, ``context="spawn"`` (the fork context hung with SAPIEN); one env runs in this
   process (``SyncVectorEnv``: same interface and autoreset, no worker to start); autoreset mode
   ``SAME_STEP`` set explicitly (gymnasium 1.x defaults to ``NEXT_STEP``, whose extra reset step silently
@@ -45,7 +45,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from fixture_bench.agents import as_action_tensor
+from fixture_bench.scene.agents import as_action_tensor
 
 BACKENDS = ("cpu", "gpu", "batched-cpu")
 OBS_MODES = ("state", "rgb")
@@ -217,7 +217,7 @@ def _make_cpu_env(env_id: str, obs_mode: str, reward_mode: str, ignore_terminati
     """One CPU env, in a spawned worker or in this process (module-level, so it pickles). The reset seeds wrap the
     ``env_wrapper`` (the learned placement, which reseeds its inner resets with the seed it is given)."""
     import fixture_bench  # noqa: F401  (registers the tasks in a fresh worker)
-    from fixture_bench.single_env import make_single_env
+    from fixture_bench.vector.single_env import make_single_env
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # ManiSkill's notices about the CPU backend

@@ -1,0 +1,241 @@
+"""Markdown tables generated from result files, and the throughput and robustness leaderboards:
+
+    fixture-bench tables throughput     # or: robustness (python -m fixture_bench.results.tables ...)
+
+A table is regenerated from every result file of its kind and never edited by hand. Pure JSON and markdown: this
+module imports no simulator, so rendering a table is instant.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Literal
+
+import tyro
+
+from fixture_bench.io import atomic_write_text, check_results_folder
+from fixture_bench.io import leaderboards_dir as default_leaderboards_dir
+from fixture_bench.results.provenance import commit_label, refuse_dirty
+from fixture_bench.results.store import load_results
+
+
+def _fmt(v: Any, digits: int = 3) -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            return str(v)
+        return f"{v:.{digits}g}" if abs(v) < 1000 else f"{v:.0f}"
+    return str(v).replace("|", "\\|")
+
+
+def markdown_table(headers: list[str], rows: list[list[Any]]) -> str:
+    """A GitHub markdown table; cells are formatted with ``_fmt`` (3 significant digits, ``–`` for None)."""
+    for r in rows:
+        if len(r) != len(headers):
+            raise ValueError(f"row {r!r} has {len(r)} cells, the table has {len(headers)} columns")
+    lines = ["| " + " | ".join(headers) + " |", "|" + "|".join("---" for _ in headers) + "|"]
+    lines += ["| " + " | ".join(_fmt(c) for c in r) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def _machine_cell(m: dict) -> str:
+    gpu = m.get("gpu")
+    cores = m.get("cpu_affinity") or m.get("cpu_count")
+    s = f"{m.get('cpu_model', '?')}, {cores} cores"
+    if gpu:
+        s = f"{gpu['name']}; " + s
+    load = m.get("load_avg_1_5_15")
+    if load:
+        s += f", load {load[0]:.1f}"
+    return s
+
+
+
+def _commit_cell(m: dict) -> str:
+    return commit_label(m.get("git") or {})
+
+
+def _throughput_rows(results: list[tuple[Path, dict]]) -> tuple[list[str], list[list[Any]], list[str], list[list[Any]]]:
+    h_resets = ["date (UTC)", "machine", "commit", "backend", "envs", "ours", "ours fixture", "ours steps/s", "PegInsertionSide default",
+                "PegInsertionSide reconf=0", "ratio vs default", "ratio vs reconf=0", "meets target", "file"]
+    h_free = ["date (UTC)", "machine", "commit", "backend", "envs", "ours", "ours fixture", "ours steps/s", "PegInsertionSide",
+              "ratio", "file"]
+    with_resets, without = [], []
+    for path, r in results:
+        m = r["machine"]
+        backend = r["config"].get("sim_backend")
+        for s in r["summary"]:
+            med = s["median_steps_per_s"]
+            # results from before env_id was a setting measured the peg task
+            base = [r["date_utc"], _machine_cell(m), _commit_cell(m), backend, s["num_envs"],
+                    r["config"].get("env_id", "FixturePegInsertion-v1"), r["config"].get("fixture_poses"), med.get("ours")]
+            if s["resets"]:
+                ratio_ref = s["ratios"].get(r["reference_for_ratio"])
+                with_resets.append(base + [med.get("reference_default"), med.get("reference_no_reconfig"),
+                                           s["ratios"].get("reference_default"), s["ratios"].get("reference_no_reconfig"),
+                                           None if ratio_ref is None else ratio_ref >= r["target_ratio"], path.name])
+            else:
+                without.append(base + [med.get("reference_default"), s["ratios"].get("reference_default"), path.name])
+    return h_resets, with_resets, h_free, without
+
+
+def _impedance_rows(results: list[tuple[Path, dict]]) -> tuple[list[str], list[list[Any]]]:
+    """One row per summary row of the runs that measured bench's opt-in ``ours_impedance`` variant."""
+    headers = ["date (UTC)", "machine", "commit", "backend", "envs", "ours", "resets", "IK mode", "IK physics Hz",
+               "IK steps/s", "impedance mode", "impedance physics Hz", "impedance steps/s", "impedance / IK",
+               "impedance / PegInsertionSide default", "file"]
+    rows = []
+    for path, r in results:
+        imp, ours = r["variants"].get("ours_impedance"), r["variants"].get("ours", {})
+        if imp is None:
+            continue
+        m = r["machine"]
+        for s in r["summary"]:
+            med, rat = s["median_steps_per_s"], s.get("impedance_ratios", {})
+            rows.append([r["date_utc"], _machine_cell(m), _commit_cell(m), r["config"].get("sim_backend"), s["num_envs"],
+                         r["config"].get("env_id"), "yes" if s["resets"] else "no", ours.get("control_mode"),
+                         ours.get("sim_freq_hz"), med.get("ours"), imp.get("control_mode"), imp.get("sim_freq_hz"),
+                         med.get("ours_impedance"), rat.get("ours"), rat.get("reference_default"), path.name])
+    return headers, rows
+
+
+def render_throughput(results: list[tuple[Path, dict]], command: str) -> str:
+    h1, r1, h2, r2 = _throughput_rows(results)
+    h3, r3 = _impedance_rows(results)
+    ref_note = ""
+    if results:
+        last = results[-1][1]
+        ref_note = (f"Ratios are medians of our task's (column *ours*) steps/s over PegInsertionSide-v1's (both measured in "
+                    f"the same process, interleaved). The target ({last['target_ratio']}) is checked against "
+                    f"`{last['reference_for_ratio']}`: PegInsertionSide-v1 as ManiSkill ships it, which on one CPU env "
+                    "reconfigures (rebuilds) its scene on every reset; `reconf=0` is the same task with "
+                    "`reconfiguration_freq=0` (no rebuild), the stricter comparison. On the GPU backend (num_envs > 1) "
+                    "ManiSkill's default already is reconfiguration_freq=0.\n\n")
+    cfg_note = ""
+    if results:
+        c = results[-1][1]["config"]
+        cfg_note = (f"Settings of the latest run: ours `{results[-1][1]['variants']['ours']['kwargs']}`; control steps per "
+                    f"measurement {c.get('steps')}, repeats {c.get('repeats')}, reset every {c.get('episode_steps')} "
+                    "control steps in the *with resets* table. *ours fixture*: `optimal`, or `random_feasible` (a "
+                    "different feasible pose per env, as reset options). steps/s counts control steps of the whole batch "
+                    "(multiply by envs for env-steps/s).\n\n")
+    return (
+        f"<!-- GENERATED by `{command}` from leaderboards/results/throughput/*.json. Do not edit by hand. -->\n"
+        f"# Throughput\n\nGenerated by `{command}` from the result files in `leaderboards/results/throughput/`; "
+        "do not edit by hand. Produce a new row with `fixture-bench bench`.\n\n"
+        + ref_note + cfg_note
+        + "## With resets at the episode length\n\n" + markdown_table(h1, r1)
+        + "\n## Without resets\n\n" + markdown_table(h2, r2)
+        + "\n## Impedance control mode (opt-in)\n\n"
+        "Runs with `fixture-bench bench --impedance`: ours also under the Cartesian impedance mode of its "
+        "action space (`fixture_bench/scene/impedance.py`, `docs/impedance.md`), which no task lists yet, so the env is made with "
+        "`allow_unsupported_control_mode=True` (recorded in the result file's `variants`). *impedance / IK*: its median "
+        "steps/s over ours' in its default IK mode, measured in the same process, interleaved.\n\n"
+        + markdown_table(h3, r3)
+    )
+
+
+def render_robustness(results: list[tuple[Path, dict]], command: str) -> str:
+    headers = ["date (UTC)", "machine", "commit", "env", "episodes", "conditions", "passed", "non-finite", "out of workspace",
+               "too fast", "velocity spikes", "hand too fast", "blocked success", "exceptions", "max peg displacement speed m/s",
+               "max reported peg speed m/s", "max speed / bound", "RSS growth", "file"]
+    rows = []
+    for path, r in results:
+        m, ch, mem = r["machine"], r["checks"], r["memory"]
+        growth = mem.get("growth_fraction")
+        rows.append([
+            r["date_utc"], _machine_cell(m), _commit_cell(m), r["config"].get("env_id"), r["episodes_done"],
+            len(r["conditions"]), r["passed"], ch["non_finite"]["count"], ch["out_of_workspace"]["count"],
+            ch["too_fast"]["count"], ch["velocity_spike"]["count"], ch["hand_too_fast"]["count"], ch["blocked_success"]["count"],
+            ch["exceptions"]["count"], ch["too_fast"].get("max_displacement_speed_m_s"), ch["too_fast"].get("max_speed_m_s"),
+            ch["too_fast"].get("max_speed_over_bound"), None if growth is None else f"{100 * growth:+.2f}%", path.name,
+        ])
+    return (
+        f"<!-- GENERATED by `{command}` from leaderboards/results/robustness/*.json. Do not edit by hand. -->\n"
+        f"# Robustness\n\nGenerated by `{command}` from the result files in `leaderboards/results/robustness/`; do not "
+        "edit by hand. Produce a new row with `fixture-bench robustness`.\n\n"
+        "Random-action episodes over every fixture mode with the potential field off and on (with and without the "
+        "physical fixture). A run passes when no observation, reward or info value is NaN/inf, the peg never leaves "
+        "the workspace box nor moves faster than the bound (the hand's top speed plus what a fall from the highest "
+        "point since the peg left the grasp adds; *too fast* judges its displacement per control step, *velocity spikes* the "
+        "velocity PhysX reports, which the TGS solver inflates for a squeezed peg; *hand too fast*: the TCP itself beyond "
+        "that speed), no success under the blocking "
+        "fixture, nothing raises, and resident memory at the end is within the allowed "
+        "growth of memory after the baseline episodes. Check columns count *episodes* with a violation; each result "
+        "file lists the first violating step of each.\n\n"
+        + markdown_table(headers, rows)
+    )
+
+
+RENDERERS: dict[str, Callable[[list[tuple[Path, dict]], str], str]] = {
+    "throughput": render_throughput,
+    "robustness": render_robustness,
+}
+
+
+def regenerate_leaderboard(kind: str, results_dir: Path | str, out_md: Path | str, accept_dirty: bool = False) -> Path:
+    """Render ``out_md`` from every result in ``results_dir`` (atomically replaced: the table is derived data); a
+    result from a dirty checkout raises unless ``accept_dirty`` (``refuse_dirty``)."""
+    if kind not in RENDERERS:
+        raise ValueError(f"unknown result kind {kind!r}; allowed: {', '.join(RENDERERS)}")
+    check_results_folder(results_dir, what=f"{kind} results folder")
+    command = f"fixture-bench tables {kind}"
+    results = refuse_dirty(load_results(results_dir, kind), accept_dirty, command)
+    text = RENDERERS[kind](results, command + (" --accept-dirty" if accept_dirty else ""))
+    return atomic_write_text(out_md, text, overwrite=True, what=f"{kind} table")
+
+
+def regenerate_table_after_run(kind: str, results_dir: Path | str, out_md: Path | str, written: Path | str,
+                               accept_dirty: bool) -> Path:
+    """``regenerate_leaderboard`` right after a run wrote ``written``: a refusal (a dirty result without
+    ``accept_dirty``) says that the run's file is kept and how to rebuild the table once it is accepted."""
+    try:
+        return regenerate_leaderboard(kind, results_dir, out_md, accept_dirty)
+    except ValueError as e:
+        raise ValueError(f"the run's result {written} is written; its table {out_md} was not regenerated: {e} "
+                         f"(rebuild it later with fixture-bench tables {kind} --accept-dirty)") from None
+
+
+@dataclass(frozen=True)
+class RenderConfig:
+    """Regenerate a leaderboard table from its result files."""
+
+    kind: tyro.conf.Positional[Literal["throughput", "robustness"]]
+    """Which table."""
+    leaderboards_dir: Path = field(default_factory=default_leaderboards_dir)
+    """Folder holding ``<kind>.md`` and ``results/<kind>/`` (default: the output root's ``leaderboards/``, see
+    :func:`fixture_bench.io.output_root`)."""
+    accept_dirty: bool = False
+    """Keep results that ran from a checkout with uncommitted code (marked 'dirty, accepted'); without it they raise."""
+
+
+def check_leaderboards_dir(path: Path | str) -> Path:
+    """A leaderboards folder a table is regenerated in must exist: a typo must not regenerate tables into a new,
+    empty folder (run from the checkout's root, or pass --leaderboards-dir)."""
+    path = Path(path)
+    if not path.is_dir():
+        raise ValueError(f"leaderboards folder {path} does not exist; run from the folder that holds leaderboards/ "
+                         "(the checkout's root) or pass --leaderboards-dir")
+    return path
+
+
+def main(cfg: RenderConfig) -> Path:
+    check_leaderboards_dir(cfg.leaderboards_dir)
+    out = regenerate_leaderboard(cfg.kind, cfg.leaderboards_dir / "results" / cfg.kind, cfg.leaderboards_dir / f"{cfg.kind}.md",
+                                 cfg.accept_dirty)
+    print(f"wrote {out}")
+    return out
+
+
+if __name__ == "__main__":
+    try:
+        main(tyro.cli(RenderConfig))
+    except ValueError as e:  # a bad folder or result file is one line naming it, not a traceback
+        print(f"fixture-bench tables: {e}", file=sys.stderr)
+        raise SystemExit(2)

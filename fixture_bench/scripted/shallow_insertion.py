@@ -1,0 +1,195 @@
+"""FixtureShallowInsertion-v1's scripted policies (action: dx, dz, dpitch, gripper; ±1 = ±2 cm, ±0.1 rad, > 0 opens) and its funnel plan."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import partial
+
+import torch
+from mani_skill.utils.geometry.rotation_conversions import quaternion_to_matrix
+
+from fixture_bench.scripted.common import (ACTION_SCALE_M, ROT_SCALE_RAD, FunnelPlan, noise_and_timing, register_task, toward)
+
+SHALLOW_STRATEGIES = ("stop", "wall", "drop")
+
+
+@dataclass
+class ShallowInsertProbe:
+    """Kim & Seo's skill on the noisy slot estimate: find the slot's +x end with the battery's lower edge, seat the
+    edge there, rotate the battery down about it to ``release_deg``, open the gripper, pull the hand straight up.
+    Uses only what a policy sees (the estimate, the TCP, the held battery's pose and lower edge).
+
+    How the end is found (``strategy``):
+
+    - ``stop``: the fixture probe: slide the edge toward +x ``hover_m`` above the estimated top until it stalls
+      against the stop block, then push it down into the slot;
+    - ``wall``: no fixture: lower the edge into the slot ``start_in_m`` before the estimated end, measure the floor
+      by proprioception, drag the edge toward +x pressed onto the floor until the slot's end wall stalls it;
+    - ``drop``: no fixture: set the edge down on the phone's top ``start_in_m`` beyond the estimated end, drag it
+      toward -x pressed onto the top until it drops into the slot, then push it back against the end wall.
+    """
+
+    num_envs: int
+    device: str | torch.device = "cpu"
+    strategy: str = "stop"
+    """One of ``SHALLOW_STRATEGIES``."""
+    slot_half_length_m: float = 0.0335
+    """Half the slot's length (the task's design, known to the probe as the peg probe knows its geometry)."""
+    slot_depth_m: float = 0.003
+    """The slot's depth (design)."""
+    start_in_m: float = 0.02
+    """How far from the estimated end (2 sigma of the estimate along the slot) the search starts."""
+    hover_m: float = 0.003
+    """Height of the edge above the estimated top while sliding onto the stop."""
+    slide_step_m: float = 0.004
+    """Slide or drag per control step."""
+    press_m: float = 0.002
+    """How far below the measured surface the edge's height target sits while dragging."""
+    stall_m: float = 0.0006
+    """An edge advancing less than this per step has stalled (two steps in a row)."""
+    max_past_m: float = 0.03
+    """Give up the search this far past the estimated end."""
+    seat_steps: int = 3
+    """Steps pushing the found edge down and into the end."""
+    rotate_rad: float = 0.08
+    """Commanded pitch toward flat per step while rotating about the edge."""
+    release_deg: float = 18.0
+    """Tilt at which the gripper opens, degrees. Measured over seeds 2000-2019 (stop probe at the optimal fixture /
+    wall search): 12: 0.55 / 0.45 (the last rotation steps lift the lower edge out of the corner and the battery is
+    thrown when let go); 16: 0.70 / 0.85; 18: 0.85 / 0.90; 20: 0.80 / 0.75; 24: 0.65 / 0.80 (the longer fall throws
+    it). One value for every strategy, the best for both."""
+    open_steps: int = 3
+    """Steps holding still with the gripper open before pulling away."""
+
+    def __post_init__(self):
+        if self.strategy not in SHALLOW_STRATEGIES:
+            raise ValueError(f"unknown strategy {self.strategy!r}; allowed: {', '.join(SHALLOW_STRATEGIES)}")
+        self.reset()
+
+    def reset(self, mask: torch.Tensor | None = None):
+        n, dev = self.num_envs, self.device
+        if mask is None:
+            mask = torch.ones(n, dtype=torch.bool, device=dev)
+            self.phase = torch.zeros(n, dtype=torch.long, device=dev)
+            self.phase_steps = torch.zeros(n, dtype=torch.long, device=dev)
+            self.stalls = torch.zeros(n, dtype=torch.long, device=dev)
+            self.prev_edge = torch.zeros(n, 3, device=dev)
+            self.surface_z = torch.zeros(n, device=dev)
+        self.phase[mask] = 0
+        self.phase_steps[mask] = 0
+        self.stalls[mask] = 0
+        self.prev_edge[mask] = 1e3
+
+    def __call__(self, extra: dict[str, torch.Tensor]) -> torch.Tensor:
+        edge = extra["battery_edge_pos"]
+        tcp = extra["tcp_pose"][:, :3]
+        est = extra["slot_pos_estimate"]
+        n, dev = edge.shape[0], edge.device
+        tilt = torch.acos(quaternion_to_matrix(extra["battery_pose"][:, 3:])[:, 2, 2].abs().clamp(max=1.0))
+        end_x = est[:, 0] + self.slot_half_length_m
+        top_z = est[:, 2] + self.slot_depth_m
+        # phase 0: bring the edge to the search's start (translation only)
+        if self.strategy == "drop":
+            start = torch.stack([end_x + self.start_in_m, edge[:, 1], top_z + self.hover_m], -1)
+        else:
+            start = torch.stack([end_x - self.start_in_m, edge[:, 1], top_z + self.hover_m], -1)
+        a = torch.zeros(n, 4, device=dev)
+        a[:, -1] = -1.0
+        d0 = toward(edge[:, [0, 2]], start[:, [0, 2]], 0.01)
+        p = self.phase
+        a[:, :2] = torch.where((p == 0)[:, None], d0, a[:, :2])
+        at_start = (p == 0) & (torch.linalg.norm(edge[:, [0, 2]] - start[:, [0, 2]], dim=-1) < 0.002)
+        advance = edge[:, 0] - self.prev_edge[:, 0]
+        # phase 1: "stop" slides at the hover height; "wall" and "drop" set the edge down and measure the surface
+        p1 = p == 1
+        if self.strategy == "stop":
+            slide = torch.stack([torch.full((n,), self.slide_step_m / ACTION_SCALE_M, device=dev),
+                                 ((start[:, 2] - edge[:, 2]).clamp(-0.005, 0.005)) / ACTION_SCALE_M], -1)
+            a[:, :2] = torch.where(p1[:, None], slide, a[:, :2])
+            self.stalls = torch.where(p1 & (advance < self.stall_m), self.stalls + 1, torch.zeros_like(self.stalls))
+            done1 = p1 & ((self.stalls >= 2) | (edge[:, 0] > end_x + self.max_past_m))
+            done2 = torch.zeros_like(done1)
+        else:
+            down = torch.zeros(n, 2, device=dev)
+            down[:, 1] = -0.002 / ACTION_SCALE_M
+            a[:, :2] = torch.where(p1[:, None], down, a[:, :2])
+            done1 = p1 & (self.phase_steps >= 2) & (self.prev_edge[:, 2] - edge[:, 2] < 0.0003)
+            self.surface_z = torch.where(done1, edge[:, 2], self.surface_z)
+            # phase 2: drag pressed onto the surface, toward +x ("wall") or -x ("drop")
+            p2 = p == 2
+            sign = 1.0 if self.strategy == "wall" else -1.0
+            drag = torch.stack([torch.full((n,), sign * self.slide_step_m / ACTION_SCALE_M, device=dev),
+                                ((self.surface_z - self.press_m - edge[:, 2]).clamp(-0.005, 0.005)) / ACTION_SCALE_M], -1)
+            a[:, :2] = torch.where(p2[:, None], drag, a[:, :2])
+            if self.strategy == "wall":
+                self.stalls = torch.where(p2 & (advance < self.stall_m), self.stalls + 1, torch.zeros_like(self.stalls))
+                done2 = p2 & ((self.stalls >= 2) | (edge[:, 0] > end_x + self.max_past_m))
+            else:
+                done2 = p2 & ((edge[:, 2] < self.surface_z - 0.5 * self.slot_depth_m) | (edge[:, 0] < end_x - self.max_past_m))
+        # seat: push the edge down and toward +x (into the stop or the end wall)
+        seat_phase = 2 if self.strategy == "stop" else 3
+        ps = p == seat_phase
+        seat = torch.tensor([0.001 / ACTION_SCALE_M, -0.003 / ACTION_SCALE_M], device=dev).expand(n, 2)
+        a[:, :2] = torch.where(ps[:, None], seat, a[:, :2])
+        done_seat = ps & (self.phase_steps >= self.seat_steps - 1)
+        # rotate about the edge: the TCP on a circle about it, the hand pitched by as much (toward flat: -pitch)
+        pr = p == seat_phase + 1
+        v = tcp - edge
+        ang = torch.full((n,), -self.rotate_rad, device=dev)
+        c, s = torch.cos(ang), torch.sin(ang)
+        vx = c * v[:, 0] + s * v[:, 2]
+        vz = -s * v[:, 0] + c * v[:, 2]
+        rot = torch.stack([(vx - v[:, 0] + 0.0005) / ACTION_SCALE_M, (vz - v[:, 2] - 0.001) / ACTION_SCALE_M,
+                           ang / ROT_SCALE_RAD], -1)
+        a[:, :3] = torch.where(pr[:, None], rot, a[:, :3])
+        done_rot = pr & (tilt <= math.radians(self.release_deg))
+        # open, hold still; then pull straight up with the gripper open
+        po = p == seat_phase + 2
+        pu = p >= seat_phase + 3
+        a[:, -1] = torch.where(po | pu, torch.ones(n, device=dev), a[:, -1])
+        a[:, 1] = torch.where(pu, torch.full((n,), 0.01 / ACTION_SCALE_M, device=dev), a[:, 1])
+        done_open = po & (self.phase_steps >= self.open_steps - 1)
+        advanced = at_start | done1 | done2 | done_seat | done_rot | done_open
+        self.phase = self.phase + advanced.long()
+        self.phase_steps = torch.where(advanced, torch.zeros_like(self.phase_steps), self.phase_steps + 1)
+        self.prev_edge = edge.clone()
+        return a.clamp(-1, 1)
+
+
+SHALLOW_POLICIES = {
+    "stop_probe": partial(ShallowInsertProbe, strategy="stop"),
+    "wall_search": partial(ShallowInsertProbe, strategy="wall"),
+    "drop_search": partial(ShallowInsertProbe, strategy="drop"),
+}
+
+
+
+
+def funnel_parameters(env) -> dict:
+    base = env.unwrapped
+    c = base.cfg
+    return {
+        "battery_mm": [c.battery_length_m * 1000, c.battery_width_m * 1000, c.battery_thickness_m * 1000],
+        "slot_depth_mm": c.slot_depth_m * 1000,
+        "slot_clearance_mm": c.slot_clearance_m * 1000,
+        "stop_mm": [c.stop_thickness_m * 1000, c.stop_width_m * 1000, c.stop_height_m * 1000],
+        "tilt_deg": list(c.tilt_deg),
+        "battery_friction": c.battery_friction,
+        "phone_friction": c.phone_friction,
+    } | noise_and_timing(env)
+
+
+FUNNEL_PLAN = FunnelPlan(
+    probe="stop_probe",
+    searches=("wall_search", "drop_search"),
+    extra_runs=(),
+    targets={"probe_optimal_min": 0.80, "probe_blocking_max": 0.0, "best_search_none_max": 0.30,
+             "probe_minus_best_search_min": 0.40},
+    parameters=funnel_parameters,
+    results_subdir="funnel_shallow_insertion",
+    table="funnel_shallow_insertion.md",
+)
+"""The shallow insertion's funnel evidence: the release against the stop, against a release at the slot's end wall
+and a drop, without a fixture."""
+register_task("FixtureShallowInsertion-v1", SHALLOW_POLICIES, FUNNEL_PLAN)
