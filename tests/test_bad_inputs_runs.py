@@ -175,6 +175,29 @@ TRAIN_CASES = [
     ("learner-args-zero-threads", {"learner_args": "--torch-threads 0"}, r"torch_threads must be an int >= 1, got 0"),
     ("learner-args-zero-log-interval", {"learner_args": "--log-interval-steps 0"},
      r"log_interval_steps must be an int >= 1, got 0"),
+    # --track and --capture-video (docs/watching_runs.md)
+    ("wandb-mode-unknown", {"track": True, "wandb_mode": "cloud"},
+     r"--wandb-mode='cloud' is not allowed; allowed: online, offline, disabled"),
+    ("wandb-project-with-a-slash", {"track": True, "wandb_project": "a/b"}, r"--wandb-project='a/b' is not allowed"),
+    ("wandb-entity-empty", {"track": True, "wandb_entity": ""}, r"--wandb-entity='' is not allowed"),
+    ("wandb-project-without-track", {"wandb_project": "mine"}, r"--wandb-project given without --track"),
+    ("capture-step-not-a-checkpoint", {"capture_video": True, "capture_video_steps": (300,), "training_steps": 400,
+                                       "checkpoint_interval_steps": 200},
+     r"--capture-video-steps \[300\] are not checkpoints this evaluation evaluates; allowed: \[400\]"),
+    ("capture-step-a-checkpoint-the-profile-skips", {"capture_video": True, "capture_video_steps": (200,),
+                                                     "training_steps": 400, "checkpoint_interval_steps": 200},
+     r"--capture-video-steps \[200\] are not checkpoints this evaluation evaluates; allowed: \[400\]"),
+    ("capture-step-negative", {"capture_video": True, "capture_video_steps": (-500,)},
+     r"--capture-video-steps \[-500\] are not checkpoints"),
+    ("capture-step-twice", {"capture_video": True, "capture_video_steps": (40000, 40000)}, r"names a step twice"),
+    ("capture-episodes-0", {"capture_video": True, "capture_video_episodes": 0},
+     r"--capture-video-episodes=0 is not allowed; it must be an int >= 1"),
+    ("capture-episodes-negative", {"capture_video": True, "capture_video_episodes": -2},
+     r"--capture-video-episodes=-2 is not allowed"),
+    ("capture-episodes-more-than-evaluated", {"capture_video": True, "capture_video_episodes": 21},
+     r"--capture-video-episodes=21 is more than the profile's 20 evaluation episodes"),
+    ("capture-steps-without-capture-video", {"capture_video_steps": (40000,)}, r"given without --capture-video"),
+    ("capture-video-with-no-evaluate", {"capture_video": True, "evaluate": False}, r"cannot go with --no-evaluate"),
 ]
 
 
@@ -210,6 +233,9 @@ EVALUATE_CASES = [
     ("sac-eval-num-envs-negative", {"eval_num_envs": -3}, r"--eval-num-envs=-3 is not allowed"),
     ("sac-missing-run-dir", {"run_dir": Path("/nonexistent/run")}, r"run folder /nonexistent/run does not exist"),
     ("seed-not-the-cards", {"seed": 7}, r"seed=7 is not one of task card 'peg_insertion'"),
+    ("probe-with-track", {"learner": "probe", "track": True}, r"--track and --capture-video watch a training run"),
+    ("probe-with-capture-video", {"learner": "probe", "capture_video": True}, r"the probe has none"),
+    ("wandb-entity-without-track", {"wandb_entity": "me"}, r"--wandb-entity given without --track"),
 ]
 
 
@@ -218,6 +244,39 @@ def test_evaluate_refuses_bad_arguments(tmp_path, no_sim, fields, message):
     with pytest.raises(ValueError, match=message):
         evaluate_main(EvaluateConfig(results_dir=tmp_path / "results", **fields))
     assert not (tmp_path / "results").exists()
+
+
+@pytest.mark.parametrize("steps, videos, message", [
+    ((1000,), False, r"--capture-video-steps \[1000\] are not checkpoints this evaluation evaluates; allowed: \[500\]"),
+    ((), True, r"videos already exist in .*videos/step_500; pass --overwrite to replace them"),
+], ids=["step-not-a-checkpoint-of-the-run", "videos-exist"])
+def test_evaluate_checks_the_capture_steps_against_the_runs_own_checkpoints(tmp_path, no_sim, steps, videos, message):
+    """Before the checkpoints are read and before any env: the steps must be the run's evaluated checkpoints, and
+    earlier videos of them are not replaced silently."""
+    run_dir = tmp_path / "run"
+    _fake_run(run_dir, b"not read before the refusal")
+    if videos:
+        (run_dir / "videos" / "step_500" / "optimal").mkdir(parents=True)
+    with pytest.raises(ValueError, match=message):
+        evaluate_main(EvaluateConfig(run_dir=run_dir, results_dir=tmp_path / "results", capture_video=True,
+                                     capture_video_steps=steps))
+    assert not (tmp_path / "results").exists()
+
+
+def test_track_without_wandb_names_the_extra_before_any_env(tmp_path, no_sim, monkeypatch):
+    monkeypatch.setitem(sys.modules, "wandb", None)  # as if not installed: importing it raises ImportError
+    with pytest.raises(ValueError, match=r"--track needs the wandb package.*pip install 'fixture-bench\[track\]'"):
+        train_main(TrainConfig(track=True, runs_dir=tmp_path / "runs", results_dir=tmp_path / "results"))
+    assert not (tmp_path / "runs").exists()
+
+
+def test_capture_video_without_a_working_render_backend_is_refused_before_training(tmp_path, no_sim, monkeypatch):
+    """A Vulkan loader pointed at no driver: SAPIEN finds no rendering device, as on a machine without one."""
+    monkeypatch.setenv("VK_ICD_FILENAMES", str(tmp_path / "no_such_driver.json"))
+    with pytest.raises(ValueError, match=r"--capture-video needs a render backend that works, and SAPIEN found none "
+                                         r"\(RuntimeError: failed to find a rendering device\)"):
+        train_main(TrainConfig(capture_video=True, runs_dir=tmp_path / "runs", results_dir=tmp_path / "results"))
+    assert not (tmp_path / "runs").exists()
 
 
 @pytest.mark.parametrize("kind", ["random-bytes", "pickle-payload", "truncated"])
@@ -262,6 +321,8 @@ REMOVAL_CASES = [
     ("after-steps-negative", {"after_steps": -1}, r"--after-steps=-1 is not allowed"),
     ("fade-steps-0", {"fade_steps": 0}, r"--fade-steps=0 is not allowed"),
     ("corrupted-resume", {}, r"resume\.pt is not a fixture-bench resume file: it does not load as a torch file"),
+    ("wandb-mode-unknown", {"track": True, "wandb_mode": "cloud"}, r"--wandb-mode='cloud' is not allowed"),
+    ("wandb-mode-without-track", {"wandb_mode": "online"}, r"--wandb-mode given without --track"),
 ]
 
 
@@ -374,7 +435,8 @@ def test_a_corrupted_resume_file_resumes_from_the_newest_checkpoint_that_loads(t
 # --------------------------------------------------------------------------------------------- #
 def test_resume_command_parses_back_to_the_same_run():
     cfg = TrainConfig(task="wrench", learner="ppo", seed=1, training_steps=400, learner_args="--num-steps 50",
-                      runs_dir=Path("/tmp/my runs"), evaluate=False, eval_num_envs=1)
+                      runs_dir=Path("/tmp/my runs"), evaluate=False, eval_num_envs=1, track=True,
+                      wandb_project="my-project", capture_video_steps=(200, 400))
     args = shlex.split(resume_command(cfg))
     assert args[:2] == ["fixture-bench", "train"] and args[-1] == "--resume"
     assert tyro.cli(TrainConfig, args=args[2:]) == dataclasses.replace(cfg, resume=True)

@@ -125,11 +125,12 @@ class Evaluator:
 
     def __init__(self, card: TaskCard, condition: str, *, num_envs: int = 2, reward_mode: str = "sparse",
                  extra_env_kwargs: Optional[dict] = None, env_wrapper: Optional[Callable] = None,
-                 extra_info_keys: tuple[str, ...] = ()):
+                 extra_info_keys: tuple[str, ...] = (), record_video: bool = False):
         """``extra_env_kwargs``: gym.make kwargs beyond the condition's that are not data a card can hold (the
         removal curriculum's inferred field geometry). ``env_wrapper``: wraps each env in its worker (the learned
         placement of condition ``learned``, which needs one); ``extra_info_keys``: further per-step info entries
-        (the wrapper's) whose last values each episode records."""
+        (the wrapper's) whose last values each episode records. ``record_video``: the envs can record chosen
+        episodes (``fixture_bench.harness.video.capture``; none until told)."""
         from fixture_bench.vec import make_vec_env
 
         if not (isinstance(num_envs, int) and not isinstance(num_envs, bool) and num_envs >= 1):
@@ -141,6 +142,12 @@ class Evaluator:
             raise ValueError(f"extra_env_kwargs {clash} would override condition {condition!r}'s own")
         kwargs.update(extra_env_kwargs or {})
         kwargs["max_episode_steps"] = card.max_episode_steps
+        self.record_video = record_video
+        if record_video:  # rendered only in the episodes chosen to be recorded; the simulation is the same
+            from fixture_bench.harness.video import RecorderWrapper
+
+            kwargs["render_mode"] = "rgb_array"
+            env_wrapper = RecorderWrapper(env_wrapper)
         self.env_kwargs = kwargs
         # The CPU backend: there env i of a reset with seed s gets exactly seed s + i (ManiSkill's GPU vector env
         # derives its envs' seeds from s instead), so every episode is the card's evaluation seed it claims to be.

@@ -42,7 +42,8 @@ from fixture_bench.cards import RemovalProtocol, TaskCard, resolve_task
 from fixture_bench.fixtures import BoxGeometry, StepwiseRetreat
 from fixture_bench.harness.evaluate import Evaluator, check_evaluation
 from fixture_bench.harness.results import RESULTS_DIR, build_result, check_result_free, result_path, write_result_file
-from fixture_bench.harness.train import card_or, check_count, report_errors
+from fixture_bench.harness.train import _eval_points, card_or, check_count, report_errors
+from fixture_bench.learners.tracking import DEFAULT_MODE, DEFAULT_PROJECT, check_track_args, harness_config, tracking
 from fixture_bench.leaderboard_io import REPO_ROOT
 from fixture_bench.potential_field import FieldFade
 from fixture_bench.progress import progress
@@ -94,6 +95,15 @@ class RemovalConfig:
     """Continue a killed removal run from its last checkpoint."""
     overwrite: bool = False
     """Replace an existing result file (otherwise an existing one is an error, found before any training)."""
+    track: bool = False
+    """Log the removal run to Weights & Biases (``pip install 'fixture-bench[track]'``): its ``train/*`` and
+    ``eval/*`` scalars, config, card and commit, in ``<run_dir>/wandb`` (as ``fixture-bench train --track``)."""
+    wandb_project: str = DEFAULT_PROJECT
+    """W&B project of ``--track``."""
+    wandb_entity: Optional[str] = None
+    """W&B entity of ``--track``; default your W&B default entity."""
+    wandb_mode: Literal["online", "offline", "disabled"] = DEFAULT_MODE
+    """``offline`` (default: ``wandb sync`` uploads it later), ``online`` (needs ``wandb login``) or ``disabled``."""
 
 
 def schedule_for(protocol: RemovalProtocol, num_envs: int) -> StepwiseRetreat:
@@ -131,9 +141,8 @@ def run_name(card: TaskCard, variant: str, seed: int) -> str:
 
 
 def removal_main(cfg: RemovalConfig) -> dict:
-    from fixture_bench.learners import load_policy
     from fixture_bench.learners.runlog import list_checkpoints, load_resume_state
-    from fixture_bench.learners.sac import SACConfig, train
+    from fixture_bench.learners.sac import SACConfig
 
     card = resolve_task(cfg.task)
     if card.removal is None:
@@ -144,6 +153,7 @@ def removal_main(cfg: RemovalConfig) -> dict:
     check_count("num_envs", cfg.num_envs)
     check_count("eval_num_envs", cfg.eval_num_envs)
     check_evaluation(card, cfg.eval_num_envs, prof.evaluation_episodes)
+    track = check_track_args(cfg.track, cfg.wandb_project, cfg.wandb_entity, cfg.wandb_mode)
     overrides = {k: getattr(cfg, k) for k in ("interval_steps", "after_steps", "fade_steps") if getattr(cfg, k) is not None}
     protocol = dataclasses.replace(card.removal, **overrides)
     src = Path(cfg.from_run)
@@ -183,7 +193,17 @@ def removal_main(cfg: RemovalConfig) -> dict:
                      exp_name=f"sac-{label}", init_from=None if cfg.resume else src / "resume.pt",
                      learning_starts=0)
     torch.set_num_threads(1)
-    summary = train(lcfg)
+    with tracking(None if track is None else dataclasses.replace(track, config=harness_config(cfg, card))):
+        return _train_and_evaluate(cfg, card, prof, protocol, lcfg, src, stored, seed, label, inferred, path)
+
+
+def _train_and_evaluate(cfg: RemovalConfig, card: TaskCard, prof, protocol: RemovalProtocol, lcfg, src: Path,
+                        stored: dict, seed: int, label: str, inferred: Optional[BoxGeometry], path: Path) -> dict:
+    from fixture_bench.learners import load_policy
+    from fixture_bench.learners.runlog import list_checkpoints, write_eval_scalars
+    from fixture_bench.learners.sac import train
+
+    summary = train(lcfg)  # --track: the learner's Run opens the W&B run in the removal run's folder
     run_dir = Path(summary["run_dir"])
 
     ckpts = {int(p.stem.split("_")[1]): p for p in list_checkpoints(run_dir)}
@@ -205,6 +225,9 @@ def removal_main(cfg: RemovalConfig) -> dict:
             print(f"[removal {card.name} {label} seed {seed}] step {s} (fixture {row['fixture_distance_m'] * 100:.0f} cm "
                   f"away) in {cond}: {card.metric} {row[card.metric]:.2f} over {row['episodes']} episodes", flush=True)
     bar.close()
+    # the removal's evaluation beside its training curve in TensorBoard (and W&B with --track), with the fixture's distance
+    write_eval_scalars(run_dir, [(s, {**p, "fixture_distance_m": row["fixture_distance_m"]})
+                                 for (s, p), row in zip(_eval_points(rows, card.metric), rows)])
     training = {"run_dir": str(run_dir), "from_run": str(src), "from_config": stored, "summary": summary,
                 "removal": dataclasses.asdict(protocol), "card_removal": dataclasses.asdict(card.removal),
                 "evaluated_in": cond, "start_checkpoint": str(start), "field_geometry": cfg.field_geometry,

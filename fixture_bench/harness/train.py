@@ -33,6 +33,8 @@ from fixture_bench.harness.evaluate import (Evaluator, ProbePolicy, check_episod
 from fixture_bench.harness.results import RESULTS_DIR, build_result, check_result_free, result_path, write_result_file
 from fixture_bench.harness.stats import steps_to_threshold
 from fixture_bench.leaderboard_io import REPO_ROOT
+from fixture_bench.learners.tracking import (DEFAULT_MODE, DEFAULT_PROJECT, TrackSettings, active, check_track_args,
+                                             harness_config, tracking)
 
 TRAINED_LEARNERS = ("sac", "ppo")
 PROBE = "probe"
@@ -72,6 +74,24 @@ class HarnessConfig:
     """Folder of the task folders of result files."""
     overwrite: bool = False
     """Replace an existing result file (otherwise an existing one is an error)."""
+    track: bool = False
+    """Log the run to Weights & Biases (the optional extra: ``pip install 'fixture-bench[track]'``): the same
+    ``train/*`` and ``eval/*`` scalars as TensorBoard, the config, the task card and the commit, in a W&B run whose
+    folder is ``<run_dir>/wandb`` (docs/watching_runs.md)."""
+    wandb_project: str = DEFAULT_PROJECT
+    """W&B project of ``--track``."""
+    wandb_entity: Optional[str] = None
+    """W&B entity (user or team) of ``--track``; default your W&B default entity."""
+    wandb_mode: Literal["online", "offline", "disabled"] = DEFAULT_MODE
+    """``offline`` (the default: never needs network or a login mid-run; ``wandb sync <run_dir>/wandb/offline-run-*``
+    uploads it later), ``online`` (live; needs ``wandb login``) or ``disabled``."""
+    capture_video: bool = False
+    """Record evaluation episodes as mp4s (ManiSkill's ``RecordEpisode``) into ``<run_dir>/videos/step_<n>/<condition>/``;
+    needs a render backend that works (a GPU, or Mesa lavapipe for the CPU renderer)."""
+    capture_video_steps: tuple[int, ...] = ()
+    """The evaluated checkpoints to record (e.g. ``--capture-video-steps 2000 40000``); default the first and the last."""
+    capture_video_episodes: int = 1
+    """How many of each recorded checkpoint's evaluation episodes to record (its first ones, in seed order)."""
 
 
 @dataclass
@@ -138,6 +158,35 @@ def check_harness_args(cfg: HarnessConfig, card: TaskCard) -> None:
         check_count("num_envs", cfg.num_envs)
         check_count("training_steps", cfg.training_steps, optional=True)
         check_count("checkpoint_interval_steps", cfg.checkpoint_interval_steps, optional=True)
+
+
+def check_watch_args(cfg: HarnessConfig, card: TaskCard) -> Optional[TrackSettings]:
+    """``--track`` and ``--capture-video`` options, before any env starts: the W&B settings (``None`` without
+    ``--track``); the steps to record must be checkpoints the evaluation evaluates (those training will make, for
+    ``train``); a working render backend is probed only when they are otherwise fine."""
+    from fixture_bench.harness.video import (capture_steps, check_capture_episodes, check_render_backend,
+                                             check_videos_free, expected_checkpoints)
+
+    if cfg.learner == PROBE and (cfg.track or cfg.capture_video):
+        raise ValueError("--track and --capture-video watch a training run and its checkpoints; the probe has none")
+    settings = check_track_args(cfg.track, cfg.wandb_project, cfg.wandb_entity, cfg.wandb_mode)
+    prof = card.profile(cfg.profile)
+    check_capture_episodes(cfg.capture_video, cfg.capture_video_steps, cfg.capture_video_episodes,
+                           prof.evaluation_episodes)
+    if cfg.capture_video and not getattr(cfg, "evaluate", True):
+        raise ValueError("--capture-video records the evaluation's episodes; it cannot go with --no-evaluate")
+    if cfg.capture_video and isinstance(cfg, TrainConfig):
+        # the checkpoints training will make (evaluate checks a run folder's own ones before its first env)
+        budget = card_or(cfg.training_steps, card.protocol.training_steps)
+        interval = card_or(cfg.checkpoint_interval_steps, card.protocol.checkpoint_interval_steps)
+        chosen = capture_steps(cfg.capture_video_steps,
+                               prof.evaluated_steps(expected_checkpoints(budget, interval, cfg.num_envs)))
+        # a resumed run's folder may hold videos already: refused now, not after the training
+        check_videos_free(cfg.runs_dir / run_name(card, cfg.learner, cfg.condition, cfg.seed, cfg.reward_mode), chosen,
+                          cfg.overwrite)
+    if cfg.capture_video:
+        check_render_backend()
+    return settings
 
 
 def _check_seed(card: TaskCard, seed: int) -> None:
@@ -210,6 +259,7 @@ def evaluate_run(card: TaskCard, cfg: HarnessConfig, run_dir: Path, training_wal
     if not ckpts:
         raise ValueError(f"{run_dir} has no checkpoints to evaluate")
     steps = prof.evaluated_steps(tuple(sorted(ckpts)))
+    videos = _video_plan(card, cfg, run_dir, steps)
     summary_path = run_dir / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.is_file() else None
     env_steps = max(ckpts)
@@ -224,17 +274,24 @@ def evaluate_run(card: TaskCard, cfg: HarnessConfig, run_dir: Path, training_wal
     for cond in evaluation_conditions(card, cfg.condition):
         cond_steps = steps if cond == cfg.condition else prof.cross_steps(steps)
         rows = []
+        record = bool(set(videos) & set(cond_steps))
         with Evaluator(card, cond, num_envs=cfg.eval_num_envs, reward_mode=cfg.reward_mode, env_wrapper=env_wrapper,
-                       extra_info_keys=extra_info_keys) as ev:
+                       extra_info_keys=extra_info_keys, record_video=record) as ev:
             for s in cond_steps:
+                if record:
+                    _start_videos(ev, run_dir, s, cond, videos.get(s, ()))
                 stats = ev.run(load_policy(ckpts[s]), prof.evaluation_episodes, episodes_from=cfg.episodes_from,
                                first=cfg.first_episode)
                 row = stats.summary(s)
                 rows.append(row)
+                if s in videos:
+                    _finish_videos(run_dir, s, cond, row, videos[s])
                 print(f"[evaluate {card.name} {learner} {cfg.condition} seed {cfg.seed}] in {cond}: step {s}: "
                       f"{card.metric} {row[card.metric]:.2f} over {row['episodes']} episodes ({stats.wall_time_s:.0f} s)",
                       flush=True)
         curves[cond] = rows
+    if active() is not None:
+        active().attach(run_dir, stored)  # train: the run's own W&B run, already open; evaluate: continued
     write_eval_scalars(run_dir, _eval_points(curves[cfg.condition], card.metric))
     training = {"run_dir": str(run_dir), "config": stored, "summary": summary,
                 "checkpoints_saved": sorted(ckpts), "budget_steps": card.protocol.training_steps, **(training_extra or {})}
@@ -248,6 +305,38 @@ def evaluate_run(card: TaskCard, cfg: HarnessConfig, run_dir: Path, training_wal
     write_result_file(path, result, cfg.overwrite)
     print(f"wrote {path}", flush=True)
     return result, path
+
+
+def _video_plan(card: TaskCard, cfg: HarnessConfig, run_dir: Path, steps: tuple[int, ...]) -> dict[int, tuple[int, ...]]:
+    """``--capture-video``: the evaluation seeds to record at each recorded step, checked against the run's own
+    evaluated checkpoints and earlier videos before any env starts (``{}`` without it)."""
+    from fixture_bench.harness.video import capture_steps, check_videos_free
+
+    if not cfg.capture_video:
+        return {}
+    chosen = capture_steps(cfg.capture_video_steps, steps)
+    check_videos_free(run_dir, chosen, cfg.overwrite)
+    seeds = card.episode_seeds(cfg.episodes_from, cfg.capture_video_episodes, cfg.first_episode)
+    return {s: tuple(seeds) for s in chosen}
+
+
+def _start_videos(ev: Evaluator, run_dir: Path, step: int, cond: str, seeds: tuple[int, ...]) -> None:
+    """Record ``seeds``' episodes of the next run into the step's partial folder (none: record nothing)."""
+    import shutil
+
+    from fixture_bench.harness.video import PARTIAL, capture, video_dir
+
+    partial = video_dir(run_dir, step) / (cond + PARTIAL)
+    if partial.exists():
+        shutil.rmtree(partial)  # a killed evaluation's unfinished videos
+    capture(ev, partial if seeds else None, seeds)
+
+
+def _finish_videos(run_dir: Path, step: int, cond: str, row: dict, seeds: tuple[int, ...]) -> None:
+    from fixture_bench.harness.video import PARTIAL, finish_videos, video_dir
+
+    folder = finish_videos(video_dir(run_dir, step) / (cond + PARTIAL), video_dir(run_dir, step) / cond, row, seeds)
+    print(f"[evaluate {Path(run_dir).name}] videos of step {step} in {cond}: {folder}", flush=True)
 
 
 def evaluate_probe(card: TaskCard, cfg: HarnessConfig) -> tuple[dict, Path]:
@@ -276,21 +365,24 @@ def train_main(cfg: TrainConfig, *, env_wrapper: Optional[Callable] = None, extr
         check_result_free(result_path(cfg.results_dir, card, _track_learner(cfg.learner, cfg.reward_mode),
                                       cfg.condition, cfg.profile, cfg.seed), cfg.overwrite)
     lcfg = learner_config(cfg, card, env_wrapper)
+    track = check_watch_args(cfg, card)
     if cfg.learner == "sac":
         from fixture_bench.learners.sac import train
     else:
         from fixture_bench.learners.ppo import train
-    summary = train(lcfg, env_wrapper=env_wrapper)
-    if not cfg.evaluate:
-        return summary
-    result, _ = evaluate_run(card, cfg, Path(summary["run_dir"]), float(summary["wall_time_s"]), env_wrapper=env_wrapper,
-                             extra_info_keys=extra_info_keys, training_extra=training_extra)
+    with tracking(None if track is None else dataclasses.replace(track, config=harness_config(cfg, card))):
+        summary = train(lcfg, env_wrapper=env_wrapper)  # the learner's Run opens the W&B run in its folder
+        if not cfg.evaluate:
+            return summary
+        result, _ = evaluate_run(card, cfg, Path(summary["run_dir"]), float(summary["wall_time_s"]),
+                                 env_wrapper=env_wrapper, extra_info_keys=extra_info_keys, training_extra=training_extra)
     return result
 
 
 def evaluate_main(cfg: EvaluateConfig) -> dict:
     card = resolve_task(cfg.task)
     check_harness_args(cfg, card)
+    track = check_watch_args(cfg, card)
     if cfg.learner == PROBE:
         if cfg.run_dir is not None:
             raise ValueError("--run-dir is for a trained learner; the probe has no training run")
@@ -299,7 +391,8 @@ def evaluate_main(cfg: EvaluateConfig) -> dict:
     if not run_dir.is_dir():
         raise ValueError(f"run folder {run_dir} does not exist; train it first or pass --run-dir")
     torch.set_num_threads(1)
-    return evaluate_run(card, cfg, run_dir)[0]
+    with tracking(None if track is None else dataclasses.replace(track, config=harness_config(cfg, card))):
+        return evaluate_run(card, cfg, run_dir)[0]  # --track: continues the run's W&B run with its eval/*
 
 
 def report_errors(prog: str, fn, cfg):
@@ -336,6 +429,9 @@ def resume_command(cfg: TrainConfig) -> str:
         if f.name == "resume" or (v == default and f.name not in IDENTITY_FIELDS) or v is None:
             continue
         flag = "--" + f.name.replace("_", "-")
+        if isinstance(v, tuple):
+            args += [flag, *map(str, v)]
+            continue
         args += [flag if v else "--no-" + f.name.replace("_", "-")] if isinstance(v, bool) else [flag, str(v)]
     return shlex.join(args + ["--resume"])
 

@@ -47,6 +47,7 @@ import torch
 import tyro
 
 from fixture_bench.leaderboard_io import _json_default, atomic_write_bytes, atomic_write_json, atomic_write_text, utc_timestamp
+from fixture_bench.learners.tracking import active
 
 RESUME_MAY_DIFFER = ("resume", "run_name", "device", "runs_dir")
 """Config fields a resumed run may change (where it lives and runs: a run folder moved elsewhere resumes there);
@@ -346,6 +347,8 @@ class Run:
         self.episodes_total = s["total"] if s else 0
         self.successes_total = s["successes"] if s else 0
         self._writer = None
+        if active() is not None:  # --track: the W&B run lives in this folder, opened before the first log row
+            active().attach(run_dir, config_to_dict(cfg))
         if finished is None:
             self._open_logs(start_step, resume_state is not None)
 
@@ -451,10 +454,13 @@ class Run:
         }
         self._log.write(json.dumps(row) + "\n")
         self._log.flush()
-        for k, v in row.items():
-            if k != "step" and isinstance(v, (int, float)) and not isinstance(v, bool):
-                self._writer.add_scalar(f"train/{k}", v, step)
+        scalars = {f"train/{k}": v for k, v in row.items()
+                   if k != "step" and isinstance(v, (int, float)) and not isinstance(v, bool)}
+        for k, v in scalars.items():
+            self._writer.add_scalar(k, v, step)
         self._writer.flush()
+        if active() is not None:
+            active().log(scalars, step)  # the same train/* as TensorBoard (--track)
         sr = "–" if row["success_rate"] is None else f"{row['success_rate']:.2f}"
         print(f"[{self.name}] step {step}/{self.cfg.total_timesteps} | {sps:.0f} steps/s | success {sr} "
               f"(last {len(eps)} episodes, {self.episodes_total} total) | {self.wall_time_s:.0f} s", flush=True)
@@ -593,6 +599,8 @@ def write_eval_scalars(run_dir: Path | str, points: list[tuple[int, dict[str, fl
         for step, scalars in points:
             for name, value in scalars.items():
                 writer.add_scalar(f"eval/{name}", float(value), int(step))
+            if active() is not None:
+                active().log({f"eval/{name}": value for name, value in scalars.items()}, step)  # --track
     finally:
         writer.close()
     return tb

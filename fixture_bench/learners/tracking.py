@@ -1,0 +1,177 @@
+"""``--track``: a training run logged to Weights & Biases, beside its TensorBoard log (the optional extra
+``pip install 'fixture-bench[track]'``).
+
+The W&B run lives inside the training run's folder (``<run_dir>/wandb/``); its id is kept in
+``<run_dir>/wandb_run_id``, so ``--resume`` and a later ``fixture-bench evaluate --track`` continue the same W&B run.
+It gets the same scalars as TensorBoard, each at its env step (W&B's x-axis ``global_step``): ``train/*`` from
+:meth:`fixture_bench.learners.runlog.Run.log` and ``eval/*`` from :func:`fixture_bench.learners.runlog.write_eval_scalars`;
+its config holds the harness's options, the learner's config, the task card and the commit.
+
+Only the harness opens a tracker (:func:`tracking`); the learners' code reaches it through :func:`active`, so a run
+without ``--track`` never imports wandb.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import re
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterator, Optional
+
+WANDB_MODES = ("online", "offline", "disabled")
+DEFAULT_MODE = "offline"
+"""Offline by default: a run here takes hours, often on a machine without network or a W&B login; offline never
+fails or stalls a run at its start or midway and keeps everything in the run folder (``wandb sync`` uploads it
+later). ``--wandb-mode online`` streams it live (after ``wandb login``)."""
+DEFAULT_PROJECT = "fixture-bench"
+EXTRA = "track"
+ID_FILE = "wandb_run_id"
+_NAME_OK = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,127}$")
+
+
+@dataclass
+class TrackSettings:
+    """Where a tracked run goes, and the harness's part of its config."""
+
+    project: str = DEFAULT_PROJECT
+    entity: Optional[str] = None
+    mode: str = DEFAULT_MODE
+    config: dict = field(default_factory=dict)
+
+
+def check_track_args(track: bool, project: str, entity: Optional[str], mode: str,
+                     config: Optional[dict] = None) -> Optional[TrackSettings]:
+    """The ``--track`` options, checked before any work starts: ``None`` without ``--track`` (W&B options given
+    without it are an error, not silently ignored); with it, wandb must be importable."""
+    if mode not in WANDB_MODES:
+        raise ValueError(f"--wandb-mode={mode!r} is not allowed; allowed: {', '.join(WANDB_MODES)}")
+    for flag, value in (("--wandb-project", project), ("--wandb-entity", entity)):
+        if value is not None and not (isinstance(value, str) and _NAME_OK.match(value)):
+            raise ValueError(f"{flag}={value!r} is not allowed; it must be 1-128 letters, digits, '_', '.' or '-', "
+                             "starting with a letter or digit")
+    if not track:
+        given = [f for f, v, d in (("--wandb-project", project, DEFAULT_PROJECT), ("--wandb-entity", entity, None),
+                                   ("--wandb-mode", mode, DEFAULT_MODE)) if v != d]
+        if given:
+            raise ValueError(f"{', '.join(given)} given without --track: add --track to log the run to W&B")
+        return None
+    try:
+        import wandb  # noqa: F401
+    except ImportError as e:
+        raise ValueError(f"--track needs the wandb package, which is not installed ({e}): "
+                         f"pip install 'fixture-bench[{EXTRA}]'") from None
+    return TrackSettings(project=project, entity=entity, mode=mode, config=dict(config or {}))
+
+
+class Tracker:
+    """One W&B run, opened on the training run's folder when that folder is known (:meth:`attach`)."""
+
+    def __init__(self, settings: TrackSettings):
+        self.settings = settings
+        self.run = None
+        self.run_dir: Optional[Path] = None
+
+    def attach(self, run_dir: Path | str, learner_config: Optional[dict] = None) -> None:
+        """Open (or, for the same folder, keep) the W&B run of ``run_dir``: its folder ``run_dir/wandb``, its id
+        the one the folder recorded (a resumed run continues its W&B run)."""
+        import wandb
+
+        from fixture_bench.leaderboard_io import atomic_write_text
+
+        run_dir = Path(run_dir).resolve()
+        if self.run is not None:
+            if run_dir != self.run_dir:
+                raise RuntimeError(f"this tracker logs {self.run_dir}; {run_dir} is another training run")
+            return
+        id_file = run_dir / ID_FILE
+        run_id = id_file.read_text().strip() if id_file.is_file() else _new_run_id()
+        s = self.settings
+        self.run = wandb.init(project=s.project, entity=s.entity, mode=s.mode, dir=str(run_dir), id=run_id,
+                              resume="allow", name=run_dir.name, config={**s.config, "learner": learner_config},
+                              settings=wandb.Settings(console="off"))
+        self.run_dir = run_dir
+        if not id_file.is_file():
+            atomic_write_text(id_file, run_id + "\n")
+        # TensorBoard's step (env steps) as the x-axis of every scalar: eval/* arrive after training, at earlier steps
+        self.run.define_metric("global_step")
+        for prefix in ("train/*", "eval/*"):
+            self.run.define_metric(prefix, step_metric="global_step")
+        where = Path(self.run.dir).parent
+        hint = f"; upload it with: wandb sync {where}" if s.mode == "offline" else ""
+        print(f"[track] W&B run {run_id} ({s.mode}, project {s.project}) in {where}{hint}", flush=True)
+
+    def log(self, scalars: dict[str, Any], step: int) -> None:
+        """``scalars`` (already prefixed ``train/`` or ``eval/``) at env step ``step``; non-finite values (TensorBoard's
+        gaps) are left out."""
+        if self.run is None:
+            return
+        row = {k: float(v) for k, v in scalars.items()
+               if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(float(v))}
+        if row:
+            self.run.log({**row, "global_step": int(step)})
+
+    def finish(self, exit_code: int = 0) -> None:
+        if self.run is not None:
+            self.run.finish(exit_code=exit_code)
+            self.run = None
+
+
+def _new_run_id() -> str:
+    """A W&B run id (8 lowercase letters and digits, as W&B's own)."""
+    import secrets
+    import string
+
+    return "".join(secrets.choice(string.ascii_lowercase + string.digits) for _ in range(8))
+
+
+_active: Optional[Tracker] = None
+
+
+def active() -> Optional[Tracker]:
+    """The tracker of the run in progress (``None`` without ``--track``)."""
+    return _active
+
+
+@contextlib.contextmanager
+def tracking(settings: Optional[TrackSettings]) -> Iterator[Optional[Tracker]]:
+    """Make a tracker :func:`active` for the block (nothing without ``settings``); the W&B run ends with it, marked
+    failed (exit code 1) when the block raised."""
+    global _active
+    if settings is None:
+        yield None
+        return
+    tracker, previous = Tracker(settings), _active
+    _active = tracker
+    code = 1
+    try:
+        yield tracker
+        code = 0
+    finally:
+        _active = previous
+        try:
+            tracker.finish(code)
+        except Exception as e:  # a failed upload must not hide the run's own outcome
+            print(f"[track] W&B run did not finish cleanly: {e}", file=sys.stderr, flush=True)
+
+
+def harness_config(cfg: Any, card: Any) -> dict:
+    """The tracked run's config besides the learner's: the harness options, the task card (name, file, SHA-256 and
+    its tables) and the checkout's commit."""
+    import dataclasses
+    import json
+    import tomllib
+
+    from fixture_bench.harness.results import card_sha256
+    from fixture_bench.leaderboard_io import git_state
+    from fixture_bench.learners.runlog import _json_safe
+
+    options = json.loads(json.dumps(dataclasses.asdict(cfg), default=_json_safe))
+    source = Path(card.source)
+    git = git_state()
+    return {"harness": options,
+            "card": {"name": card.name, "env_id": card.env_id, "source": str(source), "sha256": card_sha256(card),
+                     "tables": tomllib.loads(source.read_text())},
+            "commit": git.get("commit"), "dirty": git.get("dirty")}
