@@ -1,0 +1,177 @@
+"""Watching a run: ``--track`` (Weights & Biases, offline, no network) and ``--capture-video`` (ManiSkill's
+RecordEpisode) on one tiny SAC run, asserting on what lands in the run folder: the W&B run's own ``.wandb`` file read
+back record by record, the mp4s' frames, and the evaluation's numbers with and without recording."""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+import subprocess
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.timeout(420)
+REPO = Path(__file__).resolve().parents[1]
+PEG_CARD = REPO / "tasks" / "peg_insertion.toml"
+TINY = "\n[profiles.tiny]\ncheckpoint_stride = 1\nevaluation_episodes = 2\ncross_evaluation = \"final\"\n"
+STEPS = (100, 200)
+
+
+def read_wandb_records(path: Path) -> list:
+    """The records of a ``.wandb`` file, as wandb's own protobuf messages (``wandb.proto.wandb_internal_pb2.Record``).
+    The file is W&B's LevelDB-style log: a 7-byte header (``:W&B``, magic, version), then 32 KiB blocks of chunks,
+    each a 7-byte header (CRC32C, length, type: full / first / middle / last) and its bytes."""
+    from wandb.proto import wandb_internal_pb2
+
+    data = path.read_bytes()
+    assert data[:4] == b":W&B", f"{path} is not a .wandb file"
+    records, pos, block, pending = [], 7, 32768, b""
+    while pos + 7 <= len(data):
+        if block - pos % block < 7:  # a block's tail too short for a chunk header is padding
+            pos += block - pos % block
+            continue
+        _crc, n, kind = struct.unpack("<IHB", data[pos:pos + 7])
+        chunk, pos = data[pos + 7:pos + 7 + n], pos + 7 + n
+        if kind == 0 and n == 0:
+            break
+        if kind in (1, 2):
+            pending = chunk
+        else:
+            pending += chunk
+        if kind in (1, 4):
+            records.append(wandb_internal_pb2.Record.FromString(pending))
+            pending = b""
+    return records
+
+
+def _key(item) -> str:
+    return item.key or "/".join(item.nested_key)  # W&B stores "train/x" as the nested key ("train", "x")
+
+
+def wandb_history(records) -> list[dict]:
+    return [{_key(item): json.loads(item.value_json) for item in r.history.item}
+            for r in records if r.WhichOneof("record_type") == "history"]
+
+
+def wandb_config(records) -> dict:
+    (run,) = [r.run for r in records if r.WhichOneof("record_type") == "run"]
+    out = {_key(item): json.loads(item.value_json) for item in run.config.update}
+    for r in records:
+        if r.WhichOneof("record_type") == "config":
+            out.update({_key(item): json.loads(item.value_json) for item in r.config.update})
+    return out
+
+
+@pytest.fixture(scope="module")
+def watched_run(tmp_path_factory):
+    """One tiny SAC run without a fixture: the peg card with 30-step episodes, 200 steps, checkpoints at 100 and 200,
+    each evaluated on 2 episodes (one env, in this process), tracked offline and recording the first episode at both
+    checkpoints (the second is not recorded)."""
+    from fixture_bench.harness.train import TrainConfig, train_main
+
+    tmp = tmp_path_factory.mktemp("watch")
+    (tmp / "cards").mkdir()
+    card = tmp / "cards" / "peg_insertion.toml"
+    text = PEG_CARD.read_text()
+    assert "\nmax_episode_steps = 100\n" in text
+    card.write_text(text.replace("\nmax_episode_steps = 100\n", "\nmax_episode_steps = 30\n") + TINY)  # short episodes
+    mp = pytest.MonkeyPatch()
+    for var in ("WANDB_DIR", "WANDB_CONFIG_DIR", "WANDB_CACHE_DIR", "WANDB_DATA_DIR"):
+        mp.setenv(var, str(tmp / "wandb_home"))  # nothing of W&B's outside tmp
+    mp.setenv("WANDB_MODE", "offline")
+    mp.delenv("WANDB_API_KEY", raising=False)
+    cfg = TrainConfig(task=str(card), learner="sac", condition="none", seed=1, profile="tiny", training_steps=200,
+                      checkpoint_interval_steps=100, results_dir=tmp / "results", runs_dir=tmp / "runs",
+                      learner_args="--learning-starts 50 --batch-size 32 --log-interval-steps 100", eval_num_envs=1,
+                      track=True, wandb_mode="offline", capture_video=True, capture_video_steps=STEPS)
+    try:
+        result = train_main(cfg)
+    finally:
+        mp.undo()
+    yield {"tmp": tmp, "card": card, "cfg": cfg, "result": result,
+           "run_dir": tmp / "runs" / "peg_insertion__sac__none__seed1"}
+
+
+def test_track_logs_the_tensorboard_scalars_config_card_and_commit_offline(watched_run):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from fixture_bench.cards import load_card_file
+    from fixture_bench.harness.results import card_sha256
+
+    run_dir, result = watched_run["run_dir"], watched_run["result"]
+    (offline,) = sorted((run_dir / "wandb").glob("offline-run-*"))  # the W&B run's folder is inside the run folder
+    (wandb_file,) = offline.glob("run-*.wandb")
+    run_id = (run_dir / "wandb_run_id").read_text().strip()
+    assert wandb_file.name == f"run-{run_id}.wandb"
+    records = read_wandb_records(wandb_file)
+    history = wandb_history(records)
+
+    # train/*: every TensorBoard row of the training log, each at its env step
+    log = [json.loads(line) for line in (run_dir / "log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in log] == [100, 200]
+    train = {h["global_step"]: h for h in history if any(k.startswith("train/") for k in h)}
+    assert sorted(train) == [100, 200]
+    acc = EventAccumulator(str(run_dir / "tb"))
+    acc.Reload()
+    tb_tags = set(acc.Tags()["scalars"])
+    for row in log:
+        got = {k: v for k, v in train[row["step"]].items() if k.startswith("train/")}
+        assert got == {f"train/{k}": pytest.approx(v) for k, v in row.items()
+                       if k != "step" and isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)}
+        assert set(got) <= tb_tags
+    assert {t for t in tb_tags if t.startswith("train/")} == {k for h in train.values() for k in h if k.startswith("train/")}
+
+    # eval/*: the result's learning curve (steps_to_20pct is TensorBoard's NaN gap until 20% is reached: not logged)
+    evals = {h["global_step"]: h for h in history if any(k.startswith("eval/") for k in h)}
+    assert sorted(evals) == [row["step"] for row in result["curve"]] == list(STEPS)
+    for row in result["curve"]:
+        assert evals[row["step"]]["eval/success_once"] == pytest.approx(row["success_once"])
+        assert evals[row["step"]]["eval/metric"] == pytest.approx(row[result["metric"]])
+    assert {"eval/success_once", "eval/metric", "eval/steps_to_20pct"} <= tb_tags
+
+    # the config: the harness's options, the learner's config, the card and the commit
+    config = wandb_config(records)
+    assert config["harness"]["track"] is True and config["harness"]["capture_video_steps"] == list(STEPS)
+    assert (config["learner"]["env_id"], config["learner"]["total_timesteps"], config["learner"]["seed"]) == \
+        ("FixturePegInsertion-v2", 200, 1)
+    card = load_card_file(watched_run["card"])
+    assert config["card"]["sha256"] == card_sha256(card) == result["provenance"]["card_sha256"]
+    assert config["card"]["tables"]["profiles"]["tiny"]["evaluation_episodes"] == 2
+    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip()
+    assert config["commit"] == result["provenance"]["commit"] == head
+    assert not (REPO / "wandb").exists()
+
+
+def test_capture_video_records_the_evaluated_episodes_without_changing_them(watched_run):
+    import imageio
+    import numpy as np
+
+    from fixture_bench.cards import load_card_file
+    from fixture_bench.harness.train import EvaluateConfig, evaluate_main
+
+    run_dir, result = watched_run["run_dir"], watched_run["result"]
+    card = load_card_file(watched_run["card"])
+    seed = card.evaluation_seeds[0]
+    for row in result["curve"]:
+        folder = run_dir / "videos" / f"step_{row['step']}" / "none"
+        assert sorted(p.name for p in folder.iterdir()) == ["episodes.json", f"seed{seed}.mp4"]
+        reader = imageio.get_reader(folder / f"seed{seed}.mp4")
+        try:
+            frames = [f for f in reader]
+        finally:
+            reader.close()
+        # the reset state, then one frame per control step of the card's episode
+        assert len(frames) == card.max_episode_steps + 1 and frames[0].shape == (512, 512, 3)
+        assert np.abs(frames[0].astype(int) - frames[-1].astype(int)).mean() > 0.5, "the robot never moved on screen"
+        (entry,) = json.loads((folder / "episodes.json").read_text())["episodes"]
+        assert entry == {"file": f"seed{seed}.mp4", "seed": seed, "episode": 0,
+                         "success_once": row["episode_success_once"][0], "success_at_end": row["episode_success_at_end"][0]}
+
+    # the same checkpoints on the same seeds without recording: the same episodes, outcome by outcome
+    plain = evaluate_main(EvaluateConfig(task=str(watched_run["card"]), learner="sac", condition="none", seed=1,
+                                         profile="tiny", results_dir=watched_run["tmp"] / "results_plain",
+                                         run_dir=run_dir, eval_num_envs=1))
+    keys = ("step", "episode_success_once", "episode_success_at_end", "return_mean")
+    assert [{k: r[k] for k in keys} for r in plain["curve"]] == [{k: r[k] for k in keys} for r in result["curve"]]
