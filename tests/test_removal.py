@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -102,9 +103,10 @@ def test_the_task_fades_the_field_along_its_schedule():
                  field_fade=FieldFade(1, 1))
 
 
-def _fb(*args: str, timeout: int = 300) -> subprocess.CompletedProcess:
+def _fb(*args: str, timeout: int = 300, env: dict | None = None) -> subprocess.CompletedProcess:
     exe = Path(sys.executable).with_name("fixture-bench")
-    return subprocess.run([str(exe), *args], capture_output=True, text=True, timeout=timeout)
+    return subprocess.run([str(exe), *args], capture_output=True, text=True, timeout=timeout,
+                          env=None if env is None else {**os.environ, **env})
 
 
 def test_tiny_removal_run_through_the_harness(tmp_path):
@@ -122,8 +124,11 @@ def test_tiny_removal_run_through_the_harness(tmp_path):
     src = runs / "peg_insertion__sac__optimal__seed1"
     args = ["removal", "--task", str(card), "--from-run", str(src), "--variant", "removal+pf", "--profile", "tiny",
             "--interval-steps", "40", "--after-steps", "60", "--fade-steps", "20", "--checkpoint-interval-steps", "130",
-            "--num-envs", "2", "--eval-num-envs", "1", "--runs-dir", str(runs), "--results-dir", str(res)]
-    out = _fb(*args)
+            "--num-envs", "2", "--eval-num-envs", "1", "--track", "--runs-dir", str(runs), "--results-dir", str(res)]
+    # --track offline, W&B's own folders in tmp: no network, nothing outside tmp_path
+    wandb_env = {"WANDB_MODE": "offline", **{v: str(tmp_path / "wandb_home") for v in
+                                             ("WANDB_DIR", "WANDB_CONFIG_DIR", "WANDB_CACHE_DIR", "WANDB_DATA_DIR")}}
+    out = _fb(*args, env=wandb_env)
     assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-3000:]
     path = res / "peg_insertion" / "sac__removal+pf__tiny__seed1.json"
     r = validate_result(json.loads(path.read_text()), str(path))
@@ -140,6 +145,17 @@ def test_tiny_removal_run_through_the_harness(tmp_path):
     # the first run's 200 transitions came along: the new run's buffer holds them and its own 260
     resume = torch.load(runs / "peg_insertion__sac__removal+pf__seed1" / "resume.pt", map_location="cpu", weights_only=True)
     assert resume["replay_buffer"]["actions"].shape[0] == 460
+    # --track: the removal run's W&B run, in its folder, has its training rows and its evaluation with the distance
+    from fixture_bench.learners.tracking import read_offline_run
+
+    (offline,) = (runs / "peg_insertion__sac__removal+pf__seed1" / "wandb").glob("offline-run-*")
+    tracked = read_offline_run(offline)
+    evals = [h for h in tracked["history"] if "eval/success_once" in h]
+    assert [h["global_step"] for h in evals] == [0, 130, 260]
+    assert [h["eval/fixture_distance_m"] for h in evals] == pytest.approx([0.0, 0.03, 0.05])
+    assert [h["eval/success_once"] for h in evals] == pytest.approx([row["success_once"] for row in r["curve"]])
+    assert any("train/steps_per_s" in h for h in tracked["history"])
+    assert tracked["config"]["harness"]["variant"] == "removal+pf" and tracked["config"]["learner"]["init_from"]
     # the result exists: a second run refuses before any training
     again = _fb(*args[:-4], "--runs-dir", str(tmp_path / "runs2"), "--results-dir", str(res))
     assert again.returncode == 2 and "refusing to overwrite the existing result file" in again.stderr

@@ -1,12 +1,12 @@
 """Watching a run: ``--track`` (Weights & Biases, offline, no network) and ``--capture-video`` (ManiSkill's
 RecordEpisode) on one tiny SAC run, asserting on what lands in the run folder: the W&B run's own ``.wandb`` file read
-back record by record, the mp4s' frames, and the evaluation's numbers with and without recording."""
+back record by record (``fixture_bench.learners.tracking.read_offline_run``), the mp4s' frames, and the evaluation's
+numbers with and without recording. The removal run's ``--track`` is in tests/test_removal.py."""
 
 from __future__ import annotations
 
 import json
 import math
-import struct
 import subprocess
 from pathlib import Path
 
@@ -17,51 +17,6 @@ REPO = Path(__file__).resolve().parents[1]
 PEG_CARD = REPO / "tasks" / "peg_insertion.toml"
 TINY = "\n[profiles.tiny]\ncheckpoint_stride = 1\nevaluation_episodes = 2\ncross_evaluation = \"final\"\n"
 STEPS = (100, 200)
-
-
-def read_wandb_records(path: Path) -> list:
-    """The records of a ``.wandb`` file, as wandb's own protobuf messages (``wandb.proto.wandb_internal_pb2.Record``).
-    The file is W&B's LevelDB-style log: a 7-byte header (``:W&B``, magic, version), then 32 KiB blocks of chunks,
-    each a 7-byte header (CRC32C, length, type: full / first / middle / last) and its bytes."""
-    from wandb.proto import wandb_internal_pb2
-
-    data = path.read_bytes()
-    assert data[:4] == b":W&B", f"{path} is not a .wandb file"
-    records, pos, block, pending = [], 7, 32768, b""
-    while pos + 7 <= len(data):
-        if block - pos % block < 7:  # a block's tail too short for a chunk header is padding
-            pos += block - pos % block
-            continue
-        _crc, n, kind = struct.unpack("<IHB", data[pos:pos + 7])
-        chunk, pos = data[pos + 7:pos + 7 + n], pos + 7 + n
-        if kind == 0 and n == 0:
-            break
-        if kind in (1, 2):
-            pending = chunk
-        else:
-            pending += chunk
-        if kind in (1, 4):
-            records.append(wandb_internal_pb2.Record.FromString(pending))
-            pending = b""
-    return records
-
-
-def _key(item) -> str:
-    return item.key or "/".join(item.nested_key)  # W&B stores "train/x" as the nested key ("train", "x")
-
-
-def wandb_history(records) -> list[dict]:
-    return [{_key(item): json.loads(item.value_json) for item in r.history.item}
-            for r in records if r.WhichOneof("record_type") == "history"]
-
-
-def wandb_config(records) -> dict:
-    (run,) = [r.run for r in records if r.WhichOneof("record_type") == "run"]
-    out = {_key(item): json.loads(item.value_json) for item in run.config.update}
-    for r in records:
-        if r.WhichOneof("record_type") == "config":
-            out.update({_key(item): json.loads(item.value_json) for item in r.config.update})
-    return out
 
 
 @pytest.fixture(scope="module")
@@ -99,14 +54,13 @@ def test_track_logs_the_tensorboard_scalars_config_card_and_commit_offline(watch
 
     from fixture_bench.cards import load_card_file
     from fixture_bench.harness.results import card_sha256
+    from fixture_bench.learners.tracking import read_offline_run
 
     run_dir, result = watched_run["run_dir"], watched_run["result"]
     (offline,) = sorted((run_dir / "wandb").glob("offline-run-*"))  # the W&B run's folder is inside the run folder
-    (wandb_file,) = offline.glob("run-*.wandb")
-    run_id = (run_dir / "wandb_run_id").read_text().strip()
-    assert wandb_file.name == f"run-{run_id}.wandb"
-    records = read_wandb_records(wandb_file)
-    history = wandb_history(records)
+    run = read_offline_run(offline)  # its .wandb file, record by record, with wandb's own protobuf messages
+    assert run["id"] == (run_dir / "wandb_run_id").read_text().strip() and run["project"] == "fixture-bench"
+    history = run["history"]
 
     # train/*: every TensorBoard row of the training log, each at its env step
     log = [json.loads(line) for line in (run_dir / "log.jsonl").read_text().splitlines()]
@@ -132,7 +86,7 @@ def test_track_logs_the_tensorboard_scalars_config_card_and_commit_offline(watch
     assert {"eval/success_once", "eval/metric", "eval/steps_to_20pct"} <= tb_tags
 
     # the config: the harness's options, the learner's config, the card and the commit
-    config = wandb_config(records)
+    config = run["config"]
     assert config["harness"]["track"] is True and config["harness"]["capture_video_steps"] == list(STEPS)
     assert (config["learner"]["env_id"], config["learner"]["total_timesteps"], config["learner"]["seed"]) == \
         ("FixturePegInsertion-v2", 200, 1)

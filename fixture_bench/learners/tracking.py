@@ -157,6 +157,57 @@ def tracking(settings: Optional[TrackSettings]) -> Iterator[Optional[Tracker]]:
             print(f"[track] W&B run did not finish cleanly: {e}", file=sys.stderr, flush=True)
 
 
+def read_offline_run(path: Path | str) -> dict:
+    """What an offline W&B run holds, read back from its ``.wandb`` file (``path``: the file or its
+    ``offline-run-*`` folder) without uploading it: ``{"id", "project", "config", "history"}``, ``history`` one dict per
+    logged row. The file is W&B's LevelDB-style log of its own protobuf records (``wandb.proto``, wandb 0.32): a
+    7-byte header (``:W&B``, magic, version), then 32 KiB blocks of chunks, each a 7-byte header (CRC32C, length,
+    type: full / first / middle / last) and its bytes."""
+    import json
+    import struct
+
+    from wandb.proto import wandb_internal_pb2
+
+    path = Path(path)
+    if path.is_dir():
+        files = sorted(path.glob("run-*.wandb"))
+        if len(files) != 1:
+            raise ValueError(f"{path} holds {len(files)} run-*.wandb files, not one")
+        path = files[0]
+    data = path.read_bytes()
+    if data[:4] != b":W&B":
+        raise ValueError(f"{path} is not a .wandb file")
+    records, pos, block, pending = [], 7, 32768, b""
+    while pos + 7 <= len(data):
+        if block - pos % block < 7:  # a block's tail too short for a chunk header is padding
+            pos += block - pos % block
+            continue
+        _crc, n, kind = struct.unpack("<IHB", data[pos:pos + 7])
+        if kind == 0 and n == 0:
+            break
+        chunk, pos = data[pos + 7:pos + 7 + n], pos + 7 + n
+        pending = chunk if kind in (1, 2) else pending + chunk
+        if kind in (1, 4):
+            records.append(wandb_internal_pb2.Record.FromString(pending))
+            pending = b""
+
+    def items(update) -> dict:
+        # a key with a "/" ("train/x") is stored as its nested parts
+        return {(i.key or "/".join(i.nested_key)): json.loads(i.value_json) for i in update}
+
+    out: dict = {"id": None, "project": None, "config": {}, "history": []}
+    for r in records:
+        kind = r.WhichOneof("record_type")
+        if kind == "run":
+            out.update(id=r.run.run_id, project=r.run.project)
+            out["config"].update(items(r.run.config.update))
+        elif kind == "config":
+            out["config"].update(items(r.config.update))
+        elif kind == "history":
+            out["history"].append(items(r.history.item))
+    return out
+
+
 def harness_config(cfg: Any, card: Any) -> dict:
     """The tracked run's config besides the learner's: the harness options, the task card (name, file, SHA-256 and
     its tables) and the checkout's commit."""
