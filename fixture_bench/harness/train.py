@@ -2,6 +2,7 @@
 
     fixture-bench train --task peg_insertion --learner sac --condition optimal --seed 0 --profile quick
     fixture-bench train ... --resume            # continue a killed run, then evaluate it
+    fixture-bench train ... --track --capture-video   # W&B (offline) and evaluation videos (docs/watching_runs.md)
     fixture-bench evaluate --task peg_insertion --learner probe --condition optimal --seed 0 --profile quick
     fixture-bench evaluate --task peg_insertion --learner sac --condition optimal --seed 0 --run-dir runs/...
 
