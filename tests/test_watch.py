@@ -85,6 +85,16 @@ def test_track_logs_the_tensorboard_scalars_config_card_and_commit_offline(watch
         assert evals[row["step"]]["eval/metric"] == pytest.approx(row[result["metric"]])
     assert {"eval/success_once", "eval/metric", "eval/steps_to_20pct"} <= tb_tags
 
+    # --capture-video's mp4s, at their checkpoints' steps, copied into the W&B run's media
+    seed = load_card_file(watched_run["card"]).evaluation_seeds[0]
+    key = f"video/none/seed{seed}"  # W&B keeps a media value's fields as nested keys under it
+    videos = {h["global_step"]: h for h in history if f"{key}/path" in h}
+    assert sorted(videos) == list(STEPS)
+    for step, h in videos.items():
+        assert h[f"{key}/_type"] == "video-file"
+        assert (offline / "files" / h[f"{key}/path"]).read_bytes() == \
+            (run_dir / "videos" / f"step_{step}" / "none" / f"seed{seed}.mp4").read_bytes()
+
     # the config: the harness's options, the learner's config, the card and the commit
     config = run["config"]
     assert config["harness"]["track"] is True and config["harness"]["capture_video_steps"] == list(STEPS)

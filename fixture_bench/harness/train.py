@@ -270,6 +270,8 @@ def evaluate_run(card: TaskCard, cfg: HarnessConfig, run_dir: Path, training_wal
         last = load_checkpoint(ckpts[s])  # env_steps, the largest, comes last
     if training_wall_time_s is None:
         training_wall_time_s = float(last["wall_time_s"])
+    if active() is not None:
+        active().attach(run_dir, stored)  # train: the run's own W&B run, already open; evaluate: continued
     t0 = time.perf_counter()
     curves: dict[str, list[dict]] = {}
     for cond in evaluation_conditions(card, cfg.condition):
@@ -291,8 +293,6 @@ def evaluate_run(card: TaskCard, cfg: HarnessConfig, run_dir: Path, training_wal
                       f"{card.metric} {row[card.metric]:.2f} over {row['episodes']} episodes ({stats.wall_time_s:.0f} s)",
                       flush=True)
         curves[cond] = rows
-    if active() is not None:
-        active().attach(run_dir, stored)  # train: the run's own W&B run, already open; evaluate: continued
     write_eval_scalars(run_dir, _eval_points(curves[cfg.condition], card.metric))
     training = {"run_dir": str(run_dir), "config": stored, "summary": summary,
                 "checkpoints_saved": sorted(ckpts), "budget_steps": card.protocol.training_steps, **(training_extra or {})}
@@ -338,6 +338,9 @@ def _finish_videos(run_dir: Path, step: int, cond: str, row: dict, seeds: tuple[
 
     folder = finish_videos(video_dir(run_dir, step) / (cond + PARTIAL), video_dir(run_dir, step) / cond, row, seeds)
     print(f"[evaluate {Path(run_dir).name}] videos of step {step} in {cond}: {folder}", flush=True)
+    if active() is not None:
+        for seed in seeds:
+            active().log_video(f"video/{cond}/seed{seed}", folder / f"seed{seed}.mp4", step)
 
 
 def evaluate_probe(card: TaskCard, cfg: HarnessConfig) -> tuple[dict, Path]:

@@ -5,7 +5,8 @@ The W&B run lives inside the training run's folder (``<run_dir>/wandb/``); its i
 ``<run_dir>/wandb_run_id``, so ``--resume`` and a later ``fixture-bench evaluate --track`` continue the same W&B run.
 It gets the same scalars as TensorBoard, each at its env step (W&B's x-axis ``global_step``): ``train/*`` from
 :meth:`fixture_bench.learners.runlog.Run.log` and ``eval/*`` from :func:`fixture_bench.learners.runlog.write_eval_scalars`;
-its config holds the harness's options, the learner's config, the task card and the commit.
+with ``--capture-video`` also the videos (``video/<condition>/seed<seed>``); its config holds the harness's options,
+the learner's config, the task card and the commit.
 
 Only the harness opens a tracker (:func:`tracking`); the learners' code reaches it through :func:`active`, so a run
 without ``--track`` never imports wandb.
@@ -97,7 +98,7 @@ class Tracker:
             atomic_write_text(id_file, run_id + "\n")
         # TensorBoard's step (env steps) as the x-axis of every scalar: eval/* arrive after training, at earlier steps
         self.run.define_metric("global_step")
-        for prefix in ("train/*", "eval/*"):
+        for prefix in ("train/*", "eval/*", "video/*"):
             self.run.define_metric(prefix, step_metric="global_step")
         where = Path(self.run.dir).parent
         hint = f"; upload it with: wandb sync {where}" if s.mode == "offline" else ""
@@ -112,6 +113,13 @@ class Tracker:
                if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(float(v))}
         if row:
             self.run.log({**row, "global_step": int(step)})
+
+    def log_video(self, key: str, path: Path | str, step: int) -> None:
+        """An mp4 of ``--capture-video`` (``video/<condition>/seed<seed>``) at env step ``step``."""
+        import wandb
+
+        if self.run is not None:
+            self.run.log({key: wandb.Video(str(path), format="mp4"), "global_step": int(step)})
 
     def finish(self, exit_code: int = 0) -> None:
         if self.run is not None:
