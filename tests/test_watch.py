@@ -139,3 +139,26 @@ def test_capture_video_records_the_evaluated_episodes_without_changing_them(watc
                                          run_dir=run_dir, eval_num_envs=1))
     keys = ("step", "episode_success_once", "episode_success_at_end", "return_mean")
     assert [{k: r[k] for k in keys} for r in plain["curve"]] == [{k: r[k] for k in keys} for r in result["curve"]]
+
+
+def test_track_logs_ppo_training_rows_too(tmp_path, monkeypatch):
+    """PPO's training rows reach W&B through the same run log as SAC's (``--no-evaluate``: no eval/* then)."""
+    from fixture_bench.harness.train import TrainConfig, train_main
+    from fixture_bench.learners.tracking import read_offline_run
+
+    for var in ("WANDB_DIR", "WANDB_CONFIG_DIR", "WANDB_CACHE_DIR", "WANDB_DATA_DIR"):
+        monkeypatch.setenv(var, str(tmp_path / "wandb_home"))
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    train_main(TrainConfig(task="peg_insertion", learner="ppo", condition="none", seed=1, training_steps=200,
+                           checkpoint_interval_steps=100, runs_dir=tmp_path / "runs", evaluate=False,
+                           learner_args="--num-steps 100 --num-minibatches 2 --update-epochs 1 --log-interval-steps 100",
+                           track=True))
+    run_dir = tmp_path / "runs" / "peg_insertion__ppo__none__seed1"
+    (offline,) = (run_dir / "wandb").glob("offline-run-*")
+    run = read_offline_run(offline)
+    log = [json.loads(line) for line in (run_dir / "log.jsonl").read_text().splitlines()]
+    rows = [h for h in run["history"] if "train/steps_per_s" in h]
+    assert [h["global_step"] for h in rows] == [r["step"] for r in log] == [100, 200]
+    assert [h["train/steps_per_s"] for h in rows] == pytest.approx([r["steps_per_s"] for r in log])
+    assert not any(k.startswith("eval/") for h in run["history"] for k in h)
+    assert run["config"]["learner"]["num_steps"] == 100 and run["config"]["harness"]["learner"] == "ppo"
