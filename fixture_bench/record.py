@@ -89,6 +89,11 @@ class RecordingPaths:
     """Whether it was in success at its last step."""
     seed: int
     """The reset seed."""
+    gif: Optional[Path] = None
+    """The human render frames with the reference estimate and the truth drawn on them, as a gif (``gif=True``)."""
+    frames: Optional[Path] = None
+    """The same frames as numbered PNGs (``frame_0000.png`` after reset, then one per step) in this folder
+    (``frames=True``)."""
 
 
 def _np(x) -> np.ndarray:
@@ -112,6 +117,11 @@ def _is_pose(key: str) -> bool:
     return (key.endswith("_pose") or "_pose_" in key) and not key.startswith("fixture_pose")
 
 
+POSE_TOLERANCE = 1e-6
+"""A body's pose is logged again once a coordinate (metres, quaternion) moved more than this: PhysX hands a kinematic
+body's pose back with float32 rounding changes of its last bit."""
+
+
 class _EpisodeLogger:
     """Logs one step of a num_envs=1 env into a rerun recording stream."""
 
@@ -123,21 +133,100 @@ class _EpisodeLogger:
         self.base = env.unwrapped
         spec = self.base.fixture_spec
         self.names = tuple(spec.parameterization.names)
-        geometry = spec.geometry
-        if not isinstance(geometry, BoxGeometry) or not isinstance(self.base.field_spec.geometry, BoxGeometry):
-            raise ValueError(f"the recorder draws box fixtures and fields only, got {type(geometry).__name__}")
-        self.half = geometry.half_size_m
+        if not isinstance(self.base.field_spec.geometry, BoxGeometry):
+            raise ValueError(f"the recorder draws box fields only, got {type(self.base.field_spec.geometry).__name__}")
         self.field_half = self.base.field_spec.geometry.half_size_m
-        table = getattr(self.base, "table_scene", None)
-        scenery = {a.name for a in (getattr(table, "table", None), getattr(table, "ground", None)) if a is not None}
-        self.actors = {name: a for name, a in self.base.scene.actors.items() if name not in scenery}
 
-    def _transform(self, path: str, raw_pose) -> None:
+    def log_scene(self) -> None:
+        """The bodies' meshes, once (static: they never change shape), but the fixture's, which is drawn only while it
+        is present (``log`` does it); and the human render camera, whose frames the gif and the mp4 show. Called
+        after the reset: a reset may rebuild the scene (ManiSkill's reconfiguration), and with it every body."""
+        import sapien
+
+        from fixture_bench.harness.recording_scene import body_mesh
+
+        # every actor with a drawable collision shape (all but the ground's unbounded plane), and every robot link
+        # with one (not the TCP or the finger pads' frames): entity path -> (ManiSkill object, its mesh)
+        self.bodies: dict[str, tuple[Any, Any]] = {}
+        self.entities: dict[str, Any] = {}  # actor name -> SAPIEN entity, for the contact forces
+        for name, actor in self.base.scene.actors.items():
+            entity = actor._objs[0]
+            mesh = body_mesh(entity.find_component_by_type(sapien.physx.PhysxRigidBaseComponent))
+            if mesh is not None:
+                self.bodies[f"world/actors/{name}"] = (actor, mesh)
+                self.entities[name] = entity
+        for link in self.base.agent.robot.links:
+            mesh = body_mesh(link._objs[0])
+            if mesh is not None:
+                self.bodies[f"world/robot/{link.name}"] = (link, mesh)
+        self.fixture_path = f"world/actors/{self.base.fixture.name}"
+        self.held = self.base.held_actor.name
+        self.contact_pairs = [(self.held, other) for other in self.entities if other != self.held]
+        self.joints = [j.name for j in self.base.agent.robot.get_active_joints()]
+        self._logged_pose: dict[str, np.ndarray] = {}
+        self._fixture_shown: Optional[bool] = None
+        for path, (_, mesh) in self.bodies.items():
+            if path != self.fixture_path:
+                self._mesh(path, mesh, static=True)
+        name, cam = _render_camera(self.base)
+        params = {k: _first(v) for k, v in cam.get_params().items()}
+        ext = params["extrinsic_cv"]  # world -> camera (OpenCV axes: x right, y down, z forward; rerun's RDF)
+        rot = ext[:3, :3].T
+        self.rec.log(f"world/{name}", self.rr.Transform3D(translation=-rot @ ext[:3, 3], mat3x3=rot),
+                     self.rr.Pinhole(image_from_camera=params["intrinsic_cv"], resolution=[cam.config.width, cam.config.height],
+                                     image_plane_distance=0.05), static=True)
+
+    def _transform(self, path: str, raw_pose, axes: bool = True) -> None:
         rr = self.rr
         p = _first(raw_pose)
         w, x, y, z = p[3:7]
-        self.rec.log(path, rr.Transform3D(translation=p[:3], quaternion=rr.Quaternion(xyzw=[x, y, z, w])),
-                     rr.TransformAxes3D(0.03))
+        parts = [rr.Transform3D(translation=p[:3], quaternion=rr.Quaternion(xyzw=[x, y, z, w]))]
+        self.rec.log(path, *parts, *([rr.TransformAxes3D(0.03)] if axes else []))
+
+    def _mesh(self, path: str, mesh, static: bool) -> None:
+        self.rec.log(f"{path}/mesh", self.rr.Mesh3D(vertex_positions=mesh.vertices, triangle_indices=mesh.triangles,
+                                                     vertex_normals=mesh.normals, albedo_factor=mesh.rgba), static=static)
+
+
+    def _body_poses(self, step: int) -> None:
+        """Each body's pose where it changed since it was last logged (the kinematic box, phone, bolt stud and table
+        are logged once, at step 0); the fixture's only while it is present, with its mesh."""
+        present = bool(_first(self.base.fixture_present))
+        for path, (body, mesh) in self.bodies.items():
+            pose = np.array(_first(body.pose.raw_pose), dtype=np.float64)  # a copy: the tensor may share a buffer
+            if path == self.fixture_path:
+                if present != self._fixture_shown:
+                    self._fixture_shown = present
+                    self._logged_pose.pop(path, None)
+                    if present:
+                        self._mesh(path, mesh, static=False)
+                    else:
+                        self.rec.log(path, self.rr.Clear(recursive=True))  # parked under the table: not drawn
+                if not present:
+                    continue
+            last = self._logged_pose.get(path)
+            if last is None or not np.allclose(last, pose, rtol=0, atol=POSE_TOLERANCE):
+                self._transform(path, pose, axes=path.startswith("world/actors/"))
+                self._logged_pose[path] = pose
+
+    def _scalars(self, info: dict) -> None:
+        from fixture_bench.harness.recording_scene import contact_forces_n
+        from fixture_bench.tasks.base import face_tilt
+
+        rr, rec, base = self.rr, self.rec, self.base
+        for key, v in info.items():  # what the task computes of the episode (insertion_depth, bolt_angle_deg, ...)
+            a = _np(v) if isinstance(v, (torch.Tensor, np.ndarray, bool, int, float)) else None
+            if a is not None and a.size == 1 and (a.dtype == bool or np.issubdtype(a.dtype, np.number)):
+                rec.log(f"info/{key}", rr.Scalars(float(a.reshape(()))))
+        held = base.held_actor
+        rec.log("held/tilt_deg", rr.Scalars(float(torch.rad2deg(face_tilt(held.pose.q, either_face=False))[0])))
+        forces = contact_forces_n(base.scene.px.get_contacts(), base.scene.timestep, self.entities, self.contact_pairs)
+        for name in self.entities:
+            rec.log(f"contact/{name}/net_N", rr.Scalars(float(np.linalg.norm(forces[name]))))
+        for a, b in self.contact_pairs:
+            rec.log(f"contact/{a}/with_{b}_N", rr.Scalars(float(np.linalg.norm(forces[f"{a}|{b}"]))))
+        for name, q in zip(self.joints, _first(base.agent.robot.get_qpos()).reshape(-1)):
+            rec.log(f"robot/qpos/{name}", rr.Scalars(float(q)))
 
     def log(self, step: int, extras: dict, info: dict, action=None, reward=None):
         rr, rec, base = self.rr, self.rec, self.base
@@ -145,13 +234,8 @@ class _EpisodeLogger:
         for cam, data in base.get_sensor_images().items():
             if "rgb" in data:
                 rec.log(f"camera/{cam}/rgb", rr.Image(_first(data["rgb"])))
-        for name, actor in self.actors.items():
-            self._transform(f"world/actors/{name}", actor.pose.raw_pose)
+        self._body_poses(step)
         present = bool(_first(base.fixture_present))
-        if present:
-            rec.log("world/actors/fixture/box", rr.Boxes3D(half_sizes=[self.half], colors=[[217, 38, 38]]))
-        else:
-            rec.log("world/actors/fixture/box", rr.Clear(recursive=False))
         for key, v in extras.items():
             a = _first(v)
             if _is_position(key) and a.shape == (3,):
@@ -174,11 +258,81 @@ class _EpisodeLogger:
             rec.log("world/field/box", rr.Boxes3D(half_sizes=[self.field_half], colors=[[60, 120, 230, 90]]))
         else:
             rec.log("world/field", rr.Clear(recursive=True))
+        self._scalars(info)
         if action is not None:
             for i, a in enumerate(_first(action).reshape(-1)):
                 rec.log(f"action/{i}", rr.Scalars(float(a)))
             rec.log("reward", rr.Scalars(float(_first(reward))))
             rec.log("success", rr.Scalars(float(bool(_first(info["success"])))))
+
+
+def _render_camera(base) -> tuple[str, Any]:
+    """The env's one human render camera (name, ManiSkill Camera): the mp4's and the gif's."""
+    cams = base.scene.human_render_cameras
+    if len(cams) != 1:
+        raise ValueError(f"the recorder draws on one human render camera's frames; {type(base).__name__} has {sorted(cams)}")
+    return next(iter(cams.items()))
+
+
+ESTIMATE_RGB = (255, 0, 255)
+"""The reference estimate the policy sees, drawn as a magenta cross on the frames."""
+TRUE_RGB = (0, 255, 0)
+"""The true reference point (the hole, the bolt, the slot), drawn as a green ring on the frames."""
+
+
+class _FrameOverlay:
+    """Draws what the policy sees of the task's reference point (``<ref>_pos_estimate``) and where it truly is
+    (``<ref>_pos_true``) on each human render frame, and writes the frames as a gif and/or numbered PNGs."""
+
+    def __init__(self, base, gif_tmp: Optional[Path], frames_tmp: Optional[Path]):
+        from PIL import Image
+
+        self.Image = Image
+        self.ref = base.reference_name
+        _, cam = _render_camera(base)
+        params = {k: _first(v) for k, v in cam.get_params().items()}
+        self.extrinsic, self.intrinsic = params["extrinsic_cv"], params["intrinsic_cv"]
+        self.size = (cam.config.height, cam.config.width)
+        self.gif_tmp, self.frames_tmp = gif_tmp, frames_tmp
+        self.gif_frames: list = []
+        self.count = 0
+        if frames_tmp is not None:
+            frames_tmp.mkdir()
+
+    def add(self, frame: np.ndarray, extras: dict, info: dict) -> None:
+        from fixture_bench.harness.recording_scene import draw_marker, project_points
+
+        raw = np.ascontiguousarray(_np(frame), dtype=np.uint8)
+        if raw.shape[:2] != self.size:
+            raise ValueError(f"a render frame is {raw.shape[:2]}, the render camera's image {self.size}")
+        est = _first(extras[f"{self.ref}_pos_estimate"]).reshape(3)
+        true = _first(info[f"{self.ref}_pos_true"]).reshape(3)
+        xy, depth = project_points(np.stack([est, true]), self.extrinsic, self.intrinsic)
+        # the estimate's cross over the truth's ring; a point behind the camera is not drawn
+        markers = [(xy[i], kind, i) for i, kind in ((1, "ring"), (0, "cross")) if depth[i] > 0]
+        colors = (ESTIMATE_RGB, TRUE_RGB)
+        if self.frames_tmp is not None:
+            img = raw.copy()
+            for at, kind, i in markers:
+                draw_marker(img, at, colors[i], kind)
+            self.Image.fromarray(img).save(self.frames_tmp / f"frame_{self.count:04d}.png")
+        if self.gif_tmp is not None:
+            # the scene in 254 colours, the markers in two palette entries of their own, so that they keep their colours
+            q = self.Image.fromarray(raw).quantize(colors=254, method=self.Image.Quantize.FASTOCTREE)
+            palette = (q.getpalette() or [])[:254 * 3]
+            palette += [0] * (254 * 3 - len(palette)) + list(ESTIMATE_RGB) + list(TRUE_RGB)
+            index = np.array(q, dtype=np.uint8)
+            for at, kind, i in markers:
+                draw_marker(index, at, 254 + i, kind)
+            frame_p = self.Image.fromarray(index, mode="P")
+            frame_p.putpalette(palette)
+            self.gif_frames.append(frame_p)
+        self.count += 1
+
+    def finish(self, fps: float) -> None:
+        if self.gif_tmp is not None and self.gif_frames:
+            first, *rest = self.gif_frames
+            first.save(self.gif_tmp, format="GIF", save_all=True, append_images=rest, duration=round(1000 / fps), loop=0)
 
 
 def rerun_command() -> str:
@@ -233,6 +387,8 @@ def record_episode(
     name: Optional[str] = None,
     render_backend: str = "cpu",
     reward_mode: str = "sparse",
+    gif: bool = False,
+    frames: bool = False,
 ) -> RecordingPaths:
     """Run one evaluation episode of ``env_id`` with fixture mode ``fixture``, reset with ``seed``, and write
     ``<name>.rrd`` and ``<name>.mp4`` into ``out_dir`` (created if needed). The policy is the scripted policy
@@ -242,6 +398,9 @@ def record_episode(
     ``reward_mode``, which this function sets); ``max_steps`` (control steps) defaults to the env's episode length;
     ``name`` defaults to ``<env_id>_<policy>_<fixture>_seed<seed>``. Either file existing already raises
     ``FileExistsError``. The episode runs its full length: terminations are ignored, as the harness evaluates.
+    ``gif``: also write ``<name>.gif``; ``frames``: also write the folder ``<name>_frames/`` of PNGs; both are the mp4's
+    frames with the reference estimate the policy sees (a magenta cross) and the true reference point (a green ring)
+    drawn on them, projected with the render camera's intrinsics and extrinsics.
     """
     import rerun as rr
     from mani_skill.utils.wrappers import RecordEpisode
@@ -253,6 +412,9 @@ def record_episode(
     if reward_mode not in REWARD_MODES:
         raise ValueError(f"unknown reward_mode {reward_mode!r}; allowed: {', '.join(REWARD_MODES)}")
     check_render_backend(render_backend)
+    for flag, value in (("gif", gif), ("frames", frames)):
+        if not isinstance(value, bool):
+            raise ValueError(f"{flag} must be True or False, got {value!r}")
     out = check_out_dir(out_dir, "out_dir")
     if (policy_name is None) == (checkpoint is None):
         raise ValueError(f"give exactly one of policy_name and checkpoint, got {policy_name!r} and {checkpoint!r}")
@@ -271,7 +433,11 @@ def record_episode(
         raise ValueError(f"name must be a plain file name without extension, got {stem!r}")
     rrd = _unused(path_inside(out, f"{stem}.rrd", what="recording name"))
     mp4 = _unused(path_inside(out, f"{stem}.mp4", what="recording name"))
+    gif_path = _unused(path_inside(out, f"{stem}.gif", what="recording name")) if gif else None
+    frames_dir = _unused(path_inside(out, f"{stem}_frames", what="recording name")) if frames else None
     rrd_tmp, video_tmp = out / f".{stem}.partial.rrd", out / f".{stem}.partial-video"
+    gif_tmp = out / f".{stem}.partial.gif" if gif else None
+    frames_tmp = out / f".{stem}.partial-frames" if frames else None
 
     if max_steps is not None:
         env_kwargs["max_episode_steps"] = max_steps
@@ -292,10 +458,13 @@ def record_episode(
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         logger = _EpisodeLogger(rec, env)
         obs, info = env.reset(seed=int(seed))
+        logger.log_scene()
+        overlay = _FrameOverlay(base, gif_tmp, frames_tmp) if (gif or frames) else None
         if scripted_policy is not None:
             scripted_policy.reset()
         extras = scripted.observation_extras(base)  # what the policy sees: logged, and the scripted policy's input
         logger.log(0, extras, info)
+        first = (extras, info)  # RecordEpisode renders the state after reset at the first step
         success_once = success = False
         for t in range(1, horizon + 1):
             action = scripted_policy(extras) if scripted_policy is not None else learned(obs)
@@ -304,20 +473,34 @@ def record_episode(
             success = bool(_first(info["success"]))
             success_once |= success
             logger.log(t, extras, info, action=action, reward=reward)
+            if overlay is not None:  # RecordEpisode's frames (rendered once, for the mp4 and these)
+                if len(env.render_images) != t + 1:
+                    raise RuntimeError(f"RecordEpisode holds {len(env.render_images)} frames after {t} steps, not {t + 1}")
+                if t == 1:
+                    overlay.add(env.render_images[0], *first)
+                overlay.add(env.render_images[-1], extras, info)
+        if overlay is not None:
+            overlay.finish(base.control_freq)
         env.flush_video(name=stem)
         rec.flush()
         rec.disconnect()
-        for tmp, final in ((video_tmp / f"{stem}.mp4", mp4), (rrd_tmp, rrd)):
+        moves = [(video_tmp / f"{stem}.mp4", mp4), (rrd_tmp, rrd)]
+        moves += [(gif_tmp, gif_path)] if gif else []
+        moves += [(frames_tmp, frames_dir)] if frames else []
+        for tmp, final in moves:
             _unused(final)  # checked again: another run may have written it meanwhile
             os.replace(tmp, final)
     finally:
         rec.disconnect()  # stop writing before a partial file is removed (a no-op after a clean finish)
         env.close()
-        if rrd_tmp.exists():
-            rrd_tmp.unlink()
+        for tmp in (rrd_tmp, gif_tmp):
+            if tmp is not None and tmp.exists():
+                tmp.unlink()
         shutil.rmtree(video_tmp, ignore_errors=True)
+        if frames_tmp is not None:
+            shutil.rmtree(frames_tmp, ignore_errors=True)
     return RecordingPaths(rrd=rrd, mp4=mp4, steps=horizon, success_once=success_once, success_at_end=success,
-                          seed=int(seed))
+                          seed=int(seed), gif=gif_path, frames=frames_dir)
 
 
 # --------------------------------------------------------------------------------------------- #
@@ -348,6 +531,11 @@ class RecordConfig:
     """Output folder; default: outputs/record/<local time>/ under the current directory."""
     render_backend: str = "cpu"
     """SAPIEN render backend: "cpu" (lavapipe, no GPU) or "gpu"."""
+    gif: bool = False
+    """Also write <name>.gif: the video's frames with the reference estimate (magenta cross) and the true reference
+    point (green ring) drawn on them, for viewing without a display or a video player."""
+    frames: bool = False
+    """Also write the same frames as PNGs into <name>_frames/ (frame_0000.png after reset, then one per step)."""
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -380,11 +568,16 @@ def main(argv: list[str] | None = None) -> int:
         for k in range(cfg.episodes):
             paths = record_episode(card.env_id, policy, fixture, first + k, out, checkpoint=cfg.checkpoint,
                                    env_kwargs=kwargs, max_steps=card.max_episode_steps if cfg.max_steps is None else cfg.max_steps,
-                                   render_backend=cfg.render_backend, reward_mode=cfg.reward_mode)
+                                   render_backend=cfg.render_backend, reward_mode=cfg.reward_mode, gif=cfg.gif,
+                                   frames=cfg.frames)
             outcome = f"success_once {int(paths.success_once)}, success_at_end {int(paths.success_at_end)}"
             print(f"{card.env_id}, {cfg.condition}, seed {paths.seed}: {outcome} over {paths.steps} steps")
             print(f"  rerun recording: {paths.rrd}   (open: {rerun_command()} {paths.rrd})")
-            print(f"  video:           {paths.mp4}", flush=True)
+            print(f"  video:           {paths.mp4}", flush=paths.gif is None and paths.frames is None)
+            if paths.gif is not None:
+                print(f"  gif:             {paths.gif}", flush=paths.frames is None)
+            if paths.frames is not None:
+                print(f"  frames:          {paths.frames}/", flush=True)
     except (ValueError, FileExistsError) as e:
         print(f"fixture-bench record: {e}", file=sys.stderr)
         return 2

@@ -863,6 +863,15 @@ class FixtureTaskEnv(BaseEnv):
     def _context_hidden_actors(self) -> list:
         return []
 
+    @property
+    def held_actor(self):
+        """The object the robot holds (the peg, the wrench, the battery): the one actor the context image hides
+        besides the robot and the fixture."""
+        actors = self._context_hidden_actors()
+        if len(actors) != 1:
+            raise NotImplementedError(f"{type(self).__name__} names {len(actors)} held objects in _context_hidden_actors(), not one")
+        return actors[0]
+
     def fixture_context(self, show_fixture: bool = False) -> torch.Tensor:
         """The outer loop's context: a top-down depth image of the scene without the fixture (``show_fixture``:
         with it), the robot or the held object, float32 metres, ``(num_envs, 60, 80)``, rendered now (the first
