@@ -183,8 +183,8 @@ def run_demo(cfg: DemoConfig) -> dict:
     print(f"Wrote to {out_dir}/:")
     print("  results.json: the table above, with each episode's seed and outcome")
     if cfg.record:
-        print(f"  {paths.rrd.name}: rerun recording (camera image, object, TCP and fixture poses, peg tip, hole")
-        print("    estimate, true hole, field, action, reward and success on a 'step' timeline)")
+        print(f"  {paths.rrd.name}: rerun recording (the scene's meshes and poses, camera image, peg tip, hole")
+        print("    estimate, true hole, field, task metrics, contact forces, joints, action, reward and success on a 'step' timeline)")
         print(f"  {paths.mp4.name}: video of the same episode (512x512, {paths.steps + 1} frames)")
         print()
         rerun = rerun_command()

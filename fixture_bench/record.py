@@ -1,29 +1,39 @@
-"""Record evaluation episodes of a policy, scripted or trained: a rerun recording (``.rrd``) and an mp4 video.
+"""Record evaluation episodes of a policy, scripted or trained: a rerun recording (``.rrd``) and an mp4 video, and on
+request a gif or PNG frames with the reference estimate and the truth drawn on them.
 
 An episode runs as the harness evaluates it (``fixture_bench.harness.evaluate``): the card's full episode length,
 terminations ignored, the card's reward track, and reports ``success_once`` and ``success_at_end``. The policy is a
 scripted one (by name) or a learner checkpoint (``checkpoints/step_*.pt`` of a run, state observations).
 
-The rerun recording has a ``step`` timeline (0 = the state after reset, k = after the k-th action) with, per step:
+The rerun recording has a ``step`` timeline (0 = the state after reset, k = after the k-th action) with:
 
+- the scene as SAPIEN simulates it (``fixture_bench.harness.recording_scene``): ``world/actors/<name>`` for every
+  actor but the ground (the table, the box, phone or bolt, the held object, the fixture) and ``world/robot/<link>``
+  for every robot link with a collision shape (the arm, the hand, the fingers), each a transform (its pose, logged at
+  step 0 and again whenever it moved) with its collision shapes as one mesh in ``<path>/mesh`` (static: logged once);
+  the fixture's mesh and pose only while it is present; ``world/render_camera``: the camera of the mp4 and the gif;
 - ``camera/<name>/rgb``: each camera of the task (the inner-loop camera, 120x160);
-- ``world/actors/<name>``: every object of the scene but the table and the ground (the held object, the box, phone
-  or bolt, the fixture) as a transform (its pose), the fixture's box as ``world/actors/fixture/box`` while one is
-  present;
 - ``world/<key>``: what the policy sees in ``obs["extra"]``: each ``*_pose`` as a transform (``tcp_pose``,
   ``peg_pose``, ...), each 3-D ``*_pos`` as a point (``hole_pos_estimate``, ``peg_tip_pos``, ...); the truth it may
   not see, from ``info``, under its own name in green (``world/hole_pos_true``);
 - ``world/field`` (a transform) and ``world/field/box`` (the field's shape) while the potential field is on;
-- scalars: ``fixture/pose/<dim>`` (the fixture frame; NaN while absent), ``fixture/present``, ``field/active``,
-  ``field/magnitude_m`` (the field's displacement of the last step), and from step 1 on ``action/<i>``, ``reward``
-  and ``success``.
+- scalars, per step: ``info/<key>`` for every number the task's ``info`` holds (``insertion_depth``,
+  ``peg_hole_radial_distance``, ``bolt_angle_deg``, ``battery_tilt_deg``, ...), ``held/tilt_deg`` (the held object's
+  local z from the vertical), ``contact/<actor>/net_N`` (each actor's net contact force) and
+  ``contact/<held>/with_<other>_N`` (the held object against each other actor and each finger), in newtons, from the
+  last physics substep's contacts; ``robot/qpos/<joint>``; ``fixture/pose/<dim>`` (the fixture frame; NaN while
+  absent), ``fixture/present``, ``field/active``, ``field/magnitude_m`` (the field's displacement of the last step),
+  and from step 1 on ``action/<i>``, ``reward`` and ``success``.
 
 The mp4 is ManiSkill's ``RecordEpisode`` video of the env's human render camera (512x512), one frame per step
-including the state after reset, at the control frequency. Rendering happens only here: evaluation envs never render.
+including the state after reset, at the control frequency. ``--gif`` and ``--frames`` write the same frames with the
+reference estimate the policy sees (a magenta cross) and the true reference point (a green ring) drawn on them, as a
+gif and as PNGs, for viewing without a display. Rendering happens only here: evaluation envs never render.
 Files are written under a temporary name and renamed when complete; an existing file is never overwritten.
 
     fixture-bench record --task peg_insertion --condition optimal --episodes 3
     fixture-bench record --task peg_insertion --condition none --checkpoint runs/<run>/checkpoints/step_00040000.pt
+    fixture-bench record --task wrench --gif
     rerun outputs/record/<time>/FixturePegInsertion-v2_wall_probe_optimal_seed10000.rrd
 """
 
@@ -161,7 +171,11 @@ class _EpisodeLogger:
                 self.bodies[f"world/robot/{link.name}"] = (link, mesh)
         self.fixture_path = f"world/actors/{self.base.fixture.name}"
         self.held = self.base.held_actor.name
-        self.contact_pairs = [(self.held, other) for other in self.entities if other != self.held]
+        # the held object against every other actor and against each finger (the grip: the fingers' forces on a
+        # pinched object cancel in its net force)
+        fingers = [link for link in (getattr(self.base.agent, a, None) for a in ("finger1_link", "finger2_link")) if link is not None]
+        self.contact_bodies = self.entities | {link.name: link._objs[0].entity for link in fingers}
+        self.contact_pairs = [(self.held, other) for other in self.contact_bodies if other != self.held]
         self.joints = [j.name for j in self.base.agent.robot.get_active_joints()]
         self._logged_pose: dict[str, np.ndarray] = {}
         self._fixture_shown: Optional[bool] = None
@@ -180,15 +194,14 @@ class _EpisodeLogger:
         rr = self.rr
         p = _first(raw_pose)
         w, x, y, z = p[3:7]
-        parts = [rr.Transform3D(translation=p[:3], quaternion=rr.Quaternion(xyzw=[x, y, z, w]))]
-        self.rec.log(path, *parts, *([rr.TransformAxes3D(0.03)] if axes else []))
+        self.rec.log(path, rr.Transform3D(translation=p[:3], quaternion=rr.Quaternion(xyzw=[x, y, z, w])),
+                     *([rr.TransformAxes3D(0.03)] if axes else []))
 
     def _mesh(self, path: str, mesh, static: bool) -> None:
         self.rec.log(f"{path}/mesh", self.rr.Mesh3D(vertex_positions=mesh.vertices, triangle_indices=mesh.triangles,
                                                      vertex_normals=mesh.normals, albedo_factor=mesh.rgba), static=static)
 
-
-    def _body_poses(self, step: int) -> None:
+    def _body_poses(self) -> None:
         """Each body's pose where it changed since it was last logged (the kinematic box, phone, bolt stud and table
         are logged once, at step 0); the fixture's only while it is present, with its mesh."""
         present = bool(_first(self.base.fixture_present))
@@ -220,7 +233,7 @@ class _EpisodeLogger:
                 rec.log(f"info/{key}", rr.Scalars(float(a.reshape(()))))
         held = base.held_actor
         rec.log("held/tilt_deg", rr.Scalars(float(torch.rad2deg(face_tilt(held.pose.q, either_face=False))[0])))
-        forces = contact_forces_n(base.scene.px.get_contacts(), base.scene.timestep, self.entities, self.contact_pairs)
+        forces = contact_forces_n(base.scene.px.get_contacts(), base.scene.timestep, self.contact_bodies, self.contact_pairs)
         for name in self.entities:
             rec.log(f"contact/{name}/net_N", rr.Scalars(float(np.linalg.norm(forces[name]))))
         for a, b in self.contact_pairs:
@@ -234,7 +247,7 @@ class _EpisodeLogger:
         for cam, data in base.get_sensor_images().items():
             if "rgb" in data:
                 rec.log(f"camera/{cam}/rgb", rr.Image(_first(data["rgb"])))
-        self._body_poses(step)
+        self._body_poses()
         present = bool(_first(base.fixture_present))
         for key, v in extras.items():
             a = _first(v)
