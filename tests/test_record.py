@@ -199,7 +199,8 @@ def test_mp4_reads_back(recording):
 
 
 def test_a_learner_checkpoint_is_recorded_through_the_cli(tmp_path):
-    """A tiny SAC run's checkpoint as the policy: two episodes, each its own .rrd and .mp4, actions from the network."""
+    """A tiny SAC run's checkpoint as the policy: two episodes, each its own .rrd, .mp4 and (--gif) .gif, actions from
+    the network."""
     cfg = SACConfig(num_envs=1, total_timesteps=40, learning_starts=30, batch_size=8, utd_ratio=1.0,
                     checkpoint_interval_steps=40, log_interval_steps=20, runs_dir=tmp_path / "runs", run_name="tiny",
                     env_kwargs={"max_episode_steps": 20})
@@ -207,10 +208,10 @@ def test_a_learner_checkpoint_is_recorded_through_the_cli(tmp_path):
     ckpt = tmp_path / "runs" / "tiny" / "checkpoints" / "step_00000040.pt"
     out = tmp_path / "rec"
     code = record_main(["--task", "peg_insertion", "--condition", "none", "--checkpoint", str(ckpt), "--episodes", "2",
-                        "--max-steps", str(STEPS), "--out-dir", str(out)])
+                        "--max-steps", str(STEPS), "--out-dir", str(out), "--gif"])
     assert code == 0
     names = sorted(p.name for p in out.iterdir())
-    assert names == sorted(f"{PEG_ID}_sac-step40_none_seed{s}.{ext}" for s in (SEED, SEED + 1) for ext in ("rrd", "mp4"))
+    assert names == sorted(f"{PEG_ID}_sac-step40_none_seed{s}.{ext}" for s in (SEED, SEED + 1) for ext in ("rrd", "mp4", "gif"))
     steps, static = _read_rrd(out / f"{PEG_ID}_sac-step40_none_seed{SEED}.rrd")
     assert all(steps["fixture/present"][s]["Scalars:scalars"] == [0.0] for s in range(STEPS + 1))
     actions = np.array([[steps[f"action/{i}"][s]["Scalars:scalars"][0] for i in range(3)] for s in range(1, STEPS + 1)])
