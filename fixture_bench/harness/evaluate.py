@@ -13,12 +13,16 @@
   a batched action tensor ``(n, action_dim)``. One with a ``reset()`` method (a stateful one, such as the scripted
   probe) has it called before each batch of episodes.
 
-:func:`evaluate_policy` evaluates one policy and writes the same result file as ``fixture-bench train``, so
-outside methods join the leaderboard; :class:`Evaluator` keeps one batch of envs open over many checkpoints.
+:func:`evaluate_policy` evaluates one policy and writes the same result file as ``fixture-bench train``;
+:func:`evaluate_checkpoints` evaluates an outside method's policy at each of its checkpoints into a full learning
+curve (``fixture-bench evaluate --policy MODULE:FACTORY --checkpoints DIR``; docs/submit.md), through the same
+:func:`evaluate_curves` the built-in learners' runs use; :class:`Evaluator` keeps one batch of envs open over many
+checkpoints.
 """
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from dataclasses import dataclass, field
@@ -28,7 +32,8 @@ from typing import Any, Callable, Mapping, Optional
 import numpy as np
 import torch
 
-from fixture_bench.cards import LEARNED_CONDITION, METRIC_INFO_KEYS, TaskCard, end_of_episode_metrics, load_card
+from fixture_bench.cards import (LEARNED_CONDITION, METRIC_INFO_KEYS, Profile, TaskCard, end_of_episode_metrics,
+                                 load_card)
 from fixture_bench.progress import progress
 
 Policy = Callable[[Any], torch.Tensor]
@@ -361,3 +366,212 @@ def evaluation_conditions(card: TaskCard, condition: str) -> list[str]:
     if condition != "optimal":
         return [condition]
     return [condition] + [c for c in REQUIRED_CONDITIONS if c != condition]
+
+
+# --------------------------------------------------------------------------------------------- #
+# A policy per checkpoint, one learning curve
+# --------------------------------------------------------------------------------------------- #
+def evaluate_curves(card: TaskCard, condition: str, profile: Profile, steps: tuple[int, ...],
+                    policy_at: Callable[[int, Evaluator], Policy], *, num_envs: int, reward_mode: str,
+                    env_wrapper: Optional[Callable] = None, extra_info_keys: tuple[str, ...] = (),
+                    episodes_from: str = "evaluation", first_episode: int = 0, label: str = "") -> dict[str, list[dict]]:
+    """The learning curve of ``condition`` at ``steps`` and, for ``optimal``, the cross-evaluation in the card's other
+    required conditions at the profile's ``cross_steps``: condition -> curve rows (``EpisodeStats.summary``).
+    ``policy_at(step, evaluator)`` gives the policy of a checkpoint (loaded when its turn comes, so that a paper
+    profile's dozens of checkpoints never sit in memory at once); ``label`` leads each progress line."""
+    curves: dict[str, list[dict]] = {}
+    for cond in evaluation_conditions(card, condition):
+        cond_steps = steps if cond == condition else profile.cross_steps(steps)
+        rows = []
+        with Evaluator(card, cond, num_envs=num_envs, reward_mode=reward_mode, env_wrapper=env_wrapper,
+                       extra_info_keys=extra_info_keys) as ev:
+            for s in cond_steps:
+                stats = ev.run(policy_at(s, ev), profile.evaluation_episodes, episodes_from=episodes_from,
+                               first=first_episode)
+                row = stats.summary(s)
+                rows.append(row)
+                print(f"[evaluate {label}] in {cond}: step {s}: {card.metric} {row[card.metric]:.2f} over "
+                      f"{row['episodes']} episodes ({stats.wall_time_s:.0f} s)", flush=True)
+        curves[cond] = rows
+    return curves
+
+
+OUTSIDE = "outside"
+"""``source`` of a result file written for a method trained outside fixture-bench (:func:`evaluate_checkpoints`);
+the built-in learners' results carry no ``source`` (read as ``builtin``)."""
+BUILTIN_LEARNERS = ("sac", "ppo", "probe")
+"""Learner names of fixture-bench's own rows: an outside method must take another name."""
+POLICY_INTERFACES = ("numpy", "torch")
+"""What an outside policy is given: ``numpy``, a float32 array ``(n, obs_dim)`` whose rows are
+``make_single_env``'s observations, or ``torch``, the same as a float32 CPU tensor (``evaluate_policy``'s)."""
+_MAX_TEXT = 200
+
+
+def check_outside_learner(learner: Any, version: Any, settings: Any) -> dict:
+    """The ``outside_learner`` record of an outside method's result: its leaderboard name (a result-file name part
+    that is not a built-in learner's), its version (free text, e.g. ``stable-baselines3 2.9.2``) and its settings
+    (a JSON object, as the submitter gives them). A ``ValueError`` naming the value otherwise."""
+    from fixture_bench.harness.results import check_learner_name
+
+    check_learner_name(learner)
+    if learner.split("+")[0] in BUILTIN_LEARNERS:
+        raise ValueError(f"learner={learner!r} is a built-in learner's name ({', '.join(BUILTIN_LEARNERS)}); an outside "
+                         "method's rows take their own name, e.g. 'sb3-sac'")
+    if not isinstance(version, str) or not version.strip() or len(version) > _MAX_TEXT or not version.isprintable():
+        raise ValueError(f"learner version={version!r} must be non-empty printable text of at most {_MAX_TEXT} "
+                         "characters, e.g. 'stable-baselines3 2.9.2'")
+    if not isinstance(settings, dict) or not all(isinstance(k, str) and k for k in settings):
+        raise ValueError(f"learner settings={settings!r} must be a JSON object with non-empty string keys, e.g. "
+                         '{"learning_rate": 0.0003, "batch_size": 256}')
+    try:
+        json.dumps(settings, allow_nan=False)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"learner settings are not plain JSON (numbers, strings, lists, objects; no NaN): {e}") from e
+    return {"name": learner, "version": version, "settings": settings}
+
+
+def checkpoint_grid(card: TaskCard, last: int) -> tuple[int, ...]:
+    """The card's checkpoint steps up to ``last``: every ``checkpoint_interval_steps``."""
+    interval = card.protocol.checkpoint_interval_steps
+    return tuple(range(interval, last + 1, interval))
+
+
+def check_checkpoint_steps(card: TaskCard, profile: Profile, steps: Any) -> tuple[int, ...]:
+    """The steps the profile evaluates out of an outside run's checkpoint ``steps``: those a built-in run that saved
+    every card checkpoint up to the last given one would have evaluated (``Profile.evaluated_steps``). Each step must
+    be a card checkpoint (a multiple of its interval, within its budget) and every evaluated one given; a
+    ``ValueError`` naming the step otherwise."""
+    budget, interval = card.protocol.training_steps, card.protocol.checkpoint_interval_steps
+    steps = list(steps)
+    if not steps:
+        raise ValueError("no checkpoints to evaluate")
+    for s in steps:
+        if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 1:
+            raise ValueError(f"checkpoint step {s!r} must be an int >= 1 (env steps of training)")
+        if s > budget:
+            raise ValueError(f"checkpoint step {s} is beyond task card {card.name!r}'s budget of {budget} env steps")
+        if s % interval:
+            raise ValueError(f"checkpoint step {s} is not one of task card {card.name!r}'s checkpoints (every "
+                             f"{interval} env steps): curves are compared at the same steps")
+    if len(set(steps)) != len(steps):
+        raise ValueError(f"checkpoint steps repeat: {sorted(s for s in set(steps) if steps.count(s) > 1)}")
+    evaluated = profile.evaluated_steps(checkpoint_grid(card, int(max(steps))))
+    missing = [s for s in evaluated if s not in steps]
+    if missing:
+        raise ValueError(f"profile {profile.name!r} evaluates the checkpoints at steps {list(evaluated)}; missing: "
+                         f"{missing}")
+    return tuple(int(s) for s in evaluated)
+
+
+class CheckedPolicy:
+    """An outside policy behind the harness's interface: given the batched observation in its ``interface`` (numpy
+    or torch), its actions must come back as ``(n, action_dim)`` finite numbers (a numpy array, a tensor or a list),
+    checked at every step; a ``ValueError`` naming the checkpoint otherwise."""
+
+    def __init__(self, fn: Callable, interface: str, action_dim: int, where: str):
+        if not callable(fn):
+            raise ValueError(f"{where}: the policy must be callable, got {type(fn).__name__}")
+        self.fn, self.interface, self.action_dim, self.where = fn, interface, action_dim, where
+
+    def reset(self) -> None:
+        if callable(getattr(self.fn, "reset", None)):
+            self.fn.reset()
+
+    def __call__(self, obs) -> torch.Tensor:
+        x = torch.as_tensor(obs).detach().cpu().float()
+        out = self.fn(x.numpy() if self.interface == "numpy" else x)
+        try:
+            a = torch.as_tensor(out.detach().cpu() if isinstance(out, torch.Tensor) else np.asarray(out, dtype=np.float32),
+                                dtype=torch.float32)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"{self.where}: the policy returned {type(out).__name__}, not numbers: {e}") from e
+        if tuple(a.shape) != (x.shape[0], self.action_dim):
+            raise ValueError(f"{self.where}: the policy returned actions of shape {tuple(a.shape)} for {x.shape[0]} "
+                             f"observations; expected ({x.shape[0]}, {self.action_dim}) (a batch: one row per env)")
+        if not bool(torch.isfinite(a).all()):
+            raise ValueError(f"{self.where}: the policy returned non-finite actions")
+        return a
+
+
+def evaluate_checkpoints(
+    task: str | TaskCard,
+    condition: str,
+    policies_by_step: Mapping[int, Callable],
+    *,
+    learner: str,
+    learner_version: str,
+    learner_settings: dict,
+    seed: int,
+    profile: str = "quick",
+    interface: str = "numpy",
+    num_envs: int = 2,
+    reward_mode: str = "sparse",
+    results_dir: Optional[str | Path] = None,
+    overwrite: bool = False,
+    training: Optional[dict] = None,
+    training_wall_time_s: float = 0.0,
+    episodes_from: str = "evaluation",
+    first_episode: int = 0,
+) -> tuple[dict, Optional[Path]]:
+    """Evaluate an outside method's policy at each checkpoint (``policies_by_step``: training env steps -> policy,
+    looked up when its turn comes, so a lazy mapping can load each from its file then) on ``task``'s protocol,
+    exactly as a built-in run's checkpoints are (:func:`evaluate_curves`: the profile's checkpoint stride, episodes
+    and cross-evaluation of an ``optimal``-trained policy), into a full result: learning curve, steps to 20% on the
+    leaderboard, provenance, and ``source: "outside"`` with ``outside_learner`` (``learner``, ``learner_version``,
+    ``learner_settings`` as the submitter gives them, :func:`check_outside_learner`).
+
+    ``interface``: what each policy is given (:data:`POLICY_INTERFACES`); it returns ``(n, action_dim)`` actions.
+    ``seed``: one of the card's ``training_seeds``; the result is ``finished`` when the last checkpoint is the card's
+    budget. ``training``: further entries of the result's ``training`` record (the checkpoint files);
+    ``training_wall_time_s``: as the submitter measured it (0: not given). The other arguments are
+    :func:`evaluate_policy`'s. Everything is checked before any env starts; returns the result and the path written
+    (``<learner>__<condition>__<profile>__seed<seed>.json`` under ``results_dir``; with a ``+dense`` suffix on the
+    dense track), or None without ``results_dir``."""
+    from fixture_bench.harness.results import build_result, check_result_free, result_path, write_result_file
+
+    card = task if isinstance(task, TaskCard) else load_card(task)
+    prof = card.profile(profile)
+    condition_env_kwargs(card, condition)  # a ValueError naming the allowed conditions
+    if seed not in card.training_seeds:
+        raise ValueError(f"seed={seed!r} is not one of task card {card.name!r}'s training_seeds {list(card.training_seeds)}")
+    if interface not in POLICY_INTERFACES:
+        raise ValueError(f"interface={interface!r} is not allowed; allowed: {', '.join(POLICY_INTERFACES)}")
+    if reward_mode not in ("sparse", "dense"):
+        raise ValueError(f"reward_mode={reward_mode!r} is not allowed; allowed: sparse, dense")
+    if not isinstance(training_wall_time_s, (int, float)) or isinstance(training_wall_time_s, bool) \
+            or not math.isfinite(training_wall_time_s) or training_wall_time_s < 0:
+        raise ValueError(f"training_wall_time_s={training_wall_time_s!r} must be a finite number >= 0")
+    outside = check_outside_learner(learner, learner_version, learner_settings)
+    if not isinstance(policies_by_step, Mapping):
+        raise ValueError(f"policies_by_step must be a mapping of checkpoint steps to policies, got "
+                         f"{type(policies_by_step).__name__}")
+    steps = check_checkpoint_steps(card, prof, list(policies_by_step))
+    check_episode_range(card, episodes_from, prof.evaluation_episodes, first_episode, num_envs, results_dir)
+    # the dense track's rows carry the suffix, as the built-in learners' (fixture_bench.harness.train)
+    track = learner if reward_mode == "sparse" else f"{learner}+{reward_mode}"
+    path = None
+    if results_dir is not None:
+        path = result_path(results_dir, card, track, condition, profile, seed)
+        check_result_free(path, overwrite)
+    env_steps = max(int(s) for s in policies_by_step)
+
+    def policy_at(step: int, ev: Evaluator) -> CheckedPolicy:
+        return CheckedPolicy(policies_by_step[step], interface, int(ev.envs.single_action_space.shape[0]),
+                             f"the policy of checkpoint step {step}")
+
+    t0 = time.perf_counter()
+    curves = evaluate_curves(card, condition, prof, steps, policy_at, num_envs=num_envs, reward_mode=reward_mode,
+                             episodes_from=episodes_from, first_episode=first_episode,
+                             label=f"{card.name} {track} (outside) {condition} seed {seed}")
+    result = build_result(card, learner=track, condition=condition, profile=prof, seed=seed, reward_mode=reward_mode,
+                          env_steps=env_steps, finished=env_steps == card.protocol.training_steps, curves=curves,
+                          training={"checkpoint_steps": sorted(int(s) for s in policies_by_step),
+                                    "budget_steps": card.protocol.training_steps, "policy_interface": interface,
+                                    **(training or {})},
+                          evaluation_wall_time_s=time.perf_counter() - t0,
+                          training_wall_time_s=float(training_wall_time_s), evaluation_num_envs=num_envs,
+                          source=OUTSIDE, outside_learner=outside)
+    record_episode_range(result, card, episodes_from, first_episode)
+    if path is not None:
+        write_result_file(path, result, overwrite)
+    return result, path

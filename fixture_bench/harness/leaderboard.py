@@ -13,7 +13,10 @@ hyperparameters that differ from the learner's defaults (the card's ``[learners.
 ``first_evaluation_seed`` the seed of its runs' first evaluation episode (the others follow it),
 ``wilson95_over_episodes`` for a one-seed entry (the probe's) whose metric is a per-episode success, the 95% Wilson
 interval of its success rate over the final checkpoint's episodes (its ``ci95`` over one seed has zero width), else
-None. The README's tables leave ``commit`` and ``hardware`` to the JSON.
+None. An outside method's entry (``fixture-bench evaluate --policy``) leads with ``source: "outside"`` and
+``outside_learner`` (its name and version; its settings are its ``learner_settings``), and its README row says
+*outside*; the built-in learners' entries carry neither. The README's tables leave ``commit`` and ``hardware``
+to the JSON.
 
 Order, so that a rebuild gives the same bytes: the README's sections follow the cards sorted by name
 (``list_cards``); within a task, entries are sorted by learner, profile, then condition (``none``, ``suboptimal``,
@@ -91,6 +94,9 @@ def learner_settings(r: dict) -> str:
     ``-`` for a result without a training run of ours."""
     from fixture_bench.learners import LEARNERS, hyperparameter_defaults
 
+    if r.get("source") == "outside":  # the submitter's settings, as given
+        settings = r["outside_learner"]["settings"]
+        return ", ".join(f"{k}={v!r}" for k, v in sorted(settings.items())) or "not given"
     training = r.get("training") or {}
     config = training.get("config") or training.get("from_config")  # a removal run inherits its source run's settings
     if not config or config.get("algo") not in LEARNERS:
@@ -134,12 +140,31 @@ def wilson_over_episodes(card: TaskCard, runs: list[dict]) -> Optional[list[floa
     return [lo, hi]
 
 
+def source_of(runs: list[dict]) -> dict:
+    """An entry's ``source`` and, for an outside method, ``outside_learner`` (name and version; settings are in
+    ``learner_settings``); {} for the built-in learners (their entries carry neither). Its seeds must agree."""
+    kinds = {r.get("source", "builtin") for r in runs}
+    if len(kinds) != 1:
+        raise ValueError(f"the seeds of one row mix sources {sorted(kinds)}: an outside method takes its own learner name")
+    if kinds != {"outside"}:
+        return {}
+    who = {(r["outside_learner"]["name"], r["outside_learner"]["version"]) for r in runs}
+    return {"source": "outside", "outside_learner": {"name": _joined(n for n, _ in who), "version": _joined(v for _, v in who)}}
+
+
+def learner_cell(e: dict) -> str:
+    """The learner's name; an outside method's says so, with its version."""
+    if e.get("source") != "outside":
+        return e["learner"]
+    return f"{e['learner']} (outside: {e['outside_learner']['version']})"
+
+
 def entry(card: TaskCard, key: tuple[str, str, str], runs: list[dict]) -> dict:
     learner, cond, profile = key
     finals = [r["final"][card.metric] for r in runs]
     mean, ci = stats.mean_ci(finals)
     curve = seed_mean_curve(runs, card.metric)
-    return {
+    return source_of(runs) | {
         "learner": learner, "condition": cond, "profile": profile, "metric": card.metric,
         "mean": mean, "ci95": [ci[0], ci[1]], "seeds": len(runs),
         "finished": all(r["finished"] for r in runs),
@@ -218,7 +243,8 @@ def plot_curves(card: TaskCard, groups: dict, path: Path) -> Path:
         ax.axhline(stats.THRESHOLD, color="grey", lw=0.8, ls=":")
         ax.set_xlim(0, budget)
         ax.set_ylim(-0.02, 1.02)
-        ax.set_title(f"{learner} ({profile})", fontsize=10)
+        outside = any(r.get("source") == "outside" for k in keys if (k[0], k[2]) == (learner, profile) for r in groups[k])
+        ax.set_title(f"{learner} ({profile}{', outside' if outside else ''})", fontsize=10)
         ax.set_xlabel("training env steps")
         ax.legend(fontsize=7, loc="best")  # curves rise or stay flat by task: a fixed corner hid some of them
     for ax in axes[:, 0]:
@@ -318,7 +344,7 @@ def render_task(card: TaskCard, board: dict, groups: dict, png_name: str) -> str
         runs = groups[(e["learner"], e["condition"], e["profile"])]
         iqm = stats.iqm_ci([r["final"][card.metric] for r in runs])
         at_end = sum(r["final"]["success_at_end"] for r in runs) / len(runs)
-        rows.append([e["learner"], e["condition"], e["profile"], _ci_cell(e),
+        rows.append([learner_cell(e), e["condition"], e["profile"], _ci_cell(e),
                      None if iqm is None else f"{iqm[0]:.2f} [{iqm[1][0]:.2f}, {iqm[1][1]:.2f}]", round(at_end, 3),
                      e["seeds"], runs[0]["final"]["episodes"], e["first_evaluation_seed"], e["finished"], e["env_steps"], e["steps_to_20pct"], round(e["wall_time_s"]),
                      e["learner_settings"], e["env_id"]])
@@ -416,7 +442,7 @@ def render_task(card: TaskCard, board: dict, groups: dict, png_name: str) -> str
         for e in removal:
             runs = groups[(e["learner"], e["condition"], e["profile"])]
             sched = runs[0]["training"]["removal"]
-            rows.append([e["learner"], e["condition"], e["profile"], _ci_cell(e), e["seeds"], runs[0]["training"]["evaluated_in"],
+            rows.append([learner_cell(e), e["condition"], e["profile"], _ci_cell(e), e["seeds"], runs[0]["training"]["evaluated_in"],
                          f"{sched['step_m'] * 100:.0f} cm / {sched['interval_steps']} steps to {sched['distance_m'] * 100:.0f} cm, "
                          f"then {sched['after_steps']}", e["finished"]])
         out.append("\n### Fixture removal\n\nFrom the SAC policies trained with the optimal fixture (rows above), "
@@ -480,7 +506,8 @@ def regenerate(results_dir: Path, out_dir: Path, cards: tuple[TaskCard, ...] = (
             "profile, then condition (none, suboptimal, optimal, then the others by name). A row listed under its table "
             f"as *({DIRTY_ACCEPTED})* ran from a checkout with uncommitted code and is shown only because the table was "
             "regenerated with `--accept-dirty`. Each row's provenance (commits, hardware) is in `<task>.json`. Add a row with `fixture-bench train` (SAC, PPO), `fixture-bench evaluate --learner probe`, "
-            "or `fixture_bench.harness.evaluate_policy` for your own policy; `baselines/reproduce.py` reruns them all. "
+            "or, for your own method's checkpoints, `fixture-bench evaluate --policy MODULE:FACTORY --checkpoints DIR` "
+            "(its rows say *outside*; [docs/submit.md](../docs/submit.md)); `baselines/reproduce.py` reruns them all. "
             "Rows are the sparse-reward track unless the learner carries `+dense` (the task's shaped reward, trained "
             "with terminations ignored: a success pays its reward every step it holds). Other tables in this folder: "
             "[funnel](funnel.md), [throughput](throughput.md), [robustness](robustness.md), [bandits](bandits.md).\n\n"

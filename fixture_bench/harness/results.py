@@ -30,12 +30,18 @@ def result_path(results_dir: str | Path, card: TaskCard, learner: str, condition
     """``<results_dir>/<task>/<learner>__<condition>__<profile>__seed<seed>.json`` (``results_dir`` is the folder
     above the task folders, e.g. ``leaderboards/results``)."""
     for what, v in (("learner", learner), ("condition", condition), ("profile", profile)):
-        if not isinstance(v, str) or not _NAME.fullmatch(v) or "__" in v:
-            raise ValueError(f"{what}={v!r} must be letters, digits and _ . + - without '__' (it names a result file)")
+        check_learner_name(v, what)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ValueError(f"seed must be an int >= 0, got {seed!r}")
     # the task name comes from the card's file name: it must not lead the file out of results_dir
     return path_inside(results_dir, card.name, f"{learner}__{condition}__{profile}__seed{seed}.json", what="task card name")
+
+
+def check_learner_name(value: Any, what: str = "learner") -> str:
+    """``value`` if it can be a part of a result file's name: letters, digits and ``_ . + -``, no ``__``."""
+    if not isinstance(value, str) or not _NAME.fullmatch(value) or "__" in value:
+        raise ValueError(f"{what}={value!r} must be letters, digits and _ . + - without '__' (it names a result file)")
+    return value
 
 
 def check_result_free(path: Path, overwrite: bool) -> None:
@@ -55,9 +61,12 @@ def card_sha256(card: TaskCard) -> str:
 
 def build_result(card: TaskCard, *, learner: str, condition: str, profile: Profile, seed: int, reward_mode: str,
                  env_steps: int, finished: bool, curves: dict[str, list[dict]], training: Optional[dict],
-                 evaluation_wall_time_s: float, training_wall_time_s: float, evaluation_num_envs: int) -> dict:
+                 evaluation_wall_time_s: float, training_wall_time_s: float, evaluation_num_envs: int,
+                 source: Optional[str] = None, outside_learner: Optional[dict] = None) -> dict:
     """A result dict from the curves of each evaluated condition (``curves[condition]`` first: the learning curve;
-    the others: cross-evaluation)."""
+    the others: cross-evaluation). ``source="outside"`` with ``outside_learner`` (name, version, settings) marks a
+    method trained outside fixture-bench (``fixture_bench.harness.evaluate.evaluate_checkpoints``); the built-in
+    learners' results leave both out."""
     if condition not in curves or not curves[condition]:
         raise ValueError(f"no evaluation of the training condition {condition!r}")
     curve = sorted(curves[condition], key=lambda r: r["step"])
@@ -68,7 +77,8 @@ def build_result(card: TaskCard, *, learner: str, condition: str, profile: Profi
         raise ValueError(f"the evaluated conditions ran different control modes: {sorted(controls)}")
     (control_mode, control_mode_supported), = controls
     machine = describe_machine()
-    return {
+    marks = {} if source is None else {"source": source, "outside_learner": outside_learner}
+    return marks | {
         "schema": SCHEMA,
         "task": card.name,
         "env_id": card.env_id,
@@ -128,6 +138,7 @@ def validate_result(obj: Any, source: str = "result") -> dict:
     check_type(obj["finished"], "finished", source, bool)
     check_number(obj["wall_time_s"], "wall_time_s", source, minimum=0.0)
     check_type(obj["provenance"], "provenance", source, dict)
+    _check_source(obj, source)
     if not check_type(obj["curve"], "curve", source, list):
         raise ValueError(f"{source}: empty curve")
     _check_rows(obj["curve"], "curve", obj["metric"], source)
@@ -139,6 +150,22 @@ def validate_result(obj: Any, source: str = "result") -> dict:
     for k in (obj["metric"], "success_at_end"):
         check_rate(field_of(final, k, source), f"final.{k}", source)
     return obj
+
+
+SOURCES = ("builtin", "outside")
+"""A result's ``source``: absent or ``builtin`` (fixture-bench's own learners), or ``outside``."""
+
+
+def _check_source(obj: dict, source: str) -> None:
+    """An ``outside`` result names its learner, version and settings (``outside_learner``)."""
+    kind = obj.get("source", "builtin")
+    if kind not in SOURCES:
+        raise ValueError(f"{source}: source={kind!r} is not allowed; allowed: {', '.join(SOURCES)} (or absent: builtin)")
+    if kind != "outside":
+        return
+    who = check_type(obj.get("outside_learner"), "outside_learner", source, dict)
+    for k, t in (("name", str), ("version", str), ("settings", dict)):
+        check_type(field_of(who, k, source), f"outside_learner.{k}", source, t)
 
 
 def _check_rows(rows: list, field: str, metric: str, source: str) -> None:

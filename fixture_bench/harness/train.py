@@ -28,8 +28,8 @@ import torch
 import tyro
 
 from fixture_bench.cards import TaskCard, resolve_task
-from fixture_bench.harness.evaluate import (Evaluator, ProbePolicy, check_episode_range, condition_env_kwargs,
-                                            evaluate_policy, evaluation_conditions, record_episode_range)
+from fixture_bench.harness.evaluate import (BUILTIN_LEARNERS, ProbePolicy, check_episode_range,
+                                            condition_env_kwargs, evaluate_curves, evaluate_policy, record_episode_range)
 from fixture_bench.harness.results import RESULTS_DIR, build_result, check_result_free, result_path, write_result_file
 from fixture_bench.harness.stats import steps_to_threshold
 from fixture_bench.leaderboard_io import REPO_ROOT
@@ -98,8 +98,29 @@ class TrainConfig(HarnessConfig):
 class EvaluateConfig(HarnessConfig):
     """Evaluate a training run's checkpoints, or the scripted probe, under a task card's protocol."""
 
+    learner: str = "sac"
+    """``sac`` / ``ppo`` (a run of ours), ``probe`` (the card's scripted probe), or with ``--policy`` an outside
+    method's leaderboard name (e.g. ``sb3-sac``; not a built-in one)."""
     run_dir: Optional[Path] = None
     """The training run's folder (sac / ppo); default ``runs/<task>__<learner>__<condition>__seed<k>``."""
+    policy: Optional[str] = None
+    """An outside method: ``MODULE:FACTORY``, where ``FACTORY(path)`` loads one checkpoint file into a policy
+    (docs/submit.md). Importing MODULE runs its code: only name a module you trust."""
+    checkpoints: Optional[Path] = None
+    """With ``--policy``: the folder of its checkpoint files, each named with its training step
+    (``*_<steps>_steps.<ext>`` as SB3's CheckpointCallback writes, or ``step_<steps>.<ext>``)."""
+    checkpoint_glob: str = "*"
+    """With ``--policy``: which files of ``--checkpoints`` are checkpoints (e.g. ``'*.zip'``); subfolders and
+    names starting with a dot never are."""
+    policy_interface: Literal["numpy", "torch"] = "numpy"
+    """With ``--policy``: what the policy is given, a float32 ``(n, obs_dim)`` numpy array (rows as
+    ``make_single_env``'s observations) or the same as a torch tensor; it returns ``(n, action_dim)`` actions."""
+    learner_version: Optional[str] = None
+    """With ``--policy``: the method's version as its result records it, e.g. ``'stable-baselines3 2.9.2'``."""
+    learner_settings: Optional[str] = None
+    """With ``--policy``: the method's settings as a JSON object, e.g. ``'{"learning_rate": 0.0003}'``."""
+    training_wall_time_s: Optional[float] = None
+    """With ``--policy``: its training's wall time in seconds, if measured (recorded as 0 otherwise)."""
 
 
 def _track_learner(learner: str, reward_mode: str) -> str:
@@ -220,21 +241,10 @@ def evaluate_run(card: TaskCard, cfg: HarnessConfig, run_dir: Path, training_wal
     if training_wall_time_s is None:
         training_wall_time_s = float(last["wall_time_s"])
     t0 = time.perf_counter()
-    curves: dict[str, list[dict]] = {}
-    for cond in evaluation_conditions(card, cfg.condition):
-        cond_steps = steps if cond == cfg.condition else prof.cross_steps(steps)
-        rows = []
-        with Evaluator(card, cond, num_envs=cfg.eval_num_envs, reward_mode=cfg.reward_mode, env_wrapper=env_wrapper,
-                       extra_info_keys=extra_info_keys) as ev:
-            for s in cond_steps:
-                stats = ev.run(load_policy(ckpts[s]), prof.evaluation_episodes, episodes_from=cfg.episodes_from,
-                               first=cfg.first_episode)
-                row = stats.summary(s)
-                rows.append(row)
-                print(f"[evaluate {card.name} {learner} {cfg.condition} seed {cfg.seed}] in {cond}: step {s}: "
-                      f"{card.metric} {row[card.metric]:.2f} over {row['episodes']} episodes ({stats.wall_time_s:.0f} s)",
-                      flush=True)
-        curves[cond] = rows
+    curves = evaluate_curves(card, cfg.condition, prof, steps, lambda s, ev: load_policy(ckpts[s]),
+                             num_envs=cfg.eval_num_envs, reward_mode=cfg.reward_mode, env_wrapper=env_wrapper,
+                             extra_info_keys=extra_info_keys, episodes_from=cfg.episodes_from,
+                             first_episode=cfg.first_episode, label=f"{card.name} {learner} {cfg.condition} seed {cfg.seed}")
     write_eval_scalars(run_dir, _eval_points(curves[cfg.condition], card.metric))
     training = {"run_dir": str(run_dir), "config": stored, "summary": summary,
                 "checkpoints_saved": sorted(ckpts), "budget_steps": card.protocol.training_steps, **(training_extra or {})}
@@ -291,6 +301,16 @@ def train_main(cfg: TrainConfig, *, env_wrapper: Optional[Callable] = None, extr
 def evaluate_main(cfg: EvaluateConfig) -> dict:
     card = resolve_task(cfg.task)
     check_harness_args(cfg, card)
+    if cfg.policy is not None or cfg.checkpoints is not None:
+        from fixture_bench.harness.outside import evaluate_outside
+
+        return evaluate_outside(card, cfg)[0]
+    outside_only = [f for f in ("learner_version", "learner_settings", "training_wall_time_s") if getattr(cfg, f) is not None]
+    if outside_only:
+        raise ValueError(f"--{outside_only[0].replace('_', '-')} is for an outside method's --policy and --checkpoints")
+    if cfg.learner not in BUILTIN_LEARNERS:
+        raise ValueError(f"--learner={cfg.learner!r} is not a built-in learner ({', '.join(BUILTIN_LEARNERS)}); an "
+                         "outside method's checkpoints need --policy MODULE:FACTORY --checkpoints DIR (docs/submit.md)")
     if cfg.learner == PROBE:
         if cfg.run_dir is not None:
             raise ValueError("--run-dir is for a trained learner; the probe has no training run")
