@@ -90,7 +90,10 @@ class LazyPolicies(Mapping):
 
     def __getitem__(self, step: int):
         path = self.files[step]
-        policy = self.factory(str(path))
+        try:
+            policy = self.factory(str(path))
+        except Exception as e:  # the submitter's code: its failure names the file it was loading
+            raise ValueError(f"{path}: the factory failed to load it: {type(e).__name__}: {e}") from e
         if not callable(policy):
             raise ValueError(f"{path}: the factory returned a {type(policy).__name__}, not a callable policy")
         return policy
