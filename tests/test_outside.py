@@ -45,6 +45,18 @@ def test_gym_make_with_the_module_prefix_in_a_fresh_process():
     assert got["obs_shape"][0] == 1 and got["imported"] and got["unregistered"] == []
 
 
+def test_maniskills_own_demo_script_runs_a_task_by_its_prefixed_id():
+    # ManiSkill's random-action demo calls gym.make(args.env_id, ...) and has never heard of fixture-bench
+    out = subprocess.run([sys.executable, "-m", "mani_skill.examples.demo_random_action", "-e",
+                          "fixture_bench:FixturePegInsertion-v2", "-b", "cpu", "-rb", "cpu", "-o", "state",
+                          "--render-mode", "none", "-s", "0"], capture_output=True, text=True, timeout=240, env=ENV, cwd="/")
+    assert out.returncode == 0, out.stderr[-3000:]
+    # it stepped random actions until the episode ended: the task's 100-step time limit
+    assert "Action space Box(-1.0, 1.0, (3,), float32)" in out.stdout
+    steps = out.stdout.count("truncated tensor(")
+    assert steps == load_card("peg_insertion").max_episode_steps and out.stdout.count("truncated tensor([True])") == 1
+
+
 def test_a_numpy_policy_sees_make_single_env_observations():
     # the interface docs/submit.md promises: each row of the batch is make_single_env's observation of that episode
     from fixture_bench.harness.evaluate import CheckedPolicy, Evaluator
