@@ -23,7 +23,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "robustness": ("fixture_bench.robustness", "random-action episodes across fixture modes: NaNs, escapes, errors, memory"),
     "cards": ("fixture_bench.cards", "list, show and check the task cards (tasks/*.toml)"),
     "train": ("fixture_bench.harness.train", "train SAC or PPO under a task card's protocol, then evaluate its checkpoints into a result file"),
-    "evaluate": ("fixture_bench.harness.evaluate_cli", "evaluate a training run's checkpoints, or the scripted probe, into a result file"),
+    "evaluate": ("fixture_bench.harness.evaluate_cli", "evaluate a training run's checkpoints, the scripted probe, or an outside method's checkpoints (--policy) into a result file"),
     "leaderboard": ("fixture_bench.harness.leaderboard", "regenerate leaderboards/README.md, <task>.json and the figures from the result files"),
     "demos": ("fixture_bench.harness.demos", "the scripted probe's successful episodes as ManiSkill trajectories (.h5 + .json)"),
     "removal": ("fixture_bench.harness.removal", "the fixture-removal curriculum: continue a run trained with the optimal fixture while the fixture retreats"),

@@ -96,7 +96,8 @@ class TrainConfig(HarnessConfig):
 
 @dataclass
 class EvaluateConfig(HarnessConfig):
-    """Evaluate a training run's checkpoints, or the scripted probe, under a task card's protocol."""
+    """Evaluate a training run's checkpoints, the scripted probe, or an outside method's checkpoints (``--policy``,
+    ``--checkpoints``; docs/submit.md) under a task card's protocol."""
 
     learner: str = "sac"
     """``sac`` / ``ppo`` (a run of ours), ``probe`` (the card's scripted probe), or with ``--policy`` an outside
