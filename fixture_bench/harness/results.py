@@ -5,7 +5,7 @@ from typing import Any
 
 from fixture_bench._compat import REMOVED_IN
 from fixture_bench.results.store import (HARNESS_REQUIRED_KEYS as REQUIRED_KEYS,  # noqa: F401
-                                         HARNESS_SCHEMA as SCHEMA, build_result, card_sha256, check_result_free,
+                                         HARNESS_SCHEMA as SCHEMA, build_result, card_sha256, check_learner_name, check_result_free,
                                          load_task_results, result_path, validate_harness_result, write_result_file)
 
 warnings.warn(f"fixture_bench.harness.results moved to fixture_bench.results.store; the old name works until "
