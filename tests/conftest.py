@@ -114,11 +114,15 @@ def shared_env():
 
 @pytest.fixture
 def load_script(monkeypatch):
-    """``load_script(name)``: ``studies/<name>.py`` imported as module ``name`` (registered in ``sys.modules`` for
-    the test only: a script's dataclasses look their module up there)."""
+    """``load_script(name)``: ``studies/<name>.py`` (a one-off study) or ``scripts/<name>.py`` (``gpu_check``) imported
+    as module ``name`` (registered in ``sys.modules`` for the test only: a script's dataclasses look their module up
+    there)."""
 
     def load(name: str):
-        spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parents[1] / "studies" / f"{name}.py")
+        root = Path(__file__).resolve().parents[1]
+        path = next((p for p in (root / "studies" / f"{name}.py", root / "scripts" / f"{name}.py") if p.is_file()), None)
+        assert path is not None, f"no studies/{name}.py or scripts/{name}.py"
+        spec = importlib.util.spec_from_file_location(name, path)
         mod = importlib.util.module_from_spec(spec)
         monkeypatch.setitem(sys.modules, name, mod)
         spec.loader.exec_module(mod)

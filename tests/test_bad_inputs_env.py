@@ -55,7 +55,7 @@ CONSTRUCTION = [
     ("cpu-two-envs", dict(sim_backend="physx_cpu", num_envs=2), ValueError,
      r"sim_backend='physx_cpu' simulates one env per process, got num_envs=2; use a CUDA backend or .*make_vec_env"),
     ("schedule-str", dict(fixture_schedule="bogus"), ValueError,
-     r"fixture_schedule must be a schedule such as fixture_bench\.fixtures\.StepwiseRetreat .*, got 'bogus'"),
+     r"fixture_schedule must be a schedule such as fixture_bench\.scene\.fixtures\.StepwiseRetreat .*, got 'bogus'"),
     ("schedule-teleports", dict(fixture_schedule=StepwiseRetreat(speed_m_per_s=1e6)), ValueError,
      r"fixture_schedule\.speed_m_per_s=1000000\.0 m/s moves the fixture more than its thinnest dimension .*allowed: up to"),
     ("control-pd_joint_pos", dict(control_mode="pd_joint_pos"), ValueError,

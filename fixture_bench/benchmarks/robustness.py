@@ -469,7 +469,7 @@ def run(cfg: RobustnessConfig) -> dict:
     conds = conditions()
     if cfg.resume is not None:
         stored = json.loads(Path(cfg.resume).read_text())
-        if stored.get("schema") != SCHEMAS["robustness"] + "+partial":
+        if stored.get("schema") != SCHEMAS["robustness"].schema + "+partial":
             raise ValueError(f"--resume {cfg.resume} is not a robustness checkpoint (schema {stored.get('schema')!r})")
         _check_resume(cfg, stored)
         run_id, start_episode = stored["run_id"], stored["episodes_done"]
@@ -492,7 +492,7 @@ def run(cfg: RobustnessConfig) -> dict:
 
     def snapshot(done: int, final: bool) -> dict:
         return dict(
-            schema=SCHEMAS["robustness"] + ("" if final else "+partial"),
+            schema=SCHEMAS["robustness"].schema + ("" if final else "+partial"),
             kind="robustness",
             run_id=run_id,
             date_utc=date,
@@ -542,7 +542,7 @@ def run(cfg: RobustnessConfig) -> dict:
     checks = snap["tally"]["checks"]
     violations_ok = all(checks[k]["count"] == 0 for k in checks)
     result = dict(
-        schema=SCHEMAS["robustness"],
+        schema=SCHEMAS["robustness"].schema,
         kind="robustness",
         run_id=run_id,
         date_utc=date,

@@ -490,7 +490,7 @@ def run(cfg: BenchConfig) -> dict:
     summary = summarize(runs, cfg)
     with_resets = [s for s in summary if s["resets"]]
     result = dict(
-        schema=SCHEMAS["throughput"],
+        schema=SCHEMAS["throughput"].schema,
         kind="throughput",
         date_utc=date,
         wall_time_s=time.time() - t_start,
