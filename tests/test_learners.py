@@ -73,8 +73,10 @@ def test_sac_target_against_hand_computed_value():
 
 
 def test_sac_update_matches_the_textbook_update_bit_for_bit():
-    """The update's two shortcuts change no number: the actor's loss through critics with detached weights (their
-    weight gradients, computed and discarded before, are skipped) and foreach Adam."""
+    """The update's shortcuts change no number: the actor's loss through critics with detached weights (their
+    weight gradients, computed and discarded before, are skipped) and the target critics' Polyak step as one foreach
+    lerp. Both sides use the learner's fused Adam here; that fused Adam equals the textbook's to float rounding is
+    tests/test_sac_speed.py's."""
     import torch.nn.functional as F
 
     cfg = SACConfig(batch_size=16)
@@ -107,7 +109,8 @@ def test_sac_update_matches_the_textbook_update_bit_for_bit():
         torch.manual_seed(0)
         agent, opts = _make_agent({"state": (7,)}, 3, cfg, -torch.ones(3), torch.ones(3), torch.device("cpu"))
         if step is textbook:
-            opts = {k: torch.optim.Adam(o.param_groups[0]["params"], lr=o.param_groups[0]["lr"]) for k, o in opts.items()}
+            opts = {k: torch.optim.Adam(o.param_groups[0]["params"], lr=o.param_groups[0]["lr"], fused=True)
+                    for k, o in opts.items()}
         g = torch.Generator().manual_seed(1)
         for _ in range(5):
             batch = (torch.randn(16, 7, generator=g), 2 * torch.rand(16, 3, generator=g) - 1, -torch.rand(16, generator=g),

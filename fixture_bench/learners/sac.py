@@ -433,9 +433,8 @@ def update(agent: SACAgent, opts: dict, batch, cfg: SACConfig, bounds: Optional[
     alpha_loss.backward()
     opts["alpha"].step()
 
-    with torch.no_grad():
-        for p, tp in zip(agent.critic.parameters(), agent.critic_target.parameters()):
-            tp.lerp_(p, cfg.tau)
+    with torch.no_grad():  # Polyak averaging, one foreach kernel over all the critics' tensors (lerp_ each, batched)
+        torch._foreach_lerp_(list(agent.critic_target.parameters()), list(agent.critic.parameters()), cfg.tau)
     return {"critic_loss": critic_loss.detach(), "actor_loss": actor_loss.detach(), "alpha": alpha,
             "entropy": -logp.detach().mean(), "q_mean": q.detach().mean(), "q_max": q.detach().max(),
             "target_mean": target.mean(), "clip_frac": (target != unclipped).float().mean(),
@@ -444,12 +443,12 @@ def update(agent: SACAgent, opts: dict, batch, cfg: SACConfig, bounds: Optional[
 
 def _make_agent(shapes: dict, act_dim: int, cfg: SACConfig, low, high, device) -> tuple[SACAgent, dict]:
     agent = SACAgent(shapes, act_dim, cfg, low.cpu(), high.cpu()).to(device)
-    # foreach: one kernel per operation over all parameters instead of a Python loop over them (torch's default
-    # on CUDA only); the same arithmetic, bit for bit, ~10% of an update's time on the 2-core CPU
+    # fused: Adam's whole step in one kernel per parameter group (foreach would be one per operation); Adam's
+    # arithmetic to float rounding (docs/inner_loop_cost.md)
     opts = {
-        "actor": torch.optim.Adam(agent.actor.parameters(), lr=cfg.policy_lr, foreach=True),
-        "critic": torch.optim.Adam(agent.critic.parameters(), lr=cfg.q_lr, foreach=True),
-        "alpha": torch.optim.Adam([agent.log_alpha], lr=cfg.alpha_lr, foreach=True),
+        "actor": torch.optim.Adam(agent.actor.parameters(), lr=cfg.policy_lr, fused=True),
+        "critic": torch.optim.Adam(agent.critic.parameters(), lr=cfg.q_lr, fused=True),
+        "alpha": torch.optim.Adam([agent.log_alpha], lr=cfg.alpha_lr, fused=True),
     }
     return agent, opts
 
