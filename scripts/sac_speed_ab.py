@@ -13,11 +13,13 @@ The evaluation comes on top (it is the same code on both sides).
     python scripts/sac_speed_ab.py                                     # peg, old = 5ed3ca9
     python scripts/sac_speed_ab.py --threads 2                          # both sides with 2 torch threads
     python scripts/sac_speed_ab.py --new-args "--hidden 128 128"        # what a narrower network would cost (new side)
+    python scripts/sac_speed_ab.py --json-out leaderboards/experiments/sac_speed_ab__peg__<what>.json   # keep a record
 """
 
 from __future__ import annotations
 
 import importlib.util
+import os
 import shlex
 import statistics
 import subprocess
@@ -26,6 +28,7 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Optional
 
 import torch
 import tyro
@@ -54,6 +57,9 @@ class ABConfig:
     """torch intra-op threads of both sides."""
     new_args: str = ""
     """SAC options over the card's for the new side only (``--hidden 128 128``): a setting's cost, not the same math."""
+    json_out: Optional[Path] = None
+    """Write the timings as a study record (command, commit, machine, load averages before and after); never
+    overwrites."""
 
 
 def load_reference(commit: str):
@@ -86,6 +92,13 @@ def _batches(n: int, b: int, obs_dim: int, act_dim: int, gamma: float, seed: int
 def main(cfg: ABConfig) -> dict:
     if cfg.threads < 1 or cfg.blocks < 1 or cfg.updates_per_block < 1 or cfg.steps_per_block < 1:
         raise ValueError("threads, blocks, updates_per_block and steps_per_block must be >= 1")
+    rec = None
+    if cfg.json_out is not None:
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from study_json import StudyRecord  # beside this script; refuses an existing path before any work
+
+        rec = StudyRecord.start("sac_speed_ab", sys.argv, cfg.json_out)
+    load_before = os.getloadavg()
     torch.set_num_threads(cfg.threads)
     card = resolve_task(cfg.task)
     old_sac = load_reference(cfg.reference)
@@ -156,7 +169,12 @@ def main(cfg: ABConfig) -> dict:
     finally:
         envs.close()
 
-    out = {}
+    out = {"task": card.name, "threads": cfg.threads, "reference": cfg.reference, "new_args": cfg.new_args,
+           "blocks": cfg.blocks, "updates_per_block": cfg.updates_per_block, "steps_per_block": cfg.steps_per_block,
+           "load_avg_before": list(load_before), "load_avg_after": list(os.getloadavg()),
+           "max_param_diff_after_20_updates": diff if same else None,
+           "per_update_ms_blocks": {k: [round(v * 1e3, 3) for v in per_update[k]] for k in per_update},
+           "per_env_step_ms_blocks": {k: [round(v * 1e3, 3) for v in per_step[k]] for k in per_step}}
     steps = card.protocol.training_steps
     print(f"{card.name}, torch threads {cfg.threads}, {cfg.blocks} blocks per side"
           + (f", new side with {cfg.new_args!r}" if cfg.new_args else ""))
@@ -173,6 +191,10 @@ def main(cfg: ABConfig) -> dict:
     out["step_ratio_old_over_new"] = statistics.median(ratios_s)
     print(f"old / new per update: median {out['update_ratio_old_over_new']:.3f} (blocks {min(ratios_u):.2f}-{max(ratios_u):.2f}); "
           f"per env step: median {out['step_ratio_old_over_new']:.3f} (blocks {min(ratios_s):.2f}-{max(ratios_s):.2f})")
+    print(f"load averages (1, 5, 15 min) before {tuple(round(x, 2) for x in load_before)}, after "
+          f"{tuple(round(x, 2) for x in out['load_avg_after'])}")
+    if rec is not None:
+        print(f"wrote {rec.write([out])}")
     return out
 
 
