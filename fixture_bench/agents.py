@@ -160,7 +160,8 @@ class PandaFixtureBench(Panda):
       (``PlanarPitchEEController``), plus a gripper command (> 0 opens, otherwise closed and squeezing).
     - ``pd_ee_impedance_pos_held`` / ``pd_ee_impedance_pose_held``: Cartesian impedance control through joint
       torques (``fixture_bench.impedance``), 3-D / 6-D deltas of the impedance target (±2 cm, ±0.1 rad), gripper
-      held closed; physics at 100 Hz or faster on physx_cpu, 1 kHz on physx_cuda. No task lists them yet.
+      held closed; physics at 100 Hz or faster on physx_cpu, 1 kHz on physx_cuda. FixturePegInsertion-v2 offers
+      ``pd_ee_impedance_pos_held`` opt-in (its default stays ``pd_ee_delta_pos_held``).
 
     All of ManiSkill's Panda modes stay available.
     """
@@ -213,6 +214,18 @@ class PandaFixtureBench(Panda):
                                               rot_limit_rad=float(pose_arm.rot_upper), torque_limit_nm=self.arm_force_limit)
             configs[mode] = dict(arm=arm, gripper=deepcopy(held))
         return configs
+
+
+IMPEDANCE_MODES = ("pd_ee_impedance_pos_held", "pd_ee_impedance_pose_held")
+"""The robot's Cartesian impedance modes (``fixture_bench.impedance``): torques every physics step, a physics rate
+they need (``EEImpedanceControllerConfig.required_sim_freq_hz``)."""
+
+
+def impedance_config(mode: str) -> EEImpedanceControllerConfig:
+    """The arm's controller config of the impedance mode ``mode`` (one of ``IMPEDANCE_MODES``), without a scene."""
+    if mode not in IMPEDANCE_MODES:
+        raise ValueError(f"{mode!r} is not an impedance control mode; those: {', '.join(IMPEDANCE_MODES)}")
+    return PandaFixtureBench._controller_configs.fget(object.__new__(PandaFixtureBench))[mode]["arm"]
 
 
 @functools.lru_cache(maxsize=None)

@@ -28,6 +28,7 @@ through the articulation's ``qf`` (the arm's joint drives are set to zero stiffn
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import numbers
 from dataclasses import dataclass
@@ -155,6 +156,21 @@ class EEImpedanceControllerConfig(ControllerConfig):
             raise ValueError(f"torque_limit_nm must be one positive number per joint ({len(self.joint_names)}: "
                              f"{list(self.joint_names)}) or None, got {self.torque_limit_nm!r}")
 
+    def required_sim_freq_hz(self, gpu: bool) -> int:
+        """The lowest physics rate (Hz) this config runs at: ``min_sim_freq_hz_explicit`` where the damping is explicit
+        (physx_cuda, which has no mass matrix, or ``explicit_damping``), else ``min_sim_freq_hz``."""
+        return self.min_sim_freq_hz_explicit if gpu or self.explicit_damping else self.min_sim_freq_hz
+
+    def record(self) -> dict:
+        """The config as a result file records it: every field that shapes the law (gains with their units in the
+        names, limits, options, rates), JSON-ready; not the URDF's path (a machine's install location)."""
+        out = {}
+        for f in dataclasses.fields(self):
+            if f.name in ("urdf_path", "controller_cls"):
+                continue
+            v = getattr(self, f.name)
+            out[f.name] = list(v) if isinstance(v, tuple) else v
+        return out
 
 class EEImpedanceController(BaseController):
     """Cartesian impedance / operational-space control of ``config.ee_link`` through joint torques (see the
@@ -169,7 +185,7 @@ class EEImpedanceController(BaseController):
         if sim_freq is None:
             sim_freq = round(1.0 / articulation.px.timestep)
         self._explicit = articulation.device.type == "cuda" or config.explicit_damping
-        needed = config.min_sim_freq_hz_explicit if self._explicit else config.min_sim_freq_hz
+        needed = config.required_sim_freq_hz(articulation.device.type == "cuda")
         if sim_freq < needed:
             raise ValueError(
                 f"the impedance controller needs a physics rate of at least {needed} Hz with "
@@ -275,6 +291,15 @@ class EEImpedanceController(BaseController):
     def target_pose_at_base(self) -> tuple[torch.Tensor, torch.Tensor]:
         """The impedance target: position (n, 3) and wxyz quaternion (n, 4), robot-base frame."""
         return self._target_p.clone(), self._target_q.clone()
+
+    def set_target_box(self, low_m, high_m) -> None:
+        """Clamp the position target to the box ``low_m``..``high_m`` (robot-base frame, metres; a task's workspace)
+        from the next action on; recorded in ``config`` (``target_low_m``, ``target_high_m``)."""
+        low, high = tuple(float(v) for v in low_m), tuple(float(v) for v in high_m)
+        dataclasses.replace(self.config, target_low_m=low, target_high_m=high)  # checks the box as the config does
+        self.config.target_low_m, self.config.target_high_m = low, high
+        f = dict(dtype=torch.float32, device=self.device)
+        self._bounds = (torch.tensor(low, **f), torch.tensor(high, **f))
 
     # ------------------------------------------------------------------ control
     def reset(self):

@@ -544,7 +544,7 @@ def render_throughput(results: list[tuple[Path, dict]], command: str) -> str:
 
 
 def render_robustness(results: list[tuple[Path, dict]], command: str) -> str:
-    headers = ["date (UTC)", "machine", "commit", "env", "episodes", "conditions", "passed", "non-finite", "out of workspace",
+    headers = ["date (UTC)", "machine", "commit", "env", "control mode", "episodes", "conditions", "passed", "non-finite", "out of workspace",
                "too fast", "velocity spikes", "hand too fast", "blocked success", "exceptions", "max peg displacement speed m/s",
                "max reported peg speed m/s", "max speed / bound", "RSS growth", "file"]
     rows = []
@@ -552,7 +552,8 @@ def render_robustness(results: list[tuple[Path, dict]], command: str) -> str:
         m, ch, mem = r["machine"], r["checks"], r["memory"]
         growth = mem.get("growth_fraction")
         rows.append([
-            r["date_utc"], _machine_cell(m), _commit_cell(m), r["config"].get("env_id"), r["episodes_done"],
+            r["date_utc"], _machine_cell(m), _commit_cell(m), r["config"].get("env_id"),
+            r.get("control_mode", "not recorded (the task's default then)"), r["episodes_done"],
             len(r["conditions"]), r["passed"], ch["non_finite"]["count"], ch["out_of_workspace"]["count"],
             ch["too_fast"]["count"], ch["velocity_spike"]["count"], ch["hand_too_fast"]["count"], ch["blocked_success"]["count"],
             ch["exceptions"]["count"], ch["too_fast"].get("max_displacement_speed_m_s"), ch["too_fast"].get("max_speed_m_s"),

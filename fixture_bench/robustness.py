@@ -4,6 +4,7 @@ what must never happen.
     python -m fixture_bench.robustness                       # 1,000 episodes, ~10 min on one core
     python -m fixture_bench.robustness --episodes 50 --memory-baseline-episodes 10
     python -m fixture_bench.robustness --resume leaderboards/results/robustness/partial/<run>.json
+    python -m fixture_bench.robustness --control-mode pd_ee_impedance_pos_held   # an opt-in mode the task offers
 
 Conditions (episode ``i`` runs condition ``i mod 14`` with seed ``seed + i``): fixture ``none``; each of
 ``optimal``, ``suboptimal``, ``blocking`` and ``custom`` (a random feasible pose from the pose space) with the
@@ -85,6 +86,9 @@ class RobustnessConfig:
     """Random-action episodes in total (over all conditions)."""
     env_id: Annotated[str, tyro.conf.arg(name="task")] = "FixturePegInsertion-v2"
     """Task to check (``--task`` on the command line: a card name, a card path or an env ID; kept as the env ID)."""
+    control_mode: Optional[str] = None
+    """The task's control mode (one of its ``supported_control_modes``, e.g. the peg's opt-in
+    ``pd_ee_impedance_pos_held``); None: its default. The result file records it (and an impedance mode's config)."""
     held_actor: str = "peg"
     """Attribute of the unwrapped env holding the free object that is tracked (position and velocity)."""
     seed: int = 0
@@ -145,6 +149,13 @@ class RobustnessConfig:
         from fixture_bench.cards import resolve_task
 
         object.__setattr__(self, "env_id", resolve_task(self.env_id, "--task (RobustnessConfig.env_id)").env_id)
+        if self.control_mode is not None:
+            from mani_skill.utils.registration import REGISTERED_ENVS
+
+            offered = REGISTERED_ENVS[self.env_id].cls.supported_control_modes
+            if self.control_mode not in offered:
+                raise ValueError(f"--control-mode {self.control_mode!r} is not a mode {self.env_id} offers; allowed: "
+                                 f"{', '.join(offered)}")
         for k in ("episodes", "max_episode_steps", "memory_baseline_episodes", "checkpoint_every", "max_exceptions",
                   "retreat_interval_steps"):
             v = getattr(self, k)
@@ -207,6 +218,8 @@ def make_envs(cfg: RobustnessConfig) -> dict[tuple[bool, bool, bool], Any]:
         if c.retreat:
             kw["fixture_schedule"] = StepwiseRetreat(step_m=cfg.retreat_step_m, interval_steps=cfg.retreat_interval_steps,
                                                      max_distance_m=cfg.retreat_max_m, speed_m_per_s=cfg.retreat_speed_m_s)
+        if cfg.control_mode is not None:
+            kw["control_mode"] = cfg.control_mode
         env = gym.make(cfg.env_id, num_envs=1, sim_backend="physx_cpu", render_backend="cpu", obs_mode="state", **kw)
         if not hasattr(env.unwrapped, cfg.held_actor):
             raise ValueError(f"{cfg.env_id} has no attribute {cfg.held_actor!r} to track (held_actor)")
@@ -441,10 +454,12 @@ def _config_dict(cfg: RobustnessConfig) -> dict:
 
 def _check_resume(cfg: RobustnessConfig, stored: dict) -> None:
     mine = _config_dict(cfg)
-    diff = [f.name for f in fields(cfg) if f.name not in _NOT_COMPARED and mine[f.name] != stored["config"][f.name]]
+    # a setting a checkpoint predates (control_mode) was its default then
+    theirs = {"control_mode": None, **stored["config"]}
+    diff = [f.name for f in fields(cfg) if f.name not in _NOT_COMPARED and mine[f.name] != theirs[f.name]]
     if diff:
         raise ValueError(f"--resume {cfg.resume}: settings differ from the checkpoint's: "
-                         + ", ".join(f"{k}={mine[k]!r} (checkpoint {stored['config'][k]!r})" for k in diff))
+                         + ", ".join(f"{k}={mine[k]!r} (checkpoint {theirs[k]!r})" for k in diff))
     if cfg.episodes < stored["episodes_done"]:
         raise ValueError(f"--episodes {cfg.episodes} is below the {stored['episodes_done']} the checkpoint already ran")
 
@@ -490,7 +505,7 @@ def run(cfg: RobustnessConfig) -> dict:
         checkpoint_path = results_dir / "partial" / f"{run_id}.json"
     t0 = time.time()
     envs = make_envs(cfg)
-    control = next(iter(envs.values())).unwrapped.control_mode_record  # every env is made with the task's default mode
+    control = next(iter(envs.values())).unwrapped.control_mode_record  # every env is made with the same mode
     segment = dict(start_episode=start_episode, baseline_episode=None, baseline_rss_bytes=None, end_episode=None,
                    end_rss_bytes=None, rss_trace=[])
     segments.append(segment)

@@ -29,7 +29,9 @@ from mani_skill.utils.structs.pose import Pose
 from mani_skill.utils.structs.types import SceneConfig, SimConfig
 
 from fixture_bench import agents  # noqa: F401  (registers the robot)
-from fixture_bench.agents import EE_DELTA_POS_LIMIT_M, NOMINAL_BASE, PANDA_REST_TCP_OFFSET, as_action_tensor, control_modes
+from fixture_bench.agents import (EE_DELTA_POS_LIMIT_M, IMPEDANCE_MODES, NOMINAL_BASE, PANDA_REST_TCP_OFFSET, as_action_tensor,
+                                  control_modes, impedance_config)
+from fixture_bench.impedance import EEImpedanceController
 from fixture_bench.fixtures import (
     PARKED_POSITION,
     BoxGeometry,
@@ -223,6 +225,7 @@ class FixtureTaskEnv(BaseEnv):
         if kwargs.get("control_mode") is None:
             kwargs["control_mode"] = self.default_control_mode
         self._check_control_mode(kwargs["control_mode"], allow_unsupported_control_mode)
+        self._check_control_rate(kwargs)
         super().__init__(*args, robot_uids=robot_uids, **kwargs)
 
     def _check_control_mode(self, mode, allow_unsupported: bool) -> None:
@@ -247,11 +250,38 @@ class FixtureTaskEnv(BaseEnv):
                              f"own control modes ({', '.join(self.supported_control_modes)}); with control_mode {mode!r} "
                              "pass uncertainty={'motor_noise': 0.0}")
 
+    def _check_control_rate(self, kwargs: dict) -> None:
+        """An impedance mode's physics rate (docs/impedance.md), checked before anything is built: implicit damping
+        on physx_cpu needs ``min_sim_freq_hz`` (100 Hz), explicit damping on physx_cuda ``min_sim_freq_hz_explicit``
+        (1 kHz)."""
+        mode = kwargs["control_mode"]
+        if mode not in IMPEDANCE_MODES:
+            return
+        backend = kwargs.get("sim_backend", "auto").partition(":")[0]
+        gpu = backend in ("gpu", "cuda", "physx_cuda") or (backend == "auto" and kwargs.get("num_envs", 1) > 1)
+        needed = impedance_config(mode).required_sim_freq_hz(gpu)
+        hz = _sim_freq(kwargs, self.cfg.sim_freq)
+        if hz < needed:
+            source = ("sim_config's sim_freq" if isinstance(kwargs.get("sim_config"), (dict, SimConfig)) and hz != self.cfg.sim_freq
+                      else "the task config's sim_freq")
+            damping = ("explicit damping on physx_cuda (no mass matrix there): it diverges on the light wrist below it"
+                       if gpu else "implicit damping on physx_cpu")
+            raise ValueError(f"control_mode {mode!r} needs a physics rate of at least {needed} Hz with {damping} "
+                             f"(docs/impedance.md), got sim_freq {hz} Hz ({source}); pass sim_config=dict(sim_freq={needed}) "
+                             f"or faster, a multiple of the control rate ({self.cfg.control_freq} Hz)")
+
     @property
     def control_mode_record(self) -> dict:
         """What a result file records of the control mode: its name, and False for ``control_mode_supported`` where
-        it is not one of ``supported_control_modes`` (``allow_unsupported_control_mode=True``)."""
-        return {"control_mode": self.control_mode, "control_mode_supported": self.control_mode_supported}
+        it is not one of ``supported_control_modes`` (``allow_unsupported_control_mode=True``); under an impedance
+        mode also ``controller``, the arm controller's config (gains, limits, the target box, the physics rate; the
+        rate it ran at is the result's ``sim_freq_hz``)."""
+        record = {"control_mode": self.control_mode, "control_mode_supported": self.control_mode_supported}
+        if self.control_mode in IMPEDANCE_MODES:
+            arm = self.agent.controller.controllers["arm"]
+            record["controller"] = arm.config.record() | {"sim_freq_hz": int(self.sim_freq),
+                                                          "damping": "explicit" if arm._explicit else "implicit"}
+        return record
 
     def _check_fixture_speed(self, speed, what: str) -> None:
         if not (isinstance(speed, (int, float)) and not isinstance(speed, bool) and math.isfinite(speed) and speed > 0):
@@ -274,6 +304,12 @@ class FixtureTaskEnv(BaseEnv):
     def _load_agent(self, options: dict):
         # the robot's base is placed per episode (_initialize_robot); it loads at the nominal one
         super()._load_agent(options, sapien.Pose(p=list(NOMINAL_BASE)))
+        arm = self.agent.controller.controllers.get("arm") if hasattr(self.agent.controller, "controllers") else None
+        if isinstance(arm, EEImpedanceController):
+            # the IK modes clamp their target to tcp_workspace() (_clamp_to_workspace); the impedance target is
+            # accumulated inside the controller, so the same box goes there, in the base frame (the base is never rotated)
+            arm.set_target_box([r + d for r, d in zip(PANDA_REST_TCP_OFFSET, self.cfg.tcp_workspace_low_m)],
+                               [r + d for r, d in zip(PANDA_REST_TCP_OFFSET, self.cfg.tcp_workspace_high_m)])
 
     # ------------------------------------------------------------------------------------------ #
     # Hooks a task implements

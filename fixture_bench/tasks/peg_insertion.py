@@ -125,6 +125,9 @@ class FixturePegInsertionEnv(FixtureTaskEnv):
     """
 
     reference_name = "hole"
+    # Opt-in: Cartesian impedance control (fixture_bench.impedance, docs/impedance.md), the same 3-D action as a delta of
+    # the accumulated impedance target; the default stays the IK mode (a compliant default would be a v3)
+    supported_control_modes = ("pd_ee_delta_pos_held", "pd_ee_impedance_pos_held")
     _TASK_STATE = FixtureTaskEnv._TASK_STATE + ("_hole_xy",)
     # σ_along 2 cm (a depth camera's error at ~1 m): a blind search must drag the peg over ±2σ of box top
     default_uncertainty = UncertaintyConfig(sigma_along_m=0.02)
