@@ -161,7 +161,7 @@ class PandaFixtureBench(Panda):
     - ``pd_ee_impedance_pos_held`` / ``pd_ee_impedance_pose_held``: Cartesian impedance control through joint
       torques (``fixture_bench.impedance``), 3-D / 6-D deltas of the impedance target (±2 cm, ±0.1 rad), gripper
       held closed; physics at 100 Hz or faster on physx_cpu, 1 kHz on physx_cuda. FixturePegInsertion-v2 offers
-      ``pd_ee_impedance_pos_held`` opt-in (its default stays ``pd_ee_delta_pos_held``).
+      ``pd_ee_impedance_pos_held`` and FixtureWrench-v1 ``pd_ee_impedance_pose_held`` opt-in (their defaults stay IK).
 
     All of ManiSkill's Panda modes stay available.
     """

@@ -17,9 +17,10 @@ What is compared
   1, so *every reset rebuilds the scene* (~0.1 s). This is the task as ManiSkill ships it and the reference
   the target ratio (``target_ratio``, 0.9) is checked against, with resets.
 - ``ours_impedance`` (``--impedance``, opt-in): ours with the Cartesian impedance mode of the same action space
-  (``IMPEDANCE_MODE_OF``: ``pd_ee_impedance_pos_held`` for the peg) through ``allow_unsupported_control_mode=True``,
-  which the result file records (``control_mode_supported`` False); a task with motor noise (the wrench) runs
-  this variant without it (``uncertainty={"motor_noise": 0.0}``: the noise acts on the IK modes only). Physics at the task's rate on physx_cpu (the
+  (``IMPEDANCE_MODE_OF``: ``pd_ee_impedance_pos_held`` for the peg) through ``allow_unsupported_control_mode=True``
+  (a task that does not offer the mode; the result file records ``control_mode_supported``, True for the peg and the
+  wrench, which offer it opt-in); a task with motor noise (the wrench) runs this variant without it
+  (``uncertainty={"motor_noise": 0.0}``, as the throughput rows have always run it). Physics at the task's rate on physx_cpu (the
   damping is implicit there), at 1 kHz on physx_cuda (explicit damping; ``docs/impedance.md``). Its ratios to ours
   and to the references are ``impedance_ratios`` of each summary row.
 - ``reference_no_reconfig``: the same with ``reconfiguration_freq=0`` (resets only re-place the objects): the

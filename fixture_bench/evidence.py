@@ -11,6 +11,7 @@ regenerates its leaderboard table from all result files.
     python -m fixture_bench.evidence                 # peg insertion, 40 seeds, ~6 min on 2 CPU cores
     python -m fixture_bench.evidence --task FixtureWrench-v1
     python -m fixture_bench.evidence --seeds 20
+    python -m fixture_bench.evidence --control-mode pd_ee_impedance_pos_held   # an opt-in mode: its own table section
     python -m fixture_bench.evidence --render-only --accept-dirty   # keep earlier dirty runs in the table, marked
 """
 
@@ -32,7 +33,8 @@ from mani_skill.utils.registration import REGISTERED_ENVS
 import fixture_bench  # noqa: F401  (registers the tasks)
 from fixture_bench import leaderboard_io as lio
 from fixture_bench.scripted import scripted_policies
-from fixture_bench.scripted import run_scripted_episodes
+from fixture_bench.scripted import TcpRelativeActions, run_scripted_episodes
+from fixture_bench.agents import IMPEDANCE_MODES
 from fixture_bench.cards import METRIC_INFO_KEYS, end_of_episode_metrics, load_card, resolve_task
 from fixture_bench.progress import progress
 
@@ -77,6 +79,13 @@ def _noise_and_timing(env) -> dict:
     }
 
 
+def _ee_action_limit_mm(env) -> float:
+    """The hand's translation per control step at action ±1, mm: the IK modes' ``pos_upper``, the impedance modes'
+    ``pos_limit_m`` (a delta of the accumulated target)."""
+    arm = env.unwrapped.agent.controller.controllers["arm"].config
+    return float(arm.pos_limit_m if hasattr(arm, "pos_limit_m") else arm.pos_upper) * 1000
+
+
 def _peg_parameters(env) -> dict:
     base = env.unwrapped
     c = base.cfg
@@ -86,7 +95,7 @@ def _peg_parameters(env) -> dict:
         "wall_height_mm": c.wall_height_m * 1000,
         "fingers_along_approach": c.fingers_along_approach,
         "gripper_stiffness": base.agent.gripper_stiffness,
-        "ee_action_limit_mm": float(base.agent.controller.controllers["arm"].config.pos_upper) * 1000,
+        "ee_action_limit_mm": _ee_action_limit_mm(env),
         "peg_friction": c.peg_friction,
         "top_friction": c.top_friction,
         "bore_friction": c.bore_friction,
@@ -105,7 +114,7 @@ def _wrench_parameters(env) -> dict:
         "grasp_distance_mm": c.grasp_distance_m * 1000,
         "support_half_size_mm": [h * 1000 for h in c.support_half_size_m],
         "gripper_stiffness": base.agent.gripper_stiffness,
-        "ee_action_limit_mm": float(base.agent.controller.controllers["arm"].config.pos_upper) * 1000,
+        "ee_action_limit_mm": _ee_action_limit_mm(env),
         "wrench_friction": c.wrench_friction,
         "bolt_friction": c.bolt_friction,
     } | _noise_and_timing(env)
@@ -192,9 +201,25 @@ class EvidenceConfig:
     accept_dirty: bool = False
     """Keep result files that ran from a checkout with uncommitted code in the table (marked 'dirty, accepted');
     without it such a file raises when the table is regenerated."""
+    control_mode: Optional[str] = None
+    """One of the task's ``supported_control_modes`` (e.g. the peg's opt-in ``pd_ee_impedance_pos_held``); None: its
+    default. The result file records it, and a run under another mode than the default gets its own table section."""
+    tcp_relative_actions: bool = False
+    """Under an impedance mode: wrap each scripted policy in ``fixture_bench.scripted.TcpRelativeActions`` (its action
+    puts the accumulated target at TCP + delta, the IK modes' meaning) instead of running it unchanged."""
 
     def __post_init__(self):
         self.env_id = resolve_task(self.env_id, "--task (EvidenceConfig.env_id)").env_id
+        if self.control_mode is not None:
+            offered = REGISTERED_ENVS[self.env_id].cls.supported_control_modes
+            if self.control_mode not in offered:
+                raise ValueError(f"--control-mode {self.control_mode!r} is not a mode {self.env_id} offers; allowed: "
+                                 f"{', '.join(offered)}")
+        if not isinstance(self.tcp_relative_actions, bool):
+            raise TypeError(f"tcp_relative_actions must be True or False, got {self.tcp_relative_actions!r}")
+        if self.tcp_relative_actions and self.control_mode not in IMPEDANCE_MODES:
+            raise ValueError(f"--tcp-relative-actions adapts the scripted policies to an impedance mode's accumulated target; "
+                             f"it needs --control-mode one of {', '.join(IMPEDANCE_MODES)}, got {self.control_mode!r}")
 
 
 def wilson_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -229,6 +254,11 @@ def run_conditions(cfg: EvidenceConfig) -> tuple[list[dict], dict]:
         raise ValueError(f"env_kwargs_json is not JSON: {cfg.env_kwargs_json!r} ({e})") from e
     if not isinstance(extra, dict):
         raise ValueError(f"env_kwargs_json must be a JSON object, got {cfg.env_kwargs_json!r}")
+    if cfg.control_mode is not None:
+        if "control_mode" in extra:
+            raise ValueError(f"give the control mode once: --control-mode {cfg.control_mode!r} and env_kwargs_json's "
+                             f"control_mode {extra['control_mode']!r}")
+        extra["control_mode"] = cfg.control_mode
     env = gym.make(cfg.env_id, fixture="optimal", obs_mode="state_dict", sim_backend="physx_cpu", render_backend="cpu", **extra)
     seeds = list(range(cfg.first_seed, cfg.first_seed + cfg.seeds))
     # what the task card's metric reads at each episode's end (the wrench's bolt angle: its turning rate)
@@ -239,6 +269,8 @@ def run_conditions(cfg: EvidenceConfig) -> tuple[list[dict], dict]:
     bar = progress(len(runs) * len(seeds), f"funnel {cfg.env_id}", "episodes")
     for policy_name, mode in runs:
         policy = policies[policy_name](num_envs=1)
+        if cfg.tcp_relative_actions:
+            policy = TcpRelativeActions(policy, env)
         t0 = time.perf_counter()
         r = run_scripted_episodes(env, policy, seeds, fixture=mode, info_keys=info_keys)
         k = int(r["success_once"].sum())
@@ -332,6 +364,24 @@ def _check_fields(obj: dict, source: str) -> None:
     lio.check_number(s.get("probe_minus_best_search"), "summary.probe_minus_best_search", source, -1.0, 1.0, none_ok=True)
 
 
+CONTROLLER_FIELDS = ("translational_stiffness", "rotational_stiffness", "translational_damping", "rotational_damping",
+                     "nullspace_stiffness", "operational_space", "damping", "sim_freq_hz")
+"""The impedance controller's fields a table names (``FixtureTaskEnv.control_mode_record``'s ``controller``)."""
+
+
+def _short(v):
+    if isinstance(v, list) and v and all(x == v[0] for x in v):
+        v = v[0]  # the same gain on every axis
+    return round(v, 2) if isinstance(v, float) else v
+
+
+def control_mode_of(result: dict, default: str) -> str:
+    """The control mode a funnel result ran under: ``physics.control_mode``, or ``default`` (the task's default) for a
+    file from before the mode was recorded, when the tasks ran no other."""
+    mode = result["physics"].get("control_mode")
+    return default if mode is None else mode
+
+
 def render_table(result: dict, source: Path) -> str:
     """The leaderboard table of one result: success rates and the parameters that make the difference."""
     rows = []
@@ -343,7 +393,10 @@ def render_table(result: dict, source: Path) -> str:
     table = lio.markdown_table(["policy", "fixture", "successes", "rate", "95% CI"] + (["turning rate"] if turning else []),
                                rows)
     p = result["physics"]
-    params = ", ".join(f"{k} = {v}" for k, v in p.items())
+    params = ", ".join(f"{k} = {v}" for k, v in p.items() if k != "controller")
+    ctrl = p.get("controller")
+    if ctrl:  # an impedance mode's config: the gains and the rate, the rest is in the file
+        params += ". Controller: " + ", ".join(f"{k} = {_short(ctrl.get(k))}" for k in CONTROLLER_FIELDS if k in ctrl)
     s = result["summary"]
     met = ", ".join(f"{k}: {'yes' if v else 'NO'}" for k, v in s["meets_target"].items())
     m = result["machine"]
@@ -369,14 +422,34 @@ def regenerate(cfg: EvidenceConfig) -> str:
     command = f"python -m fixture_bench.evidence --task {cfg.env_id} --render-only"
     lio.refuse_dirty(results, cfg.accept_dirty, command)
     command += " --accept-dirty" if cfg.accept_dirty else ""
+    # runs under another control mode than the task's default (an opt-in mode) are never mixed with its rows
+    default = REGISTERED_ENVS[cfg.env_id].cls.default_control_mode
+    by_mode: dict[tuple[str, bool], list[tuple[Path, dict]]] = {}
+    for p, o in results:
+        by_mode.setdefault((control_mode_of(o, default), bool(o["config"].get("tcp_relative_actions"))), []).append((p, o))
+
+    def history(runs):
+        return lio.markdown_table(
+            ["result file", "env ID", "commit", "probe optimal", "probe none", "best search (none)", "gap"],
+            [[f"`{p.name}`", o["env_id"], lio.commit_label(lio.result_git(o), digits=10), f"{o['summary']['probe_optimal']:.2f}",
+              f"{o['summary']['probe_none']:.2f}", f"{o['summary']['best_search']} {o['summary']['best_search_none']:.2f}",
+              f"{o['summary']['probe_minus_best_search']:.2f}"] for p, o in runs],
+        )
+
+    rebased = ", actions rebased on the TCP (`--tcp-relative-actions`)"
+    opt_in = "".join(
+        f"\n## Under the opt-in control mode `{mode}`{rebased if tcp else ''}\n\nRuns under `{mode}` instead of the task's "
+        f"default `{default}`, kept apart from its rows; the scripted policies "
+        + ("wrapped in `TcpRelativeActions` (each action puts the impedance target at TCP + delta, as the IK modes read it)"
+           if tcp else "unchanged (each action moves the accumulated impedance target)")
+        + f". Latest run:\n\n{render_table(runs[-1][1], runs[-1][0])}\n### All such runs\n\n{history(runs)}\n"
+        for (mode, tcp), runs in by_mode.items() if (mode, tcp) != (default, False))
+    results = by_mode.get((default, False), [])
+    if not results:
+        raise ValueError(f"no funnel results of {cfg.env_id} under its default control mode {default!r} in {results_dir} "
+                         f"(runs under {sorted(by_mode)} only); run python -m fixture_bench.evidence --task {cfg.env_id}")
     path, latest = results[-1]
     body = render_table(latest, path)
-    history = lio.markdown_table(
-        ["result file", "env ID", "commit", "probe optimal", "probe none", "best search (none)", "gap"],
-        [[f"`{p.name}`", o["env_id"], lio.commit_label(lio.result_git(o), digits=10), f"{o['summary']['probe_optimal']:.2f}",
-          f"{o['summary']['probe_none']:.2f}", f"{o['summary']['best_search']} {o['summary']['best_search_none']:.2f}",
-          f"{o['summary']['probe_minus_best_search']:.2f}"] for p, o in results],
-    )
     rel = results_dir.relative_to(lio.REPO_ROOT) if results_dir.is_relative_to(lio.REPO_ROOT) else results_dir
     # the header names the env IDs the runs measured (the card may carry an earlier version's runs)
     measured = " and ".join(sorted({o["env_id"] for _, o in results}))
@@ -385,7 +458,7 @@ def regenerate(cfg: EvidenceConfig) -> str:
           f"The latest run is {latest['env_id']}'s; runs of an earlier version count where the card carries them "
           f"(`[carried_results]`). Rows oldest first. A commit marked *{lio.DIRTY_ACCEPTED}* ran with uncommitted "
           f"code and is kept only because the table was regenerated with `--accept-dirty`.\n\n"
-          f"## Latest run\n\n{body}\n## All runs\n\n{history}\n")
+          f"## Latest run\n\n{body}\n## All runs\n\n{history(results)}\n{opt_in}")
     # the markdown is a generated view of the result files: it is replaced; result files never are
     lio.atomic_write_text(leaderboard, md, overwrite=True)
     return md
@@ -414,7 +487,9 @@ def main(cfg: Optional[EvidenceConfig] = None) -> dict | int:
         "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(cfg).items()},
         "command": "python -m fixture_bench.evidence" + ("" if cfg.env_id == EvidenceConfig.env_id else f" --task {cfg.env_id}")
         + ("" if cfg.seeds == 40 else f" --seeds {cfg.seeds}")
-        + ("" if cfg.env_kwargs_json == "{}" else f" --env-kwargs-json '{cfg.env_kwargs_json}'"),
+        + ("" if cfg.env_kwargs_json == "{}" else f" --env-kwargs-json '{cfg.env_kwargs_json}'")
+        + ("" if cfg.control_mode is None else f" --control-mode {cfg.control_mode}")
+        + (" --tcp-relative-actions" if cfg.tcp_relative_actions else ""),
         "machine": machine, "physics": params, "conditions": rows, "summary": summarize(rows, plan),
     }
     path = lio.write_result(results_dir, lio.host_kind(machine), result)

@@ -399,6 +399,30 @@ def episode_limit(env) -> int:
     return int(spec.max_episode_steps)
 
 
+class TcpRelativeActions:
+    """Wraps a policy written for the IK modes (each action a delta from the current TCP: ManiSkill's pd_ee_delta_pos,
+    ``use_target=False``) for an impedance mode, whose action moves the accumulated target instead: the action sent
+    is the one that puts the target at TCP + delta, ``a + (tcp - target) / ACTION_SCALE_M``, clipped to ±1. Unwrapped,
+    such a policy's "delta = goal - position" integrates the compliant hand's lag into the target (it winds up and
+    circles the goal). The target is the commanded setpoint, the sum of the policy's own clamped deltas; it is read
+    from the controller. Translation only (the first three action dims)."""
+
+    def __init__(self, policy, env):
+        self.policy, self.env = policy, env.unwrapped
+
+    def reset(self, mask=None):
+        self.policy.reset(mask)
+
+    def __call__(self, extra):
+        a = self.policy(extra)
+        arm = self.env.agent.controller.controllers["arm"]
+        tcp, _ = arm.tcp_pose_at_base()
+        target, _ = arm.target_pose_at_base
+        out = a.clone()
+        out[:, :3] = (a[:, :3] + (tcp - target).to(a.device) / ACTION_SCALE_M).clamp(-1, 1)
+        return out
+
+
 def run_scripted_episodes(env, policy, seeds, fixture: str | None = None, fixture_pose=None, max_steps: int | None = None,
                           info_keys: tuple[str, ...] = ()):
     """Run one episode per seed on a single (``num_envs=1``) unwrapped-able env; returns a dict of numpy arrays:

@@ -25,7 +25,11 @@ pytestmark = pytest.mark.timeout(300)
 CPU = dict(sim_backend="physx_cpu", render_backend="cpu")
 MODES = {"FixturePegInsertion-v2": "pd_ee_delta_pos_held", "FixtureWrench-v1": "pd_ee_delta_pose_held",
          "FixtureShallowInsertion-v1": "pd_ee_planar_pitch_gripper"}
-"""The one control mode each task is defined for."""
+"""Each task's default control mode."""
+OFFERED = {"FixturePegInsertion-v2": "pd_ee_delta_pos_held, pd_ee_impedance_pos_held",
+           "FixtureWrench-v1": "pd_ee_delta_pose_held, pd_ee_impedance_pose_held",
+           "FixtureShallowInsertion-v1": "pd_ee_planar_pitch_gripper"}
+"""The control modes each task is defined for (the impedance modes opt-in), as its errors list them."""
 SHAPE_ALLOWED = r"must have shape \({d},\) or \(num_envs, {d}\)"
 
 
@@ -82,7 +86,7 @@ CONSTRUCTION = [
 @pytest.mark.parametrize("kwargs, exc, pattern", [c[1:] for c in CONSTRUCTION], ids=[c[0] for c in CONSTRUCTION])
 def test_construction_refuses(task_id, kwargs, exc, pattern):
     kwargs = kwargs(task_id) if callable(kwargs) else kwargs
-    with pytest.raises(exc, match=pattern.replace("{mode}", MODES[task_id])):
+    with pytest.raises(exc, match=pattern.replace("{mode}", OFFERED[task_id])):
         _make(task_id, **kwargs)
 
 

@@ -147,8 +147,8 @@ def test_bench_result_file_schema(bench_result):
     assert saved["variants"]["ours"]["kwargs"]["fixture"] == "optimal"
     ours, imp = saved["variants"]["ours"], saved["variants"]["ours_impedance"]
     assert (ours["control_mode"], ours["control_mode_supported"], ours["sim_freq_hz"]) == ("pd_ee_delta_pos_held", True, 100)
-    # the opt-in is recorded: the task does not list the mode; physx_cpu keeps the task's rate (implicit damping)
-    assert (imp["control_mode"], imp["control_mode_supported"], imp["sim_freq_hz"]) == ("pd_ee_impedance_pos_held", False, 100)
+    # the opt-in is recorded: the peg offers the mode (opt-in); physx_cpu keeps the task's rate (implicit damping)
+    assert (imp["control_mode"], imp["control_mode_supported"], imp["sim_freq_hz"]) == ("pd_ee_impedance_pos_held", True, 100)
     assert imp["kwargs"]["allow_unsupported_control_mode"] is True and "sim_config" not in imp["kwargs"]
     assert len(saved["runs"]) == 4 * 2  # 4 variants x (resets, no resets) x 1 repeat
     for run_ in saved["runs"]:
@@ -213,8 +213,9 @@ def test_the_wrenchs_impedance_variant_builds_and_steps():
     cfg = BenchConfig(env_id="FixtureWrench-v1", episode_steps=50, impedance=True)
     r = Runner(cfg, "ours_impedance", 1)
     try:
-        assert r.action_dim == 6 and r.env.unwrapped.control_mode_record == {
-            "control_mode": "pd_ee_impedance_pose_held", "control_mode_supported": False}
+        record = r.env.unwrapped.control_mode_record  # the wrench offers the mode opt-in; the record has its config
+        assert r.action_dim == 6 and (record["control_mode"], record["control_mode_supported"]) == ("pd_ee_impedance_pose_held", True)
+        assert record["controller"]["rotation_action"] is True and record["controller"]["sim_freq_hz"] == 100
         m = r.measure(action_sequence(cfg, 0, 3, 1, "cpu"), resets=False)
         assert m["steps"] == 3 and math.isfinite(m["steps_per_s"])
     finally:

@@ -49,7 +49,9 @@ def test_the_gpu_checks_impedance_step_runs_on_the_batched_cpu_backend(tmp_path,
     assert (imp["mode"], imp["sim_freq_hz"]) == (gpu_check.IMPEDANCE_MODE, gpu_check.IMPEDANCE_SIM_FREQ_HZ)
     assert (ik_same["mode"], ik_same["sim_freq_hz"]) == (gpu_check.IK_MODE, gpu_check.IMPEDANCE_SIM_FREQ_HZ)
     assert ik_task["mode"] == gpu_check.IK_MODE and ik_task["sim_freq_hz"] == 100  # the peg task's own rate
-    assert imp["control_mode_record"] == {"control_mode": gpu_check.IMPEDANCE_MODE, "control_mode_supported": False}
+    record = imp["control_mode_record"]  # the peg offers the mode opt-in; the record carries the controller's config
+    assert (record["control_mode"], record["control_mode_supported"]) == (gpu_check.IMPEDANCE_MODE, True)
+    assert record["controller"]["sim_freq_hz"] == gpu_check.IMPEDANCE_SIM_FREQ_HZ
     assert all(r["ok"] and r["finite"] and r["steps"] == gpu_check.IMPEDANCE_STEPS for r in result["runs"])
     # the random walk moved the target, and the hand followed it without outrunning it
     assert imp["max_target_displacement_m"] > 0.05 and imp["max_excess_over_target_m"] <= 0

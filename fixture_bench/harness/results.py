@@ -67,6 +67,7 @@ def build_result(card: TaskCard, *, learner: str, condition: str, profile: Profi
     if len(controls) != 1:
         raise ValueError(f"the evaluated conditions ran different control modes: {sorted(controls)}")
     (control_mode, control_mode_supported), = controls
+    controller = curve[-1].get("controller")  # an impedance mode's config (FixtureTaskEnv.control_mode_record)
     machine = describe_machine()
     return {
         "schema": SCHEMA,
@@ -80,6 +81,7 @@ def build_result(card: TaskCard, *, learner: str, condition: str, profile: Profi
         "reward_mode": reward_mode,
         "control_mode": control_mode,
         "control_mode_supported": control_mode_supported,
+        **({"controller": controller} if controller is not None else {}),
         "env_steps": int(env_steps),
         "finished": bool(finished),
         "curve": curve,

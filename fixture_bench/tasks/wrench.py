@@ -218,7 +218,8 @@ class FixtureWrenchEnv(FixtureTaskEnv):
     approach_dir_xy = (1.0, 0.0)
     context_camera = ContextCameraConfig(center_xy_m=(-0.04, 0.0), height_m=0.6, coverage_x_m=0.2)
     default_control_mode = "pd_ee_delta_pose_held"
-    supported_control_modes = ("pd_ee_delta_pose_held",)
+    # Opt-in: Cartesian impedance control of the same 6-D action (docs/impedance.md); the default stays the IK mode
+    supported_control_modes = ("pd_ee_delta_pose_held", "pd_ee_impedance_pose_held")
     contact_offset_m = 0.002
     camera_look_at = ((0.10, -0.30, 0.30), (-0.04, 0.0, 0.04))
     render_camera_look_at = ((0.25, -0.30, 0.30), (-0.04, 0.0, 0.04))

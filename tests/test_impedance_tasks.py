@@ -1,0 +1,188 @@
+"""The impedance control modes as the tasks' opt-in modes (issue 32): made on request only, recorded in the result
+files, the physics rate checked at make time, tiny robustness and funnel runs under the mode, and leaderboard rows
+kept apart from the IK rows."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import fixture_bench  # noqa: F401  (registers the tasks)
+from fixture_bench import leaderboard_io as lio
+
+PEG, WRENCH = "FixturePegInsertion-v2", "FixtureWrench-v1"
+PEG_IMP, WRENCH_IMP = "pd_ee_impedance_pos_held", "pd_ee_impedance_pose_held"
+_GIT_STATE = lio.git_state
+
+
+def _clean_git_state(repo=lio.REPO_ROOT) -> dict:
+    # the tables refuse a dirty checkout's runs; these tests are about the runs and tables, not the checkout
+    return {**_GIT_STATE(repo), "dirty": False, "dirty_files": []}
+
+
+def _make(task, **kw):
+    return gym.make(task, obs_mode="state", sim_backend="physx_cpu", render_backend="cpu", **kw)
+
+
+@pytest.mark.parametrize("task, mode, default, action", [
+    (PEG, PEG_IMP, "pd_ee_delta_pos_held", [1.0, 1.0, 1.0]),
+    (WRENCH, WRENCH_IMP, "pd_ee_delta_pose_held", [1.0, 1.0, 1.0, 0.0, 0.0, 0.0]),
+], ids=["peg", "wrench"])
+def test_the_impedance_mode_is_opt_in_recorded_and_boxed(task, mode, default, action):
+    env = _make(task)
+    try:  # the default is unchanged: the IK mode, and its record as before
+        assert env.unwrapped.control_mode == default
+        assert env.unwrapped.control_mode_record == {"control_mode": default, "control_mode_supported": True}
+    finally:
+        env.close()
+    env = _make(task, control_mode=mode)
+    try:
+        u = env.unwrapped
+        record = u.control_mode_record
+        assert (record["control_mode"], record["control_mode_supported"]) == (mode, True)
+        c = record["controller"]  # libfranka's example gains, the rate it runs at, its damping law
+        assert c["translational_stiffness"] == [150.0] * 3 and c["rotational_stiffness"] == [10.0] * 3
+        assert c["translational_damping"] == pytest.approx([2 * 150 ** 0.5] * 3)
+        assert (c["sim_freq_hz"], c["damping"], c["operational_space"]) == (100, "implicit", False)
+        env.reset(seed=0)
+        # the task's workspace box, in the base frame, clamps the accumulated target as it clamps the IK target
+        base = u.agent.robot.pose.p[0]
+        low, high = (b[0] - base for b in u.tcp_workspace())
+        assert c["target_low_m"] == pytest.approx(low.tolist(), abs=1e-6)
+        assert c["target_high_m"] == pytest.approx(high.tolist(), abs=1e-6)
+        for _ in range(30):  # 30 x 2 cm along +x, +y, +z: beyond the box on every axis
+            env.step(np.array(action, np.float32))
+        target, _ = u.agent.controller.controllers["arm"].target_pose_at_base
+        assert torch.allclose(target[0], high, atol=1e-6)
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(task_config={"sim_freq": 40}), r"at least 100 Hz with implicit damping on physx_cpu .*got sim_freq 40 Hz "
+                                         r"\(the task config's sim_freq\); pass sim_config=dict\(sim_freq=100\)"),
+    (dict(sim_config={"sim_freq": 60}), r"at least 100 Hz .*got sim_freq 60 Hz \(sim_config's sim_freq\)"),
+    (dict(sim_backend="physx_cuda"), r"at least 1000 Hz with explicit damping on physx_cuda .*got sim_freq 100 Hz "
+                                     r"\(the task config's sim_freq\); pass sim_config=dict\(sim_freq=1000\)"),
+    (dict(sim_backend="physx_cuda", num_envs=4, sim_config={"sim_freq": 500}), r"at least 1000 Hz .*got sim_freq 500 Hz"),
+    (dict(sim_backend="auto", num_envs=4), r"at least 1000 Hz with explicit damping on physx_cuda"),
+], ids=["task-config-40Hz", "sim-config-60Hz", "cuda-at-the-task-rate", "cuda-500Hz", "auto-is-cuda-for-many-envs"])
+def test_a_physics_rate_too_slow_for_the_controller_is_refused_at_make(kwargs, message):
+    """Checked before anything is built (so also where no GPU is), naming the rate, where it came from and the fix."""
+    kw = dict(obs_mode="state", render_backend="cpu") | kwargs
+    kw.setdefault("sim_backend", "physx_cpu")
+    with pytest.raises(ValueError, match=r"control_mode 'pd_ee_impedance_pos_held' needs a physics rate of " + message):
+        gym.make(PEG, control_mode=PEG_IMP, **kw)
+
+
+def test_a_mode_a_task_does_not_offer_is_still_refused():
+    with pytest.raises(ValueError, match="not one FixtureWrenchEnv is defined for; allowed: pd_ee_delta_pose_held, "
+                                         "pd_ee_impedance_pose_held"):
+        gym.make(WRENCH, control_mode=PEG_IMP, obs_mode="state", sim_backend="physx_cpu", render_backend="cpu")
+
+
+def test_tcp_relative_actions_put_the_target_at_the_tcp_plus_the_delta():
+    """The adapter of the IK modes' scripted policies: each action puts the accumulated target at TCP + delta."""
+    from fixture_bench.scripted import ACTION_SCALE_M, TcpRelativeActions
+
+    class Constant:
+        def reset(self, mask=None):
+            pass
+
+        def __call__(self, extra):
+            return torch.tensor([[0.25, -0.5, 0.1]])
+
+    env = _make(PEG, control_mode=PEG_IMP)
+    try:
+        env.reset(seed=3)
+        arm = env.unwrapped.agent.controller.controllers["arm"]
+        policy = TcpRelativeActions(Constant(), env)
+        for _ in range(5):
+            tcp, _ = arm.tcp_pose_at_base()
+            env.step(policy({}))
+            target, _ = arm.target_pose_at_base
+            assert torch.allclose(target, tcp + torch.tensor([[0.25, -0.5, 0.1]]) * ACTION_SCALE_M, atol=1e-6)
+    finally:
+        env.close()
+
+
+def test_robustness_under_the_impedance_mode(tmp_path, monkeypatch):
+    from fixture_bench.robustness import RobustnessConfig, run
+
+    monkeypatch.setattr(lio, "git_state", _clean_git_state)
+    r = run(RobustnessConfig(episodes=2, control_mode=PEG_IMP, memory_baseline_episodes=1, checkpoint_every=1,
+                             leaderboards_dir=tmp_path))
+    assert (r["control_mode"], r["control_mode_supported"], r["config"]["control_mode"]) == (PEG_IMP, True, PEG_IMP)
+    assert r["controller"]["sim_freq_hz"] == 100 and r["controller"]["translational_stiffness"] == [150.0] * 3
+    assert sum(c["steps"] for c in r["per_condition"].values()) == 200  # both episodes ran to their end
+    assert r["checks"]["non_finite"]["count"] == 0 and r["checks"]["exceptions"]["count"] == 0, r["violations"]
+    row = next(ln for ln in (tmp_path / "robustness.md").read_text().splitlines() if Path(r["_path"]).name in ln)
+    assert f"| {PEG_IMP} |" in row
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(control_mode="pd_joint_pos"), "--control-mode 'pd_joint_pos' is not a mode FixturePegInsertion-v2 offers; "
+                                        "allowed: pd_ee_delta_pos_held, pd_ee_impedance_pos_held"),
+    (dict(control_mode=WRENCH_IMP), "is not a mode FixturePegInsertion-v2 offers"),
+], ids=["joint-mode", "the-wrench's-mode"])
+def test_robustness_and_funnel_refuse_a_mode_the_task_does_not_offer(kwargs, message):
+    from fixture_bench.evidence import EvidenceConfig
+    from fixture_bench.robustness import RobustnessConfig
+
+    with pytest.raises(ValueError, match=message):
+        RobustnessConfig(**kwargs)
+    with pytest.raises(ValueError, match=message):
+        EvidenceConfig(**kwargs)
+
+
+def test_funnel_mode_given_twice_is_refused():
+    from fixture_bench.evidence import EvidenceConfig, run_conditions
+
+    cfg = EvidenceConfig(seeds=1, control_mode=PEG_IMP, env_kwargs_json='{"control_mode": "pd_ee_delta_pos_held"}')
+    with pytest.raises(ValueError, match="give the control mode once"):
+        run_conditions(cfg)
+
+
+@pytest.mark.parametrize("adapter", [False, True], ids=["unchanged-policies", "tcp-relative-actions"])
+def test_the_funnel_under_the_impedance_mode_is_its_own_section(tmp_path, monkeypatch, adapter):
+    from fixture_bench.evidence import EvidenceConfig, main
+
+    monkeypatch.setattr(lio, "git_state", _clean_git_state)
+    src = sorted((lio.REPO_ROOT / "leaderboards" / "results" / "funnel").glob("*.json"))[-1]  # a committed IK run
+    shutil.copy(src, tmp_path / src.name)
+    result = main(EvidenceConfig(seeds=1, searches=("descend",), control_mode=PEG_IMP, tcp_relative_actions=adapter,
+                                 results_dir=tmp_path, leaderboard=tmp_path / "funnel.md"))
+    assert result["physics"]["control_mode"] == PEG_IMP and result["physics"]["controller"]["sim_freq_hz"] == 100
+    assert result["config"]["tcp_relative_actions"] is adapter
+    assert ("--tcp-relative-actions" in result["command"]) is adapter and f"--control-mode {PEG_IMP}" in result["command"]
+    assert [(r["policy"], r["fixture"]) for r in result["conditions"]] == [
+        ("wall_probe", m) for m in ("none", "suboptimal", "optimal", "blocking")] + [("descend", "none"), ("descend", "optimal")]
+    md = (tmp_path / "funnel.md").read_text()
+    default_part, opt_in = md.split(f"## Under the opt-in control mode `{PEG_IMP}`")
+    (new,) = [p for p in tmp_path.glob("*.json") if p.name != src.name]
+    assert src.name in default_part and src.name not in opt_in  # the IK rows and the impedance rows never mix
+    assert new.name in opt_in and new.name not in default_part
+    assert "translational_stiffness = 150.0" in opt_in
+    assert ("actions rebased on the TCP" in opt_in) is adapter
+
+
+@pytest.mark.parametrize("record, label", [
+    ({"control_mode": "pd_ee_delta_pos_held", "control_mode_supported": True}, "sac"),
+    ({}, "sac"),  # a result from before control modes were recorded ran the default
+    ({"control_mode": PEG_IMP, "control_mode_supported": True}, f"sac @ {PEG_IMP}"),
+    ({"control_mode": "pd_joint_pos", "control_mode_supported": False}, "sac @ pd_joint_pos"),
+], ids=["default-mode", "not-recorded", "impedance-opt-in", "unsupported-mode"])
+def test_the_leaderboard_keys_control_modes_apart(record, label):
+    from fixture_bench.harness.leaderboard import _groups, learner_label
+
+    r = {"learner": "sac", "env_id": PEG, "condition": "optimal", "profile": "quick", "seed": 0} | record
+    assert learner_label(r) == label
+    ik = {"learner": "sac", "env_id": PEG, "condition": "optimal", "profile": "quick", "seed": 1,
+          "control_mode": "pd_ee_delta_pos_held", "control_mode_supported": True}
+    groups = _groups([(Path("a.json"), r), (Path("b.json"), ik)])
+    assert len(groups) == (1 if label == "sac" else 2)
