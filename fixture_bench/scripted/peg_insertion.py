@@ -8,7 +8,8 @@ from functools import partial
 
 import torch
 
-from fixture_bench.scripted.common import ACTION_SCALE_M, FunnelPlan, noise_and_timing, push_down, register_task, toward
+from fixture_bench.scripted.common import (ACTION_SCALE_M, FunnelPlan, ee_action_limit_mm, noise_and_timing, push_down,
+                                           register_task, toward)
 
 _APPROACH = (1.0, 0.0)
 """The peg task's approach direction in the world's horizontal plane (FixturePegInsertionEnv.approach_dir_xy)."""
@@ -272,7 +273,7 @@ def funnel_parameters(env) -> dict:
         "wall_height_mm": c.wall_height_m * 1000,
         "fingers_along_approach": c.fingers_along_approach,
         "gripper_stiffness": base.agent.gripper_stiffness,
-        "ee_action_limit_mm": float(base.agent.controller.controllers["arm"].config.pos_upper) * 1000,
+        "ee_action_limit_mm": ee_action_limit_mm(env),
         "peg_friction": c.peg_friction,
         "top_friction": c.top_friction,
         "bore_friction": c.bore_friction,

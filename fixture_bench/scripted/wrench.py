@@ -9,7 +9,8 @@ from functools import partial
 import torch
 from mani_skill.utils.geometry.rotation_conversions import matrix_to_axis_angle, quaternion_to_matrix
 
-from fixture_bench.scripted.common import ACTION_SCALE_M, ROT_SCALE_RAD, FunnelPlan, noise_and_timing, register_task
+from fixture_bench.scripted.common import (ACTION_SCALE_M, ROT_SCALE_RAD, FunnelPlan, ee_action_limit_mm, noise_and_timing,
+                                           register_task)
 
 TURN_CENTERS = ("estimate", "grasp")
 
@@ -103,7 +104,7 @@ def funnel_parameters(env) -> dict:
         "grasp_distance_mm": c.grasp_distance_m * 1000,
         "support_half_size_mm": [h * 1000 for h in c.support_half_size_m],
         "gripper_stiffness": base.agent.gripper_stiffness,
-        "ee_action_limit_mm": float(base.agent.controller.controllers["arm"].config.pos_upper) * 1000,
+        "ee_action_limit_mm": ee_action_limit_mm(env),
         "wrench_friction": c.wrench_friction,
         "bolt_friction": c.bolt_friction,
     } | noise_and_timing(env)
