@@ -23,6 +23,7 @@ from fixture_bench.results import provenance
 from fixture_bench.harness import stats
 
 LB = Path(__file__).resolve().parents[1] / "leaderboards"
+DEFAULT_MODES = ("pd_ee_delta_pos_held", "pd_ee_delta_pose_held")  # the tasks' default (IK) modes
 README = Path(__file__).resolve().parents[1] / "README.md"
 
 
@@ -42,9 +43,12 @@ def _load(rel: str) -> dict:
 
 
 def _latest(kind: str) -> dict:
+    """The newest result of ``kind`` under the task's default control mode: the README's status rows quote those
+    (runs under an opt-in mode, such as the peg's impedance mode, have their own table section)."""
     files = sorted((LB / "results" / kind).glob("*.json"))
-    assert files, f"no result files in leaderboards/results/{kind}"
-    return _load(str(files[-1].relative_to(LB)))
+    default = [f for f in files if json.loads(f.read_text()).get("physics", {}).get("control_mode") in (None, *DEFAULT_MODES)]
+    assert default, f"no result files under a default control mode in leaderboards/results/{kind}"
+    return _load(str(default[-1].relative_to(LB)))
 
 
 def _funnel_rate(run: dict, policy: str, fixture: str) -> str:

@@ -4,6 +4,7 @@ kept apart from the IK rows."""
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
@@ -153,7 +154,9 @@ def test_the_funnel_under_the_impedance_mode_is_its_own_section(tmp_path, monkey
     from fixture_bench.benchmarks.funnel import EvidenceConfig, main
 
     monkeypatch.setattr(provenance, "git_state", _clean_git_state)
-    src = sorted((provenance.SOURCE_ROOT / "leaderboards" / "results" / "funnel").glob("*.json"))[-1]  # a committed IK run
+    committed = sorted((provenance.SOURCE_ROOT / "leaderboards" / "results" / "funnel").glob("*.json"))
+    src = [p for p in committed  # a committed IK run
+           if json.loads(p.read_text())["physics"].get("control_mode") in (None, "pd_ee_delta_pos_held")][-1]
     shutil.copy(src, tmp_path / src.name)
     result = main(EvidenceConfig(seeds=1, searches=("descend",), control_mode=PEG_IMP, tcp_relative_actions=adapter,
                                  results_dir=tmp_path, leaderboard=tmp_path / "funnel.md"))
