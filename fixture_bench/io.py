@@ -94,28 +94,13 @@ def atomic_write_bytes(path: Path | str, data: bytes, *, overwrite: bool = False
     another process creates it at the same moment (the final step is a hard link, which never replaces).
     ``overwrite=True`` (checkpoints, derived files): ``os.replace``.
     """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        os.fchmod(fd, 0o644)  # mkstemp makes 0600; results and tables are for everyone who can read the folder
-        with os.fdopen(fd, "wb") as f:
+    def write(tmp: Path) -> None:
+        with open(tmp, "wb") as f:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
-        if overwrite:
-            os.replace(tmp, path)
-        else:
-            try:
-                os.link(tmp, path)
-            except FileExistsError:
-                raise FileExistsError(f"refusing to overwrite the existing {what} {path}") from None
-            os.unlink(tmp)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+
+    return atomic_write_with(path, write, overwrite=overwrite, what=what)
 
 
 def atomic_write_text(path: Path | str, text: str, *, overwrite: bool = False, what: str = "file") -> Path:
@@ -141,7 +126,7 @@ def atomic_write_with(path: Path | str, write: Callable[[Path], None], *, overwr
     tmp = Path(tmp_name)
     try:
         write(tmp)
-        os.chmod(tmp, mode)
+        os.chmod(tmp, mode)  # results and tables are for everyone who can read the folder
         if overwrite:
             os.replace(tmp, path)
         else:

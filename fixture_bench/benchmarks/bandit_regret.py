@@ -37,17 +37,16 @@ import numpy as np
 
 from fixture_bench.bandits.algorithms import SmoothedZooming, UCB1Grid, UniformRandom, Zooming
 from fixture_bench.bandits.landscapes import LANDSCAPES
-from fixture_bench.io import atomic_write_text, atomic_write_with, check_results_folder, read_json
+from fixture_bench.io import atomic_write_text, atomic_write_with, check_results_folder
 from fixture_bench.results.tables import _commit_cell, _machine_cell, check_leaderboards_dir, markdown_table
-from fixture_bench.results.store import check_int, check_number, check_type, write_result
+from fixture_bench.results.store import SCHEMAS, load_results, write_result
 from fixture_bench.results.provenance import describe_machine, host_kind
 from fixture_bench.results.provenance import DIRTY_ACCEPTED, refuse_dirty
 from fixture_bench.io import leaderboards_dir as default_leaderboards_dir
 
-SCHEMA = "fixture_bench.bandits/1"
 KIND = "bandits"
-REQUIRED_KEYS = ("schema", "kind", "date_utc", "wall_time_s", "command", "config", "machine", "landscapes", "algorithms",
-                 "skipped", "curves", "final_regret", "summary")
+SCHEMA = SCHEMAS[KIND].schema
+REQUIRED_KEYS = SCHEMAS[KIND].required
 TARGET_ALGO = "smoothed_zooming"
 REFERENCE_PREFIXES = ("ucb1_grid", "uniform")
 
@@ -242,35 +241,11 @@ def _print_summary(summary: dict) -> None:
 # Reading and rendering
 # --------------------------------------------------------------------------------------------- #
 def load_bandit_results(results_dir: Path) -> list[tuple[Path, dict]]:
-    """All bandit results in ``results_dir``, oldest first; a malformed one raises (a table must not drop a run)."""
+    """All bandit results in ``results_dir``, oldest first; a malformed one raises (a table must not drop a run).
+    Checked against the ``bandits`` entry of the schema table (``fixture_bench.results.store``)."""
     if not results_dir.is_dir():
         return []
-    out = []
-    for p in sorted(results_dir.glob("*.json")):
-        obj = read_json(p)
-        missing = [k for k in REQUIRED_KEYS if not isinstance(obj, dict) or k not in obj]
-        if missing:
-            raise ValueError(f"{p}: missing key(s) {missing} of a bandits result")
-        if obj["schema"] != SCHEMA or obj["kind"] != KIND:
-            raise ValueError(f"{p}: schema {obj['schema']!r} / kind {obj['kind']!r}, expected {SCHEMA!r} / {KIND!r}")
-        _check_fields(obj, str(p))
-        out.append((p, obj))
-    out.sort(key=lambda t: (t[1]["date_utc"], t[0].name))
-    return out
-
-
-def _check_fields(obj: dict, source: str) -> None:
-    """The fields the table reads, by type and range; ``ValueError`` naming the file, the field and the value."""
-    check_type(obj["date_utc"], "date_utc", source, str)
-    check_number(obj["wall_time_s"], "wall_time_s", source, minimum=0.0)
-    for k in ("config", "machine", "landscapes", "algorithms", "skipped", "curves", "final_regret", "summary"):
-        check_type(obj[k], k, source, dict)
-    for k in ("seeds", "horizon"):
-        check_int(obj["config"].get(k), f"config.{k}", source, minimum=1)
-    for ls, per_algo in obj["final_regret"].items():
-        for algo, regrets in check_type(per_algo, f"final_regret.{ls}", source, dict).items():
-            for i, v in enumerate(check_type(regrets, f"final_regret.{ls}.{algo}", source, list)):
-                check_number(v, f"final_regret.{ls}.{algo}[{i}]", source, minimum=0.0)
+    return load_results(results_dir, KIND)
 
 
 def _pm(mean: float, se: Optional[float]) -> str:

@@ -44,7 +44,7 @@ from fixture_bench.cards import resolve_task
 from fixture_bench.harness.stats import wilson_interval
 from fixture_bench.progress import progress
 
-SCHEMA = "fixture_bench.funnel/1"
+SCHEMA = store.SCHEMAS["funnel"].schema
 PROBE_MODES = ("none", "suboptimal", "optimal", "blocking")
 
 
@@ -193,40 +193,10 @@ def summarize(rows: list[dict], plan: FunnelPlan) -> dict:
 
 def load_funnel_results(results_dir: Path) -> list[tuple[Path, dict]]:
     """Every funnel result in ``results_dir``; a missing or empty folder, or a malformed file, is a ``ValueError``
-    naming it (a table must not silently drop a run, nor be regenerated from nothing)."""
-    out = []
-    for p in fbio.check_results_folder(results_dir, what="funnel results folder"):
-        obj = fbio.read_json(p)
-        if not isinstance(obj, dict) or obj.get("schema") != SCHEMA:
-            raise ValueError(f"{p}: schema {obj.get('schema') if isinstance(obj, dict) else None!r}, expected {SCHEMA!r}")
-        _check_fields(obj, str(p))
-        out.append((p, obj))
-    return out
-
-
-def _check_fields(obj: dict, source: str) -> None:
-    """The fields the tables read, by type and range; ``ValueError`` naming the file, the field and the value."""
-    for k in ("env_id", "conditions", "summary", "machine", "config", "physics", "wall_time_s"):
-        store.field_of(obj, k, source)
-    store.check_type(obj["env_id"], "env_id", source, str)
-    store.check_number(obj["wall_time_s"], "wall_time_s", source, minimum=0.0)
-    store.check_int(store.field_of(obj, "config.first_seed", source), "config.first_seed", source)
-    store.check_int(store.field_of(obj, "config.seeds", source), "config.seeds", source, minimum=1)
-    for i, r in enumerate(store.check_type(obj["conditions"], "conditions", source, list)):
-        f = f"conditions[{i}]"
-        store.check_type(r, f, source, dict)
-        n = store.check_int(store.field_of(r, "episodes", f"{source}: {f}"), f"{f}.episodes", source, minimum=1)
-        store.check_int(store.field_of(r, "successes", f"{source}: {f}"), f"{f}.successes", source, maximum=n)
-        store.check_rate(store.field_of(r, "success_rate", f"{source}: {f}"), f"{f}.success_rate", source)
-        ci = store.field_of(r, "ci95", f"{source}: {f}")
-        if not isinstance(ci, list) or len(ci) != 2:
-            raise ValueError(f"{source}: {f}.ci95={ci!r} must be a list [low, high]")
-        for j, v in enumerate(ci):
-            store.check_rate(v, f"{f}.ci95[{j}]", source)
-    s = store.check_type(obj["summary"], "summary", source, dict)
-    for k in ("probe_optimal", "probe_suboptimal", "probe_none", "probe_blocking", "best_search_none"):
-        store.check_rate(s.get(k), f"summary.{k}", source, none_ok=True)
-    store.check_number(s.get("probe_minus_best_search"), "summary.probe_minus_best_search", source, -1.0, 1.0, none_ok=True)
+    naming it (a table must not silently drop a run, nor be regenerated from nothing). Checked against the ``funnel``
+    entry of the schema table (``fixture_bench.results.store``)."""
+    return [(p, store.validate_result(fbio.read_json(p), "funnel", str(p)))
+            for p in fbio.check_results_folder(results_dir, what="funnel results folder")]
 
 
 CONTROLLER_FIELDS = ("translational_stiffness", "rotational_stiffness", "translational_damping", "rotational_damping",
