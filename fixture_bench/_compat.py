@@ -14,9 +14,6 @@ REMOVED_IN = "fixture-bench 0.3"
 
 def moved(old: str, new: str) -> None:
     """Make ``sys.modules[old]`` the module ``new``; under ``python -m old``, run ``new`` as ``__main__``."""
-    if old == "__main__":
-        # a module run as __main__ is named __main__; the caller passes its spec's name as ``new``'s key
-        raise ValueError("moved() needs the old module's dotted name")
     warnings.warn(f"{old} moved to {new}; the old name works until {REMOVED_IN} (docs/moves.md)", DeprecationWarning,
                   stacklevel=3)
     sys.modules[old] = importlib.import_module(new)

@@ -26,8 +26,10 @@ def _checkout_state() -> str:
 def installed(tmp_path_factory) -> Path:
     target = tmp_path_factory.mktemp("site")
     build = tmp_path_factory.mktemp("build")
-    # a copy of the tracked files: the build's own folders (build/, *.egg-info) must not land in the checkout
-    files = subprocess.run(["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"], cwd=REPO,
+    # a copy of what the build reads (the build's own folders, build/ and *.egg-info, must not land in the checkout);
+    # git's files only, so caches and run folders stay behind
+    files = subprocess.run(["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard", "--",
+                            "pyproject.toml", "setup.py", "README.md", "fixture_bench", "tasks"], cwd=REPO,
                            capture_output=True, check=True).stdout.split(b"\0")
     for f in filter(None, files):
         src, dst = REPO / f.decode(), build / f.decode()

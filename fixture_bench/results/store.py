@@ -179,7 +179,26 @@ def _check_bandits(obj: dict, source: str) -> None:
 
 
 def _check_harness(obj: dict, source: str) -> None:
-    validate_harness_result(obj, source)
+    for k in ("task", "env_id", "learner", "condition", "profile", "reward_mode"):
+        check_type(obj[k], k, source, str)
+    if obj["metric"] not in METRICS:
+        raise ValueError(f"{source}: metric={obj['metric']!r} is not a harness metric; allowed: {', '.join(METRICS)}")
+    check_int(obj["seed"], "seed", source)
+    check_int(obj["env_steps"], "env_steps", source)
+    check_type(obj["finished"], "finished", source, bool)
+    check_number(obj["wall_time_s"], "wall_time_s", source, minimum=0.0)
+    check_type(obj["provenance"], "provenance", source, dict)
+    _check_source(obj, source)
+    if not check_type(obj["curve"], "curve", source, list):
+        raise ValueError(f"{source}: empty curve")
+    _check_rows(obj["curve"], "curve", obj["metric"], source)
+    for cond, rows in check_type(obj["cross_evaluation"], "cross_evaluation", source, dict).items():
+        _check_rows(check_type(rows, f"cross_evaluation.{cond}", source, list), f"cross_evaluation.{cond}", obj["metric"], source)
+    final = check_type(obj["final"], "final", source, dict)
+    check_int(field_of(final, "step", source), "final.step", source)
+    check_int(field_of(final, "episodes", source), "final.episodes", source, minimum=1)
+    for k in (obj["metric"], "success_at_end"):
+        check_rate(field_of(final, k, source), f"final.{k}", source)
 
 
 HARNESS_SCHEMA = "fixture_bench.harness_result/1"
@@ -213,9 +232,6 @@ def validate_result(obj: Any, kind: str, source: str = "result") -> dict:
     s = SCHEMAS[kind]
     if not isinstance(obj, dict):
         raise ValueError(f"{source}: a result must be a JSON object, got {type(obj).__name__}")
-    if kind == "harness":  # its own checks name the keys it misses
-        validate_harness_result(obj, source)
-        return obj
     missing = [k for k in s.required if k not in obj]
     if missing:
         raise ValueError(f"{source}: missing key(s) {missing} of a {kind} result")
@@ -360,35 +376,9 @@ def build_result(card: TaskCard, *, learner: str, condition: str, profile: Profi
 
 
 def validate_harness_result(obj: Any, source: str = "result") -> dict:
-    """Schema tag, keys and the curve's shape; ``ValueError`` naming the file and what is wrong."""
-    if not isinstance(obj, dict):
-        raise ValueError(f"{source}: a result must be a JSON object, got {type(obj).__name__}")
-    missing = [k for k in HARNESS_REQUIRED_KEYS if k not in obj]
-    if missing:
-        raise ValueError(f"{source}: missing key(s) {missing} of a harness result")
-    if obj["schema"] != HARNESS_SCHEMA:
-        raise ValueError(f"{source}: schema {obj['schema']!r}, expected {HARNESS_SCHEMA!r}")
-    for k in ("task", "env_id", "learner", "condition", "profile", "reward_mode"):
-        check_type(obj[k], k, source, str)
-    if obj["metric"] not in METRICS:
-        raise ValueError(f"{source}: metric={obj['metric']!r} is not a harness metric; allowed: {', '.join(METRICS)}")
-    check_int(obj["seed"], "seed", source)
-    check_int(obj["env_steps"], "env_steps", source)
-    check_type(obj["finished"], "finished", source, bool)
-    check_number(obj["wall_time_s"], "wall_time_s", source, minimum=0.0)
-    check_type(obj["provenance"], "provenance", source, dict)
-    _check_source(obj, source)
-    if not check_type(obj["curve"], "curve", source, list):
-        raise ValueError(f"{source}: empty curve")
-    _check_rows(obj["curve"], "curve", obj["metric"], source)
-    for cond, rows in check_type(obj["cross_evaluation"], "cross_evaluation", source, dict).items():
-        _check_rows(check_type(rows, f"cross_evaluation.{cond}", source, list), f"cross_evaluation.{cond}", obj["metric"], source)
-    final = check_type(obj["final"], "final", source, dict)
-    check_int(field_of(final, "step", source), "final.step", source)
-    check_int(field_of(final, "episodes", source), "final.episodes", source, minimum=1)
-    for k in (obj["metric"], "success_at_end"):
-        check_rate(field_of(final, k, source), f"final.{k}", source)
-    return obj
+    """Schema tag, keys and the curve's shape (the ``harness`` entry of :data:`SCHEMAS`); ``ValueError`` naming the
+    file and what is wrong."""
+    return validate_result(obj, "harness", source)
 
 
 SOURCES = ("builtin", "outside")

@@ -909,7 +909,8 @@ class FixtureTaskEnv(BaseEnv):
         besides the robot and the fixture."""
         actors = self._context_hidden_actors()
         if len(actors) != 1:
-            raise NotImplementedError(f"{type(self).__name__} names {len(actors)} held objects in _context_hidden_actors(), not one")
+            raise RuntimeError(f"{type(self).__name__} names {len(actors)} held objects in _context_hidden_actors(); "
+                               "held_actor needs exactly one")
         return actors[0]
 
     def fixture_context(self, show_fixture: bool = False) -> torch.Tensor:
