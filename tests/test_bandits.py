@@ -329,3 +329,20 @@ def test_bench_skips_hoo_with_a_printed_reason_when_pyxab_is_missing(tmp_path, m
     assert r["skipped"] == {"hoo": "PyXAB is not importable (test)"} and list(r["algorithms"]) == ["uniform"]
     assert "skipping hoo: PyXAB is not importable (test)" in capsys.readouterr().out
     assert "Skipped: `hoo`: PyXAB is not importable (test)" in (tmp_path / "bandits.md").read_text()
+
+
+def test_bench_makes_a_missing_leaderboards_folder_and_refuses_a_file(tmp_path, monkeypatch):
+    """A run that writes a result makes its leaderboards folder, as train and outer do; a path that cannot be a
+    folder is refused before any episode (only the render-only path needs existing results)."""
+    from fixture_bench.benchmarks import bandit_regret as bench
+
+    _clean_git_state(monkeypatch)
+    lb = tmp_path / "new" / "leaderboards"
+    cfg = bench.BanditBenchConfig(seeds=2, horizon=10, landscapes=("slot_stop",), algos=("uniform",), leaderboards_dir=lb)
+    bench.run(cfg, "test")
+    assert len(list((lb / "results" / bench.KIND).glob("*.json"))) == 1 and (lb / "bandits.md").is_file()
+    (tmp_path / "f").write_text("")
+    bad = bench.BanditBenchConfig(seeds=2, horizon=10, landscapes=("slot_stop",), algos=("uniform",),
+                                  leaderboards_dir=tmp_path / "f" / "lb")
+    with pytest.raises(ValueError, match=r"--leaderboards-dir .*/f/lb cannot be created: .*/f is a file"):
+        bench.run(bad, "test")

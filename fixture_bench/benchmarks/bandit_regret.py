@@ -37,7 +37,7 @@ import numpy as np
 
 from fixture_bench.bandits.algorithms import SmoothedZooming, UCB1Grid, UniformRandom, Zooming
 from fixture_bench.bandits.landscapes import LANDSCAPES
-from fixture_bench.io import atomic_write_text, atomic_write_with, check_results_folder
+from fixture_bench.io import atomic_write_text, atomic_write_with, check_out_dir, check_results_folder
 from fixture_bench.results.tables import _commit_cell, _machine_cell, check_leaderboards_dir, markdown_table
 from fixture_bench.results.store import SCHEMAS, load_results, write_result
 from fixture_bench.results.provenance import describe_machine, host_kind
@@ -167,7 +167,7 @@ def summarize(final: dict[str, dict[str, list[float]]], target_ratio: float) -> 
 
 def run(cfg: BanditBenchConfig, command: str) -> dict:
     if cfg.write:
-        check_leaderboards_dir(cfg.leaderboards_dir)
+        check_out_dir(cfg.leaderboards_dir, "--leaderboards-dir")  # made when the result is written, as train's and outer's
     t_start = time.time()
     date = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     machine = describe_machine()

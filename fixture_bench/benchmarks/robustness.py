@@ -63,9 +63,10 @@ import tyro
 
 from fixture_bench.io import atomic_write_json
 from fixture_bench.results.store import SCHEMAS, write_result
-from fixture_bench.results.tables import check_leaderboards_dir, regenerate_table_after_run
+from fixture_bench.results.tables import regenerate_table_after_run
 from fixture_bench.results.provenance import describe_machine, host_kind, utc_timestamp
 from fixture_bench.progress import progress
+from fixture_bench.io import check_out_dir
 from fixture_bench.io import leaderboards_dir as default_leaderboards_dir
 
 GRAVITY_M_S2 = 9.81
@@ -478,7 +479,7 @@ def _memory_summary(segments: list[dict], cfg: RobustnessConfig) -> dict:
 def run(cfg: RobustnessConfig) -> dict:
     """Run (or resume) the episodes, checkpointing as it goes; write the result and the table. Returns the result."""
     if cfg.write:
-        check_leaderboards_dir(cfg.leaderboards_dir)
+        check_out_dir(cfg.leaderboards_dir, "--leaderboards-dir")  # made when the result is written, as train's and outer's
     results_dir = cfg.leaderboards_dir / "results" / "robustness"
     machine = describe_machine()
     conds = conditions()

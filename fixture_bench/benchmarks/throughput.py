@@ -61,9 +61,10 @@ import torch
 import tyro
 
 from fixture_bench.results.store import SCHEMAS, write_result
-from fixture_bench.results.tables import check_leaderboards_dir, regenerate_table_after_run
+from fixture_bench.results.tables import regenerate_table_after_run
 from fixture_bench.results.provenance import describe_machine, host_kind
 from fixture_bench.vector.vec_env import freeze_imports_out_of_gc
+from fixture_bench.io import check_out_dir
 from fixture_bench.io import leaderboards_dir as default_leaderboards_dir
 
 ACTION_DIM_MAX = 6
@@ -432,7 +433,7 @@ def summarize(runs: list[dict], cfg: BenchConfig) -> list[dict]:
 def run(cfg: BenchConfig) -> dict:
     """Measure, and (``cfg.write``) write the result and regenerate the table. Returns the result dict."""
     if cfg.write:
-        check_leaderboards_dir(cfg.leaderboards_dir)
+        check_out_dir(cfg.leaderboards_dir, "--leaderboards-dir")  # made when the result is written, as train's and outer's
     if cfg.sim_backend == "physx_cuda" and not torch.cuda.is_available():
         raise RuntimeError("--sim-backend physx_cuda needs a CUDA GPU and a CUDA build of torch; none is visible")
     # as `fixture-bench bench` does (the CLI freezes its imports): both entry points time the same resets, which
