@@ -9,7 +9,7 @@
 SB3 would write it: one ``make_single_env`` (numpy in and out, gymnasium's API), SB3's own ``SAC`` and
 ``VecNormalize``, a checkpoint every card interval (``sb3_sac_<steps>_steps.zip``, the name SB3's
 ``CheckpointCallback`` gives), and ``load_policy(path)``, the factory ``fixture-bench evaluate --policy`` calls
-for each checkpoint. The settings (``SETTINGS``) are what the SB3 cross-check study (``scripts/sb3_crosscheck.py``,
+for each checkpoint. The settings (``SETTINGS``) are what the SB3 cross-check study (``studies/sb3_crosscheck.py`` until 38e2adf,
 docs/inner_loop.md) found SB3 needs to learn the peg as our SAC does: SB3's temperature started at our 0.2
 (``ent_coef="auto_0.2"``; SB3's ``"auto"`` starts at 1.0 and reached 0.00 on the peg), one gradient update per 2
 env steps (at the peg card's 2 per step SB3 reached 0.00, without our critics' layer norm and target clipping),
