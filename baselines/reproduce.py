@@ -6,6 +6,7 @@ killed training runs resume, so it may span several sittings (rerun the same com
     python baselines/reproduce.py --profile paper
     python baselines/reproduce.py --learners sac      # only SAC's rows
     python baselines/reproduce.py --ray-address HOST:6379   # each card x condition x learner as a Ray task
+    python baselines/reproduce.py --track             # each SAC / PPO run logged to W&B (offline), in its run folder
 
 With ``--ray-address`` the runs are Ray tasks on that existing cluster (docs/ray.md): the same result files, with
 the same provenance (the command recorded is this one), written by the workers into ``--results-dir``, which they
@@ -57,6 +58,7 @@ class ReproduceConfig(BaselineConfig):
                 card.condition_kwargs(condition)
         if self.ray_address is not None:
             check_ray_address(self.ray_address)
+        self.track_options()  # W&B options without --track, or --track without wandb (here; a cluster's nodes need it too)
 
 
 def _cell(task: str, condition: str, cfg: BaselineConfig, argv: list[str]) -> list[str]:

@@ -16,6 +16,7 @@ from fixture_bench.cards import resolve_task
 from fixture_bench.results.store import result_path
 from fixture_bench.harness.train import (PROBE, EvaluateConfig, TrainConfig, evaluate_main, exit_status, run_name, train_main)
 from fixture_bench.io import results_dir as default_results_dir, runs_dir as default_runs_dir
+from fixture_bench.learners.tracking import DEFAULT_MODE, DEFAULT_PROJECT, check_track_args
 
 
 @dataclass
@@ -43,6 +44,23 @@ class BaselineConfig:
     """Folder of the task folders of result files."""
     runs_dir: Path = field(default_factory=default_runs_dir)
     """Folder of the training run folders."""
+    track: bool = False
+    """Log each SAC / PPO run to Weights & Biases, as ``fixture-bench train --track`` (``pip install
+    'fixture-bench[track]'``): one W&B run per training run, in its folder (``<run_dir>/wandb``); a finished run only
+    evaluated here continues its W&B run. The probe's rows train nothing and are not tracked."""
+    wandb_project: str = DEFAULT_PROJECT
+    """W&B project of ``--track``."""
+    wandb_entity: Optional[str] = None
+    """W&B entity (user or team) of ``--track``; default your W&B default entity."""
+    wandb_mode: Literal["online", "offline", "disabled"] = DEFAULT_MODE
+    """``offline`` (the default: ``wandb sync`` uploads each run later), ``online`` (needs ``wandb login``) or
+    ``disabled``."""
+
+    def track_options(self) -> dict:
+        """The ``--track`` options, checked (``tracking.check_track_args``), as the fields of a run's config."""
+        check_track_args(self.track, self.wandb_project, self.wandb_entity, self.wandb_mode)
+        return {"track": self.track, "wandb_project": self.wandb_project, "wandb_entity": self.wandb_entity,
+                "wandb_mode": self.wandb_mode}
 
 
 def run_baseline(condition: str, cfg: BaselineConfig,
@@ -53,6 +71,7 @@ def run_baseline(condition: str, cfg: BaselineConfig,
     card = resolve_task(cfg.task)
     if run_one is None:
         card.condition_kwargs(condition)  # a ValueError naming the card's conditions
+    track = cfg.track_options()  # before the first run: a bad W&B option must not surface after hours of training
     out = []
     for learner in cfg.learners:
         seeds = card.training_seeds[:1] if learner == PROBE else card.training_seeds
@@ -65,17 +84,22 @@ def run_baseline(condition: str, cfg: BaselineConfig,
                 continue
             t0 = time.perf_counter()
             run_dir = Path(cfg.runs_dir) / run_name(card, learner, condition, seed, cfg.reward_mode)
+            if learner == PROBE and cfg.track:
+                print(f"[baseline {card.name} {condition}] probe: not tracked (--track logs training runs; the probe "
+                      "trains nothing)", flush=True)
             if run_one is not None:
                 run_one(learner, seed, run_dir)
             else:
                 common = dict(task=cfg.task, learner=learner, condition=condition, seed=seed, profile=cfg.profile,
                               reward_mode=cfg.reward_mode, eval_num_envs=cfg.eval_num_envs, results_dir=cfg.results_dir)
-                if learner == PROBE or (run_dir / "summary.json").is_file():
-                    evaluate_main(EvaluateConfig(**common, run_dir=None if learner == PROBE else run_dir))
+                if learner == PROBE:
+                    evaluate_main(EvaluateConfig(**common))
+                elif (run_dir / "summary.json").is_file():  # --track: the run's W&B run gets its eval/*
+                    evaluate_main(EvaluateConfig(**common, run_dir=run_dir, **track))
                 else:
                     train_main(TrainConfig(**common, num_envs=cfg.num_envs, runs_dir=cfg.runs_dir, resume=run_dir.is_dir(),
                                            training_steps=cfg.training_steps,
-                                           checkpoint_interval_steps=cfg.checkpoint_interval_steps))
+                                           checkpoint_interval_steps=cfg.checkpoint_interval_steps, **track))
             print(f"[baseline {card.name} {condition}] {path.name} in {time.perf_counter() - t0:.0f} s", flush=True)
             out.append(path)
     return out

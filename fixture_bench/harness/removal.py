@@ -42,7 +42,9 @@ from fixture_bench.cards import RemovalProtocol, TaskCard, resolve_task
 from fixture_bench.scene.fixtures import BoxGeometry, StepwiseRetreat
 from fixture_bench.harness.evaluate import Evaluator, check_evaluation
 from fixture_bench.results.store import build_result, check_result_free, result_path, write_result_file
-from fixture_bench.harness.train import _eval_points, card_or, check_count, report_errors
+from fixture_bench.harness.train import _eval_points, after_videos, before_videos, card_or, check_count, report_errors
+from fixture_bench.harness.video import (capture_steps, check_capture_episodes, check_render_backend, check_videos_free,
+                                         expected_checkpoints)
 from fixture_bench.learners.tracking import DEFAULT_MODE, DEFAULT_PROJECT, check_track_args, harness_config, tracking
 from fixture_bench.scene.potential_field import FieldFade
 from fixture_bench.progress import progress
@@ -104,6 +106,15 @@ class RemovalConfig:
     """W&B entity of ``--track``; default your W&B default entity."""
     wandb_mode: Literal["online", "offline", "disabled"] = DEFAULT_MODE
     """``offline`` (default: ``wandb sync`` uploads it later), ``online`` (needs ``wandb login``) or ``disabled``."""
+    capture_video: bool = False
+    """Record evaluation episodes as mp4s (ManiSkill's ``RecordEpisode``) into
+    ``<run_dir>/videos/step_<n>/<condition>/`` (as ``fixture-bench train --capture-video``); step 0 is the policy the
+    removal starts from. Needs a render backend that works (docs/watching_runs.md)."""
+    capture_video_steps: tuple[int, ...] = ()
+    """The evaluated points to record: 0 (the starting policy) or checkpoints the profile evaluates; default the first
+    and the last (before and after the removal)."""
+    capture_video_episodes: int = 1
+    """How many of each recorded point's evaluation episodes to record (its first ones, in seed order)."""
 
 
 def schedule_for(protocol: RemovalProtocol, num_envs: int) -> StepwiseRetreat:
@@ -156,6 +167,11 @@ def removal_main(cfg: RemovalConfig) -> dict:
     track = check_track_args(cfg.track, cfg.wandb_project, cfg.wandb_entity, cfg.wandb_mode)
     overrides = {k: getattr(cfg, k) for k in ("interval_steps", "after_steps", "fade_steps") if getattr(cfg, k) is not None}
     protocol = dataclasses.replace(card.removal, **overrides)
+    check_capture_episodes(cfg.capture_video, cfg.capture_video_steps, cfg.capture_video_episodes, prof.evaluation_episodes)
+    interval = card_or(cfg.checkpoint_interval_steps, card.protocol.checkpoint_interval_steps)
+    # the points the evaluation will evaluate: step 0 (the starting policy), then the profile's of the run's checkpoints
+    chosen = capture_steps(cfg.capture_video_steps, _evaluated_points(
+        prof, expected_checkpoints(protocol.total_steps, interval, cfg.num_envs))) if cfg.capture_video else ()
     src = Path(cfg.from_run)
     stored_path = src / "config.json"
     if not (stored_path.is_file() and (src / "resume.pt").is_file()):
@@ -174,6 +190,10 @@ def removal_main(cfg: RemovalConfig) -> dict:
     label = cfg.variant + (CONTEXT_SUFFIX if cfg.field_geometry == "context" else "")
     path = result_path(cfg.results_dir, card, "sac", label, cfg.profile, seed)
     check_result_free(path, cfg.overwrite)
+    if cfg.capture_video:
+        # a resumed (or an earlier) run's folder may hold videos of these points: refused now, not after the training
+        check_videos_free(cfg.runs_dir / run_name(card, label, seed), chosen, cfg.overwrite)
+        check_render_backend()
 
     env_kwargs = dict(stored["env_kwargs"])
     field_config = card.condition_kwargs(card.removal.evaluation_condition_field).get("field_config")
@@ -188,8 +208,7 @@ def removal_main(cfg: RemovalConfig) -> dict:
         "exp_name", "init_from", "buffer_size", "learning_starts", "device")}
     hyper["hidden"] = tuple(hyper["hidden"])
     lcfg = SACConfig(**hyper, env_kwargs=env_kwargs, total_timesteps=protocol.total_steps, num_envs=cfg.num_envs,
-                     checkpoint_interval_steps=card_or(cfg.checkpoint_interval_steps, card.protocol.checkpoint_interval_steps),
-                     runs_dir=cfg.runs_dir, run_name=run_name(card, label, seed), resume=cfg.resume,
+                     checkpoint_interval_steps=interval, runs_dir=cfg.runs_dir, run_name=run_name(card, label, seed), resume=cfg.resume,
                      exp_name=f"sac-{label}", init_from=None if cfg.resume else src / "resume.pt",
                      learning_starts=0)
     torch.set_num_threads(1)
@@ -215,13 +234,19 @@ def _train_and_evaluate(cfg: RemovalConfig, card: TaskCard, prof, protocol: Remo
     # step 0: the policy the removal starts from (the source run's last checkpoint), already in the end's world
     start = max(list_checkpoints(src), key=lambda p: int(p.stem.split("_")[1]))
     points = [(0, start)] + [(s, ckpts[s]) for s in steps]
+    videos = {}
+    if cfg.capture_video:  # the points checked before training, now against the run's own checkpoints
+        seeds = tuple(card.episode_seeds("evaluation", cfg.capture_video_episodes, 0))
+        videos = {s: seeds for s in capture_steps(cfg.capture_video_steps, _evaluated_points(prof, tuple(sorted(ckpts))))}
     bar = progress(len(points), f"removal {card.name} {label} seed {seed}", "checkpoints")
-    with Evaluator(card, cond, num_envs=cfg.eval_num_envs, extra_env_kwargs=extra) as ev:
+    with Evaluator(card, cond, num_envs=cfg.eval_num_envs, extra_env_kwargs=extra, record_video=bool(videos)) as ev:
         for s, ckpt in points:
+            before_videos(ev, run_dir, s, cond, videos)
             stats = ev.run(load_policy(ckpt), prof.evaluation_episodes)
             bar.update(1)
             row = stats.summary(s) | {"fixture_distance_m": distance_at(protocol, s)}
             rows.append(row)
+            after_videos(run_dir, s, cond, row, videos)
             print(f"[removal {card.name} {label} seed {seed}] step {s} (fixture {row['fixture_distance_m'] * 100:.0f} cm "
                   f"away) in {cond}: {card.metric} {row[card.metric]:.2f} over {row['episodes']} episodes", flush=True)
     bar.close()
@@ -241,6 +266,12 @@ def _train_and_evaluate(cfg: RemovalConfig, card: TaskCard, prof, protocol: Remo
     write_result_file(path, result, cfg.overwrite)
     print(f"wrote {path}", flush=True)
     return result
+
+
+def _evaluated_points(prof, checkpoints: tuple[int, ...]) -> tuple[int, ...]:
+    """The steps a removal run's evaluation evaluates: 0 (the policy it starts from), then the profile's of its
+    checkpoints."""
+    return (0, *prof.evaluated_steps(checkpoints))
 
 
 def context_field_geometry(card: TaskCard) -> BoxGeometry:

@@ -298,8 +298,8 @@ def evaluate_run(card: TaskCard, cfg: HarnessConfig, run_dir: Path, training_wal
                              extra_info_keys=extra_info_keys, episodes_from=cfg.episodes_from,
                              first_episode=cfg.first_episode, label=f"{card.name} {learner} {cfg.condition} seed {cfg.seed}",
                              video_steps=tuple(videos),
-                             before_step=lambda ev, s, cond: _start_videos(ev, run_dir, s, cond, videos[s]) if s in videos else None,
-                             after_step=lambda s, cond, row: _finish_videos(run_dir, s, cond, row, videos[s]) if s in videos else None)
+                             before_step=lambda ev, s, cond: before_videos(ev, run_dir, s, cond, videos),
+                             after_step=lambda s, cond, row: after_videos(run_dir, s, cond, row, videos))
     write_eval_scalars(run_dir, _eval_points(curves[cfg.condition], card.metric))
     training = {"run_dir": str(run_dir), "config": stored, "summary": summary,
                 "checkpoints_saved": sorted(ckpts), "budget_steps": card.protocol.training_steps, **(training_extra or {})}
@@ -326,6 +326,24 @@ def _video_plan(card: TaskCard, cfg: HarnessConfig, run_dir: Path, steps: tuple[
     check_videos_free(run_dir, chosen, cfg.overwrite)
     seeds = card.episode_seeds(cfg.episodes_from, cfg.capture_video_episodes, cfg.first_episode)
     return {s: tuple(seeds) for s in chosen}
+
+
+def before_videos(ev: Evaluator, run_dir: Path, step: int, cond: str, videos: dict[int, tuple[int, ...]]) -> None:
+    """``--capture-video`` before an evaluated checkpoint: record its chosen episodes (``videos``: step -> seeds,
+    :func:`_video_plan`'s); a recording evaluator's other checkpoints record none (its envs would otherwise go on
+    recording the last recorded step's seeds, into that step's folder)."""
+    if step in videos:
+        _start_videos(ev, run_dir, step, cond, videos[step])
+    elif ev.record_video:
+        from fixture_bench.harness.video import capture
+
+        capture(ev, None, ())
+
+
+def after_videos(run_dir: Path, step: int, cond: str, row: dict, videos: dict[int, tuple[int, ...]]) -> None:
+    """``--capture-video`` after an evaluated checkpoint: its videos into place, beside their episodes' outcomes."""
+    if step in videos:
+        _finish_videos(run_dir, step, cond, row, videos[step])
 
 
 def _start_videos(ev: Evaluator, run_dir: Path, step: int, cond: str, seeds: tuple[int, ...]) -> None:

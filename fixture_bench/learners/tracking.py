@@ -31,6 +31,8 @@ DEFAULT_PROJECT = "fixture-bench"
 EXTRA = "track"
 ID_FILE = "wandb_run_id"
 _NAME_OK = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,127}$")
+TRAINING_AXES = {"global_step": ("train/*", "eval/*", "video/*")}
+"""A training run's step metric (env steps, TensorBoard's step) and the keys plotted against it."""
 
 
 @dataclass
@@ -75,9 +77,11 @@ class Tracker:
         self.run = None
         self.run_dir: Optional[Path] = None
 
-    def attach(self, run_dir: Path | str, learner_config: Optional[dict] = None) -> None:
+    def attach(self, run_dir: Path | str, learner_config: Optional[dict] = None, *,
+               axes: dict[str, tuple[str, ...]] = TRAINING_AXES) -> None:
         """Open (or, for the same folder, keep) the W&B run of ``run_dir``: its folder ``run_dir/wandb``, its id
-        the one the folder recorded (a resumed run continues its W&B run)."""
+        the one the folder recorded (a resumed run continues its W&B run). ``axes``: each step metric and the keys
+        plotted against it (a training run's env steps; an outer run's rounds)."""
         import wandb
 
         from fixture_bench.io import atomic_write_text
@@ -90,29 +94,38 @@ class Tracker:
         id_file = run_dir / ID_FILE
         run_id = id_file.read_text().strip() if id_file.is_file() else _new_run_id()
         s = self.settings
+        config = dict(s.config) if learner_config is None else {**s.config, "learner": learner_config}
         self.run = wandb.init(project=s.project, entity=s.entity, mode=s.mode, dir=str(run_dir), id=run_id,
-                              resume="allow", name=run_dir.name, config={**s.config, "learner": learner_config},
-                              settings=wandb.Settings(console="off"))
+                              resume="allow", name=run_dir.name, config=config, settings=wandb.Settings(console="off"))
         self.run_dir = run_dir
         if not id_file.is_file():
             atomic_write_text(id_file, run_id + "\n")
-        # TensorBoard's step (env steps) as the x-axis of every scalar: eval/* arrive after training, at earlier steps
-        self.run.define_metric("global_step")
-        for prefix in ("train/*", "eval/*", "video/*"):
-            self.run.define_metric(prefix, step_metric="global_step")
+        # each key against its own step (env steps for train/* and eval/*): eval/* arrive after training, at earlier steps
+        for axis, prefixes in axes.items():
+            self.run.define_metric(axis)
+            for prefix in prefixes:
+                self.run.define_metric(prefix, step_metric=axis)
         where = Path(self.run.dir).parent
         hint = f"; upload it with: wandb sync {where}" if s.mode == "offline" else ""
         print(f"[track] W&B run {run_id} ({s.mode}, project {s.project}) in {where}{hint}", flush=True)
 
-    def log(self, scalars: dict[str, Any], step: int) -> None:
-        """``scalars`` (already prefixed ``train/`` or ``eval/``) at env step ``step``; non-finite values (TensorBoard's
-        gaps) are left out."""
+    def log(self, scalars: dict[str, Any], step: int, axis: str = "global_step") -> None:
+        """``scalars`` (already prefixed ``train/`` or ``eval/``) at env step ``step`` (or at ``step`` of another
+        ``axis`` of :meth:`attach`); non-numbers and non-finite values (TensorBoard's gaps) are left out."""
         if self.run is None:
             return
         row = {k: float(v) for k, v in scalars.items()
                if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(float(v))}
         if row:
-            self.run.log({**row, "global_step": int(step)})
+            self.run.log({**row, axis: int(step)})
+
+    def set_summary(self, values: dict[str, Any]) -> None:
+        """The W&B run's summary (its table row): ``values``' numbers (an outer run's ``summary``)."""
+        if self.run is None:
+            return
+        for k, v in values.items():
+            if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(float(v)):
+                self.run.summary[k] = float(v)
 
     def log_video(self, key: str, path: Path | str, step: int) -> None:
         """An mp4 of ``--capture-video`` (``video/<condition>/seed<seed>``) at env step ``step``."""
@@ -141,6 +154,18 @@ _active: Optional[Tracker] = None
 def active() -> Optional[Tracker]:
     """The tracker of the run in progress (``None`` without ``--track``)."""
     return _active
+
+
+@contextlib.contextmanager
+def paused() -> Iterator[None]:
+    """No tracker :func:`active` inside the block: an outer run's in-process inner-loop training (a temporary run
+    folder per round, not the outer run's W&B run) must not attach to it."""
+    global _active
+    previous, _active = _active, None
+    try:
+        yield
+    finally:
+        _active = previous
 
 
 @contextlib.contextmanager

@@ -108,6 +108,17 @@ class OuterConfig:
     with the same config resumes; a finished one raises."""
     leaderboards_dir: Path = field(default_factory=default_leaderboards_dir)
     """Where ``outer/results/*.json`` and ``outer/qmap_<task>.png`` go."""
+    track: bool = False
+    """Log the run to Weights & Biases (``pip install 'fixture-bench[track]'``): per round its R^f, pose, layout,
+    feasibility and the inner loop's numbers, each Q_w fit's final losses, the config, card and commit, in a W&B run
+    whose folder is ``<run_dir>/wandb`` (docs/watching_runs.md)."""
+    wandb_project: str = "fixture-bench"
+    """W&B project of ``--track``."""
+    wandb_entity: Optional[str] = None
+    """W&B entity (user or team) of ``--track``; default your W&B default entity."""
+    wandb_mode: Literal["online", "offline", "disabled"] = "offline"
+    """``offline`` (the default: ``wandb sync <run_dir>/wandb/offline-run-*`` uploads it later), ``online`` (needs
+    ``wandb login``) or ``disabled``."""
 
     def __post_init__(self):
         def _int(name, lo):
@@ -146,6 +157,13 @@ class OuterConfig:
             raise ValueError("training layout seeds must stay below 2**32")
         if self.episode_seed_start + self.rounds * self.episodes_per_round > 2**32:
             raise ValueError("episode seeds must stay below 2**32")
+        self.track_settings()  # W&B options without --track, or --track without wandb: refused here
+
+    def track_settings(self):
+        """The ``--track`` options checked (``tracking.check_track_args``): W&B's settings, or None without it."""
+        from fixture_bench.learners.tracking import check_track_args
+
+        return check_track_args(self.track, self.wandb_project, self.wandb_entity, self.wandb_mode)
 
     def qnet_config(self):
         from fixture_bench.outer.qnet import QNetConfig
@@ -160,7 +178,8 @@ class OuterConfig:
     def run_signature(self) -> dict:
         """The fields that define the run's results (a resumed run must match them)."""
         d = dataclasses.asdict(self)
-        for k in ("workers", "ray_address", "qmap", "run_dir", "leaderboards_dir"):
+        for k in ("workers", "ray_address", "qmap", "run_dir", "leaderboards_dir", "track", "wandb_project",
+                  "wandb_entity", "wandb_mode"):
             d.pop(k)
         return json.loads(json.dumps(d))  # as saved: tuples become lists
 
@@ -310,11 +329,13 @@ def _card_from_text(name: str, text: str):
 def run_round(card_name: str, card_text: str, inner_name: str, layout_seed: int, pose: list[float], budget: int,
               seed: int, probe_near_credit: float = 0.0) -> dict:
     """One inner-loop run (in a worker process, a Ray task or here): the inner loop's result as a dict."""
+    from fixture_bench.learners.tracking import paused
     from fixture_bench.outer.inner import make_inner
 
     t0 = time.perf_counter()
     inner = make_inner(inner_name, probe_near_credit)
-    res = inner(_card_from_text(card_name, card_text), layout_seed, np.asarray(pose), budget, seed)
+    with paused():  # a learner's round trains in a temporary run folder: not the outer run's W&B run (--track)
+        res = inner(_card_from_text(card_name, card_text), layout_seed, np.asarray(pose), budget, seed)
     return {"performance": float(res.performance), "episodes": res.episodes, "details": res.details,
             "wall_s": time.perf_counter() - t0}
 
@@ -417,6 +438,7 @@ class OuterRun:
         (run_dir / "contexts").mkdir(parents=True, exist_ok=True)
         self.qnet = None
         self.contexts: dict[int, np.ndarray] = {}
+        self._reward_sum: Optional[float] = None  # --track's running mean R^f
         self._load_or_start()
 
     def _check_disjoint(self) -> None:
@@ -565,6 +587,7 @@ class OuterRun:
         del self.in_flight[plan["round"]]
         self._save_state()
         told = self.bandit.n_told
+        self._track_round(rec, told)
         if told % self.cfg.refit_every == 0 or told == self.cfg.rounds:
             self.refit()
         print(f"outer: round {plan['round']:3d} layout {plan['layout_seed']:4d} pose {np.round(plan['pose'], 3).tolist()} "
@@ -600,6 +623,39 @@ class OuterRun:
         self._save_state()
         print(f"outer: Q_w refitted on {len(rew)} triples ({len(ctx)} contexts), final cross-entropy {hist[-1]['bce']:.4f}, mse {hist[-1]['mse']:.4f}",
               file=sys.stderr)
+        from fixture_bench.learners.tracking import active
+
+        if active() is not None:  # --track: the fit's final losses, at the number of rounds it was fitted on
+            active().log({"qnet/bce": hist[-1]["bce"], "qnet/mse": hist[-1]["mse"], "qnet/triples": len(rew),
+                          "qnet/contexts": len(ctx), "qnet/epochs": len(hist)}, len(rew), axis="rounds_told")
+
+    def _track_round(self, rec: dict, told: int) -> None:
+        """``--track``: a finished round's numbers from its ``rounds.jsonl`` line, at its round index: R^f, the pose
+        (one key per coordinate), layout and episode seeds, feasibility, whether Q_w chose it, the inner loop's
+        numeric details, its wall time, the pose's (x, y) distance to the scene's optimal pose (``summarise``'s) and
+        the rounds told so far with their mean R^f."""
+        from fixture_bench.learners.tracking import active
+
+        if active() is None:
+            return
+        row = {"outer/reward": rec["reward"], "outer/layout_seed": rec["layout_seed"],
+               "outer/episode_seed": rec["episode_seed"], "outer/feasible": float(rec["feasible"]),
+               "outer/ran": float(rec["ran"]), "outer/selected_by_qnet": float(rec["selected_by"] == "q_w+bonus"),
+               "outer/episodes": rec["episodes"], "outer/wall_s": rec["wall_s"],
+               "outer/xy_distance_to_optimal_m": xy_distance_to_optimal(self.dir, rec), "outer/rounds_told": told,
+               "outer/mean_reward_so_far": self._mean_reward_so_far(rec)}
+        row.update({f"outer/pose/{n}": float(v) for n, v in zip(self.pose_names, rec["pose"])})
+        row.update({f"outer/inner/{k}": v for k, v in rec["details"].items() if isinstance(v, (int, float))})
+        active().log(row, rec["round"], axis="round")
+
+    def _mean_reward_so_far(self, rec: dict) -> float:
+        """The mean R^f of the rounds told so far, ``rec`` the last (``summarise``'s ``mean_reward``, as the run goes);
+        the file is read once, at the first round this session tracks (a resumed run's earlier rounds)."""
+        if self._reward_sum is None:
+            self._reward_sum = sum(float(r["reward"]) for r in read_rounds(self.rounds_path))
+        else:
+            self._reward_sum += float(rec["reward"])
+        return self._reward_sum / max(1, self.bandit.n_told)
 
     # -- the loop ----------------------------------------------------------------------------- #
     def run(self) -> None:
@@ -738,14 +794,17 @@ def qmap_figure(run_dir: Path, out_png: Path, names: tuple[str, ...] = ("x", "y"
             "argmax_per_slice": {k: {"q": v[0], "x": v[1], "y": v[2]} for k, v in best.items()}}
 
 
+def xy_distance_to_optimal(run_dir: Path, rec: dict) -> float:
+    """A round's chosen pose's (x, y) distance to its scene's optimal pose (table frame), from its context file."""
+    with np.load(Path(run_dir) / rec["context_file"]) as z:
+        return float(np.linalg.norm(np.asarray(rec["pose"][:2]) - z["optimal_pose_table"][:2]))
+
+
 def summarise(run: OuterRun) -> dict:
     recs = sorted(read_rounds(run.rounds_path), key=lambda r: r["round"])
     rew = np.array([r["reward"] for r in recs])
     half = len(rew) // 2
-    opt_err = []
-    for r in recs:
-        with np.load(run.dir / r["context_file"]) as z:
-            opt_err.append(float(np.linalg.norm(np.asarray(r["pose"][:2]) - z["optimal_pose_table"][:2])))
+    opt_err = [xy_distance_to_optimal(run.dir, r) for r in recs]
     return {"rounds": len(recs), "infeasible_rounds": sum(not r["feasible"] for r in recs),
             "mean_reward": float(rew.mean()), "mean_reward_first_half": float(rew[:half].mean()) if half else None,
             "mean_reward_second_half": float(rew[half:].mean()),
@@ -755,9 +814,14 @@ def summarise(run: OuterRun) -> dict:
             "inner_wall_s_total": float(sum(r["wall_s"] for r in recs))}
 
 
+OUTER_AXES = {"round": ("outer/*",), "rounds_told": ("qnet/*",)}
+"""``--track``'s x-axes of an outer run: a round's numbers at its round index; a Q_w fit's at the rounds it was fitted on."""
+
+
 def main(cfg: OuterConfig) -> dict:
     import torch
 
+    from fixture_bench.learners.tracking import harness_config, tracking
     from fixture_bench.tasks.base import default_control_mode_record
 
     torch.set_num_threads(1)
@@ -772,24 +836,30 @@ def main(cfg: OuterConfig) -> dict:
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     machine = describe_machine()
+    track = cfg.track_settings()
     run = OuterRun(cfg, run_dir, command)
-    run.run()
-    summary = summarise(run)
-    qmap = None
-    if cfg.qmap:
-        png = Path(cfg.leaderboards_dir) / "outer" / f"qmap_{run.card.name}.png"
-        qmap = qmap_figure(run_dir, png, names=tuple(run.card.fixture_pose_space.names))
-        qmap["png"] = str(png)
-    result = {
-        "schema": SCHEMA, "kind": "outer", "date_utc": utc_timestamp(),
-        "wall_time_s": float(sum(s["wall_time_s"] for s in run.sessions)), "sessions": run.sessions,
-        "command": command, "config": {**dataclasses.asdict(cfg), "run_dir": str(run_dir)},
-        "machine": machine, "run_dir": str(run_dir), "pose_box_table": {"low": run.low.tolist(), "high": run.high.tolist()},
-        "bandit": run.bandit.config(), "summary": summary, "qmap": qmap,
-        **default_control_mode_record(run.card.env_id),
-    }
-    atomic_write_json(run_dir / "result.json", result)  # the run's "finished" mark: never replaced
-    path = write_result(Path(cfg.leaderboards_dir) / "outer" / "results", host_kind(machine), result)
+    with tracking(None if track is None else dataclasses.replace(track, config=harness_config(cfg, run.card))) as tracker:
+        if tracker is not None:  # before the first round: a W&B run that fails to open stops the run here
+            tracker.attach(run_dir, axes=OUTER_AXES)
+        run.run()
+        summary = summarise(run)
+        qmap = None
+        if cfg.qmap:
+            png = Path(cfg.leaderboards_dir) / "outer" / f"qmap_{run.card.name}.png"
+            qmap = qmap_figure(run_dir, png, names=tuple(run.card.fixture_pose_space.names))
+            qmap["png"] = str(png)
+        result = {
+            "schema": SCHEMA, "kind": "outer", "date_utc": utc_timestamp(),
+            "wall_time_s": float(sum(s["wall_time_s"] for s in run.sessions)), "sessions": run.sessions,
+            "command": command, "config": {**dataclasses.asdict(cfg), "run_dir": str(run_dir)},
+            "machine": machine, "run_dir": str(run_dir), "pose_box_table": {"low": run.low.tolist(), "high": run.high.tolist()},
+            "bandit": run.bandit.config(), "summary": summary, "qmap": qmap,
+            **default_control_mode_record(run.card.env_id),
+        }
+        atomic_write_json(run_dir / "result.json", result)  # the run's "finished" mark: never replaced
+        path = write_result(Path(cfg.leaderboards_dir) / "outer" / "results", host_kind(machine), result)
+        if tracker is not None:
+            tracker.set_summary({f"summary/{k}": v for k, v in summary.items()})
     print(f"wrote {path}\n{json.dumps(summary, indent=1)}")
     return result
 

@@ -36,6 +36,7 @@ from fixture_bench.cards import LEARNED_CONDITION
 from fixture_bench.harness.baseline import BaselineConfig
 from fixture_bench.outer.cem import CEMConfig
 from fixture_bench.io import results_dir as default_results_dir, runs_dir as default_runs_dir
+from fixture_bench.learners.tracking import DEFAULT_MODE, DEFAULT_PROJECT, check_track_args
 PLACEMENT_INFO_KEYS = ("placement_feasible", "placement_error_xy_m")
 """Per-step info entries :class:`LearnedPlacementEnv` adds."""
 
@@ -215,6 +216,22 @@ class LearnedConfig:
     """Folder of the task folders of result files; default ``leaderboards/results``."""
     overwrite: bool = False
     """Replace an existing result file (refused otherwise)."""
+    track: bool = False
+    """Log the ``sac`` / ``ppo`` run to Weights & Biases, as ``fixture-bench train --track`` (``pip install
+    'fixture-bench[track]'``): its ``train/*`` and ``eval/*``, config, card and commit, in ``<run_dir>/wandb``. The
+    probe trains nothing: refused there."""
+    wandb_project: str = DEFAULT_PROJECT
+    """W&B project of ``--track``."""
+    wandb_entity: Optional[str] = None
+    """W&B entity (user or team) of ``--track``; default your W&B default entity."""
+    wandb_mode: Literal["online", "offline", "disabled"] = DEFAULT_MODE
+    """``offline`` (the default: ``wandb sync`` uploads it later), ``online`` (needs ``wandb login``) or ``disabled``."""
+
+    def track_options(self) -> dict:
+        """The ``--track`` options, checked (``tracking.check_track_args``), as ``TrainConfig``'s fields."""
+        check_track_args(self.track, self.wandb_project, self.wandb_entity, self.wandb_mode)
+        return {"track": self.track, "wandb_project": self.wandb_project, "wandb_entity": self.wandb_entity,
+                "wandb_mode": self.wandb_mode}
 
 
 def evaluate_learned(cfg: LearnedConfig) -> tuple[dict, Path]:
@@ -263,16 +280,18 @@ def train_learned(cfg: LearnedConfig) -> dict:
                        episodes_from=cfg.episodes_from, first_episode=cfg.first_episode,
                        overwrite=cfg.overwrite, num_envs=cfg.num_envs, training_steps=cfg.training_steps,
                        checkpoint_interval_steps=cfg.checkpoint_interval_steps,
-                       learner_args=cfg.learner_args, runs_dir=cfg.runs_dir or default_runs_dir(), resume=cfg.resume)
+                       learner_args=cfg.learner_args, runs_dir=cfg.runs_dir or default_runs_dir(), resume=cfg.resume,
+                       **cfg.track_options())  # --track: train_main's, so the learner's train/* and eval/* reach W&B
     return train_main(tcfg, env_wrapper=wrapper, extra_info_keys=PLACEMENT_INFO_KEYS,
                       training_extra={"placement": placement.describe()})
 
 
 def run_learned(cfg: LearnedConfig) -> dict:
+    cfg.track_options()  # W&B options without --track, or --track without wandb: refused before any work
     if cfg.learner == "probe":
         trained_only = [k for k, v in (("training_steps", cfg.training_steps), ("learner_args", cfg.learner_args),
                                        ("checkpoint_interval_steps", cfg.checkpoint_interval_steps),
-                                       ("runs_dir", cfg.runs_dir), ("resume", cfg.resume)) if v]
+                                       ("runs_dir", cfg.runs_dir), ("resume", cfg.resume), ("track", cfg.track)) if v]
         if cfg.num_envs != 1:
             trained_only.append("num_envs")
         if trained_only:
@@ -321,6 +340,6 @@ def run_learned_baseline(cfg: LearnedBaselineConfig) -> list[Path]:
             return run_learned(LearnedConfig(**common))
         return run_learned(LearnedConfig(**common, num_envs=cfg.num_envs, runs_dir=cfg.runs_dir, resume=run_dir.is_dir(),
                                          training_steps=cfg.training_steps,
-                                         checkpoint_interval_steps=cfg.checkpoint_interval_steps))
+                                         checkpoint_interval_steps=cfg.checkpoint_interval_steps, **cfg.track_options()))
 
     return run_baseline(LEARNED_CONDITION, cfg, run_one)
