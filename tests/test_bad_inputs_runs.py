@@ -323,6 +323,18 @@ REMOVAL_CASES = [
     ("corrupted-resume", {}, r"resume\.pt is not a fixture-bench resume file: it does not load as a torch file"),
     ("wandb-mode-unknown", {"track": True, "wandb_mode": "cloud"}, r"--wandb-mode='cloud' is not allowed"),
     ("wandb-mode-without-track", {"wandb_mode": "online"}, r"--wandb-mode given without --track"),
+    # --capture-video: the points the removal's evaluation evaluates are 0 (the starting policy) and its checkpoints
+    ("capture-step-not-evaluated", {"capture_video": True, "capture_video_steps": (123,)},
+     r"--capture-video-steps \[123\] are not checkpoints this evaluation evaluates; allowed: \[0, "),
+    ("capture-step-negative", {"capture_video": True, "capture_video_steps": (-2000,)},
+     r"--capture-video-steps \[-2000\] are not checkpoints"),
+    ("capture-step-twice", {"capture_video": True, "capture_video_steps": (0, 0)}, r"\[0, 0\] names a step twice"),
+    ("capture-episodes-0", {"capture_video": True, "capture_video_episodes": 0},
+     r"--capture-video-episodes=0 is not allowed; it must be an int >= 1"),
+    ("capture-episodes-more-than-evaluated", {"capture_video": True, "capture_video_episodes": 21},
+     r"--capture-video-episodes=21 is more than the profile's 20 evaluation episodes"),
+    ("capture-steps-without-capture-video", {"capture_video_steps": (0,)}, r"given without --capture-video"),
+    ("capture-episodes-without-capture-video", {"capture_video_episodes": 2}, r"given without --capture-video"),
 ]
 
 
@@ -333,6 +345,21 @@ def test_removal_refuses_bad_arguments_before_training(tmp_path, no_sim, fields,
         removal_main(RemovalConfig(from_run=tmp_path / "src", runs_dir=tmp_path / "runs",
                                    results_dir=tmp_path / "results", **fields))
     assert not (tmp_path / "runs").exists()
+
+
+def test_removal_capture_video_refuses_earlier_videos_and_a_missing_render_backend(tmp_path, no_sim, monkeypatch):
+    """A resumed removal run's folder with videos of a chosen point: refused without --overwrite, before any env; and
+    without a rendering device, the one line naming it."""
+    _source_run(tmp_path / "src", os.urandom(2048))
+    (tmp_path / "runs" / "peg_insertion__sac__removal+pf__seed0" / "videos" / "step_0" / "removed_field").mkdir(parents=True)
+    cfg = RemovalConfig(from_run=tmp_path / "src", runs_dir=tmp_path / "runs", results_dir=tmp_path / "results",
+                        resume=True, capture_video=True)
+    with pytest.raises(ValueError, match=r"videos already exist in .*videos/step_0; pass --overwrite to replace them"):
+        removal_main(cfg)
+    monkeypatch.setenv("VK_ICD_FILENAMES", str(tmp_path / "no_such_driver.json"))
+    with pytest.raises(ValueError, match=r"--capture-video needs a render backend that works, and SAPIEN found none"):
+        removal_main(dataclasses.replace(cfg, capture_video_steps=(), overwrite=True))
+    assert not (tmp_path / "results").exists()
 
 
 def test_zero_is_not_the_cards_default_and_none_is(tmp_path):

@@ -162,3 +162,59 @@ def test_track_logs_ppo_training_rows_too(tmp_path, monkeypatch):
     assert [h["train/steps_per_s"] for h in rows] == pytest.approx([r["steps_per_s"] for r in log])
     assert not any(k.startswith("eval/") for h in run["history"] for k in h)
     assert run["config"]["learner"]["num_steps"] == 100 and run["config"]["harness"]["learner"] == "ppo"
+
+
+def test_removal_capture_video_records_the_chosen_points_only(tmp_path, monkeypatch):
+    """``removal --capture-video --track``: a tiny removal (5 retreats of 1 cm every 40 steps, 60 more; checkpoints at
+    130 and 260) from a 200-step SAC run with the optimal wall; by default the first and the last evaluated points
+    are recorded (step 0, the policy it starts from, and 260), step 130 is evaluated without recording."""
+    import imageio
+
+    from fixture_bench.cards import load_card_file
+    from fixture_bench.harness.removal import RemovalConfig, removal_main
+    from fixture_bench.harness.train import TrainConfig, train_main
+    from fixture_bench.learners.tracking import read_offline_run
+
+    card_path = tmp_path / "cards" / "peg_insertion.toml"
+    card_path.parent.mkdir()
+    card_path.write_text(PEG_CARD.read_text().replace("\nmax_episode_steps = 100\n", "\nmax_episode_steps = 30\n") + TINY)
+    card = load_card_file(card_path)
+    for var in ("WANDB_DIR", "WANDB_CONFIG_DIR", "WANDB_CACHE_DIR", "WANDB_DATA_DIR"):
+        monkeypatch.setenv(var, str(tmp_path / "wandb_home"))
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    runs = tmp_path / "runs"
+    train_main(TrainConfig(task=str(card_path), learner="sac", condition="optimal", seed=1, training_steps=200,
+                           checkpoint_interval_steps=200, runs_dir=runs, evaluate=False,
+                           learner_args="--learning-starts 100 --batch-size 64"))
+    result = removal_main(RemovalConfig(from_run=runs / "peg_insertion__sac__optimal__seed1", task=str(card_path),
+                                        variant="removal", profile="tiny", interval_steps=40, after_steps=60,
+                                        checkpoint_interval_steps=130, num_envs=2, eval_num_envs=1, runs_dir=runs,
+                                        results_dir=tmp_path / "results", track=True, capture_video=True))
+    run_dir = runs / "peg_insertion__sac__removal__seed1"
+    cond = result["training"]["evaluated_in"]
+    rows = {row["step"]: row for row in result["curve"]}
+    assert sorted(rows) == [0, 130, 260]
+    # only the chosen points have videos; the unrecorded one left nothing behind (no stray .partial folder)
+    assert sorted(p.name for p in (run_dir / "videos").iterdir()) == ["step_0", "step_260"]
+    assert not list((run_dir / "videos").rglob("*.partial"))
+    seed = card.evaluation_seeds[0]
+    for step in (0, 260):
+        folder = run_dir / "videos" / f"step_{step}" / cond
+        assert sorted(p.name for p in folder.iterdir()) == ["episodes.json", f"seed{seed}.mp4"]
+        reader = imageio.get_reader(folder / f"seed{seed}.mp4")
+        try:
+            assert sum(1 for _ in reader) == card.max_episode_steps + 1
+        finally:
+            reader.close()
+        (entry,) = json.loads((folder / "episodes.json").read_text())["episodes"]
+        assert (entry["seed"], entry["success_once"], entry["success_at_end"]) == \
+            (seed, rows[step]["episode_success_once"][0], rows[step]["episode_success_at_end"][0])
+    # --track: the videos at their points' steps, beside the evaluation's scalars
+    (offline,) = (run_dir / "wandb").glob("offline-run-*")
+    tracked = read_offline_run(offline)
+    key = f"video/{cond}/seed{seed}"
+    videos = {h["global_step"]: h for h in tracked["history"] if f"{key}/path" in h}
+    assert sorted(videos) == [0, 260]
+    assert (offline / "files" / videos[260][f"{key}/path"]).read_bytes() == \
+        (run_dir / "videos" / "step_260" / cond / f"seed{seed}.mp4").read_bytes()
+    assert tracked["config"]["harness"]["capture_video"] is True

@@ -192,8 +192,9 @@ def tracking(settings: Optional[TrackSettings]) -> Iterator[Optional[Tracker]]:
 
 def read_offline_run(path: Path | str) -> dict:
     """What an offline W&B run holds, read back from its ``.wandb`` file (``path``: the file or its
-    ``offline-run-*`` folder) without uploading it: ``{"id", "project", "config", "history"}``, ``history`` one dict per
-    logged row. The file is W&B's LevelDB-style log of its own protobuf records (``wandb.proto``, wandb 0.32): a
+    ``offline-run-*`` folder) without uploading it: ``{"id", "project", "config", "history", "summary", "exit_code"}``,
+    ``history`` one dict per logged row, ``summary`` the values set in the run's summary (:meth:`Tracker.set_summary`),
+    ``exit_code`` the one the run finished with (``None`` if it never finished). The file is W&B's LevelDB-style log of its own protobuf records (``wandb.proto``, wandb 0.32): a
     7-byte header (``:W&B``, magic, version), then 32 KiB blocks of chunks, each a 7-byte header (CRC32C, length,
     type: full / first / middle / last) and its bytes."""
     import json
@@ -228,7 +229,7 @@ def read_offline_run(path: Path | str) -> dict:
         # a key with a "/" ("train/x") is stored as its nested parts
         return {(i.key or "/".join(i.nested_key)): json.loads(i.value_json) for i in update}
 
-    out: dict = {"id": None, "project": None, "config": {}, "history": []}
+    out: dict = {"id": None, "project": None, "config": {}, "history": [], "summary": {}, "exit_code": None}
     for r in records:
         kind = r.WhichOneof("record_type")
         if kind == "run":
@@ -238,6 +239,10 @@ def read_offline_run(path: Path | str) -> dict:
             out["config"].update(items(r.config.update))
         elif kind == "history":
             out["history"].append(items(r.history.item))
+        elif kind == "summary":
+            out["summary"].update(items(r.summary.update))
+        elif kind == "exit":
+            out["exit_code"] = r.exit.exit_code
     return out
 
 
