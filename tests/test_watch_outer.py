@@ -146,15 +146,17 @@ def test_outer_track_logs_each_round_each_fit_and_the_config_resuming_one_w_and_
 
 
 def test_learned_track_logs_the_sac_runs_training_and_evaluation(outer_run, tiny_card, tmp_path, monkeypatch):
-    """SAC trained with the outer run's Q_w placing the fixture (``learned --learner sac --track``): its ``train/*``
-    and ``eval/*`` reach the run's W&B run, as ``train --track``'s do."""
+    """SAC trained with the outer run's Q_w placing the fixture (``learned --learner sac --track --capture-video``): its
+    ``train/*``, ``eval/*`` and videos reach the run's W&B run, as ``train --track``'s do."""
+    from fixture_bench.cards import load_card_file
     from fixture_bench.outer.placement import LearnedConfig, run_learned
 
     _offline_env(monkeypatch, tmp_path / "wandb_home")
     runs, res = tmp_path / "runs", tmp_path / "results"
     result = run_learned(LearnedConfig(qnet=outer_run["run_dir"] / "qnet.pt", task=str(tiny_card), learner="sac", seed=0,
                                        profile="tiny", eval_num_envs=1, training_steps=200, checkpoint_interval_steps=100,
-                                       runs_dir=runs, results_dir=res, learner_args=SAC_TINY, track=True))
+                                       runs_dir=runs, results_dir=res, learner_args=SAC_TINY, track=True,
+                                       capture_video=True, capture_video_steps=(200,)))
     run_dir = runs / "peg_insertion__sac__learned__seed0"
     (run,) = _offline_runs(run_dir)
     assert run["id"] == (run_dir / "wandb_run_id").read_text().strip() and run["exit_code"] == 0
@@ -170,6 +172,15 @@ def test_learned_track_logs_the_sac_runs_training_and_evaluation(outer_run, tiny
         assert evals[row["step"]]["eval/metric"] == pytest.approx(row[result["metric"]])
     assert run["config"]["harness"]["condition"] == "learned" and run["config"]["harness"]["track"] is True
     assert run["config"]["learner"]["env_kwargs"]["fixture_frame"] == "table"
+    # the video of the last checkpoint's first episode, in condition learned, beside its outcome
+    seed = load_card_file(tiny_card).evaluation_seeds[0]
+    folder = run_dir / "videos" / "step_200" / "learned"
+    assert sorted(p.name for p in (run_dir / "videos").iterdir()) == ["step_200"]
+    assert sorted(p.name for p in folder.iterdir()) == ["episodes.json", f"seed{seed}.mp4"]
+    (entry,) = json.loads((folder / "episodes.json").read_text())["episodes"]
+    assert entry["success_once"] == result["curve"][-1]["episode_success_once"][0]
+    (video,) = [h for h in run["history"] if f"video/learned/seed{seed}/path" in h]
+    assert video["global_step"] == 200
 
 
 def test_reproduce_track_gives_each_training_run_its_w_and_b_run(tiny_card, tmp_path, monkeypatch, capsys):
@@ -286,10 +297,33 @@ def test_track_without_wandb_names_the_extra(tmp_path, no_sim, monkeypatch, comm
     assert not any((tmp_path / d).exists() for d in ("run", "runs", "results", "lb"))
 
 
-def test_learned_probe_with_track_is_refused(tmp_path, no_sim):
-    with pytest.raises(ValueError, match=r"\['track'\] are options of a trained learner \(sac / ppo\); the probe is "
+@pytest.mark.parametrize("fields, named", [
+    ({"track": True}, "'track'"), ({"capture_video": True}, "'capture_video'"),
+    ({"capture_video_steps": (100,)}, "'capture_video_steps'"), ({"capture_video_episodes": 2}, "'capture_video_episodes'"),
+], ids=["track", "capture-video", "capture-video-steps", "capture-video-episodes"])
+def test_learned_probe_refuses_the_watch_options(tmp_path, no_sim, fields, named):
+    with pytest.raises(ValueError, match=rf"\[{named}\] are options of a trained learner \(sac / ppo\); the probe is "
                                          r"not trained"):
-        _learned(tmp_path, learner="probe", track=True)
+        _learned(tmp_path, learner="probe", **fields)
+
+
+@pytest.mark.parametrize("fields, message", [
+    ({"capture_video": True, "capture_video_steps": (150,), "training_steps": 200, "checkpoint_interval_steps": 100},
+     r"--capture-video-steps \[150\] are not checkpoints this evaluation evaluates; allowed: \[200\]"),
+    ({"capture_video_episodes": 3}, r"given without --capture-video"),
+], ids=["capture-step-not-evaluated", "capture-episodes-without-capture-video"])
+def test_learned_sac_checks_the_capture_options_before_training(tmp_path, no_sim, fields, message):
+    """``learned --learner sac`` passes them to ``train``, which checks them before any env (the quick profile
+    evaluates every 4th checkpoint and the last: of 100 and 200, only 200)."""
+    from fixture_bench.outer.qnet import QNet
+
+    qnet = QNet(np.zeros(3), np.ones(3), seed=0).save(tmp_path / "real_qnet.pt")
+    from fixture_bench.outer.placement import LearnedConfig, run_learned
+
+    with pytest.raises(ValueError, match=message):
+        run_learned(LearnedConfig(qnet=qnet, learner="sac", runs_dir=tmp_path / "runs", results_dir=tmp_path / "results",
+                                  **fields))
+    assert not (tmp_path / "runs").exists()
 
 
 @pytest.mark.parametrize("args, message", [

@@ -227,6 +227,14 @@ class LearnedConfig:
     wandb_mode: Literal["online", "offline", "disabled"] = DEFAULT_MODE
     """``offline`` (the default: ``wandb sync`` uploads it later), ``online`` (needs ``wandb login``) or ``disabled``."""
 
+    capture_video: bool = False
+    """Record evaluation episodes of the ``sac`` / ``ppo`` run as mp4s, as ``fixture-bench train --capture-video``
+    (``<run_dir>/videos/step_<n>/learned/``; the fixture where the placement put it). The probe: refused."""
+    capture_video_steps: tuple[int, ...] = ()
+    """The evaluated checkpoints to record; default the first and the last."""
+    capture_video_episodes: int = 1
+    """How many of each recorded checkpoint's evaluation episodes to record (its first ones, in seed order)."""
+
     def track_options(self) -> dict:
         """The ``--track`` options, checked (``tracking.check_track_args``), as ``TrainConfig``'s fields."""
         check_track_args(self.track, self.wandb_project, self.wandb_entity, self.wandb_mode)
@@ -281,6 +289,8 @@ def train_learned(cfg: LearnedConfig) -> dict:
                        overwrite=cfg.overwrite, num_envs=cfg.num_envs, training_steps=cfg.training_steps,
                        checkpoint_interval_steps=cfg.checkpoint_interval_steps,
                        learner_args=cfg.learner_args, runs_dir=cfg.runs_dir or default_runs_dir(), resume=cfg.resume,
+                       capture_video=cfg.capture_video, capture_video_steps=cfg.capture_video_steps,
+                       capture_video_episodes=cfg.capture_video_episodes,  # checked by train_main before training
                        **cfg.track_options())  # --track: train_main's, so the learner's train/* and eval/* reach W&B
     return train_main(tcfg, env_wrapper=wrapper, extra_info_keys=PLACEMENT_INFO_KEYS,
                       training_extra={"placement": placement.describe()})
@@ -291,7 +301,11 @@ def run_learned(cfg: LearnedConfig) -> dict:
     if cfg.learner == "probe":
         trained_only = [k for k, v in (("training_steps", cfg.training_steps), ("learner_args", cfg.learner_args),
                                        ("checkpoint_interval_steps", cfg.checkpoint_interval_steps),
-                                       ("runs_dir", cfg.runs_dir), ("resume", cfg.resume), ("track", cfg.track)) if v]
+                                       ("runs_dir", cfg.runs_dir), ("resume", cfg.resume), ("track", cfg.track),
+                                       ("capture_video", cfg.capture_video),
+                                       ("capture_video_steps", cfg.capture_video_steps)) if v]
+        if cfg.capture_video_episodes != 1:
+            trained_only.append("capture_video_episodes")
         if cfg.num_envs != 1:
             trained_only.append("num_envs")
         if trained_only:
