@@ -338,3 +338,27 @@ def test_the_command_lines_refuse_them_in_one_line(tmp_path, args, message):
     out = subprocess.run([sys.executable, "-m", "fixture_bench.cli", *args], capture_output=True, text=True, cwd=tmp_path,
                          timeout=120, env={**os.environ, "PYTHONPATH": str(REPO)})
     assert out.returncode == 2 and re.search(message, out.stderr), out.stderr[-2000:]
+
+
+def test_outer_track_with_a_learner_inner_loop_in_this_process(tmp_path, monkeypatch):
+    """``--inner sac`` with ``--workers 0``: each round's SAC trains in this process, in a temporary run folder; its
+    training does not attach to the outer run's W&B run (it would be another run's folder), and the round's R^f and
+    the inner loop's numbers are what the outer run logs."""
+    from fixture_bench.outer.driver import OuterConfig, main, read_rounds
+
+    _offline_env(monkeypatch, tmp_path / "wandb_home")
+    run_dir = tmp_path / "lb" / "run"
+    (tmp_path / "lb").mkdir()
+    # layout 0 only, the pose searched within 1 mm and 0.3 degrees of its optimal pose (19.2, 17.2 mm, 0): it fits
+    main(OuterConfig(task="peg_insertion", inner="sac", inner_steps=100, rounds=1, refit_every=1, fit_epochs=2,
+                     train_layout_count=1, workers=0, qmap=False, run_dir=run_dir, leaderboards_dir=tmp_path / "lb",
+                     pose_box_low=(0.0182, 0.0162, -0.005), pose_box_high=(0.0202, 0.0182, 0.005), track=True))
+    (rec,) = read_rounds(run_dir / "rounds.jsonl")
+    (run,) = _offline_runs(run_dir)
+    assert run["exit_code"] == 0
+    (h,) = [h for h in run["history"] if "outer/reward" in h]
+    assert h["outer/reward"] == pytest.approx(rec["reward"]) and h["round"] == 0
+    assert rec["feasible"] and rec["ran"]  # SAC trained, in this process
+    assert h["outer/inner/env_steps"] == rec["details"]["env_steps"] == 100
+    assert h["outer/inner/train_wall_s"] == pytest.approx(rec["details"]["train_wall_s"])
+    assert not any(k.startswith("train/") for row in run["history"] for k in row)

@@ -22,7 +22,8 @@ over ``fade_steps`` after the last retreat: whether the skill survives with no s
 The result (``leaderboards/results/<task>/sac__<variant>__<profile>__seed<k>.json``): the starting policy (step 0)
 and the profile's checkpoints of the removal run evaluated on the held-out seeds in the world the policy ends in (the card's
 ``evaluation_condition``: no fixture; ``evaluation_condition_field`` for ``removal+pf``: no fixture, the field at
-the original pose), the fixture's scheduled distance at each, and the run's training curve.
+the original pose), the fixture's scheduled distance at each, and the run's training curve. ``--track`` and
+``--capture-video`` as ``fixture-bench train``'s (docs/watching_runs.md); step 0 can be recorded too.
 """
 
 from __future__ import annotations

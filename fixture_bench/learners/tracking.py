@@ -9,7 +9,8 @@ with ``--capture-video`` also the videos (``video/<condition>/seed<seed>``); its
 the learner's config, the task card and the commit.
 
 Only the harness opens a tracker (:func:`tracking`); the learners' code reaches it through :func:`active`, so a run
-without ``--track`` never imports wandb.
+without ``--track`` never imports wandb. The outer loop (``fixture_bench.outer.driver``) opens one on its run folder
+with its own axes (rounds, not env steps) and :func:`paused` keeps its in-process inner loops off it.
 """
 
 from __future__ import annotations

@@ -20,7 +20,8 @@ docs/ray.md). Everything is written as it arrives into the run folder:
 ``rounds.jsonl`` (one line per finished round, appended and fsynced), ``contexts/<layout_seed>.npz`` (the depth
 image, hole position and optimal pose of each scene), ``state.json`` (the bandit's state_dict, the rounds in
 flight, the config; atomically replaced) and ``qnet.pt``. A killed run resumes from these when started again
-with the same ``--run-dir`` and config; a finished run (``result.json`` present) is never overwritten.
+with the same ``--run-dir`` and config; a finished run (``result.json`` present) is never overwritten. ``--track``
+logs each round and Q_w fit to a W&B run in the run folder (docs/watching_runs.md).
 
     fixture-bench outer --task peg_insertion --inner probe --rounds 48 --episodes-per-round 6
 """
@@ -47,6 +48,7 @@ from fixture_bench.results.provenance import describe_machine, host_kind, utc_ti
 from fixture_bench.results.store import write_result
 from fixture_bench.progress import progress
 from fixture_bench.io import leaderboards_dir as default_leaderboards_dir
+from fixture_bench.learners.tracking import DEFAULT_MODE, DEFAULT_PROJECT
 
 SCHEMA = "fixture_bench.outer/1"
 STATE_FORMAT = "fixture_bench.outer_state/1"
@@ -112,11 +114,11 @@ class OuterConfig:
     """Log the run to Weights & Biases (``pip install 'fixture-bench[track]'``): per round its R^f, pose, layout,
     feasibility and the inner loop's numbers, each Q_w fit's final losses, the config, card and commit, in a W&B run
     whose folder is ``<run_dir>/wandb`` (docs/watching_runs.md)."""
-    wandb_project: str = "fixture-bench"
+    wandb_project: str = DEFAULT_PROJECT
     """W&B project of ``--track``."""
     wandb_entity: Optional[str] = None
     """W&B entity (user or team) of ``--track``; default your W&B default entity."""
-    wandb_mode: Literal["online", "offline", "disabled"] = "offline"
+    wandb_mode: Literal["online", "offline", "disabled"] = DEFAULT_MODE
     """``offline`` (the default: ``wandb sync <run_dir>/wandb/offline-run-*`` uploads it later), ``online`` (needs
     ``wandb login``) or ``disabled``."""
 
