@@ -1,7 +1,9 @@
 """Watching a run: ``--track`` (Weights & Biases, offline, no network) and ``--capture-video`` (ManiSkill's
 RecordEpisode) on one tiny SAC run, asserting on what lands in the run folder: the W&B run's own ``.wandb`` file read
 back record by record (``fixture_bench.learners.tracking.read_offline_run``), the mp4s' frames, and the evaluation's
-numbers with and without recording. The removal run's ``--track`` is in tests/test_removal.py."""
+numbers with and without recording; and a removal run's ``--capture-video`` (only its chosen points recorded). The
+removal run's ``--track`` is also in tests/test_removal.py; the outer loop's, ``learned``'s and the reproduce matrix's
+in tests/test_watch_outer.py."""
 
 from __future__ import annotations
 
