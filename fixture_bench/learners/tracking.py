@@ -9,7 +9,8 @@ with ``--capture-video`` also the videos (``video/<condition>/seed<seed>``); its
 the learner's config, the task card and the commit.
 
 Only the harness opens a tracker (:func:`tracking`); the learners' code reaches it through :func:`active`, so a run
-without ``--track`` never imports wandb.
+without ``--track`` never imports wandb. The outer loop (``fixture_bench.outer.driver``) opens one on its run folder
+with its own axes (rounds, not env steps) and :func:`paused` keeps its in-process inner loops off it.
 """
 
 from __future__ import annotations
@@ -31,6 +32,8 @@ DEFAULT_PROJECT = "fixture-bench"
 EXTRA = "track"
 ID_FILE = "wandb_run_id"
 _NAME_OK = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,127}$")
+TRAINING_AXES = {"global_step": ("train/*", "eval/*", "video/*")}
+"""A training run's step metric (env steps, TensorBoard's step) and the keys plotted against it."""
 
 
 @dataclass
@@ -75,9 +78,11 @@ class Tracker:
         self.run = None
         self.run_dir: Optional[Path] = None
 
-    def attach(self, run_dir: Path | str, learner_config: Optional[dict] = None) -> None:
+    def attach(self, run_dir: Path | str, learner_config: Optional[dict] = None, *,
+               axes: dict[str, tuple[str, ...]] = TRAINING_AXES) -> None:
         """Open (or, for the same folder, keep) the W&B run of ``run_dir``: its folder ``run_dir/wandb``, its id
-        the one the folder recorded (a resumed run continues its W&B run)."""
+        the one the folder recorded (a resumed run continues its W&B run). ``axes``: each step metric and the keys
+        plotted against it (a training run's env steps; an outer run's rounds)."""
         import wandb
 
         from fixture_bench.io import atomic_write_text
@@ -90,29 +95,38 @@ class Tracker:
         id_file = run_dir / ID_FILE
         run_id = id_file.read_text().strip() if id_file.is_file() else _new_run_id()
         s = self.settings
+        config = dict(s.config) if learner_config is None else {**s.config, "learner": learner_config}
         self.run = wandb.init(project=s.project, entity=s.entity, mode=s.mode, dir=str(run_dir), id=run_id,
-                              resume="allow", name=run_dir.name, config={**s.config, "learner": learner_config},
-                              settings=wandb.Settings(console="off"))
+                              resume="allow", name=run_dir.name, config=config, settings=wandb.Settings(console="off"))
         self.run_dir = run_dir
         if not id_file.is_file():
             atomic_write_text(id_file, run_id + "\n")
-        # TensorBoard's step (env steps) as the x-axis of every scalar: eval/* arrive after training, at earlier steps
-        self.run.define_metric("global_step")
-        for prefix in ("train/*", "eval/*", "video/*"):
-            self.run.define_metric(prefix, step_metric="global_step")
+        # each key against its own step (env steps for train/* and eval/*): eval/* arrive after training, at earlier steps
+        for axis, prefixes in axes.items():
+            self.run.define_metric(axis)
+            for prefix in prefixes:
+                self.run.define_metric(prefix, step_metric=axis)
         where = Path(self.run.dir).parent
         hint = f"; upload it with: wandb sync {where}" if s.mode == "offline" else ""
         print(f"[track] W&B run {run_id} ({s.mode}, project {s.project}) in {where}{hint}", flush=True)
 
-    def log(self, scalars: dict[str, Any], step: int) -> None:
-        """``scalars`` (already prefixed ``train/`` or ``eval/``) at env step ``step``; non-finite values (TensorBoard's
-        gaps) are left out."""
+    def log(self, scalars: dict[str, Any], step: int, axis: str = "global_step") -> None:
+        """``scalars`` (already prefixed ``train/`` or ``eval/``) at env step ``step`` (or at ``step`` of another
+        ``axis`` of :meth:`attach`); non-numbers and non-finite values (TensorBoard's gaps) are left out."""
         if self.run is None:
             return
         row = {k: float(v) for k, v in scalars.items()
                if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(float(v))}
         if row:
-            self.run.log({**row, "global_step": int(step)})
+            self.run.log({**row, axis: int(step)})
+
+    def set_summary(self, values: dict[str, Any]) -> None:
+        """The W&B run's summary (its table row): ``values``' numbers (an outer run's ``summary``)."""
+        if self.run is None:
+            return
+        for k, v in values.items():
+            if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(float(v)):
+                self.run.summary[k] = float(v)
 
     def log_video(self, key: str, path: Path | str, step: int) -> None:
         """An mp4 of ``--capture-video`` (``video/<condition>/seed<seed>``) at env step ``step``."""
@@ -144,6 +158,18 @@ def active() -> Optional[Tracker]:
 
 
 @contextlib.contextmanager
+def paused() -> Iterator[None]:
+    """No tracker :func:`active` inside the block: an outer run's in-process inner-loop training (a temporary run
+    folder per round, not the outer run's W&B run) must not attach to it."""
+    global _active
+    previous, _active = _active, None
+    try:
+        yield
+    finally:
+        _active = previous
+
+
+@contextlib.contextmanager
 def tracking(settings: Optional[TrackSettings]) -> Iterator[Optional[Tracker]]:
     """Make a tracker :func:`active` for the block (nothing without ``settings``); the W&B run ends with it, marked
     failed (exit code 1) when the block raised."""
@@ -167,8 +193,9 @@ def tracking(settings: Optional[TrackSettings]) -> Iterator[Optional[Tracker]]:
 
 def read_offline_run(path: Path | str) -> dict:
     """What an offline W&B run holds, read back from its ``.wandb`` file (``path``: the file or its
-    ``offline-run-*`` folder) without uploading it: ``{"id", "project", "config", "history"}``, ``history`` one dict per
-    logged row. The file is W&B's LevelDB-style log of its own protobuf records (``wandb.proto``, wandb 0.32): a
+    ``offline-run-*`` folder) without uploading it: ``{"id", "project", "config", "history", "summary", "exit_code"}``,
+    ``history`` one dict per logged row, ``summary`` the values set in the run's summary (:meth:`Tracker.set_summary`),
+    ``exit_code`` the one the run finished with (``None`` if it never finished). The file is W&B's LevelDB-style log of its own protobuf records (``wandb.proto``, wandb 0.32): a
     7-byte header (``:W&B``, magic, version), then 32 KiB blocks of chunks, each a 7-byte header (CRC32C, length,
     type: full / first / middle / last) and its bytes."""
     import json
@@ -203,7 +230,7 @@ def read_offline_run(path: Path | str) -> dict:
         # a key with a "/" ("train/x") is stored as its nested parts
         return {(i.key or "/".join(i.nested_key)): json.loads(i.value_json) for i in update}
 
-    out: dict = {"id": None, "project": None, "config": {}, "history": []}
+    out: dict = {"id": None, "project": None, "config": {}, "history": [], "summary": {}, "exit_code": None}
     for r in records:
         kind = r.WhichOneof("record_type")
         if kind == "run":
@@ -213,6 +240,10 @@ def read_offline_run(path: Path | str) -> dict:
             out["config"].update(items(r.config.update))
         elif kind == "history":
             out["history"].append(items(r.history.item))
+        elif kind == "summary":
+            out["summary"].update(items(r.summary.update))
+        elif kind == "exit":
+            out["exit_code"] = r.exit.exit_code
     return out
 
 
