@@ -317,8 +317,10 @@ def evaluate_policy(
     episodes come from and how many of its first seeds to skip (:meth:`Evaluator.run`); the result records both.
     ``validation`` episodes serve choices, not leaderboard rows: their result may not go to the leaderboard's
     results folder."""
+    from fixture_bench.results.provenance import note_run_start
     from fixture_bench.results.store import build_result, check_result_free, result_path, write_result_file
 
+    note_run_start()
     card = task if isinstance(task, TaskCard) else load_card(task)
     prof = card.profile(profile)
     condition_env_kwargs(card, condition, env_wrapper)  # a ValueError naming the allowed conditions
@@ -544,8 +546,10 @@ def evaluate_checkpoints(
     :func:`evaluate_policy`'s. Everything is checked before any env starts; returns the result and the path written
     (``<learner>__<condition>__<profile>__seed<seed>.json`` under ``results_dir``; with a ``+dense`` suffix on the
     dense track), or None without ``results_dir``."""
+    from fixture_bench.results.provenance import note_run_start
     from fixture_bench.results.store import build_result, check_result_free, result_path, write_result_file
 
+    note_run_start()
     card = task if isinstance(task, TaskCard) else load_card(task)
     prof = card.profile(profile)
     condition_env_kwargs(card, condition)  # a ValueError naming the allowed conditions

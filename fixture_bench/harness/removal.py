@@ -42,6 +42,7 @@ import tyro
 from fixture_bench.cards import RemovalProtocol, TaskCard, resolve_task
 from fixture_bench.scene.fixtures import BoxGeometry, StepwiseRetreat
 from fixture_bench.harness.evaluate import Evaluator, check_evaluation
+from fixture_bench.results.provenance import note_run_start
 from fixture_bench.results.store import build_result, check_result_free, result_path, write_result_file
 from fixture_bench.harness.train import _eval_points, after_videos, before_videos, card_or, check_count, report_errors
 from fixture_bench.harness.video import (capture_steps, check_capture_episodes, check_render_backend, check_videos_free,
@@ -156,6 +157,7 @@ def removal_main(cfg: RemovalConfig) -> dict:
     from fixture_bench.learners.runlog import list_checkpoints, load_resume_state
     from fixture_bench.learners.sac import SACConfig
 
+    note_run_start()  # the result names the code that ran, not a commit made meanwhile
     card = resolve_task(cfg.task)
     if card.removal is None:
         raise ValueError(f"task card {card.name!r} has no [removal] table")

@@ -31,6 +31,7 @@ import tyro
 from fixture_bench.cards import TaskCard, resolve_task
 from fixture_bench.harness.evaluate import (BUILTIN_LEARNERS, Evaluator, ProbePolicy, check_episode_range, condition_env_kwargs,
                                             evaluate_curves, evaluate_policy, record_episode_range)
+from fixture_bench.results.provenance import note_run_start
 from fixture_bench.results.store import build_result, check_result_free, result_path, write_result_file
 from fixture_bench.harness.stats import steps_to_threshold
 from fixture_bench.io import results_dir as default_results_dir, runs_dir as default_runs_dir
@@ -385,6 +386,7 @@ def train_main(cfg: TrainConfig, *, env_wrapper: Optional[Callable] = None, extr
     """Train, then (``evaluate``) evaluate and write the result. ``env_wrapper``, ``extra_info_keys``,
     ``training_extra``: the learned placement's (``fixture_bench.outer.placement.train_learned``), as
     :func:`evaluate_run`'s; the wrapper wraps the training envs too."""
+    note_run_start()  # the result names the code that trained and evaluated, not a commit made meanwhile
     card = resolve_task(cfg.task)
     check_harness_args(cfg, card)
     if cfg.learner not in TRAINED_LEARNERS:
@@ -409,6 +411,7 @@ def train_main(cfg: TrainConfig, *, env_wrapper: Optional[Callable] = None, extr
 
 
 def evaluate_main(cfg: EvaluateConfig) -> dict:
+    note_run_start()
     card = resolve_task(cfg.task)
     check_harness_args(cfg, card)
     track = check_watch_args(cfg, card)

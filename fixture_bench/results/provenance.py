@@ -56,6 +56,35 @@ def git_state(repo: Path = SOURCE_ROOT) -> dict:
         return {"commit": None, "dirty": None, "error": f"{type(e).__name__}: {e}"}
 
 
+_RUN_START_GIT: Optional[dict] = None
+
+
+def note_run_start() -> dict:
+    """Note the checkout's git state as a harness run begins (train, evaluate, removal): the code a run of hours
+    evaluates is what it imported then, so a commit made while it runs must not pass as the code that ran
+    (:func:`run_git`, which uses the note once)."""
+    global _RUN_START_GIT
+    _RUN_START_GIT = git_state()
+    return _RUN_START_GIT
+
+
+def run_git(at_write: dict) -> dict:
+    """A result's ``commit`` and ``dirty``: the code that ran, i.e. the state :func:`note_process_start` saw when the
+    run began, dirty if it was dirty then or is now; ``commit_at_write`` is added when a commit was made while it
+    ran. Without a noted start (a library call outside the harness), the write-time state. The note is used up:
+    a later result of the same process never takes an earlier run's start."""
+    global _RUN_START_GIT
+    start, _RUN_START_GIT = _RUN_START_GIT, None
+    if not start or not start.get("commit") or not at_write.get("commit"):
+        return {"commit": at_write.get("commit"), "dirty": at_write.get("dirty")}
+    out = {"commit": start["commit"], "dirty": bool(start.get("dirty") or at_write.get("dirty"))}
+    if start["commit"] != at_write["commit"]:
+        out["commit_at_write"] = at_write["commit"]
+    if start.get("dirty") and not at_write.get("dirty"):
+        out["dirty_files_at_start"] = start.get("dirty_files", [])
+    return out
+
+
 def describe_machine() -> dict:
     """CPU, cores, memory, GPU (if torch sees one), load, library versions and the git state."""
     info: dict[str, Any] = {
@@ -107,6 +136,7 @@ def result_git(obj: dict) -> dict:
     prov = obj.get("provenance")
     if isinstance(prov, dict) and "dirty" in prov:
         files = ((prov.get("machine") or {}).get("git") or {}).get("dirty_files")
+        files = prov.get("dirty_files_at_start") or files  # began from uncommitted code, committed before the write
         return {"commit": prov.get("commit"), "dirty": prov.get("dirty"), "dirty_files": files or []}
     return (obj.get("machine") or {}).get("git") or {}
 

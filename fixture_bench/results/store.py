@@ -21,7 +21,7 @@ from typing import Any, Callable, Optional
 
 from fixture_bench.cards import Profile, TaskCard
 from fixture_bench.io import atomic_write_json, path_inside, read_json
-from fixture_bench.results.provenance import describe_machine, host_kind, package_version, utc_timestamp
+from fixture_bench.results.provenance import describe_machine, host_kind, package_version, run_git, utc_timestamp
 from fixture_bench.tasks.metrics import METRICS
 
 
@@ -363,8 +363,7 @@ def build_result(card: TaskCard, *, learner: str, condition: str, profile: Profi
         "training": training,
         "provenance": {
             "date_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-            "commit": machine["git"].get("commit"),
-            "dirty": machine["git"].get("dirty"),
+            **run_git(machine["git"]),
             "card": card.source,
             "card_sha256": card_sha256(card),
             "packages": {**machine["versions"], **{d: package_version(d) for d in ("tyro", "rliable")}},
