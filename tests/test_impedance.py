@@ -50,6 +50,9 @@ class PandaImpedanceTest(PandaFixtureBench):
         explicit = deepcopy(configs["pd_ee_impedance_pos_held"])
         explicit["arm"].explicit_damping = True
         configs["explicit_pos_test"] = explicit
+        unbounded = deepcopy(base)
+        unbounded["arm"].target_lead_limit_m = unbounded["arm"].target_lead_limit_rad = None
+        configs["unbounded_pose_test"] = unbounded
         return configs
 
 
@@ -188,6 +191,52 @@ def test_random_actions_stay_finite_and_bounded():
         assert float(robot.get_qvel()[0, :7].abs().max()) < 2.0  # rad/s: Franka's joint speed limits are 2.2-2.6
 
 
+def sticky_actions(dim: int, steps: int, hold: int, seed: int):
+    """Random full-scale actions (each axis -1 or +1), each held for ``hold`` control steps: the robustness run's
+    sticky kind at its most demanding, so the lead reaches the bound within a short rollout."""
+    rng = np.random.default_rng(seed)
+    return np.repeat(rng.choice([-1.0, 1.0], (steps // hold + 1, dim)).astype(np.float32), hold, axis=0)[:steps]
+
+
+@pytest.mark.parametrize("mode", ["pd_ee_impedance_pos_held", "pd_ee_impedance_pose_held"], ids=["peg-mode", "wrench-mode"])
+def test_the_target_never_leads_the_tcp_by_more_than_the_bound(mode):
+    """Over a sticky-action rollout the new target stays within the bound of the TCP the action saw (per axis in
+    metres; the axis-angle's norm in radians), and the bound is reached, so it is what limits the lead."""
+    with scene(mode) as env:
+        c = arm(env)
+        bound_m, bound_rad = c.config.target_lead_limit_m, c.config.target_lead_limit_rad
+        assert (bound_m, bound_rad) == pytest.approx((20.0 / 150.0, 0.75))  # SERL's 20 N and 7.5 N·m caps at K
+        dim = env.unwrapped.action_space.shape[-1]
+        _, q_reset = c.target_pose_at_base
+        leads_m, leads_rad = [], []
+        for a in sticky_actions(dim, 60, hold=15, seed=2):
+            tcp_p, tcp_q = c.tcp_pose_at_base()  # the pose set_action sees: the step starts from it
+            env.step(a)
+            target_p, target_q = c.target_pose_at_base
+            leads_m.append(float((target_p - tcp_p).abs().max()))
+            leads_rad.append(float(torch.linalg.norm(rotation_error(target_q, tcp_q))))
+        assert max(leads_m) <= bound_m + 1e-6 and max(leads_m) > 0.99 * bound_m, max(leads_m)
+        if c.config.rotation_action:
+            assert max(leads_rad) <= bound_rad + 1e-5 and max(leads_rad) > 0.99 * bound_rad, max(leads_rad)
+        else:  # the position mode holds its orientation target where it was at reset, whatever the hand does
+            assert torch.equal(target_q, q_reset)
+
+
+def test_without_a_bound_the_target_accumulates_as_before():
+    """None keeps the unbounded target: the same rollout leads the TCP by more than the bound would allow."""
+    with scene("unbounded_pose_test") as env:
+        c = arm(env)
+        assert (c.config.target_lead_limit_m, c.config.target_lead_limit_rad) == (None, None)
+        leads_m, leads_rad = [], []
+        for a in sticky_actions(6, 60, hold=15, seed=2):
+            tcp_p, tcp_q = c.tcp_pose_at_base()
+            env.step(a)
+            target_p, target_q = c.target_pose_at_base
+            leads_m.append(float((target_p - tcp_p).abs().max()))
+            leads_rad.append(float(torch.linalg.norm(rotation_error(target_q, tcp_q))))
+        assert max(leads_m) > 20.0 / 150.0 and max(leads_rad) > 0.75, (max(leads_m), max(leads_rad))
+
+
 def test_cpu_jacobian_equals_batched_kinematics():
     import pytorch_kinematics as pk
 
@@ -218,6 +267,14 @@ BAD_CONFIGS = [
     ("stiffness-scalar", dict(translational_stiffness=150.0), "translational_stiffness"),
     ("bool-stiffness", dict(rotational_stiffness=(True, 10.0, 10.0)), "rotational_stiffness"),
     ("box-with-a-string", dict(target_low_m=(0.0, "0", 0.0), target_high_m=(1.0, 1.0, 1.0)), "target_low_m"),
+    ("zero-lead-m", dict(target_lead_limit_m=0.0), "target_lead_limit_m must be a finite number > 0 or None"),
+    ("negative-lead-m", dict(target_lead_limit_m=-0.1), "target_lead_limit_m"),
+    ("inf-lead-m", dict(target_lead_limit_m=float("inf")), "target_lead_limit_m"),
+    ("lead-m-per-axis-tuple", dict(target_lead_limit_m=(0.1, 0.1, 0.1)), "target_lead_limit_m"),
+    ("bool-lead-m", dict(target_lead_limit_m=True), "target_lead_limit_m"),
+    ("nan-lead-rad", dict(target_lead_limit_rad=float("nan")), "target_lead_limit_rad must be a finite number > 0 or None"),
+    ("string-lead-rad", dict(target_lead_limit_rad="0.75"), "target_lead_limit_rad"),
+    ("zero-lead-rad", dict(target_lead_limit_rad=0), "target_lead_limit_rad"),
 ]
 
 

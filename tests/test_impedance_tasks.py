@@ -50,6 +50,8 @@ def test_the_impedance_mode_is_opt_in_recorded_and_boxed(task, mode, default, ac
         assert c["translational_stiffness"] == [150.0] * 3 and c["rotational_stiffness"] == [10.0] * 3
         assert c["translational_damping"] == pytest.approx([2 * 150 ** 0.5] * 3)
         assert (c["sim_freq_hz"], c["damping"], c["operational_space"]) == (100, "implicit", False)
+        # the bound on the target's lead over the TCP, so a file shows whether its run had it (older files lack it)
+        assert (c["target_lead_limit_m"], c["target_lead_limit_rad"]) == pytest.approx((20.0 / 150.0, 0.75))
         env.reset(seed=0)
         # the task's workspace box, in the base frame, clamps the accumulated target as it clamps the IK target
         base = u.agent.robot.pose.p[0]
@@ -123,7 +125,21 @@ def test_robustness_under_the_impedance_mode(tmp_path, monkeypatch):
     assert sum(c["steps"] for c in r["per_condition"].values()) == 200  # both episodes ran to their end
     assert r["checks"]["non_finite"]["count"] == 0 and r["checks"]["exceptions"]["count"] == 0, r["violations"]
     row = next(ln for ln in (tmp_path / "robustness.md").read_text().splitlines() if Path(r["_path"]).name in ln)
-    assert f"| {PEG_IMP} |" in row
+    assert f"| {PEG_IMP} | 0.133 m, 0.75 rad |" in row
+    assert r["controller"]["target_lead_limit_m"] == pytest.approx(20.0 / 150.0)
+
+
+@pytest.mark.parametrize("controller, cell", [
+    (None, "–"),  # an IK mode records no controller
+    ({"translational_stiffness": [150.0] * 3}, "unbounded"),  # a file from before the bound
+    ({"target_lead_limit_m": None, "target_lead_limit_rad": None}, "unbounded"),
+    ({"target_lead_limit_m": 20.0 / 150.0, "target_lead_limit_rad": 0.75}, "0.133 m, 0.75 rad"),
+    ({"target_lead_limit_m": 0.05, "target_lead_limit_rad": None}, "0.050 m, rotation unbounded"),
+], ids=["ik-mode", "before-the-bound", "none", "the-default", "position-only"])
+def test_the_robustness_table_tells_bounded_from_unbounded_runs(controller, cell):
+    from fixture_bench.results.tables import _lead_bound_cell
+
+    assert _lead_bound_cell(controller) == cell
 
 
 @pytest.mark.parametrize("kwargs, message", [

@@ -200,7 +200,8 @@ def load_funnel_results(results_dir: Path) -> list[tuple[Path, dict]]:
 
 
 CONTROLLER_FIELDS = ("translational_stiffness", "rotational_stiffness", "translational_damping", "rotational_damping",
-                     "nullspace_stiffness", "operational_space", "damping", "sim_freq_hz")
+                     "nullspace_stiffness", "operational_space", "damping", "sim_freq_hz", "target_lead_limit_m",
+                     "target_lead_limit_rad")
 """The impedance controller's fields a table names (``FixtureTaskEnv.control_mode_record``'s ``controller``)."""
 
 
@@ -232,6 +233,8 @@ def render_table(result: dict, source: Path) -> str:
     ctrl = p.get("controller")
     if ctrl:  # an impedance mode's config: the gains and the rate, the rest is in the file
         params += ". Controller: " + ", ".join(f"{k} = {_short(ctrl.get(k))}" for k in CONTROLLER_FIELDS if k in ctrl)
+        if "target_lead_limit_m" not in ctrl:  # a file from before the bound: its target accumulated unbounded
+            params += ", target lead unbounded (not recorded: before the bound)"
     s = result["summary"]
     met = ", ".join(f"{k}: {'yes' if v else 'NO'}" for k, v in s["meets_target"].items())
     m = result["machine"]

@@ -141,8 +141,19 @@ def render_throughput(results: list[tuple[Path, dict]], command: str) -> str:
     )
 
 
+def _lead_bound_cell(controller: dict | None) -> str:
+    """The impedance target's lead bound a run had: none for an IK mode; 'unbounded' for a file from before the bound
+    (its controller record lacks the fields) or one run with None."""
+    if not controller:
+        return "–"
+    m, rad = controller.get("target_lead_limit_m"), controller.get("target_lead_limit_rad")
+    if m is None and rad is None:
+        return "unbounded"
+    return f"{'position unbounded' if m is None else f'{m:.3f} m'}, {'rotation unbounded' if rad is None else f'{rad:.2f} rad'}"
+
+
 def render_robustness(results: list[tuple[Path, dict]], command: str) -> str:
-    headers = ["date (UTC)", "machine", "commit", "env", "control mode", "episodes", "conditions", "passed", "non-finite", "out of workspace",
+    headers = ["date (UTC)", "machine", "commit", "env", "control mode", "target lead bound", "episodes", "conditions", "passed", "non-finite", "out of workspace",
                "too fast", "velocity spikes", "hand too fast", "blocked success", "exceptions", "max peg displacement speed m/s",
                "max reported peg speed m/s", "max speed / bound", "RSS growth", "file"]
     rows = []
@@ -151,7 +162,8 @@ def render_robustness(results: list[tuple[Path, dict]], command: str) -> str:
         growth = mem.get("growth_fraction")
         rows.append([
             r["date_utc"], _machine_cell(m), _commit_cell(m), r["config"].get("env_id"),
-            r.get("control_mode", "not recorded (the task's default then)"), r["episodes_done"],
+            r.get("control_mode", "not recorded (the task's default then)"), _lead_bound_cell(r.get("controller")),
+            r["episodes_done"],
             len(r["conditions"]), r["passed"], ch["non_finite"]["count"], ch["out_of_workspace"]["count"],
             ch["too_fast"]["count"], ch["velocity_spike"]["count"], ch["hand_too_fast"]["count"], ch["blocked_success"]["count"],
             ch["exceptions"]["count"], ch["too_fast"].get("max_displacement_speed_m_s"), ch["too_fast"].get("max_speed_m_s"),

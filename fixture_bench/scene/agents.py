@@ -21,7 +21,13 @@ from mani_skill.utils import gym_utils
 from mani_skill.agents.registration import register_agent
 from mani_skill.agents.robots.panda import Panda
 
-from fixture_bench.scene.impedance import EEImpedanceControllerConfig
+from fixture_bench.scene.impedance import (
+    FRANKA_ROTATIONAL_STIFFNESS,
+    FRANKA_TRANSLATIONAL_STIFFNESS,
+    SERL_TARGET_LEAD_FORCE_N,
+    SERL_TARGET_LEAD_TORQUE_NM,
+    EEImpedanceControllerConfig,
+)
 
 GRIPPER_CLOSED_TARGET_M = -0.01
 """Finger target when held closed: below the fully closed position so the drive keeps squeezing a thin
@@ -147,6 +153,13 @@ ManiSkill's pd_ee_delta_pos allows ±10 cm (2 m/s): random actions then drive a 
 1 cm per step (dv = 0.01); every scripted policy here commands at most 2 cm."""
 
 
+IMPEDANCE_TARGET_LEAD_M = SERL_TARGET_LEAD_FORCE_N / FRANKA_TRANSLATIONAL_STIFFNESS
+"""The impedance modes' bound on the target's lead over the TCP, metres per axis (0.133): the lead at which
+libfranka's 150 N/m exerts the 20 N that SERL's real-Franka controller caps its spring at."""
+IMPEDANCE_TARGET_LEAD_RAD = SERL_TARGET_LEAD_TORQUE_NM / FRANKA_ROTATIONAL_STIFFNESS
+"""The same for rotation, radians (0.75): libfranka's 10 N·m/rad exerts SERL's 7.5 N·m cap there."""
+
+
 @register_agent()
 class PandaFixtureBench(Panda):
     """Panda with extra control modes:
@@ -160,7 +173,8 @@ class PandaFixtureBench(Panda):
       (``PlanarPitchEEController``), plus a gripper command (> 0 opens, otherwise closed and squeezing).
     - ``pd_ee_impedance_pos_held`` / ``pd_ee_impedance_pose_held``: Cartesian impedance control through joint
       torques (``fixture_bench.scene.impedance``), 3-D / 6-D deltas of the impedance target (±2 cm, ±0.1 rad), gripper
-      held closed; physics at 100 Hz or faster on physx_cpu, 1 kHz on physx_cuda. FixturePegInsertion-v2 offers
+      held closed, the target's lead over the TCP bounded (``IMPEDANCE_TARGET_LEAD_M``, ``IMPEDANCE_TARGET_LEAD_RAD``);
+      physics at 100 Hz or faster on physx_cpu, 1 kHz on physx_cuda. FixturePegInsertion-v2 offers
       ``pd_ee_impedance_pos_held`` and FixtureWrench-v1 ``pd_ee_impedance_pose_held`` opt-in (their defaults stay IK).
 
     All of ManiSkill's Panda modes stay available.
@@ -211,7 +225,9 @@ class PandaFixtureBench(Panda):
         for mode, rotation in (("pd_ee_impedance_pos_held", False), ("pd_ee_impedance_pose_held", True)):
             arm = EEImpedanceControllerConfig(self.arm_joint_names, ee_link=self.ee_link_name, urdf_path=self.urdf_path,
                                               rotation_action=rotation, pos_limit_m=EE_DELTA_POS_LIMIT_M,
-                                              rot_limit_rad=float(pose_arm.rot_upper), torque_limit_nm=self.arm_force_limit)
+                                              rot_limit_rad=float(pose_arm.rot_upper), torque_limit_nm=self.arm_force_limit,
+                                              target_lead_limit_m=IMPEDANCE_TARGET_LEAD_M,
+                                              target_lead_limit_rad=IMPEDANCE_TARGET_LEAD_RAD)
             configs[mode] = dict(arm=arm, gripper=deepcopy(held))
         return configs
 

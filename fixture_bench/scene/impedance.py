@@ -42,7 +42,9 @@ from mani_skill.agents.controllers.utils.kinematics import Kinematics
 from mani_skill.utils.geometry.rotation_conversions import (
     axis_angle_to_quaternion,
     matrix_to_quaternion,
+    quaternion_invert,
     quaternion_multiply,
+    quaternion_to_axis_angle,
 )
 
 FRANKA_TRANSLATIONAL_STIFFNESS = 150.0
@@ -54,6 +56,12 @@ FRANKA_NULLSPACE_STIFFNESS = 20.0
 law ``nullspace_stiffness_ (q_d - q) - 2 sqrt(nullspace_stiffness_) dq`` projected by I - J^T J^T+); its dynamic-
 reconfigure default (``cfg/compliance_param.cfg``) is 0.5. libfranka's example has no null-space term."""
 
+SERL_TARGET_LEAD_FORCE_N = 2000.0 * 0.01
+"""N per axis: the most spring force SERL's Franka impedance controller (rail-berkeley/serl_franka_controllers,
+``cfg/compliance_param.cfg``) lets its target exert: translational stiffness 2000 N/m times the error clip 0.01 m."""
+SERL_TARGET_LEAD_TORQUE_NM = 150.0 * 0.05
+"""N·m: the same for rotation, rotational stiffness 150 times the clip 0.05 of its quaternion-vector error."""
+
 MIN_SIM_FREQ_HZ_IMPLICIT = 100
 """The lowest physics rate accepted where the damping is implicit (physx_cpu, the mass matrix known): the tasks' rate."""
 MIN_SIM_FREQ_HZ_EXPLICIT = 1000
@@ -64,6 +72,11 @@ diverges unless dt < 2 x inertia / damping on every mode, and the hand's inertia
 
 def _is_number(v) -> bool:
     return isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _short_way(q: torch.Tensor) -> torch.Tensor:
+    # q and -q are the same rotation; the one with w >= 0 has the angle in [0, pi]
+    return torch.where(q[..., :1] < 0, -q, q)
 
 
 def _critical_damping(stiffness: float) -> float:
@@ -122,6 +135,13 @@ class EEImpedanceControllerConfig(ControllerConfig):
     matrix: building the controller under a slower simulation raises ValueError."""
     min_sim_freq_hz_explicit: int = MIN_SIM_FREQ_HZ_EXPLICIT
     """The same on physx_cuda, where the damping is explicit (no mass matrix there), Hz."""
+    target_lead_limit_m: Optional[float] = None
+    """Bound on the position target's lead over the TCP, metres per base axis (a box around the TCP): each action's
+    new target is clamped to within it of the TCP's position at that control step, then to the target box. None:
+    unbounded (the target accumulates freely)."""
+    target_lead_limit_rad: Optional[float] = None
+    """Bound on the orientation target's lead over the TCP, radians: the norm of the axis-angle from the TCP's
+    orientation to the new target is clipped to it at each action. None: unbounded."""
     jacobian_damping: float = 1e-4
     """Tikhonov term (m^2) in the pseudo-inverse of the null-space projector: keeps it finite near singularities."""
     controller_cls = None  # set below, after the controller class
@@ -138,6 +158,10 @@ class EEImpedanceControllerConfig(ControllerConfig):
             value = getattr(self, name)
             if not _is_number(value) or value < 0:
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+        for name in ("target_lead_limit_m", "target_lead_limit_rad"):
+            value = getattr(self, name)
+            if value is not None and (not _is_number(value) or value <= 0):
+                raise ValueError(f"{name} must be a finite number > 0 or None (unbounded), got {value!r}")
         for name in ("min_sim_freq_hz", "min_sim_freq_hz_explicit"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
@@ -312,14 +336,27 @@ class EEImpedanceController(BaseController):
 
     def set_action(self, action):
         action = torch.clamp(self._preprocess_action(torch.as_tensor(action, device=self.device).float()), -1.0, 1.0)
+        lead_m, lead_rad = self.config.target_lead_limit_m, self.config.target_lead_limit_rad
+        tcp_p, tcp_q = self.tcp_pose_at_base() if lead_m is not None or lead_rad is not None else (None, None)
         p = self._target_p + action[:, :3] * self.config.pos_limit_m
+        if lead_m is not None:
+            p = torch.clamp(p, tcp_p - lead_m, tcp_p + lead_m)
         if self._bounds is not None:
+            # last, so the target stays in the workspace; per axis, the result lies in both boxes wherever they overlap
             p = torch.clamp(p, self._bounds[0], self._bounds[1])
         self._target_p = p
         if self.config.rotation_action:
             dq = axis_angle_to_quaternion(action[:, 3:6] * self.config.rot_limit_rad)
             q = quaternion_multiply(dq, self._target_q)  # about the base's axes, as the held pose mode
-            self._target_q = q / torch.linalg.norm(q, dim=-1, keepdim=True)
+            q = q / torch.linalg.norm(q, dim=-1, keepdim=True)
+            if lead_rad is not None:
+                # the target's rotation from the TCP, its angle clipped to the bound about the same axis
+                lead = quaternion_to_axis_angle(_short_way(quaternion_multiply(q, quaternion_invert(tcp_q))))
+                angle = torch.linalg.norm(lead, dim=-1, keepdim=True)
+                shrink = torch.where(angle > lead_rad, lead_rad / angle.clamp(min=1e-12), 1.0)
+                q = quaternion_multiply(axis_angle_to_quaternion(lead * shrink), tcp_q)
+                q = q / torch.linalg.norm(q, dim=-1, keepdim=True)
+            self._target_q = q
 
     def compute_torques(self) -> torch.Tensor:
         """Joint torques (n, dof) for the current state and target (the control law of the module docstring)."""
