@@ -165,8 +165,9 @@ def test_funnel_mode_given_twice_is_refused():
         run_conditions(cfg)
 
 
-@pytest.mark.parametrize("adapter", [False, True], ids=["unchanged-policies", "tcp-relative-actions"])
-def test_the_funnel_under_the_impedance_mode_is_its_own_section(tmp_path, monkeypatch, adapter):
+@pytest.mark.parametrize("policies", ["unchanged", "tcp-relative", "accumulated"],
+                         ids=["unchanged-policies", "tcp-relative-actions", "accumulated-target-policies"])
+def test_the_funnel_under_the_impedance_mode_is_its_own_section(tmp_path, monkeypatch, policies):
     from fixture_bench.benchmarks.funnel import EvidenceConfig, main
 
     monkeypatch.setattr(provenance, "git_state", _clean_git_state)
@@ -174,20 +175,98 @@ def test_the_funnel_under_the_impedance_mode_is_its_own_section(tmp_path, monkey
     src = [p for p in committed  # a committed IK run
            if json.loads(p.read_text())["physics"].get("control_mode") in (None, "pd_ee_delta_pos_held")][-1]
     shutil.copy(src, tmp_path / src.name)
+    adapter, accumulated = policies == "tcp-relative", policies == "accumulated"
     result = main(EvidenceConfig(seeds=1, searches=("descend",), control_mode=PEG_IMP, tcp_relative_actions=adapter,
-                                 results_dir=tmp_path, leaderboard=tmp_path / "funnel.md"))
+                                 accumulated_target_policies=accumulated, results_dir=tmp_path,
+                                 leaderboard=tmp_path / "funnel.md"))
     assert result["physics"]["control_mode"] == PEG_IMP and result["physics"]["controller"]["sim_freq_hz"] == 100
     assert result["config"]["tcp_relative_actions"] is adapter
+    assert result["config"]["accumulated_target_policies"] is accumulated
     assert ("--tcp-relative-actions" in result["command"]) is adapter and f"--control-mode {PEG_IMP}" in result["command"]
+    assert ("--accumulated-target-policies" in result["command"]) is accumulated
+    probe, descend = ("wall_probe_accum", "descend_accum") if accumulated else ("wall_probe", "descend")
     assert [(r["policy"], r["fixture"]) for r in result["conditions"]] == [
-        ("wall_probe", m) for m in ("none", "suboptimal", "optimal", "blocking")] + [("descend", "none"), ("descend", "optimal")]
+        (probe, m) for m in ("none", "suboptimal", "optimal", "blocking")] + [(descend, "none"), (descend, "optimal")]
+    assert result["summary"]["probe"] == probe and result["summary"]["best_search"] in (probe, descend)
     md = (tmp_path / "funnel.md").read_text()
     default_part, opt_in = md.split(f"## Under the opt-in control mode `{PEG_IMP}`")
     (new,) = [p for p in tmp_path.glob("*.json") if p.name != src.name]
     assert src.name in default_part and src.name not in opt_in  # the IK rows and the impedance rows never mix
     assert new.name in opt_in and new.name not in default_part
-    assert "translational_stiffness = 150.0" in opt_in
+    assert "translational_stiffness = 150.0" in opt_in and "target_lead_limit_m = 0.13" in opt_in
     assert ("actions rebased on the TCP" in opt_in) is adapter
+    assert ("policies written for the accumulated target" in opt_in) is accumulated
+
+
+@pytest.mark.parametrize("kwargs, error, message", [
+    (dict(accumulated_target_policies=True), ValueError, "--accumulated-target-policies .* needs --control-mode one of "
+                                                         "pd_ee_impedance_pos_held, pd_ee_impedance_pose_held, got None"),
+    (dict(accumulated_target_policies=True, control_mode=PEG_IMP, tcp_relative_actions=True), ValueError, "give one"),
+    (dict(accumulated_target_policies="yes", control_mode=PEG_IMP), TypeError, "accumulated_target_policies must be True or False"),
+], ids=["ik-mode", "both-adapters", "not-a-bool"])
+def test_accumulated_target_policies_bad_config(kwargs, error, message):
+    from fixture_bench.benchmarks.funnel import EvidenceConfig
+
+    with pytest.raises(error, match=message):
+        EvidenceConfig(**kwargs)
+
+
+def test_a_search_without_an_accumulated_version_is_refused():
+    from fixture_bench.benchmarks.funnel import EvidenceConfig, policy_set
+    from fixture_bench.scripted import funnel_plan
+
+    cfg = EvidenceConfig(seeds=1, searches=("press_line", "wall_probe_accum"), control_mode=PEG_IMP,
+                         accumulated_target_policies=True)
+    with pytest.raises(ValueError, match="no accumulated-target version of wall_probe_accum; those with one: wall_probe, "):
+        policy_set(cfg, funnel_plan(PEG), cfg.searches)
+
+
+def test_the_accumulated_policies_need_the_commanded_target():
+    """Run outside WithCommandedTarget (or under an IK mode) they refuse, naming what is missing."""
+    from fixture_bench.scripted import WithCommandedTarget, observation_extras, scripted_policies
+
+    env = _make(PEG)  # the IK mode
+    try:
+        env.reset(seed=0)
+        with pytest.raises(ValueError, match="extras lack 'tcp_target_pos'"):
+            scripted_policies()["wall_probe_accum"](num_envs=1)(observation_extras(env.unwrapped))
+        with pytest.raises(ValueError, match="WithCommandedTarget needs an impedance control mode; .* 'pd_ee_delta_pos_held'"):
+            WithCommandedTarget(scripted_policies()["wall_probe_accum"](num_envs=1), env)
+    finally:
+        env.close()
+
+
+def test_a_go_to_from_the_commanded_target_does_not_wind_up():
+    """The accumulated probe's first move: the target goes to the start point and stays there (no integral of the
+    hand's lag), and the hand comes to rest on it; the IK-mode probe, unchanged, keeps moving the target."""
+    from fixture_bench.scripted import WithCommandedTarget, observation_extras, scripted_policies
+
+    env = gym.make(PEG, control_mode=PEG_IMP, obs_mode="state_dict", sim_backend="physx_cpu", render_backend="cpu")
+    try:
+        u = env.unwrapped
+        arm = u.agent.controller.controllers["arm"]
+        spreads = {}
+        for name in ("wall_probe_accum", "wall_probe"):
+            policy = scripted_policies()[name](num_envs=1)
+            if name.endswith("_accum"):
+                policy = WithCommandedTarget(policy, env)
+            env.reset(seed=1000, options={"fixture": "optimal"})
+            policy.reset()
+            targets, arrived = [], None
+            for t in range(45):
+                env.step(policy(observation_extras(u)))
+                targets.append(arm.target_pose_at_base[0][0].clone())
+                inner = getattr(policy, "policy", policy)
+                if arrived is None and int(inner.phase[0]) >= 1:
+                    arrived = t
+            # how far the target travels over steps 10-20, after the 10 cm go-to's first five 2 cm steps
+            spreads[name] = max(float(torch.linalg.norm(x - targets[10])) for x in targets[10:21])
+            if name.endswith("_accum"):
+                assert arrived is not None and arrived > 20, arrived  # came to rest at the start point, after step 20
+        # (the accumulated go-to follows the tip-to-TCP offset of a peg swinging in the grasp: millimetres)
+        assert spreads["wall_probe_accum"] < 0.005 and spreads["wall_probe"] > 0.03, spreads
+    finally:
+        env.close()
 
 
 @pytest.mark.parametrize("record, label", [

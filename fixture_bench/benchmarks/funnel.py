@@ -37,7 +37,7 @@ from fixture_bench import io as fbio
 from fixture_bench.io import leaderboards_dir as default_leaderboards_dir
 from fixture_bench.results import provenance, store, tables
 from fixture_bench.scene.agents import IMPEDANCE_MODES
-from fixture_bench.scripted import (FunnelPlan, TcpRelativeActions, funnel_plan, funnel_plans, run_scripted_episodes,
+from fixture_bench.scripted import (FunnelPlan, TcpRelativeActions, WithCommandedTarget, funnel_plan, funnel_plans, run_scripted_episodes,
                                     scripted_policies)
 from fixture_bench.tasks.metrics import METRIC_INFO_KEYS, end_of_episode_metrics
 from fixture_bench.cards import resolve_task
@@ -81,6 +81,10 @@ class EvidenceConfig:
     tcp_relative_actions: bool = False
     """Under an impedance mode: wrap each scripted policy in ``fixture_bench.scripted.TcpRelativeActions`` (its action
     puts the accumulated target at TCP + delta, the IK modes' meaning) instead of running it unchanged."""
+    accumulated_target_policies: bool = False
+    """Under an impedance mode: run the plan's policies written for the accumulated target instead (its
+    ``accumulated`` set: go-to moves measured from the commanded target, pushes accumulated), each wrapped in
+    ``fixture_bench.scripted.WithCommandedTarget``."""
 
     def __post_init__(self):
         card = resolve_task(self.env_id, "--task (EvidenceConfig.env_id)")
@@ -96,6 +100,15 @@ class EvidenceConfig:
         if self.tcp_relative_actions and self.control_mode not in IMPEDANCE_MODES:
             raise ValueError(f"--tcp-relative-actions adapts the scripted policies to an impedance mode's accumulated target; "
                              f"it needs --control-mode one of {', '.join(IMPEDANCE_MODES)}, got {self.control_mode!r}")
+        if not isinstance(self.accumulated_target_policies, bool):
+            raise TypeError(f"accumulated_target_policies must be True or False, got {self.accumulated_target_policies!r}")
+        if self.accumulated_target_policies:
+            if self.control_mode not in IMPEDANCE_MODES:
+                raise ValueError(f"--accumulated-target-policies runs policies written for an impedance mode's accumulated "
+                                 f"target; it needs --control-mode one of {', '.join(IMPEDANCE_MODES)}, got {self.control_mode!r}")
+            if self.tcp_relative_actions:
+                raise ValueError("--accumulated-target-policies and --tcp-relative-actions are two ways to run the policies "
+                                 "under an impedance mode: give one")
 
 
 def _resolved(cfg: EvidenceConfig) -> tuple[FunnelPlan, tuple[str, ...], Path, Path]:
@@ -105,12 +118,30 @@ def _resolved(cfg: EvidenceConfig) -> tuple[FunnelPlan, tuple[str, ...], Path, P
             Path(cfg.leaderboards_dir) / plan.table if cfg.leaderboard is None else Path(cfg.leaderboard))
 
 
+def policy_set(cfg: EvidenceConfig, plan: FunnelPlan, searches: tuple[str, ...]) -> tuple[str, tuple[str, ...], tuple]:
+    """The probe, the searches and the extra runs that ``cfg`` runs: the plan's, or with
+    ``accumulated_target_policies`` their accumulated-target versions (``plan.accumulated``; the plan's own searches
+    then gain ``plan.accumulated_extra_searches``). A policy with no such version is a ``ValueError`` naming it."""
+    if not cfg.accumulated_target_policies:
+        return plan.probe, searches, plan.extra_runs
+    missing = [p for p in (plan.probe, *searches) if p not in plan.accumulated]
+    if missing:
+        raise ValueError(f"{cfg.env_id}'s funnel plan has no accumulated-target version of {', '.join(missing)}; those "
+                         f"with one: {', '.join(plan.accumulated) or 'none'}")
+    mapped = tuple(plan.accumulated[s] for s in searches)
+    if cfg.searches is None:
+        mapped += plan.accumulated_extra_searches
+    extra = tuple((plan.accumulated[p], m) for p, m in plan.extra_runs if p in plan.accumulated)
+    return plan.accumulated[plan.probe], mapped, extra
+
+
 def run_conditions(cfg: EvidenceConfig) -> tuple[list[dict], dict]:
     plan, searches, _, _ = _resolved(cfg)
+    probe, searches, extra_runs = policy_set(cfg, plan, searches)
     policies = scripted_policies()
     for name in searches:
-        if name not in policies or name == plan.probe:
-            raise ValueError(f"unknown no-fixture search {name!r}; allowed: {', '.join(k for k in policies if k != plan.probe)}")
+        if name not in policies or name == probe:
+            raise ValueError(f"unknown no-fixture search {name!r}; allowed: {', '.join(k for k in policies if k != probe)}")
     if cfg.seeds < 1:
         raise ValueError(f"seeds must be >= 1, got {cfg.seeds}")
     try:
@@ -128,14 +159,16 @@ def run_conditions(cfg: EvidenceConfig) -> tuple[list[dict], dict]:
     seeds = list(range(cfg.first_seed, cfg.first_seed + cfg.seeds))
     # what the task card's metric reads at each episode's end (the wrench's bolt angle: its turning rate)
     info_keys = METRIC_INFO_KEYS[cfg._card.metric]
-    runs = [(plan.probe, m) for m in PROBE_MODES] + [(s, "none") for s in searches]
-    runs += [(p, m) for p, m in plan.extra_runs if p in searches]
+    runs = [(probe, m) for m in PROBE_MODES] + [(s, "none") for s in searches]
+    runs += [(p, m) for p, m in extra_runs if p in searches]
     rows = []
     bar = progress(len(runs) * len(seeds), f"funnel {cfg.env_id}", "episodes")
     for policy_name, mode in runs:
         policy = policies[policy_name](num_envs=1)
         if cfg.tcp_relative_actions:
             policy = TcpRelativeActions(policy, env)
+        elif cfg.accumulated_target_policies:
+            policy = WithCommandedTarget(policy, env)
         t0 = time.perf_counter()
         r = run_scripted_episodes(env, policy, seeds, fixture=mode, info_keys=info_keys)
         k = int(r["success_once"].sum())
@@ -161,9 +194,10 @@ def run_conditions(cfg: EvidenceConfig) -> tuple[list[dict], dict]:
     return rows, params
 
 
-def summarize(rows: list[dict], plan: FunnelPlan) -> dict:
+def summarize(rows: list[dict], plan: FunnelPlan, probe: Optional[str] = None) -> dict:
+    """The probe's rates (``probe``: the one that ran, default the plan's), the best no-fixture run, the targets."""
     rate = {(r["policy"], r["fixture"]): r["success_rate"] for r in rows}
-    probe = plan.probe
+    probe = plan.probe if probe is None else probe
     # the strongest no-fixture strategy: every run without a fixture, the probe's own included
     searches = {p: v for (p, f), v in rate.items() if f == "none"}
     best = max(searches, key=searches.get) if searches else None
@@ -262,9 +296,11 @@ def regenerate(cfg: EvidenceConfig) -> str:
     command += " --accept-dirty" if cfg.accept_dirty else ""
     # runs under another control mode than the task's default (an opt-in mode) are never mixed with its rows
     default = REGISTERED_ENVS[cfg.env_id].cls.default_control_mode
-    by_mode: dict[tuple[str, bool], list[tuple[Path, dict]]] = {}
+    by_mode: dict[tuple[str, str], list[tuple[Path, dict]]] = {}
     for p, o in results:
-        by_mode.setdefault((control_mode_of(o, default), bool(o["config"].get("tcp_relative_actions"))), []).append((p, o))
+        how = ("tcp" if o["config"].get("tcp_relative_actions") else
+               "accumulated" if o["config"].get("accumulated_target_policies") else "")
+        by_mode.setdefault((control_mode_of(o, default), how), []).append((p, o))
 
     def history(runs):
         return tables.markdown_table(
@@ -275,15 +311,19 @@ def regenerate(cfg: EvidenceConfig) -> str:
               f"{o['summary']['probe_minus_best_search']:.2f}"] for p, o in runs],
         )
 
-    rebased = ", actions rebased on the TCP (`--tcp-relative-actions`)"
+    suffix = {"": "", "tcp": ", actions rebased on the TCP (`--tcp-relative-actions`)",
+              "accumulated": ", policies written for the accumulated target (`--accumulated-target-policies`)"}
+    policies_are = {
+        "": "unchanged (each action moves the accumulated impedance target)",
+        "tcp": "wrapped in `TcpRelativeActions` (each action puts the impedance target at TCP + delta, as the IK modes read it)",
+        "accumulated": "the versions written for the accumulated target (`*_accum`: go-to moves measured from the "
+                       "commanded target, pushes accumulated; run in `WithCommandedTarget`)"}
     opt_in = "".join(
-        f"\n## Under the opt-in control mode `{mode}`{rebased if tcp else ''}\n\nRuns under `{mode}` instead of the task's "
-        f"default `{default}`, kept apart from its rows; the scripted policies "
-        + ("wrapped in `TcpRelativeActions` (each action puts the impedance target at TCP + delta, as the IK modes read it)"
-           if tcp else "unchanged (each action moves the accumulated impedance target)")
+        f"\n## Under the opt-in control mode `{mode}`{suffix[how]}\n\nRuns under `{mode}` instead of the task's "
+        f"default `{default}`, kept apart from its rows; the scripted policies {policies_are[how]}"
         + f". Latest run:\n\n{render_table(runs[-1][1], runs[-1][0])}\n### All such runs\n\n{history(runs)}\n"
-        for (mode, tcp), runs in by_mode.items() if (mode, tcp) != (default, False))
-    results = by_mode.get((default, False), [])
+        for (mode, how), runs in by_mode.items() if (mode, how) != (default, ""))
+    results = by_mode.get((default, ""), [])
     if not results:
         raise ValueError(f"no funnel results of {cfg.env_id} under its default control mode {default!r} in {results_dir} "
                          f"(runs under {sorted(by_mode)} only); run fixture-bench evidence --task {cfg.env_id}")
@@ -328,8 +368,10 @@ def main(cfg: Optional[EvidenceConfig] = None) -> dict | int:
         + ("" if cfg.seeds == 40 else f" --seeds {cfg.seeds}")
         + ("" if cfg.env_kwargs_json == "{}" else f" --env-kwargs-json '{cfg.env_kwargs_json}'")
         + ("" if cfg.control_mode is None else f" --control-mode {cfg.control_mode}")
-        + (" --tcp-relative-actions" if cfg.tcp_relative_actions else ""),
-        "machine": machine, "physics": params, "conditions": rows, "summary": summarize(rows, plan),
+        + (" --tcp-relative-actions" if cfg.tcp_relative_actions else "")
+        + (" --accumulated-target-policies" if cfg.accumulated_target_policies else ""),
+        "machine": machine, "physics": params, "conditions": rows,
+        "summary": summarize(rows, plan, policy_set(cfg, plan, _resolved(cfg)[1])[0]),
     }
     path = store.write_result(results_dir, provenance.host_kind(machine), result)
     try:

@@ -13,6 +13,7 @@ an outside package: importing that file registers them); nothing here lists the 
 from __future__ import annotations
 
 import math
+import dataclasses
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping
 
@@ -94,6 +95,44 @@ class TcpRelativeActions:
         return out
 
 
+COMMANDED_TARGET_KEY = "tcp_target_pos"
+"""The extra that :class:`WithCommandedTarget` adds: the impedance target's position, world frame (n, 3)."""
+
+
+class WithCommandedTarget:
+    """Runs a policy written for an impedance mode's accumulated target (``fixture_bench.scripted.peg_insertion``'s
+    ``*_accum`` policies): adds the commanded target, the setpoint its own actions have accumulated (the TCP at reset
+    plus the sum of its deltas as the controller clamped them), to the extras under ``COMMANDED_TARGET_KEY``, in the
+    world frame of the other extras. The target is read from the controller, as a real impedance controller reports
+    its equilibrium pose. The actions pass unchanged (robot-base axes, which these tasks align with the world's)."""
+
+    def __init__(self, policy, env):
+        self.policy, self.env = policy, env.unwrapped
+        arm = self.env.agent.controller.controllers["arm"]
+        if not hasattr(arm, "target_pose_at_base"):
+            raise ValueError(f"WithCommandedTarget needs an impedance control mode; {self.env.spec.id} runs "
+                             f"{self.env.control_mode!r}")
+        q = self.env.agent.robot.pose.q
+        if not torch.allclose(q.abs(), torch.tensor([1.0, 0.0, 0.0, 0.0], device=q.device).expand_as(q), atol=1e-6):
+            raise ValueError(f"WithCommandedTarget: the robot base is rotated ({q.tolist()}); the actions are in its axes "
+                             "and the extras in the world's")
+
+    def reset(self, mask=None):
+        self.policy.reset(mask)
+
+    def __call__(self, extra):
+        target, _ = self.env.agent.controller.controllers["arm"].target_pose_at_base
+        return self.policy(extra | {COMMANDED_TARGET_KEY: target + self.env.agent.robot.pose.p})
+
+
+def commanded_target(extra: dict) -> torch.Tensor:
+    """The commanded target's position from the extras; a clear error where the policy runs without it."""
+    if COMMANDED_TARGET_KEY not in extra:
+        raise ValueError(f"this policy moves the impedance target it commanded: run it under an impedance mode, wrapped "
+                         f"in WithCommandedTarget (the extras lack {COMMANDED_TARGET_KEY!r})")
+    return extra[COMMANDED_TARGET_KEY]
+
+
 def run_scripted_episodes(env, policy, seeds, fixture: str | None = None, fixture_pose=None, max_steps: int | None = None,
                           info_keys: tuple[str, ...] = ()):
     """Run one episode per seed on a single (``num_envs=1``) unwrapped-able env; returns a dict of numpy arrays:
@@ -149,6 +188,11 @@ class FunnelPlan:
     """Where the task's funnel result files go, below the leaderboards folder (``<leaderboards>/results/<this>``)."""
     table: str
     """The generated table's file name in the leaderboards folder."""
+    accumulated: Mapping[str, str] = dataclasses.field(default_factory=dict)
+    """The version of each of the plan's policies written for an impedance mode's accumulated target (the IK-mode
+    policy's name -> that version's name); the funnel evidence runs them with ``--accumulated-target-policies``."""
+    accumulated_extra_searches: tuple[str, ...] = ()
+    """No-fixture strategies that set runs beside the mapped searches (those with no IK-mode counterpart)."""
 
 
 
@@ -203,6 +247,11 @@ def register_task(env_id: str, policies: Mapping[str, Callable[..., Any]], funne
     if funnel is not None and (funnel.probe not in policies or any(s not in policies for s in funnel.searches)):
         raise ValueError(f"register_task({env_id!r}): the funnel plan names policies the task does not register "
                          f"({', '.join(sorted({funnel.probe, *funnel.searches} - set(policies)))})")
+    if funnel is not None:
+        named = {*funnel.accumulated, *funnel.accumulated.values(), *funnel.accumulated_extra_searches}
+        if named - set(policies):
+            raise ValueError(f"register_task({env_id!r}): the funnel plan's accumulated-target set names policies the task "
+                             f"does not register ({', '.join(sorted(named - set(policies)))})")
     for other in _TASKS.values():
         if other.env_id == env_id:
             continue

@@ -8,8 +8,9 @@ from functools import partial
 
 import torch
 
-from fixture_bench.scripted.common import (ACTION_SCALE_M, FunnelPlan, ee_action_limit_mm, noise_and_timing, push_down,
-                                           register_task, toward)
+from fixture_bench.scene.impedance import FRANKA_TRANSLATIONAL_STIFFNESS
+from fixture_bench.scripted.common import (ACTION_SCALE_M, FunnelPlan, commanded_target, ee_action_limit_mm,
+                                           noise_and_timing, push_down, register_task, toward)
 
 _APPROACH = (1.0, 0.0)
 """The peg task's approach direction in the world's horizontal plane (FixturePegInsertionEnv.approach_dir_xy)."""
@@ -254,6 +255,193 @@ class PegDescendOnEstimate:
         return torch.where(xy_ok[:, None], down, a)
 
 
+# ---------------------------------------------------------------------------------------------------------------
+# The same strategies written for an impedance mode's accumulated target (pd_ee_impedance_pos_held): every go-to
+# move is measured from the commanded target (``commanded_target``: the setpoint the policy's own actions have
+# accumulated), so it stops moving the target once the target is at the goal and lets the compliant hand settle
+# there; every push (slide into the wall, touch down, push down into the bore) keeps accumulating, so the spring's
+# force on the obstacle grows, up to the controller's bound on the target's lead. A stall (the wall, the surface)
+# is a hand that stops advancing while the target leads it by more than free motion does (a hand still
+# accelerating behind a moving target lags too, but advances).
+
+IMPEDANCE_FREE_LAG_S = 2.0 / math.sqrt(FRANKA_TRANSLATIONAL_STIFFNESS)
+"""D / K of the impedance modes' translation (libfranka's K = 150 N/m, D = 2 sqrt(K)), seconds: a hand following a
+target that moves at v in free space lags it by v D / K once the damping force balances the spring."""
+CONTROL_DT_S = 0.05
+"""The tasks' control period (20 Hz), seconds."""
+SETTLED_M = 0.001
+"""A hand that moved less than this over one control step (2 cm/s) has come to rest at a go-to point."""
+
+
+def _commanded_tip(extra) -> torch.Tensor:
+    # the peg tip where the commanded target would put it: the target plus the TCP-to-tip offset of the grasp now
+    return commanded_target(extra) + (extra["peg_tip_pos"] - extra["tcp_pose"][:, :3])
+
+
+def _lead(extra) -> torch.Tensor:
+    return commanded_target(extra) - extra["tcp_pose"][:, :3]
+
+
+@dataclass
+class PegWallProbeAccumulated(PegWallProbe):
+    """``PegWallProbe`` for the accumulated target: the same phases (go 6 cm before the estimate, slide along the
+    approach until the wall stops the peg, push down circling 1 mm). The go-to moves (to the start point; the slide's
+    hover height and across line) are measured from the commanded target; the slide and the push accumulate. The
+    slide's commanded advance is the IK probe's measured one (it covered ~40 % of its 5 mm command per step), so the
+    peg meets the wall at the same speed; the slide ends when the peg advances less than ``stall_m`` per step while the
+    target leads the hand along the approach by more than the free-motion lag, for ``stall_steps`` steps."""
+
+    slide_step_m: float = 0.002
+    """Advance of the target per control step while sliding: the IK probe's hand speed (40 % of its 5 mm)."""
+    free_lag_s: float = IMPEDANCE_FREE_LAG_S
+    """D / K of the controller (s): the lag of a hand following the slide in free space is this times its speed."""
+    settled_m: float = SETTLED_M
+    """Arrived at the start point: within 3 mm of it and moved less than this over the last step (the compliant
+    hand passes the point on its overshoot; the stiff IK hand stops there)."""
+
+    def __call__(self, extra: dict[str, torch.Tensor]) -> torch.Tensor:
+        tip = extra["peg_tip_pos"]
+        est = extra["hole_pos_estimate"]
+        cmd_tip = _commanded_tip(extra)
+        dev = tip.device
+        ax, ay = _APPROACH
+        along = torch.tensor([ax, ay], device=dev)
+        across = torch.tensor([-ay, ax], device=dev)
+        start = est + torch.tensor([-self.start_back_m * ax, -self.start_back_m * ay, self.hover_m], device=dev)
+        # phase 0: put the target at the start point; wait for the hand to come to rest there
+        p0 = self.phase == 0
+        still = torch.linalg.norm(tip - self.prev_tip, dim=-1) < self.settled_m
+        at_start = p0 & (torch.linalg.norm(tip - start, dim=-1) < 0.003) & still
+        a = toward(cmd_tip, start, 0.02)
+        # phase 1: the target slides along the approach (accumulated), held on the hover height and the estimate's
+        # across line (go-to from the target); a stall is the hand not advancing while the target pulls it on
+        p1 = self.phase == 1
+        advance = ((tip[:, :2] - self.prev_tip[:, :2]) * along).sum(-1)
+        lead_along = (_lead(extra)[:, :2] * along).sum(-1)
+        free_lag = self.free_lag_s * self.slide_step_m / CONTROL_DT_S
+        blocked = (advance < self.stall_m) & (lead_along > free_lag)
+        self.stalls = torch.where(p1 & blocked, self.stalls + 1, torch.zeros_like(self.stalls))
+        rel = tip[:, :2] - est[:, :2]
+        across_err = ((cmd_tip[:, :2] - est[:, :2]) * across).sum(-1, keepdim=True)
+        slide_xy = along * self.slide_step_m - across * across_err.clamp(-0.01, 0.01)
+        slide = torch.cat([slide_xy / ACTION_SCALE_M, toward(cmd_tip[:, 2:], start[:, 2:], 0.01)], -1)
+        a = torch.where(p1[:, None], slide, a)
+        ends = p1 & ((self.stalls >= self.stall_steps) | ((rel * along).sum(-1) > self.max_past_m))
+        # phase 2: push straight down (accumulated), circling 1 mm; the target stays where the slide left it along
+        # the approach, so the wall keeps the peg pinned
+        p2 = self.phase == 2
+        push = push_down(self.phase_steps, self.push_step_m, self.insert_wiggle_m, self.insert_wiggle_period_steps)
+        a = torch.where(p2[:, None], push, a)
+        advanced = at_start | ends
+        self.phase = self.phase + advanced.long()
+        self.phase_steps = torch.where(advanced, torch.zeros_like(self.phase_steps), self.phase_steps + 1)
+        self.prev_tip = tip.clone()
+        return a
+
+
+IK_PRESS_FORCE_N = 11.7
+"""Median force (N) with which the IK mode's ``press_line`` pressed the peg onto the box top while dragging (box on
+peg, z; 384 drag steps of seeds 1000-1005, mean 18.5 N; docs/impedance.md has the script)."""
+
+
+@dataclass
+class PegPressSearchAccumulated(PegPressSearch):
+    """``PegPressSearch`` for the accumulated target: the same phases and patterns. The go-to moves (above the
+    start; the drag's x-y along the pattern; the press height) are measured from the commanded target; the
+    touchdown and the final push accumulate. The touchdown ends when the tip stops descending while the target leads
+    the hand downward by more than the free-motion lag. The press is a force: the height target sits
+    ``press_force_n / K`` below the measured surface (``press_m`` of the IK search is a position under a stiff hand,
+    a force only through the IK drives' stiffness)."""
+
+    descend_step_m: float = 0.003
+    """Descent of the target per control step while touching down (the IK search's 3 mm)."""
+    press_force_n: float = 0.004 * FRANKA_TRANSLATIONAL_STIFFNESS
+    """Pressing force while dragging, N: K x the IK search's 4 mm below the surface (0.6 N), a light press the
+    compliant hand can drag (``press_line_firm_accum`` presses with the IK mode's measured 11.7 N)."""
+    stiffness_n_m: float = FRANKA_TRANSLATIONAL_STIFFNESS
+    """The controller's translational K (N/m), to turn the press force into the target's depth below the surface."""
+    free_lag_s: float = IMPEDANCE_FREE_LAG_S
+    """D / K of the controller (s)."""
+    settled_m: float = SETTLED_M
+    """Arrived above the start: within 3 mm of it and moved less than this over the last step."""
+
+    def reset(self, mask: torch.Tensor | None = None):
+        super().reset(mask)
+        if mask is None:
+            self.prev_tip = torch.full((self.num_envs, 3), 1e3, device=self.device)
+        else:
+            self.prev_tip[mask] = 1e3
+
+    def __call__(self, extra):
+        tip = extra["peg_tip_pos"]
+        est = extra["hole_pos_estimate"]
+        cmd = commanded_target(extra)
+        cmd_tip = _commanded_tip(extra)
+        dev = tip.device
+        n = tip.shape[0]
+        a = torch.zeros(n, 3, device=dev)
+        ax, ay = _APPROACH
+        along = torch.tensor([ax, ay], device=dev)
+        across = torch.tensor([-ay, ax], device=dev)
+        uv0 = self._pattern_uv(torch.zeros(n, device=dev))
+        start_xy = est[:, :2] + uv0[:, :1] * along + uv0[:, 1:] * across
+        # phase 0: the target above the pattern's start, 1 cm over the estimated top; wait for the hand
+        p0 = self.phase == 0
+        above = torch.cat([start_xy, est[:, 2:] + 0.01], -1)
+        a = torch.where(p0[:, None], toward(cmd_tip, above, 0.02), a)
+        still = torch.linalg.norm(tip - self.prev_tip, dim=-1) < self.settled_m
+        arrived = p0 & (torch.linalg.norm(tip - above, dim=-1) < 0.003) & still
+        # phase 1: the target descends (accumulated) until the tip stops (neither down nor up: a hand still
+        # bouncing is not on the surface) while the target leads it down by more than free motion
+        p1 = self.phase == 1
+        down = torch.cat([toward(cmd_tip[:, :2], start_xy, 0.005),
+                          torch.full((n, 1), -self.descend_step_m / ACTION_SCALE_M, device=dev)], -1)
+        a = torch.where(p1[:, None], down, a)
+        lead_down = -_lead(extra)[:, 2]
+        free_lag = self.free_lag_s * self.descend_step_m / CONTROL_DT_S
+        landed = p1 & (self.phase_steps >= 3) & ((self.prev_z - tip[:, 2]).abs() < 0.0003) & (lead_down > free_lag)
+        self.surface_z = torch.where(landed, tip[:, 2], self.surface_z)
+        tcp = extra["tcp_pose"][:, :3]
+        self.grasp_xy = torch.where(landed[:, None], tcp[:, :2] - tip[:, :2], self.grasp_xy)
+        # phase 2: the target drags along the pattern (go-to from the target), pressing with press_force_n
+        p2 = self.phase == 2
+        self.s = torch.where(p2, self.s + self.speed_m, self.s)
+        uv = self._pattern_uv(self.s)
+        goal_xy = est[:, :2] + uv[:, :1] * along + uv[:, 1:] * across
+        z_goal = (self.surface_z - self.press_force_n / self.stiffness_n_m)[:, None]
+        drag = torch.cat([toward(cmd[:, :2], goal_xy + self.grasp_xy, 2 * self.speed_m + 0.002),
+                          toward(cmd_tip[:, 2:], z_goal, 0.01)], -1)
+        a = torch.where(p2[:, None], drag, a)
+        dropped = p2 & (tip[:, 2] < self.surface_z - self.drop_m)
+        # phase 3: found it: the target's x-y stays, the push down accumulates
+        p3 = self.phase == 3
+        push = push_down(self.phase_steps, self.push_step_m, self.insert_wiggle_m, self.insert_wiggle_period_steps)
+        a = torch.where(p3[:, None], push, a)
+        advanced = arrived | landed | dropped
+        self.phase = self.phase + advanced.long()
+        self.phase_steps = torch.where(advanced, torch.zeros_like(self.phase_steps), self.phase_steps + 1)
+        self.prev_z = tip[:, 2].clone()
+        self.prev_tip = tip.clone()
+        return a
+
+
+@dataclass
+class PegDescendOnEstimateAccumulated(PegDescendOnEstimate):
+    """``PegDescendOnEstimate`` for the accumulated target: the target goes above the estimate (go-to from the
+    target); once the tip is within 2 mm of it in x-y, the target descends 1 cm per step (accumulated)."""
+
+    def __call__(self, extra):
+        tip = extra["peg_tip_pos"]
+        est = extra["hole_pos_estimate"]
+        cmd_tip = _commanded_tip(extra)
+        above = est + torch.tensor([0.0, 0.0, 0.01], device=tip.device)
+        xy_ok = torch.linalg.norm(tip[:, :2] - above[:, :2], dim=-1) < 0.002
+        a = toward(cmd_tip, above, 0.02)
+        down = a.clone()
+        down[:, 2] = -0.01 / ACTION_SCALE_M  # 1 cm per step
+        return torch.where(xy_ok[:, None], down, a)
+
+
 PEG_POLICIES = {
     "wall_probe": PegWallProbe,
     "press_line": partial(PegPressSearch, pattern="line"),
@@ -261,6 +449,14 @@ PEG_POLICIES = {
     "press_spiral": partial(PegPressSearch, pattern="spiral"),
     "press_line_jiggle": partial(PegPressSearch, pattern="line", insert_wiggle_m=0.001),
     "descend": PegDescendOnEstimate,
+    # for the impedance mode's accumulated target (run wrapped in WithCommandedTarget)
+    "wall_probe_accum": PegWallProbeAccumulated,
+    "press_line_accum": partial(PegPressSearchAccumulated, pattern="line"),
+    "press_line_firm_accum": partial(PegPressSearchAccumulated, pattern="line", press_force_n=IK_PRESS_FORCE_N),
+    "press_wiggle_accum": partial(PegPressSearchAccumulated, pattern="wiggle"),
+    "press_spiral_accum": partial(PegPressSearchAccumulated, pattern="spiral"),
+    "press_line_jiggle_accum": partial(PegPressSearchAccumulated, pattern="line", insert_wiggle_m=0.001),
+    "descend_accum": PegDescendOnEstimateAccumulated,
 }
 
 
@@ -290,6 +486,10 @@ FUNNEL_PLAN = FunnelPlan(
     parameters=funnel_parameters,
     results_subdir="funnel",
     table="funnel.md",
+    accumulated={"wall_probe": "wall_probe_accum", "press_line": "press_line_accum",
+                 "press_line_jiggle": "press_line_jiggle_accum", "press_wiggle": "press_wiggle_accum",
+                 "press_spiral": "press_spiral_accum", "descend": "descend_accum"},
+    accumulated_extra_searches=("press_line_firm_accum",),
 )
 """The peg's funnel evidence: the wall probe against press-and-slide, wiggle, spiral and a plain descent onto the
 estimate, plus the descent with the optimal wall (the wall must not obstruct it)."""
