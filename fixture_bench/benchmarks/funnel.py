@@ -358,8 +358,13 @@ def main(cfg: Optional[EvidenceConfig] = None) -> dict | int:
     t0 = time.perf_counter()
     print(f"funnel evidence: {cfg.env_id}, {cfg.seeds} seeds from {cfg.first_seed}", flush=True)
     plan, _, results_dir, _ = _resolved(cfg)
+    machine = provenance.describe_machine()  # before the episodes: the code that ran, not a commit made meanwhile
     rows, params = run_conditions(cfg)
-    machine = provenance.describe_machine()
+    at_end = provenance.git_state()
+    if (at_end.get("commit"), at_end.get("dirty")) != (machine["git"].get("commit"), machine["git"].get("dirty")):
+        machine["git_at_write"] = at_end  # the checkout changed while the episodes ran
+    if machine["git"].get("dirty") is False and at_end.get("dirty"):
+        machine["git"] = {**machine["git"], "dirty": True, "dirty_files": at_end.get("dirty_files", [])}
     result = {
         "schema": SCHEMA, "kind": "funnel", "env_id": cfg.env_id, "date_utc": provenance.utc_timestamp(),
         "wall_time_s": time.perf_counter() - t0,
