@@ -2,7 +2,8 @@
 evaluated (as ``fixture-bench learned --learner sac`` does: ``harness.train.train_main`` with the wrapper on the
 training and the evaluation envs) with the wall at the optimal pose plus
 - ``--arm fixed``: the errors file's per-axis median of the signed per-episode errors, in every episode;
-- ``--arm sampled``: each episode one row of the errors file, (x, y, theta) jointly, chosen by the episode's seed.
+- ``--arm sampled``: each episode one row of the errors file, (x, y, theta) jointly, chosen by the episode's seed;
+- ``--arm zero``: the control: the optimal pose through the same wrapper (offset 0), so the harness path alone is measured.
 
     python studies/placement_perturbation.py --arm fixed \
         --errors-name peg_insertion__study__placement_errors_peg_pooled_2400r_fullres_relative.json \
@@ -31,13 +32,14 @@ from fixture_bench.io import path_inside, read_json, results_dir as default_resu
 from fixture_bench.outer.perturbed import (PerturbationConfig, PerturbedPlacementWrapper, experiments_dir, info_keys,
                                            read_error_rows)
 
-ARMS = ("fixed", "sampled")
+ARMS = ("fixed", "sampled", "zero")
 
 
 @dataclass
 class PerturbationStudyConfig:
-    arm: Literal["fixed", "sampled"]
-    """``fixed``: the file's per-axis median error in every episode; ``sampled``: one of its rows per episode."""
+    arm: Literal["fixed", "sampled", "zero"]
+    """``fixed``: the file's per-axis median error in every episode; ``sampled``: one of its rows per episode;
+    ``zero``: offset 0 through the same wrapper (the control of the other two)."""
     errors_name: str
     """The placement-errors file (``studies/learned_placement_errors.py --json-out``) inside ``errors_dir``."""
     errors_dir: Path = field(default_factory=experiments_dir)
@@ -123,6 +125,8 @@ def main(cfg: PerturbationStudyConfig) -> dict:
     names, rows = read_error_rows(cfg.errors_dir, cfg.errors_name)
     if cfg.arm == "fixed":
         pcfg = PerturbationConfig("fixed", offset=median_offset(names, rows))
+    elif cfg.arm == "zero":
+        pcfg = PerturbationConfig("fixed", offset=(0.0,) * len(names))
     else:
         pcfg = PerturbationConfig("sampled", errors_name=cfg.errors_name, errors_dir=cfg.errors_dir,
                                   sample_seed=cfg.sample_seed)
@@ -140,7 +144,7 @@ def main(cfg: PerturbationStudyConfig) -> dict:
                        checkpoint_interval_steps=cfg.checkpoint_interval_steps, learner_args=cfg.learner_args,
                        runs_dir=arm_dir, resume=cfg.resume)
     desc = pcfg.describe()
-    desc["offset_shown"] = (shown(names, pcfg.offset) if cfg.arm == "fixed"
+    desc["offset_shown"] = (shown(names, pcfg.offset) if cfg.arm in ("fixed", "zero")
                             else {"median": shown(names, median_offset(names, rows)), "rows": len(rows)})
     desc["errors_name"] = cfg.errors_name
     desc["errors_file_sha256"] = hashlib.sha256(path_inside(cfg.errors_dir, cfg.errors_name).read_bytes()).hexdigest()

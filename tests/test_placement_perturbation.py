@@ -203,3 +203,26 @@ def test_the_study_refuses_bad_arguments_before_any_env(tmp_path, kwargs, match)
     with pytest.raises(ValueError, match=match):
         study.main(cfg)
     assert not (tmp_path / "runs").exists()
+
+
+@pytest.mark.parametrize("arm,zero", [pytest.param("zero", True, id="zero-control"), pytest.param("fixed", False, id="fixed-median")])
+def test_the_zero_arm_is_the_optimal_pose_through_the_same_wrapper(tmp_path, monkeypatch, arm, zero):
+    import fixture_bench.harness.train as train
+
+    study = _study()
+    _errors_file(tmp_path)
+    seen = {}
+
+    def stop(tcfg, env_wrapper, extra_info_keys, training_extra):
+        seen.update(wrapper=env_wrapper, extra=training_extra)
+        raise RuntimeError("stopped before training")
+
+    monkeypatch.setattr(train, "train_main", stop)
+    cfg = study.PerturbationStudyConfig(arm=arm, errors_name=ERRORS, errors_dir=tmp_path, accept_dirty=True,
+                                        runs_dir=tmp_path / "runs", out_dir=tmp_path / "out")
+    with pytest.raises(RuntimeError, match="stopped before training"):
+        study.main(cfg)
+    offset = seen["wrapper"].cfg.offset
+    assert isinstance(seen["wrapper"], PerturbedPlacementWrapper) and seen["wrapper"].cfg.kind == "fixed"
+    assert (all(v == 0.0 for v in offset) if zero else any(v != 0.0 for v in offset)) and len(offset) == 3
+    assert seen["extra"]["perturbation"]["offset_shown"] == study.shown(("x", "y", "theta"), offset)
