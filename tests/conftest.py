@@ -205,3 +205,20 @@ def mode_kwargs(task_poses, task_id: str, mode: str) -> dict:
 def fixture_mode_kwargs(task_poses):
     """``fixture_mode_kwargs(task_id, mode)`` -> construction kwargs for that fixture mode."""
     return lambda task_id, mode: mode_kwargs(task_poses, task_id, mode)
+
+
+@pytest.fixture
+def no_sim(monkeypatch):
+    """Every env factory a command reaches fails the test: what it refuses, it refuses before one (the bad-input
+    tests of the run, outside-method and watch commands)."""
+
+    def started(*args, **kwargs):
+        raise AssertionError("a simulation started before the bad input was refused")
+
+    import gymnasium as gym
+
+    import fixture_bench.vector.vec_env as vec
+
+    # the learners reach it through fixture_bench.learners.runlog.start_training, which looks it up at each start
+    monkeypatch.setattr(vec, "make_vec_env", started)
+    monkeypatch.setattr(gym, "make", started)

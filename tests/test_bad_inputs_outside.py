@@ -38,21 +38,6 @@ NOT_A_FUNCTION = 3
 
 
 @pytest.fixture
-def no_sim(monkeypatch):
-    """Every env factory the evaluation reaches fails the test: what it refuses, it refuses before one."""
-
-    def started(*args, **kwargs):
-        raise AssertionError("a simulation started before the bad input was refused")
-
-    import gymnasium as gym
-
-    import fixture_bench.vector.vec_env as vec
-
-    monkeypatch.setattr(vec, "make_vec_env", started)
-    monkeypatch.setattr(gym, "make", started)
-
-
-@pytest.fixture
 def factory_module(tmp_path, monkeypatch):
     (tmp_path / f"{MODULE}.py").write_text(FACTORY_CODE)
     monkeypatch.syspath_prepend(str(tmp_path))

@@ -36,22 +36,6 @@ REPO = Path(__file__).resolve().parents[1]
 PEG = "FixturePegInsertion-v2"
 
 
-@pytest.fixture
-def no_sim(monkeypatch):
-    """Every env factory the run commands reach fails the test: what they refuse, they refuse before one."""
-
-    def started(*args, **kwargs):
-        raise AssertionError("a simulation started before the bad input was refused")
-
-    import fixture_bench.vector.vec_env as vec
-
-    # the learners reach it through fixture_bench.learners.runlog.start_training, which looks it up at each start
-    monkeypatch.setattr(vec, "make_vec_env", started)
-    import gymnasium as gym
-
-    monkeypatch.setattr(gym, "make", started)
-
-
 # --------------------------------------------------------------------------------------------- #
 # Files that are not fixture-bench checkpoints
 # --------------------------------------------------------------------------------------------- #

@@ -215,21 +215,6 @@ def test_reproduce_track_gives_each_training_run_its_w_and_b_run(tiny_card, tmp_
 # --------------------------------------------------------------------------------------------- #
 # Bad input: refused before any env starts
 # --------------------------------------------------------------------------------------------- #
-@pytest.fixture
-def no_sim(monkeypatch):
-    """Every env factory fails the test: what is refused, is refused before one."""
-
-    def started(*args, **kwargs):
-        raise AssertionError("a simulation started before the bad input was refused")
-
-    import gymnasium as gym
-
-    import fixture_bench.vector.vec_env as vec
-
-    monkeypatch.setattr(vec, "make_vec_env", started)
-    monkeypatch.setattr(gym, "make", started)
-
-
 TRACK_CASES = [
     ("wandb-mode-unknown", {"track": True, "wandb_mode": "cloud"},
      r"--wandb-mode='cloud' is not allowed; allowed: online, offline, disabled"),
