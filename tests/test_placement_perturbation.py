@@ -226,3 +226,41 @@ def test_the_zero_arm_is_the_optimal_pose_through_the_same_wrapper(tmp_path, mon
     assert isinstance(seen["wrapper"], PerturbedPlacementWrapper) and seen["wrapper"].cfg.kind == "fixed"
     assert (all(v == 0.0 for v in offset) if zero else any(v != 0.0 for v in offset)) and len(offset) == 3
     assert seen["extra"]["perturbation"]["offset_shown"] == study.shown(("x", "y", "theta"), offset)
+
+
+def _training_envs(condition: str, wrapper=None):
+    """One training env of ``condition`` as the learners make it (``harness.train.learner_config`` then
+    ``runlog.start_training``): the card's kwargs, the sparse track, the card's training reset seeds."""
+    from fixture_bench.harness.evaluate import condition_env_kwargs
+    from fixture_bench.vector.vec_env import make_vec_env
+
+    card = load_card("peg_insertion")
+    kwargs = {**condition_env_kwargs(card, condition, wrapper), "max_episode_steps": card.max_episode_steps}
+    seeds = card.training_reset_seeds
+    return make_vec_env(card.env_id, 1, backend="cpu", obs_mode="state", reward_mode="sparse", ignore_terminations=False,
+                        env_kwargs=kwargs, device="cpu", env_wrapper=wrapper, reset_seed_range=(seeds.start, seeds.stop))
+
+
+def test_the_zero_offset_wrapper_trains_on_the_optimal_conditions_data(monkeypatch):
+    """The control arm's plumbing, measured: through the wrapper (no-fixture env, table frame, the wall placed at each
+    reset, autoresets seeded from the card's range) a learner gets what the ``optimal`` condition gives it, step for
+    step over two autoresets, to the float32 rounding of the table-frame round trip (a few 1e-9 m in fixture_pose)."""
+    wrapper = PerturbedPlacementWrapper(PerturbationConfig("fixed", offset=(0.0, 0.0, 0.0)))
+    gen = torch.Generator().manual_seed(0)
+    with _training_envs("optimal") as a, _training_envs("learned", wrapper) as b:
+        oa, _ = a.reset(seed=0)
+        ob, _ = b.reset(seed=0)
+        torch.testing.assert_close(ob, oa, rtol=0, atol=5e-9)
+        dones = 0
+        for _ in range(2 * load_card("peg_insertion").max_episode_steps + 1):
+            # the same uniform random actions in both (the learner's first learning_starts steps are such)
+            act = torch.rand(1, *a.single_action_space.shape, generator=gen) * 2 - 1
+            oa, ra, ta, tra, ia = a.step(act)
+            ob, rb, tb, trb, ib = b.step(act)
+            torch.testing.assert_close(ob, oa, rtol=0, atol=5e-9)
+            torch.testing.assert_close(ib["final_obs"], ia["final_obs"], rtol=0, atol=5e-9)
+            assert (rb.item(), tb.item(), trb.item(), ib["success"].item()) == (ra.item(), ta.item(), tra.item(),
+                                                                                 ia["success"].item())
+            assert torch.equal(b.episode_seeds, a.episode_seeds)
+            dones += int(ia["done"].item())
+        assert dones == 2
