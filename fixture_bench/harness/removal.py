@@ -44,7 +44,7 @@ from fixture_bench.scene.fixtures import BoxGeometry, StepwiseRetreat
 from fixture_bench.harness.evaluate import Evaluator, check_evaluation
 from fixture_bench.results.provenance import note_run_start
 from fixture_bench.results.store import build_result, check_result_free, result_path, write_result_file
-from fixture_bench.harness.train import _eval_points, after_videos, before_videos, card_or, check_count, report_errors
+from fixture_bench.harness.train import eval_points, after_videos, before_videos, card_or, check_count, report_errors
 from fixture_bench.harness.video import (capture_steps, check_capture_episodes, check_render_backend, check_videos_free,
                                          expected_checkpoints)
 from fixture_bench.learners.tracking import DEFAULT_MODE, DEFAULT_PROJECT, check_track_args, harness_config, tracking
@@ -255,7 +255,7 @@ def _train_and_evaluate(cfg: RemovalConfig, card: TaskCard, prof, protocol: Remo
     bar.close()
     # the removal's evaluation beside its training curve in TensorBoard (and W&B with --track), with the fixture's distance
     write_eval_scalars(run_dir, [(s, {**p, "fixture_distance_m": row["fixture_distance_m"]})
-                                 for (s, p), row in zip(_eval_points(rows, card.metric), rows)])
+                                 for (s, p), row in zip(eval_points(rows, card.metric), rows)])
     training = {"run_dir": str(run_dir), "from_run": str(src), "from_config": stored, "summary": summary,
                 "removal": dataclasses.asdict(protocol), "card_removal": dataclasses.asdict(card.removal),
                 "evaluated_in": cond, "start_checkpoint": str(start), "field_geometry": cfg.field_geometry,

@@ -241,7 +241,7 @@ def learner_config(cfg: TrainConfig, card: TaskCard, env_wrapper: Optional[Calla
         resume=cfg.resume, exp_name=cfg.learner)
 
 
-def _eval_points(curve: list[dict], metric: str) -> list[tuple[int, dict[str, float]]]:
+def eval_points(curve: list[dict], metric: str) -> list[tuple[int, dict[str, float]]]:
     """TensorBoard's ``eval/*`` of a learning curve at each evaluated step: ``success_once``, ``metric`` (the card's)
     and ``steps_to_20pct`` of the curve so far (NaN, a gap in TensorBoard, until it reaches 20%)."""
     rows, out = sorted(curve, key=lambda r: r["step"]), []
@@ -301,7 +301,7 @@ def evaluate_run(card: TaskCard, cfg: HarnessConfig, run_dir: Path, training_wal
                              video_steps=tuple(videos),
                              before_step=lambda ev, s, cond: before_videos(ev, run_dir, s, cond, videos),
                              after_step=lambda s, cond, row: after_videos(run_dir, s, cond, row, videos))
-    write_eval_scalars(run_dir, _eval_points(curves[cfg.condition], card.metric))
+    write_eval_scalars(run_dir, eval_points(curves[cfg.condition], card.metric))
     training = {"run_dir": str(run_dir), "config": stored, "summary": summary,
                 "checkpoints_saved": sorted(ckpts), "budget_steps": card.protocol.training_steps, **(training_extra or {})}
     finished = (summary is not None and env_steps >= card.protocol.training_steps
