@@ -269,6 +269,8 @@ def render_table(result: dict, source: Path) -> str:
         params += ". Controller: " + ", ".join(f"{k} = {_short(ctrl.get(k))}" for k in CONTROLLER_FIELDS if k in ctrl)
         if "target_lead_limit_m" not in ctrl:  # a file from before the bound: its target accumulated unbounded
             params += ", target lead unbounded (not recorded: before the bound)"
+        if ctrl.get("target_low_m"):  # the floor the target was clamped to (impedance_target_floor moves it)
+            params += f", target box floor z = {ctrl['target_low_m'][2]:.4f} m (base frame)"
     s = result["summary"]
     met = ", ".join(f"{k}: {'yes' if v else 'NO'}" for k, v in s["meets_target"].items())
     m = result["machine"]
@@ -296,11 +298,14 @@ def regenerate(cfg: EvidenceConfig) -> str:
     command += " --accept-dirty" if cfg.accept_dirty else ""
     # runs under another control mode than the task's default (an opt-in mode) are never mixed with its rows
     default = REGISTERED_ENVS[cfg.env_id].cls.default_control_mode
-    by_mode: dict[tuple[str, str], list[tuple[Path, dict]]] = {}
+    by_mode: dict[tuple[str, str, str], list[tuple[Path, dict]]] = {}
     for p, o in results:
         how = ("tcp" if o["config"].get("tcp_relative_actions") else
                "accumulated" if o["config"].get("accumulated_target_policies") else "")
-        by_mode.setdefault((control_mode_of(o, default), how), []).append((p, o))
+        # a run with the impedance target's floor lowered (impedance_target_floor) is its own section; absent: the
+        # workspace floor, as every file before the field
+        floor = o["physics"].get("impedance_target_floor", "workspace")
+        by_mode.setdefault((control_mode_of(o, default), how, floor), []).append((p, o))
 
     def history(runs):
         return tables.markdown_table(
@@ -318,12 +323,14 @@ def regenerate(cfg: EvidenceConfig) -> str:
         "tcp": "wrapped in `TcpRelativeActions` (each action puts the impedance target at TCP + delta, as the IK modes read it)",
         "accumulated": "the versions written for the accumulated target (`*_accum`: go-to moves measured from the "
                        "commanded target, pushes accumulated; run in `WithCommandedTarget`)"}
+    floor_suffix = {"workspace": "", "workspace_minus_lead": ", the impedance target's floor lowered by the lead bound "
+                                                           "(`impedance_target_floor = workspace_minus_lead`)"}
     opt_in = "".join(
-        f"\n## Under the opt-in control mode `{mode}`{suffix[how]}\n\nRuns under `{mode}` instead of the task's "
-        f"default `{default}`, kept apart from its rows; the scripted policies {policies_are[how]}"
+        f"\n## Under the opt-in control mode `{mode}`{suffix[how]}{floor_suffix.get(floor, f', `impedance_target_floor = {floor}`')}\n\nRuns under `{mode}` instead "
+        f"of the task's default `{default}`, kept apart from its rows; the scripted policies {policies_are[how]}"
         + f". Latest run:\n\n{render_table(runs[-1][1], runs[-1][0])}\n### All such runs\n\n{history(runs)}\n"
-        for (mode, how), runs in by_mode.items() if (mode, how) != (default, ""))
-    results = by_mode.get((default, ""), [])
+        for (mode, how, floor), runs in by_mode.items() if (mode, how, floor) != (default, "", "workspace"))
+    results = by_mode.get((default, "", "workspace"), [])
     if not results:
         raise ValueError(f"no funnel results of {cfg.env_id} under its default control mode {default!r} in {results_dir} "
                          f"(runs under {sorted(by_mode)} only); run fixture-bench evidence --task {cfg.env_id}")

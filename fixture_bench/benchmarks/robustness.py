@@ -84,6 +84,10 @@ class RobustnessConfig:
     control_mode: Optional[str] = None
     """The task's control mode (one of its ``supported_control_modes``, e.g. the peg's opt-in
     ``pd_ee_impedance_pos_held``); None: its default. The result file records it (and an impedance mode's config)."""
+    env_kwargs_json: str = "{}"
+    """Extra ``gym.make`` kwargs as JSON, e.g. '{"task_config": {"impedance_target_floor": "workspace_minus_lead"}}'
+    (docs/impedance.md); not the ones the run sets itself (the control mode, the fixture, the field, the schedule, the
+    backend). The result file records it (``config``) and the env's control record."""
     held_actor: str = "peg"
     """Attribute of the unwrapped env holding the free object that is tracked (position and velocity)."""
     seed: int = 0
@@ -151,6 +155,7 @@ class RobustnessConfig:
             if self.control_mode not in offered:
                 raise ValueError(f"--control-mode {self.control_mode!r} is not a mode {self.env_id} offers; allowed: "
                                  f"{', '.join(offered)}")
+        self.env_kwargs()  # checked before any work starts
         for k in ("episodes", "max_episode_steps", "memory_baseline_episodes", "checkpoint_every", "max_exceptions",
                   "retreat_interval_steps"):
             v = getattr(self, k)
@@ -168,6 +173,26 @@ class RobustnessConfig:
             lo, hi = getattr(self, k)
             if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
                 raise ValueError(f"RobustnessConfig.{k} must be (low, high) with low < high, got {getattr(self, k)!r}")
+
+
+    def env_kwargs(self) -> dict:
+        """``env_kwargs_json`` parsed: a JSON object whose keys are none of those the run sets itself."""
+        try:
+            extra = json.loads(self.env_kwargs_json)
+        except (TypeError, json.JSONDecodeError) as e:
+            raise ValueError(f"--env-kwargs-json is not JSON: {self.env_kwargs_json!r} ({e})") from e
+        if not isinstance(extra, dict):
+            raise ValueError(f"--env-kwargs-json must be a JSON object, got {self.env_kwargs_json!r}")
+        taken = sorted(set(extra) & set(RUN_SETS_KWARGS))
+        if taken:
+            raise ValueError(f"--env-kwargs-json sets {taken}, which the run sets itself (use --control-mode for the "
+                             f"mode); it may not set any of: {', '.join(RUN_SETS_KWARGS)}")
+        return extra
+
+
+RUN_SETS_KWARGS = ("control_mode", "fixture", "physical_fixture", "potential_field", "fixture_schedule", "num_envs",
+                   "sim_backend", "render_backend", "obs_mode")
+"""``gym.make`` kwargs a robustness run sets itself (``make_envs``): ``env_kwargs_json`` may not name them."""
 
 
 # --------------------------------------------------------------------------------------------- #
@@ -215,7 +240,8 @@ def make_envs(cfg: RobustnessConfig) -> dict[tuple[bool, bool, bool], Any]:
                                                      max_distance_m=cfg.retreat_max_m, speed_m_per_s=cfg.retreat_speed_m_s)
         if cfg.control_mode is not None:
             kw["control_mode"] = cfg.control_mode
-        env = gym.make(cfg.env_id, num_envs=1, sim_backend="physx_cpu", render_backend="cpu", obs_mode="state", **kw)
+        env = gym.make(cfg.env_id, num_envs=1, sim_backend="physx_cpu", render_backend="cpu", obs_mode="state", **kw,
+                       **cfg.env_kwargs())
         if not hasattr(env.unwrapped, cfg.held_actor):
             raise ValueError(f"{cfg.env_id} has no attribute {cfg.held_actor!r} to track (held_actor)")
         if not hasattr(env.unwrapped.agent, "is_grasping"):
@@ -449,8 +475,8 @@ def _config_dict(cfg: RobustnessConfig) -> dict:
 
 def _check_resume(cfg: RobustnessConfig, stored: dict) -> None:
     mine = _config_dict(cfg)
-    # a setting a checkpoint predates (control_mode) was its default then
-    theirs = {"control_mode": None, **stored["config"]}
+    # a setting a checkpoint predates (control_mode, env_kwargs_json) was its default then
+    theirs = {"control_mode": None, "env_kwargs_json": "{}", **stored["config"]}
     diff = [f.name for f in fields(cfg) if f.name not in _NOT_COMPARED and mine[f.name] != theirs[f.name]]
     if diff:
         raise ValueError(f"--resume {cfg.resume}: settings differ from the checkpoint's: "

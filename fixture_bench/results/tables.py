@@ -152,6 +152,16 @@ def _lead_bound_cell(controller: dict | None) -> str:
     return f"{'position unbounded' if m is None else f'{m:.3f} m'}, {'rotation unbounded' if rad is None else f'{rad:.2f} rad'}"
 
 
+def _floor_note(result: dict) -> str:
+    """The impedance target's floor where a run lowered it (``impedance_target_floor``, docs/impedance.md); nothing
+    for the workspace floor (every file before the field, and the IK modes)."""
+    rule = result.get("impedance_target_floor")
+    if not rule:
+        return ""
+    low = (result.get("controller") or {}).get("target_low_m")
+    return f"; target floor {rule}" + ("" if not low else f" (z = {low[2]:.4f} m, base frame)")
+
+
 def render_robustness(results: list[tuple[Path, dict]], command: str) -> str:
     headers = ["date (UTC)", "machine", "commit", "env", "control mode", "target lead bound", "episodes", "conditions", "passed", "non-finite", "out of workspace",
                "too fast", "velocity spikes", "hand too fast", "blocked success", "exceptions", "max peg displacement speed m/s",
@@ -162,7 +172,8 @@ def render_robustness(results: list[tuple[Path, dict]], command: str) -> str:
         growth = mem.get("growth_fraction")
         rows.append([
             r["date_utc"], _machine_cell(m), _commit_cell(m), r["config"].get("env_id"),
-            r.get("control_mode", "not recorded (the task's default then)"), _lead_bound_cell(r.get("controller")),
+            r.get("control_mode", "not recorded (the task's default then)"),
+            _lead_bound_cell(r.get("controller")) + _floor_note(r),
             r["episodes_done"],
             len(r["conditions"]), r["passed"], ch["non_finite"]["count"], ch["out_of_workspace"]["count"],
             ch["too_fast"]["count"], ch["velocity_spike"]["count"], ch["hand_too_fast"]["count"], ch["blocked_success"]["count"],

@@ -44,6 +44,18 @@ FAR_REWARD = -1.0
 SIM_BACKENDS = ("auto", "cpu", "physx_cpu", "gpu", "cuda", "physx_cuda")
 """ManiSkill's ``sim_backend`` names; the CUDA ones (``gpu``, ``cuda``, ``physx_cuda``) take a device index too
 (``physx_cuda:1``)."""
+IMPEDANCE_TARGET_FLOORS = ("workspace", "workspace_minus_lead")
+"""The rules for the floor (z) of an impedance mode's target box (the task configs' ``impedance_target_floor``,
+docs/impedance.md): ``workspace``, the IK modes' floor (``tcp_workspace_low_m``'s z); ``workspace_minus_lead``, that
+floor lowered by the controller's ``target_lead_limit_m`` (0.133 m), so the lead bound, not the floor, caps the push."""
+
+
+def check_impedance_target_floor(value, where: str) -> None:
+    """ValueError naming ``value`` unless it is one of ``IMPEDANCE_TARGET_FLOORS``."""
+    if not isinstance(value, str) or value not in IMPEDANCE_TARGET_FLOORS:
+        raise ValueError(f"{where} must be one of {', '.join(repr(v) for v in IMPEDANCE_TARGET_FLOORS)}, got {value!r}")
+
+
 RESET_OPTIONS = ("fixture", "fixture_pose", "layout_seed", "reconfigure", "env_idx", "reset_to_env_states")
 """The keys a task's ``reset(options=...)`` takes."""
 
@@ -218,6 +230,7 @@ class FixtureTaskEnv(BaseEnv):
             kwargs["control_mode"] = self.default_control_mode
         self._check_control_mode(kwargs["control_mode"], allow_unsupported_control_mode)
         self._check_control_rate(kwargs)
+        self._check_impedance_target_floor(kwargs["control_mode"])
         super().__init__(*args, robot_uids=robot_uids, **kwargs)
 
     def _check_control_mode(self, mode, allow_unsupported: bool) -> None:
@@ -262,6 +275,28 @@ class FixtureTaskEnv(BaseEnv):
                              f"(docs/impedance.md), got sim_freq {hz} Hz ({source}); pass sim_config=dict(sim_freq={needed}) "
                              f"or faster, a multiple of the control rate ({self.cfg.control_freq} Hz)")
 
+    def _check_impedance_target_floor(self, mode: str) -> None:
+        """A task config's ``impedance_target_floor`` other than ``workspace`` shapes the impedance target's box only:
+        under any other mode it would do nothing, so it is refused (the IK modes' clamp stays the workspace box)."""
+        rule = getattr(self.cfg, "impedance_target_floor", "workspace")
+        if rule != "workspace" and mode not in IMPEDANCE_MODES:
+            raise ValueError(f"task_config impedance_target_floor={rule!r} applies to the impedance modes' target box "
+                             f"({', '.join(IMPEDANCE_MODES)}), not to control_mode {mode!r}; leave it 'workspace' there")
+
+    def impedance_target_box(self, arm: EEImpedanceController) -> tuple[list[float], list[float]]:
+        """The impedance target's box in the base frame (metres): the TCP workspace box (``tcp_workspace_low_m`` /
+        ``_high_m`` from the rest TCP), its floor lowered by ``arm.config.target_lead_limit_m`` under the task config's
+        ``impedance_target_floor = "workspace_minus_lead"`` (docs/impedance.md); x, y and the top as the IK modes'."""
+        low = [r + d for r, d in zip(PANDA_REST_TCP_OFFSET, self.cfg.tcp_workspace_low_m)]
+        high = [r + d for r, d in zip(PANDA_REST_TCP_OFFSET, self.cfg.tcp_workspace_high_m)]
+        if getattr(self.cfg, "impedance_target_floor", "workspace") == "workspace_minus_lead":
+            lead = arm.config.target_lead_limit_m
+            if lead is None:
+                raise ValueError("impedance_target_floor='workspace_minus_lead' lowers the floor by the controller's "
+                                 "target_lead_limit_m, which is None (unbounded) here; use 'workspace'")
+            low[2] -= lead
+        return low, high
+
     @property
     def control_mode_record(self) -> dict:
         """What a result file records of the control mode: its name, and False for ``control_mode_supported`` where
@@ -273,6 +308,9 @@ class FixtureTaskEnv(BaseEnv):
             arm = self.agent.controller.controllers["arm"]
             record["controller"] = arm.config.record() | {"sim_freq_hz": int(self.sim_freq),
                                                           "damping": "explicit" if arm._explicit else "implicit"}
+            rule = getattr(self.cfg, "impedance_target_floor", "workspace")
+            if rule != "workspace":  # absent: the workspace floor, as every record before the field
+                record["impedance_target_floor"] = rule
         return record
 
     def _check_fixture_speed(self, speed, what: str) -> None:
@@ -300,8 +338,8 @@ class FixtureTaskEnv(BaseEnv):
         if isinstance(arm, EEImpedanceController):
             # the IK modes clamp their target to tcp_workspace() (_clamp_to_workspace); the impedance target is
             # accumulated inside the controller, so the same box goes there, in the base frame (the base is never rotated)
-            arm.set_target_box([r + d for r, d in zip(PANDA_REST_TCP_OFFSET, self.cfg.tcp_workspace_low_m)],
-                               [r + d for r, d in zip(PANDA_REST_TCP_OFFSET, self.cfg.tcp_workspace_high_m)])
+            # (its floor lowered by the lead bound where the task config asks: impedance_target_box)
+            arm.set_target_box(*self.impedance_target_box(arm))
 
     # ------------------------------------------------------------------------------------------ #
     # Hooks a task implements

@@ -18,7 +18,8 @@ from mani_skill.utils.structs.pose import Pose
 
 from fixture_bench.scene.agents import PANDA_REST_QPOS, PANDA_REST_TCP_OFFSET
 from fixture_bench.scene.fixtures import (BoxGeometry, FixtureSpec, PlanarXYYaw, boxes_overlap_sat, footprint_inside_rect, quat_to_yaw)
-from fixture_bench.tasks.base import ContextCameraConfig, FixtureTaskEnv, UncertaintyConfig, _as_config
+from fixture_bench.tasks.base import (ContextCameraConfig, FixtureTaskEnv, UncertaintyConfig, _as_config,
+                                      check_impedance_target_floor)
 
 AXIS_SPHERE_SPACING_M = 0.0025
 """Spacing of the potential field's spheres along the peg's axis (metres)."""
@@ -91,6 +92,15 @@ class PegInsertionConfig:
     arm's reach, the IK whips the arm (the robustness run saw the hand at 3.4 m/s)."""
     tcp_workspace_high_m: tuple[float, float, float] = (0.12, 0.15, 0.20)
     """Upper corner of that box."""
+    impedance_target_floor: str = "workspace"
+    """Floor (z) of the impedance modes' target box: ``"workspace"`` (default) the IK modes' floor,
+    ``tcp_workspace_low_m``'s z, as the task shipped; ``"workspace_minus_lead"`` that floor lowered by the
+    controller's ``target_lead_limit_m`` (0.133 m = SERL's 20 N cap / libfranka's 150 N/m), so the lead bound, not the
+    floor, caps the push (docs/impedance.md). Metres of drop = ``target_lead_limit_m``; x, y and the top unchanged.
+    The IK modes refuse anything but ``"workspace"``."""
+
+    def __post_init__(self):
+        check_impedance_target_floor(self.impedance_target_floor, "PegInsertionConfig.impedance_target_floor")
 
 
 @register_env("FixturePegInsertion-v2", max_episode_steps=100)

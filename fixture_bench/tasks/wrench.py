@@ -23,7 +23,8 @@ from mani_skill.utils.structs.pose import Pose
 from fixture_bench.scene.agents import PANDA_REST_QPOS, PANDA_REST_TCP_OFFSET
 from fixture_bench.scene.fixtures import BoxGeometry, FixtureSpec, TranslationXYZ, boxes_overlap_sat, quat_to_yaw
 from fixture_bench.scene.meshes import (CoacdParams, HexPrismGeometry, OpenJawGeometry, convex_decomposition, convex_mesh_file)
-from fixture_bench.tasks.base import ContextCameraConfig, FixtureTaskEnv, UncertaintyConfig, _as_config, face_tilt
+from fixture_bench.tasks.base import (ContextCameraConfig, FixtureTaskEnv, UncertaintyConfig, _as_config, check_impedance_target_floor,
+                                      face_tilt)
 
 SUCCESS_ANGLE_DEG = 30.0
 """The paper's success: the bolt turned this far in the tightening direction."""
@@ -140,8 +141,15 @@ class WrenchConfig:
     the robot's base (it spans the handle's 30-degree arc with room to spare)."""
     tcp_workspace_high_m: tuple[float, float, float] = (0.10, 0.14, 0.12)
     """Upper corner of that box."""
+    impedance_target_floor: str = "workspace"
+    """Floor (z) of the impedance modes' target box: ``"workspace"`` (default) the IK modes' floor,
+    ``tcp_workspace_low_m``'s z, as the task shipped; ``"workspace_minus_lead"`` that floor lowered by the
+    controller's ``target_lead_limit_m`` (0.133 m = SERL's 20 N cap / libfranka's 150 N/m), so the lead bound, not the
+    floor, caps the push (docs/impedance.md). Metres of drop = ``target_lead_limit_m``; x, y and the top unchanged.
+    The IK modes refuse anything but ``"workspace"``."""
 
     def __post_init__(self):
+        check_impedance_target_floor(self.impedance_target_floor, "WrenchConfig.impedance_target_floor")
         for k in ("head_across_flats_m", "head_height_m", "head_mid_height_m", "stud_radius_m", "bolt_damping_nms", "bolt_inertia_kgm2", "bolt_mass_kg",
                   "bolt_torque_limit_nm", "jaw_clearance_m", "jaw_arm_width_m", "jaw_back_thickness_m", "jaw_front_m",
                   "wrench_thickness_m", "handle_length_m", "handle_width_m", "wrench_density_kg_m3", "grasp_distance_m",
