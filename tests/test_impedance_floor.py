@@ -176,7 +176,8 @@ def test_a_funnel_run_with_the_lowered_floor_is_its_own_section(tmp_path, monkey
     monkeypatch.setattr(provenance, "git_state", lambda repo=provenance.SOURCE_ROOT: {**state(repo), "dirty": False,
                                                                                        "dirty_files": []})
     committed = sorted((provenance.SOURCE_ROOT / "leaderboards" / "results" / "funnel").glob("*.json"))
-    accumulated = [p for p in committed if json.loads(p.read_text())["config"].get("accumulated_target_policies")][-1]
+    accumulated = [p for p in committed if json.loads(p.read_text())["config"].get("accumulated_target_policies")
+                   and "impedance_target_floor" not in json.loads(p.read_text())["physics"]][-1]
     shutil.copy(accumulated, tmp_path / accumulated.name)  # a committed run at the workspace floor
     ik = [p for p in committed if json.loads(p.read_text())["physics"].get("control_mode") in (None, "pd_ee_delta_pos_held")][-1]
     shutil.copy(ik, tmp_path / ik.name)  # the table's default section needs an IK run
