@@ -393,3 +393,25 @@ def test_outer_page_number_is_its_result_file(name):
     page = " ".join(OUTER_PAGE.read_text(encoding="utf-8").split())  # the page's line breaks are layout
     page = page.replace("|---|---|---|---|---|---| ", "")
     assert expected in page, f"{name}: leaderboards/outer/README.md should contain\n  {expected}"
+
+
+PERTURBATION_ARMS = {  # the row's first cell in docs/outer_loop.md's table -> its result file
+    "optimal wall (at 0d31563, v1 era)": "results/peg_insertion/sac__optimal__quick__seed0.json",
+    "**optimal wall, rerun at f321ae3**": "experiments/peg_insertion__sac__optimal__quick__rerun_f321ae3__seed0.json",
+    "**A: fixed**": "experiments/peg_insertion__sac__perturbed_fixed__quick__seed0.json",
+    "zero (control)": "experiments/peg_insertion__sac__perturbed_zero__quick__seed0.json",
+    "**B: sampled**": "experiments/peg_insertion__sac__perturbed_sampled__quick__seed0.json",
+    "learned placement": "results/peg_insertion/sac__learned__quick__seed0.json",
+}
+
+
+@pytest.mark.parametrize("first", list(PERTURBATION_ARMS))
+def test_perturbation_table_row_is_its_result_file(first):
+    rel = PERTURBATION_ARMS[first]
+    d = _load(rel)
+    assert d["seed"] == 0 and d["env_steps"] == 40000
+    rows = [ln for ln in (README.parent / "docs" / "outer_loop.md").read_text(encoding="utf-8").splitlines()
+            if ln.startswith(f"| {first} |")]
+    assert len(rows) == 1, f"docs/outer_loop.md has {len(rows)} rows starting {first!r}"
+    cells = [c.strip() for c in rows[0].strip("|").split("|")]
+    assert cells[2].strip("*") == f"{_final(d):.2f}" and cells[4] == f"`leaderboards/{rel}`"
