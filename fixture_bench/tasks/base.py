@@ -47,7 +47,8 @@ SIM_BACKENDS = ("auto", "cpu", "physx_cpu", "gpu", "cuda", "physx_cuda")
 IMPEDANCE_TARGET_FLOORS = ("workspace", "workspace_minus_lead")
 """The rules for the floor (z) of an impedance mode's target box (the task configs' ``impedance_target_floor``,
 docs/impedance.md): ``workspace``, the IK modes' floor (``tcp_workspace_low_m``'s z); ``workspace_minus_lead``, that
-floor lowered by the controller's ``target_lead_limit_m`` (0.133 m), so the lead bound, not the floor, caps the push."""
+floor lowered by the controller's ``target_lead_limit_m`` (0.133 m = SERL's 20 N cap / libfranka's 150 N/m), so the
+lead bound, not the floor, caps the push; x, y and the top stay as they are. Metres of drop: ``target_lead_limit_m``."""
 
 
 def check_impedance_target_floor(value, where: str) -> None:

@@ -93,11 +93,8 @@ class PegInsertionConfig:
     tcp_workspace_high_m: tuple[float, float, float] = (0.12, 0.15, 0.20)
     """Upper corner of that box."""
     impedance_target_floor: str = "workspace"
-    """Floor (z) of the impedance modes' target box: ``"workspace"`` (default) the IK modes' floor,
-    ``tcp_workspace_low_m``'s z, as the task shipped; ``"workspace_minus_lead"`` that floor lowered by the
-    controller's ``target_lead_limit_m`` (0.133 m = SERL's 20 N cap / libfranka's 150 N/m), so the lead bound, not the
-    floor, caps the push (docs/impedance.md). Metres of drop = ``target_lead_limit_m``; x, y and the top unchanged.
-    The IK modes refuse anything but ``"workspace"``."""
+    """Floor (z) of the impedance modes' target box, one of ``IMPEDANCE_TARGET_FLOORS`` (``fixture_bench.tasks.base``;
+    default ``"workspace"``, the task as it shipped). The IK modes refuse anything but ``"workspace"``."""
 
     def __post_init__(self):
         check_impedance_target_floor(self.impedance_target_floor, "PegInsertionConfig.impedance_target_floor")
