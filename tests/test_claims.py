@@ -350,6 +350,11 @@ def tolerance_dy_dtheta() -> dict:
     return dict(zero=line(0.0), plus=line(15.0), minus=line(-15.0))
 
 
+def learner_at_optimal() -> dict:
+    rows = _load_study("learner_inner_at_optimal_5k")["rows"]
+    return dict(cal=" and ".join(f"{r['reward']:.2f}" for r in rows) + f" (layouts {', '.join(str(r['layout_seed']) for r in rows)})")
+
+
 def learned_800r() -> dict:
     d = _load("experiments/peg_insertion__probe__learned__quick__qnet_peg_probe_800r_k2_credit__seed0.json")
     return dict(rate=f"{_final(d):.2f}")
@@ -378,6 +383,9 @@ OUTER_CLAIMS = {
     "tolerance-x": ("the probe succeeds {rates} with the wall at {dx} mm", tolerance_x),
     "tolerance-dy-dtheta": ("| 0 mm | {zero} | | +15 mm | {plus} | | −15 mm | {minus} |", tolerance_dy_dtheta),
     "learned-800r": ("Its learned placement: **{rate}** on the 20 held-out episodes", learned_800r),
+    "peg-sac-8r": ("**Result: {n} of 8 rounds scored R^f > 0; {inf} poses were infeasible**",
+                   lambda: _halves(_outer("20261225T013910Z"))),
+    "learner-at-optimal": ("scene's *optimal* pose score **R^f {cal}**", learner_at_optimal),
 }
 
 
