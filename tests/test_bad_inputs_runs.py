@@ -461,8 +461,10 @@ def test_ctrl_c_in_train_prints_the_resume_command(tmp_path):
             "--learning-starts 50 --batch-size 16"]
     # `python -m` from the checkout (the console script may belong to another one); its own process group, so that
     # the SIGINT reaches its env workers too, as a terminal's Ctrl-C does
+    # faulthandler in the child: if it does not exit, SIGABRT makes it print every thread's stack (CI saw a rare hang)
     proc = subprocess.Popen([sys.executable, "-m", "fixture_bench.cli", *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True, cwd=REPO)
+                            stderr=subprocess.PIPE, text=True, start_new_session=True, cwd=REPO,
+                            env={**os.environ, "PYTHONFAULTHANDLER": "1"})
     try:
         ckpt_dir = runs / "peg_insertion__sac__optimal__seed1" / "checkpoints"
         deadline = time.time() + 150
@@ -471,7 +473,12 @@ def test_ctrl_c_in_train_prints_the_resume_command(tmp_path):
             assert time.time() < deadline, "no checkpoint within 150 s"
             time.sleep(0.1)
         os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C sends
-        out, err = proc.communicate(timeout=60)
+        try:
+            out, err = proc.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGABRT)
+            _, err = proc.communicate(timeout=30)
+            pytest.fail(f"train did not exit within 60 s of SIGINT; its stderr, with its threads' stacks:\n{err[-8000:]}")
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
