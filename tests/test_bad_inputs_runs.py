@@ -453,6 +453,10 @@ def test_resume_command_parses_back_to_the_same_run():
     assert tyro.cli(TrainConfig, args=args[2:]) == dataclasses.replace(cfg, resume=True)
 
 
+def _sigint_default() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.mark.timeout(240)
 def test_ctrl_c_in_train_prints_the_resume_command(tmp_path):
     runs = tmp_path / "runs"
@@ -461,10 +465,12 @@ def test_ctrl_c_in_train_prints_the_resume_command(tmp_path):
             "--learning-starts 50 --batch-size 16"]
     # `python -m` from the checkout (the console script may belong to another one); its own process group, so that
     # the SIGINT reaches its env workers too, as a terminal's Ctrl-C does
-    # faulthandler in the child: if it does not exit, SIGABRT makes it print every thread's stack (CI saw a rare hang)
+    # SIGINT at its default in the child, as under a terminal: a shell without job control starts background jobs
+    # with SIGINT ignored, and a suite run so would hand that on (the child then never sees the Ctrl-C). faulthandler:
+    # if it still does not exit, SIGABRT makes it print every thread's stack.
     proc = subprocess.Popen([sys.executable, "-m", "fixture_bench.cli", *args], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True, cwd=REPO,
-                            env={**os.environ, "PYTHONFAULTHANDLER": "1"})
+                            env={**os.environ, "PYTHONFAULTHANDLER": "1"}, preexec_fn=_sigint_default)
     try:
         ckpt_dir = runs / "peg_insertion__sac__optimal__seed1" / "checkpoints"
         deadline = time.time() + 150
