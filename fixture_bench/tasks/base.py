@@ -276,10 +276,16 @@ class FixtureTaskEnv(BaseEnv):
                              f"(docs/impedance.md), got sim_freq {hz} Hz ({source}); pass sim_config=dict(sim_freq={needed}) "
                              f"or faster, a multiple of the control rate ({self.cfg.control_freq} Hz)")
 
+    @property
+    def impedance_target_floor(self) -> str:
+        """The task config's ``impedance_target_floor`` (``IMPEDANCE_TARGET_FLOORS``); ``workspace`` for a task whose
+        config has no such field (it offers no impedance mode)."""
+        return getattr(self.cfg, "impedance_target_floor", "workspace")
+
     def _check_impedance_target_floor(self, mode: str) -> None:
         """A task config's ``impedance_target_floor`` other than ``workspace`` shapes the impedance target's box only:
         under any other mode it would do nothing, so it is refused (the IK modes' clamp stays the workspace box)."""
-        rule = getattr(self.cfg, "impedance_target_floor", "workspace")
+        rule = self.impedance_target_floor
         if rule != "workspace" and mode not in IMPEDANCE_MODES:
             raise ValueError(f"task_config impedance_target_floor={rule!r} applies to the impedance modes' target box "
                              f"({', '.join(IMPEDANCE_MODES)}), not to control_mode {mode!r}; leave it 'workspace' there")
@@ -290,7 +296,7 @@ class FixtureTaskEnv(BaseEnv):
         ``impedance_target_floor = "workspace_minus_lead"`` (docs/impedance.md); x, y and the top as the IK modes'."""
         low = [r + d for r, d in zip(PANDA_REST_TCP_OFFSET, self.cfg.tcp_workspace_low_m)]
         high = [r + d for r, d in zip(PANDA_REST_TCP_OFFSET, self.cfg.tcp_workspace_high_m)]
-        if getattr(self.cfg, "impedance_target_floor", "workspace") == "workspace_minus_lead":
+        if self.impedance_target_floor == "workspace_minus_lead":
             lead = arm.config.target_lead_limit_m
             if lead is None:
                 raise ValueError("impedance_target_floor='workspace_minus_lead' lowers the floor by the controller's "
@@ -309,9 +315,8 @@ class FixtureTaskEnv(BaseEnv):
             arm = self.agent.controller.controllers["arm"]
             record["controller"] = arm.config.record() | {"sim_freq_hz": int(self.sim_freq),
                                                           "damping": "explicit" if arm._explicit else "implicit"}
-            rule = getattr(self.cfg, "impedance_target_floor", "workspace")
-            if rule != "workspace":  # absent: the workspace floor, as every record before the field
-                record["impedance_target_floor"] = rule
+            if self.impedance_target_floor != "workspace":  # absent: the workspace floor, as every record before the field
+                record["impedance_target_floor"] = self.impedance_target_floor
         return record
 
     def _check_fixture_speed(self, speed, what: str) -> None:
