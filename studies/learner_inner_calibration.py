@@ -38,7 +38,7 @@ class CalibrationConfig:
 
 
 def check(cfg: CalibrationConfig) -> None:
-    """Every argument, before any env starts."""
+    """Every argument but ``json_out`` (``StudyRecord.start`` refuses an existing one), before any env starts."""
     ints = lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0  # noqa: E731
     if not cfg.layouts or not all(ints(v) for v in cfg.layouts):
         raise ValueError(f"layouts must be a non-empty list of ints >= 0, got {cfg.layouts!r}")
@@ -48,8 +48,6 @@ def check(cfg: CalibrationConfig) -> None:
         raise ValueError(f"inner_steps must be an int >= 1, got {cfg.inner_steps!r}")
     if cfg.learner not in ("sac", "ppo"):
         raise ValueError(f"learner={cfg.learner!r} is not allowed; allowed: sac, ppo")
-    if Path(cfg.json_out).exists():
-        raise ValueError(f"--json-out {cfg.json_out} already exists; result files are never overwritten")
 
 
 def main(cfg: CalibrationConfig) -> list[dict]:
