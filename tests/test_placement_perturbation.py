@@ -16,7 +16,7 @@ import torch
 
 from fixture_bench.cards import load_card
 from fixture_bench.outer.perturbed import (PerturbationConfig, PerturbedPlacementEnv, PerturbedPlacementWrapper,
-                                           episode_row, info_keys, read_error_rows)
+                                           episode_row)
 from fixture_bench.scene.fixtures import quat_to_yaw
 from fixture_bench.vector.single_env import make_single_env
 
@@ -229,16 +229,17 @@ def test_the_zero_arm_is_the_optimal_pose_through_the_same_wrapper(tmp_path, mon
 
 
 def _training_envs(condition: str, wrapper=None):
-    """One training env of ``condition`` as the learners make it (``harness.train.learner_config`` then
-    ``runlog.start_training``): the card's kwargs, the sparse track, the card's training reset seeds."""
-    from fixture_bench.harness.evaluate import condition_env_kwargs
+    """One training env of ``condition`` as the learners make it: ``harness.train.learner_config``'s config, then
+    ``runlog.start_training``'s ``make_vec_env`` call (without its run folder)."""
+    from fixture_bench.harness.train import TrainConfig, learner_config
     from fixture_bench.vector.vec_env import make_vec_env
 
     card = load_card("peg_insertion")
-    kwargs = {**condition_env_kwargs(card, condition, wrapper), "max_episode_steps": card.max_episode_steps}
+    cfg = learner_config(TrainConfig(task="peg_insertion", learner="sac", condition=condition, seed=0), card, wrapper)
     seeds = card.training_reset_seeds
-    return make_vec_env(card.env_id, 1, backend="cpu", obs_mode="state", reward_mode="sparse", ignore_terminations=False,
-                        env_kwargs=kwargs, device="cpu", env_wrapper=wrapper, reset_seed_range=(seeds.start, seeds.stop))
+    return make_vec_env(cfg.env_id, cfg.num_envs, backend=cfg.backend, obs_mode=cfg.obs_mode, reward_mode=cfg.reward_mode,
+                        ignore_terminations=cfg.ignore_terminations, env_kwargs={"fixture": cfg.fixture, **cfg.env_kwargs},
+                        device="cpu", env_wrapper=wrapper, reset_seed_range=(seeds.start, seeds.stop))
 
 
 def test_the_zero_offset_wrapper_trains_on_the_optimal_conditions_data(monkeypatch):
