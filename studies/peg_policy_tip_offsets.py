@@ -21,7 +21,7 @@ import torch
 from mani_skill.utils.structs.pose import Pose
 
 import fixture_bench  # noqa: F401  (registers the tasks)
-from fixture_bench.harness.record import state_checkpoint_policy
+from fixture_bench.harness.record import checkpoint_env_kwargs, state_checkpoint_policy
 from fixture_bench.vector.single_env import make_single_env
 
 PEG_ID = "FixturePegInsertion-v2"
@@ -44,7 +44,8 @@ def tip_offsets(checkpoint: str, fixture: str, first_seed: int, episodes: int, s
     grasp_shift_mm, grasp_tilt_deg`` (the grasp's change since the state after reset), ``grasp_max_shift_mm,
     grasp_max_tilt_deg`` (their largest over every step so far, printed or not) and ``success_once`` (so far)."""
     policy, _ = state_checkpoint_policy(Path(checkpoint), PEG_ID)  # refuses another task's or an RGB checkpoint
-    env = make_single_env(PEG_ID, fixture=fixture, obs_mode="state", reward_mode="dense", ignore_terminations=True)
+    env = make_single_env(PEG_ID, fixture=fixture, obs_mode="state", reward_mode="dense", ignore_terminations=True,
+                          **checkpoint_env_kwargs(Path(checkpoint), PEG_ID))  # its own control mode and task variant
     u = env.unwrapped
     rows = []
     try:

@@ -20,7 +20,7 @@ import fixture_bench  # noqa: F401  (registers the tasks)
 from fixture_bench.benchmarks.funnel import EvidenceConfig
 from fixture_bench.harness.stats import wilson_interval
 from fixture_bench.learners import load_checkpoint
-from fixture_bench.harness.record import state_checkpoint_policy
+from fixture_bench.harness.record import checkpoint_env_kwargs, state_checkpoint_policy
 from fixture_bench.vector.single_env import make_single_env
 
 
@@ -29,7 +29,8 @@ def success_on_seeds(checkpoint: str, fixture: str, seeds: list[int]) -> list[Op
     None where it never succeeded; terminations ignored."""
     env_id = load_checkpoint(Path(checkpoint))["config"]["env_id"]
     policy, _ = state_checkpoint_policy(Path(checkpoint), env_id)  # refuses an RGB checkpoint
-    env = make_single_env(env_id, fixture=fixture, obs_mode="state", ignore_terminations=True)
+    env = make_single_env(env_id, fixture=fixture, obs_mode="state", ignore_terminations=True,
+                          **checkpoint_env_kwargs(Path(checkpoint), env_id))  # its own control mode and task variant
     out = []
     try:
         for seed in seeds:

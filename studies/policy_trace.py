@@ -23,7 +23,7 @@ import torch
 import fixture_bench  # noqa: F401  (registers the tasks)
 from fixture_bench.io import atomic_write_json
 from fixture_bench.learners import load_checkpoint
-from fixture_bench.harness.record import state_checkpoint_policy
+from fixture_bench.harness.record import checkpoint_env_kwargs, state_checkpoint_policy
 from fixture_bench.vector.single_env import make_single_env
 
 TCP_KEY = "tcp_height_mm"
@@ -46,7 +46,8 @@ def trace(checkpoint: Path, fixture: str, seeds: list[int], keys: list[str]) -> 
     each of ``keys`` from the step's info, ``tcp_height_mm``, ``grasp_slip_mm`` and ``action`` (the list the env got)."""
     env_id = load_checkpoint(checkpoint)["config"]["env_id"]
     policy, _ = state_checkpoint_policy(checkpoint, env_id)  # refuses an RGB checkpoint
-    env = make_single_env(env_id, fixture=fixture, obs_mode="state", ignore_terminations=True)
+    env = make_single_env(env_id, fixture=fixture, obs_mode="state", ignore_terminations=True,
+                          **checkpoint_env_kwargs(checkpoint, env_id))  # its own control mode and task variant
     u = env.unwrapped
     episodes = []
     try:

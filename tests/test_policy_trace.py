@@ -74,3 +74,69 @@ def test_grasp_slip_is_the_held_points_displacement_in_the_tcp_frame(load_script
                         [math.sin(math.pi / 2), math.cos(math.pi / 2), 0.0], [0.0, 0.0, 1.0]])
     turned = mod.held_points_in_tcp(u_of(turned_tcp, (pts[0] @ rot.T)[None] + tcp.p[:, None]))
     torch.testing.assert_close(turned, start, atol=1e-6, rtol=0)
+
+
+def _retrained_as(checkpoint, tmp_path, env_kwargs: dict):
+    """A copy of ``checkpoint`` whose run config says it trained with ``env_kwargs``."""
+    import torch
+
+    ckpt = torch.load(checkpoint, weights_only=True)
+    ckpt["config"]["env_kwargs"] = {**ckpt["config"]["env_kwargs"], **env_kwargs}
+    out = tmp_path / "as_trained.pt"
+    torch.save(ckpt, out)
+    return out
+
+
+IMPEDANCE_RUN = {"control_mode": "pd_ee_impedance_pos_held", "task_config": {"grip_force_limit_n": 70.0}}
+
+
+@pytest.mark.parametrize("given, error", [
+    ({}, None),
+    ({"control_mode": "pd_ee_impedance_pos_held"}, None),
+    ({"task_config": {"grip_force_limit_n": 70}}, None),
+    ({"control_mode": "pd_ee_delta_pos_held"}, r"trained with control_mode='pd_ee_impedance_pos_held', not 'pd_ee_delta_pos_held'"),
+    ({"task_config": {}}, r"trained with task_config=\{'grip_force_limit_n': 70.0\}, not \{\}"),
+    ({"task_config": {"grip_force_limit_n": 100}}, r"not \{'grip_force_limit_n': 100\}"),
+], ids=["nothing-given", "same-mode", "same-variant", "other-mode", "shipped-variant", "other-variant"])
+def test_a_checkpoint_runs_under_the_control_and_variant_it_trained_with(tiny_sac_checkpoint, tmp_path, given, error):
+    from fixture_bench.harness.record import checkpoint_env_kwargs
+
+    ckpt = _retrained_as(tiny_sac_checkpoint, tmp_path, IMPEDANCE_RUN)
+    if error:
+        with pytest.raises(ValueError, match=error):
+            checkpoint_env_kwargs(ckpt, "FixturePegInsertion-v2", given)
+    else:
+        assert checkpoint_env_kwargs(ckpt, "FixturePegInsertion-v2", {**given, "max_episode_steps": 7}) == {
+            **IMPEDANCE_RUN, "max_episode_steps": 7}
+
+
+def test_a_default_run_checkpoint_keeps_the_task_default(tiny_sac_checkpoint):
+    from fixture_bench.harness.record import checkpoint_env_kwargs
+
+    assert checkpoint_env_kwargs(tiny_sac_checkpoint, "FixturePegInsertion-v2") == {"control_mode": "pd_ee_delta_pos_held"}
+    with pytest.raises(ValueError, match="trained with control_mode='pd_ee_delta_pos_held'"):
+        checkpoint_env_kwargs(tiny_sac_checkpoint, "FixturePegInsertion-v2", {"control_mode": "pd_ee_impedance_pos_held"})
+
+
+class _Built(Exception):
+    pass
+
+
+@pytest.mark.parametrize("script", ["policy_trace", "policy_on_funnel_seeds", "peg_policy_tip_offsets"])
+def test_the_checkpoint_studies_build_the_run_s_env(tiny_sac_checkpoint, tmp_path, load_script, monkeypatch, script):
+    """Before, each study made the task's default env whatever the run trained under: an impedance policy ran under IK."""
+    mod = load_script(script)
+    ckpt = _retrained_as(tiny_sac_checkpoint, tmp_path, IMPEDANCE_RUN)
+    seen = {}
+
+    def make(env_id, **kwargs):
+        seen.update(kwargs)
+        raise _Built
+
+    monkeypatch.setattr(mod, "make_single_env", make)
+    with pytest.raises(_Built):
+        if script == "policy_trace":
+            mod.trace(ckpt, "optimal", [10000], ["reference_distance"])
+        else:
+            mod.main([str(ckpt), "--episodes", "1"] if script == "peg_policy_tip_offsets" else [str(ckpt)])
+    assert {k: seen[k] for k in IMPEDANCE_RUN} == IMPEDANCE_RUN

@@ -275,6 +275,16 @@ def test_a_checkpoint_of_another_task_is_refused(tmp_path):
         record_episode(PEG_ID, None, "optimal", 0, tmp_path / "out", checkpoint=ckpt)
 
 
+def test_a_checkpoint_is_recorded_under_its_own_control_mode_only(tmp_path, tiny_sac_checkpoint):
+    ckpt = torch.load(tiny_sac_checkpoint, weights_only=True)
+    ckpt["config"]["env_kwargs"]["control_mode"] = "pd_ee_impedance_pos_held"
+    torch.save(ckpt, tmp_path / "impedance.pt")
+    with pytest.raises(ValueError, match=r"trained with control_mode='pd_ee_impedance_pos_held', not 'pd_ee_delta_pos_held'"):
+        record_episode(PEG_ID, None, "optimal", 0, tmp_path / "out", checkpoint=tmp_path / "impedance.pt",
+                       env_kwargs={"control_mode": "pd_ee_delta_pos_held"})
+    assert not (tmp_path / "out").exists()
+
+
 def test_policy_registry():
     reg = scripted_policies()
     assert "wall_probe" in reg

@@ -376,6 +376,31 @@ def _unused(path: Path) -> Path:
     return path
 
 
+RUN_ENV_KEYS = ("control_mode", "task_config")
+"""The gym.make kwargs of a checkpoint's run that its policy must run under again: the control mode its actions
+command and the task variant it learned (a policy trained under the impedance mode drives its accumulated target)."""
+
+
+def checkpoint_env_kwargs(checkpoint: Path, env_id: str, env_kwargs: Optional[dict[str, Any]] = None) -> dict[str, Any]:
+    """``env_kwargs`` with the control mode and task variant the checkpoint's run trained under (its config's
+    ``env_kwargs``; left out there: the task's default mode, the task as it ships). A different value given for either
+    is refused with a ``ValueError`` naming both, before any env is made."""
+    from mani_skill.utils.registration import REGISTERED_ENVS
+
+    stored = load_checkpoint(checkpoint)["config"].get("env_kwargs") or {}
+    trained = {"control_mode": stored.get("control_mode") or REGISTERED_ENVS[env_id].cls.default_control_mode,
+               "task_config": dict(stored.get("task_config") or {})}
+    out = dict(env_kwargs or {})
+    for key in RUN_ENV_KEYS:
+        given = out.get(key)
+        if key in out and (dict(given or {}) if key == "task_config" else given) != trained[key]:
+            raise ValueError(f"checkpoint {checkpoint} was trained with {key}={trained[key]!r}, not {given!r}: its "
+                             f"policy runs under its own (leave {key} out)")
+        if key == "control_mode" or trained[key]:
+            out[key] = trained[key]
+    return out
+
+
 def state_checkpoint_policy(checkpoint: Path, env_id: str) -> tuple[Callable, str]:
     """A learner checkpoint of ``env_id`` with state observations as a policy of the flat state, and its label
     (``<algo>-step<N>``)."""
@@ -442,6 +467,7 @@ def record_episode(
     else:
         scripted_policy = None
         learned, label = state_checkpoint_policy(Path(checkpoint), env_id)
+        env_kwargs = checkpoint_env_kwargs(Path(checkpoint), env_id, env_kwargs)  # under the control it learned
     stem = name or f"{env_id}_{label}_{fixture}_seed{int(seed)}"
     if not stem or "/" in stem or stem.startswith("."):
         raise ValueError(f"name must be a plain file name without extension, got {stem!r}")
