@@ -23,8 +23,8 @@ from mani_skill.utils.structs.pose import Pose
 from fixture_bench.scene.agents import PANDA_REST_QPOS, PANDA_REST_TCP_OFFSET
 from fixture_bench.scene.fixtures import BoxGeometry, FixtureSpec, TranslationXYZ, boxes_overlap_sat, quat_to_yaw
 from fixture_bench.scene.meshes import (CoacdParams, HexPrismGeometry, OpenJawGeometry, convex_decomposition, convex_mesh_file)
-from fixture_bench.tasks.base import (ContextCameraConfig, FixtureTaskEnv, UncertaintyConfig, _as_config, check_impedance_target_floor,
-                                      face_tilt)
+from fixture_bench.tasks.base import (ContextCameraConfig, FixtureTaskEnv, UncertaintyConfig, _as_config, check_grip_force_limit,
+                                      check_impedance_target_floor, face_tilt)
 from fixture_bench.tasks.checks import check_fields, check_nonnegative, check_positive
 
 WRENCH_STARTS = ("engaged", "off_head")
@@ -159,9 +159,14 @@ class WrenchConfig:
     impedance_target_floor: str = "workspace"
     """Floor (z) of the impedance modes' target box, one of ``IMPEDANCE_TARGET_FLOORS`` (``fixture_bench.tasks.base``;
     default ``"workspace"``, the task as it shipped). The IK modes refuse anything but ``"workspace"``."""
+    grip_force_limit_n: Optional[float] = None
+    """Force limit of each finger's drive, newtons; None (default, the task as it shipped): the robot's 200 N.
+    ``FRANKA_HAND_CONTINUOUS_GRASP_FORCE_N`` (70) is the Franka Hand's continuous grasp force, as the peg's field of
+    the same name (``PegInsertionConfig.grip_force_limit_n``). Applies under every control mode."""
 
     def __post_init__(self):
         check_impedance_target_floor(self.impedance_target_floor, "WrenchConfig.impedance_target_floor")
+        check_grip_force_limit(self.grip_force_limit_n, "WrenchConfig.grip_force_limit_n")
         check_fields(self, "WrenchConfig", (
             "head_across_flats_m", "head_height_m", "head_mid_height_m", "stud_radius_m", "bolt_damping_nms", "bolt_inertia_kgm2",
             "bolt_mass_kg", "bolt_torque_limit_nm", "jaw_clearance_m", "jaw_arm_width_m", "jaw_back_thickness_m", "jaw_front_m",
