@@ -152,7 +152,7 @@ def peg_sac() -> dict:
                 five=f"{mean:.2f} [{lo:.2f}, {hi:.2f}]",
                 imp=_mean_ci("peg_insertion", IMPEDANCE_SAC, "optimal"),
                 imp_seeds=len(_seed_files("peg_insertion", IMPEDANCE_SAC, "optimal")),
-                imp70=_rate("peg_insertion", IMPEDANCE_SAC + "+grip_force_limit_n-70", "optimal"),
+                imp70=_mean_ci("peg_insertion", IMPEDANCE_SAC + "+grip_force_limit_n-70", "optimal"),
                 imp70_seeds=len(_seed_files("peg_insertion", IMPEDANCE_SAC + "+grip_force_limit_n-70", "optimal")))
 
 
