@@ -136,9 +136,10 @@ def test_wall_costs_the_descent_at_most_one_seed_in_forty():
 @pytest.mark.parametrize("fields,match", [
     (dict(probe="no_such_probe"), "unknown --probe 'no_such_probe'; allowed: .*face_stop_probe"),
     (dict(probe="face_stop_probe", accumulated_target_policies=True), "needs --control-mode one of"),
-    (dict(env_id="FixtureWrench-v1", probe="engage_guide_turn", accumulated_target_policies=True,
-          control_mode="pd_ee_impedance_pose_held"), "names an IK-mode probe.*give one"),
-], ids=["unknown-probe", "probe-and-accumulated-without-an-impedance-mode", "probe-and-accumulated"])
+    (dict(env_id="FixtureWrench-v1", probe="turn_about_estimate", searches=("engage_estimate_turn",),
+          accumulated_target_policies=True, control_mode="pd_ee_impedance_pose_held"),
+     "--probe 'turn_about_estimate' has no version written for the accumulated target"),
+], ids=["unknown-probe", "probe-and-accumulated-without-an-impedance-mode", "probe-without-a-version-and-accumulated"])
 def test_a_bad_probe_is_refused_before_any_episode(fields, match):
     from fixture_bench.benchmarks.funnel import EvidenceConfig
 

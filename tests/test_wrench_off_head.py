@@ -248,14 +248,15 @@ def test_off_head_policies_are_registered():
     "kwargs, match",
     [
         (dict(probe="no_such_probe"), "unknown --probe 'no_such_probe'; allowed: .*engage_guide_turn"),
-        (dict(probe="engage_guide_turn", control_mode="pd_ee_impedance_pose_held", accumulated_target_policies=True),
-         "--probe 'engage_guide_turn' names an IK-mode probe"),
+        (dict(probe="engage_guide_turn_accum", control_mode="pd_ee_impedance_pose_held"),
+         "--probe 'engage_guide_turn_accum' is written for an impedance mode's accumulated target"),
     ],
-    ids=["unknown-probe", "probe-with-accumulated"],
+    ids=["unknown-probe", "accumulated-version-without-the-flag"],
 )
 def test_evidence_refuses_a_bad_probe_before_any_env(kwargs, match, monkeypatch):
-    """``fixture-bench evidence --probe``: a probe the task does not register, or one given with the accumulated-target
-    set, is refused before any env is made."""
+    """``fixture-bench evidence --probe``: a probe the task does not register, or an accumulated-target version without
+    ``--accumulated-target-policies``, is refused before any env is made (tests/test_wrench_off_head_accum.py has the
+    whole table of the accumulated set)."""
     from fixture_bench.benchmarks import funnel
 
     monkeypatch.setattr(funnel.gym, "make", lambda *a, **k: pytest.fail("an env was made"))

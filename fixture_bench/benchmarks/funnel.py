@@ -116,12 +116,16 @@ class EvidenceConfig:
             if self.control_mode not in IMPEDANCE_MODES:
                 raise ValueError(f"--accumulated-target-policies runs policies written for an impedance mode's accumulated "
                                  f"target; it needs --control-mode one of {', '.join(IMPEDANCE_MODES)}, got {self.control_mode!r}")
-            if self.probe is not None:
-                raise ValueError(f"--probe {self.probe!r} names an IK-mode probe; --accumulated-target-policies runs the plan's "
-                                 "accumulated-target versions: give one")
             if self.tcp_relative_actions:
                 raise ValueError("--accumulated-target-policies and --tcp-relative-actions are two ways to run the policies "
                                  "under an impedance mode: give one")
+        if self.accumulated_target_policies or self.probe is not None or self.searches is not None:
+            # the probe and the searches as they will run (an accumulated-target version where one is asked for): checked
+            # here, before any env is made
+            plans = funnel_plans()
+            if self.env_id in plans:
+                plan = plans[self.env_id]
+                policy_set(self, plan, plan.searches if self.searches is None else tuple(self.searches))
 
 
 def _resolved(cfg: EvidenceConfig) -> tuple[FunnelPlan, tuple[str, ...], Path, Path]:
@@ -131,23 +135,52 @@ def _resolved(cfg: EvidenceConfig) -> tuple[FunnelPlan, tuple[str, ...], Path, P
             Path(cfg.leaderboards_dir) / plan.table if cfg.leaderboard is None else Path(cfg.leaderboard))
 
 
-def policy_set(cfg: EvidenceConfig, plan: FunnelPlan, searches: tuple[str, ...]) -> tuple[str, tuple[str, ...], tuple]:
-    """The probe, the searches and the extra runs that ``cfg`` runs: the plan's, or with
-    ``accumulated_target_policies`` their accumulated-target versions (``plan.accumulated``; the plan's own searches
-    then gain ``plan.accumulated_extra_searches``). A policy with no such version is a ``ValueError`` naming it."""
-    if cfg.probe is not None:  # checked in EvidenceConfig.__post_init__
-        return cfg.probe, searches, ()
+def accumulated_versions(plan: FunnelPlan) -> tuple[str, ...]:
+    """The names of the plan's policies written for the accumulated target (its ``accumulated`` map's values and its
+    ``accumulated_extra_searches``)."""
+    return tuple(dict.fromkeys((*plan.accumulated.values(), *plan.accumulated_extra_searches)))
+
+
+def _as_run(cfg: EvidenceConfig, plan: FunnelPlan, name: str, what: str) -> str:
+    """The policy that runs for ``name``: with ``accumulated_target_policies`` its accumulated-target version (a
+    version named directly runs as it is), without it ``name`` itself, which must then not be such a version (it needs
+    the commanded target only ``WithCommandedTarget`` gives). A ``ValueError`` naming the value and what is allowed."""
+    versions = accumulated_versions(plan)
     if not cfg.accumulated_target_policies:
-        return plan.probe, searches, plan.extra_runs
-    missing = [p for p in (plan.probe, *searches) if p not in plan.accumulated]
-    if missing:
-        raise ValueError(f"{cfg.env_id}'s funnel plan has no accumulated-target version of {', '.join(missing)}; those "
-                         f"with one: {', '.join(plan.accumulated) or 'none'}")
-    mapped = tuple(plan.accumulated[s] for s in searches)
-    if cfg.searches is None:
-        mapped += plan.accumulated_extra_searches
+        if name in versions:
+            raise ValueError(f"{what} {name!r} is written for an impedance mode's accumulated target: run it with "
+                             f"--accumulated-target-policies (and --control-mode one of {', '.join(IMPEDANCE_MODES)}), "
+                             f"or name its IK-mode policy")
+        return name
+    if name in plan.accumulated:
+        return plan.accumulated[name]
+    if name in versions:
+        return name
+    raise ValueError(f"{what} {name!r} has no version written for the accumulated target in {cfg.env_id}'s funnel plan; "
+                     f"with --accumulated-target-policies give one of {', '.join(plan.accumulated) or 'none'} (each runs "
+                     f"as its version) or a version itself ({', '.join(versions) or 'none'})")
+
+
+def policy_set(cfg: EvidenceConfig, plan: FunnelPlan, searches: tuple[str, ...]) -> tuple[str, tuple[str, ...], tuple]:
+    """The probe, the searches and the extra runs that ``cfg`` runs: the plan's (or ``--probe``/``--searches``), or
+    with ``accumulated_target_policies`` their accumulated-target versions (``plan.accumulated``; a version named
+    directly runs as it is; the plan's own searches then gain ``plan.accumulated_extra_searches``). A policy with no
+    such version, or a version without ``accumulated_target_policies``, is a ``ValueError`` naming it. A ``--probe``
+    runs without the plan's extra runs."""
+    if cfg.probe is None and cfg.accumulated_target_policies and plan.probe not in plan.accumulated:
+        raise ValueError(f"{cfg.env_id}'s funnel plan has no accumulated-target version of its probe {plan.probe!r}; "
+                         f"with --accumulated-target-policies give --probe one of {', '.join(plan.accumulated) or 'none'} "
+                         f"and --searches")
+    probe = _as_run(cfg, plan, plan.probe if cfg.probe is None else cfg.probe, "--probe")
+    mapped = tuple(_as_run(cfg, plan, s, "--searches entry" if cfg.searches is not None else "the plan's search") for s in searches)
+    if cfg.accumulated_target_policies and cfg.searches is None:
+        mapped += tuple(s for s in plan.accumulated_extra_searches if s not in mapped)
+    if cfg.probe is not None:
+        return probe, mapped, ()
+    if not cfg.accumulated_target_policies:
+        return probe, mapped, plan.extra_runs
     extra = tuple((plan.accumulated[p], m) for p, m in plan.extra_runs if p in plan.accumulated)
-    return plan.accumulated[plan.probe], mapped, extra
+    return probe, mapped, extra
 
 
 def run_conditions(cfg: EvidenceConfig) -> tuple[list[dict], dict]:
@@ -373,20 +406,25 @@ def regenerate(cfg: EvidenceConfig) -> str:
         + f". Latest run:\n\n{render_table(runs[-1][1], runs[-1][0])}\n### All such runs\n\n{history(runs)}\n"
         for (mode, how, floor), runs in by_mode.items() if (mode, how, floor) != (default, "", "workspace"))
     results = by_mode.get((default, "", "workspace"), [])
-    if not results:
+    default_folder = (Path(default_leaderboards_dir()) / "results" / plan.results_subdir).resolve()
+    if not results and Path(results_dir).resolve() == default_folder:
         raise ValueError(f"no funnel results of {cfg.env_id} under its default control mode {default!r} in {results_dir} "
                          f"(runs under {sorted(by_mode)} only); run fixture-bench evidence --task {cfg.env_id}")
-    path, latest = results[-1]
-    body = render_table(latest, path)
     rel = fbio.shown_path(results_dir)
     # the header names the env IDs the runs measured (the card may carry an earlier version's runs)
-    measured = " and ".join(sorted({o["env_id"] for _, o in results}))
-    md = (f"<!-- generated by `{command}` from {rel}/*.json; do not edit -->\n"
-          f"# Funnel evidence of {card.name} ({measured}): scripted probe vs the strongest no-fixture strategies\n\n"
-          f"The latest run is {latest['env_id']}'s; runs of an earlier version count where the card carries them "
-          f"(`[carried_results]`). Rows oldest first. A commit marked *{provenance.DIRTY_ACCEPTED}* ran with uncommitted "
-          f"code and is kept only because the table was regenerated with `--accept-dirty`.\n\n"
-          f"## Latest run\n\n{body}\n## All runs\n\n{history(results)}\n{opt_in}")
+    measured = " and ".join(sorted({o["env_id"] for _, o in (results or [r for runs in by_mode.values() for r in runs])}))
+    head = (f"<!-- generated by `{command}` from {rel}/*.json; do not edit -->\n"
+            f"# Funnel evidence of {card.name} ({measured}): scripted probe vs the strongest no-fixture strategies\n\n")
+    if results:
+        path, latest = results[-1]
+        md = (head + f"The latest run is {latest['env_id']}'s; runs of an earlier version count where the card carries them "
+              f"(`[carried_results]`). Rows oldest first. A commit marked *{provenance.DIRTY_ACCEPTED}* ran with uncommitted "
+              f"code and is kept only because the table was regenerated with `--accept-dirty`.\n\n"
+              f"## Latest run\n\n{render_table(latest, path)}\n## All runs\n\n{history(results)}\n{opt_in}")
+    else:  # an experiment's own folder (--results-dir) may hold runs under opt-in modes only: their sections alone
+        md = (head + f"This folder holds no run under the task's default control mode `{default}`: only the sections "
+              f"below. Rows oldest first. A commit marked *{provenance.DIRTY_ACCEPTED}* ran with uncommitted code and is "
+              f"kept only because the table was regenerated with `--accept-dirty`.\n{opt_in}")
     # the markdown is a generated view of the result files: it is replaced; result files never are
     fbio.atomic_write_text(leaderboard, md, overwrite=True)
     return md

@@ -95,14 +95,18 @@ class TcpRelativeActions:
 
 COMMANDED_TARGET_KEY = "tcp_target_pos"
 """The extra that :class:`WithCommandedTarget` adds: the impedance target's position, world frame (n, 3)."""
+COMMANDED_TARGET_QUAT_KEY = "tcp_target_quat"
+"""The other extra it adds: the impedance target's orientation, wxyz quaternion, world frame (n, 4) (the base is
+never rotated, so the base frame's; a 3-D mode holds it at reset)."""
 
 
 class WithCommandedTarget:
     """Runs a policy written for an impedance mode's accumulated target (``fixture_bench.scripted.peg_insertion``'s
     ``*_accum`` policies): adds the commanded target, the setpoint its own actions have accumulated (the TCP at reset
     plus the sum of its deltas as the controller clamped them), to the extras under ``COMMANDED_TARGET_KEY``, in the
-    world frame of the other extras. The target is read from the controller, as a real impedance controller reports
-    its equilibrium pose. The actions pass unchanged (robot-base axes, which these tasks align with the world's)."""
+    world frame of the other extras, and its orientation under ``COMMANDED_TARGET_QUAT_KEY`` (the wrench's turn
+    rotates it). The target is read from the controller, as a real impedance controller reports its equilibrium pose.
+    The actions pass unchanged (robot-base axes, which these tasks align with the world's)."""
 
     def __init__(self, policy, env):
         self.policy, self.env = policy, env.unwrapped
@@ -119,8 +123,8 @@ class WithCommandedTarget:
         self.policy.reset(mask)
 
     def __call__(self, extra):
-        target, _ = self.env.agent.controller.controllers["arm"].target_pose_at_base
-        return self.policy(extra | {COMMANDED_TARGET_KEY: target + self.env.agent.robot.pose.p})
+        target, quat = self.env.agent.controller.controllers["arm"].target_pose_at_base
+        return self.policy(extra | {COMMANDED_TARGET_KEY: target + self.env.agent.robot.pose.p, COMMANDED_TARGET_QUAT_KEY: quat})
 
 
 def commanded_target(extra: dict) -> torch.Tensor:
@@ -129,6 +133,14 @@ def commanded_target(extra: dict) -> torch.Tensor:
         raise ValueError(f"this policy moves the impedance target it commanded: run it under an impedance mode, wrapped "
                          f"in WithCommandedTarget (the extras lack {COMMANDED_TARGET_KEY!r})")
     return extra[COMMANDED_TARGET_KEY]
+
+
+def commanded_target_quat(extra: dict) -> torch.Tensor:
+    """The commanded target's orientation (wxyz) from the extras; a clear error where the policy runs without it."""
+    if COMMANDED_TARGET_QUAT_KEY not in extra:
+        raise ValueError(f"this policy turns the impedance target it commanded: run it under an impedance mode, wrapped "
+                         f"in WithCommandedTarget (the extras lack {COMMANDED_TARGET_QUAT_KEY!r})")
+    return extra[COMMANDED_TARGET_QUAT_KEY]
 
 
 def run_scripted_episodes(env, policy, seeds, fixture: str | None = None, fixture_pose=None, max_steps: int | None = None,

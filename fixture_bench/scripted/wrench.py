@@ -9,8 +9,9 @@ from functools import partial
 import torch
 from mani_skill.utils.geometry.rotation_conversions import matrix_to_axis_angle, quaternion_to_matrix
 
-from fixture_bench.scripted.common import (ACTION_SCALE_M, ROT_SCALE_RAD, FunnelPlan, ee_action_limit_mm, noise_and_timing,
-                                           register_task)
+from fixture_bench.scene.impedance import FRANKA_TRANSLATIONAL_STIFFNESS
+from fixture_bench.scripted.common import (ACTION_SCALE_M, ROT_SCALE_RAD, FunnelPlan, commanded_target, commanded_target_quat,
+                                           ee_action_limit_mm, noise_and_timing, register_task)
 
 TURN_CENTERS = ("estimate", "grasp")
 
@@ -119,6 +120,12 @@ FUNNEL_PLAN = FunnelPlan(
     parameters=funnel_parameters,
     results_subdir="funnel_wrench",
     table="funnel_wrench.md",
+    # the off_head engage-then-turn policies' versions for the accumulated target: run with --accumulated-target-policies
+    # --probe engage_guide_turn --searches engage_... (the engaged start's turns have none; the plan's own probe and
+    # searches are refused there)
+    accumulated={name: f"{name}_accum" for name in (
+        "engage_guide_turn", "engage_estimate_turn", "engage_estimate_fast_turn", "engage_estimate_push_turn",
+        "engage_estimate_lift_turn", "engage_search_turn", "engage_touch_turn", "engage_touch_fast_turn")},
 )
 """The wrench's funnel evidence: the turn about the noisy bolt estimate, pressing onto the support, against turns
 about the jaw where the hand's pose and the nominal grasp put it, level or pressing."""
@@ -380,4 +387,268 @@ OFF_HEAD_POLICIES = {
 OFF_HEAD_SEARCHES = tuple(k for k in OFF_HEAD_POLICIES if k != "engage_guide_turn")
 """The no-support strategies of the ``off_head`` funnel (``fixture-bench evidence --probe engage_guide_turn --searches ...``)."""
 WRENCH_POLICIES.update(OFF_HEAD_POLICIES)
+
+
+# ---------------------------------------------------------------------------------------------------------------- #
+# The same engage-then-turn written for an impedance mode's accumulated target (pd_ee_impedance_pose_held; run
+# wrapped in WithCommandedTarget): go-to moves are measured from the commanded target, pushes accumulate
+# (docs/tasks/wrench.md, "Under the compliant mode, policies written for the accumulated target")
+# ---------------------------------------------------------------------------------------------------------------- #
+IMPEDANCE_FREE_LAG_S = 2.0 / math.sqrt(FRANKA_TRANSLATIONAL_STIFFNESS)
+"""D / K of the impedance modes' translation (libfranka's K = 150 N/m, D = 2 sqrt(K)), seconds: a hand following a
+target that moves at v in free space lags it by v D / K."""
+CONTROL_DT_S = 0.05
+"""The task's control period (20 Hz), seconds."""
+
+
+@dataclass
+class WrenchEngageTurnAccumulated(WrenchEngageTurn):
+    """:class:`WrenchEngageTurn` for the accumulated target: the same engagements and phases, rewritten for a
+    compliant hand whose action moves its impedance target (the commanded target, position and orientation, comes in
+    the extras from ``WithCommandedTarget``). Uses only what a policy sees: the estimate, the hand's pose and motion,
+    and its own commanded target.
+
+    - Go-to moves (short of the head, over it, back, down to the slide's height, the slide's across line, the turn's
+      circle and rotation) put the commanded target at the goal and let the hand settle; "arrived" is within
+      ``tolerance_m`` and moved less than ``settled_m`` in the last step, or ``max_goto_steps`` spent.
+    - Pushes accumulate: the descent onto the support or the head's top (``descend_step_m`` per step), the slide onto
+      the head (``accum_slide_step_m`` per step; a jaw stopped short of the head, at its mouth, keeps being pushed, the
+      spring's force growing to the controller's lead bound). A contact is a hand that stops while the target leads it
+      by more than free motion does (speed x D/K).
+    - The jaw's height is servoed: the commanded height is the goal plus an integral of the observed jaw height's
+      error (``servo_gain`` per step, on steps the hand moves slowly), which takes up the arm's sag under the
+      wrench's load (~7 mm at K = 150 N/m). ``guide`` presses the jaw onto the support with ``press_force_n`` while
+      sliding and turning (the correction frozen at its free-space value, the target ``press_force_n / K`` below the
+      landing height): the support, not the hand, then sets the jaw's height. Without a support the servo goes on,
+      its goal the slide's height; ``press_m`` shifts the turn's goal down (> 0) or up.
+    - The slide sways across (``dither_m``, ``dither_period_steps``) so that the jaw's mouth finds the flats.
+    - The turn: the commanded target carried along a circle about the estimate's axis (x-y) and rotated by the same
+      angle, ``rate_deg`` per step up to ``final_deg``, from the hand's position at the turn's start plus
+      ``turn_push_m`` toward the axis (the jaw kept pressed onto the head) and the commanded orientation there.
+
+    The retreat (``hold_height``: first across at the start height, then down at ``lower_step_m`` a step) and the
+    constants were set on seeds 0-15 (docs/tasks/wrench.md has the values and what they gave there)."""
+
+    back_m: float = 0.0275
+    """The jaw's centre is brought this far short of the estimate before it descends, metres: the jaw (13.6 mm behind its
+    centre to 16 mm ahead) then lands on the support whole, its back 8 mm inside the support's back edge and its arms'
+    tips 8 mm short of the head's corners, each margin past the grasp's ±5 mm (at the IK policies' 32 mm the back
+    overhangs the edge and, the compliant hand pitching the wrench, catches on the support's back face)."""
+    accum_slide_step_m: float = 0.004
+    """Advance of the target per control step while sliding onto the head (the IK slide's measured hand speed,
+    ~3.5 mm a step at its 10 mm command)."""
+    descend_step_m: float = 0.004
+    """Descent of the target per control step while lowering onto the support or tapping the head's top."""
+    press_force_n: float = 2.0
+    """``guide``: the force the jaw is pressed onto the support with while sliding and turning, N: the target sits
+    ``press_force_n / K`` below the landing height plus the servo's sag correction learned in free space (frozen there)."""
+    stiffness_n_m: float = FRANKA_TRANSLATIONAL_STIFFNESS
+    """The controller's translational K (N/m), to turn ``press_force_n`` into the target's depth."""
+    free_lag_s: float = IMPEDANCE_FREE_LAG_S
+    """D / K of the controller (s)."""
+    settled_m: float = 0.002
+    """A go-to has arrived once the jaw moved less than this over the last step (the compliant hand overshoots)."""
+    lower_step_m: float = 0.004
+    """Largest vertical move of the target per step on the go-to moves, metres (a slower descent overshoots less)."""
+    hold_height: bool = True
+    """The retreat holds the start height until the jaw is short of the head, then lowers (False: both at once)."""
+    max_goto_steps: int = 15
+    """A go-to phase ends after this many steps even if the hand has not settled, control steps."""
+    servo_gain: float = 0.1
+    """Integral gain of the height servo, per control step (the commanded height grows by this x the error)."""
+    servo_window_m: float = 0.004
+    """The error the servo integrates is clamped to this, metres."""
+    servo_still_m: float = 0.0015
+    """The servo integrates only on steps the jaw moved less than this vertically (no wind-up on long moves), metres."""
+    servo_max_m: float = 0.02
+    """Bound on the servo's correction, metres."""
+    contact_still_m: float = 0.0003
+    """A descent step that moved the jaw less than this (either way) may be a contact, metres."""
+    stall_steps: int = 2
+    """Consecutive blocked slide steps that make a contact."""
+    dither_m: float = 0.010
+    """The slide's target sways across (y) this far either side of the estimate's line, metres (K x it = 1.5 N). The jaw's
+    mouth has 0.1 mm of clearance on the flats, and the estimate's σ is 1 mm: an arm's tip meets the hex's slanted face
+    by a corner, where at the friction of 0.6 a push along x alone jams (the face is 30° off x); a push across frees
+    it. The stiff IK hand forced its way there, the compliant one stops."""
+    dither_period_steps: int = 16
+    """The sway's period, control steps."""
+    turn_push_m: float = 0.01
+    """The turn's target leads the hand toward the bolt's axis by this when the turn starts, metres (K x it presses the
+    jaw onto the head: 1.5 N)."""
+    near_m: float = 0.010
+    """A slide stopped with the jaw more than this short of the estimate is at the head's mouth, not seated: keep
+    pushing, metres (the jaw's position from the hand's pose is known to the grasp's ±5 mm)."""
+
+    def reset(self, mask: torch.Tensor | None = None):
+        super().reset(mask)
+        n, dev = self.num_envs, self.device
+        if mask is None:
+            mask = torch.ones(n, dtype=torch.bool, device=dev)
+            self.iz = torch.zeros(n, device=dev)
+            self.stalls = torch.zeros(n, dtype=torch.long, device=dev)
+            self.z_start = torch.zeros(n, device=dev)
+            self.lowering = torch.zeros(n, dtype=torch.bool, device=dev)
+            self.q0 = torch.zeros(n, 4, device=dev)
+            self.q0[:, 0] = 1
+        self.iz[mask] = 0
+        self.stalls[mask] = 0
+        self.lowering[mask] = False
+
+    def __call__(self, extra: dict[str, torch.Tensor]) -> torch.Tensor:
+        tcp = extra["tcp_pose"]
+        p, r = tcp[:, :3], quaternion_to_matrix(tcp[:, 3:])
+        cmd, cmd_q = commanded_target(extra), commanded_target_quat(extra)
+        n, dev = p.shape[0], p.device
+        ahead = (r @ torch.tensor([self.grasp_distance_m, 0.0, 0.0], device=dev)[:, None])[..., 0]
+        jaw, cmd_jaw = p + ahead, cmd + ahead  # the jaw where the hand, and where the commanded target, put it
+        lead = cmd - p
+        first = ~self.started
+        self.est = torch.where(first[:, None], extra["bolt_pos_estimate"], self.est)
+        self.prev_jaw = torch.where(first[:, None], jaw, self.prev_jaw)
+        self.z_start = torch.where(first, cmd_jaw[:, 2], self.z_start)
+        self.started = torch.ones_like(self.started)
+        est = self.est
+        moved = jaw - self.prev_jaw
+        still = torch.linalg.norm(moved, dim=-1) < self.settled_m
+        half_stack = (self.head_height_m + self.wrench_thickness_m) / 2
+        offsets = torch.tensor(self.search_offsets_m, device=dev)
+        back_x = est[:, 0] - self.back_m
+        pre_z = est[:, 2] + half_stack + self.approach_m
+        if self.engage in ("estimate", "search"):
+            self.z_engage = torch.where(first, est[:, 2] + (offsets[0] if self.engage == "search" else 0.0), self.z_engage)
+        clear_z = torch.maximum(self.z_engage, est[:, 2]) + half_stack + 0.003 if self.engage == "touch" else self.z_engage
+
+        def at(goal, phase):  # a go-to phase has arrived (or spent its steps across: never before its height)
+            close_z = (jaw[:, 2] - goal[:, 2]).abs() < self.tolerance_m
+            close = ((jaw[:, :2] - goal[:, :2]).abs() < self.tolerance_m).all(-1) & close_z & still
+            # (guide: its descent onto the support finds the height, so the retreat's timeout needs none)
+            timeout = (self.t_phase >= self.max_goto_steps) & (close_z | (self.engage == "guide"))
+            return (self.phase == phase) & (close | timeout)
+
+        # --- phase transitions (each env at most one per step)
+        ph = self.phase
+        # the retreat holds the start height until the jaw is short of the head (the servo meanwhile learns the sag), then
+        # descends: a compliant hand sent down 10-30 mm at once overshoots by the sag and more, under the head
+        near_xy = ((jaw[:, 0] - back_x).abs() < 2 * self.tolerance_m) & ((jaw[:, 1] - est[:, 1]).abs() < 2 * self.tolerance_m)
+        self.lowering = (self.lowering | near_xy | (not self.hold_height)) & (ph == _RETREAT)
+        retreat_z = torch.where(self.lowering, pre_z if self.engage == "guide" else self.z_engage, self.z_start)
+        retreat_goal = torch.stack([back_x, est[:, 1], retreat_z], -1)
+        if self.engage == "touch":
+            self._enter(ph == _RETREAT, _OVER)
+        else:
+            self._enter(at(retreat_goal, _RETREAT), _TAP if self.engage == "guide" else _SLIDE)
+        over_goal = torch.stack([est[:, 0] + self.tap_ahead_m, est[:, 1], pre_z], -1)
+        self._enter(at(over_goal, _OVER), _TAP)
+        # TAP: the target descends; the hand has landed when it stops while the target leads it down by more than
+        # free motion at the descent's speed
+        free_lag_down = self.free_lag_s * self.descend_step_m / CONTROL_DT_S
+        landed = (ph == _TAP) & (self.t_phase >= 3) & (moved[:, 2].abs() < self.contact_still_m) & (-lead[:, 2] > free_lag_down)
+        if self.engage == "guide":
+            self.z_engage = torch.where(landed, jaw[:, 2], self.z_engage)
+            self._enter(landed, _SLIDE)
+        else:
+            self.z_engage = torch.where(landed, jaw[:, 2] + self.touch_bias_m - half_stack, self.z_engage)
+            self._enter(landed, _BACK)
+        back_goal = torch.stack([back_x, est[:, 1], clear_z], -1)
+        self._enter(at(back_goal, _BACK), _DESCEND)
+        descend_goal = torch.stack([back_x, est[:, 1], self.z_engage], -1)
+        self._enter(at(descend_goal, _DESCEND), _SLIDE)
+        # SLIDE: blocked = not advancing while the target leads along x by more than free motion; near the estimate
+        # that is the head stopping the seated jaw, short of it the mouth (pushed on); past it unstopped = missed
+        free_lag_x = self.free_lag_s * self.accum_slide_step_m / CONTROL_DT_S
+        blocked = (ph == _SLIDE) & (self.t_phase >= 2) & (moved[:, 0] < self.stall_m) & (lead[:, 0] > free_lag_x)
+        self.stalls = torch.where(blocked, self.stalls + 1, torch.zeros_like(self.stalls))
+        engaged = (ph == _SLIDE) & (self.stalls >= self.stall_steps) & (jaw[:, 0] > est[:, 0] - self.near_m)
+        missed = (ph == _SLIDE) & (jaw[:, 0] > est[:, 0] + self.slide_past_m)
+        if self.engage == "search":
+            self.tries = self.tries + missed.long()
+            retry = missed & (self.tries < len(self.search_offsets_m))
+            nxt = offsets[self.tries.clamp(max=len(self.search_offsets_m) - 1)]
+            self.z_engage = torch.where(retry, est[:, 2] + nxt, self.z_engage)
+            self._enter(retry, _BACK)
+            missed = missed & ~retry
+        start_turn = engaged | missed
+        # the turn starts from the hand's pose, its target ``turn_push_m`` on toward the axis (keeps the jaw seated without
+        # the slide's whole lead, which drives the jaw up the head)
+        radial = est - p
+        radial[:, 2] = 0
+        radial = radial / torch.linalg.norm(radial, dim=-1, keepdim=True).clamp(min=1e-6)
+        self.p0 = torch.where(start_turn[:, None], p + self.turn_push_m * radial, self.p0)
+        self.q0 = torch.where(start_turn[:, None], cmd_q, self.q0)
+        self.c = torch.where(start_turn[:, None], est, self.c)
+        self._enter(start_turn, _TURN)
+        self.stalls = torch.where(start_turn, torch.zeros_like(self.stalls), self.stalls)
+
+        # --- each phase's goal for the jaw (go-to, from the commanded jaw) and the pushes (accumulated)
+        ph = self.phase
+        goal = cmd_jaw.clone()
+        goal = torch.where((ph == _RETREAT)[:, None], retreat_goal, goal)
+        goal = torch.where((ph == _OVER)[:, None], over_goal, goal)
+        goal = torch.where((ph == _BACK)[:, None], back_goal, goal)
+        goal = torch.where((ph == _DESCEND)[:, None], descend_goal, goal)
+        tap_goal = torch.stack([cmd_jaw[:, 0], est[:, 1], cmd_jaw[:, 2]], -1)  # x held, y onto the estimate
+        goal = torch.where((ph == _TAP)[:, None], tap_goal, goal)
+        sliding = ph == _SLIDE
+        # guide: pressed onto the support with press_force_n (the sag correction frozen, so the push stays that force)
+        press_z = self.z_engage - self.press_force_n / self.stiffness_n_m
+        sway = self.dither_m * torch.sin(2 * math.pi * self.t_phase.float() / self.dither_period_steps)
+        slide_goal = torch.stack([cmd_jaw[:, 0], est[:, 1] + sway, press_z if self.engage == "guide" else self.z_engage], -1)
+        goal = torch.where(sliding[:, None], slide_goal, goal)
+        # the height servo: on every phase that holds a height without the support under the jaw
+        servoed = (ph == _RETREAT) | (ph == _OVER) | (ph == _BACK) | (ph == _DESCEND)
+        if self.engage != "guide":
+            servoed = servoed | sliding | (ph == _TURN)
+        corrected = servoed | ((sliding | (ph == _TURN)) if self.engage == "guide" else False)
+        turn_z = press_z if self.engage == "guide" else self.z_engage - self.press_m
+        goal_z = torch.where(ph == _TURN, turn_z, goal[:, 2])
+        err = goal_z - jaw[:, 2]
+        # integrate while the hand is slow (the sag is static; no wind-up over a long move), the error clamped
+        integrate = servoed & (moved[:, 2].abs() < self.servo_still_m)
+        step_err = err.clamp(-self.servo_window_m, self.servo_window_m)
+        self.iz = torch.where(integrate, (self.iz + self.servo_gain * step_err).clamp(-self.servo_max_m, self.servo_max_m), self.iz)
+        goal[:, 2] = goal[:, 2] + torch.where(corrected, self.iz, torch.zeros_like(self.iz))
+        move = (goal - cmd_jaw).clamp(-self.max_step_m, self.max_step_m)
+        move[:, 2] = move[:, 2].clamp(-self.lower_step_m, self.lower_step_m)
+        move[:, 2] = torch.where(ph == _TAP, torch.full_like(move[:, 2], -self.descend_step_m), move[:, 2])
+        move[:, 0] = torch.where(sliding, torch.full_like(move[:, 0], self.accum_slide_step_m), move[:, 0])
+        rot = torch.zeros(n, 3, device=dev)
+
+        # TURN: the commanded pose carried about the estimate's axis from where it was when the slide stopped
+        turning = ph == _TURN
+        theta = ((self.t_phase + 1).float() * math.radians(self.rate_deg)).clamp(max=math.radians(self.final_deg))
+        turn = _rot_z(-theta)
+        arm = self.p0 - self.c
+        arm[:, 2] = 0
+        hand = self.c + (turn @ arm[..., None])[..., 0]
+        hand[:, 2] = cmd[:, 2] + (turn_z + torch.where(corrected, self.iz, torch.zeros_like(self.iz)) - cmd_jaw[:, 2])
+        turn_move = (hand - cmd).clamp(-self.max_step_m, self.max_step_m)
+        want = turn @ quaternion_to_matrix(self.q0)
+        turn_rot = (matrix_to_axis_angle(want @ quaternion_to_matrix(cmd_q).transpose(-1, -2)) / ROT_SCALE_RAD).clamp(-1, 1)
+        move = torch.where(turning[:, None], turn_move, move)
+        rot = torch.where(turning[:, None], turn_rot, rot)
+
+        self.prev_jaw = jaw
+        self.t_phase = self.t_phase + 1
+        return torch.cat([(move / ACTION_SCALE_M).clamp(-1, 1), rot], -1)
+
+
+OFF_HEAD_ACCUM_POLICIES = {
+    # the fixture probe: lower onto the support, slide along it pressed onto it, turn pressed onto it
+    # (it lowers at once and at full speed: its descent onto the support finds the height; constants of seeds 0-15)
+    "engage_guide_turn_accum": partial(WrenchEngageTurnAccumulated, engage="guide", hold_height=False, lower_step_m=0.02,
+                                       max_goto_steps=8),
+    # no support: at the estimate's height (servoed against the sag), then a level, a fast, a push-down and a lift turn
+    "engage_estimate_turn_accum": partial(WrenchEngageTurnAccumulated, engage="estimate"),
+    "engage_estimate_fast_turn_accum": partial(WrenchEngageTurnAccumulated, engage="estimate", rate_deg=6.0),
+    "engage_estimate_push_turn_accum": partial(WrenchEngageTurnAccumulated, engage="estimate", press_m=0.003),
+    "engage_estimate_lift_turn_accum": partial(WrenchEngageTurnAccumulated, engage="estimate", press_m=-0.002),
+    # no support: a vertical search about the estimate, and a touch probe of the head's top
+    "engage_search_turn_accum": partial(WrenchEngageTurnAccumulated, engage="search"),
+    "engage_touch_turn_accum": partial(WrenchEngageTurnAccumulated, engage="touch"),
+    "engage_touch_fast_turn_accum": partial(WrenchEngageTurnAccumulated, engage="touch", rate_deg=6.0),
+}
+OFF_HEAD_ACCUM_SEARCHES = tuple(k for k in OFF_HEAD_ACCUM_POLICIES if k != "engage_guide_turn_accum")
+"""The no-support strategies of the ``off_head`` funnel under the accumulated target."""
+WRENCH_POLICIES.update(OFF_HEAD_ACCUM_POLICIES)
 register_task("FixtureWrench-v1", WRENCH_POLICIES, FUNNEL_PLAN)
