@@ -211,14 +211,18 @@ def test_accumulated_target_policies_bad_config(kwargs, error, message):
         EvidenceConfig(**kwargs)
 
 
-def test_a_search_without_an_accumulated_version_is_refused():
-    from fixture_bench.benchmarks.funnel import EvidenceConfig, policy_set
-    from fixture_bench.scripted import funnel_plan
+@pytest.mark.parametrize("searches, message", [
+    (("press_line", "wall_probe_accum"), "--searches runs 'wall_probe_accum', the probe that runs"),
+    (("press_line", "no_such_search"), "--searches entry 'no_such_search' has no version written for the accumulated "
+                                       "target in FixturePegInsertion-v2's funnel plan; .* give one of wall_probe, "),
+], ids=["the-probes-version", "no-version"])
+def test_a_search_without_an_accumulated_version_is_refused(searches, message):
+    """Refused when the config is made (before any env): a search naming the probe's own version, or one with no version
+    (a version named directly, e.g. press_line_firm_accum, runs as it is: tests/test_wrench_off_head_accum.py)."""
+    from fixture_bench.benchmarks.funnel import EvidenceConfig
 
-    cfg = EvidenceConfig(seeds=1, searches=("press_line", "wall_probe_accum"), control_mode=PEG_IMP,
-                         accumulated_target_policies=True)
-    with pytest.raises(ValueError, match="no accumulated-target version of wall_probe_accum; those with one: wall_probe, "):
-        policy_set(cfg, funnel_plan(PEG), cfg.searches)
+    with pytest.raises(ValueError, match=message):
+        EvidenceConfig(seeds=1, searches=searches, control_mode=PEG_IMP, accumulated_target_policies=True)
 
 
 def test_the_accumulated_policies_need_the_commanded_target():

@@ -173,6 +173,8 @@ def policy_set(cfg: EvidenceConfig, plan: FunnelPlan, searches: tuple[str, ...])
                          f"and --searches")
     probe = _as_run(cfg, plan, plan.probe if cfg.probe is None else cfg.probe, "--probe")
     mapped = tuple(_as_run(cfg, plan, s, "--searches entry" if cfg.searches is not None else "the plan's search") for s in searches)
+    if probe in mapped:
+        raise ValueError(f"--searches runs {probe!r}, the probe that runs: a no-fixture search must be another policy")
     if cfg.accumulated_target_policies and cfg.searches is None:
         mapped += tuple(s for s in plan.accumulated_extra_searches if s not in mapped)
     if cfg.probe is not None:
