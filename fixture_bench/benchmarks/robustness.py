@@ -754,7 +754,8 @@ def _print_summary(r: dict):
         print(f"  {k:<17} {v['count']} episodes ({v['steps']} steps)")
     tf, pf = r["checks"]["too_fast"], r["checks"]["physics_step_too_fast"]
     ratio = pf["max_displacement_speed_over_bound"]
-    print(f"  peg speed max {tf['max_speed_m_s']:.2f} m/s (reported), {tf['max_displacement_speed_m_s']:.2f} m/s "
+    held = r["config"].get("held_actor") or "held object"  # the peg, the wrench, the battery
+    print(f"  {held} speed max {tf['max_speed_m_s']:.2f} m/s (reported), {tf['max_displacement_speed_m_s']:.2f} m/s "
           f"(displacement per control step), {pf['max_displacement_speed_m_s']:.2f} m/s (per physics step); max ratio "
           f"to bound {'unknown (resumed from an older checkpoint)' if ratio is None else f'{ratio:.2f}'} (displacement "
           f"per physics step), {tf['max_speed_over_bound']:.2f} (with the reported velocity); TCP speed max "
@@ -764,7 +765,7 @@ def _print_summary(r: dict):
     print(f"  memory: {'growth %+.2f%%' % (100 * g) if g is not None else m['note']}")
     for name, c in r["per_condition"].items():
         print(f"  {name:<22} episodes {c['episodes']:>4}  successes {c['successes']:>3}  dropped {c['dropped']:>3}  "
-              f"peg speed {c['max_displacement_speed_m_s']:.2f} ({c['max_speed_m_s']:.2f} reported)  TCP speed "
+              f"{held} speed {c['max_displacement_speed_m_s']:.2f} ({c['max_speed_m_s']:.2f} reported)  TCP speed "
               f"{c['max_tcp_speed_m_s']:.2f}  max field {c['max_field_magnitude_m'] * 1000:.1f} mm")
 
 

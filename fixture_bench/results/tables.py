@@ -208,8 +208,8 @@ def _speed_ratio_cell(checks: dict):
 
 def render_robustness(results: list[tuple[Path, dict]], command: str) -> str:
     headers = ["date (UTC)", "machine", "commit", "env", "control mode", "target lead bound", "episodes", "conditions", "passed", "non-finite", "out of workspace",
-               "too fast", "too fast per physics step", "velocity spikes", "hand too fast", "blocked success", "exceptions", "max peg displacement speed m/s",
-               "max reported peg speed m/s", "max displacement speed / bound", "RSS growth", "file"]
+               "too fast", "too fast per physics step", "velocity spikes", "hand too fast", "blocked success", "exceptions", "max held-object displacement speed m/s",
+               "max reported held-object speed m/s", "max displacement speed / bound", "RSS growth", "file"]
     rows = []
     for path, r in results:
         m, ch, mem = r["machine"], r["checks"], r["memory"]
