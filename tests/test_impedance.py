@@ -113,9 +113,19 @@ TORQUE_NM = 0.3
 AXES = {"x": 0, "y": 1, "z": 2}
 
 
-@pytest.mark.parametrize("axis", list(AXES), ids=[f"force-{a}" for a in AXES])
-def test_force_on_tcp_deflects_by_f_over_k(axis):
-    with scene("pd_ee_impedance_pose_held") as env:
+PLANAR = "pd_ee_impedance_planar_pitch_gripper"
+"""The shallow task's planar mode (dx, dz, dpitch, gripper): measured on the axes it commands (x, z, pitch about y)."""
+FORCE_CASES = [("pd_ee_impedance_pose_held", a) for a in AXES] + [(PLANAR, "x"), (PLANAR, "z")]
+TORQUE_CASES = [("pd_ee_impedance_pose_held", a) for a in AXES] + [(PLANAR, "y")]
+
+
+def _mode_id(mode: str) -> str:
+    return "planar" if mode == PLANAR else "pose"
+
+
+@pytest.mark.parametrize("mode,axis", FORCE_CASES, ids=[f"{_mode_id(m)}-force-{a}" for m, a in FORCE_CASES])
+def test_force_on_tcp_deflects_by_f_over_k(mode, axis):
+    with scene(mode) as env:
         k = arm(env).config.translational_stiffness[AXES[axis]]
         p0, _ = arm(env).tcp_pose_at_base()
         force = np.zeros(3)
@@ -125,9 +135,9 @@ def test_force_on_tcp_deflects_by_f_over_k(axis):
         assert deflection == pytest.approx(FORCE_N / k, rel=0.15), (deflection, FORCE_N / k)
 
 
-@pytest.mark.parametrize("axis", list(AXES), ids=[f"torque-{a}" for a in AXES])
-def test_torque_on_tcp_deflects_by_m_over_k(axis):
-    with scene("pd_ee_impedance_pose_held") as env:
+@pytest.mark.parametrize("mode,axis", TORQUE_CASES, ids=[f"{_mode_id(m)}-torque-{a}" for m, a in TORQUE_CASES])
+def test_torque_on_tcp_deflects_by_m_over_k(mode, axis):
+    with scene(mode) as env:
         k = arm(env).config.rotational_stiffness[AXES[axis]]
         _, q0 = arm(env).tcp_pose_at_base()
         torque = np.zeros(3)
@@ -172,7 +182,8 @@ def test_two_cm_step_settles_in_the_time_its_gains_predict(mode):
 
 
 @pytest.mark.parametrize("mode,sim_hz", [("pd_ee_impedance_pos_held", SIM_HZ), ("pd_ee_impedance_pose_held", SIM_HZ),
-                                         ("explicit_pos_test", 1000)], ids=["pos", "pose", "explicit-damping-1kHz"])
+                                         (PLANAR, SIM_HZ), ("explicit_pos_test", 1000)],
+                         ids=["pos", "pose", "planar", "explicit-damping-1kHz"])
 def test_no_drift_at_rest(mode, sim_hz):
     with scene(mode, sim_hz) as env:
         p0, q0 = arm(env).tcp_pose_at_base()
@@ -223,6 +234,41 @@ def test_the_target_never_leads_the_tcp_by_more_than_the_bound(mode):
             assert max(leads_rad) <= bound_rad + 1e-5 and max(leads_rad) > 0.99 * bound_rad, max(leads_rad)
         else:  # the position mode holds its orientation target where it was at reset, whatever the hand does
             assert torch.equal(target_q, q_reset)
+
+
+def test_planar_mode_action_space_and_gripper_command():
+    """4-D (dx, dz, dpitch, gripper); the gripper is the planar IK mode's command (> 0 opens fully, otherwise closed)."""
+    with scene(PLANAR) as env:
+        assert env.unwrapped.action_space.shape == (4,)
+        robot = env.unwrapped.agent.robot
+        run(env, 10, action=np.array([0.0, 0.0, 0.0, 1.0], np.float32))
+        opened = robot.get_qpos()[0, -2:]
+        run(env, 10, action=np.array([0.0, 0.0, 0.0, -1.0], np.float32))
+        closed = robot.get_qpos()[0, -2:]
+        assert bool((opened > 0.039).all()) and bool((closed < 0.001).all()), (opened, closed)
+
+
+def test_planar_mode_moves_the_target_in_the_plane_and_holds_the_rest():
+    """(dx, dz, dpitch) move the target's x, z and pitch about the base's y; its y stays at reset and its orientation
+    is R_y(pitch) x the reset orientation (roll and yaw held), under a rollout that reaches the lead bound."""
+    with scene(PLANAR) as env:
+        c = arm(env)
+        p_reset, q_reset = c.target_pose_at_base
+        env.step(np.array([0.5, -0.5, 0.5, -1.0], np.float32))
+        p, q = c.target_pose_at_base
+        assert (p - p_reset)[0].tolist() == pytest.approx([0.01, 0.0, -0.01], abs=1e-6)
+        assert rotation_error(q, q_reset).tolist() == pytest.approx([0.0, 0.05, 0.0], abs=1e-5)
+        pitches = []
+        for a in sticky_actions(3, 60, hold=15, seed=2):
+            tcp_p, tcp_q = c.tcp_pose_at_base()
+            env.step(np.append(a, -1.0).astype(np.float32))
+            p, q = c.target_pose_at_base
+            assert float(p[0, 1]) == pytest.approx(float(p_reset[0, 1]), abs=1e-7)
+            assert float((p - tcp_p).abs().max()) <= c.config.target_lead_limit_m + 1e-6
+            err = rotation_error(q, q_reset)
+            assert abs(float(err[0])) < 1e-5 and abs(float(err[2])) < 1e-5, err  # only about y
+            pitches.append(float(rotation_error(q, tcp_q)[1]))
+        assert max(abs(v) for v in pitches) <= c.config.target_lead_limit_rad + 1e-4, max(pitches)
 
 
 def test_without_a_bound_the_target_accumulates_as_before():
@@ -278,12 +324,14 @@ BAD_CONFIGS = [
     ("nan-lead-rad", dict(target_lead_limit_rad=float("nan")), "target_lead_limit_rad must be a finite number > 0 or None"),
     ("string-lead-rad", dict(target_lead_limit_rad="0.75"), "target_lead_limit_rad"),
     ("zero-lead-rad", dict(target_lead_limit_rad=0), "target_lead_limit_rad"),
+    ("planar-and-pose-action", dict(planar_pitch=True, rotation_action=True), "two action spaces: give one"),
 ]
 
 
 BAD_TYPES = [
     ("rotation-action-string", dict(rotation_action="yes"), "rotation_action"),
     ("operational-space-int", dict(operational_space=1), "operational_space"),
+    ("planar-pitch-string", dict(planar_pitch="true"), "planar_pitch"),
 ]
 
 
@@ -316,12 +364,13 @@ def test_unknown_ee_link_is_refused_with_the_links():
                  sim_backend="physx_cpu", render_backend="cpu", sim_config=dict(sim_freq=SIM_HZ, control_freq=CONTROL_HZ))
 
 
-def test_controller_state_round_trip_restores_the_target():
-    with scene("pd_ee_impedance_pose_held") as env:
+@pytest.mark.parametrize("mode,dim", [("pd_ee_impedance_pose_held", 6), (PLANAR, 4)], ids=["pose", "planar"])
+def test_controller_state_round_trip_restores_the_target(mode, dim):
+    with scene(mode) as env:
         c = arm(env)
         state = c.get_state()
         before = c.target_pose_at_base
-        env.step(np.ones(6, np.float32))
+        env.step(np.ones(dim, np.float32))
         assert not torch.allclose(c.target_pose_at_base[0], before[0])
         c.set_state(state)
         assert all(torch.equal(a, b) for a, b in zip(c.target_pose_at_base, before))

@@ -200,7 +200,8 @@ def test_the_funnel_under_the_impedance_mode_is_its_own_section(tmp_path, monkey
 
 @pytest.mark.parametrize("kwargs, error, message", [
     (dict(accumulated_target_policies=True), ValueError, "--accumulated-target-policies .* needs --control-mode one of "
-                                                         "pd_ee_impedance_pos_held, pd_ee_impedance_pose_held, got None"),
+                                                         "pd_ee_impedance_pos_held, pd_ee_impedance_pose_held, "
+                                                         "pd_ee_impedance_planar_pitch_gripper, got None"),
     (dict(accumulated_target_policies=True, control_mode=PEG_IMP, tcp_relative_actions=True), ValueError, "give one"),
     (dict(accumulated_target_policies="yes", control_mode=PEG_IMP), TypeError, "accumulated_target_policies must be True or False"),
 ], ids=["ik-mode", "both-adapters", "not-a-bool"])

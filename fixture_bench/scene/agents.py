@@ -176,6 +176,10 @@ class PandaFixtureBench(Panda):
       held closed, the target's lead over the TCP bounded (``IMPEDANCE_TARGET_LEAD_M``, ``IMPEDANCE_TARGET_LEAD_RAD``);
       physics at 100 Hz or faster on physx_cpu, 1 kHz on physx_cuda. FixturePegInsertion-v2 offers
       ``pd_ee_impedance_pos_held`` and FixtureWrench-v1 ``pd_ee_impedance_pose_held`` opt-in (their defaults stay IK).
+    - ``pd_ee_impedance_planar_pitch_gripper``: 4-D, the planar action of ``pd_ee_planar_pitch_gripper`` (dx, dz,
+      dpitch about the base's y; ±2 cm, ±0.1 rad) as a delta of the impedance target, its y and its roll and yaw held
+      at reset (``EEImpedanceControllerConfig.planar_pitch``), the same lead bound, plus the same gripper command
+      (> 0 opens). FixtureShallowInsertion-v1 offers it opt-in.
 
     All of ManiSkill's Panda modes stay available.
     """
@@ -229,10 +233,13 @@ class PandaFixtureBench(Panda):
                                               target_lead_limit_m=IMPEDANCE_TARGET_LEAD_M,
                                               target_lead_limit_rad=IMPEDANCE_TARGET_LEAD_RAD)
             configs[mode] = dict(arm=arm, gripper=deepcopy(held))
+        # the planar IK mode's action (dx, dz, dpitch) as a delta of the impedance target, and its gripper command
+        planar_imp = dataclasses.replace(configs["pd_ee_impedance_pos_held"]["arm"], planar_pitch=True)
+        configs["pd_ee_impedance_planar_pitch_gripper"] = dict(arm=planar_imp, gripper=deepcopy(gripper))
         return configs
 
 
-IMPEDANCE_MODES = ("pd_ee_impedance_pos_held", "pd_ee_impedance_pose_held")
+IMPEDANCE_MODES = ("pd_ee_impedance_pos_held", "pd_ee_impedance_pose_held", "pd_ee_impedance_planar_pitch_gripper")
 """The robot's Cartesian impedance modes (``fixture_bench.impedance``): torques every physics step, a physics rate
 they need (``EEImpedanceControllerConfig.required_sim_freq_hz``)."""
 
@@ -246,7 +253,7 @@ def impedance_config(mode: str) -> EEImpedanceControllerConfig:
 
 @functools.lru_cache(maxsize=None)
 def control_modes() -> tuple[str, ...]:
-    """Every control mode of ``PandaFixtureBench`` (ManiSkill's Panda modes, the three task modes above and the two impedance modes), sorted."""
+    """Every control mode of ``PandaFixtureBench`` (ManiSkill's Panda modes, the three task modes above and the three impedance modes), sorted."""
     # the configs read class attributes only, so an instance without a scene lists them without building a robot
     return tuple(sorted(PandaFixtureBench._controller_configs.fget(object.__new__(PandaFixtureBench))))
 

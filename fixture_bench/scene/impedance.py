@@ -45,6 +45,7 @@ from mani_skill.utils.geometry.rotation_conversions import (
     quaternion_invert,
     quaternion_multiply,
     quaternion_to_axis_angle,
+    quaternion_to_matrix,
 )
 
 FRANKA_TRANSLATIONAL_STIFFNESS = 150.0
@@ -96,6 +97,11 @@ class EEImpedanceControllerConfig(ControllerConfig):
     rotation_action: bool = False
     """False: a 3-D action (dx, dy, dz), the orientation target held where it was at reset. True: a 6-D action
     (dx, dy, dz, drx, dry, drz), the rotation a rotation vector about the base's axes applied to the target."""
+    planar_pitch: bool = False
+    """True: a 3-D action (dx, dz, dpitch), the planar action of ``pd_ee_planar_pitch_gripper``: translation in the
+    base's x-z plane and pitch about the base's y axis. The target's y stays at its reset value and its roll and yaw
+    at the reset orientation's (target = R_y(pitch) x the orientation at reset): the spring resists motion across
+    the plane, it does not servo it. Not with ``rotation_action``."""
     pos_limit_m: float = 0.02
     """Target translation per control step at action ±1, metres (the held IK modes' ``EE_DELTA_POS_LIMIT_M``)."""
     rot_limit_rad: float = 0.1
@@ -147,9 +153,12 @@ class EEImpedanceControllerConfig(ControllerConfig):
     controller_cls = None  # set below, after the controller class
 
     def __post_init__(self):
-        for name in ("rotation_action", "operational_space", "explicit_damping"):
+        for name in ("rotation_action", "planar_pitch", "operational_space", "explicit_damping"):
             if not isinstance(getattr(self, name), bool):
                 raise TypeError(f"{name} must be True or False, got {getattr(self, name)!r}")
+        if self.rotation_action and self.planar_pitch:
+            raise ValueError("rotation_action=True (6-D pose action) and planar_pitch=True (3-D dx, dz, dpitch) are two "
+                             "action spaces: give one")
         for name in ("translational_stiffness", "rotational_stiffness", "translational_damping", "rotational_damping"):
             value = getattr(self, name)
             if not isinstance(value, (tuple, list)) or len(value) != 3 or not all(_is_number(v) and v >= 0 for v in value):
@@ -219,6 +228,8 @@ class EEImpedanceController(BaseController):
         self._target_p = None
         self._target_q = None
         self._posture = None
+        self._planar_q0 = None  # planar_pitch: the orientation at reset, whose roll and yaw the target keeps
+        self._planar_pitch = None  # planar_pitch: the target's pitch about the base's y from that orientation, rad
         super().__init__(config, articulation, control_freq, sim_freq=sim_freq, scene=scene)
 
     # ------------------------------------------------------------------ setup
@@ -260,7 +271,7 @@ class EEImpedanceController(BaseController):
             self._qf = np.zeros(art.dof, np.float32)  # the other joints (the fingers) get no torque
 
     def _initialize_action_space(self):
-        dim = 6 if self.config.rotation_action else 3
+        dim = 6 if self.config.rotation_action else 3  # planar_pitch: (dx, dz, dpitch)
         self.single_action_space = spaces.Box(-np.ones(dim, np.float32), np.ones(dim, np.float32), dtype=np.float32)
 
     def set_drive_property(self):
@@ -330,22 +341,43 @@ class EEImpedanceController(BaseController):
         p, q, _, _, qpos, _, _ = self._kinematics()
         if self._target_p is None:
             self._target_p, self._target_q, self._posture = p.clone(), q.clone(), qpos.clone()
+            self._planar_q0, self._planar_pitch = q.clone(), torch.zeros(p.shape[0], device=p.device, dtype=p.dtype)
         else:
             m = self.scene._reset_mask
             self._target_p[m], self._target_q[m], self._posture[m] = p[m], q[m], qpos[m]
+            self._planar_q0[m], self._planar_pitch[m] = q[m], 0.0
 
     def set_action(self, action):
         action = torch.clamp(self._preprocess_action(torch.as_tensor(action, device=self.device).float()), -1.0, 1.0)
         lead_m, lead_rad = self.config.target_lead_limit_m, self.config.target_lead_limit_rad
         tcp_p, tcp_q = self.tcp_pose_at_base() if lead_m is not None or lead_rad is not None else (None, None)
-        p = self._target_p + action[:, :3] * self.config.pos_limit_m
+        planar = self.config.planar_pitch
+        if planar:
+            # (dx, dz, dpitch) -> the translation (dx, 0, dz); the pitch goes to the orientation below
+            move = torch.stack([action[:, 0], torch.zeros_like(action[:, 0]), action[:, 1]], -1)
+        else:
+            move = action[:, :3]
+        p = self._target_p + move * self.config.pos_limit_m
         if lead_m is not None:
             p = torch.clamp(p, tcp_p - lead_m, tcp_p + lead_m)
+        if planar:
+            p = torch.cat([p[:, :1], self._target_p[:, 1:2], p[:, 2:]], -1)  # y held where it was (its reset value)
         if self._bounds is not None:
             # last, so the target stays in the workspace; per axis, the result lies in both boxes wherever they overlap
             p = torch.clamp(p, self._bounds[0], self._bounds[1])
         self._target_p = p
-        if self.config.rotation_action:
+        if planar:
+            pitch = self._planar_pitch + action[:, 2] * self.config.rot_limit_rad
+            if lead_rad is not None:
+                # the bound on the pitch alone: within lead_rad of the TCP's pitch from the reset orientation
+                rel = quaternion_to_matrix(quaternion_multiply(tcp_q, quaternion_invert(self._planar_q0)))
+                tcp_pitch = torch.atan2(rel[:, 0, 2], rel[:, 2, 2])
+                pitch = torch.clamp(pitch, tcp_pitch - lead_rad, tcp_pitch + lead_rad)
+            self._planar_pitch = pitch
+            zero = torch.zeros_like(pitch)
+            q = quaternion_multiply(axis_angle_to_quaternion(torch.stack([zero, pitch, zero], -1)), self._planar_q0)
+            self._target_q = q / torch.linalg.norm(q, dim=-1, keepdim=True)
+        elif self.config.rotation_action:
             dq = axis_angle_to_quaternion(action[:, 3:6] * self.config.rot_limit_rad)
             q = quaternion_multiply(dq, self._target_q)  # about the base's axes, as the held pose mode
             q = q / torch.linalg.norm(q, dim=-1, keepdim=True)
@@ -406,11 +438,16 @@ class EEImpedanceController(BaseController):
             self.articulation._objs[0].set_qf(self._qf)
 
     def get_state(self) -> dict:
-        return {"target_pose": torch.cat([self._target_p, self._target_q], -1), "posture": self._posture.clone()}
+        state = {"target_pose": torch.cat([self._target_p, self._target_q], -1), "posture": self._posture.clone()}
+        if self.config.planar_pitch:
+            state |= {"planar_q0": self._planar_q0.clone(), "planar_pitch": self._planar_pitch.clone()}
+        return state
 
     def set_state(self, state: dict):
         self._target_p, self._target_q = state["target_pose"][:, :3].clone(), state["target_pose"][:, 3:].clone()
         self._posture = state["posture"].clone()
+        if self.config.planar_pitch:
+            self._planar_q0, self._planar_pitch = state["planar_q0"].clone(), state["planar_pitch"].clone()
 
     def __repr__(self):
         return (f"{self.__class__.__name__}(dof={self.single_action_space.shape[0]}, end_link={self.config.ee_link}, "
