@@ -79,6 +79,10 @@ class TcpRelativeActions:
 
     def __init__(self, policy, env):
         self.policy, self.env = policy, env.unwrapped
+        if getattr(self.env.agent.controller.controllers["arm"].config, "planar_pitch", False):
+            # its action is (dx, dz, dpitch): the rebasing below reads the first three dims as (dx, dy, dz)
+            raise ValueError(f"TcpRelativeActions rebases (dx, dy, dz) actions; {self.env.control_mode!r} takes (dx, dz, "
+                             "dpitch): run policies written for its accumulated target (WithCommandedTarget) instead")
 
     def reset(self, mask=None):
         self.policy.reset(mask)

@@ -15,13 +15,16 @@ from mani_skill.utils.registration import register_env
 from mani_skill.utils.scene_builder.table import TableSceneBuilder
 from mani_skill.utils.structs.pose import Pose
 
-from fixture_bench.scene.agents import (EE_DELTA_POS_LIMIT_M, PANDA_REST_LINK6_OFFSET, PANDA_REST_QPOS, PANDA_REST_TCP_OFFSET)
+from fixture_bench.scene.agents import (EE_DELTA_POS_LIMIT_M, IMPEDANCE_MODES, PANDA_REST_LINK6_OFFSET, PANDA_REST_QPOS,
+                                        PANDA_REST_TCP_OFFSET)
 from fixture_bench.scene.fixtures import (BoxGeometry, FixtureSpec, PlanarXYYaw, boxes_overlap_sat, footprint_inside_rect, quat_to_yaw)
 from fixture_bench.tasks.base import (FRANKA_HAND_CONTINUOUS_GRASP_FORCE_N, ContextCameraConfig, FixtureTaskEnv, UncertaintyConfig,
                                       _as_config, face_tilt)
 from fixture_bench.tasks.checks import check_fields, check_nonnegative, check_positive
 
 CONTROL_MODE = "pd_ee_planar_pitch_gripper"
+IMPEDANCE_CONTROL_MODE = "pd_ee_impedance_planar_pitch_gripper"
+"""The opt-in compliant mode: the same 4-D action as a delta of the impedance target (docs/impedance.md)."""
 GRASPS = ("sides", "face_pinch")
 FRANKA_HAND_CONTINUOUS_FORCE_N = FRANKA_HAND_CONTINUOUS_GRASP_FORCE_N
 """The Franka Hand's continuous grasping force (Franka Emika, Franka Hand datasheet / FCI docs: 70 N continuous,
@@ -160,6 +163,10 @@ class FixtureShallowInsertionEnv(FixtureTaskEnv):
     sees the true slot: its state holds a per-episode noisy estimate, σ 1 cm along the slot (the camera's depth
     axis) and 1 mm across it and in height; motor noise of 0.05 action units (1 mm, 0.3°) per step.
 
+    Opt-in ``control_mode="pd_ee_impedance_planar_pitch_gripper"``: the same 4-D action under the compliant Cartesian
+    controller (libfranka's gains; the action a delta of the accumulated impedance target, clamped to the IK mode's
+    workspace box; docs/impedance.md).
+
     Opt-in (``task_config``): ``grasp="face_pinch"`` with ``jig_height_m`` > 0, Kim & Seo's grasp: the fingers close
     through the battery's thickness (the hand rolled 90 deg, pointing along the battery toward its lower edge, the same
     4-D action about that hand), the phone on a jig, the squeeze and pad friction of a Franka Hand
@@ -192,7 +199,7 @@ class FixtureShallowInsertionEnv(FixtureTaskEnv):
     config_class = ShallowInsertionConfig
     _TASK_STATE = FixtureTaskEnv._TASK_STATE + ("_slot_xy",)
     default_control_mode = CONTROL_MODE
-    supported_control_modes = (CONTROL_MODE,)
+    supported_control_modes = (CONTROL_MODE, IMPEDANCE_CONTROL_MODE)
     default_uncertainty = UncertaintyConfig(sigma_along_m=0.01, motor_noise=0.05)
     contact_offset_m = 0.002
     # the inner loop's camera, the paper's 120x160, looking along the slot's short axis at the phone
@@ -351,16 +358,27 @@ class FixtureShallowInsertionEnv(FixtureTaskEnv):
         cos, sin = torch.cos(pitch), torch.sin(pitch)
         return l6 + torch.stack([cos * arm[0] + sin * arm[2], torch.zeros_like(pitch), -sin * arm[0] + cos * arm[2]], -1)
 
-    def tcp_workspace(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """As the base class's, about the face pinch's start posture at the middle of the tilt range instead of the
-        rest posture (its TCP starts 14 cm further out and 15-22 cm higher over the base)."""
+    def _workspace_centre_at_base(self) -> torch.Tensor:
+        """The TCP the workspace box is laid around, base frame ``(3,)``: the rest TCP, or under the face pinch its
+        start posture at the middle of the tilt range (its TCP starts 14 cm further out and 15-22 cm higher)."""
         if self.cfg.grasp != "face_pinch":
-            return super().tcp_workspace()
+            return torch.tensor(PANDA_REST_TCP_OFFSET)
         mid = torch.tensor([math.radians(sum(self.cfg.tilt_deg) / 2) - math.pi / 2])
-        rest = self.agent.robot.pose.p + self.tcp_offset_at_pitch(mid).to(self.device)
+        return self.tcp_offset_at_pitch(mid)[0]
+
+    def tcp_workspace(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """As the base class's, about ``_workspace_centre_at_base`` (the face pinch's start posture, not the rest)."""
+        rest = self.agent.robot.pose.p + self._workspace_centre_at_base().to(self.device)
         low = torch.tensor(self.cfg.tcp_workspace_low_m, device=self.device)
         high = torch.tensor(self.cfg.tcp_workspace_high_m, device=self.device)
         return rest + low, rest + high
+
+    def impedance_target_box(self, arm) -> tuple[list[float], list[float]]:
+        """The impedance target's box, base frame: the IK modes' workspace box (``tcp_workspace``), the rule the peg and
+        the wrench use at their default floor (``workspace``); this task's config has no other floor."""
+        centre = self._workspace_centre_at_base().tolist()
+        return ([c + d for c, d in zip(centre, self.cfg.tcp_workspace_low_m)],
+                [c + d for c, d in zip(centre, self.cfg.tcp_workspace_high_m)])
 
     # ------------------------------------------------------------------------------------------ #
     def reference_pos_true(self):
@@ -470,7 +488,10 @@ class FixtureShallowInsertionEnv(FixtureTaskEnv):
     # The action is (dx, dz, dpitch, gripper): the base's translation hooks assume (dx, dy, dz)
     # ------------------------------------------------------------------------------------------ #
     def _clamp_to_workspace(self, action: torch.Tensor) -> torch.Tensor:
-        """Shorten the x and z translation so that the TCP target stays inside ``tcp_workspace()``."""
+        """Shorten the x and z translation so that the TCP target stays inside ``tcp_workspace()``. Under the impedance
+        mode the controller clamps its accumulated target to the same box itself (``impedance_target_box``)."""
+        if self.control_mode in IMPEDANCE_MODES:
+            return action
         low, high = self.tcp_workspace()
         tcp = self.agent.tcp.pose.p
         out = action.clone()

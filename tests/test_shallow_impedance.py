@@ -1,0 +1,107 @@
+"""FixtureShallowInsertion-v1 under its opt-in compliant mode ``pd_ee_impedance_planar_pitch_gripper`` (issue 32):
+the task builds under it for both grasps, the target box is the IK mode's workspace box, a still hand holds still
+(after the held battery's weight / K sag), and bad combinations are refused with clear errors."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import fixture_bench  # noqa: F401  (registers the tasks)
+
+TASK, MODE = "FixtureShallowInsertion-v1", "pd_ee_impedance_planar_pitch_gripper"
+FACE = {"grasp": "face_pinch", "jig_height_m": 0.08}
+GRAVITY = 9.81
+
+pytestmark = pytest.mark.timeout(180)
+
+
+def _make(**kw):
+    return gym.make(TASK, obs_mode="state_dict", sim_backend="physx_cpu", render_backend="cpu", **kw)
+
+
+def test_the_default_stays_the_ik_mode():
+    env = _make()
+    try:
+        assert env.unwrapped.control_mode == "pd_ee_planar_pitch_gripper"
+        assert MODE in env.unwrapped.supported_control_modes
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("task_config", [{}, FACE], ids=["sides", "face-pinch"])
+def test_the_task_builds_under_the_mode_and_a_still_hand_holds_still(task_config):
+    """Zero arm action, gripper closed, motor noise off: the hand sags by the battery's weight / K (its weight is not
+    compensated), then over 20 more steps moves < 1 mm; the battery stays grasped; the target box is the task's IK
+    workspace box (base frame) and the null-space posture the reset posture."""
+    env = _make(control_mode=MODE, task_config=task_config, uncertainty={"motor_noise": 0.0})
+    try:
+        u = env.unwrapped
+        env.reset(seed=0)
+        arm = u.agent.controller.controllers["arm"]
+        assert env.action_space.shape == (4,) and arm.config.planar_pitch
+        record = u.control_mode_record
+        assert record["control_mode"] == MODE and record["controller"]["planar_pitch"] is True
+        base = u.agent.robot.pose.p[0]
+        low, high = (b[0] - base for b in u.tcp_workspace())
+        assert arm.config.target_low_m == pytest.approx(low.tolist(), abs=1e-6)
+        assert arm.config.target_high_m == pytest.approx(high.tolist(), abs=1e-6)
+        assert torch.allclose(arm._posture, u.agent.robot.get_qpos()[:, :7], atol=1e-6)
+        p0 = u.agent.tcp.pose.p.clone()
+        still = np.array([0.0, 0.0, 0.0, -1.0], np.float32)
+        for _ in range(20):
+            env.step(still)
+        p_settled = u.agent.tcp.pose.p.clone()
+        sag = float(u.battery.mass[0]) * GRAVITY / arm.config.translational_stiffness[2]
+        assert float(p0[0, 2] - p_settled[0, 2]) == pytest.approx(sag, abs=0.5e-3)
+        for _ in range(20):
+            env.step(still)
+        drift = float(torch.linalg.norm(u.agent.tcp.pose.p - p_settled))
+        assert drift < 1e-3, drift
+        assert bool(u.agent.is_grasping(u.battery)[0])
+    finally:
+        env.close()
+
+
+def test_the_gripper_command_opens_under_the_face_pinch():
+    """The face pinch's open command (thickness + its gap), as under the IK mode."""
+    env = _make(control_mode=MODE, task_config=FACE, uncertainty={"motor_noise": 0.0})
+    try:
+        u = env.unwrapped
+        env.reset(seed=0)
+        for _ in range(5):
+            env.step(np.array([0.0, 0.0, 0.0, 1.0], np.float32))
+        gap = float(u.agent.robot.get_qpos()[0, -2:].sum())
+        c = u.cfg
+        assert gap == pytest.approx(c.battery_thickness_m + c.face_pinch_open_gap_m, abs=5e-4)
+    finally:
+        env.close()
+
+
+BAD = [
+    ("pos-mode-not-offered", dict(control_mode="pd_ee_impedance_pos_held"),
+     "control_mode 'pd_ee_impedance_pos_held' is not one FixtureShallowInsertionEnv is defined for; allowed: "
+     "pd_ee_planar_pitch_gripper, pd_ee_impedance_planar_pitch_gripper"),
+    ("too-slow-physics", dict(control_mode=MODE, task_config={"sim_freq": 40}),
+     "needs a physics rate of at least 100 Hz .* got sim_freq 40 Hz"),
+]
+
+
+@pytest.mark.parametrize("kwargs, message", [b[1:] for b in BAD], ids=[b[0] for b in BAD])
+def test_bad_combinations_are_refused(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        _make(**kwargs)
+
+
+def test_tcp_relative_actions_refuse_the_planar_mode():
+    from fixture_bench.scripted import TcpRelativeActions, scripted_policies
+
+    env = _make(control_mode=MODE)
+    try:
+        with pytest.raises(ValueError, match=r"TcpRelativeActions rebases \(dx, dy, dz\) actions; "
+                                             "'pd_ee_impedance_planar_pitch_gripper' takes"):
+            TcpRelativeActions(scripted_policies()["stop_probe"](num_envs=1), env)
+    finally:
+        env.close()
