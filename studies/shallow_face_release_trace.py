@@ -3,6 +3,8 @@ tilt, where its lower edge is relative to the slot's +x end wall and floor, the 
 A study, not part of the benchmark (the funnel is ``fixture-bench evidence``; docs/tasks/shallow_insertion.md):
 
     python studies/shallow_face_release_trace.py --policy face_stop_probe --fixture optimal --seeds 1000 1001
+    python studies/shallow_face_release_trace.py --control-mode pd_ee_impedance_planar_pitch_gripper \
+        --policy face_stop_probe_accum --fixture optimal --seeds 1000
 """
 
 from __future__ import annotations
@@ -15,8 +17,10 @@ import gymnasium as gym
 import numpy as np
 
 import fixture_bench  # noqa: F401  (registers the tasks)
-from fixture_bench.scripted import scripted_policies
+from fixture_bench.scene.agents import IMPEDANCE_MODES
+from fixture_bench.scripted import WithCommandedTarget, scripted_policies
 from fixture_bench.scripted.common import episode_limit, observation_extras
+from fixture_bench.tasks.shallow_insertion import FixtureShallowInsertionEnv
 
 FACE_PINCH = {"grasp": "face_pinch", "jig_height_m": 0.08}
 """The pre-registered face-pinch config (docs/tasks/shallow_insertion.md); the other fields are the task's defaults."""
@@ -29,9 +33,12 @@ def trace_episode(env, policy, seed: int, fixture: str) -> list[dict]:
     base = env.unwrapped
     env.reset(seed=seed, options={"fixture": fixture})
     policy.reset()
+    inner = getattr(policy, "policy", policy)  # WithCommandedTarget wraps the state machine
+    arm = base.agent.controller.controllers["arm"]
+    impedance = base.control_mode in IMPEDANCE_MODES
     rows = []
     for t in range(episode_limit(env)):
-        phase = int(policy.phase[0])
+        phase = int(inner.phase[0])
         _, _, _, _, info = env.step(policy(observation_extras(base)))
         slot = base.reference_pos_true()[0]
         edge = base.battery_edge_pos[0]
@@ -45,13 +52,16 @@ def trace_episode(env, policy, seed: int, fixture: str) -> list[dict]:
                      "held": bool(base.agent.is_grasping(base.battery)[0]),
                      "gripper_mm": round(float(base.agent.robot.get_qpos()[0, -2:].sum()) * 1000, 1),
                      "success": bool(info["success"][0])})
+        if impedance:  # how far the impedance target leads the TCP (x, z; mm): the spring's push is K times it
+            lead = (arm.target_pose_at_base[0] - arm.tcp_pose_at_base()[0])[0]
+            rows[-1] |= {"target_lead_x_mm": round(float(lead[0]) * 1000, 1), "target_lead_z_mm": round(float(lead[2]) * 1000, 1)}
     return rows
 
 
 def summarize(rows: list[dict], policy) -> dict:
     """The release in a few numbers: the battery at the end of the pinched slide, when the fingers open (the first step of the policy's open phase),
     at the end of the withdrawal, and at the episode's end (mm, degrees)."""
-    opened = (2 if policy.strategy == "stop" else 3) + 3  # the open phase: seat (stop 2, wall 3), rotate, slide, open
+    opened = (2 if getattr(policy, "policy", policy).strategy == "stop" else 3) + 3  # the open phase: seat (stop 2, wall 3), rotate, slide, open
     at = lambda ph: next((r for r in rows if r["phase"] == ph), None)  # noqa: E731
     o, w = at(opened), [r for r in rows if r["phase"] == opened + 1]
     slid = [r for r in rows if r["phase"] == opened - 1]
@@ -73,14 +83,24 @@ def main() -> None:
     ap.add_argument("--steps", action="store_true", help="print every step's row, not only each episode's summary")
     ap.add_argument("--max-steps", type=int, default=FACE_PINCH_STEPS, help="episode length (the face-pinch runs: 80)")
     ap.add_argument("--json-out", type=Path, help="also write the rows to this JSON file (refuses to overwrite)")
+    ap.add_argument("--control-mode", default=FixtureShallowInsertionEnv.default_control_mode,
+                    choices=FixtureShallowInsertionEnv.supported_control_modes,
+                    help="the task's control mode; under the impedance mode the policy must be one written for the "
+                         "accumulated target (*_accum), run wrapped in WithCommandedTarget")
     args = ap.parse_args()
+    impedance = args.control_mode in IMPEDANCE_MODES
+    if impedance != args.policy.endswith("_accum"):
+        ap.error(f"--policy {args.policy!r} under --control-mode {args.control_mode!r}: the impedance mode runs the "
+                 "policies written for its accumulated target (*_accum), the IK mode the others")
     if args.json_out:
         from study_json import StudyRecord  # beside this script
 
         rec = StudyRecord.start("shallow_face_release_trace", sys.argv, args.json_out)
     env = gym.make("FixtureShallowInsertion-v1", obs_mode="state_dict", fixture="optimal", task_config=FACE_PINCH,
-                   max_episode_steps=args.max_steps)
+                   max_episode_steps=args.max_steps, control_mode=args.control_mode)
     policy = scripted_policies()[args.policy](num_envs=1)
+    if impedance:
+        policy = WithCommandedTarget(policy, env)
     out = []
     try:
         for seed in args.seeds:
@@ -90,7 +110,8 @@ def main() -> None:
             if args.steps:
                 for r in rows:
                     print("  " + " ".join(f"{k}={v}" for k, v in r.items()))
-            out.append({"seed": seed, "policy": args.policy, "fixture": args.fixture, "summary": summary, "rows": rows})
+            out.append({"seed": seed, "policy": args.policy, "fixture": args.fixture, "control_mode": args.control_mode,
+                        "summary": summary, "rows": rows})
     finally:
         env.close()
     if args.json_out:

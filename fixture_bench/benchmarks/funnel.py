@@ -64,7 +64,8 @@ class EvidenceConfig:
     probe: Optional[str] = None
     """The fixture probe instead of the plan's (a key of ``fixture_bench.scripted.scripted_policies()``), e.g. the
     shallow insertion's ``face_stop_probe`` under ``task_config`` ``grasp = "face_pinch"`` or the wrench's
-    ``engage_guide_turn`` under its ``off_head`` start; None: the plan's. Not with ``accumulated_target_policies``."""
+    ``engage_guide_turn`` under its ``off_head`` start; None: the plan's. With ``accumulated_target_policies`` it names
+    the IK-mode probe whose accumulated-target version runs (a key of the plan's ``accumulated``), as ``searches`` do."""
     leaderboards_dir: Path = dataclasses.field(default_factory=default_leaderboards_dir)
     """The leaderboards folder: result files go to ``<it>/results/<plan's results_subdir>/``, the table is
     ``<it>/<plan's table>`` (default: the output root's ``leaderboards/``, see :func:`fixture_bench.io.output_root`)."""
@@ -117,8 +118,14 @@ class EvidenceConfig:
                 raise ValueError(f"--accumulated-target-policies runs policies written for an impedance mode's accumulated "
                                  f"target; it needs --control-mode one of {', '.join(IMPEDANCE_MODES)}, got {self.control_mode!r}")
             if self.probe is not None:
-                raise ValueError(f"--probe {self.probe!r} names an IK-mode probe; --accumulated-target-policies runs the plan's "
-                                 "accumulated-target versions: give one")
+                # --probe names the IK-mode probe, as --searches name the IK-mode searches: both run their versions
+                # written for the accumulated target (the plan's ``accumulated`` map), e.g. the shallow face pinch's
+                mapped = funnel_plan(self.env_id).accumulated if self.env_id in funnel_plans() else {}
+                if self.probe not in mapped:
+                    raise ValueError(f"--probe {self.probe!r} names an IK-mode probe with no version for the accumulated target "
+                                     f"in {self.env_id}'s funnel plan (those with one: {', '.join(mapped) or 'none'}); "
+                                     "--accumulated-target-policies runs the plan's accumulated-target versions: give one "
+                                     "of those or leave --probe out")
             if self.tcp_relative_actions:
                 raise ValueError("--accumulated-target-policies and --tcp-relative-actions are two ways to run the policies "
                                  "under an impedance mode: give one")
@@ -135,19 +142,22 @@ def policy_set(cfg: EvidenceConfig, plan: FunnelPlan, searches: tuple[str, ...])
     """The probe, the searches and the extra runs that ``cfg`` runs: the plan's, or with
     ``accumulated_target_policies`` their accumulated-target versions (``plan.accumulated``; the plan's own searches
     then gain ``plan.accumulated_extra_searches``). A policy with no such version is a ``ValueError`` naming it."""
-    if cfg.probe is not None:  # checked in EvidenceConfig.__post_init__
+    if cfg.probe is not None and not cfg.accumulated_target_policies:  # checked in EvidenceConfig.__post_init__
         return cfg.probe, searches, ()
     if not cfg.accumulated_target_policies:
         return plan.probe, searches, plan.extra_runs
-    missing = [p for p in (plan.probe, *searches) if p not in plan.accumulated]
+    probe = plan.probe if cfg.probe is None else cfg.probe
+    missing = [p for p in (probe, *searches) if p not in plan.accumulated]
     if missing:
         raise ValueError(f"{cfg.env_id}'s funnel plan has no accumulated-target version of {', '.join(missing)}; those "
                          f"with one: {', '.join(plan.accumulated) or 'none'}")
     mapped = tuple(plan.accumulated[s] for s in searches)
     if cfg.searches is None:
         mapped += plan.accumulated_extra_searches
+    if cfg.probe is not None:  # the plan's extra runs belong to its own probe
+        return plan.accumulated[probe], mapped, ()
     extra = tuple((plan.accumulated[p], m) for p, m in plan.extra_runs if p in plan.accumulated)
-    return plan.accumulated[plan.probe], mapped, extra
+    return plan.accumulated[probe], mapped, extra
 
 
 def run_conditions(cfg: EvidenceConfig) -> tuple[list[dict], dict]:

@@ -99,6 +99,8 @@ class TcpRelativeActions:
 
 COMMANDED_TARGET_KEY = "tcp_target_pos"
 """The extra that :class:`WithCommandedTarget` adds: the impedance target's position, world frame (n, 3)."""
+COMMANDED_TARGET_QUAT_KEY = "tcp_target_quat"
+"""The same target's orientation (wxyz, n x 4; the base is never rotated, so base and world axes agree)."""
 
 
 class WithCommandedTarget:
@@ -123,8 +125,9 @@ class WithCommandedTarget:
         self.policy.reset(mask)
 
     def __call__(self, extra):
-        target, _ = self.env.agent.controller.controllers["arm"].target_pose_at_base
-        return self.policy(extra | {COMMANDED_TARGET_KEY: target + self.env.agent.robot.pose.p})
+        target, target_q = self.env.agent.controller.controllers["arm"].target_pose_at_base
+        return self.policy(extra | {COMMANDED_TARGET_KEY: target + self.env.agent.robot.pose.p,
+                                    COMMANDED_TARGET_QUAT_KEY: target_q})
 
 
 def commanded_target(extra: dict) -> torch.Tensor:

@@ -7,9 +7,11 @@ from dataclasses import dataclass
 from functools import partial
 
 import torch
-from mani_skill.utils.geometry.rotation_conversions import quaternion_to_matrix
+from mani_skill.utils.geometry.rotation_conversions import quaternion_invert, quaternion_multiply, quaternion_to_matrix
 
-from fixture_bench.scripted.common import (ACTION_SCALE_M, ROT_SCALE_RAD, FunnelPlan, noise_and_timing, register_task, toward)
+from fixture_bench.scene.impedance import FRANKA_TRANSLATIONAL_STIFFNESS
+from fixture_bench.scripted.common import (ACTION_SCALE_M, COMMANDED_TARGET_QUAT_KEY, ROT_SCALE_RAD, FunnelPlan, commanded_target,
+                                           noise_and_timing, register_task, toward)
 
 SHALLOW_STRATEGIES = ("stop", "wall", "drop")
 
@@ -203,14 +205,22 @@ class FacePinchRelease(ShallowInsertProbe):
             raise ValueError("FacePinchRelease takes strategy 'stop' or 'wall', got 'drop'")
         super().__post_init__()
 
+    def _hand_quat(self, extra: dict[str, torch.Tensor]) -> torch.Tensor:
+        # the hand's orientation the release's directions and the press's pitch are taken from: the TCP's
+        return extra["tcp_pose"][:, 3:]
+
+    def _probe_actions(self, extra: dict[str, torch.Tensor]) -> torch.Tensor:
+        # the parent's phases up to the rotation (an accumulated-target version replaces them)
+        return ShallowInsertProbe.__call__(self, extra)
+
     def __call__(self, extra: dict[str, torch.Tensor]) -> torch.Tensor:
         seat_phase = 2 if self.strategy == "stop" else 3
         rotate, first = seat_phase + 1, seat_phase + 2  # the parent's rotation phase; the parent opens at `first`
         before, steps_before = self.phase.clone(), self.phase_steps.clone()
-        a = super().__call__(extra)
+        a = self._probe_actions(extra)
         n, dev = a.shape[0], a.device
         k = before - first  # this release's phase: 0 slide, 1 open, 2 withdraw, 3 lift
-        r = quaternion_to_matrix(extra["tcp_pose"][:, 3:])
+        r = quaternion_to_matrix(self._hand_quat(extra))
         fingers = r[:, :, 2]  # the TCP's z axis: along the fingers, toward the tips
         f_xz = torch.stack([fingers[:, 0], fingers[:, 2]], -1)
         f_xz = f_xz / torch.linalg.norm(f_xz, dim=-1, keepdim=True).clamp(min=1e-9)
@@ -250,6 +260,143 @@ class FacePinchRelease(ShallowInsertProbe):
         return out.clamp(-1, 1)
 
 
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# The face-pinch release written for the impedance mode's accumulated target (pd_ee_impedance_planar_pitch_gripper,
+# run wrapped in WithCommandedTarget), as the peg's *_accum policies: every go-to move (to the search's start, the
+# slide's hover height, the drag's press height, the circle about the edge) is measured from the commanded target,
+# so the target stops at the goal and the compliant hand settles there; every push (the slide onto the stop, the
+# drag into the end wall, the seat, the release's slide and withdrawal) keeps accumulating, up to the controller's
+# bound on the target's lead. A stall is the edge not advancing while the target leads the hand along the slide by
+# more than free motion does.
+
+IMPEDANCE_FREE_LAG_S = 2.0 / math.sqrt(FRANKA_TRANSLATIONAL_STIFFNESS)
+"""D / K of the mode's translation (libfranka's K = 150 N/m, D = 2 sqrt(K)), seconds: a hand following a target that
+moves at v in free space lags it by v D / K."""
+CONTROL_DT_S = 0.05
+"""The task's control period (20 Hz), seconds."""
+GRAVITY_M_S2 = 9.81
+SETTLED_M = 0.001
+"""Arrived at a go-to point: within 2 mm of it and moved less than this over the last control step."""
+
+
+@dataclass
+class FacePinchReleaseAccumulated(FacePinchRelease):
+    """``FacePinchRelease`` (strategy ``stop`` or ``wall``) for the accumulated target: the same phases and constants;
+    go-to moves from the commanded target, pushes accumulated (above). The drag presses the edge onto the floor with
+    ``press_force_n`` (the target ``press_force_n / K`` below the measured floor: the IK search's ``press_m`` is a depth
+    under a stiff hand). The hand orientation the release uses is the commanded one."""
+
+    slide_step_m: float = 0.002
+    """Advance of the target per control step while sliding onto the stop or dragging into the end wall (the IK
+    policies' 4 mm per step lifts the tilted battery's edge on the soft wrist and rides it over the 8 mm stop; 2 mm,
+    the peg's accumulated slide, chosen on development seeds 2000-2007: 7/8 and 5/8 against 3/8 and 3/8 at 4 mm)."""
+    press_force_n: float = 0.002 * FRANKA_TRANSLATIONAL_STIFFNESS
+    """``wall``: the drag's press onto the floor, N (default K x the IK search's 2 mm, 0.3 N)."""
+    stiffness_n_m: float = FRANKA_TRANSLATIONAL_STIFFNESS
+    """The controller's translational K (N/m), to turn the press force into the target's depth below the floor."""
+    free_lag_s: float = IMPEDANCE_FREE_LAG_S
+    """D / K of the controller (s)."""
+    settled_m: float = SETTLED_M
+    """Arrived at the start: within 2 mm of it and moved less than this over the last step."""
+    held_mass_kg: float = 0.065 * 0.040 * 0.005 * 2500.0
+    """The battery's design mass (the task's 65 x 40 x 5 mm at 2.5 g/cm³, 32.5 g), known to the policy as its
+    geometry is: its weight sags the compliant hand by m g / K (2.1 mm), uncompensated by the controller."""
+
+    def _hand_quat(self, extra):
+        if COMMANDED_TARGET_QUAT_KEY not in extra:
+            commanded_target(extra)  # the clear error: run it wrapped in WithCommandedTarget
+            raise ValueError(f"this policy needs the commanded orientation ({COMMANDED_TARGET_QUAT_KEY!r}) too")
+        return extra[COMMANDED_TARGET_QUAT_KEY]
+
+    def _probe_actions(self, extra: dict[str, torch.Tensor]) -> torch.Tensor:
+        """``ShallowInsertProbe.__call__``'s phases (find the end, seat, rotate, open, pull up) on the commanded target."""
+        edge = extra["battery_edge_pos"]
+        tcp = extra["tcp_pose"][:, :3]
+        cmd = commanded_target(extra)
+        lead = cmd - tcp
+        cmd_edge = edge + lead  # where the commanded target would put the edge (the grasp's offset now)
+        est = extra["slot_pos_estimate"]
+        n, dev = edge.shape[0], edge.device
+        tilt = torch.acos(quaternion_to_matrix(extra["battery_pose"][:, 3:])[:, 2, 2].abs().clamp(max=1.0))
+        end_x = est[:, 0] + self.slot_half_length_m
+        top_z = est[:, 2] + self.slot_depth_m
+        start = torch.stack([end_x - self.start_in_m, edge[:, 1], top_z + self.hover_m], -1)
+        a = torch.zeros(n, 4, device=dev)
+        a[:, -1] = -1.0
+        p = self.phase
+        # the held battery's weight sags the hand by m g / K below its target: the go-to goals are raised by as much,
+        # so the edge, not the target, reaches them
+        moved = torch.linalg.norm(edge - self.prev_edge, dim=-1)
+        goal = start + torch.tensor([0.0, 0.0, self.held_mass_kg * GRAVITY_M_S2 / self.stiffness_n_m], device=dev)
+        # phase 0: the target to the search's start; wait for the hand to come to rest there
+        a[:, :2] = torch.where((p == 0)[:, None], toward(cmd_edge[:, [0, 2]], goal[:, [0, 2]], 0.01), a[:, :2])
+        still = moved < self.settled_m
+        at_start = (p == 0) & (torch.linalg.norm(edge[:, [0, 2]] - start[:, [0, 2]], dim=-1) < 0.002) & still
+        advance = edge[:, 0] - self.prev_edge[:, 0]
+        free_lag = self.free_lag_s * self.slide_step_m / CONTROL_DT_S
+        blocked = (advance < self.stall_m) & (lead[:, 0] > free_lag)
+        p1 = p == 1
+        if self.strategy == "stop":
+            # phase 1: slide toward +x (accumulated), the height a go-to at the hover height
+            slide = torch.stack([torch.full((n,), self.slide_step_m / ACTION_SCALE_M, device=dev),
+                                 ((goal[:, 2] - cmd_edge[:, 2]).clamp(-0.005, 0.005)) / ACTION_SCALE_M], -1)
+            a[:, :2] = torch.where(p1[:, None], slide, a[:, :2])
+            self.stalls = torch.where(p1 & blocked, self.stalls + 1, torch.zeros_like(self.stalls))
+            done1 = p1 & ((self.stalls >= 2) | (edge[:, 0] > end_x + self.max_past_m))
+            done2 = torch.zeros_like(done1)
+        else:
+            # phase 1: the target descends 2 mm per step (accumulated) until the edge stops on the floor while the
+            # target leads it down by more than free motion
+            down = torch.zeros(n, 2, device=dev)
+            down[:, 1] = -0.002 / ACTION_SCALE_M
+            a[:, :2] = torch.where(p1[:, None], down, a[:, :2])
+            lag_down = self.free_lag_s * 0.002 / CONTROL_DT_S
+            done1 = p1 & (self.phase_steps >= 2) & ((self.prev_edge[:, 2] - edge[:, 2]).abs() < 0.0003) & (-lead[:, 2] > lag_down)
+            self.surface_z = torch.where(done1, edge[:, 2], self.surface_z)
+            # phase 2: drag toward +x (accumulated), pressed onto the floor with press_force_n (go-to height)
+            p2 = p == 2
+            z_goal = self.surface_z - self.press_force_n / self.stiffness_n_m
+            drag = torch.stack([torch.full((n,), self.slide_step_m / ACTION_SCALE_M, device=dev),
+                                ((z_goal - cmd_edge[:, 2]).clamp(-0.005, 0.005)) / ACTION_SCALE_M], -1)
+            a[:, :2] = torch.where(p2[:, None], drag, a[:, :2])
+            self.stalls = torch.where(p2 & blocked, self.stalls + 1, torch.zeros_like(self.stalls))
+            done2 = p2 & ((self.stalls >= 2) | (edge[:, 0] > end_x + self.max_past_m))
+        # seat: push the edge down and toward +x (accumulated)
+        seat_phase = 2 if self.strategy == "stop" else 3
+        ps = p == seat_phase
+        seat = torch.tensor([0.001 / ACTION_SCALE_M, -0.003 / ACTION_SCALE_M], device=dev).expand(n, 2)
+        a[:, :2] = torch.where(ps[:, None], seat, a[:, :2])
+        done_seat = ps & (self.phase_steps >= self.seat_steps - 1)
+        # rotate about the edge: the target placed as the IK mode places it, from the hand's pose (the next point of the
+        # circle about the edge through the TCP, the pitch the hand's plus rotate_rad), whatever the slide and the seat
+        # left it leading by: a target still leading along +x pushes the hand's top forward and steepens the battery
+        # about its edge; a pitch target leading by the whole rotation turns the soft wrist (10 N·m/rad) about the TCP
+        pr = p == seat_phase + 1
+        v = tcp - edge
+        ang = torch.full((n,), -self.rotate_rad, device=dev)
+        c, s = torch.cos(ang), torch.sin(ang)
+        vx = c * v[:, 0] + s * v[:, 2]
+        vz = -s * v[:, 0] + c * v[:, 2]
+        goal_tcp = torch.stack([edge[:, 0] + vx + 0.0005, edge[:, 2] + vz - 0.001], -1)
+        rel = quaternion_to_matrix(quaternion_multiply(extra["tcp_pose"][:, 3:], quaternion_invert(self._hand_quat(extra))))
+        pitch_lag = torch.atan2(rel[:, 0, 2], rel[:, 2, 2])  # the hand's pitch from the commanded one, about y
+        rot = torch.cat([((goal_tcp - cmd[:, [0, 2]]) / ACTION_SCALE_M), ((pitch_lag + ang) / ROT_SCALE_RAD)[:, None]], -1)
+        a[:, :3] = torch.where(pr[:, None], rot, a[:, :3])
+        done_rot = pr & (tilt <= math.radians(self.release_deg))
+        po = p == seat_phase + 2
+        pu = p >= seat_phase + 3
+        a[:, -1] = torch.where(po | pu, torch.ones(n, device=dev), a[:, -1])
+        a[:, 1] = torch.where(pu, torch.full((n,), 0.01 / ACTION_SCALE_M, device=dev), a[:, 1])
+        done_open = po & (self.phase_steps >= self.open_steps - 1)
+        advanced = at_start | done1 | done2 | done_seat | done_rot | done_open
+        self.phase = self.phase + advanced.long()
+        self.phase_steps = torch.where(advanced, torch.zeros_like(self.phase_steps), self.phase_steps + 1)
+        self.prev_edge = edge.clone()
+        return a.clamp(-1, 1)
+
+
 SHALLOW_POLICIES = {
     "stop_probe": partial(ShallowInsertProbe, strategy="stop"),
     "wall_search": partial(ShallowInsertProbe, strategy="wall"),
@@ -264,6 +411,14 @@ SHALLOW_POLICIES = {
     "face_stop_probe_fast": partial(FacePinchRelease, strategy="stop", withdraw_step_m=0.02),
     "face_wall_search_fast": partial(FacePinchRelease, strategy="wall", withdraw_step_m=0.02),
     "face_press_flat_fast": partial(FacePinchRelease, strategy="wall", release="press", withdraw_step_m=0.02),
+    # the same for pd_ee_impedance_planar_pitch_gripper's accumulated target (run wrapped in WithCommandedTarget)
+    "face_stop_probe_accum": partial(FacePinchReleaseAccumulated, strategy="stop"),
+    "face_wall_search_accum": partial(FacePinchReleaseAccumulated, strategy="wall"),
+    "face_slow_release_accum": partial(FacePinchReleaseAccumulated, strategy="wall", withdraw_step_m=0.0015),
+    "face_press_flat_accum": partial(FacePinchReleaseAccumulated, strategy="wall", release="press"),
+    "face_stop_probe_fast_accum": partial(FacePinchReleaseAccumulated, strategy="stop", withdraw_step_m=0.02),
+    "face_wall_search_fast_accum": partial(FacePinchReleaseAccumulated, strategy="wall", withdraw_step_m=0.02),
+    "face_press_flat_fast_accum": partial(FacePinchReleaseAccumulated, strategy="wall", release="press", withdraw_step_m=0.02),
 }
 
 
@@ -295,6 +450,11 @@ FUNNEL_PLAN = FunnelPlan(
     parameters=funnel_parameters,
     results_subdir="funnel_shallow_insertion",
     table="funnel_shallow_insertion.md",
+    # the face pinch's release for pd_ee_impedance_planar_pitch_gripper (--probe face_stop_probe
+    # --searches face_wall_search ... --accumulated-target-policies; docs/tasks/shallow_insertion.md)
+    accumulated={name: f"{name}_accum" for name in (
+        "face_stop_probe", "face_wall_search", "face_slow_release", "face_press_flat", "face_stop_probe_fast",
+        "face_wall_search_fast", "face_press_flat_fast")},
 )
 """The shallow insertion's funnel evidence: the release against the stop, against a release at the slot's end wall
 and a drop, without a fixture."""
