@@ -105,3 +105,91 @@ def test_tcp_relative_actions_refuse_the_planar_mode():
             TcpRelativeActions(scripted_policies()["stop_probe"](num_envs=1), env)
     finally:
         env.close()
+
+
+PROBE_CASES = [
+    ("mapped", dict(probe="face_stop_probe", searches=("face_wall_search", "face_press_flat_fast")),
+     ("face_stop_probe_accum", ("face_wall_search_accum", "face_press_flat_fast_accum"), ())),
+]
+
+
+@pytest.mark.parametrize("kwargs, expected", [c[1:] for c in PROBE_CASES], ids=[c[0] for c in PROBE_CASES])
+def test_probe_and_searches_name_the_ik_policies_and_run_their_accumulated_versions(kwargs, expected):
+    from fixture_bench.benchmarks.funnel import EvidenceConfig, policy_set
+    from fixture_bench.scripted import funnel_plan
+
+    cfg = EvidenceConfig(env_id=TASK, seeds=1, control_mode=MODE, accumulated_target_policies=True, **kwargs)
+    assert policy_set(cfg, funnel_plan(TASK), cfg.searches) == expected
+
+
+BAD_PROBES = [
+    ("no-accumulated-version", dict(probe="stop_probe"), "--probe 'stop_probe' names an IK-mode probe with no version for "
+                                                         "the accumulated target in FixtureShallowInsertion-v1's funnel plan "
+                                                         r"\(those with one: face_stop_probe, "),
+    ("ik-mode", dict(probe="face_stop_probe", control_mode="pd_ee_planar_pitch_gripper"),
+     "--accumulated-target-policies .* needs --control-mode one of"),
+]
+
+
+@pytest.mark.parametrize("kwargs, message", [b[1:] for b in BAD_PROBES], ids=[b[0] for b in BAD_PROBES])
+def test_a_probe_without_an_accumulated_version_is_refused(kwargs, message):
+    from fixture_bench.benchmarks.funnel import EvidenceConfig
+
+    with pytest.raises(ValueError, match=message):
+        EvidenceConfig(**{"env_id": TASK, "control_mode": MODE, "accumulated_target_policies": True} | kwargs)
+
+
+def test_without_probe_the_sides_plan_has_no_accumulated_version():
+    from fixture_bench.benchmarks.funnel import EvidenceConfig, policy_set
+    from fixture_bench.scripted import funnel_plan
+
+    cfg = EvidenceConfig(env_id=TASK, seeds=1, control_mode=MODE, accumulated_target_policies=True)
+    with pytest.raises(ValueError, match="no accumulated-target version of stop_probe, wall_search, drop_search"):
+        policy_set(cfg, funnel_plan(TASK), funnel_plan(TASK).searches)
+
+
+def test_the_accumulated_face_policies_need_the_commanded_target():
+    from fixture_bench.scripted import WithCommandedTarget, observation_extras, scripted_policies
+
+    env = _make(task_config=FACE, max_episode_steps=80)  # the IK mode
+    try:
+        env.reset(seed=2000)
+        with pytest.raises(ValueError, match="extras lack 'tcp_target_pos'"):
+            scripted_policies()["face_stop_probe_accum"](num_envs=1)(observation_extras(env.unwrapped))
+        with pytest.raises(ValueError, match="WithCommandedTarget needs an impedance control mode"):
+            WithCommandedTarget(scripted_policies()["face_stop_probe_accum"](num_envs=1), env)
+    finally:
+        env.close()
+
+
+def test_the_accumulated_probe_arrives_without_winding_up_and_the_stop_holds_the_edge():
+    """Development seed 2000, the optimal stop: the go-to to the start arrives (the target put there, not integrated
+    past it: it ends within 5 mm of where the edge needs it), and the slide stalls with the edge against the stop,
+    short of the slot's end wall, at the slot's rim height or below."""
+    from fixture_bench.scripted import WithCommandedTarget, observation_extras, scripted_policies
+
+    env = _make(control_mode=MODE, task_config=FACE, max_episode_steps=80)
+    try:
+        u = env.unwrapped
+        policy = WithCommandedTarget(scripted_policies()["face_stop_probe_accum"](num_envs=1), env)
+        env.reset(seed=2000, options={"fixture": "optimal"})
+        policy.reset()
+        arm = u.agent.controller.controllers["arm"]
+        seat_edge, go_to_lead = None, None
+        for t in range(60):
+            before = int(policy.policy.phase[0])
+            env.step(policy(observation_extras(u)))
+            after = int(policy.policy.phase[0])
+            if before == 0 and after == 1:
+                go_to_lead = float(torch.linalg.norm((arm.target_pose_at_base[0] - arm.tcp_pose_at_base()[0])[0, [0, 2]]))
+            if before == 1 and after == 2:
+                slot = u.reference_pos_true()[0]
+                edge = u.battery_edge_pos[0]
+                seat_edge = (float(edge[0] - slot[0] - u.slot_half_m[0]), float(edge[2] - slot[2]))
+                break
+        assert go_to_lead is not None and go_to_lead < 0.005, go_to_lead
+        assert seat_edge is not None, "the slide never stalled"
+        beyond_wall, above_floor = seat_edge
+        assert beyond_wall <= 0.0005 and above_floor <= u.cfg.slot_depth_m + 0.003, seat_edge
+    finally:
+        env.close()
