@@ -28,7 +28,7 @@ MODES = {"FixturePegInsertion-v2": "pd_ee_delta_pos_held", "FixtureWrench-v1": "
 """Each task's default control mode."""
 OFFERED = {"FixturePegInsertion-v2": "pd_ee_delta_pos_held, pd_ee_impedance_pos_held",
            "FixtureWrench-v1": "pd_ee_delta_pose_held, pd_ee_impedance_pose_held",
-           "FixtureShallowInsertion-v1": "pd_ee_planar_pitch_gripper"}
+           "FixtureShallowInsertion-v1": "pd_ee_planar_pitch_gripper, pd_ee_impedance_planar_pitch_gripper"}
 """The control modes each task is defined for (the impedance modes opt-in), as its errors list them."""
 SHAPE_ALLOWED = r"must have shape \({d},\) or \(num_envs, {d}\)"
 
