@@ -64,7 +64,8 @@ class EvidenceConfig:
     probe: Optional[str] = None
     """The fixture probe instead of the plan's (a key of ``fixture_bench.scripted.scripted_policies()``), e.g. the
     shallow insertion's ``face_stop_probe`` under ``task_config`` ``grasp = "face_pinch"`` or the wrench's
-    ``engage_guide_turn`` under its ``off_head`` start; None: the plan's. Not with ``accumulated_target_policies``."""
+    ``engage_guide_turn`` under its ``off_head`` start; None: the plan's. With ``accumulated_target_policies`` it names
+    the IK-mode probe whose accumulated-target version runs (a key of the plan's ``accumulated``), as ``searches`` do."""
     leaderboards_dir: Path = dataclasses.field(default_factory=default_leaderboards_dir)
     """The leaderboards folder: result files go to ``<it>/results/<plan's results_subdir>/``, the table is
     ``<it>/<plan's table>`` (default: the output root's ``leaderboards/``, see :func:`fixture_bench.io.output_root`)."""
