@@ -125,9 +125,20 @@ def wrench_funnel() -> dict:
     # the off-head start's primary run (the pre-registered noise, 50-step episodes, every no-support strategy)
     off = _load("experiments/wrench_off_head/results/20261225T041008Z_cpu-2core.json")
     assert '"start": "off_head"' in off["command"] and '"sigma_vertical_m": 0.0011' in off["command"]
+    # the same start under the compliant mode, the policies written for its accumulated target: the registered 50 steps
+    # and the labelled 100-step deviation (workspace floor)
+    imp = _load("experiments/wrench_off_head_impedance/results/20261225T130431Z_cpu-2core.json")
+    imp100 = _load("experiments/wrench_off_head_impedance/results_100steps/20261225T131701Z_cpu-2core.json")
+    for r in (imp, imp100):
+        assert r["physics"]["control_mode"] == "pd_ee_impedance_pose_held" and r["config"]["accumulated_target_policies"]
+    assert '"max_episode_steps": 100' in imp100["command"] and "max_episode_steps" not in imp["command"]
     return dict(probe=_funnel_rate(run, "turn_about_estimate", "optimal"),
                 level=_funnel_rate(run, "turn_about_grasp_level", "none"),
-                off_probe=_funnel_rate(off, "engage_guide_turn", "optimal"), off_best=_best_none(off, "engage_guide_turn"))
+                off_probe=_funnel_rate(off, "engage_guide_turn", "optimal"), off_best=_best_none(off, "engage_guide_turn"),
+                imp_probe=_funnel_rate(imp, "engage_guide_turn_accum", "optimal"),
+                imp_best=_best_none(imp, "engage_guide_turn_accum"),
+                imp100_probe=_funnel_rate(imp100, "engage_guide_turn_accum", "optimal"),
+                imp100_best=_best_none(imp100, "engage_guide_turn_accum"))
 
 
 def shallow_funnel() -> dict:
@@ -135,8 +146,13 @@ def shallow_funnel() -> dict:
     # the face pinch's pre-registered run
     fp = _load("experiments/shallow_face_pinch/results/20261225T035455Z_cpu-2core.json")
     assert '"grasp": "face_pinch"' in fp["command"]
+    # the same under the compliant planar mode, the policies written for its accumulated target
+    imp = _load("experiments/shallow_face_pinch_impedance/results/20261225T131022Z_cpu-2core.json")
+    assert imp["physics"]["control_mode"] == "pd_ee_impedance_planar_pitch_gripper" and '"grasp": "face_pinch"' in imp["command"]
     return dict(probe=_funnel_rate(run, "stop_probe", "optimal"), search=_funnel_rate(run, "wall_search", "none"),
-                fp_probe=_funnel_rate(fp, "face_stop_probe", "optimal"), fp_best=_best_none(fp, "face_stop_probe"))
+                fp_probe=_funnel_rate(fp, "face_stop_probe", "optimal"), fp_best=_best_none(fp, "face_stop_probe"),
+                imp_probe=_funnel_rate(imp, "face_stop_probe_accum", "optimal"),
+                imp_best=_best_none(imp, "face_stop_probe_accum"))
 
 
 IMPEDANCE_SAC = "sac+pd_ee_impedance_pos_held"
@@ -241,12 +257,17 @@ CLAIMS = {
                         "the wall on the dense reward {dense} on the held-out episodes ({dense_seeds} seeds)", peg_funnel),
     "wrench-funnel": Claim("… the wrench", "the probe {probe} with the support, the best turn without it {level}; "
                            "starting off the head (engage, then turn; opt-in `start = \"off_head\"`): the probe "
-                           "{off_probe} with the support as a guide, the best no-support strategy {off_best}",
+                           "{off_probe} with the support as a guide, the best no-support strategy {off_best}; the same "
+                           "under the paper's compliant control (opt-in `pd_ee_impedance_pose_held`, policies written "
+                           "for its target): {imp_probe} against {imp_best} in the 50-step episode, {imp100_probe} "
+                           "against {imp100_best} in 100 steps",
                            wrench_funnel),
     "shallow-funnel": Claim("… the shallow insertion", "the probe {probe} with the stop, the best search without it "
                             "{search} (the slot's end wall does the stop's job); Kim & Seo's face pinch on a jig (opt-in "
                             "`grasp = \"face_pinch\"`): the probe {fp_probe} with the stop, the best search without it "
-                            "{fp_best}", shallow_funnel),
+                            "{fp_best}; the face pinch under the paper's compliant control (opt-in "
+                            "`pd_ee_impedance_planar_pitch_gripper`): the probe {imp_probe} with the stop, the best search "
+                            "without it {imp_best}", shallow_funnel),
     "peg-sac-40k": Claim("The optimal fixture makes the skill learnable: peg, SAC at 40k",
                          "{opt} with, {none} without ({seeds} seeds; with, over {n5} seeds: {five}); under the "
                          "paper's compliant control (opt-in `pd_ee_impedance_pos_held`) {imp} with ({imp_seeds} seeds), at the "
