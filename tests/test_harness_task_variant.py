@@ -69,9 +69,9 @@ def test_a_bad_task_config_is_refused_before_any_work(text, message, peg, tmp_pa
 
 
 def test_a_field_of_another_task_is_refused(tmp_path):
-    # grip_force_limit_n is the peg's field only
-    with pytest.raises(ValueError, match=r"\['grip_force_limit_n'\] are not fields of WrenchConfig"):
-        check_task_config(load_card("wrench"), GRIP)
+    # peg_radius_m is the peg's field only (grip_force_limit_n is the wrench's too)
+    with pytest.raises(ValueError, match=r"\['peg_radius_m'\] are not fields of WrenchConfig"):
+        check_task_config(load_card("wrench"), '{"peg_radius_m": 0.01}')
 
 
 @pytest.mark.parametrize("task, text, result", [
