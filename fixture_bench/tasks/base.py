@@ -380,10 +380,11 @@ class FixtureTaskEnv(BaseEnv):
 
     def impedance_target_box(self, arm: EEImpedanceController) -> tuple[list[float], list[float]]:
         """The impedance target's box in the base frame (metres): the TCP workspace box (``tcp_workspace_low_m`` /
-        ``_high_m`` from the rest TCP), its floor lowered by ``arm.config.target_lead_limit_m`` under the task config's
+        ``_high_m`` about ``_workspace_centre_at_base``), its floor lowered by ``arm.config.target_lead_limit_m`` under the task config's
         ``impedance_target_floor = "workspace_minus_lead"`` (docs/impedance.md); x, y and the top as the IK modes'."""
-        low = [r + d for r, d in zip(PANDA_REST_TCP_OFFSET, self.cfg.tcp_workspace_low_m)]
-        high = [r + d for r, d in zip(PANDA_REST_TCP_OFFSET, self.cfg.tcp_workspace_high_m)]
+        centre = self._workspace_centre_at_base()
+        low = [r + d for r, d in zip(centre, self.cfg.tcp_workspace_low_m)]
+        high = [r + d for r, d in zip(centre, self.cfg.tcp_workspace_high_m)]
         if self.impedance_target_floor == "workspace_minus_lead":
             lead = arm.config.target_lead_limit_m
             if lead is None:
@@ -510,12 +511,17 @@ class FixtureTaskEnv(BaseEnv):
                                      enable_pcm=self.persistent_contact_manifold),
         )
 
+    def _workspace_centre_at_base(self) -> tuple[float, float, float]:
+        """The TCP the workspace box is laid around, in the base frame (metres): the rest TCP. A task that starts the
+        hand elsewhere overrides it; ``tcp_workspace`` and ``impedance_target_box`` both follow."""
+        return PANDA_REST_TCP_OFFSET
+
     def tcp_workspace(self) -> tuple[torch.Tensor, torch.Tensor]:
         """World-frame corners ``(low, high)``, each ``(num_envs, 3)``, of the box the commanded TCP target is
         clamped to (every task has one: unbounded end-effector targets drive the arm to the edge of its reach):
-        the task config's ``tcp_workspace_low_m`` / ``tcp_workspace_high_m``, relative to the TCP's rest
-        position over the robot's base."""
-        rest = self.agent.robot.pose.p + torch.tensor(PANDA_REST_TCP_OFFSET, device=self.device)
+        the task config's ``tcp_workspace_low_m`` / ``tcp_workspace_high_m``, relative to
+        ``_workspace_centre_at_base`` (the TCP's rest position) over the robot's base."""
+        rest = self.agent.robot.pose.p + torch.tensor(self._workspace_centre_at_base(), device=self.device)
         low = torch.tensor(self.cfg.tcp_workspace_low_m, device=self.device)
         high = torch.tensor(self.cfg.tcp_workspace_high_m, device=self.device)
         return rest + low, rest + high

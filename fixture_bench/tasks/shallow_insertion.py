@@ -358,27 +358,13 @@ class FixtureShallowInsertionEnv(FixtureTaskEnv):
         cos, sin = torch.cos(pitch), torch.sin(pitch)
         return l6 + torch.stack([cos * arm[0] + sin * arm[2], torch.zeros_like(pitch), -sin * arm[0] + cos * arm[2]], -1)
 
-    def _workspace_centre_at_base(self) -> torch.Tensor:
-        """The TCP the workspace box is laid around, base frame ``(3,)``: the rest TCP, or under the face pinch its
-        start posture at the middle of the tilt range (its TCP starts 14 cm further out and 15-22 cm higher)."""
+    def _workspace_centre_at_base(self) -> tuple[float, float, float]:
+        """The rest TCP, or under the face pinch its start posture at the middle of the tilt range (its TCP starts 14 cm
+        further out and 15-22 cm higher): the IK workspace box and the impedance target's box are laid around it."""
         if self.cfg.grasp != "face_pinch":
-            return torch.tensor(PANDA_REST_TCP_OFFSET)
+            return super()._workspace_centre_at_base()
         mid = torch.tensor([math.radians(sum(self.cfg.tilt_deg) / 2) - math.pi / 2])
-        return self.tcp_offset_at_pitch(mid)[0]
-
-    def tcp_workspace(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """As the base class's, about ``_workspace_centre_at_base`` (the face pinch's start posture, not the rest)."""
-        rest = self.agent.robot.pose.p + self._workspace_centre_at_base().to(self.device)
-        low = torch.tensor(self.cfg.tcp_workspace_low_m, device=self.device)
-        high = torch.tensor(self.cfg.tcp_workspace_high_m, device=self.device)
-        return rest + low, rest + high
-
-    def impedance_target_box(self, arm) -> tuple[list[float], list[float]]:
-        """The impedance target's box, base frame: the IK modes' workspace box (``tcp_workspace``), the rule the peg and
-        the wrench use at their default floor (``workspace``); this task's config has no other floor."""
-        centre = self._workspace_centre_at_base().tolist()
-        return ([c + d for c, d in zip(centre, self.cfg.tcp_workspace_low_m)],
-                [c + d for c, d in zip(centre, self.cfg.tcp_workspace_high_m)])
+        return tuple(self.tcp_offset_at_pitch(mid)[0].tolist())
 
     # ------------------------------------------------------------------------------------------ #
     def reference_pos_true(self):
