@@ -38,6 +38,7 @@ from typing import Annotated, Any, Mapping, Optional, Union
 import numpy as np
 import tyro
 
+from fixture_bench.results.provenance import SOURCE_ROOT
 from fixture_bench.scene.fixtures import FRAMES, PoseSpace, as_pose_batch
 from fixture_bench.tasks import FIXTURE_MODES, FixtureTaskEnv
 from fixture_bench.tasks.metrics import (END_OF_EPISODE_METRICS, METRIC_INFO_KEYS, METRICS, end_of_episode_metrics)  # noqa: F401  (names of the card's API before the structure move)
@@ -57,7 +58,8 @@ HARNESS_KWARGS = (
 
 _TOP_KEYS = ("env_id", "description", "max_episode_steps", "scripted_probe", "metric", "protocol", "training_seeds",
              "evaluation_seeds", "validation_seeds", "training_reset_seeds", "profiles", "conditions")
-_OPTIONAL_TABLES = ("removal", "learners", "carried_results")
+_OPTIONAL_TABLES = ("removal", "learners", "carried_results", "negative_control")
+_NEGATIVE_CONTROL_KEYS = ("reason", "docs")
 CARRIED_REWARD_MODES = ("sparse", "dense")
 """The reward tracks a card's ``[carried_results]`` may carry from an earlier env ID (the harness's reward modes)."""
 _PROTOCOL_KEYS = ("training_steps", "checkpoint_interval_steps", "evaluation_steps_per_checkpoint")
@@ -203,6 +205,43 @@ class RemovalProtocol:
 
 
 @dataclass(frozen=True)
+class NegativeControl:
+    """A task that ships as a negative control (a card's optional ``[negative_control]`` table): its fixture was
+    measured not to funnel, and the leaderboard labels its section and every row with ``reason`` and a link to
+    ``docs``."""
+
+    reason: str
+    """One line: why the task is a negative control (printed under its leaderboard heading)."""
+    docs: str
+    """The page that explains it: a repository-relative path of a markdown file, with an optional ``#anchor`` of one
+    of its headings (GitHub's anchors), e.g. ``docs/tasks/shallow_insertion.md#no-funnel-under-compliant-control-explained``."""
+
+    @property
+    def page(self) -> str:
+        """``docs`` without its anchor."""
+        return self.docs.partition("#")[0]
+
+    @property
+    def anchor(self) -> Optional[str]:
+        """``docs``'s anchor (without ``#``), or None."""
+        return self.docs.partition("#")[2] or None
+
+    def link_from(self, page_dir: str) -> str:
+        """``docs`` as a relative link from a generated page in ``page_dir``, a repository-relative folder such as
+        ``leaderboards`` (a page written elsewhere links as if it lay there)."""
+        ups = len([p for p in Path(page_dir).parts if p not in ("", ".")])
+        return "../" * ups + self.docs
+
+    def markdown_line(self, page_dir: str) -> str:
+        """The line a generated page puts under the task's heading: the reason and a link to the page."""
+        return f"Negative control: {self.reason} ([why]({self.link_from(page_dir)}))\n"
+
+    def as_dict(self) -> dict[str, str]:
+        """The card's TOML form (what a leaderboard's JSON records)."""
+        return {"reason": self.reason, "docs": self.docs}
+
+
+@dataclass(frozen=True)
 class TaskCard:
     """One validated task card. ``conditions`` is read-only; ``condition_kwargs`` returns a fresh copy."""
 
@@ -247,6 +286,9 @@ class TaskCard:
     """Earlier env IDs of this task whose physics, observations and success ``env_id`` keeps -> the reward modes
     (of ``CARRIED_REWARD_MODES``) whose learning results stand for ``env_id`` too (a card's optional
     ``[carried_results]`` table): a version bump that changed one reward need not rerun the other track."""
+    negative_control: Optional[NegativeControl] = None
+    """Set where the task ships as a negative control (a card's optional ``[negative_control]`` table): its fixture
+    does not funnel, for the reason and with the page this names; None for a task whose fixture does."""
 
     def result_stands(self, env_id: str, reward_mode: Optional[str]) -> bool:
         """Whether a result measured on ``env_id`` counts for this card's ``env_id``: the same ID, or an ID of
@@ -486,6 +528,8 @@ def parse_card(data: Mapping[str, Any], name: str, source: str = "<memory>") -> 
     removal = _parse_removal(data["removal"], conditions, f"{w}: [removal]") if "removal" in data else None
     learners = _parse_learners(data["learners"], f"{w}: [learners]") if "learners" in data else {}
     carried = _parse_carried(data["carried_results"], env_id, f"{w}: [carried_results]") if "carried_results" in data else {}
+    negative = (_parse_negative_control(data["negative_control"], f"{w}: [negative_control]")
+                if "negative_control" in data else None)
     return TaskCard(
         name=name, source=source, env_id=env_id, description=description, max_episode_steps=max_steps,
         scripted_probe=probe, metric=metric, protocol=protocol, training_seeds=train_seeds, evaluation_seeds=seeds,
@@ -493,8 +537,73 @@ def parse_card(data: Mapping[str, Any], name: str, source: str = "<memory>") -> 
         profiles=types.MappingProxyType(profiles), fixture_pose_space=space,
         conditions=types.MappingProxyType(conditions), removal=removal,
         learners=types.MappingProxyType({k: types.MappingProxyType(v) for k, v in learners.items()}),
-        carried_results=types.MappingProxyType(carried),
+        carried_results=types.MappingProxyType(carried), negative_control=negative,
     )
+
+
+_DOCS_PAGE = re.compile(r"[A-Za-z0-9_.+-]+(/[A-Za-z0-9_.+-]+)*\.md")
+DOCS_LINK_FORM = "a repository-relative path of a markdown page with an optional #anchor, e.g. docs/tasks/<task>.md#<heading-anchor>"
+
+
+def _parse_negative_control(t, where: str) -> NegativeControl:
+    """``reason`` (one line) and ``docs`` (a page of the checkout with an optional anchor of one of its headings)."""
+    if not isinstance(t, Mapping):
+        raise ValueError(f"{where} must be a table with {', '.join(_NEGATIVE_CONTROL_KEYS)}, got {t!r}")
+    _check_keys(t, _NEGATIVE_CONTROL_KEYS, where)
+    reason = _string(t["reason"], f"{where} reason")
+    if "\n" in reason or "\r" in reason:
+        raise ValueError(f"{where} reason={reason!r} must be one line (it is printed under the task's leaderboard heading)")
+    docs = _string(t["docs"], f"{where} docs")
+    page, _, anchor = docs.partition("#")
+    if not _DOCS_PAGE.fullmatch(page) or any(part in (".", "..") for part in page.split("/")):
+        raise ValueError(f"{where} docs={docs!r} is not {DOCS_LINK_FORM} (no absolute path, URL, backslash or '..')")
+    if "#" in docs and not anchor:
+        raise ValueError(f"{where} docs={docs!r} has an empty anchor; allowed: {DOCS_LINK_FORM}")
+    check_docs_link(docs, f"{where} docs")
+    return NegativeControl(reason=reason, docs=docs)
+
+
+def checkout_has_docs(root: Path = SOURCE_ROOT) -> bool:
+    """Whether the package runs from a checkout whose pages a card may link to (an installed copy ships no docs/)."""
+    return (root / "docs").is_dir() and (root / "tasks").is_dir()
+
+
+def check_docs_link(docs: str, where: str, root: Path = SOURCE_ROOT) -> None:
+    """The page of ``docs`` (``path[#anchor]``) exists inside ``root`` and has a heading with that anchor; in an
+    installed copy (no docs/ beside it) nothing is left to check: its cards were checked in the checkout it was built
+    from (tests/test_cards.py)."""
+    if not checkout_has_docs(root):
+        return
+    page, _, anchor = docs.partition("#")
+    path = (root / page).resolve()
+    if not path.is_relative_to(root.resolve()):
+        raise ValueError(f"{where}={docs!r} leads out of the repository {root} (a link in it resolves outside)")
+    if not path.is_file():
+        raise ValueError(f"{where}={docs!r}: no file {page} in the repository {root}; allowed: {DOCS_LINK_FORM}")
+    if anchor:
+        anchors = markdown_anchors(path.read_text(encoding="utf-8"))
+        if anchor not in anchors:
+            raise ValueError(f"{where}={docs!r}: {page} has no heading with the anchor {anchor!r}; its anchors: "
+                             f"{', '.join(anchors) or 'none'}")
+
+
+_FENCE = re.compile(r"^```.*?^```", re.S | re.M)
+_HEADING = re.compile(r"^#{1,6}[ \t]+(.+?)[ \t#]*$", re.M)
+_HEADING_LINK = re.compile(r"!?\[([^\]]*)\]\([^)]*\)")
+
+
+def markdown_anchors(text: str) -> tuple[str, ...]:
+    """GitHub's anchors of a markdown page's headings, in order: the heading's text (a link's text only) lower-cased,
+    every character but letters, digits, ``_``, ``-`` and spaces dropped, spaces made ``-``; a repeated anchor gets
+    ``-1``, ``-2``, ...; headings inside fenced code are none."""
+    out: list[str] = []
+    seen: dict[str, int] = {}
+    for m in _HEADING.finditer(_FENCE.sub("", text)):
+        slug = re.sub(r"[^\w\- ]", "", _HEADING_LINK.sub(r"\1", m.group(1)).strip().lower()).replace(" ", "-")
+        n = seen.get(slug, 0)
+        seen[slug] = n + 1
+        out.append(slug if n == 0 else f"{slug}-{n}")
+    return tuple(out)
 
 
 def _parse_carried(t, env_id: str, where: str) -> dict[str, tuple[str, ...]]:
@@ -873,6 +982,8 @@ def format_card(card: TaskCard) -> str:
         lines.append(f"  learner {learner}: " + ", ".join(f"{k}={v!r}" for k, v in fields.items()))
     for old, modes in card.carried_results.items():
         lines.append(f"  results of {old} that stand: {', '.join(modes)} reward")
+    if card.negative_control is not None:
+        lines.append(f"  negative control: {card.negative_control.reason} ({card.negative_control.docs})")
     return "\n".join(lines)
 
 

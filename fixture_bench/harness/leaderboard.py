@@ -17,7 +17,11 @@ None. An outside method's entry (``fixture-bench evaluate --policy``) leads with
 ``outside_learner`` (its name and version; its settings are its ``learner_settings``), and its README row says
 *outside*; the built-in learners' entries carry neither. A task variant's entry (``train --task-config-json``; its
 learner names the variant, ``sac+grip_force_limit_n-70``) adds ``task_config_changed``, the fields its runs changed.
-The README's tables leave ``commit`` and ``hardware`` to the JSON.
+The README's tables leave ``commit`` and ``hardware`` to the JSON. A task whose card marks it a negative control
+(``[negative_control]``: its fixture does not funnel) adds ``negative_control: {reason, docs}`` after ``env_id`` and
+``negative_control: true`` to each entry; its README heading ends in "— negative control", a line under the metric
+line gives the reason and links the page, and every row of its tables ends in a *negative control* cell. A task
+without the table renders as before.
 
 Order, so that a rebuild gives the same bytes: the README's sections follow the cards sorted by name
 (``list_cards``); within a task, entries are sorted by learner, profile, then condition (``none``, ``suboptimal``,
@@ -185,6 +189,10 @@ def learner_cell(e: dict) -> str:
     return f"{e['learner']} (outside: {e['outside_learner']['version']})"
 
 
+NEGATIVE_CONTROL = "negative control"
+"""The label of a negative-control task's heading and of each of its rows (its card's ``[negative_control]``)."""
+
+
 def entry(card: TaskCard, key: tuple[str, str, str], runs: list[dict]) -> dict:
     learner, cond, profile = key
     finals = [r["final"][card.metric] for r in runs]
@@ -205,12 +213,15 @@ def entry(card: TaskCard, key: tuple[str, str, str], runs: list[dict]) -> dict:
         "wilson95_over_episodes": wilson_over_episodes(card, runs),
         # a task variant's rows (their learner names it) say which fields it changed; the task's own rows as they were
         **({"task_config_changed": runs[0]["task_config_changed"]} if runs[0].get("task_config_changed") else {}),
+        # an entry copied out of its task's file still says its task is a negative control
+        **({"negative_control": True} if card.negative_control is not None else {}),
     }
 
 
 def task_leaderboard(card: TaskCard, results: list[tuple[Path, dict]]) -> dict:
     groups = _groups(results)
-    return {"task": card.name, "env_id": card.env_id,
+    marked = {"negative_control": card.negative_control.as_dict()} if card.negative_control is not None else {}
+    return {"task": card.name, "env_id": card.env_id, **marked,
             "entries": [entry(card, k, groups[k]) for k in sorted(groups, key=_order)]}
 
 
@@ -346,7 +357,15 @@ def _ci_cell(e: dict) -> str:
 
 def render_task(card: TaskCard, board: dict, groups: dict, png_name: str) -> str:
     es = board["entries"]
-    out = [f"## {card.name} ({card.env_id})\n",
+    negative = card.negative_control is not None
+
+    def table(headers, rows):
+        # a negative control's every row says so, so that a row copied alone still does
+        if not negative:
+            return markdown_table(headers, rows)
+        return markdown_table([*headers, NEGATIVE_CONTROL], [[*row, NEGATIVE_CONTROL] for row in rows])
+
+    out = [f"## {card.name} ({card.env_id}){' — ' + NEGATIVE_CONTROL if negative else ''}\n",
            f"Metric: `{card.metric}` at the final checkpoint, mean over seeds with a 95% stratified-bootstrap CI "
            f"(rliable); IQM where there are >= {stats.IQM_MIN_SEEDS} seeds. Budget {card.protocol.training_steps} "
            f"env steps, a checkpoint every {card.protocol.checkpoint_interval_steps}; each evaluated checkpoint runs "
@@ -358,6 +377,8 @@ def render_task(card: TaskCard, board: dict, groups: dict, png_name: str) -> str
            f"*(Wilson, 1 seed)*, is the 95% Wilson interval of its success rate over its episodes (a metric that is "
            f"not a success per episode gets none: *1 seed, no interval*). Each row's commit(s) "
            f"and hardware are in [{card.name}.json]({card.name}.json) (`commit`, `hardware`).\n"]
+    if negative:
+        out.append(card.negative_control.markdown_line("leaderboards"))  # README.md lies in leaderboards/
     if not es:
         out.append("No results yet.\n")
         return "\n".join(out)
@@ -370,7 +391,7 @@ def render_task(card: TaskCard, board: dict, groups: dict, png_name: str) -> str
                      None if iqm is None else f"{iqm[0]:.2f} [{iqm[1][0]:.2f}, {iqm[1][1]:.2f}]", round(at_end, 3),
                      e["seeds"], runs[0]["final"]["episodes"], e["first_evaluation_seed"], e["finished"], e["env_steps"], e["steps_to_20pct"], round(e["wall_time_s"]),
                      e["learner_settings"], e["env_id"]])
-    out.append(markdown_table(["learner", "condition", "profile", f"{card.metric} [95% CI]", "IQM [95% CI]",
+    out.append(table(["learner", "condition", "profile", f"{card.metric} [95% CI]", "IQM [95% CI]",
                                "success_at_end", "seeds", "episodes per seed", "first evaluation seed", "finished", "env steps", "steps to 20%", "wall time s",
                                "learner settings", "env ID"], rows))
     dirty = [e for e in es if DIRTY_ACCEPTED in e["commit"]]
@@ -400,7 +421,7 @@ def render_task(card: TaskCard, board: dict, groups: dict, png_name: str) -> str
         out.append("\n### The optimal fixture against none\n\nP(optimal > none): rliable's probability of improvement "
                    "over seeds with its 95% CI. Speed-up: env steps to 20% without the fixture over steps with it "
                    "(`>=`: no fixture never reached 20% within the budget).\n")
-        out.append(markdown_table(["learner", "profile", "optimal", "none", "P(optimal > none) [95% CI]",
+        out.append(table(["learner", "profile", "optimal", "none", "P(optimal > none) [95% CI]",
                                    "steps to 20% optimal", "steps to 20% none", "speed-up"], eff))
     # the learned placement against the optimal fixture (issue target: >= 90% of the optimal fixture's metric)
     learned = []
@@ -426,7 +447,7 @@ def render_task(card: TaskCard, board: dict, groups: dict, png_name: str) -> str
                    "scene, `--feasible-only`). "
                    "Placed: episodes whose chosen pose fitted the scene (the others ran without a fixture). Error: the "
                    "chosen pose's (x, y) distance to the scene's optimal one, median over episodes.\n")
-        out.append(markdown_table(["learner", "profile", "learned", "optimal", "learned / optimal", "placed",
+        out.append(table(["learner", "profile", "learned", "optimal", "learned / optimal", "placed",
                                    "median (x, y) error mm", "Q-network"], learned))
     # cross-evaluation of optimal-trained policies
     cross = []
@@ -443,7 +464,7 @@ def render_task(card: TaskCard, board: dict, groups: dict, png_name: str) -> str
                    "`suboptimal` its pose moves 1 cm, inputs the policy never saw (its observation normalizer, having "
                    "seen them constant, takes them to its clip value), so a failure there is the observation's as much "
                    "as the physics'.\n")
-        out.append(markdown_table(["learner", "trained with", "evaluated in", "profile", f"{card.metric} [95% CI]",
+        out.append(table(["learner", "trained with", "evaluated in", "profile", f"{card.metric} [95% CI]",
                                    "seeds"], cross))
     # the paper's simulation table
     trials = []
@@ -456,7 +477,7 @@ def render_task(card: TaskCard, board: dict, groups: dict, png_name: str) -> str
     out.append(f"\n### {TRIALS} trials with perturbed object positions\n\nThe final policy on the first {TRIALS} "
                "held-out evaluation episodes (each a different hole position, start pose, grasp and estimate "
                "error), k/5 per training seed (the paper's simulation results table).\n")
-    out.append(markdown_table(["learner", "condition", "profile", f"k/{TRIALS} per seed"], trials))
+    out.append(table(["learner", "condition", "profile", f"k/{TRIALS} per seed"], trials))
     out.append(f"\n![learning curves of {card.name}]({png_name})\n")
     removal = [e for e in es if is_removal_condition(e["condition"])]
     if removal:
@@ -473,7 +494,7 @@ def render_task(card: TaskCard, board: dict, groups: dict, png_name: str) -> str
                    "field kept at the fixture's original pose, the `removal+pf` policies' world). `-context`: the "
                    "field's shape inferred from the context depth image with the fixture in place, not the spec's. "
                    "*finished*: the card's own schedule (a compressed one is not).\n")
-        out.append(markdown_table(["learner", "variant", "profile", f"{card.metric} after removal [95% CI]", "seeds",
+        out.append(table(["learner", "variant", "profile", f"{card.metric} after removal [95% CI]", "seeds",
                                    "evaluated in", "schedule", "finished"], rows))
         out.append(f"\n![fixture removal of {card.name}]({png_name.replace('_curves.png', '_removal.png')})\n")
     return "\n".join(out)
