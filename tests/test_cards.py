@@ -293,3 +293,113 @@ def test_cards_show_lists_the_three_seed_ranges(name):
     assert "  evaluation seeds: 500 (10000..10499)\n" in text
     assert "  validation seeds: 500 (20000..20499)\n" in text
     assert "  training reset seeds: 1073741824 (1073741824..2147483647)\n" in text
+
+
+# --------------------------------------------------------------------------------------------- #
+# [negative_control]: a task whose fixture does not funnel, with the page that explains it
+# --------------------------------------------------------------------------------------------- #
+SHALLOW_PAGE = "docs/tasks/shallow_insertion.md"
+SHALLOW_ANCHOR = "no-funnel-under-compliant-control-explained"
+
+
+def _negative_control(reason: str = '"no funnel"', docs: str = f'"{SHALLOW_PAGE}#{SHALLOW_ANCHOR}"', extra: str = "") -> str:
+    return PEG_CARD.read_text() + f"\n[negative_control]\nreason = {reason}\ndocs = {docs}\n{extra}"
+
+
+BAD_NEGATIVE_CONTROLS = {
+    "not a table": (_insert_top('negative_control = "yes"')(PEG_CARD.read_text()),
+                    r"\[negative_control\] must be a table with reason, docs, got 'yes'"),
+    "missing docs": (PEG_CARD.read_text() + '\n[negative_control]\nreason = "no funnel"\n',
+                     r"\[negative_control\]: missing key\(s\) \['docs'\]"),
+    "unknown key": (_negative_control(extra='link = "x"\n'), r"\[negative_control\]: unknown key\(s\) \['link'\]; allowed: reason, docs"),
+    "empty reason": (_negative_control(reason='""'), r"\[negative_control\] reason must be a non-empty string, got ''"),
+    "reason a number": (_negative_control(reason="3"), r"\[negative_control\] reason must be a non-empty string, got 3"),
+    "reason over two lines": (_negative_control(reason='"no funnel\\nat all"'),
+                              r"reason='no funnel\\nat all' must be one line"),
+    "docs a list": (_negative_control(docs=f'["{SHALLOW_PAGE}"]'), r"\[negative_control\] docs must be a non-empty string, got \["),
+    "absolute path": (_negative_control(docs='"/work/docs/cards.md"'),
+                      r"docs='/work/docs/cards.md' is not a repository-relative path of a markdown page"),
+    "url": (_negative_control(docs='"https://example.org/page.md"'), r"docs='https://example.org/page.md' is not a repository-relative path"),
+    "dot-dot": (_negative_control(docs='"docs/../README.md"'), r"docs='docs/../README.md' is not a repository-relative path"),
+    "backslash": (_negative_control(docs="'docs\\tasks\\wrench.md'"), r"is not a repository-relative path .*no absolute path, URL, backslash or '\.\.'"),
+    "not markdown": (_negative_control(docs='"tasks/peg_insertion.toml"'), r"docs='tasks/peg_insertion.toml' is not a repository-relative path of a markdown page"),
+    "missing page": (_negative_control(docs='"docs/nowhere.md"'), r"docs='docs/nowhere.md': no file docs/nowhere.md in the repository"),
+    "empty anchor": (_negative_control(docs='"docs/cards.md#"'), r"docs='docs/cards.md#' has an empty anchor"),
+    "missing anchor": (_negative_control(docs=f'"{SHALLOW_PAGE}#no-such-heading"'),
+                       rf"{SHALLOW_PAGE} has no heading with the anchor 'no-such-heading'; its anchors: .*{SHALLOW_ANCHOR}"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_NEGATIVE_CONTROLS), ids=list(BAD_NEGATIVE_CONTROLS))
+def test_a_bad_negative_control_names_the_value_and_what_is_allowed(tmp_path, case):
+    text, message = BAD_NEGATIVE_CONTROLS[case]
+    path = _write(tmp_path, text)
+    with pytest.raises(ValueError, match=message) as err:
+        load_card_file(path)
+    assert str(path) in str(err.value)
+
+
+@pytest.mark.parametrize("docs, page, anchor", [
+    (f"{SHALLOW_PAGE}#{SHALLOW_ANCHOR}", SHALLOW_PAGE, SHALLOW_ANCHOR),
+    ("docs/cards.md", "docs/cards.md", None),
+    ("README.md", "README.md", None),
+], ids=["page-and-anchor", "page-only", "top-level-page"])
+def test_a_valid_negative_control_is_kept(tmp_path, docs, page, anchor):
+    card = load_card_file(_write(tmp_path, _negative_control(docs=f'"{docs}"'), "marked"))
+    nc = card.negative_control
+    assert (nc.reason, nc.docs, nc.page, nc.anchor) == ("no funnel", docs, page, anchor)
+    assert nc.as_dict() == {"reason": "no funnel", "docs": docs}
+    assert load_card("peg_insertion").negative_control is None  # no table: no label
+
+
+def test_the_shallow_insertion_ships_as_a_negative_control():
+    # its page and anchor exist in this checkout (load_card checks them), so the installed copy's unchecked link holds
+    from fixture_bench.cards import format_card
+
+    card = load_card("shallow_insertion")
+    assert card.negative_control is not None and card.negative_control.docs == f"{SHALLOW_PAGE}#{SHALLOW_ANCHOR}"
+    assert "\n" not in card.negative_control.reason
+    assert f"  negative control: {card.negative_control.reason} ({SHALLOW_PAGE}#{SHALLOW_ANCHOR})" in format_card(card)
+
+
+@pytest.mark.parametrize("page_dir, link", [
+    ("leaderboards", f"../{SHALLOW_PAGE}#{SHALLOW_ANCHOR}"),
+    ("leaderboards/experiments/shallow_face_pinch", f"../../../{SHALLOW_PAGE}#{SHALLOW_ANCHOR}"),
+    (".", f"{SHALLOW_PAGE}#{SHALLOW_ANCHOR}"),
+], ids=["leaderboards", "an-experiment-folder", "repository-root"])
+def test_the_link_is_relative_to_the_generated_page(page_dir, link):
+    assert load_card("shallow_insertion").negative_control.link_from(page_dir) == link
+
+
+def test_docs_links_are_checked_inside_the_checkout_only(tmp_path):
+    from fixture_bench.cards import check_docs_link, checkout_has_docs
+
+    outside = tmp_path / "outside.md"
+    outside.write_text("# Out\n")
+    repo = tmp_path / "repo"
+    (repo / "docs").mkdir(parents=True)
+    (repo / "tasks").mkdir()
+    (repo / "docs" / "away.md").symlink_to(outside)
+    assert checkout_has_docs(repo)
+    with pytest.raises(ValueError, match=r"x docs='docs/away.md' leads out of the repository"):
+        check_docs_link("docs/away.md", "x docs", repo)
+    # an installed copy ships no docs/: only the form was checked, the page is not looked for
+    installed = tmp_path / "site"
+    installed.mkdir()
+    assert not checkout_has_docs(installed)
+    check_docs_link("docs/nowhere.md#gone", "x docs", installed)
+
+
+@pytest.mark.parametrize("text, anchors", [
+    ("# Kim & Seo's release under a face pinch (issue 32, section 3): pre-registration",
+     ("kim--seos-release-under-a-face-pinch-issue-32-section-3-pre-registration",)),
+    ("### Robustness under the mode (1,000 random-action episodes)", ("robustness-under-the-mode-1000-random-action-episodes",)),
+    ("## No funnel under compliant control, explained", ("no-funnel-under-compliant-control-explained",)),
+    ("## a — b\n## a — b\n## a — b", ("a--b", "a--b-1", "a--b-2")),
+    ("## `code` and [a link](x.md) ##", ("code-and-a-link",)),
+    ("```\n# not a heading\n```\n#not-one-either\n## Real", ("real",)),
+], ids=["ampersand-apostrophe", "digits-comma", "the-shallow-anchor", "repeated", "code-link-closing-hashes", "fence-and-no-space"])
+def test_markdown_anchors_are_githubs(text, anchors):
+    from fixture_bench.cards import markdown_anchors
+
+    assert markdown_anchors(text) == anchors
