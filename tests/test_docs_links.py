@@ -1,5 +1,7 @@
-"""Every relative link in README.md and docs/**/*.md points at a file or folder of the repository (anchors are not
-checked): moving text between pages must not leave a link that a reader follows into nothing."""
+"""Every relative link in README.md and docs/**/*.md points at a file or folder of the repository, and a link's
+#anchor into a markdown page names one of its headings (GitHub's anchors, ``fixture_bench.cards.markdown_anchors``,
+which also checks a card's ``[negative_control]`` page): moving or renaming text must not leave a link that a reader
+follows into nothing."""
 
 from __future__ import annotations
 
@@ -26,9 +28,48 @@ def missing_targets(page: Path) -> list[str]:
     return [t for t in relative_links(page) if not (page.parent / t.split("#", 1)[0]).exists()]
 
 
+def missing_anchors(page: Path) -> list[str]:
+    """Links (a bare ``#anchor`` too) whose anchor no heading of their markdown page has."""
+    from fixture_bench.cards import markdown_anchors
+
+    text = INLINE_CODE.sub("", FENCE.sub("", page.read_text(encoding="utf-8")))
+    out = []
+    for t in (m.group(1) for m in LINK.finditer(text)):
+        target, _, anchor = t.partition("#")
+        if not anchor or re.match(r"^[a-z][a-z0-9+.-]*:", t):
+            continue
+        path = page.parent / target if target else page
+        if path.suffix == ".md" and path.is_file() and anchor not in markdown_anchors(path.read_text(encoding="utf-8")):
+            out.append(t)
+    return out
+
+
 @pytest.mark.parametrize("page", PAGES, ids=[str(p.relative_to(ROOT)) for p in PAGES])
 def test_relative_links_resolve(page):
     assert missing_targets(page) == [], f"{page.relative_to(ROOT)} links to files that do not exist"
+
+
+@pytest.mark.parametrize("page", PAGES, ids=[str(p.relative_to(ROOT)) for p in PAGES])
+def test_anchors_resolve(page):
+    assert missing_anchors(page) == [], f"{page.relative_to(ROOT)} links to headings that do not exist"
+
+
+@pytest.mark.parametrize(
+    "text, missing",
+    [
+        ("# Part one\n[a](#part-one) [b](other.md#part-two)", []),
+        ("# Part one\n[a](#part-1)", ["#part-1"]),
+        ("[a](other.md#part-three)", ["other.md#part-three"]),
+        ("[a](https://example.org/x.md#nowhere) [b](data.json#x) `[c](#in-code)`", []),
+    ],
+    ids=["existing", "missing-on-the-same-page", "missing-on-another-page", "url-non-markdown-code"],
+)
+def test_the_anchor_checker_finds_what_it_should(tmp_path, text, missing):
+    (tmp_path / "other.md").write_text("# Other\n## Part two\n")
+    (tmp_path / "data.json").write_text("{}")
+    page = tmp_path / "page.md"
+    page.write_text(text)
+    assert missing_anchors(page) == missing
 
 
 def test_readme_links_into_docs():
