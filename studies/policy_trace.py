@@ -15,6 +15,8 @@ episode's every step.
 from __future__ import annotations
 
 import argparse
+import shlex
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +24,7 @@ import torch
 
 import fixture_bench  # noqa: F401  (registers the tasks)
 from fixture_bench.io import atomic_write_json
+from fixture_bench.results.provenance import describe_machine
 from fixture_bench.learners import load_checkpoint
 from fixture_bench.harness.record import checkpoint_env_kwargs, state_checkpoint_policy
 from fixture_bench.vector.single_env import make_single_env
@@ -108,6 +111,7 @@ def main(argv=None) -> dict:
     if any(t < 1 for t in a.steps):
         ap.error(f"--steps are 1-based, got {a.steps}")
     seeds = list(range(a.first_seed, a.first_seed + a.episodes))
+    machine = describe_machine()  # the git state now, before any edit during the run
     episodes = trace(a.checkpoint, a.fixture, seeds, a.keys)
     rows = summarize(episodes, a.keys, sorted(set(a.steps)))
     k = sum(ep["first_success"] is not None for ep in episodes)
@@ -117,7 +121,7 @@ def main(argv=None) -> dict:
         cells = [f"{r[key][0]:.4g} [{r[key][1]:.4g}, {r[key][2]:.4g}]" for key in (*a.keys, *BUILT_IN)]
         print(f"{r['step']} | " + " | ".join(cells) + " | " + ", ".join(f"{x:+.2f}" for x in r["action_median"]))
     out = dict(checkpoint=str(a.checkpoint), fixture=a.fixture, seeds=seeds, keys=a.keys, summary=rows,
-               episodes=episodes)
+               episodes=episodes, machine=machine, command="python " + " ".join(shlex.quote(x) for x in sys.argv))
     if a.out:
         atomic_write_json(a.out, out)
     return out

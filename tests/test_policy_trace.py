@@ -37,7 +37,10 @@ def test_policy_trace_of_an_untrained_checkpoint(tiny_sac_checkpoint, load_scrip
     assert len({s["reference_distance"] for s in episodes[0]["steps"]}) > 10
     printed = capsys.readouterr().out
     assert "success_once 0/3" in printed and "reference_distance median [p10, p90]" in printed
-    assert json.loads(out_file.read_text())["summary"] == json.loads(json.dumps(out["summary"]))
+    written = json.loads(out_file.read_text())
+    assert written["summary"] == json.loads(json.dumps(out["summary"]))
+    # the file says what ran it: the command and the checkout's commit when it started
+    assert written["command"].startswith("python ") and len(written["machine"]["git"]["commit"]) == 40
     with pytest.raises(FileExistsError):
         mod.main(args)  # the JSON is not silently overwritten
     with pytest.raises(ValueError, match=r"no per-step info \['bolt_angle_deg'\]; its scalar entries: .*reference_distance"):
