@@ -226,6 +226,8 @@ def noise_and_timing(env) -> dict:
         "sigma_across_mm": u.sigma_across_m * 1000,
         "sigma_vertical_mm": u.sigma_vertical_m * 1000,
         "motor_noise": u.motor_noise,
+        # only where set, so that every earlier table's parameters stay as they were
+        **({"motor_noise_rot": u.motor_noise_rot} if u.motor_noise_rot > 0 else {}),
         "sim_freq_hz": c.sim_freq,
         "control_freq_hz": c.control_freq,
         # the episodes' length as run: the env's time limit (a gym.make max_episode_steps overrides the registry's)

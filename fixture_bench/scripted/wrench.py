@@ -91,6 +91,14 @@ WRENCH_POLICIES = {
     "turn_about_grasp": partial(WrenchTurn, center="grasp"),
     # without a support, pressing down only pushes the jaw down the head: hold the hand level instead
     "turn_about_grasp_level": partial(WrenchTurn, center="grasp", press_m=0.0),
+    # Commanded to 45 degrees instead of 36, for a nut that runs down its thread (WrenchConfig.bolt_running_torque_nm):
+    # under the compliant hand the 36-degree turns stall at 26-30 degrees against its constant torque, the target's
+    # lead too small to hold it (docs/tasks/wrench.md, "A nut that runs down its thread"; calibrated on seeds 0-15)
+    "turn_about_estimate_to45": partial(WrenchTurn, center="estimate", final_deg=45.0),
+    "turn_about_grasp_to45": partial(WrenchTurn, center="grasp", final_deg=45.0),
+    "turn_about_grasp_level_to45": partial(WrenchTurn, center="grasp", press_m=0.0, final_deg=45.0),
+    # the fast turn (>= 5 degrees a step): level, 6 degrees a step
+    "turn_about_grasp_fast_to45": partial(WrenchTurn, center="grasp", press_m=0.0, rate_deg=6.0, final_deg=45.0),
 }
 
 
@@ -108,6 +116,8 @@ def funnel_parameters(env) -> dict:
         "ee_action_limit_mm": ee_action_limit_mm(env),
         "wrench_friction": c.wrench_friction,
         "bolt_friction": c.bolt_friction,
+        # only where set, so that the default task's parameters are those of before
+        **({"bolt_running_torque_nm": c.bolt_running_torque_nm} if c.bolt_running_torque_nm is not None else {}),
     } | noise_and_timing(env)
 
 

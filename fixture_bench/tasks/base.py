@@ -46,6 +46,8 @@ FAR_REWARD = -1.0
 SIM_BACKENDS = ("auto", "cpu", "physx_cpu", "gpu", "cuda", "physx_cuda")
 """ManiSkill's ``sim_backend`` names; the CUDA ones (``gpu``, ``cuda``, ``physx_cuda``) take a device index too
 (``physx_cuda:1``)."""
+ROTATION_ACTION_MODES = ("pd_ee_delta_pose_held", "pd_ee_impedance_pose_held")
+"""The control modes whose action carries a rotation (dims 3:6): the ones ``UncertaintyConfig.motor_noise_rot`` acts on."""
 IMPEDANCE_TARGET_FLOORS = ("workspace", "workspace_minus_lead")
 """The rules for the floor (z) of an impedance mode's target box (the task configs' ``impedance_target_floor``,
 docs/impedance.md): ``workspace``, the IK modes' floor (``tcp_workspace_low_m``'s z); ``workspace_minus_lead``, that
@@ -90,10 +92,14 @@ class UncertaintyConfig:
     motor_noise: float = 0.0
     """Std of Gaussian noise added to each translation action component, in action units (1 = the held modes'
     ``EE_DELTA_POS_LIMIT_M``, 2 cm)."""
+    motor_noise_rot: float = 0.0
+    """Std of Gaussian noise added to each rotation action component (the 6-D pose modes' drx, dry, drz), in action
+    units (1 = their 0.1 rad); 0 (default) draws nothing, so the translation noise is that of before. Only the modes
+    in ``ROTATION_ACTION_MODES`` have a rotation to perturb: any other refuses a value above 0."""
 
     def __post_init__(self):
-        check_fields(self, "UncertaintyConfig", ("sigma_along_m", "sigma_across_m", "sigma_vertical_m", "motor_noise"),
-                     check_nonnegative)
+        check_fields(self, "UncertaintyConfig", ("sigma_along_m", "sigma_across_m", "sigma_vertical_m", "motor_noise",
+                                                 "motor_noise_rot"), check_nonnegative)
 
     @classmethod
     def oracle(cls) -> "UncertaintyConfig":
@@ -311,6 +317,7 @@ class FixtureTaskEnv(BaseEnv):
         self.infeasible_fixture = infeasible_fixture
         self._layout_seed = layout_seed
         self._motor_gen: Optional[torch.Generator] = None
+        self._motor_rot_gen: Optional[torch.Generator] = None
         self._field_gain_scale: Optional[torch.Tensor] = None
         self.max_fixture_speed_m_per_s = 2 * min(self.fixture_spec.geometry.half_size_m) * _sim_freq(kwargs, self.cfg.sim_freq)
         if fixture_schedule is not None:
@@ -318,6 +325,10 @@ class FixtureTaskEnv(BaseEnv):
         if kwargs.get("control_mode") is None:
             kwargs["control_mode"] = self.default_control_mode
         self._check_control_mode(kwargs["control_mode"], allow_unsupported_control_mode)
+        if self.uncertainty.motor_noise_rot > 0 and kwargs["control_mode"] not in ROTATION_ACTION_MODES:
+            raise ValueError(f"motor_noise_rot={self.uncertainty.motor_noise_rot} perturbs the rotation action (drx, dry, drz) of "
+                             f"the 6-D pose modes {ROTATION_ACTION_MODES}; control_mode {kwargs['control_mode']!r} has none: "
+                             "pass uncertainty={'motor_noise_rot': 0.0}")
         self._check_control_rate(kwargs)
         self._check_impedance_target_floor(kwargs["control_mode"])
         super().__init__(*args, robot_uids=robot_uids, **kwargs)
@@ -619,6 +630,11 @@ class FixtureTaskEnv(BaseEnv):
             if self._motor_gen is None:
                 self._motor_gen = torch.Generator(device=self.device)
             self._motor_gen.manual_seed(int(self._episode_seed[0]) if self._episode_seed is not None else 0)
+            if self.uncertainty.motor_noise_rot > 0:
+                if self._motor_rot_gen is None:
+                    self._motor_rot_gen = torch.Generator(device=self.device)
+                # the episode's seed moved past any reset seed (those are < 2**31), a stream apart from the translation's
+                self._motor_rot_gen.manual_seed((int(self._episode_seed[0]) if self._episode_seed is not None else 0) + 2**32)
 
     def _episode_uniform(self, env_idx: torch.Tensor):
         """``u(low, high)``: one draw per env of ``env_idx`` from its episode RNG, ``(len(env_idx),)`` float32 on
@@ -917,6 +933,11 @@ class FixtureTaskEnv(BaseEnv):
         if self.uncertainty.motor_noise > 0:
             noise = torch.zeros_like(a)
             noise[:, :3] = torch.randn(a.shape[0], 3, generator=self._motor_gen, device=self.device) * self.uncertainty.motor_noise
+            a = a + noise
+        if self.uncertainty.motor_noise_rot > 0:
+            # its own generator, so that the translation noise of a seed is the same with it or without
+            noise = torch.zeros_like(a)
+            noise[:, 3:6] = torch.randn(a.shape[0], 3, generator=self._motor_rot_gen, device=self.device) * self.uncertainty.motor_noise_rot
             a = a + noise
         if bool(self._field_on.any()):
             pos, quat = self._fixture_world_pose(self._field_pose, slice(None))

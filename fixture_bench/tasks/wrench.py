@@ -9,7 +9,7 @@ without a rebuild a seed's rollout depends on the episodes the env ran before (d
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any, Literal, Optional
 
 import numpy as np
@@ -36,6 +36,12 @@ BOLT_SWING_DAMPING_NMS = 10.0
 """The drive that holds the bolt's head upright on its stud (the joint's zero cone limit does not)."""
 BOLT_MAX_ANGULAR_VELOCITY = 1e4
 """PhysX's angular-velocity clamp of the head (its default of 100 capped the joint-held head at 0.48 rad/s)."""
+BOLT_RUNNING_DAMPING_NMS = 1e4
+"""The twist drive's damping under ``WrenchConfig.bolt_running_torque_nm``, N·m·s/rad: any turn faster than T / this
+(1e-4 rad/s at 1 N·m) saturates the drive at its force limit T, so below T the head creeps at most T / this."""
+BOLT_M8_PREVAILING_TORQUE_NM = 0.85
+"""ISO 2320:2015's least first-removal prevailing torque of an M8 prevailing-torque nut, N·m (the smallest running
+torque a conforming M8 lock nut shows; source and caveat in docs/tasks/wrench.md, "A nut that runs down its thread")."""
 
 
 def turning_rate(final_angles_deg, target_deg: float = SUCCESS_ANGLE_DEG) -> float:
@@ -52,6 +58,23 @@ def turning_rate(final_angles_deg, target_deg: float = SUCCESS_ANGLE_DEG) -> flo
         raise ValueError(f"turning_rate got non-finite angles: {a[~np.isfinite(a)].tolist()}")
     check_positive("target_deg", target_deg, unit="degrees")
     return float(np.clip(a / target_deg, 0.0, 1.0).mean())
+
+
+def check_running_torque(cfg) -> None:
+    """``WrenchConfig.bolt_running_torque_nm``: None, or a positive finite N·m; not beside a changed viscous drive,
+    which it replaces (a changed ``bolt_damping_nms`` or ``bolt_torque_limit_nm`` would be silently unused)."""
+    t = cfg.bolt_running_torque_nm
+    if t is None:
+        return
+    if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t) or t <= 0:
+        raise ValueError(f"WrenchConfig.bolt_running_torque_nm must be None (the viscous drive) or a positive finite torque "
+                         f"in N·m, e.g. BOLT_M8_PREVAILING_TORQUE_NM = {BOLT_M8_PREVAILING_TORQUE_NM}; got {t!r}")
+    defaults = {f.name: f.default for f in fields(cfg)}
+    for name in ("bolt_damping_nms", "bolt_torque_limit_nm"):
+        if getattr(cfg, name) != defaults[name]:
+            raise ValueError(f"WrenchConfig.bolt_running_torque_nm={t} replaces the viscous drive, so {name}="
+                             f"{getattr(cfg, name)!r} would be unused: leave {name} at its default ({defaults[name]}) "
+                             "or set bolt_running_torque_nm=None")
 
 
 @dataclass(frozen=True)
@@ -86,6 +109,13 @@ class WrenchConfig:
     needs, so that the rate law holds over the whole task."""
     bolt_friction: float = 0.4
     """Static and dynamic friction coefficient of the bolt's head and stud."""
+    bolt_running_torque_nm: Optional[float] = None
+    """Opt-in: a nut that runs down its thread. None (default, the task as it shipped): the viscous drive of
+    ``bolt_damping_nms`` / ``bolt_torque_limit_nm``. A value T, N·m (positive, finite): a constant (Coulomb) resisting
+    torque instead: the head does not turn under less than T and resists with T whatever its speed (the twist drive
+    with velocity target 0, damping ``BOLT_RUNNING_DAMPING_NMS`` and a limit of T for each physics step). ``BOLT_M8_PREVAILING_TORQUE_NM``
+    (0.85) is ISO 2320's least prevailing torque of an M8 nut (docs/tasks/wrench.md, "A nut that runs down its thread").
+    Refused beside a changed ``bolt_damping_nms`` or ``bolt_torque_limit_nm``, which it replaces."""
     # --- the wrench
     jaw_clearance_m: float = 0.0001
     """Gap between each jaw face and the flat it grips."""
@@ -167,6 +197,7 @@ class WrenchConfig:
     def __post_init__(self):
         check_impedance_target_floor(self.impedance_target_floor, "WrenchConfig.impedance_target_floor")
         check_grip_force_limit(self.grip_force_limit_n, "WrenchConfig.grip_force_limit_n")
+        check_running_torque(self)
         check_fields(self, "WrenchConfig", (
             "head_across_flats_m", "head_height_m", "head_mid_height_m", "stud_radius_m", "bolt_damping_nms", "bolt_inertia_kgm2",
             "bolt_mass_kg", "bolt_torque_limit_nm", "jaw_clearance_m", "jaw_arm_width_m", "jaw_back_thickness_m", "jaw_front_m",
@@ -347,8 +378,15 @@ class FixtureWrenchEnv(FixtureTaskEnv):
             d.set_limit_cone(0.0, 0.0)
             d.set_drive_property_swing(BOLT_SWING_STIFFNESS_NM_PER_RAD, BOLT_SWING_DAMPING_NMS)
             d.set_limit_twist(-math.pi, math.pi)
-            # no stiffness: torque = -damping * twist velocity, up to the force limit (the turning law)
-            d.set_drive_property_twist(0.0, c.bolt_damping_nms, c.bolt_torque_limit_nm, "force")
+            if c.bolt_running_torque_nm is None:
+                # no stiffness: torque = -damping * twist velocity, up to the force limit (the turning law)
+                d.set_drive_property_twist(0.0, c.bolt_damping_nms, c.bolt_torque_limit_nm, "force")
+            else:
+                # a nut running down its thread: a damping so large that any turn saturates the limit, so the drive
+                # resists with the running torque whatever the speed and holds the head below it (Coulomb friction).
+                # PhysX reads a D6 drive's limit as an impulse per physics step (measured: a limit L held the head
+                # against torques up to L x sim_freq, tests/test_wrench_running_torque.py), hence T / sim_freq.
+                d.set_drive_property_twist(0.0, BOLT_RUNNING_DAMPING_NMS, c.bolt_running_torque_nm / self.sim_freq, "force")
         return self.head
 
     def _build_wrench(self):
