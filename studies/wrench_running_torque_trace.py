@@ -9,7 +9,7 @@ wrench turned about the vertical (degrees, tightening positive) and the jaw cent
 the head's axis (mm; the jaw's slot lets it slide out along the handle). Calibration uses seeds 0-15 only; traces of funnel seeds read 1000-1039 after the run.
 
     PYTHONPATH=. python studies/wrench_running_torque_trace.py --seeds 0-15 [--torque 0.85] [--floor workspace]
-        [--runs turn_about_estimate:optimal turn_about_grasp_level:none ...] [--json-out FILE]
+        [--motor-noise 0.18 --motor-noise-rot 0.096] [--runs turn_about_estimate:optimal ...] [--json-out FILE]
 """
 
 from __future__ import annotations
@@ -31,8 +31,8 @@ from fixture_bench.tasks.base import IMPEDANCE_TARGET_FLOORS  # noqa: E402
 from fixture_bench.tasks.wrench import BOLT_M8_PREVAILING_TORQUE_NM  # noqa: E402
 from fixture_bench.vector.vec_env import freeze_imports_out_of_gc  # noqa: E402
 
-DEFAULT_RUNS = ("turn_about_estimate:optimal", "turn_about_estimate:none", "turn_about_estimate:blocking",
-                "turn_about_grasp_level:none", "turn_about_grasp_fast:none", "turn_about_grasp:none")
+DEFAULT_RUNS = ("turn_about_estimate_to45:optimal", "turn_about_estimate_to45:none", "turn_about_estimate_to45:blocking",
+                "turn_about_grasp_level_to45:none", "turn_about_grasp_fast_to45:none", "turn_about_grasp_to45:none")
 FIXTURES = ("none", "optimal", "suboptimal", "blocking")
 
 
@@ -59,6 +59,8 @@ def main(argv: list[str]) -> int:
                     help="bolt_running_torque_nm, N·m, or 'viscous' (the task's default drive)")
     ap.add_argument("--control-mode", default="pd_ee_impedance_pose_held", choices=("pd_ee_impedance_pose_held", "pd_ee_delta_pose_held"))
     ap.add_argument("--floor", default="workspace", choices=IMPEDANCE_TARGET_FLOORS)
+    ap.add_argument("--motor-noise", type=float, default=None, help="UncertaintyConfig.motor_noise (default: the task's 0.1)")
+    ap.add_argument("--motor-noise-rot", type=float, default=0.0, help="UncertaintyConfig.motor_noise_rot (default 0)")
     ap.add_argument("--runs", nargs="+", default=list(DEFAULT_RUNS), help="POLICY:FIXTURE pairs")
     ap.add_argument("--json-out", type=Path, default=None)
     args = ap.parse_args(argv)
@@ -79,8 +81,9 @@ def main(argv: list[str]) -> int:
         task_config = {"bolt_running_torque_nm": args.torque}
         if args.control_mode != "pd_ee_delta_pose_held":  # the IK mode refuses any floor but its workspace's
             task_config["impedance_target_floor"] = args.floor
+        noise = {"motor_noise_rot": args.motor_noise_rot} | ({} if args.motor_noise is None else {"motor_noise": args.motor_noise})
         env = gym.make("FixtureWrench-v1", control_mode=args.control_mode, obs_mode="state_dict", sim_backend="physx_cpu",
-                       render_backend="cpu", task_config=task_config)
+                       render_backend="cpu", task_config=task_config, uncertainty=noise)
         u = env.unwrapped
         wins = 0
         for seed in args.seeds:
