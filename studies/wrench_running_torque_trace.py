@@ -9,7 +9,8 @@ wrench turned about the vertical (degrees, tightening positive) and the jaw cent
 the head's axis (mm; the jaw's slot lets it slide out along the handle). Calibration uses seeds 0-15 only; traces of funnel seeds read 1000-1039 after the run.
 
     PYTHONPATH=. python studies/wrench_running_torque_trace.py --seeds 0-15 [--torque 0.85] [--floor workspace]
-        [--motor-noise 0.18 --motor-noise-rot 0.096] [--runs turn_about_estimate:optimal ...] [--json-out FILE]
+        [--motor-noise 0.18 --motor-noise-rot 0.096] [--start off_head --max-steps 50 --sigma-along 0.001
+        --sigma-vertical 0.0011] [--runs turn_about_estimate_to45:optimal engage_guide_turn_accum:optimal ...] [--json-out FILE]
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from mani_skill.utils.geometry.rotation_conversions import matrix_to_axis_angle,
 
 import fixture_bench  # noqa: E402,F401
 from fixture_bench.scripted import observation_extras, scripted_policies  # noqa: E402
+from fixture_bench.scripted.common import WithCommandedTarget  # noqa: E402
 from fixture_bench.tasks.base import IMPEDANCE_TARGET_FLOORS  # noqa: E402
 from fixture_bench.tasks.wrench import BOLT_M8_PREVAILING_TORQUE_NM  # noqa: E402
 from fixture_bench.vector.vec_env import freeze_imports_out_of_gc  # noqa: E402
@@ -61,6 +63,10 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--floor", default="workspace", choices=IMPEDANCE_TARGET_FLOORS)
     ap.add_argument("--motor-noise", type=float, default=None, help="UncertaintyConfig.motor_noise (default: the task's 0.1)")
     ap.add_argument("--motor-noise-rot", type=float, default=0.0, help="UncertaintyConfig.motor_noise_rot (default 0)")
+    ap.add_argument("--start", default="engaged", choices=("engaged", "off_head"), help="WrenchConfig.start")
+    ap.add_argument("--max-steps", type=int, default=50, help="episode length (the task's 50)")
+    ap.add_argument("--sigma-along", type=float, default=None, help="UncertaintyConfig.sigma_along_m (default: the task's)")
+    ap.add_argument("--sigma-vertical", type=float, default=None, help="UncertaintyConfig.sigma_vertical_m (default: the task's)")
     ap.add_argument("--runs", nargs="+", default=list(DEFAULT_RUNS), help="POLICY:FIXTURE pairs")
     ap.add_argument("--json-out", type=Path, default=None)
     args = ap.parse_args(argv)
@@ -78,17 +84,20 @@ def main(argv: list[str]) -> int:
     freeze_imports_out_of_gc()
     rows = []
     for name, fx in runs:
-        task_config = {"bolt_running_torque_nm": args.torque}
+        task_config = {"bolt_running_torque_nm": args.torque, "start": args.start}
         if args.control_mode != "pd_ee_delta_pose_held":  # the IK mode refuses any floor but its workspace's
             task_config["impedance_target_floor"] = args.floor
         noise = {"motor_noise_rot": args.motor_noise_rot} | ({} if args.motor_noise is None else {"motor_noise": args.motor_noise})
+        noise |= ({} if args.sigma_along is None else {"sigma_along_m": args.sigma_along})
+        noise |= ({} if args.sigma_vertical is None else {"sigma_vertical_m": args.sigma_vertical})
         env = gym.make("FixtureWrench-v1", control_mode=args.control_mode, obs_mode="state_dict", sim_backend="physx_cpu",
-                       render_backend="cpu", task_config=task_config, uncertainty=noise)
+                       render_backend="cpu", task_config=task_config, uncertainty=noise, max_episode_steps=args.max_steps)
         u = env.unwrapped
         wins = 0
         for seed in args.seeds:
-            p = policies[name](num_envs=1)
             env.reset(seed=seed, options={"fixture": fx})
+            # the accumulated-target policies read the commanded target (as the funnel runs them)
+            p = WithCommandedTarget(policies[name](num_envs=1), env) if name.endswith("_accum") else policies[name](num_envs=1)
             p.reset()
             arm = u.agent.controller.controllers["arm"]  # rebuilt at every reset: take it after
             compliant = hasattr(arm, "target_pose_at_base")
@@ -105,7 +114,8 @@ def main(argv: list[str]) -> int:
             r0_tcp = quaternion_to_matrix(u.agent.tcp.pose.q)
             r0_wrench = quaternion_to_matrix(u.wrench.pose.q)
             off_axis = 0.0
-            for t in range(u.max_episode_steps if hasattr(u, "max_episode_steps") else 50):
+            turn_z, turn_from = [], None  # the jaw's height while the bolt turns (past 1 degree, short of 29.5)
+            for t in range(args.max_steps):
                 _, _, term, trunc, info = env.step(p(observation_extras(u)))
                 z = float(info["jaw_height_offset"][0])
                 zmin, zmax = min(zmin, z), max(zmax, z)
@@ -117,6 +127,10 @@ def main(argv: list[str]) -> int:
                     lead_pos = max(lead_pos, float(torch.linalg.norm(gp[0, :2] - tp[0, :2])))
                     on_floor += abs(float(gp[0, 2]) - low_z) < 1e-4
                 off_axis = max(off_axis, float(torch.linalg.norm(u.wrench_head_pos[0, :2] - u.reference_pos_true()[0, :2])))
+                ang = float(info["bolt_angle_deg"][0])
+                if 1.0 < ang < 29.5:
+                    turn_z.append(z)
+                    turn_from = t + 1 if turn_from is None else turn_from
                 if reached is None and bool(info["success"][0]):
                     reached = t + 1
                 if bool(term[0]) or bool(trunc[0]):
@@ -130,7 +144,8 @@ def main(argv: list[str]) -> int:
                        k_lead_xy_n=round(k_t * lead_pos, 2), steps_target_on_floor=on_floor,
                        hand_turn_deg=round(_turn_deg(quaternion_to_matrix(u.agent.tcp.pose.q), r0_tcp), 2),
                        wrench_turn_deg=round(_turn_deg(quaternion_to_matrix(u.wrench.pose.q), r0_wrench), 2),
-                       max_jaw_off_axis_mm=round(1e3 * off_axis, 2))
+                       max_jaw_off_axis_mm=round(1e3 * off_axis, 2), bolt_past_1deg_at_step=turn_from,
+                       jaw_height_while_turning_mm=[round(1e3 * min(turn_z), 2), round(1e3 * max(turn_z), 2)] if turn_z else None)
             rows.append(row)
             print(row, flush=True)
         print(f"== {name} {fx}: {wins}/{len(args.seeds)}", flush=True)
