@@ -113,8 +113,9 @@ class WrenchConfig:
     """Opt-in: a nut that runs down its thread. None (default, the task as it shipped): the viscous drive of
     ``bolt_damping_nms`` / ``bolt_torque_limit_nm``. A value T, N·m (positive, finite): a constant (Coulomb) resisting
     torque instead: the head does not turn under less than T and resists with T whatever its speed (the twist drive
-    with velocity target 0, damping ``BOLT_RUNNING_DAMPING_NMS`` and a limit of T for each physics step). ``BOLT_M8_PREVAILING_TORQUE_NM``
-    (0.85) is ISO 2320's least prevailing torque of an M8 nut (docs/tasks/wrench.md, "A nut that runs down its thread").
+    with velocity target 0, damping ``BOLT_RUNNING_DAMPING_NMS`` and a limit of T for each physics step).
+    ``BOLT_M8_PREVAILING_TORQUE_NM`` (0.85) is ISO 2320's least prevailing torque of an M8 nut (docs/tasks/wrench.md,
+    "A nut that runs down its thread").
     Refused beside a changed ``bolt_damping_nms`` or ``bolt_torque_limit_nm``, which it replaces."""
     # --- the wrench
     jaw_clearance_m: float = 0.0001
@@ -384,8 +385,8 @@ class FixtureWrenchEnv(FixtureTaskEnv):
             else:
                 # a nut running down its thread: a damping so large that any turn saturates the limit, so the drive
                 # resists with the running torque whatever the speed and holds the head below it (Coulomb friction).
-                # PhysX reads a D6 drive's limit as an impulse per physics step (measured: a limit L held the head
-                # against torques up to L x sim_freq, tests/test_wrench_running_torque.py), hence T / sim_freq.
+                # PhysX reads a D6 drive's limit as an impulse per physics step (a limit L held the free head against
+                # torques up to L x sim_freq; docs/tasks/wrench.md, "A nut that runs down its thread"), hence T / sim_freq.
                 d.set_drive_property_twist(0.0, BOLT_RUNNING_DAMPING_NMS, c.bolt_running_torque_nm / self.sim_freq, "force")
         return self.head
 
