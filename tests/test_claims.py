@@ -132,13 +132,23 @@ def wrench_funnel() -> dict:
     for r in (imp, imp100):
         assert r["physics"]["control_mode"] == "pd_ee_impedance_pose_held" and r["config"]["accumulated_target_policies"]
     assert '"max_episode_steps": 100' in imp100["command"] and "max_episode_steps" not in imp["command"]
+    # a nut that runs down its thread (ISO 2320's M8 prevailing torque) under the same mode: the engaged start with
+    # the task's noise, and the off-head start's registered 50 steps
+    rt = _load("experiments/wrench_running_torque_impedance/results/20261225T151849Z_cpu-2core.json")
+    rt_off = _load("experiments/wrench_running_torque_impedance/results_off_head/20261225T153319Z_cpu-2core.json")
+    for r in (rt, rt_off):
+        assert '"bolt_running_torque_nm": 0.85' in r["command"] and r["physics"]["control_mode"] == "pd_ee_impedance_pose_held"
+    assert '"start": "off_head"' in rt_off["command"] and "max_episode_steps" not in rt_off["command"]
     return dict(probe=_funnel_rate(run, "turn_about_estimate", "optimal"),
                 level=_funnel_rate(run, "turn_about_grasp_level", "none"),
                 off_probe=_funnel_rate(off, "engage_guide_turn", "optimal"), off_best=_best_none(off, "engage_guide_turn"),
                 imp_probe=_funnel_rate(imp, "engage_guide_turn_accum", "optimal"),
                 imp_best=_best_none(imp, "engage_guide_turn_accum"),
                 imp100_probe=_funnel_rate(imp100, "engage_guide_turn_accum", "optimal"),
-                imp100_best=_best_none(imp100, "engage_guide_turn_accum"))
+                imp100_best=_best_none(imp100, "engage_guide_turn_accum"),
+                rt_probe=_funnel_rate(rt, "turn_about_estimate_to45", "optimal"), rt_best=_best_none(rt, "turn_about_estimate_to45"),
+                rt_off_probe=_funnel_rate(rt_off, "engage_guide_turn_accum", "optimal"),
+                rt_off_best=_best_none(rt_off, "engage_guide_turn_accum"))
 
 
 def shallow_funnel() -> dict:
@@ -260,7 +270,9 @@ CLAIMS = {
                            "{off_probe} with the support as a guide, the best no-support strategy {off_best}; the same "
                            "under the paper's compliant control (opt-in `pd_ee_impedance_pose_held`, policies written "
                            "for its target): {imp_probe} against {imp_best} in the 50-step episode, {imp100_probe} "
-                           "against {imp100_best} in 100 steps",
+                           "against {imp100_best} in 100 steps; with a nut that runs down its thread (opt-in "
+                           "`bolt_running_torque_nm`, ISO 2320's 0.85 N·m for an M8) under it: {rt_probe} against "
+                           "{rt_best} seated, {rt_off_probe} against {rt_off_best} off the head in 50 steps",
                            wrench_funnel),
     "shallow-funnel": Claim("… the shallow insertion", "the probe {probe} with the stop, the best search without it "
                             "{search} (the slot's end wall does the stop's job); Kim & Seo's face pinch on a jig (opt-in "
