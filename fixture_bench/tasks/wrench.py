@@ -105,8 +105,11 @@ class WrenchConfig:
     bolt_mass_kg: float = 0.05
     """Mass of the head, kg (its joint holds it in place; the mass only conditions the solver)."""
     bolt_torque_limit_nm: float = 5.0
-    """The most torque the bolt's resistance can give (the drive's force limit), N·m: far above what the turn
-    needs, so that the rate law holds over the whole task."""
+    """The drive's force limit as the task passes it to PhysX, which reads a D6 drive's limit as an impulse per
+    physics step: the resistance's cap is this × ``sim_freq`` (500 N·m at 100 Hz), not this many N·m
+    (tests/test_wrench_running_torque.py measures the reading: a limit of T / sim_freq holds the head against 0.94 T and
+    lets 1.06 T turn it). Either way far above what the turn needs, so the rate
+    law holds over the whole task; kept as shipped (FixtureWrench-v1's physics)."""
     bolt_friction: float = 0.4
     """Static and dynamic friction coefficient of the bolt's head and stud."""
     bolt_running_torque_nm: Optional[float] = None
