@@ -42,6 +42,12 @@ steps), and lists the first violating step of each such episode:
   (their files lack ``diagnostic_checks``) counted it as a failure;
 - ``hand_too_fast``: the TCP's displacement per control step stays below ``hand_speed_bound_m_s`` (the arm itself:
   the IK of ``pd_ee_delta_pos`` can whip the simulated arm faster than a real Panda moves);
+- ``hand_turns_too_fast`` (a diagnostic): the TCP's rotation angle over each physics step (from its orientation
+  after each, the task's ``physics_step_hook``), divided by the physics step's duration, stays below
+  ``hand_rotation_bound_rad_s`` (libfranka's Cartesian rotation limit): the arm itself turning faster than a real
+  Panda's controller allows (it aborts the motion there). Measured from poses, not from PhysX's reported angular velocity;
+- ``joint_too_fast`` (a diagnostic): each arm joint's position change over each physics step, divided by its
+  duration, stays below its bound in ``joint_speed_bounds_rad_s`` (libfranka's joint velocity limits);
 - ``blocked_success``: no success under the blocking fixture (insertion is geometrically impossible there; a
   success means the peg passed through the wall);
 - ``exceptions``: nothing raises (recorded with its traceback; the run goes on with the next episode);
@@ -111,6 +117,14 @@ class RobustnessConfig:
     Franka's Cartesian translation limit is 1.7 m/s (datasheet), plus
     0.3 m/s for the peg's centre swinging about the TCP (a lever of <= 6 cm at the wrist's 2.6 rad/s limit gives
     0.16). Measured under random pd_ee_delta_pos actions: TCP <= 1.02 m/s, peg displacement <= 1.2 m/s."""
+    hand_rotation_bound_rad_s: float = 2.5
+    """Fastest the TCP may turn, rad/s (the ``hand_turns_too_fast`` diagnostic): libfranka's Cartesian rotation limit,
+    ``kMaxRotationalVelocity`` in ``include/franka/rate_limiting.h`` (2.5 rad/s before its packet-loss margin of
+    3 packets x 1 ms x 25 rad/s^2 and its 1e-3 epsilon)."""
+    joint_speed_bounds_rad_s: tuple[float, ...] = (2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61)
+    """Fastest each of the 7 arm joints may move, rad/s, joint 1 first (the ``joint_too_fast`` diagnostic): libfranka's
+    ``kMaxJointVelocity`` in ``include/franka/rate_limiting.h`` (2.175 for joints 1-4, 2.61 for 5-7, before its
+    packet-loss margin of 3 packets x 1 ms x the joint's acceleration limit and its 1e-3 epsilon)."""
     reach_radius_m: float = 1.18
     """Farthest the peg's centre can be from the arm's shoulder while held, metres: the Panda's reach (0.855 m,
     datasheet) + flange to TCP (0.107 + 0.103 m in ManiSkill's panda) + TCP to the peg's centre (<= 0.06 m) +
@@ -184,7 +198,8 @@ class RobustnessConfig:
             v = getattr(self, k)
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"RobustnessConfig.{k} must be an int >= 1, got {v!r}")
-        for k in ("hand_speed_bound_m_s", "max_rss_growth", "retreat_step_m", "retreat_max_m", "retreat_speed_m_s"):
+        check_joint_speed_bounds(self.joint_speed_bounds_rad_s)
+        for k in ("hand_speed_bound_m_s", "hand_rotation_bound_rad_s", "max_rss_growth", "retreat_step_m", "retreat_max_m", "retreat_speed_m_s"):
             v = getattr(self, k)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"RobustnessConfig.{k} must be a positive number, got {v!r}")
@@ -211,6 +226,21 @@ class RobustnessConfig:
             raise ValueError(f"--env-kwargs-json sets {taken}, which the run sets itself (use --control-mode for the "
                              f"mode); it may not set any of: {', '.join(RUN_SETS_KWARGS)}")
         return extra
+
+
+ARM_JOINTS = 7
+"""The Panda's arm joints (``joint_speed_bounds_rad_s`` has one bound each)."""
+
+
+def check_joint_speed_bounds(bounds) -> None:
+    """``joint_speed_bounds_rad_s``: 7 positive finite numbers (one per arm joint); ValueError naming the value and
+    what is allowed."""
+    allowed = f"{ARM_JOINTS} positive finite numbers, one per Panda arm joint (joint 1 first), rad/s"
+    if not isinstance(bounds, (tuple, list)) or len(bounds) != ARM_JOINTS:
+        raise ValueError(f"RobustnessConfig.joint_speed_bounds_rad_s must be {allowed}, got {bounds!r}")
+    for b in bounds:
+        if isinstance(b, bool) or not isinstance(b, (int, float)) or not math.isfinite(b) or b <= 0:
+            raise ValueError(f"RobustnessConfig.joint_speed_bounds_rad_s must be {allowed}, got {b!r} in {list(bounds)!r}")
 
 
 def check_only_episodes(cfg: RobustnessConfig) -> None:
@@ -304,8 +334,20 @@ def make_envs(cfg: RobustnessConfig) -> dict[tuple[bool, bool, bool], Any]:
             raise ValueError(f"{cfg.env_id} has no attribute {cfg.held_actor!r} to track (held_actor)")
         if not hasattr(env.unwrapped.agent, "is_grasping"):
             raise ValueError(f"{cfg.env_id}'s robot has no is_grasping(): the speed bound needs to know when the peg is held")
+        arm_joint_indices(env.unwrapped)  # checked before the first episode
         envs[c.env_key] = env
     return envs
+
+
+def arm_joint_indices(u) -> list[int]:
+    """Positions in the robot's ``get_qpos()`` of its arm joints (``agent.arm_joint_names``, joint 1 first), one per
+    ``joint_speed_bounds_rad_s`` entry; ValueError for a robot without 7 of them."""
+    names = list(getattr(u.agent, "arm_joint_names", None) or [])
+    active = [j.name for j in u.agent.robot.get_active_joints()]
+    if len(names) != ARM_JOINTS or any(n not in active for n in names):
+        raise ValueError(f"{type(u).__name__}'s robot has arm joints {names!r} (active joints {active!r}): the "
+                         f"joint_too_fast diagnostic needs the Panda's {ARM_JOINTS}")
+    return [active.index(n) for n in names]
 
 
 def feasible_custom_pose(env, rng: np.random.Generator, tries: int = 500) -> np.ndarray:
@@ -375,10 +417,24 @@ def non_finite_keys(obs, reward, info: dict) -> list[str]:
     return bad
 
 
+def rotation_angles_rad(q_wxyz: np.ndarray) -> np.ndarray:
+    """The angle of the rotation between consecutive orientations, radians in [0, pi]: ``q_wxyz`` is (N, 4) unit
+    quaternions (w, x, y, z), the result (N - 1,). ``q`` and ``-q`` are one orientation (angle 0)."""
+    q = np.asarray(q_wxyz, dtype=np.float64)
+    a, b = q[:-1], q[1:]
+    # the relative rotation conj(a) * b: its scalar part is <a, b>, its vector part's norm sin(angle / 2)
+    w = np.abs(np.sum(a * b, axis=1))
+    v = (a[:, :1] * b[:, 1:] - b[:, :1] * a[:, 1:] - np.cross(a[:, 1:], b[:, 1:]))
+    return 2.0 * np.arctan2(np.linalg.norm(v, axis=1), w)  # atan2: exact near 0, where arccos(w) is not
+
+
 CHECKS = ("non_finite", "out_of_workspace", "too_fast", "physics_step_too_fast", "velocity_spike", "hand_too_fast",
-          "blocked_success", "exceptions")
-DIAGNOSTIC_CHECKS = ("velocity_spike",)
-"""Counted and listed, but no failure: PhysX's reported velocity is not the peg's motion (the module docstring)."""
+          "hand_turns_too_fast", "joint_too_fast", "blocked_success", "exceptions")
+DIAGNOSTIC_CHECKS = ("velocity_spike", "hand_turns_too_fast", "joint_too_fast")
+"""Counted and listed, but no failure: PhysX's reported velocity is not the peg's motion (the module docstring);
+the arm's own speed beyond a real Panda's limits is the simulated controller's, measured, not the task's failure."""
+ARM_SPEED_CHECKS = ("hand_turns_too_fast", "joint_too_fast")
+"""The diagnostics a result from before them lacks (the tables show – for them)."""
 
 
 def checks_pass(checks: dict) -> bool:
@@ -390,12 +446,21 @@ class Tally:
     """Per check: ``count`` = episodes with at least one violation, ``steps`` = violating steps; the first violating
     step of each (episode, check) is listed, up to ``limit`` entries. JSON-ready."""
 
-    def __init__(self, limit: int, state: Optional[dict] = None):
+    def __init__(self, limit: int, state: Optional[dict] = None, episodes_done: int = 0):
         self.limit = limit
         s = state or {}
         self.checks = s.get("checks") or {k: {"count": 0, "steps": 0} for k in CHECKS}
+        for k in ARM_SPEED_CHECKS:
+            if k not in self.checks:  # a checkpoint from before them: its first episodes_done episodes went unchecked
+                self.checks[k] = {"count": 0, "steps": 0, "checked_from_episode": episodes_done}
         for k in CHECKS:
             self.checks.setdefault(k, {"count": 0, "steps": 0})  # a check a checkpoint predates
+        for k in ARM_SPEED_CHECKS:
+            self.checks[k].setdefault("checked_from_episode", 0)
+            self.checks[k].setdefault("physics_steps", 0)  # physics steps over the bound (steps: control steps)
+        self.checks["hand_turns_too_fast"].setdefault("max_tcp_angular_speed_rad_s", 0.0)
+        self.checks["joint_too_fast"].setdefault("max_joint_speed_rad_s", [0.0] * ARM_JOINTS)
+        self.checks["joint_too_fast"].setdefault("episodes_per_joint", [0] * ARM_JOINTS)
         self.checks["physics_step_too_fast"].setdefault("max_displacement_speed_m_s", 0.0)
         self.checks["too_fast"].setdefault("max_speed_m_s", 0.0)
         self.checks["too_fast"].setdefault("max_displacement_speed_m_s", 0.0)
@@ -409,6 +474,7 @@ class Tally:
         self.violations: list[dict] = s.get("violations", [])
         self.per_condition: dict[str, dict] = s.get("per_condition", {})
         self._seen: set[tuple[int, str]] = set()  # episodes are never repeated, so this need not survive a resume
+        self._joint_seen: dict[int, set[int]] = {}  # episode -> arm joints (0-based) already counted in episodes_per_joint
 
     def violation(self, check: str, where: dict, detail: dict):
         self.checks[check]["steps"] += 1
@@ -420,13 +486,54 @@ class Tally:
         if len(self.violations) < self.limit:
             self.violations.append(dict(check=check, **where, **detail))
 
+    def joints_over(self, episode: int, joints: list[int]) -> None:
+        """Count ``episode`` once for each arm joint (0-based) in ``joints`` in ``joint_too_fast.episodes_per_joint``."""
+        seen = self._joint_seen.setdefault(episode, set())
+        for j in set(joints) - seen:
+            self.checks["joint_too_fast"]["episodes_per_joint"][j] += 1
+        seen.update(joints)
+
     def cond(self, name: str) -> dict:
-        return self.per_condition.setdefault(name, dict(episodes=0, steps=0, successes=0, dropped=0, max_speed_m_s=0.0,
-                                                        max_displacement_speed_m_s=0.0, max_tcp_speed_m_s=0.0,
-                                                        max_field_magnitude_m=0.0, action_styles={}))
+        c = self.per_condition.setdefault(name, dict(episodes=0, steps=0, successes=0, dropped=0, max_speed_m_s=0.0,
+                                                     max_displacement_speed_m_s=0.0, max_tcp_speed_m_s=0.0,
+                                                     max_field_magnitude_m=0.0, action_styles={}))
+        c.setdefault("max_tcp_angular_speed_rad_s", 0.0)  # a condition a checkpoint from before them recorded
+        c.setdefault("max_joint_speed_rad_s", [0.0] * ARM_JOINTS)
+        return c
 
     def state(self) -> dict:
         return dict(checks=self.checks, violations=self.violations, per_condition=self.per_condition)
+
+
+def arm_speed_checks(cfg: RobustnessConfig, tally: Tally, c: dict, at: dict, path: np.ndarray, sim_dt: float,
+                     joint_bounds: np.ndarray, ht: dict, jt: dict) -> None:
+    """``hand_turns_too_fast`` and ``joint_too_fast`` over one control step, all its physics steps at once: ``path``
+    is (K + 1, 4 + 7), the TCP's orientation (wxyz) and the arm's joint positions before the control step and after
+    each of its K physics steps; the speeds are displacements over ``sim_dt``, not PhysX's reported velocities."""
+    turn = rotation_angles_rad(path[:, :4]) / sim_dt  # (K,)
+    joint = np.abs(np.diff(path[:, 4:], axis=0)) / sim_dt  # (K, 7)
+    k = int(np.argmax(turn))
+    ht["max_tcp_angular_speed_rad_s"] = max(ht["max_tcp_angular_speed_rad_s"], float(turn[k]))
+    c["max_tcp_angular_speed_rad_s"] = max(c["max_tcp_angular_speed_rad_s"], float(turn[k]))
+    over = turn > cfg.hand_rotation_bound_rad_s
+    if over.any():
+        ht["physics_steps"] += int(over.sum())
+        tally.violation("hand_turns_too_fast", at, dict(
+            physics_step=k, angular_speed_rad_s=round(float(turn[k]), 4), bound_rad_s=cfg.hand_rotation_bound_rad_s,
+            physics_steps_over=int(over.sum())))
+    top = joint.max(axis=0)
+    jt["max_joint_speed_rad_s"] = np.maximum(jt["max_joint_speed_rad_s"], top).tolist()
+    c["max_joint_speed_rad_s"] = np.maximum(c["max_joint_speed_rad_s"], top).tolist()
+    over = joint > joint_bounds  # (K, 7)
+    if over.any():
+        jt["physics_steps"] += int(over.any(axis=1).sum())
+        ratio = joint / joint_bounds
+        kk, j = np.unravel_index(int(np.argmax(ratio)), ratio.shape)  # the step and joint furthest over its bound
+        tally.violation("joint_too_fast", at, dict(
+            physics_step=int(kk), joint=int(j) + 1, speed_rad_s=round(float(joint[kk, j]), 4),
+            bound_rad_s=float(joint_bounds[j]), joints_over=[int(i) + 1 for i in np.flatnonzero(over.any(axis=0))],
+            physics_steps_over=int(over.any(axis=1).sum())))
+        tally.joints_over(at["episode"], [int(i) for i in np.flatnonzero(over.any(axis=0))])
 
 
 def run_episode(cfg: RobustnessConfig, env, cond: Condition, episode: int, tally: Tally) -> None:
@@ -455,9 +562,12 @@ def run_episode(cfg: RobustnessConfig, env, cond: Condition, episode: int, tally
         obs, info = env.reset(seed=seed, options=options)
         actor = getattr(u, cfg.held_actor)
         physics_p = []  # the peg's position after each physics step of the current control step
+        physics_arm = []  # the TCP's orientation (wxyz) and the arm's joint positions after each physics step
+        tcp_link, robot, joints = u.agent.tcp, u.agent.robot, arm_joint_indices(u)
 
         def record_physics_step(env):
             physics_p.append(actor.pose.p[0].double().cpu().numpy())
+            physics_arm.append(torch.cat([tcp_link.pose.q[0], robot.get_qpos()[0, joints]]).double().cpu().numpy())
 
         hooks.enter_context(u.physics_step_hook(record_physics_step))
         sim_dt = 1.0 / float(u.sim_freq)
@@ -468,6 +578,9 @@ def run_episode(cfg: RobustnessConfig, env, cond: Condition, episode: int, tally
         shoulder = u.agent.robot.pose.p[0].double().cpu().numpy() + np.array([0.0, 0.0, cfg.shoulder_height_m])
         z_free = p_prev[2]  # the reset puts the peg in the grasp
         tcp_prev = u.agent.tcp.pose.p[0].double().cpu().numpy()
+        arm_prev = torch.cat([tcp_link.pose.q[0], robot.get_qpos()[0, joints]]).double().cpu().numpy()
+        joint_bounds = np.asarray(cfg.joint_speed_bounds_rad_s, dtype=np.float64)
+        ht, jt = tally.checks["hand_turns_too_fast"], tally.checks["joint_too_fast"]
         grasp_dist0 = float(np.linalg.norm(p_prev - tcp_prev))
         a = rng.uniform(-1, 1, size=u.single_action_space.shape).astype(np.float32)
         hold = 0
@@ -480,6 +593,7 @@ def run_episode(cfg: RobustnessConfig, env, cond: Condition, episode: int, tally
                 hold = int(rng.integers(5, 21))
             hold -= 1
             physics_p.clear()
+            physics_arm.clear()
             obs, reward, terminated, truncated, info = env.step(torch.from_numpy(a))
             at = {**where, "step": step}
             bad = non_finite_keys(obs, reward, info)
@@ -506,6 +620,9 @@ def run_episode(cfg: RobustnessConfig, env, cond: Condition, episode: int, tally
                 # The arm itself beyond the real Panda's limit (the IK controller can whip the arm near its reach).
                 tally.violation("hand_too_fast", at, dict(tcp_speed_m_s=round(tcp_speed, 4), tcp_m=tcp.round(4).tolist(),
                                                           action=a.round(3).tolist()))
+            if physics_arm:
+                arm_speed_checks(cfg, tally, c, at, np.stack([arm_prev, *physics_arm]), sim_dt, joint_bounds, ht, jt)
+                arm_prev = physics_arm[-1]
             held = bool(u.agent.is_grasping(actor)[0])
             z_free = p[2] if held else max(z_free, p[2])
             bound = cfg.hand_speed_bound_m_s + math.sqrt(2 * GRAVITY_M_S2 * max(0.0, z_free - p[2]))
@@ -574,6 +691,10 @@ def _check_resume(cfg: RobustnessConfig, stored: dict) -> None:
     mine = _config_dict(cfg)
     # a setting a checkpoint predates (control_mode, env_kwargs_json) was its default then
     theirs = {"control_mode": None, "env_kwargs_json": "{}", "rebuild_scene_each_episode": False, **stored["config"]}
+    for k in ("hand_rotation_bound_rad_s", "joint_speed_bounds_rad_s"):
+        # a checkpoint from before the arm's speed diagnostics: they check the episodes from here on
+        # (``checked_from_episode``), under this run's bounds
+        theirs.setdefault(k, mine[k])
     diff = [f.name for f in fields(cfg) if f.name not in _NOT_COMPARED and mine[f.name] != theirs[f.name]]
     if diff:
         raise ValueError(f"--resume {cfg.resume}: settings differ from the checkpoint's: "
@@ -642,7 +763,7 @@ def run(cfg: RobustnessConfig) -> dict:
             raise ValueError(f"--resume {cfg.resume} is not a robustness checkpoint (schema {stored.get('schema')!r})")
         _check_resume(cfg, stored)
         run_id, start_episode = stored["run_id"], stored["episodes_done"]
-        tally = Tally(cfg.max_violation_records, stored["tally"])
+        tally = Tally(cfg.max_violation_records, stored["tally"], episodes_done=start_episode)
         segments, elapsed_before, date = stored["memory_segments"], stored["wall_time_s"], stored["date_utc"]
         checkpoint_path = Path(cfg.resume)
     else:
@@ -760,13 +881,20 @@ def _print_summary(r: dict):
           f"to bound {'unknown (resumed from an older checkpoint)' if ratio is None else f'{ratio:.2f}'} (displacement "
           f"per physics step), {tf['max_speed_over_bound']:.2f} (with the reported velocity); TCP speed max "
           f"{r['checks']['hand_too_fast']['max_tcp_speed_m_s']:.2f} m/s")
+    ht, jt = r["checks"]["hand_turns_too_fast"], r["checks"]["joint_too_fast"]
+    j = int(np.argmax(jt["max_joint_speed_rad_s"]))
+    print(f"  arm (diagnostics, displacement per physics step): TCP turn max {ht['max_tcp_angular_speed_rad_s']:.2f} "
+          f"rad/s (bound {r['config']['hand_rotation_bound_rad_s']}); joint speed max {jt['max_joint_speed_rad_s'][j]:.2f} "
+          f"rad/s (joint {j + 1}); episodes over per joint {jt['episodes_per_joint']}"
+          + (f"; checked from episode {ht['checked_from_episode']}" if ht["checked_from_episode"] else ""))
     m = r["memory"]
     g = m["growth_fraction"]
     print(f"  memory: {'growth %+.2f%%' % (100 * g) if g is not None else m['note']}")
     for name, c in r["per_condition"].items():
         print(f"  {name:<22} episodes {c['episodes']:>4}  successes {c['successes']:>3}  dropped {c['dropped']:>3}  "
               f"{held} speed {c['max_displacement_speed_m_s']:.2f} ({c['max_speed_m_s']:.2f} reported)  TCP speed "
-              f"{c['max_tcp_speed_m_s']:.2f}  max field {c['max_field_magnitude_m'] * 1000:.1f} mm")
+              f"{c['max_tcp_speed_m_s']:.2f}  TCP turn {c['max_tcp_angular_speed_rad_s']:.2f}  joint "
+              f"{max(c['max_joint_speed_rad_s']):.2f}  max field {c['max_field_magnitude_m'] * 1000:.1f} mm")
 
 
 def main(cfg: RobustnessConfig) -> dict:
