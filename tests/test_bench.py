@@ -258,14 +258,15 @@ def test_robustness_three_episodes(tmp_path, monkeypatch):
     assert set(r["per_condition"]) == set(names[:3])  # episode i runs condition i mod 14
     assert r["per_condition"]["none"]["steps"] > 0
     for k in ("non_finite", "out_of_workspace", "too_fast", "physics_step_too_fast", "velocity_spike", "hand_too_fast",
-              "blocked_success", "exceptions"):
+              "hand_turns_too_fast", "joint_too_fast", "blocked_success", "exceptions"):
         assert 0 <= r["checks"][k]["count"] <= 3 and r["checks"][k]["steps"] >= r["checks"][k]["count"]
     assert r["checks"]["exceptions"]["count"] == 0, r["violations"]
     seg = r["memory"]["segments"][0]
     assert seg["baseline_episode"] == 1 and seg["end_episode"] == 3 and r["memory"]["growth_fraction"] is not None
-    assert r["passed"] == (all(v["count"] == 0 for k, v in r["checks"].items() if k != "velocity_spike")
+    diagnostics = ["velocity_spike", "hand_turns_too_fast", "joint_too_fast"]
+    assert r["passed"] == (all(v["count"] == 0 for k, v in r["checks"].items() if k not in diagnostics)
                            and r["memory"]["passed"] is True)
-    assert r["diagnostic_checks"] == ["velocity_spike"]
+    assert r["diagnostic_checks"] == diagnostics
     # the fastest physics step is at least the mean over its control step
     assert (r["checks"]["physics_step_too_fast"]["max_displacement_speed_m_s"]
             >= r["checks"]["too_fast"]["max_displacement_speed_m_s"] - 1e-9 > 0)

@@ -121,7 +121,10 @@ def _checks(**counts):
     ({"too_fast": 1, "velocity_spike": 1}, False),
     ({"out_of_workspace": 2}, False),
     ({"exceptions": 1}, False),
-], ids=["clean", "only-velocity-spikes", "physics-step-too-fast", "too-fast", "out-of-workspace", "exception"])
+    ({"hand_turns_too_fast": 3, "joint_too_fast": 5}, True),  # the arm beyond a real Panda's limits: diagnostics
+    ({"hand_too_fast": 1, "joint_too_fast": 1}, False),
+], ids=["clean", "only-velocity-spikes", "physics-step-too-fast", "too-fast", "out-of-workspace", "exception",
+        "only-arm-speed-diagnostics", "hand-too-fast"])
 def test_checks_pass(counts, passed):
     assert rob.checks_pass(_checks(**counts)) is passed
 

@@ -473,6 +473,8 @@ class Tally:
         self.checks["out_of_workspace"].setdefault("max_xyz_m", None)
         self.violations: list[dict] = s.get("violations", [])
         self.per_condition: dict[str, dict] = s.get("per_condition", {})
+        for name in self.per_condition:
+            self.cond(name)  # a condition a checkpoint from before the arm's maxima recorded gets them (0 so far)
         self._seen: set[tuple[int, str]] = set()  # episodes are never repeated, so this need not survive a resume
         self._joint_seen: dict[int, set[int]] = {}  # episode -> arm joints (0-based) already counted in episodes_per_joint
 

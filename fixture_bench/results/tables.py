@@ -206,9 +206,23 @@ def _speed_ratio_cell(checks: dict):
     return None if old is None else f"{_fmt(float(old))} (with reported velocity)"
 
 
+def _arm_speed_cell(checks: dict) -> str:
+    """The arm's speed diagnostics (``hand_turns_too_fast``, ``joint_too_fast``): episodes over the bound and the
+    largest speed, per physics step from poses; – for a file from before them."""
+    ht, jt = checks.get("hand_turns_too_fast"), checks.get("joint_too_fast")
+    if ht is None or jt is None:
+        return "–"
+    speeds = jt.get("max_joint_speed_rad_s") or [0.0]
+    j = max(range(len(speeds)), key=speeds.__getitem__)
+    start = ht.get("checked_from_episode") or 0
+    return (f"turn {ht['count']} (diagnostic), max {_fmt(float(ht['max_tcp_angular_speed_rad_s']))}; joint "
+            f"{jt['count']} (diagnostic), max {_fmt(float(speeds[j]))} (joint {j + 1})"
+            + (f"; from episode {start}" if start else ""))
+
+
 def render_robustness(results: list[tuple[Path, dict]], command: str) -> str:
     headers = ["date (UTC)", "machine", "commit", "env", "control mode", "target lead bound", "episodes", "conditions", "passed", "non-finite", "out of workspace",
-               "too fast", "too fast per physics step", "velocity spikes", "hand too fast", "blocked success", "exceptions", "max held-object displacement speed m/s",
+               "too fast", "too fast per physics step", "velocity spikes", "hand too fast", "arm over a real Panda's limits: TCP turn / joint, episodes, max rad/s", "blocked success", "exceptions", "max held-object displacement speed m/s",
                "max reported held-object speed m/s", "max displacement speed / bound", "RSS growth", "file"]
     rows = []
     for path, r in results:
@@ -223,7 +237,7 @@ def render_robustness(results: list[tuple[Path, dict]], command: str) -> str:
             r["episodes_done"],
             len(r["conditions"]), r["passed"], ch["non_finite"]["count"], ch["out_of_workspace"]["count"],
             ch["too_fast"]["count"], ch["physics_step_too_fast"]["count"] if "physics_step_too_fast" in ch else "–",
-            _spike_cell(r), ch["hand_too_fast"]["count"], ch["blocked_success"]["count"],
+            _spike_cell(r), ch["hand_too_fast"]["count"], _arm_speed_cell(ch), ch["blocked_success"]["count"],
             ch["exceptions"]["count"], ch["too_fast"].get("max_displacement_speed_m_s"), ch["too_fast"].get("max_speed_m_s"),
             _speed_ratio_cell(ch), None if growth is None else f"{100 * growth:+.2f}%", path.name,
         ])
@@ -238,7 +252,12 @@ def render_robustness(results: list[tuple[Path, dict]], command: str) -> str:
         "physics step* its displacement per physics step (– where a run predates it), *velocity spikes* the velocity "
         "PhysX reports, which the TGS solver inflates for a squeezed peg (*diagnostic*: counted, not a failure, in the "
         "runs that record `diagnostic_checks`; docs/impedance.md); *hand too fast*: the TCP itself beyond "
-        "that speed), no success under the blocking "
+        "that speed; *arm over a real Panda's limits* (diagnostics, counted, not failures; – where a run predates "
+        "them): episodes in which the TCP turned faster than the run's `hand_rotation_bound_rad_s` or an arm joint moved "
+        "faster than its entry in `joint_speed_bounds_rad_s` (by default libfranka's limits: 2.5 rad/s Cartesian "
+        "rotation, 2.175 rad/s for joints 1-4 and 2.61 for 5-7), both from poses "
+        "per physics step, with the largest speeds, where a real Panda's controller would have stopped the motion), "
+        "no success under the blocking "
         "fixture, nothing raises, and resident memory at the end is within the allowed "
         "growth of memory after the baseline episodes. Check columns count *episodes* with a violation; each result "
         "file lists the first violating step of each. In the runs with a *too fast per physics step* count every episode "
