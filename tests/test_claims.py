@@ -201,9 +201,22 @@ def wrench_shallow_sac() -> dict:
 def ppo() -> dict:
     s_opt = _steps_to_20(_seed_files("wrench", "ppo", "optimal"))
     s_none = _steps_to_20(_seed_files("wrench", "ppo", "none"))
-    assert s_opt == s_none, "the README says the two reach 20% at the same step"
+    # five seeds: the leaderboard's three and the two extra seeds, through the study's record, whose finals must be
+    # the files' and whose statistics are recomputed here with the leaderboard's
+    rec = _load("experiments/wrench_ppo_5seeds/wrench__study__ppo_fixture_effect_5seeds.json")["rows"][0]
+    five = {}
+    for side, cond in (("with", "optimal"), ("without", "none")):
+        files = _seed_files("wrench", "ppo", cond) + [
+            _load(f"experiments/wrench_ppo_5seeds/wrench__ppo__{cond}__extra_seeds__seed{k}.json") for k in (3, 4)]
+        finals = [_final(d) for d in files]
+        assert [d["seed"] for d in files] == rec[side]["seeds"] == [0, 1, 2, 3, 4]
+        assert finals == pytest.approx(rec[side]["finals"], abs=1e-4)
+        mean, ci = stats.mean_ci(finals)
+        five[side] = f"{mean:.2f} [{ci[0]:.2f}, {ci[1]:.2f}]"
+    p, _ = stats.probability_of_improvement(rec["with"]["finals"], rec["without"]["finals"])
     return dict(w_opt=_mean_ci("wrench", "ppo", "optimal"), w_none=_mean_ci("wrench", "ppo", "none"),
-                steps=_kilo(s_opt), s_opt=_rate("shallow_insertion", "ppo", "optimal"),
+                five_opt=five["with"], five_none=five["without"], p5=f"{p:.2f}",
+                steps=_kilo(s_opt), steps_none=_kilo(s_none), s_opt=_rate("shallow_insertion", "ppo", "optimal"),
                 s_none=_rate("shallow_insertion", "ppo", "none"))
 
 
@@ -290,8 +303,9 @@ CLAIMS = {
                                  "in no-fixture runs extended past the budget (≥ {r_ext}×)", peg_speed),
     "wrench-shallow-sac": Claim("… wrench (turning rate) / shallow insertion, SAC",
                                 "{w_opt} with, {w_none} without / {s_opt} with, {s_none} without", wrench_shallow_sac),
-    "ppo": Claim("… the same with PPO", "wrench {w_opt} with, {w_none} without (CIs apart; 20% reached at {steps} in "
-                 "both) / shallow {s_opt} with, {s_none} without", ppo),
+    "ppo": Claim("… the same with PPO", "wrench {w_opt} with, {w_none} without (3 seeds; over 5 seeds {five_opt} with, "
+                 "{five_none} without, P(with > without) {p5}; 20% reached at {steps} with, {steps_none} without) / "
+                 "shallow {s_opt} with, {s_none} without", ppo),
     "dense": Claim("… under shaping (the dense track, SAC)",
                    "peg (v2, {seeds} seeds) {opt} with, {none} without ({sub} 1 cm off), 20% on the seed mean at "
                    "{s_opt} with and {s_none} without / wrench {w_opt} with, {w_none} without / shallow {sh_opt} with, "
