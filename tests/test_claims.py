@@ -193,29 +193,37 @@ def peg_speed() -> dict:
                 extended=_kilo(extended), r_ext=f"{extended / s_opt:.1f}")
 
 
+def _five_seeds(learner: str, folder: str) -> dict:
+    """The wrench's five-seed fixture effect for ``learner``: the leaderboard's three seed files and the two extra
+    seeds under ``experiments/<folder>``, checked against the study's record, the statistics recomputed here."""
+    rec = _load(f"experiments/{folder}/wrench__study__{learner}_fixture_effect_5seeds.json")["rows"][0]
+    out = {}
+    for side, cond in (("with", "optimal"), ("without", "none")):
+        files = _seed_files("wrench", learner, cond) + [
+            _load(f"experiments/{folder}/wrench__{learner}__{cond}__extra_seeds__seed{k}.json") for k in (3, 4)]
+        finals = [_final(d) for d in files]
+        assert [d["seed"] for d in files] == rec[side]["seeds"] == [0, 1, 2, 3, 4]
+        assert finals == pytest.approx(rec[side]["finals"], abs=1e-4)
+        mean, ci = stats.mean_ci(finals)
+        out[side] = f"{mean:.2f} [{ci[0]:.2f}, {ci[1]:.2f}]"
+    p, _ = stats.probability_of_improvement(rec["with"]["finals"], rec["without"]["finals"])
+    out["p"] = f"{p:.2f}"
+    return out
+
+
 def wrench_shallow_sac() -> dict:
-    return dict(w_opt=_rate("wrench", "sac", "optimal"), w_none=_rate("wrench", "sac", "none"),
+    five = _five_seeds("sac", "wrench_sac_5seeds")
+    return dict(w5_opt=five["with"], w5_none=five["without"], w5_p=five["p"],
+                w_opt=_rate("wrench", "sac", "optimal"), w_none=_rate("wrench", "sac", "none"),
                 s_opt=_rate("shallow_insertion", "sac", "optimal"), s_none=_rate("shallow_insertion", "sac", "none"))
 
 
 def ppo() -> dict:
     s_opt = _steps_to_20(_seed_files("wrench", "ppo", "optimal"))
     s_none = _steps_to_20(_seed_files("wrench", "ppo", "none"))
-    # five seeds: the leaderboard's three and the two extra seeds, through the study's record, whose finals must be
-    # the files' and whose statistics are recomputed here with the leaderboard's
-    rec = _load("experiments/wrench_ppo_5seeds/wrench__study__ppo_fixture_effect_5seeds.json")["rows"][0]
-    five = {}
-    for side, cond in (("with", "optimal"), ("without", "none")):
-        files = _seed_files("wrench", "ppo", cond) + [
-            _load(f"experiments/wrench_ppo_5seeds/wrench__ppo__{cond}__extra_seeds__seed{k}.json") for k in (3, 4)]
-        finals = [_final(d) for d in files]
-        assert [d["seed"] for d in files] == rec[side]["seeds"] == [0, 1, 2, 3, 4]
-        assert finals == pytest.approx(rec[side]["finals"], abs=1e-4)
-        mean, ci = stats.mean_ci(finals)
-        five[side] = f"{mean:.2f} [{ci[0]:.2f}, {ci[1]:.2f}]"
-    p, _ = stats.probability_of_improvement(rec["with"]["finals"], rec["without"]["finals"])
+    five = _five_seeds("ppo", "wrench_ppo_5seeds")
     return dict(w_opt=_mean_ci("wrench", "ppo", "optimal"), w_none=_mean_ci("wrench", "ppo", "none"),
-                five_opt=five["with"], five_none=five["without"], p5=f"{p:.2f}",
+                five_opt=five["with"], five_none=five["without"], p5=five["p"],
                 steps=_kilo(s_opt), steps_none=_kilo(s_none), s_opt=_rate("shallow_insertion", "ppo", "optimal"),
                 s_none=_rate("shallow_insertion", "ppo", "none"))
 
@@ -302,7 +310,8 @@ CLAIMS = {
                                  "{with_} with, never within {budget} without (≥ {r_budget}×); never within {extended} "
                                  "in no-fixture runs extended past the budget (≥ {r_ext}×)", peg_speed),
     "wrench-shallow-sac": Claim("… wrench (turning rate) / shallow insertion, SAC",
-                                "{w_opt} with, {w_none} without / {s_opt} with, {s_none} without", wrench_shallow_sac),
+                                "{w_opt} with, {w_none} without (over 5 seeds {w5_opt} with, {w5_none} without, "
+                                "P(with > without) {w5_p}) / {s_opt} with, {s_none} without", wrench_shallow_sac),
     "ppo": Claim("… the same with PPO", "wrench {w_opt} with, {w_none} without (3 seeds; over 5 seeds {five_opt} with, "
                  "{five_none} without, P(with > without) {p5}; 20% reached at {steps} with, {steps_none} without) / "
                  "shallow {s_opt} with, {s_none} without", ppo),
