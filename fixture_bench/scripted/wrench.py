@@ -643,20 +643,17 @@ class WrenchEngageTurnAccumulated(WrenchEngageTurn):
         return torch.cat([(move / ACTION_SCALE_M).clamp(-1, 1), rot], -1)
 
 
+ACCUM_OVERRIDES = {
+    # the fixture probe lowers onto the support at once and at full speed: its descent onto the support finds the
+    # height, and it slides and turns pressed onto it (constants of seeds 0-15)
+    "engage_guide_turn": dict(hold_height=False, lower_step_m=0.02, max_goto_steps=8),
+}
+"""Settings of an ``OFF_HEAD_POLICIES`` entry that differ for its accumulated-target version."""
 OFF_HEAD_ACCUM_POLICIES = {
-    # the fixture probe: lower onto the support, slide along it pressed onto it, turn pressed onto it
-    # (it lowers at once and at full speed: its descent onto the support finds the height; constants of seeds 0-15)
-    "engage_guide_turn_accum": partial(WrenchEngageTurnAccumulated, engage="guide", hold_height=False, lower_step_m=0.02,
-                                       max_goto_steps=8),
-    # no support: at the estimate's height (servoed against the sag), then a level, a fast, a push-down and a lift turn
-    "engage_estimate_turn_accum": partial(WrenchEngageTurnAccumulated, engage="estimate"),
-    "engage_estimate_fast_turn_accum": partial(WrenchEngageTurnAccumulated, engage="estimate", rate_deg=6.0),
-    "engage_estimate_push_turn_accum": partial(WrenchEngageTurnAccumulated, engage="estimate", press_m=0.003),
-    "engage_estimate_lift_turn_accum": partial(WrenchEngageTurnAccumulated, engage="estimate", press_m=-0.002),
-    # no support: a vertical search about the estimate, and a touch probe of the head's top
-    "engage_search_turn_accum": partial(WrenchEngageTurnAccumulated, engage="search"),
-    "engage_touch_turn_accum": partial(WrenchEngageTurnAccumulated, engage="touch"),
-    "engage_touch_fast_turn_accum": partial(WrenchEngageTurnAccumulated, engage="touch", rate_deg=6.0),
+    # each off_head policy with the same engagement and turn, rewritten for the accumulated target (the no-support
+    # ones servo the height against the sag)
+    f"{name}_accum": partial(WrenchEngageTurnAccumulated, **{**p.keywords, **ACCUM_OVERRIDES.get(name, {})})
+    for name, p in OFF_HEAD_POLICIES.items()
 }
 OFF_HEAD_ACCUM_SEARCHES = tuple(k for k in OFF_HEAD_ACCUM_POLICIES if k != "engage_guide_turn_accum")
 """The no-support strategies of the ``off_head`` funnel under the accumulated target."""
