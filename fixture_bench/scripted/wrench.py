@@ -245,6 +245,18 @@ class WrenchEngageTurn:
         self.tries[mask] = 0
         self.started[mask] = False
 
+    def _retry_search(self, missed: torch.Tensor, est: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
+        """``search``: a slide that missed goes back for the next height while heights are left; the misses that remain
+        (every miss of another engagement) start the turn."""
+        if self.engage != "search":
+            return missed
+        self.tries = self.tries + missed.long()
+        retry = missed & (self.tries < len(self.search_offsets_m))
+        nxt = offsets[self.tries.clamp(max=len(self.search_offsets_m) - 1)]
+        self.z_engage = torch.where(retry, est[:, 2] + nxt, self.z_engage)
+        self._enter(retry, _BACK)
+        return missed & ~retry
+
     def _enter(self, mask: torch.Tensor, phase: int):
         self.phase = torch.where(mask, torch.full_like(self.phase, phase), self.phase)
         self.t_phase = torch.where(mask, torch.zeros_like(self.t_phase), self.t_phase)
@@ -311,13 +323,7 @@ class WrenchEngageTurn:
         near = jaw[:, 0] > est[:, 0] - 0.012
         engaged = (ph == _SLIDE) & stalled_x & near
         missed = (ph == _SLIDE) & (jaw[:, 0] > est[:, 0] + self.slide_past_m)
-        if self.engage == "search":
-            self.tries = self.tries + missed.long()
-            retry = missed & (self.tries < len(self.search_offsets_m))
-            nxt = offsets[self.tries.clamp(max=len(self.search_offsets_m) - 1)]
-            self.z_engage = torch.where(retry, est[:, 2] + nxt, self.z_engage)
-            self._enter(retry, _BACK)
-            missed = missed & ~retry
+        missed = self._retry_search(missed, est, offsets)
         start_turn = engaged | missed
         self.p0 = torch.where(start_turn[:, None], p, self.p0)
         self.r0 = torch.where(start_turn[:, None, None], r, self.r0)
@@ -571,13 +577,7 @@ class WrenchEngageTurnAccumulated(WrenchEngageTurn):
         self.stalls = torch.where(blocked, self.stalls + 1, torch.zeros_like(self.stalls))
         engaged = (ph == _SLIDE) & (self.stalls >= self.stall_steps) & (jaw[:, 0] > est[:, 0] - self.near_m)
         missed = (ph == _SLIDE) & (jaw[:, 0] > est[:, 0] + self.slide_past_m)
-        if self.engage == "search":
-            self.tries = self.tries + missed.long()
-            retry = missed & (self.tries < len(self.search_offsets_m))
-            nxt = offsets[self.tries.clamp(max=len(self.search_offsets_m) - 1)]
-            self.z_engage = torch.where(retry, est[:, 2] + nxt, self.z_engage)
-            self._enter(retry, _BACK)
-            missed = missed & ~retry
+        missed = self._retry_search(missed, est, offsets)
         start_turn = engaged | missed
         # the turn starts from the hand's pose, its target ``turn_push_m`` on toward the axis (keeps the jaw seated without
         # the slide's whole lead, which drives the jaw up the head)
