@@ -42,12 +42,6 @@ HAND_FAST_M_S = 1.0
 JUMP_CHECKS = ("physics_step_too_fast", "too_fast")
 
 
-def _rotvec_deg(q_wxyz: np.ndarray) -> np.ndarray:
-    from scipy.spatial.transform import Rotation
-
-    return np.degrees(Rotation.from_quat([q_wxyz[1], q_wxyz[2], q_wxyz[3], q_wxyz[0]]).as_rotvec())
-
-
 def _relative_turn_deg(q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
     """The rotation taking grasp orientation ``q0`` to ``q1`` (both the object in the TCP's frame, wxyz), degrees."""
     from scipy.spatial.transform import Rotation
